@@ -1,0 +1,862 @@
+//! The Markov game of section 2 and appendix B: six leg agents on a pile field.
+//!
+//! - **State** `s_t = <psi_t, p^r_t>`, `psi_t = <r_B, theta_B, p^c, c>`: body position, roll and pitch
+//!   (yaw fixed at [`GameParams::yaw`]), the six feet, and each leg's phases over the last three steps.
+//! - **Observation** of leg `i` (eq. 12): `o_i = <r_B (3), theta_B (2), p^c (18), c_i (3), p^r_i (3)>`,
+//!   29 numbers in SI units, phases as 0 (swing) / 1 (support), most recent first.
+//!   `p^r_i = p^c_i - p^g_i` with `p^g_i` leg `i`'s nominal foot position with the body at the target.
+//! - **Action** of leg `i` (eq. 13): `<a_d, a_cs, a_cc>`; `a_d` 0 swing / 1 support; `a_cs = Delta r_F`
+//!   (3) moves a swing foot, then the foot snaps to the pile nearest in 3-D (section 3.1);
+//!   `a_cc = <Delta r_Bi (3), Delta theta_Bi (2)>`. The body moves by the mean of the support legs'
+//!   `a_cc` (B.2). Bounds: [`ActionBounds`]; physical actions outside them are clamped.
+//! - **Transition**: the pending stance goes to the feasibility model; infeasible leaves the state
+//!   unchanged (the phase history too), feasible moves to it.
+//! - **Reward** (eq. 14): seven terms, constants in [`RewardParams`].
+//! - **Episode**: start and target drawn at random, target radius 150 mm, distance > 300 mm
+//!   (appendix D); ends when the centre of mass is within the target radius (x-y) after a feasible
+//!   step, or after [`GameParams::max_steps`] steps.
+//!
+//! The step is split into [`Game::propose`] and [`Game::apply`] so that many games can send their
+//! transitions to a feasibility model in one batch (another process may serve it); [`Game::step`]
+//! does both with any [`FeasibilityOracle`].
+
+use std::sync::Arc;
+
+use nalgebra::{Point2, Point3, Vector3};
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{ConfigError, GameError, TfmError};
+use crate::robot::{BodyPose, LegId, Robot, LEGS};
+use crate::terrain::Terrain;
+use crate::tfm::{phase_check, GaitMode, Stance, Tfm, Transition, Verdict, TRIPODS};
+
+/// Length of one leg's observation (eq. 12).
+pub const OBS_DIM: usize = 29;
+
+/// Phase of a leg.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Phase {
+    /// `a_d = 0`.
+    Swing,
+    /// `a_d = 1`.
+    Support,
+}
+
+impl Phase {
+    /// `a_d` as a number.
+    pub fn value(self) -> f64 {
+        match self {
+            Phase::Swing => 0.0,
+            Phase::Support => 1.0,
+        }
+    }
+
+    /// From a support flag.
+    pub fn from_support(support: bool) -> Self {
+        if support {
+            Phase::Support
+        } else {
+            Phase::Swing
+        }
+    }
+}
+
+/// Bounds of the continuous actions (our choice; the paper gives none).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActionBounds {
+    /// `|Delta r_F.x|, |Delta r_F.y|` [m].
+    pub swing_xy: f64,
+    /// `|Delta r_F.z|` [m].
+    pub swing_z: f64,
+    /// `|Delta r_B.x|, |Delta r_B.y|` per support leg [m].
+    pub body_xy: f64,
+    /// `|Delta r_B.z|` per support leg [m].
+    pub body_z: f64,
+    /// `|Delta roll|, |Delta pitch|` per support leg [rad].
+    pub body_angle: f64,
+}
+
+impl Default for ActionBounds {
+    fn default() -> Self {
+        Self {
+            swing_xy: 0.10,
+            swing_z: 0.05,
+            body_xy: 0.05,
+            body_z: 0.02,
+            body_angle: 5.0f64.to_radians(),
+        }
+    }
+}
+
+/// Constants of the reward (eq. 14; our choice, the paper names the terms only).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RewardParams {
+    /// `r_w`: illegal phase combination (`N_c <= 2` or three adjacent legs swinging).
+    pub phase: f64,
+    /// `r_k`: per leg whose pending foot is outside its workspace polyhedron.
+    pub kinematic: f64,
+    /// `r_f`: the feasibility model rejected the transition.
+    pub infeasible: f64,
+    /// `r_s`: every step.
+    pub step: f64,
+    /// `r_hi`: leg `i` in the same phase for more than three consecutive steps.
+    pub same_phase: f64,
+    /// `r_di`, part 1: per metre the centre of mass gets closer to the target centre (x-y).
+    pub progress_body: f64,
+    /// `r_di`, part 2: per metre foot `i` gets closer to its target foot position `p^g_i`.
+    pub progress_foot: f64,
+    /// `r_g`: reaching the target area.
+    pub goal: f64,
+}
+
+impl Default for RewardParams {
+    fn default() -> Self {
+        Self {
+            phase: -1.0,
+            kinematic: -0.2,
+            infeasible: -1.0,
+            step: -0.1,
+            same_phase: -0.2,
+            progress_body: 20.0,
+            progress_foot: 5.0,
+            goal: 10.0,
+        }
+    }
+}
+
+/// Episode parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GameParams {
+    /// Steps before the episode is cut (Table 4: 100).
+    pub max_steps: u32,
+    /// Target radius [m] (appendix D: 150 mm).
+    pub target_radius: f64,
+    /// Smallest start-target distance [m] (appendix D: 300 mm).
+    pub min_distance: f64,
+    /// Distance of start and target from the field edges [m] (our choice: 150 mm).
+    pub field_margin: f64,
+    /// Fixed body yaw [rad] (our choice: 0, body x along world x).
+    pub yaw: f64,
+    /// Candidate piles per leg when placing a stance.
+    pub stance_candidates: usize,
+    /// Smallest kinematic margin of a foot in an initial stance [m].
+    pub stance_margin: f64,
+    /// Attempts at drawing a valid start and target before giving up.
+    pub reset_attempts: usize,
+    /// Continuous action bounds.
+    pub bounds: ActionBounds,
+    /// Reward constants.
+    pub reward: RewardParams,
+}
+
+impl Default for GameParams {
+    fn default() -> Self {
+        Self {
+            max_steps: 100,
+            target_radius: 0.15,
+            min_distance: 0.30,
+            field_margin: 0.15,
+            yaw: 0.0,
+            stance_candidates: 4,
+            stance_margin: 0.005,
+            reset_attempts: 2000,
+            bounds: ActionBounds::default(),
+            reward: RewardParams::default(),
+        }
+    }
+}
+
+impl GameParams {
+    /// Checks every value.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.max_steps == 0 {
+            return Err(ConfigError::invalid("game.max_steps", "must be at least 1"));
+        }
+        for (name, v) in [
+            ("game.target_radius", self.target_radius),
+            ("game.bounds.swing_xy", self.bounds.swing_xy),
+            ("game.bounds.body_xy", self.bounds.body_xy),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(ConfigError::invalid(name, "must be finite and positive"));
+            }
+        }
+        for (name, v) in [
+            ("game.min_distance", self.min_distance),
+            ("game.field_margin", self.field_margin),
+            ("game.stance_margin", self.stance_margin),
+            ("game.bounds.swing_z", self.bounds.swing_z),
+            ("game.bounds.body_z", self.bounds.body_z),
+            ("game.bounds.body_angle", self.bounds.body_angle),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(ConfigError::invalid(name, "must be finite and >= 0"));
+            }
+        }
+        if !self.yaw.is_finite() {
+            return Err(ConfigError::invalid("game.yaw", "must be finite"));
+        }
+        if self.stance_candidates == 0 || self.reset_attempts == 0 {
+            return Err(ConfigError::invalid(
+                "game.stance_candidates/reset_attempts",
+                "must be at least 1",
+            ));
+        }
+        let r = &self.reward;
+        if [
+            r.phase,
+            r.kinematic,
+            r.infeasible,
+            r.step,
+            r.same_phase,
+            r.progress_body,
+            r.progress_foot,
+            r.goal,
+        ]
+        .iter()
+        .any(|v| !v.is_finite())
+        {
+            return Err(ConfigError::invalid("game.reward", "must be finite"));
+        }
+        Ok(())
+    }
+}
+
+/// One leg's hybrid action in physical units (eq. 13).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LegAction {
+    /// `a_d`.
+    pub phase: Phase,
+    /// `a_cs = Delta r_F` [m], used in swing.
+    pub swing: Vector3<f64>,
+    /// `Delta r_Bi` [m], used in support.
+    pub body: Vector3<f64>,
+    /// `Delta theta_Bi = (Delta roll, Delta pitch)` [rad], used in support.
+    pub tilt: [f64; 2],
+}
+
+impl LegAction {
+    /// A support leg that asks for no body motion.
+    pub fn stay() -> Self {
+        Self {
+            phase: Phase::Support,
+            swing: Vector3::zeros(),
+            body: Vector3::zeros(),
+            tilt: [0.0; 2],
+        }
+    }
+
+    /// Builds an action from normalised values in `[-1, 1]` (what a squashed policy outputs):
+    /// `cs` = swing `(x, y, z)`, `cc` = body `(x, y, z, roll, pitch)`. Values are clamped.
+    pub fn from_normalized(phase: Phase, cs: [f64; 3], cc: [f64; 5], b: &ActionBounds) -> Self {
+        let c = |v: f64| v.clamp(-1.0, 1.0);
+        Self {
+            phase,
+            swing: Vector3::new(
+                c(cs[0]) * b.swing_xy,
+                c(cs[1]) * b.swing_xy,
+                c(cs[2]) * b.swing_z,
+            ),
+            body: Vector3::new(
+                c(cc[0]) * b.body_xy,
+                c(cc[1]) * b.body_xy,
+                c(cc[2]) * b.body_z,
+            ),
+            tilt: [c(cc[3]) * b.body_angle, c(cc[4]) * b.body_angle],
+        }
+    }
+}
+
+/// The six legs' actions.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct HybridAction {
+    /// Ring order.
+    pub legs: [LegAction; LEGS],
+}
+
+/// Flat action layouts of the learned methods (appendix D), decoded onto the same game.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActionLayout {
+    /// Hybrid-MASAC, per agent: `[a_d, cs (3), cc (5)]`, 9 values, `a_d` in {0, 1}.
+    Hybrid,
+    /// MASAC, per agent: 10 continuous values `[phase logits (2), swing (3), body (3), tilt (2)]`;
+    /// the phase is the larger logit (second larger: support).
+    Masac,
+    /// SAC-Free, one agent, 35 values: `6 x phase logits (2), 6 x swing (3), body (3), tilt (2)`.
+    SacFree,
+    /// SAC-Tripod, one agent, 14 values: `body (3), tilt (2), 3 x swing (3)` for the swinging tripod;
+    /// the tripods alternate every step.
+    SacTripod,
+}
+
+impl ActionLayout {
+    /// Values in one action vector of this layout (all agents together).
+    pub fn len(self) -> usize {
+        match self {
+            Self::Hybrid => 9 * LEGS,
+            Self::Masac => 10 * LEGS,
+            Self::SacFree => 35,
+            Self::SacTripod => 14,
+        }
+    }
+
+    /// Whether the vector is empty (never).
+    pub fn is_empty(self) -> bool {
+        false
+    }
+
+    /// Name for messages.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Hybrid => "hybrid",
+            Self::Masac => "masac",
+            Self::SacFree => "sac-free",
+            Self::SacTripod => "sac-tripod",
+        }
+    }
+
+    /// Decodes a flat vector of normalised values (`[-1, 1]` for continuous parts) into a hybrid
+    /// action. `swing_tripod` (0 or 1) says which tripod swings, for SAC-Tripod.
+    pub fn decode(
+        self,
+        v: &[f64],
+        swing_tripod: usize,
+        b: &ActionBounds,
+    ) -> Result<HybridAction, GameError> {
+        if v.len() != self.len() {
+            return Err(GameError::ActionLength {
+                layout: self.name(),
+                want: self.len(),
+                got: v.len(),
+            });
+        }
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            let per = match self {
+                Self::Hybrid => 9,
+                Self::Masac => 10,
+                _ => self.len(),
+            };
+            return Err(GameError::NonFiniteAction {
+                leg: (i / per).min(LEGS - 1) as u8,
+            });
+        }
+        let logit = |a: f64, b: f64| Phase::from_support(b > a);
+        let legs: [LegAction; LEGS] = match self {
+            Self::Hybrid => std::array::from_fn(|i| {
+                let x = &v[9 * i..9 * i + 9];
+                LegAction::from_normalized(
+                    Phase::from_support(x[0] >= 0.5),
+                    [x[1], x[2], x[3]],
+                    [x[4], x[5], x[6], x[7], x[8]],
+                    b,
+                )
+            }),
+            Self::Masac => std::array::from_fn(|i| {
+                let x = &v[10 * i..10 * i + 10];
+                LegAction::from_normalized(
+                    logit(x[0], x[1]),
+                    [x[2], x[3], x[4]],
+                    [x[5], x[6], x[7], x[8], x[9]],
+                    b,
+                )
+            }),
+            Self::SacFree => {
+                let body = [v[30], v[31], v[32], v[33], v[34]];
+                std::array::from_fn(|i| {
+                    let s = 12 + 3 * i;
+                    LegAction::from_normalized(
+                        logit(v[2 * i], v[2 * i + 1]),
+                        [v[s], v[s + 1], v[s + 2]],
+                        body,
+                        b,
+                    )
+                })
+            }
+            Self::SacTripod => {
+                let body = [v[0], v[1], v[2], v[3], v[4]];
+                let support = TRIPODS[1 - (swing_tripod % 2)];
+                let mut k = 0;
+                std::array::from_fn(|i| {
+                    if support[i] {
+                        LegAction::from_normalized(Phase::Support, [0.0; 3], body, b)
+                    } else {
+                        let s = 5 + 3 * k;
+                        k += 1;
+                        LegAction::from_normalized(
+                            Phase::Swing,
+                            [v[s], v[s + 1], v[s + 2]],
+                            body,
+                            b,
+                        )
+                    }
+                })
+            }
+        };
+        Ok(HybridAction { legs })
+    }
+}
+
+/// Anything that answers feasibility questions in batches: the local [`Tfm`], or a client of a
+/// worker pool in another process.
+pub trait FeasibilityOracle {
+    /// One result per transition, in order.
+    fn check_batch(&mut self, transitions: &[Transition]) -> Vec<Result<Verdict, TfmError>>;
+}
+
+impl FeasibilityOracle for Tfm {
+    fn check_batch(&mut self, transitions: &[Transition]) -> Vec<Result<Verdict, TfmError>> {
+        Tfm::check_batch(self, transitions)
+    }
+}
+
+/// The dynamic part of the state.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct GameState {
+    /// Body pose and feet.
+    pub stance: Stance,
+    /// Each leg's phases in the last three steps, most recent first (`c`).
+    pub history: [[Phase; 3]; LEGS],
+    /// Steps taken in this episode.
+    pub step: u32,
+}
+
+/// A start and a target: one episode's draw, or one evaluation pair.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeStart {
+    /// Initial stance (feet on piles, valid).
+    pub stance: Stance,
+    /// Target centre in x-y [m].
+    pub target: Point2<f64>,
+}
+
+impl EpisodeStart {
+    /// Start-target distance in x-y [m].
+    pub fn distance(&self) -> f64 {
+        (self.stance.pose.position.xy() - self.target).norm()
+    }
+}
+
+/// The pending transition of one step, before the feasibility model has answered.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Proposal {
+    /// What to ask the feasibility model.
+    pub transition: Transition,
+    /// Number of legs whose pending foot is outside its polyhedron (for `r_k`).
+    pub kinematic_violations: usize,
+    /// Whether the phase combination is illegal for the free gait (for `r_w`).
+    pub phase_illegal: bool,
+}
+
+/// The seven reward terms of one step; `r_hi` and `r_di` per leg.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RewardTerms {
+    /// `r_w`.
+    pub phase: f64,
+    /// `r_k`.
+    pub kinematic: f64,
+    /// `r_f`.
+    pub infeasible: f64,
+    /// `r_s`.
+    pub step: f64,
+    /// `r_hi`.
+    pub same_phase: [f64; LEGS],
+    /// `r_di`.
+    pub progress: [f64; LEGS],
+    /// `r_g`.
+    pub goal: f64,
+}
+
+impl RewardTerms {
+    /// `r_i` of eq. 14 for each leg.
+    pub fn per_leg(&self) -> [f64; LEGS] {
+        std::array::from_fn(|i| {
+            self.phase
+                + self.kinematic
+                + self.infeasible
+                + self.step
+                + self.same_phase[i]
+                + self.progress[i]
+                + self.goal
+        })
+    }
+}
+
+/// What one step did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepOutcome {
+    /// `r_i` per leg.
+    pub rewards: [f64; LEGS],
+    /// The terms.
+    pub terms: RewardTerms,
+    /// The feasibility model's verdict.
+    pub verdict: Verdict,
+    /// Whether the episode ended.
+    pub done: bool,
+    /// Whether it ended at the target.
+    pub success: bool,
+}
+
+/// Places a stance with the body at `xy`: for each leg, the first of the nearest piles to its nominal
+/// foot position that lies inside its polyhedron with `margin`; the body height is then the mean
+/// foot height plus the nominal height, and every foot must still be inside.
+pub fn stance_at(
+    robot: &Robot,
+    terrain: &Terrain,
+    xy: Point2<f64>,
+    yaw: f64,
+    candidates: usize,
+    margin: f64,
+) -> Option<Stance> {
+    let (near, _) = terrain.nearest_planar(&xy);
+    let h = robot.nominal_height();
+    let pose0 = BodyPose::level(Point3::new(xy.x, xy.y, terrain.top(near).z + h), yaw);
+    let mut feet = [Point3::origin(); LEGS];
+    for leg in LegId::ALL {
+        let nominal = pose0.to_world(&robot.nominal_foot(leg));
+        let pick = terrain
+            .nearest_n(&nominal, candidates)
+            .into_iter()
+            .map(|(i, _)| terrain.top(i))
+            .find(|top| robot.foot_margin(leg, &pose0, top) >= margin)?;
+        feet[leg.index()] = pick;
+    }
+    let z = feet.iter().map(|p| p.z).sum::<f64>() / LEGS as f64 + h;
+    let pose = BodyPose::level(Point3::new(xy.x, xy.y, z), yaw);
+    LegId::ALL
+        .iter()
+        .all(|&leg| robot.foot_margin(leg, &pose, &feet[leg.index()]) > 0.0)
+        .then_some(Stance { pose, feet })
+}
+
+/// Whether a stance can stand still: the all-support, zero-motion transition is feasible.
+pub fn stance_is_valid(tfm: &Tfm, stance: &Stance) -> bool {
+    let t = Transition {
+        from: *stance,
+        to: *stance,
+        support: [true; LEGS],
+        normals: [Vector3::z(); LEGS],
+    };
+    tfm.with_mode(GaitMode::Free)
+        .check(&t)
+        .map(|v| v.feasible)
+        .unwrap_or(false)
+}
+
+/// Draws a valid start stance and a target (appendix D).
+pub fn sample_start(
+    tfm: &Tfm,
+    terrain: &Terrain,
+    p: &GameParams,
+    rng: &mut impl Rng,
+) -> Result<EpisodeStart, GameError> {
+    let size = terrain.size();
+    let lo = p.field_margin.min(size / 2.0);
+    let hi = (size - p.field_margin).max(lo + 1e-9);
+    for _ in 0..p.reset_attempts {
+        let s = Point2::new(rng.random_range(lo..hi), rng.random_range(lo..hi));
+        let t = Point2::new(rng.random_range(lo..hi), rng.random_range(lo..hi));
+        if (s - t).norm() <= p.min_distance {
+            continue;
+        }
+        let Some(stance) = stance_at(
+            tfm.robot(),
+            terrain,
+            s,
+            p.yaw,
+            p.stance_candidates,
+            p.stance_margin,
+        ) else {
+            continue;
+        };
+        if stance_is_valid(tfm, &stance) {
+            return Ok(EpisodeStart { stance, target: t });
+        }
+    }
+    Err(GameError::NoValidStart {
+        attempts: p.reset_attempts,
+    })
+}
+
+/// One Markov game on one field.
+#[derive(Debug, Clone)]
+pub struct Game {
+    robot: Robot,
+    terrain: Arc<Terrain>,
+    params: GameParams,
+    start: EpisodeStart,
+    goal_feet: [Point3<f64>; LEGS],
+    state: GameState,
+    done: bool,
+    success: bool,
+    total_reward: f64,
+}
+
+impl Game {
+    /// A game at a given start (see [`sample_start`]).
+    pub fn new(
+        robot: Robot,
+        terrain: Arc<Terrain>,
+        params: GameParams,
+        start: EpisodeStart,
+    ) -> Result<Self, ConfigError> {
+        params.validate()?;
+        let mut g = Self {
+            robot,
+            terrain,
+            params,
+            start,
+            goal_feet: [Point3::origin(); LEGS],
+            state: GameState {
+                stance: start.stance,
+                history: [[Phase::Support; 3]; LEGS],
+                step: 0,
+            },
+            done: false,
+            success: false,
+            total_reward: 0.0,
+        };
+        g.reset_to(start);
+        Ok(g)
+    }
+
+    /// Restarts at a given start and target.
+    pub fn reset_to(&mut self, start: EpisodeStart) {
+        let (near, _) = self.terrain.nearest_planar(&start.target);
+        let z = self.terrain.top(near).z + self.robot.nominal_height();
+        let goal = BodyPose::level(
+            Point3::new(start.target.x, start.target.y, z),
+            self.params.yaw,
+        );
+        self.goal_feet =
+            std::array::from_fn(|i| goal.to_world(&self.robot.nominal_foot(LegId(i as u8))));
+        self.start = start;
+        self.state = GameState {
+            stance: start.stance,
+            history: [[Phase::Support; 3]; LEGS],
+            step: 0,
+        };
+        self.done = false;
+        self.success = false;
+        self.total_reward = 0.0;
+    }
+
+    /// The current state.
+    pub fn state(&self) -> &GameState {
+        &self.state
+    }
+
+    /// This episode's start and target.
+    pub fn start(&self) -> &EpisodeStart {
+        &self.start
+    }
+
+    /// The field.
+    pub fn terrain(&self) -> &Arc<Terrain> {
+        &self.terrain
+    }
+
+    /// The robot.
+    pub fn robot(&self) -> &Robot {
+        &self.robot
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &GameParams {
+        &self.params
+    }
+
+    /// Target foot positions `p^g`.
+    pub fn goal_feet(&self) -> &[Point3<f64>; LEGS] {
+        &self.goal_feet
+    }
+
+    /// Whether the episode is over, and whether at the target.
+    pub fn finished(&self) -> (bool, bool) {
+        (self.done, self.success)
+    }
+
+    /// Sum over steps of the mean over legs of `r_i` (for AER).
+    pub fn total_reward(&self) -> f64 {
+        self.total_reward
+    }
+
+    /// Which tripod swings next under the fixed gait: the one that did not swing last.
+    pub fn next_swing_tripod(&self) -> usize {
+        // Tripod 0 = {0, 2, 4}. If leg 0 swung most recently, tripod 1 swings next.
+        usize::from(self.state.history[0][0] == Phase::Swing)
+    }
+
+    /// The local observations `o_1..o_6` (eq. 12).
+    pub fn observations(&self) -> [[f64; OBS_DIM]; LEGS] {
+        let s = &self.state.stance;
+        std::array::from_fn(|i| {
+            let mut o = [0.0; OBS_DIM];
+            o[0..3].copy_from_slice(s.pose.position.coords.as_slice());
+            o[3] = s.pose.roll;
+            o[4] = s.pose.pitch;
+            for (j, f) in s.feet.iter().enumerate() {
+                o[5 + 3 * j..8 + 3 * j].copy_from_slice(f.coords.as_slice());
+            }
+            for k in 0..3 {
+                o[23 + k] = self.state.history[i][k].value();
+            }
+            let pr = s.feet[i] - self.goal_feet[i];
+            o[26..29].copy_from_slice(pr.as_slice());
+            o
+        })
+    }
+
+    /// Builds the pending stance for an action (no feasibility check yet).
+    pub fn propose(&self, action: &HybridAction) -> Result<Proposal, GameError> {
+        if self.done {
+            return Err(GameError::EpisodeOver);
+        }
+        let b = &self.params.bounds;
+        for (i, a) in action.legs.iter().enumerate() {
+            let finite = a
+                .swing
+                .iter()
+                .chain(a.body.iter())
+                .chain(a.tilt.iter())
+                .all(|v| v.is_finite());
+            if !finite {
+                return Err(GameError::NonFiniteAction { leg: i as u8 });
+            }
+        }
+        let cur = &self.state.stance;
+        let support: [bool; LEGS] = std::array::from_fn(|i| action.legs[i].phase == Phase::Support);
+        let n_c = support.iter().filter(|s| **s).count();
+        let mut d_body = Vector3::zeros();
+        let mut d_tilt = [0.0; 2];
+        for a in action.legs.iter().filter(|a| a.phase == Phase::Support) {
+            d_body += Vector3::new(
+                a.body.x.clamp(-b.body_xy, b.body_xy),
+                a.body.y.clamp(-b.body_xy, b.body_xy),
+                a.body.z.clamp(-b.body_z, b.body_z),
+            );
+            d_tilt[0] += a.tilt[0].clamp(-b.body_angle, b.body_angle);
+            d_tilt[1] += a.tilt[1].clamp(-b.body_angle, b.body_angle);
+        }
+        if n_c > 0 {
+            d_body /= n_c as f64;
+            d_tilt[0] /= n_c as f64;
+            d_tilt[1] /= n_c as f64;
+        }
+        let pose = BodyPose {
+            position: cur.pose.position + d_body,
+            roll: cur.pose.roll + d_tilt[0],
+            pitch: cur.pose.pitch + d_tilt[1],
+            yaw: cur.pose.yaw,
+        };
+        let mut feet = cur.feet;
+        let mut normals = [Vector3::z(); LEGS];
+        for i in 0..LEGS {
+            let a = &action.legs[i];
+            if a.phase == Phase::Swing {
+                let d = Vector3::new(
+                    a.swing.x.clamp(-b.swing_xy, b.swing_xy),
+                    a.swing.y.clamp(-b.swing_xy, b.swing_xy),
+                    a.swing.z.clamp(-b.swing_z, b.swing_z),
+                );
+                let (pile, _) = self.terrain.nearest(&(cur.feet[i] + d));
+                feet[i] = self.terrain.top(pile);
+                normals[i] = self.terrain.normal(pile);
+            } else {
+                let (pile, _) = self.terrain.nearest(&cur.feet[i]);
+                normals[i] = self.terrain.normal(pile);
+            }
+        }
+        let to = Stance { pose, feet };
+        let kinematic_violations = LegId::ALL
+            .iter()
+            .filter(|&&leg| self.robot.foot_margin(leg, &pose, &feet[leg.index()]) <= 0.0)
+            .count();
+        let (legal, _, _) = phase_check(GaitMode::Free, &support);
+        Ok(Proposal {
+            transition: Transition {
+                from: *cur,
+                to,
+                support,
+                normals,
+            },
+            kinematic_violations,
+            phase_illegal: !legal,
+        })
+    }
+
+    /// Applies the verdict on a proposal made from the current state: moves (or not), rewards,
+    /// and checks for the end of the episode.
+    pub fn apply(&mut self, proposal: &Proposal, verdict: &Verdict) -> StepOutcome {
+        let r = &self.params.reward;
+        let before = self.state.stance;
+        let t = &proposal.transition;
+        let phases: [Phase; LEGS] = std::array::from_fn(|i| Phase::from_support(t.support[i]));
+        let mut terms = RewardTerms {
+            phase: if proposal.phase_illegal { r.phase } else { 0.0 },
+            kinematic: r.kinematic * proposal.kinematic_violations as f64,
+            infeasible: if verdict.feasible { 0.0 } else { r.infeasible },
+            step: r.step,
+            same_phase: std::array::from_fn(|i| {
+                let h = &self.state.history[i];
+                if h.iter().all(|p| *p == phases[i]) {
+                    r.same_phase
+                } else {
+                    0.0
+                }
+            }),
+            progress: [0.0; LEGS],
+            goal: 0.0,
+        };
+        if verdict.feasible {
+            let after = t.to;
+            let target = self.start.target;
+            let d0 = (before.pose.position.xy() - target).norm();
+            let d1 = (after.pose.position.xy() - target).norm();
+            for i in 0..LEGS {
+                let f0 = (before.feet[i] - self.goal_feet[i]).norm();
+                let f1 = (after.feet[i] - self.goal_feet[i]).norm();
+                terms.progress[i] = r.progress_body * (d0 - d1) + r.progress_foot * (f0 - f1);
+            }
+            self.state.stance = after;
+            for i in 0..LEGS {
+                let h = &mut self.state.history[i];
+                *h = [phases[i], h[0], h[1]];
+            }
+            if d1 <= self.params.target_radius {
+                self.success = true;
+                terms.goal = r.goal;
+            }
+        }
+        self.state.step += 1;
+        self.done = self.success || self.state.step >= self.params.max_steps;
+        let rewards = terms.per_leg();
+        self.total_reward += rewards.iter().sum::<f64>() / LEGS as f64;
+        StepOutcome {
+            rewards,
+            terms,
+            verdict: verdict.clone(),
+            done: self.done,
+            success: self.success,
+        }
+    }
+
+    /// Proposes, asks the oracle, applies.
+    pub fn step(
+        &mut self,
+        action: &HybridAction,
+        oracle: &mut dyn FeasibilityOracle,
+    ) -> Result<StepOutcome, GameError> {
+        let p = self.propose(action)?;
+        let verdict = oracle
+            .check_batch(std::slice::from_ref(&p.transition))
+            .pop()
+            .expect("one result per transition")?;
+        Ok(self.apply(&p, &verdict))
+    }
+}

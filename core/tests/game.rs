@@ -1,0 +1,254 @@
+//! Behaviour of the Markov game and the A* planners.
+
+mod common;
+
+use std::sync::Arc;
+
+use hexgait_core::astar::{AstarParams, Planner};
+use hexgait_core::game::{
+    sample_start, ActionLayout, Game, HybridAction, LegAction, Phase, OBS_DIM,
+};
+use hexgait_core::metrics::evaluation_pairs;
+use hexgait_core::robot::{LegId, LEGS};
+use hexgait_core::terrain::{EnvKind, Terrain};
+use hexgait_core::tfm::{GaitMode, Transition};
+use hexgait_core::{GameError, ModelConfig};
+use nalgebra::Vector3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn setup(
+    kind: EnvKind,
+    piles: usize,
+    seed: u64,
+) -> (ModelConfig, hexgait_core::tfm::Tfm, Arc<Terrain>) {
+    let cfg = ModelConfig::default();
+    let tfm = cfg.build_tfm(GaitMode::Free).unwrap();
+    let terrain = Arc::new(Terrain::generate(kind, piles, seed, &cfg.terrain).unwrap());
+    (cfg, tfm, terrain)
+}
+
+fn random_action(rng: &mut ChaCha8Rng, b: &hexgait_core::game::ActionBounds) -> HybridAction {
+    HybridAction {
+        legs: std::array::from_fn(|_| {
+            let phase = if rng.random_bool(0.7) {
+                Phase::Support
+            } else {
+                Phase::Swing
+            };
+            let cs = [
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            ];
+            let cc = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+            LegAction::from_normalized(phase, cs, cc, b)
+        }),
+    }
+}
+
+/// Runs one seeded episode with random actions; returns every state and reward bit for bit.
+fn episode_bits(seed: u64) -> Vec<u64> {
+    let (cfg, mut tfm, terrain) = setup(EnvKind::E3, 150, 1);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let start = sample_start(&tfm, &terrain, &cfg.game, &mut rng).unwrap();
+    let mut game = Game::new(tfm.robot().clone(), terrain, cfg.game.clone(), start).unwrap();
+    let mut bits = Vec::new();
+    loop {
+        let a = random_action(&mut rng, &cfg.game.bounds);
+        let out = game.step(&a, &mut tfm).unwrap();
+        bits.extend(out.rewards.iter().map(|r| r.to_bits()));
+        bits.extend(game.observations().iter().flatten().map(|v| v.to_bits()));
+        if out.done {
+            break;
+        }
+    }
+    bits
+}
+
+#[test]
+fn the_same_seed_gives_bit_identical_episodes() {
+    let a = episode_bits(5);
+    assert_eq!(a, episode_bits(5));
+    assert_ne!(a, episode_bits(6));
+}
+
+#[test]
+fn starts_and_targets_follow_appendix_d_and_stand_on_piles() {
+    let (cfg, tfm, terrain) = setup(EnvKind::E2, 200, 3);
+    let pairs = evaluation_pairs(&tfm, &terrain, &cfg.game, 30, 8).unwrap();
+    assert_eq!(
+        pairs,
+        evaluation_pairs(&tfm, &terrain, &cfg.game, 30, 8).unwrap()
+    );
+    for p in &pairs {
+        assert!(p.distance() > cfg.game.min_distance);
+        for (i, f) in p.stance.feet.iter().enumerate() {
+            let (_, d) = terrain.nearest(f);
+            assert!(d < 1e-12, "foot {i} is not on a pile");
+            assert!(tfm.robot().foot_margin(LegId(i as u8), &p.stance.pose, f) > 0.0);
+        }
+    }
+}
+
+#[test]
+fn an_infeasible_transition_leaves_the_state_unchanged_and_is_penalised() {
+    let (cfg, mut tfm, terrain) = setup(EnvKind::E1, 300, 2);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let start = sample_start(&tfm, &terrain, &cfg.game, &mut rng).unwrap();
+    let mut game = Game::new(tfm.robot().clone(), terrain, cfg.game.clone(), start).unwrap();
+    let before = *game.state();
+    // Everyone swings: illegal phases.
+    let mut a = HybridAction {
+        legs: [LegAction::stay(); LEGS],
+    };
+    for l in a.legs.iter_mut() {
+        l.phase = Phase::Swing;
+    }
+    let out = game.step(&a, &mut tfm).unwrap();
+    assert!(!out.verdict.feasible);
+    assert_eq!(game.state().stance, before.stance);
+    assert_eq!(game.state().history, before.history);
+    assert_eq!(game.state().step, 1);
+    let r = &cfg.game.reward;
+    assert_eq!(out.terms.phase, r.phase);
+    assert_eq!(out.terms.infeasible, r.infeasible);
+    assert_eq!(out.terms.step, r.step);
+    assert_eq!(out.terms.progress, [0.0; LEGS]);
+    assert_eq!(out.terms.goal, 0.0);
+    for (i, v) in out.rewards.iter().enumerate() {
+        let want = r.phase + out.terms.kinematic + r.infeasible + r.step + out.terms.same_phase[i];
+        assert!((v - want).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn standing_still_is_feasible_and_four_equal_phases_are_penalised() {
+    let (cfg, mut tfm, terrain) = setup(EnvKind::E1, 300, 2);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let start = sample_start(&tfm, &terrain, &cfg.game, &mut rng).unwrap();
+    let mut game = Game::new(tfm.robot().clone(), terrain, cfg.game.clone(), start).unwrap();
+    let stay = HybridAction {
+        legs: [LegAction::stay(); LEGS],
+    };
+    // History starts all-support, so a fourth support step in a row is penalised at once.
+    let out = game.step(&stay, &mut tfm).unwrap();
+    assert!(out.verdict.feasible, "{:?}", out.verdict);
+    assert_eq!(out.terms.same_phase, [cfg.game.reward.same_phase; LEGS]);
+    assert_eq!(game.state().history[0], [Phase::Support; 3]);
+}
+
+#[test]
+fn moving_the_body_towards_the_target_is_rewarded_per_leg() {
+    let (cfg, mut tfm, terrain) = setup(EnvKind::E1, 300, 2);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let start = sample_start(&tfm, &terrain, &cfg.game, &mut rng).unwrap();
+    let mut game = Game::new(tfm.robot().clone(), terrain, cfg.game.clone(), start).unwrap();
+    let dir = (start.target - start.stance.pose.position.xy()).normalize() * 0.01;
+    let mut a = HybridAction {
+        legs: [LegAction::stay(); LEGS],
+    };
+    for l in a.legs.iter_mut() {
+        l.body = Vector3::new(dir.x, dir.y, 0.0);
+    }
+    let out = game.step(&a, &mut tfm).unwrap();
+    assert!(out.verdict.feasible, "{:?}", out.verdict);
+    for p in out.terms.progress {
+        assert!(p > 0.0);
+    }
+    let moved = game.state().stance.pose.position - start.stance.pose.position;
+    assert!(
+        (moved.xy() - dir).norm() < 1e-12,
+        "the body moves by the mean of the support actions"
+    );
+}
+
+#[test]
+fn observations_have_the_layout_of_eq_12() {
+    let (cfg, tfm, terrain) = setup(EnvKind::E3, 200, 2);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let start = sample_start(&tfm, &terrain, &cfg.game, &mut rng).unwrap();
+    let game = Game::new(tfm.robot().clone(), terrain, cfg.game.clone(), start).unwrap();
+    let obs = game.observations();
+    assert_eq!(obs[0].len(), OBS_DIM);
+    let s = &game.state().stance;
+    for (i, o) in obs.iter().enumerate() {
+        assert_eq!(o[0], s.pose.position.x);
+        assert_eq!(o[5 + 3 * 2 + 1], s.feet[2].y);
+        assert_eq!(&o[23..26], &[1.0, 1.0, 1.0]);
+        let pr = s.feet[i] - game.goal_feet()[i];
+        assert_eq!(o[28], pr.z);
+    }
+}
+
+#[test]
+fn the_baseline_action_layouts_decode_onto_the_same_game() {
+    let b = ModelConfig::default().game.bounds;
+    assert_eq!(ActionLayout::Masac.len() / LEGS, 10);
+    assert_eq!(ActionLayout::SacFree.len(), 35);
+    assert_eq!(ActionLayout::SacTripod.len(), 14);
+    let err = ActionLayout::SacFree.decode(&[0.0; 34], 0, &b).unwrap_err();
+    assert!(matches!(
+        err,
+        GameError::ActionLength {
+            want: 35,
+            got: 34,
+            ..
+        }
+    ));
+    assert!(ActionLayout::Masac.decode(&[f64::NAN; 60], 0, &b).is_err());
+    for swing in 0..2 {
+        let a = ActionLayout::SacTripod
+            .decode(&[0.5; 14], swing, &b)
+            .unwrap();
+        let support: Vec<bool> = a.legs.iter().map(|l| l.phase == Phase::Support).collect();
+        assert_eq!(support, hexgait_core::tfm::TRIPODS[1 - swing].to_vec());
+    }
+    let mut v = vec![0.0; 35];
+    v[1] = 1.0; // leg 0: support logit larger
+    v[30] = 1.0; // body x full forward
+    let a = ActionLayout::SacFree.decode(&v, 0, &b).unwrap();
+    assert_eq!(a.legs[0].phase, Phase::Support);
+    assert_eq!(a.legs[1].phase, Phase::Swing);
+    assert_eq!(a.legs[3].body.x, b.body_xy);
+}
+
+#[test]
+fn astar_free_plans_are_chains_of_feasible_transitions() {
+    let (cfg, tfm, terrain) = setup(EnvKind::E1, 300, 7);
+    let pairs = evaluation_pairs(&tfm, &terrain, &cfg.game, 4, 3).unwrap();
+    let mut planner = Planner::new(
+        tfm.clone(),
+        &terrain,
+        cfg.game.clone(),
+        &AstarParams::default(),
+    )
+    .unwrap();
+    let mut found = 0;
+    for p in &pairs {
+        let r = planner.plan(p);
+        if let Some(plan) = r.plan {
+            found += 1;
+            assert_eq!(plan.steps(), r.steps);
+            assert!(r.steps <= cfg.game.max_steps as usize);
+            let end = plan.stances.last().unwrap().pose.position.xy();
+            assert!((end - p.target).norm() <= cfg.game.target_radius + 1e-12);
+            for (k, w) in plan.stances.windows(2).enumerate() {
+                let t = Transition {
+                    from: w[0],
+                    to: w[1],
+                    support: plan.phases[k],
+                    normals: [Vector3::z(); LEGS],
+                };
+                assert!(
+                    tfm.check(&t).unwrap().feasible,
+                    "step {k} of a plan is infeasible"
+                );
+            }
+        }
+    }
+    assert!(
+        found >= 2,
+        "A*-Free found only {found} of 4 plans on a dense flat field"
+    );
+}
