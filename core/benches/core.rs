@@ -1,1 +1,167 @@
-fn main() {}
+//! Criterion benches of the hot paths: the full free-gait TFM check on transitions the game
+//! produces, one environment step without the TFM, nearest-pile lookup, and A*-Free per pair.
+//!
+//! Run with `cargo bench -p hexgait-core`. The p99 of the TFM check is printed separately
+//! (`tfm_check_distribution`), since criterion reports means and medians.
+
+#![allow(missing_docs)]
+
+use std::hint::black_box;
+use std::sync::Arc;
+use std::time::Instant;
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use hexgait_core::astar::Planner;
+use hexgait_core::game::{sample_start, Game, HybridAction, LegAction, Phase};
+use hexgait_core::metrics::evaluation_pairs;
+use hexgait_core::terrain::{EnvKind, Terrain};
+use hexgait_core::tfm::{GaitMode, Tfm, Transition};
+use hexgait_core::ModelConfig;
+use nalgebra::Point3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn action(rng: &mut ChaCha8Rng, cfg: &ModelConfig) -> HybridAction {
+    HybridAction {
+        legs: std::array::from_fn(|_| {
+            let phase = if rng.random_bool(0.7) {
+                Phase::Support
+            } else {
+                Phase::Swing
+            };
+            let cs = [
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            ];
+            let cc = std::array::from_fn(|_| rng.random_range(-0.3..0.3));
+            LegAction::from_normalized(phase, cs, cc, &cfg.game.bounds)
+        }),
+    }
+}
+
+/// Transitions that reach `T_d` (legal phases, reachable feet): the expensive, full check.
+fn full_check_transitions(
+    cfg: &ModelConfig,
+    tfm: &Tfm,
+    terrain: &Arc<Terrain>,
+    n: usize,
+) -> Vec<Transition> {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let start = sample_start(tfm, terrain, &cfg.game, &mut rng).unwrap();
+    let mut game = Game::new(
+        tfm.robot().clone(),
+        terrain.clone(),
+        cfg.game.clone(),
+        start,
+    )
+    .unwrap();
+    let mut out = Vec::new();
+    while out.len() < n {
+        if game.finished().0 {
+            game.reset_to(sample_start(tfm, terrain, &cfg.game, &mut rng).unwrap());
+        }
+        let p = game.propose(&action(&mut rng, cfg)).unwrap();
+        let v = tfm.check(&p.transition).unwrap();
+        if v.margins.kinematic.is_some_and(|k| k > 0.0) {
+            out.push(p.transition);
+        }
+        game.apply(&p, &v);
+    }
+    out
+}
+
+fn benches(c: &mut Criterion) {
+    let cfg = ModelConfig::default();
+    let tfm = cfg.build_tfm(GaitMode::Free).unwrap();
+    let terrain = Arc::new(Terrain::generate(EnvKind::E3, 150, 1, &cfg.terrain).unwrap());
+    let transitions = full_check_transitions(&cfg, &tfm, &terrain, 200);
+
+    let mut i = 0;
+    c.bench_function("tfm_full_free_gait_check", |b| {
+        b.iter(|| {
+            i = (i + 1) % transitions.len();
+            black_box(tfm.check(black_box(&transitions[i])).unwrap())
+        })
+    });
+
+    // p99 over many single checks (criterion's samples are batches).
+    let mut times: Vec<f64> = Vec::with_capacity(4000);
+    for k in 0..4000 {
+        let t0 = Instant::now();
+        black_box(tfm.check(&transitions[k % transitions.len()]).unwrap());
+        times.push(t0.elapsed().as_secs_f64() * 1e6);
+    }
+    times.sort_by(f64::total_cmp);
+    println!(
+        "tfm_check_distribution: median {:.1} us, p90 {:.1} us, p99 {:.1} us, max {:.1} us over {} checks",
+        times[times.len() / 2],
+        times[times.len() * 9 / 10],
+        times[times.len() * 99 / 100],
+        times[times.len() - 1],
+        times.len()
+    );
+
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let start = sample_start(&tfm, &terrain, &cfg.game, &mut rng).unwrap();
+    let game = Game::new(
+        tfm.robot().clone(),
+        terrain.clone(),
+        cfg.game.clone(),
+        start,
+    )
+    .unwrap();
+    let actions: Vec<HybridAction> = (0..256).map(|_| action(&mut rng, &cfg)).collect();
+    let verdict = tfm.check(&transitions[0]).unwrap();
+    let mut j = 0;
+    c.bench_function("env_step_without_tfm", |b| {
+        b.iter_batched_ref(
+            || game.clone(),
+            |g| {
+                j = (j + 1) % actions.len();
+                let p = g.propose(&actions[j]).unwrap();
+                let out = g.apply(&p, &verdict);
+                black_box((g.observations(), out.rewards))
+            },
+            criterion::BatchSize::SmallInput,
+        )
+    });
+
+    let queries: Vec<Point3<f64>> = (0..1024)
+        .map(|_| {
+            Point3::new(
+                rng.random_range(0.0..1.2),
+                rng.random_range(0.0..1.2),
+                rng.random_range(0.0..0.08),
+            )
+        })
+        .collect();
+    let mut q = 0;
+    c.bench_function("nearest_pile_lookup", |b| {
+        b.iter(|| {
+            q = (q + 1) % queries.len();
+            black_box(terrain.nearest(black_box(&queries[q])))
+        })
+    });
+
+    let pairs = evaluation_pairs(&tfm, &terrain, &cfg.game, 100, 2).unwrap();
+    let mut group = c.benchmark_group("astar_per_pair");
+    group.sample_size(10);
+    for mode in [GaitMode::Free, GaitMode::Tripod] {
+        // Cold: a fresh planner per pair (no edge cache), the cost of one query on a new field.
+        group.bench_function(format!("{mode:?}_cold").to_lowercase(), |b| {
+            let mut k = 0;
+            b.iter(|| {
+                k = (k + 1) % pairs.len();
+                let mut planner =
+                    Planner::new(tfm.with_mode(mode), &terrain, cfg.game.clone(), &cfg.astar)
+                        .unwrap();
+                black_box(planner.plan(&pairs[k]).success)
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(core, benches);
+criterion_main!(core);

@@ -95,7 +95,12 @@ enum Node {
     Cell(u16, u16),
 }
 
+/// The stances after each transition of an edge, and their support patterns.
 type Edge = Option<(Vec<Stance>, Vec<[bool; LEGS]>)>;
+/// Cell pair to edge.
+type EdgeCache = HashMap<((u16, u16), (u16, u16)), Edge>;
+/// A* back-pointers: node to (previous node, stances, phases).
+type Parents = HashMap<Node, (Node, Vec<Stance>, Vec<[bool; LEGS]>)>;
 
 /// A* planner on one field with one gait, caching edges between grid cells across pairs.
 pub struct Planner<'a> {
@@ -105,7 +110,7 @@ pub struct Planner<'a> {
     grid: usize,
     cell: f64,
     stances: HashMap<(u16, u16), Option<Stance>>,
-    edges: HashMap<((u16, u16), (u16, u16)), Edge>,
+    edges: EdgeCache,
 }
 
 #[derive(PartialEq)]
@@ -268,7 +273,7 @@ impl<'a> Planner<'a> {
         let h = |p: Point2<f64>| ((p - target).norm() - radius).max(0.0) / per_step;
         let mut open = BinaryHeap::new();
         let mut best: HashMap<Node, usize> = HashMap::new();
-        let mut parent: HashMap<Node, (Node, Vec<Stance>, Vec<[bool; LEGS]>)> = HashMap::new();
+        let mut parent: Parents = HashMap::new();
         best.insert(Node::Start, 0);
         open.push(Open {
             f: h(start.stance.pose.position.xy()),
@@ -349,12 +354,7 @@ impl<'a> Planner<'a> {
         }
     }
 
-    fn rebuild(
-        &self,
-        start: &EpisodeStart,
-        goal: Node,
-        parent: &HashMap<Node, (Node, Vec<Stance>, Vec<[bool; LEGS]>)>,
-    ) -> Plan {
+    fn rebuild(&self, start: &EpisodeStart, goal: Node, parent: &Parents) -> Plan {
         let mut chunks = Vec::new();
         let mut node = goal;
         while let Some((prev, stances, phases)) = parent.get(&node) {

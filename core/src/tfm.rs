@@ -607,9 +607,10 @@ impl Tfm {
             .max_iter(p.max_iter)
             .presolve_enable(false)
             .equilibrate_enable(false)
-            .tol_gap_abs(1e-6)
-            .tol_gap_rel(1e-6)
-            .tol_feas(1e-7)
+            .tol_gap_abs(1e-4)
+            .tol_gap_rel(1e-4)
+            .tol_feas(1e-6)
+            .iterative_refinement_enable(false)
             .build()
             .expect("static settings are valid");
         let mut solver = match DefaultSolver::new(&P, &q, &A, &b, &cones, settings) {

@@ -1,0 +1,395 @@
+//! # hexgait
+//!
+//! The user-facing command line of hexgait: what each subcommand does lives here so that tests can
+//! call it; `main.rs` only parses flags and dispatches. The model itself is in `hexgait-core`.
+//!
+//! Output formats are documented in `docs/cli.md`.
+
+pub mod draw;
+
+use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use hexgait_core::astar::{PairResult, Planner};
+use hexgait_core::config::Derived;
+use hexgait_core::game::{sample_start, Game, HybridAction, LegAction, Phase};
+use hexgait_core::metrics::{evaluation_pairs, EpisodeRecord, Summary};
+use hexgait_core::robot::Robot;
+use hexgait_core::terrain::{EnvKind, Terrain};
+use hexgait_core::tfm::{GaitMode, Transition};
+use hexgait_core::ModelConfig;
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+/// Which field to use.
+#[derive(Debug, Clone)]
+pub struct FieldSpec {
+    /// Kind.
+    pub env: EnvKind,
+    /// Number of piles.
+    pub piles: usize,
+    /// Seed of the field.
+    pub seed: u64,
+    /// A JSON terrain file that replaces the generated field.
+    pub file: Option<PathBuf>,
+}
+
+/// Reads and validates a model configuration file, or the defaults.
+pub fn load_config(path: Option<&Path>) -> Result<ModelConfig> {
+    match path {
+        None => Ok(ModelConfig::default()),
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("reading config {}", p.display()))?;
+            ModelConfig::from_json(&text).with_context(|| format!("in config {}", p.display()))
+        }
+    }
+}
+
+/// Builds or loads the field.
+pub fn field(cfg: &ModelConfig, spec: &FieldSpec) -> Result<Terrain> {
+    if let Some(p) = &spec.file {
+        let text = std::fs::read_to_string(p)
+            .with_context(|| format!("reading terrain {}", p.display()))?;
+        return serde_json::from_str(&text).with_context(|| format!("in terrain {}", p.display()));
+    }
+    Terrain::generate(spec.env, spec.piles, spec.seed, &cfg.terrain).with_context(|| {
+        format!(
+            "generating {} with {} piles, seed {}",
+            spec.env, spec.piles, spec.seed
+        )
+    })
+}
+
+/// `hexgait config`: every model parameter plus the derived robot quantities.
+pub fn config_json(cfg: &ModelConfig) -> Result<String> {
+    #[derive(Serialize)]
+    struct Dump<'a> {
+        #[serde(flatten)]
+        config: &'a ModelConfig,
+        derived: Derived,
+    }
+    let robot = Robot::new(cfg.robot.clone())?;
+    Ok(serde_json::to_string_pretty(&Dump {
+        config: cfg,
+        derived: Derived::of(&robot),
+    })?)
+}
+
+/// `hexgait tfm sample`: candidate transitions as the game produces them under a random policy
+/// (phases support with probability 0.7, continuous actions uniform within the bounds), one JSON
+/// object per line. The game advances with the model's verdicts, episodes restart when they end.
+pub fn tfm_sample(
+    cfg: &ModelConfig,
+    terrain: Terrain,
+    mode: GaitMode,
+    count: usize,
+    seed: u64,
+    out: &mut dyn Write,
+) -> Result<()> {
+    let tfm = cfg.build_tfm(mode)?;
+    let terrain = Arc::new(terrain);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let start = sample_start(&tfm, &terrain, &cfg.game, &mut rng)?;
+    let mut game = Game::new(
+        tfm.robot().clone(),
+        terrain.clone(),
+        cfg.game.clone(),
+        start,
+    )?;
+    for _ in 0..count {
+        if game.finished().0 {
+            game.reset_to(sample_start(&tfm, &terrain, &cfg.game, &mut rng)?);
+        }
+        let action = random_action(&mut rng, cfg, mode, game.next_swing_tripod());
+        let p = game.propose(&action)?;
+        serde_json::to_writer(&mut *out, &p.transition)?;
+        out.write_all(b"\n")?;
+        let verdict = tfm.check(&p.transition)?;
+        game.apply(&p, &verdict);
+    }
+    Ok(())
+}
+
+fn random_action(
+    rng: &mut ChaCha8Rng,
+    cfg: &ModelConfig,
+    mode: GaitMode,
+    swing_tripod: usize,
+) -> HybridAction {
+    let b = &cfg.game.bounds;
+    let tripod = hexgait_core::tfm::TRIPODS[1 - swing_tripod % 2];
+    HybridAction {
+        legs: std::array::from_fn(|i| {
+            let support = match mode {
+                GaitMode::Free => rng.random_bool(0.7),
+                GaitMode::Tripod => tripod[i],
+            };
+            let cs = [
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            ];
+            let cc = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+            LegAction::from_normalized(Phase::from_support(support), cs, cc, b)
+        }),
+    }
+}
+
+/// `hexgait tfm check`: one verdict per input line. A line that is not a valid transition gets
+/// `{"error": "..."}` and the rest go on; returns the number of such lines.
+pub fn tfm_check(
+    cfg: &ModelConfig,
+    mode: GaitMode,
+    input: &mut dyn BufRead,
+    out: &mut dyn Write,
+) -> Result<usize> {
+    let tfm = cfg.build_tfm(mode)?;
+    let mut bad = 0;
+    let mut line = String::new();
+    let mut n = 0usize;
+    loop {
+        line.clear();
+        if input.read_line(&mut line)? == 0 {
+            break;
+        }
+        n += 1;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let answer = match serde_json::from_str::<Transition>(&line) {
+            Err(e) => Err(format!("line {n}: not a transition: {e}")),
+            Ok(t) => tfm.check(&t).map_err(|e| format!("line {n}: {e}")),
+        };
+        match answer {
+            Ok(v) => serde_json::to_writer(&mut *out, &v)?,
+            Err(e) => {
+                bad += 1;
+                serde_json::to_writer(&mut *out, &serde_json::json!({ "error": e }))?;
+            }
+        }
+        out.write_all(b"\n")?;
+    }
+    Ok(bad)
+}
+
+/// What one A* evaluation produced.
+#[derive(Debug, Clone, Serialize)]
+pub struct AstarReport {
+    /// `a*-tripod` or `a*-free`.
+    pub method: String,
+    /// Field.
+    pub env: String,
+    /// Piles.
+    pub piles: usize,
+    /// Field seed.
+    pub seed: Option<u64>,
+    /// Pair seed.
+    pub pair_seed: u64,
+    /// AES, ASR (AER is `null`: A* has no reward).
+    #[serde(flatten)]
+    pub summary: Summary,
+    /// Mean planning time per pair [s] (first pairs also fill the edge cache).
+    pub mean_plan_seconds: f64,
+    /// Median planning time per pair [s].
+    pub median_plan_seconds: f64,
+    /// Per-pair results (plans omitted).
+    #[serde(skip)]
+    pub results: Vec<PairResult>,
+}
+
+/// Runs A* with one gait on `pairs` seeded pairs.
+pub fn run_astar(
+    cfg: &ModelConfig,
+    terrain: &Terrain,
+    mode: GaitMode,
+    pairs: usize,
+    pair_seed: u64,
+    progress: bool,
+) -> Result<AstarReport> {
+    let tfm = cfg.build_tfm(GaitMode::Free)?;
+    let starts = evaluation_pairs(&tfm, terrain, &cfg.game, pairs, pair_seed)?;
+    let mut planner = Planner::new(tfm.with_mode(mode), terrain, cfg.game.clone(), &cfg.astar)?;
+    let method = match mode {
+        GaitMode::Free => "a*-free",
+        GaitMode::Tripod => "a*-tripod",
+    };
+    let bar = if progress {
+        ProgressBar::new(pairs as u64)
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{prefix:>10} [{bar:30}] {pos}/{len} pairs {elapsed_precise} {msg}",
+        )
+        .expect("static template")
+        .progress_chars("=> "),
+    );
+    bar.set_prefix(method);
+    let mut results = Vec::with_capacity(pairs);
+    let mut times = Vec::with_capacity(pairs);
+    let mut wins = 0;
+    for s in &starts {
+        let t0 = Instant::now();
+        let r = planner.plan(s);
+        times.push(t0.elapsed().as_secs_f64());
+        wins += usize::from(r.success);
+        results.push(r);
+        bar.inc(1);
+        bar.set_message(format!(
+            "ASR {:.0}%",
+            100.0 * wins as f64 / results.len() as f64
+        ));
+    }
+    bar.finish_and_clear();
+    let records: Vec<EpisodeRecord> = results
+        .iter()
+        .map(|r| EpisodeRecord {
+            steps: r.steps,
+            distance_mm: r.distance_mm,
+            total_reward: None,
+            success: r.success,
+        })
+        .collect();
+    let mut sorted = times.clone();
+    sorted.sort_by(f64::total_cmp);
+    Ok(AstarReport {
+        method: method.into(),
+        env: terrain.kind().to_string(),
+        piles: terrain.piles().len(),
+        seed: terrain.data().seed,
+        pair_seed,
+        summary: Summary::of(&records),
+        mean_plan_seconds: times.iter().sum::<f64>() / times.len().max(1) as f64,
+        median_plan_seconds: sorted.get(sorted.len() / 2).copied().unwrap_or(0.0),
+        results,
+    })
+}
+
+/// `hexgait run`: the main job on one machine. Until training exists: both A* baselines on the
+/// default field (E3, 150 piles), their metrics on stdout and in `DIR/metrics.json`, a Markdown
+/// report and pictures in `DIR`.
+pub fn run_main_job(
+    cfg: &ModelConfig,
+    spec: &FieldSpec,
+    pairs: usize,
+    pair_seed: u64,
+    out_dir: &Path,
+) -> Result<Vec<AstarReport>> {
+    std::fs::create_dir_all(out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
+    let terrain = field(cfg, spec)?;
+    let t0 = Instant::now();
+    let mut reports = Vec::new();
+    for mode in [GaitMode::Tripod, GaitMode::Free] {
+        reports.push(run_astar(cfg, &terrain, mode, pairs, pair_seed, true)?);
+    }
+    let robot = Robot::new(cfg.robot.clone())?;
+    draw::terrain_svg(&terrain, &out_dir.join("terrain.svg"))?;
+    let mut pictures = Vec::new();
+    for r in &reports {
+        let name = format!("{}-plan.svg", r.method.replace('*', "star"));
+        let tfm = cfg.build_tfm(GaitMode::Free)?;
+        let starts = evaluation_pairs(&tfm, &terrain, &cfg.game, pairs, pair_seed)?;
+        if let Some((i, plan)) = r
+            .results
+            .iter()
+            .enumerate()
+            .find_map(|(i, x)| x.plan.as_ref().map(|p| (i, p)))
+        {
+            draw::plan_svg(
+                &terrain,
+                &robot,
+                plan,
+                &starts[i],
+                cfg.game.target_radius,
+                &out_dir.join(&name),
+            )?;
+            pictures.push((r.method.clone(), name, i));
+        }
+    }
+    let elapsed = t0.elapsed().as_secs_f64();
+    write_atomic(
+        &out_dir.join("metrics.json"),
+        serde_json::to_string_pretty(&reports)?.as_bytes(),
+    )?;
+    write_atomic(
+        &out_dir.join("report.md"),
+        report_markdown(&reports, &pictures, pairs, elapsed).as_bytes(),
+    )?;
+    Ok(reports)
+}
+
+fn report_markdown(
+    reports: &[AstarReport],
+    pictures: &[(String, String, usize)],
+    pairs: usize,
+    elapsed: f64,
+) -> String {
+    let mut s = String::new();
+    s.push_str("# hexgait report\n\n");
+    if let Some(r) = reports.first() {
+        s.push_str(&format!(
+            "Field: {} with {} piles, seed {}; {} start/target pairs from pair seed {}. Wall clock: {:.1} s.\n\n",
+            r.env,
+            r.piles,
+            r.seed.map(|v| v.to_string()).unwrap_or_else(|| "-".into()),
+            pairs,
+            r.pair_seed,
+            elapsed
+        ));
+    }
+    s.push_str("## A* baselines (Table 2, first two rows)\n\n");
+    s.push_str("| Method | AES (ours) | ASR (ours) | AES (paper) | ASR (paper) | mean plan time / pair |\n");
+    s.push_str("|---|---|---|---|---|---|\n");
+    for r in reports {
+        let paper = match r.method.as_str() {
+            "a*-tripod" => ("0.257 ± 0.021", "21% ± 5%"),
+            _ => ("0.189 ± 0.018", "42% ± 3%"),
+        };
+        s.push_str(&format!(
+            "| {} | {:.3} | {:.0}% | {} | {} | {:.3} s |\n",
+            r.method,
+            r.summary.aes,
+            100.0 * r.summary.asr,
+            paper.0,
+            paper.1,
+            r.mean_plan_seconds
+        ));
+    }
+    s.push_str("\nThe paper's numbers are over 5 seeds in its own E3; ours are one field and one pair seed. ");
+    s.push_str("Failed pairs count the 100-step budget in AES (docs/decisions.md).\n\n");
+    s.push_str("## Pictures\n\n- Field: ![terrain](terrain.svg)\n");
+    for (m, f, i) in pictures {
+        s.push_str(&format!("- {m}, pair {i}: ![{m}]({f})\n"));
+    }
+    s
+}
+
+/// Writes a file through a temporary file and a rename, so a reader never sees half of it.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let tmp = dir.join(format!(
+        ".{}.tmp",
+        path.file_name().and_then(|n| n.to_str()).unwrap_or("out")
+    ));
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+    Ok(())
+}
+
+/// Fails with a clear message when a count flag is zero.
+pub fn positive(name: &str, v: usize) -> Result<usize> {
+    if v == 0 {
+        bail!("--{name} must be at least 1");
+    }
+    Ok(v)
+}

@@ -1,0 +1,187 @@
+//! End-to-end tests of the `hexgait` binary: flags, output formats, bad input.
+
+use std::io::Write;
+use std::process::{Command, Stdio};
+
+fn hexgait(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_hexgait"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn stdout(o: &std::process::Output) -> String {
+    assert!(
+        o.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    String::from_utf8(o.stdout.clone()).unwrap()
+}
+
+#[test]
+fn terrain_json_is_reproducible_and_loads_back() {
+    let args = [
+        "terrain", "--env", "e3", "--piles", "150", "--seed", "1", "--json",
+    ];
+    let a = stdout(&hexgait(&args));
+    assert_eq!(a, stdout(&hexgait(&args)));
+    let v: serde_json::Value = serde_json::from_str(&a).unwrap();
+    assert_eq!(v["piles"].as_array().unwrap().len(), 150);
+    assert_eq!(v["kind"], "e3");
+    // A user's own field: the same JSON, given back with --terrain.
+    let dir = std::env::temp_dir().join(format!("hexgait-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("field.json");
+    std::fs::write(&file, &a).unwrap();
+    let svg = dir.join("field.svg");
+    let summary = stdout(&hexgait(&[
+        "terrain",
+        "--terrain",
+        file.to_str().unwrap(),
+        "--svg",
+        svg.to_str().unwrap(),
+    ]));
+    assert!(summary.starts_with("150 piles on e3"), "{summary}");
+    assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn config_dumps_every_section_as_json() {
+    let v: serde_json::Value = serde_json::from_str(&stdout(&hexgait(&["config"]))).unwrap();
+    for k in ["robot", "terrain", "tfm", "game", "astar", "derived"] {
+        assert!(v.get(k).is_some(), "missing {k}");
+    }
+    assert_eq!(v["robot"]["femur_length"], 0.12);
+    assert!(v["game"]["reward"]["goal"].is_number());
+    assert_eq!(
+        v["derived"]["polyhedra"][0]["planes"]
+            .as_array()
+            .unwrap()
+            .len(),
+        12
+    );
+}
+
+#[test]
+fn sampled_transitions_are_checked_line_by_line_and_bad_lines_get_errors() {
+    let sample = stdout(&hexgait(&[
+        "tfm", "sample", "--env", "e3", "--piles", "150", "--seed", "1", "--count", "50",
+    ]));
+    assert_eq!(sample.lines().count(), 50);
+    let mut input = sample.clone();
+    input.push_str("{not json}\n");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_hexgait"))
+        .args(["tfm", "check"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(input.as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "a bad line is reported in the exit status"
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let lines: Vec<serde_json::Value> = text
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 51, "every line, good or bad, gets an answer");
+    assert!(lines[..50]
+        .iter()
+        .all(|v| v["feasible"].is_boolean() && v["margin"].is_number()));
+    assert!(lines[..50].iter().any(|v| v["feasible"] == true));
+    assert!(lines[50]["error"].as_str().unwrap().contains("line 51"));
+}
+
+#[test]
+fn astar_prints_aes_and_asr_as_json() {
+    let args = [
+        "astar",
+        "--gait",
+        "free",
+        "--env",
+        "e1",
+        "--piles",
+        "300",
+        "--seed",
+        "1",
+        "--pairs",
+        "5",
+        "--pair-seed",
+        "2",
+        "--json",
+    ];
+    let a = stdout(&hexgait(&args));
+    let v: serde_json::Value = serde_json::from_str(&a).unwrap();
+    let asr = v["asr"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&asr));
+    assert!(v["aes"].as_f64().unwrap() > 0.0);
+    assert_eq!(v["method"], "a*-free");
+    let b: serde_json::Value = serde_json::from_str(&stdout(&hexgait(&args))).unwrap();
+    assert_eq!(v["aes"], b["aes"], "the same seeds give the same metrics");
+    assert_eq!(v["asr"], b["asr"]);
+}
+
+#[test]
+fn bad_flags_and_bad_config_are_clear_errors() {
+    let o = hexgait(&["terrain", "--env", "e9"]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("e9"));
+    let o = hexgait(&["astar", "--gait", "wobbly"]);
+    assert!(!o.status.success());
+    let o = hexgait(&["terrain", "--piles", "0"]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--piles must be at least 1"));
+    let dir = std::env::temp_dir().join(format!("hexgait-cfg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = dir.join("bad.json");
+    std::fs::write(&cfg, r#"{"tfm": {"friction": 0}}"#).unwrap();
+    let o = hexgait(&["--config", cfg.to_str().unwrap(), "config"]);
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("tfm.friction"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let o = hexgait(&["terrain", "--terrain", cfg.to_str().unwrap()]);
+    assert!(!o.status.success(), "a config is not a terrain");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn the_main_job_writes_metrics_a_report_and_pictures() {
+    let dir = std::env::temp_dir().join(format!("hexgait-run-{}", std::process::id()));
+    let o = hexgait(&[
+        "run",
+        "--env",
+        "e1",
+        "--piles",
+        "300",
+        "--pairs",
+        "3",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    let text = stdout(&o);
+    assert!(
+        text.contains("a*-tripod") && text.contains("a*-free"),
+        "{text}"
+    );
+    let metrics: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(metrics.as_array().unwrap().len(), 2);
+    let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert!(report.contains("| a*-free |"));
+    assert!(dir.join("terrain.svg").exists());
+    std::fs::remove_dir_all(&dir).ok();
+}
