@@ -15,14 +15,14 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use hexgait_core::astar::{PairResult, Planner};
 use hexgait_core::config::Derived;
-use hexgait_core::game::{sample_start, Game, HybridAction, LegAction, Phase};
+use hexgait_core::game::{self, sample_start, Game, HybridAction, Phase};
 use hexgait_core::metrics::{evaluation_pairs, EpisodeRecord, Summary};
 use hexgait_core::robot::Robot;
 use hexgait_core::terrain::{EnvKind, Terrain};
 use hexgait_core::tfm::{GaitMode, Transition};
 use hexgait_core::ModelConfig;
 use indicatif::{ProgressBar, ProgressStyle};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
@@ -122,23 +122,14 @@ fn random_action(
     mode: GaitMode,
     swing_tripod: usize,
 ) -> HybridAction {
-    let b = &cfg.game.bounds;
-    let tripod = hexgait_core::tfm::TRIPODS[1 - swing_tripod % 2];
-    HybridAction {
-        legs: std::array::from_fn(|i| {
-            let support = match mode {
-                GaitMode::Free => rng.random_bool(0.7),
-                GaitMode::Tripod => tripod[i],
-            };
-            let cs = [
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-            ];
-            let cc = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
-            LegAction::from_normalized(Phase::from_support(support), cs, cc, b)
-        }),
+    let mut a = game::random_action(rng, &cfg.game.bounds, 0.7);
+    if mode == GaitMode::Tripod {
+        let tripod = hexgait_core::tfm::TRIPODS[1 - swing_tripod % 2];
+        for (leg, support) in a.legs.iter_mut().zip(tripod) {
+            leg.phase = Phase::from_support(support);
+        }
     }
+    a
 }
 
 /// `hexgait tfm check`: one verdict per input line. A line that is not a valid transition gets

@@ -48,18 +48,24 @@ impl FieldArgs {
     }
 }
 
+#[derive(Args, Clone)]
+struct PairArgs {
+    /// Start/target pairs.
+    #[arg(long, default_value_t = 100)]
+    pairs: usize,
+    /// Seed of the start/target pairs.
+    #[arg(long, default_value_t = 2)]
+    pair_seed: u64,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// The main job on one machine: the A* baselines on the default field, metrics and a report.
     Run {
         #[command(flatten)]
         field: FieldArgs,
-        /// Start/target pairs.
-        #[arg(long, default_value_t = 100)]
-        pairs: usize,
-        /// Seed of the start/target pairs.
-        #[arg(long, default_value_t = 2)]
-        pair_seed: u64,
+        #[command(flatten)]
+        pairs: PairArgs,
         /// Output folder for report.md, metrics.json and the pictures.
         #[arg(long, default_value = "out")]
         out: PathBuf,
@@ -89,12 +95,8 @@ enum Command {
         gait: GaitMode,
         #[command(flatten)]
         field: FieldArgs,
-        /// Start/target pairs.
-        #[arg(long, default_value_t = 100)]
-        pairs: usize,
-        /// Seed of the start/target pairs.
-        #[arg(long, default_value_t = 2)]
-        pair_seed: u64,
+        #[command(flatten)]
+        pairs: PairArgs,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -188,8 +190,7 @@ fn main() -> Result<()> {
         Command::Astar {
             gait,
             field,
-            pairs,
-            pair_seed,
+            pairs: PairArgs { pairs, pair_seed },
             json,
             svg,
         } => {
@@ -232,8 +233,7 @@ fn main() -> Result<()> {
         }
         Command::Run {
             field,
-            pairs,
-            pair_seed,
+            pairs: PairArgs { pairs, pair_seed },
             out,
         } => {
             positive("pairs", pairs)?;

@@ -12,7 +12,7 @@ use std::time::Instant;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use hexgait_core::astar::Planner;
-use hexgait_core::game::{sample_start, Game, HybridAction, LegAction, Phase};
+use hexgait_core::game::{random_action, sample_start, Game, HybridAction};
 use hexgait_core::metrics::evaluation_pairs;
 use hexgait_core::terrain::{EnvKind, Terrain};
 use hexgait_core::tfm::{GaitMode, Tfm, Transition};
@@ -22,22 +22,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 fn action(rng: &mut ChaCha8Rng, cfg: &ModelConfig) -> HybridAction {
-    HybridAction {
-        legs: std::array::from_fn(|_| {
-            let phase = if rng.random_bool(0.7) {
-                Phase::Support
-            } else {
-                Phase::Swing
-            };
-            let cs = [
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-            ];
-            let cc = std::array::from_fn(|_| rng.random_range(-0.3..0.3));
-            LegAction::from_normalized(phase, cs, cc, &cfg.game.bounds)
-        }),
-    }
+    random_action(rng, &cfg.game.bounds, 0.7)
 }
 
 /// Transitions that reach `T_d` (legal phases, reachable feet): the expensive, full check.

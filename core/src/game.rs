@@ -272,6 +272,24 @@ impl LegAction {
     }
 }
 
+/// A uniformly random action: each leg supports with probability `support_probability`, the
+/// continuous parts are uniform within the bounds. The random policy of `hexgait tfm sample`, the
+/// tests and the benches.
+pub fn random_action(
+    rng: &mut impl Rng,
+    bounds: &ActionBounds,
+    support_probability: f64,
+) -> HybridAction {
+    HybridAction {
+        legs: std::array::from_fn(|_| {
+            let phase = Phase::from_support(rng.random_bool(support_probability.clamp(0.0, 1.0)));
+            let cs = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+            let cc = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
+            LegAction::from_normalized(phase, cs, cc, bounds)
+        }),
+    }
+}
+
 /// The six legs' actions.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct HybridAction {

@@ -406,24 +406,21 @@ impl Tfm {
                     solver_status: None,
                 })
             }
-            DynamicOutcome::Infeasible => Ok(Verdict {
-                feasible: false,
-                failed: Some(Check::Dynamics),
-                leg: None,
-                stage: None,
-                margin: -self.s_max(),
-                margins,
-                solver_status: None,
-            }),
-            DynamicOutcome::Inconclusive(status) => Ok(Verdict {
-                feasible: false,
-                failed: Some(Check::Dynamics),
-                leg: None,
-                stage: None,
-                margin: -self.s_max(),
-                margins,
-                solver_status: Some(status),
-            }),
+            DynamicOutcome::Infeasible => Ok(self.no_forces(margins, None)),
+            DynamicOutcome::Inconclusive(status) => Ok(self.no_forces(margins, Some(status))),
+        }
+    }
+
+    /// The verdict when `T_d` found no force distribution (or no answer).
+    fn no_forces(&self, margins: Margins, solver_status: Option<String>) -> Verdict {
+        Verdict {
+            feasible: false,
+            failed: Some(Check::Dynamics),
+            leg: None,
+            stage: None,
+            margin: -self.s_max(),
+            margins,
+            solver_status,
         }
     }
 
@@ -439,21 +436,15 @@ impl Tfm {
                 worst = (m, leg, stage);
             }
         };
-        for leg in LegId::ALL {
-            let i = leg.index();
-            consider(
-                self.robot.foot_margin(leg, &t.from.pose, &t.from.feet[i]),
-                leg,
-                KinStage::Start,
-            );
-        }
-        for leg in LegId::ALL {
-            let i = leg.index();
-            consider(
-                self.robot.foot_margin(leg, &t.to.pose, &t.to.feet[i]),
-                leg,
-                KinStage::End,
-            );
+        for (stance, stage) in [(&t.from, KinStage::Start), (&t.to, KinStage::End)] {
+            for leg in LegId::ALL {
+                consider(
+                    self.robot
+                        .foot_margin(leg, &stance.pose, &stance.feet[leg.index()]),
+                    leg,
+                    stage,
+                );
+            }
         }
         let k = self.params.kinematic_samples;
         for j in 1..k {

@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use hexgait_core::astar::{AstarParams, Planner};
 use hexgait_core::game::{
-    sample_start, ActionLayout, Game, HybridAction, LegAction, Phase, OBS_DIM,
+    random_action, sample_start, ActionLayout, Game, HybridAction, LegAction, Phase, OBS_DIM,
 };
 use hexgait_core::metrics::evaluation_pairs;
 use hexgait_core::robot::{LegId, LEGS};
@@ -14,7 +14,7 @@ use hexgait_core::terrain::{EnvKind, Terrain};
 use hexgait_core::tfm::{GaitMode, Transition};
 use hexgait_core::{GameError, ModelConfig};
 use nalgebra::Vector3;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 fn setup(
@@ -28,25 +28,6 @@ fn setup(
     (cfg, tfm, terrain)
 }
 
-fn random_action(rng: &mut ChaCha8Rng, b: &hexgait_core::game::ActionBounds) -> HybridAction {
-    HybridAction {
-        legs: std::array::from_fn(|_| {
-            let phase = if rng.random_bool(0.7) {
-                Phase::Support
-            } else {
-                Phase::Swing
-            };
-            let cs = [
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-                rng.random_range(-1.0..1.0),
-            ];
-            let cc = std::array::from_fn(|_| rng.random_range(-1.0..1.0));
-            LegAction::from_normalized(phase, cs, cc, b)
-        }),
-    }
-}
-
 /// Runs one seeded episode with random actions; returns every state and reward bit for bit.
 fn episode_bits(seed: u64) -> Vec<u64> {
     let (cfg, mut tfm, terrain) = setup(EnvKind::E3, 150, 1);
@@ -55,7 +36,7 @@ fn episode_bits(seed: u64) -> Vec<u64> {
     let mut game = Game::new(tfm.robot().clone(), terrain, cfg.game.clone(), start).unwrap();
     let mut bits = Vec::new();
     loop {
-        let a = random_action(&mut rng, &cfg.game.bounds);
+        let a = random_action(&mut rng, &cfg.game.bounds, 0.7);
         let out = game.step(&a, &mut tfm).unwrap();
         bits.extend(out.rewards.iter().map(|r| r.to_bits()));
         bits.extend(game.observations().iter().flatten().map(|v| v.to_bits()));
