@@ -15,7 +15,7 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use hexgait_core::astar::{PairResult, Planner};
 use hexgait_core::config::Derived;
-use hexgait_core::game::{self, sample_start, Game, HybridAction, Phase};
+use hexgait_core::game::{self, sample_start, EpisodeStart, Game, HybridAction, Phase};
 use hexgait_core::metrics::{evaluation_pairs, EpisodeRecord, Summary};
 use hexgait_core::robot::Robot;
 use hexgait_core::terrain::{EnvKind, Terrain};
@@ -192,6 +192,31 @@ pub struct AstarReport {
     /// Per-pair results (plans omitted).
     #[serde(skip)]
     pub results: Vec<PairResult>,
+    /// The start/target pairs, in the order of `results`.
+    #[serde(skip)]
+    pub starts: Vec<EpisodeStart>,
+}
+
+impl AstarReport {
+    /// Draws the first successful plan; returns its pair index, or `None` when no pair succeeded.
+    pub fn draw_first_plan(
+        &self,
+        terrain: &Terrain,
+        robot: &Robot,
+        target_radius: f64,
+        path: &Path,
+    ) -> Result<Option<usize>> {
+        let Some((i, plan)) = self
+            .results
+            .iter()
+            .enumerate()
+            .find_map(|(i, x)| x.plan.as_ref().map(|p| (i, p)))
+        else {
+            return Ok(None);
+        };
+        draw::plan_svg(terrain, robot, plan, &self.starts[i], target_radius, path)?;
+        Ok(Some(i))
+    }
 }
 
 /// Runs A* with one gait on `pairs` seeded pairs.
@@ -260,6 +285,7 @@ pub fn run_astar(
         mean_plan_seconds: times.iter().sum::<f64>() / times.len().max(1) as f64,
         median_plan_seconds: sorted.get(sorted.len() / 2).copied().unwrap_or(0.0),
         results,
+        starts,
     })
 }
 
@@ -285,22 +311,12 @@ pub fn run_main_job(
     let mut pictures = Vec::new();
     for r in &reports {
         let name = format!("{}-plan.svg", r.method.replace('*', "star"));
-        let tfm = cfg.build_tfm(GaitMode::Free)?;
-        let starts = evaluation_pairs(&tfm, &terrain, &cfg.game, pairs, pair_seed)?;
-        if let Some((i, plan)) = r
-            .results
-            .iter()
-            .enumerate()
-            .find_map(|(i, x)| x.plan.as_ref().map(|p| (i, p)))
-        {
-            draw::plan_svg(
-                &terrain,
-                &robot,
-                plan,
-                &starts[i],
-                cfg.game.target_radius,
-                &out_dir.join(&name),
-            )?;
+        if let Some(i) = r.draw_first_plan(
+            &terrain,
+            &robot,
+            cfg.game.target_radius,
+            &out_dir.join(&name),
+        )? {
             pictures.push((r.method.clone(), name, i));
         }
     }

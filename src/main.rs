@@ -198,25 +198,11 @@ fn main() -> Result<()> {
             let t = hexgait::field(&cfg, &field.spec()?)?;
             let r = hexgait::run_astar(&cfg, &t, gait, pairs, pair_seed, !json)?;
             if let Some(p) = svg {
-                let tfm = cfg.build_tfm(GaitMode::Free)?;
-                let starts =
-                    hexgait_core::metrics::evaluation_pairs(&tfm, &t, &cfg.game, pairs, pair_seed)?;
                 let robot = hexgait_core::robot::Robot::new(cfg.robot.clone())?;
-                match r
-                    .results
-                    .iter()
-                    .enumerate()
-                    .find_map(|(i, x)| x.plan.as_ref().map(|pl| (i, pl)))
+                if r.draw_first_plan(&t, &robot, cfg.game.target_radius, &p)?
+                    .is_none()
                 {
-                    Some((i, plan)) => hexgait::draw::plan_svg(
-                        &t,
-                        &robot,
-                        plan,
-                        &starts[i],
-                        cfg.game.target_radius,
-                        &p,
-                    )?,
-                    None => eprintln!("hexgait: no successful plan to draw"),
+                    eprintln!("hexgait: no successful plan to draw");
                 }
             }
             if json {
