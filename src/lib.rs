@@ -6,6 +6,7 @@
 //! Output formats are documented in `docs/cli.md`.
 
 pub mod draw;
+pub mod learn;
 
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};

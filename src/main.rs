@@ -58,8 +58,76 @@ struct PairArgs {
     pair_seed: u64,
 }
 
+#[derive(Args, Clone)]
+struct OtherField {
+    /// Evaluate on another field (transfer): e1, e2 or e3. Default: the checkpoint's own field.
+    #[arg(long)]
+    env: Option<EnvKind>,
+    /// Piles of the other field (default 150).
+    #[arg(long)]
+    piles: Option<usize>,
+    /// Seed of the other field (default: the checkpoint's seed).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// A terrain JSON file to evaluate on.
+    #[arg(long, value_name = "FILE")]
+    terrain: Option<PathBuf>,
+}
+
 #[derive(Subcommand)]
 enum Command {
+    /// Train a learned method (Hybrid-MASAC by default) on one field, checkpoint, then evaluate.
+    Train {
+        /// hybrid-masac, masac, sac-free, sac-tripod or hfg-drl.
+        #[arg(long, default_value = "hybrid-masac")]
+        method: String,
+        #[command(flatten)]
+        field: FieldArgs,
+        /// Wall-clock budget of this invocation [minutes].
+        #[arg(long)]
+        minutes: Option<f64>,
+        /// Budget in training episodes (totals, counting earlier invocations of a resumed run).
+        #[arg(long)]
+        episodes: Option<u64>,
+        /// Run folder: checkpoint.json, weights, curve.json, eval.json.
+        #[arg(long)]
+        out: PathBuf,
+        /// Continue the run saved in --out.
+        #[arg(long)]
+        resume: bool,
+        /// Fine-tune the policy of this checkpoint on the field given (Table 5).
+        #[arg(long, value_name = "DIR")]
+        init: Option<PathBuf>,
+        /// Learner and schedule parameters (JSON, any subset of `hexgait agent-config`).
+        #[arg(long, value_name = "FILE")]
+        agent_config: Option<PathBuf>,
+        #[command(flatten)]
+        pairs: PairArgs,
+        /// Skip the evaluation after training.
+        #[arg(long)]
+        no_eval: bool,
+    },
+    /// Evaluate a checkpoint on seeded start/target pairs: AER, AES, ASR.
+    Eval {
+        /// Run folder written by `hexgait train`.
+        #[arg(long, value_name = "DIR")]
+        checkpoint: PathBuf,
+        #[command(flatten)]
+        pairs: PairArgs,
+        #[command(flatten)]
+        other: OtherField,
+        /// Print JSON (aer, aes, asr, gaits, ...; `--full` adds every plan).
+        #[arg(long)]
+        json: bool,
+        /// With --json: include every pair's plan.
+        #[arg(long)]
+        full: bool,
+        /// Also write the full JSON to this file.
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+    },
+    /// Print every learner and schedule parameter (Table 4 and our choices) as JSON.
+    AgentConfig,
     /// The main job on one machine: the A* baselines on the default field, metrics and a report.
     Run {
         #[command(flatten)]
@@ -139,6 +207,91 @@ fn main() -> Result<()> {
     let cfg = hexgait::load_config(cli.config.as_deref())?;
     let stdout = std::io::stdout();
     match cli.command {
+        Command::Train {
+            method,
+            field,
+            minutes,
+            episodes,
+            out,
+            resume,
+            init,
+            agent_config,
+            pairs: PairArgs { pairs, pair_seed },
+            no_eval,
+        } => {
+            let method = hexgait_agents::Method::parse(&method)?;
+            if let Some(m) = minutes {
+                if !(m > 0.0 && m.is_finite()) {
+                    anyhow::bail!("--minutes must be a positive number");
+                }
+            }
+            let args = hexgait::learn::TrainArgs {
+                method,
+                field: field.spec()?,
+                budget: hexgait_agents::train::Budget {
+                    seconds: minutes.map(|m| m * 60.0),
+                    episodes,
+                },
+                out,
+                resume,
+                init,
+                agent: agent_config,
+                pairs: if no_eval { 0 } else { pairs },
+                pair_seed,
+                progress: true,
+            };
+            if let Some(r) = hexgait::learn::train(&cfg, &args)? {
+                println!("{}", hexgait::learn::eval_line(&r));
+            }
+        }
+        Command::Eval {
+            checkpoint,
+            pairs: PairArgs { pairs, pair_seed },
+            other,
+            json,
+            full,
+            out,
+        } => {
+            positive("pairs", pairs)?;
+            let terrain = if other.env.is_some()
+                || other.terrain.is_some()
+                || other.piles.is_some()
+                || other.seed.is_some()
+            {
+                let meta = hexgait_agents::train::load_checkpoint(&checkpoint, tch::Device::Cpu)
+                    .with_context(|| format!("loading checkpoint {}", checkpoint.display()))?
+                    .meta;
+                let env = match other.env {
+                    Some(e) => e,
+                    None => meta.field.env.parse().map_err(anyhow::Error::msg)?,
+                };
+                let spec = FieldSpec {
+                    env,
+                    piles: positive("piles", other.piles.unwrap_or(meta.field.piles))?,
+                    seed: other.seed.or(meta.field.seed).unwrap_or(1),
+                    file: other.terrain,
+                };
+                Some(hexgait::field(&cfg, &spec)?)
+            } else {
+                None
+            };
+            let mut r = hexgait::learn::eval_checkpoint(&checkpoint, terrain, pairs, pair_seed)?;
+            if let Some(p) = out {
+                hexgait::write_atomic(&p, serde_json::to_string(&r)?.as_bytes())?;
+            }
+            if json {
+                if !full {
+                    r.pairs.clear();
+                }
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!("{}", hexgait::learn::eval_line(&r));
+            }
+        }
+        Command::AgentConfig => println!(
+            "{}",
+            serde_json::to_string_pretty(&hexgait_agents::train::AgentConfig::default())?
+        ),
         Command::Config => println!("{}", hexgait::config_json(&cfg)?),
         Command::Terrain { field, json, svg } => {
             let t = hexgait::field(&cfg, &field.spec()?)?;

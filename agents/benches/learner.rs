@@ -1,0 +1,82 @@
+//! Learner updates at Table 4's batch of 1024 and policy inference for one step of six legs.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use rand::SeedableRng;
+use tch::{Device, Kind, Tensor};
+
+use hexgait_agents::buffer::{Experience, ExperienceShape, ReplayBuffer};
+use hexgait_agents::sac::{Learner, SacConfig};
+use hexgait_agents::Method;
+
+fn filled_buffer(m: Method) -> ReplayBuffer {
+    let shape = ExperienceShape {
+        agents: m.agents(),
+        obs: m.obs_dim(),
+        action: m.action_dim(),
+        options: m.option_dims().len(),
+    };
+    let mut b = ReplayBuffer::new(shape, 10_000).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    use rand::Rng;
+    for _ in 0..5000 {
+        let n = m.agents();
+        let r = |k: usize, rng: &mut rand_chacha::ChaCha8Rng| {
+            (0..k)
+                .map(|_| rng.random_range(-1.0f32..1.0))
+                .collect::<Vec<_>>()
+        };
+        b.push(&Experience {
+            obs: r(n * m.obs_dim(), &mut rng),
+            option: (0..n)
+                .map(|_| rng.random_range(0..m.option_dims().len() as i64))
+                .collect(),
+            action: r(n * m.action_dim(), &mut rng),
+            reward: r(n, &mut rng),
+            next_obs: r(n * m.obs_dim(), &mut rng),
+            terminal: false,
+        })
+        .unwrap();
+    }
+    b
+}
+
+fn bench(c: &mut Criterion) {
+    let threads: i32 = std::env::var("HEXGAIT_TORCH_THREADS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(2);
+    tch::set_num_threads(threads);
+    tch::manual_seed(0);
+    let only = std::env::var("HEXGAIT_BENCH_METHODS").unwrap_or_default();
+    for m in [Method::HybridMasac, Method::Masac, Method::SacTripod] {
+        if !only.is_empty() && !only.split(',').any(|x| x == m.name()) {
+            continue;
+        }
+        let mut learner = Learner::new(m.net_shape(), SacConfig::default(), Device::Cpu).unwrap();
+        let buffer = filled_buffer(m);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        c.bench_function(&format!("{}/update_batch_1024", m.name()), |b| {
+            b.iter(|| {
+                let batch = buffer.sample(&mut rng, 1024, Device::Cpu).unwrap();
+                learner.update(&batch).unwrap()
+            })
+        });
+        c.bench_function(&format!("{}/sample_batch_1024", m.name()), |b| {
+            b.iter(|| buffer.sample(&mut rng, 1024, Device::Cpu).unwrap())
+        });
+        let obs = Tensor::randn(
+            [m.agents() as i64, 1, m.obs_dim() as i64],
+            (Kind::Float, Device::Cpu),
+        );
+        c.bench_function(&format!("{}/act_one_step", m.name()), |b| {
+            b.iter(|| learner.act(&obs, true))
+        });
+    }
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().sample_size(20).measurement_time(std::time::Duration::from_secs(8));
+    targets = bench
+}
+criterion_main!(benches);

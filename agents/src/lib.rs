@@ -1,0 +1,26 @@
+//! `hexgait-agents`: Hybrid-MASAC (section 3.2, Algorithm 1) and the learned baselines of
+//! appendix D (MASAC, SAC-Free, SAC-Tripod, HFG-DRL) on libtorch through `tch`.
+//!
+//! One library for training and inference, so there is one definition of a policy:
+//! - [`nets`]: per-agent hybrid policies and the attention critic (eq. 1-3, 5-7);
+//! - [`sac`]: the [`sac::Learner`], its losses (eq. 4, 8-11) and target networks;
+//! - [`buffer`]: the replay buffer, plain data in and tensor batches out;
+//! - [`spec`]: each [`spec::Method`]'s observations and how its outputs drive the game;
+//! - [`rollout`]: games stepped in lockstep against any [`hexgait_core::game::FeasibilityOracle`];
+//! - [`train`]: the single-process trainer, checkpoints, resume and fine-tuning.
+//!
+//! The learner's update takes a batch from a buffer it does not own, and the rollout reaches the
+//! feasibility model only through the batched oracle trait, so the distributed service (actor
+//! processes, TFM workers, one learner) reuses this code as it is.
+
+pub mod adam;
+pub mod buffer;
+pub mod error;
+pub mod nets;
+pub mod rollout;
+pub mod sac;
+pub mod spec;
+pub mod train;
+
+pub use error::AgentError;
+pub use spec::Method;

@@ -1,0 +1,627 @@
+//! The Hybrid-MASAC learner (section 3.2, Algorithm 1 lines 19-24): soft value (eq. 4), critic
+//! (eq. 8), policy (eq. 9) and temperature (eq. 10-11) updates, and target networks.
+//!
+//! One [`Learner`] serves every learned method: Hybrid-MASAC is `N = 6` agents with `K = 2`
+//! options; MASAC is `N = 6`, `K = 1`; SAC-Free, SAC-Tripod and HFG-DRL are `N = 1`, `K = 1`. With
+//! `K = 1` the discrete policy is a point mass, its entropy is zero and its temperature is not
+//! trained, so the objectives reduce to those of continuous (MA)SAC.
+//!
+//! [`Learner::update`] takes a [`Batch`] and does not know where it came from: the single-process
+//! trainer samples it from its own [`crate::buffer::ReplayBuffer`], the distributed learner from
+//! the buffer it owns.
+//!
+//! Choices where the paper is silent (all in [`SacConfig`]): twin critics with the minimum in the
+//! target and in the policy loss (Fujimoto et al.); the target value of eq. 8 uses the target policy
+//! network, as the text under eq. 8 says; the continuous temperature loss (eq. 11) weights each
+//! option's log-probability by `pi^d`, the same expectation eq. 4 takes; gradients are clipped to a
+//! global norm.
+
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, VarStore};
+use tch::{Device, Kind, Tensor};
+
+use crate::adam::Adam;
+use crate::error::AgentError;
+use crate::nets::{sample, Critic, NetShape, Policy, PolicySample};
+
+/// Hyperparameters of the learner. Defaults: Table 4 where it speaks, except the learning rate
+/// (see `docs/decisions.md`: 1e-2 diverged here, 3e-4 is the default).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SacConfig {
+    /// Adam learning rate of the policy, the critics and the temperatures (Table 4: 1e-2).
+    pub lr: f64,
+    /// Discount `gamma` (Table 4: 0.95).
+    pub gamma: f64,
+    /// Target smoothing `tau` (Table 4: 1e-2).
+    pub tau: f64,
+    /// Minibatch size (Table 4: 1024).
+    pub batch_size: usize,
+    /// Target entropy of the discrete policies `H^d` (eq. 10; 0.25).
+    pub target_entropy_discrete: f64,
+    /// Target entropy of the continuous policies `H^c` (eq. 11; -0.25).
+    pub target_entropy_continuous: f64,
+    /// Initial temperatures `alpha^d = alpha^c`.
+    pub init_alpha: f64,
+    /// Hidden width of the policy and of the critic's `f_i`.
+    pub hidden: i64,
+    /// Feature width of the critic's `g_i`.
+    pub features: i64,
+    /// Width of the attention keys and queries.
+    pub attention: i64,
+    /// Two critics and the minimum of both (true), or one.
+    pub twin_critics: bool,
+    /// Global gradient-norm clip for every optimiser (0: none).
+    pub grad_clip: f64,
+    /// Target value with the target policy `phi-bar` (true, as under eq. 8) or the current one.
+    pub target_policy: bool,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        Self {
+            lr: 3e-4,
+            gamma: 0.95,
+            tau: 1e-2,
+            batch_size: 1024,
+            target_entropy_discrete: 0.25,
+            target_entropy_continuous: -0.25,
+            init_alpha: 0.1,
+            hidden: 64,
+            features: 32,
+            attention: 16,
+            twin_critics: true,
+            grad_clip: 10.0,
+            target_policy: true,
+        }
+    }
+}
+
+impl SacConfig {
+    /// Checks ranges.
+    pub fn validate(&self) -> Result<(), AgentError> {
+        let bad = |f: &str, why: &str| Err(AgentError::config(format!("sac.{f}"), why));
+        if !(self.lr > 0.0 && self.lr.is_finite()) {
+            return bad("lr", "must be positive");
+        }
+        if !(0.0..=1.0).contains(&self.gamma) {
+            return bad("gamma", "must be in [0, 1]");
+        }
+        if !(self.tau > 0.0 && self.tau <= 1.0) {
+            return bad("tau", "must be in (0, 1]");
+        }
+        if self.batch_size == 0 {
+            return bad("batch_size", "must be positive");
+        }
+        if !(self.init_alpha > 0.0 && self.init_alpha.is_finite()) {
+            return bad("init_alpha", "must be positive");
+        }
+        if self.hidden < 1 || self.features < 1 || self.attention < 1 {
+            return bad("hidden/features/attention", "must be positive");
+        }
+        if !(self.grad_clip >= 0.0) {
+            return bad("grad_clip", "must be >= 0");
+        }
+        if !self.target_entropy_discrete.is_finite() || !self.target_entropy_continuous.is_finite()
+        {
+            return bad("target_entropy_*", "must be finite");
+        }
+        Ok(())
+    }
+}
+
+/// A minibatch, `N` agents by `B` transitions.
+#[derive(Debug)]
+pub struct Batch {
+    /// `[N, B, obs]`.
+    pub obs: Tensor,
+    /// `[N, B]` int64, the option each agent took.
+    pub option: Tensor,
+    /// `[N, B, C]` squashed continuous actions of every option.
+    pub action: Tensor,
+    /// `[N, B]` `r_i`.
+    pub reward: Tensor,
+    /// `[N, B, obs]`.
+    pub next_obs: Tensor,
+    /// `[B]` 1 where the episode ended at the target (no bootstrap), else 0.
+    pub terminal: Tensor,
+}
+
+/// What one update measured.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct UpdateStats {
+    /// `J_Q` (eq. 8), summed over agents (and twins).
+    pub critic_loss: f64,
+    /// `J_pi` (eq. 9), summed over agents.
+    pub policy_loss: f64,
+    /// Mean `alpha^d` over agents.
+    pub alpha_discrete: f64,
+    /// Mean `alpha^c` over agents.
+    pub alpha_continuous: f64,
+    /// Mean entropy of the discrete policies.
+    pub entropy_discrete: f64,
+    /// Mean `-E[log pi^c]` under `pi^d`.
+    pub entropy_continuous: f64,
+    /// Mean `Q` of the taken actions.
+    pub q_mean: f64,
+}
+
+/// Policy, critics, targets, temperatures and their optimisers.
+#[derive(Debug)]
+pub struct Learner {
+    vs: VarStore,
+    shape: NetShape,
+    cfg: SacConfig,
+    policy: Policy,
+    critics: Vec<Critic>,
+    target_policy: Policy,
+    target_critics: Vec<Critic>,
+    log_alpha_d: Tensor,
+    log_alpha_c: Tensor,
+    opt_policy: Adam,
+    opt_critic: Adam,
+    opt_alpha: Adam,
+    mask: Tensor,
+    /// Updates done.
+    pub updates: u64,
+}
+
+/// Variables of `vs` whose name starts with `prefix.`, sorted by name (a fixed order).
+fn group(vs: &VarStore, prefix: &str) -> Vec<(String, Tensor)> {
+    let mut v: Vec<(String, Tensor)> = vs
+        .variables()
+        .into_iter()
+        .filter(|(name, _)| name.starts_with(&format!("{prefix}.")))
+        .collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+impl Learner {
+    /// Fresh networks (initialised from torch's global seed: call `tch::manual_seed` first).
+    pub fn new(shape: NetShape, cfg: SacConfig, device: Device) -> Result<Self, AgentError> {
+        cfg.validate()?;
+        if shape.agents < 1 || shape.obs < 1 || shape.option_dims.is_empty() {
+            return Err(AgentError::config(
+                "shape",
+                "needs agents, observations and options",
+            ));
+        }
+        let mut shape = shape;
+        shape.hidden = cfg.hidden;
+        shape.features = cfg.features;
+        shape.attention = cfg.attention;
+        let vs = VarStore::new(device);
+        let root = vs.root();
+        let twins = if cfg.twin_critics { 2 } else { 1 };
+        let policy = Policy::new(&(&root / "policy"), &shape);
+        let critics: Vec<Critic> = (0..twins)
+            .map(|i| Critic::new(&(&root / format!("q{i}")), &shape))
+            .collect();
+        let target_policy = Policy::new(&(&root / "target_policy"), &shape);
+        let target_critics: Vec<Critic> = (0..twins)
+            .map(|i| Critic::new(&(&root / format!("target_q{i}")), &shape))
+            .collect();
+        let a0 = cfg.init_alpha.ln();
+        let log_alpha_d = (&root / "alpha").var("log_d", &[shape.agents], nn::Init::Const(a0));
+        let log_alpha_c = (&root / "alpha").var("log_c", &[shape.agents], nn::Init::Const(a0));
+        let clip = (cfg.grad_clip > 0.0).then_some(cfg.grad_clip);
+        let params = |prefixes: &[&str]| -> Vec<Tensor> {
+            prefixes
+                .iter()
+                .flat_map(|p| group(&vs, p))
+                .map(|(_, t)| t)
+                .collect()
+        };
+        let critic_prefixes: Vec<String> = (0..twins).map(|i| format!("q{i}")).collect();
+        let critic_refs: Vec<&str> = critic_prefixes.iter().map(String::as_str).collect();
+        let opt_policy = Adam::new(params(&["policy"]), cfg.lr, clip);
+        let opt_critic = Adam::new(params(&critic_refs), cfg.lr, clip);
+        let opt_alpha = Adam::new(
+            vec![log_alpha_d.shallow_clone(), log_alpha_c.shallow_clone()],
+            cfg.lr,
+            None,
+        );
+        let mask = shape.option_mask().to_device(device);
+        let mut sut = Self {
+            vs,
+            shape,
+            cfg,
+            policy,
+            critics,
+            target_policy,
+            target_critics,
+            log_alpha_d,
+            log_alpha_c,
+            opt_policy,
+            opt_critic,
+            opt_alpha,
+            mask,
+            updates: 0,
+        };
+        for (name, t) in sut.vs.variables() {
+            if name.starts_with("target_") {
+                let _ = t.set_requires_grad(false);
+            }
+        }
+        sut.soft_update(1.0);
+        Ok(sut)
+    }
+
+    /// The network shape.
+    pub fn shape(&self) -> &NetShape {
+        &self.shape
+    }
+
+    /// The hyperparameters.
+    pub fn config(&self) -> &SacConfig {
+        &self.cfg
+    }
+
+    /// The device the networks live on.
+    pub fn device(&self) -> Device {
+        self.vs.device()
+    }
+
+    /// `(alpha^d, alpha^c)` per agent.
+    pub fn temperatures(&self) -> (Vec<f64>, Vec<f64>) {
+        let v = |t: &Tensor| -> Vec<f64> {
+            Vec::<f64>::try_from(t.detach().exp().to_kind(Kind::Double)).unwrap_or_default()
+        };
+        (v(&self.log_alpha_d), v(&self.log_alpha_c))
+    }
+
+    /// Draws actions for `obs` (`[N, B, obs]`): the option `[N, B]` (int64) and every option's
+    /// squashed continuous action `[N, B, C]`. `deterministic`: most likely option, `tanh(mean)`.
+    pub fn act(&self, obs: &Tensor, deterministic: bool) -> (Tensor, Tensor) {
+        tch::no_grad(|| {
+            let s = sample(&self.policy.forward(obs), &self.mask, deterministic);
+            (s.option, s.action)
+        })
+    }
+
+    /// `theta-bar <- tau theta + (1 - tau) theta-bar` for the critics and the policy (line 23).
+    pub fn soft_update(&mut self, tau: f64) {
+        let twins = self.critics.len();
+        let mut pairs = vec![("policy".to_string(), "target_policy".to_string())];
+        pairs.extend((0..twins).map(|i| (format!("q{i}"), format!("target_q{i}"))));
+        tch::no_grad(|| {
+            for (src, dst) in &pairs {
+                let s = group(&self.vs, src);
+                let mut d = group(&self.vs, dst);
+                for ((_, a), (_, b)) in s.iter().zip(d.iter_mut()) {
+                    let mixed = a * tau + &*b * (1.0 - tau);
+                    b.copy_(&mixed);
+                }
+            }
+        });
+    }
+
+    fn alphas(&self) -> (Tensor, Tensor) {
+        let n = self.shape.agents;
+        (
+            self.log_alpha_d.exp().view([n, 1, 1]),
+            self.log_alpha_c.exp().view([n, 1, 1]),
+        )
+    }
+
+    /// `min_twins Q(o, ., a)` `[N, B, K]`.
+    fn q_min(
+        critics: &[Critic],
+        obs: &Tensor,
+        own: &Tensor,
+        others: &Tensor,
+        opt: &Tensor,
+    ) -> Tensor {
+        let mut q = critics[0].forward(obs, own, others, opt).q;
+        for c in &critics[1..] {
+            q = q.minimum(&c.forward(obs, own, others, opt).q);
+        }
+        q
+    }
+
+    /// Soft value `V(o)` of eq. 4 from a policy sample and `Q(o, ., a^c)`: `[N, B]`.
+    fn soft_value(s: &PolicySample, q: &Tensor, ad: &Tensor, ac: &Tensor) -> Tensor {
+        (&s.probs * (q - ad * &s.log_probs - ac * &s.log_prob_c)).sum_dim_intlist(
+            -1,
+            false,
+            Kind::Float,
+        )
+    }
+
+    /// One gradient step of the critics, the policies and the temperatures, then the targets.
+    pub fn update(&mut self, b: &Batch) -> Result<UpdateStats, AgentError> {
+        let n = self.shape.agents;
+        let expect_obs = [n, b.obs.size().get(1).copied().unwrap_or(0), self.shape.obs];
+        if b.obs.size() != expect_obs || b.next_obs.size() != expect_obs {
+            return Err(AgentError::Batch(format!(
+                "observations have shape {:?}, expected {:?}",
+                b.obs.size(),
+                expect_obs
+            )));
+        }
+        let bs = expect_obs[1];
+        if b.action.size() != [n, bs, self.shape.continuous()]
+            || b.option.size() != [n, bs]
+            || b.reward.size() != [n, bs]
+            || b.terminal.size() != [bs]
+        {
+            return Err(AgentError::Batch(
+                "action, option, reward or terminal has the wrong shape".into(),
+            ));
+        }
+        let k = self.shape.options();
+        let (ad, ac) = self.alphas();
+        let (ad_c, ac_c) = (ad.detach(), ac.detach());
+
+        // Target y = r + gamma (1 - done) V-bar(o') (eq. 8 with eq. 4).
+        let y = tch::no_grad(|| {
+            let pol = if self.cfg.target_policy {
+                &self.target_policy
+            } else {
+                &self.policy
+            };
+            let s = sample(&pol.forward(&b.next_obs), &self.mask, false);
+            let q = Self::q_min(
+                &self.target_critics,
+                &b.next_obs,
+                &s.action,
+                &s.action,
+                &s.option,
+            );
+            let v = Self::soft_value(&s, &q, &ad_c, &ac_c);
+            let not_done = (b.terminal.ones_like() - &b.terminal).view([1, bs]);
+            &b.reward + v * not_done * self.cfg.gamma
+        });
+
+        // Critic: J_Q = 1/2 (Q(o, a^d, a^c) - y)^2, summed over agents and twins.
+        let idx = b.option.unsqueeze(-1);
+        let mut critic_loss = Tensor::from(0f32).to_device(self.device());
+        let mut q_taken_mean = 0.0;
+        for c in &self.critics {
+            let q = c
+                .forward(&b.obs, &b.action, &b.action, &b.option)
+                .q
+                .gather(-1, &idx, false)
+                .squeeze_dim(-1);
+            q_taken_mean = q.mean(Kind::Float).double_value(&[]);
+            critic_loss = critic_loss
+                + ((q - &y).square() * 0.5)
+                    .mean_dim(1, false, Kind::Float)
+                    .sum(Kind::Float);
+        }
+        self.opt_critic.zero_grad();
+        critic_loss.backward();
+        self.opt_critic.step();
+
+        // Policy (eq. 9): others' actions from the current policy without gradient, own with.
+        let s = sample(&self.policy.forward(&b.obs), &self.mask, false);
+        let others = s.action.detach();
+        let q = Self::q_min(&self.critics, &b.obs, &s.action, &others, &s.option);
+        let policy_loss = (&s.probs * (&ad_c * &s.log_probs + &ac_c * &s.log_prob_c - q))
+            .sum_dim_intlist(-1, false, Kind::Float)
+            .mean_dim(1, false, Kind::Float)
+            .sum(Kind::Float);
+        self.opt_policy.zero_grad();
+        policy_loss.backward();
+        self.opt_policy.step();
+
+        // Temperatures (eq. 10, 11).
+        let probs = s.probs.detach();
+        let logp_d = s.log_probs.detach();
+        let logp_c = s.log_prob_c.detach();
+        let term_d = (&probs * (&logp_d + self.cfg.target_entropy_discrete))
+            .sum_dim_intlist(-1, false, Kind::Float)
+            .mean_dim(1, false, Kind::Float);
+        let term_c = (&probs * (&logp_c + self.cfg.target_entropy_continuous))
+            .sum_dim_intlist(-1, false, Kind::Float)
+            .mean_dim(1, false, Kind::Float);
+        let mut alpha_loss = -(self.log_alpha_c.exp() * term_c).sum(Kind::Float);
+        if k > 1 {
+            alpha_loss = alpha_loss - (self.log_alpha_d.exp() * term_d).sum(Kind::Float);
+        }
+        self.opt_alpha.zero_grad();
+        alpha_loss.backward();
+        self.opt_alpha.step();
+        self.soft_update(self.cfg.tau);
+        self.updates += 1;
+
+        let ent_d = -(&probs * &logp_d)
+            .sum_dim_intlist(-1, false, Kind::Float)
+            .mean(Kind::Float)
+            .double_value(&[]);
+        let ent_c = -(&probs * &logp_c)
+            .sum_dim_intlist(-1, false, Kind::Float)
+            .mean(Kind::Float)
+            .double_value(&[]);
+        let (td, tc) = self.temperatures();
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        let stats = UpdateStats {
+            critic_loss: critic_loss.double_value(&[]),
+            policy_loss: policy_loss.double_value(&[]),
+            alpha_discrete: mean(&td),
+            alpha_continuous: mean(&tc),
+            entropy_discrete: ent_d,
+            entropy_continuous: ent_c,
+            q_mean: q_taken_mean,
+        };
+        if !stats.critic_loss.is_finite() || !stats.policy_loss.is_finite() {
+            return Err(AgentError::Diverged(format!(
+                "update {}: critic loss {}, policy loss {}",
+                self.updates, stats.critic_loss, stats.policy_loss
+            )));
+        }
+        Ok(stats)
+    }
+
+    /// Every variable and optimiser moment, by name, and the optimiser step counts.
+    pub fn state(&self) -> (Vec<(String, Tensor)>, [i64; 3]) {
+        let mut out: Vec<(String, Tensor)> = {
+            let mut v: Vec<(String, Tensor)> = self
+                .vs
+                .variables()
+                .into_iter()
+                .map(|(k, t)| (format!("var.{k}"), t))
+                .collect();
+            v.sort_by(|a, b| a.0.cmp(&b.0));
+            v
+        };
+        for (name, opt) in [
+            ("policy", &self.opt_policy),
+            ("critic", &self.opt_critic),
+            ("alpha", &self.opt_alpha),
+        ] {
+            out.extend(
+                opt.state()
+                    .into_iter()
+                    .map(|(k, t)| (format!("adam.{name}.{k}"), t)),
+            );
+        }
+        (
+            out,
+            [
+                self.opt_policy.steps,
+                self.opt_critic.steps,
+                self.opt_alpha.steps,
+            ],
+        )
+    }
+
+    /// Restores what [`Learner::state`] gave; shapes must match this learner's.
+    pub fn load_state(
+        &mut self,
+        tensors: Vec<(String, Tensor)>,
+        steps: [i64; 3],
+        optimiser: bool,
+    ) -> Result<(), AgentError> {
+        let mut map: std::collections::HashMap<String, Tensor> = tensors.into_iter().collect();
+        let bad = |m: String| AgentError::Checkpoint(m);
+        tch::no_grad(|| -> Result<(), AgentError> {
+            for (name, mut t) in self.vs.variables() {
+                let key = format!("var.{name}");
+                let src = map
+                    .remove(&key)
+                    .ok_or_else(|| bad(format!("variable {name} is missing")))?;
+                if src.size() != t.size() {
+                    return Err(bad(format!(
+                        "variable {name} has shape {:?}, expected {:?}",
+                        src.size(),
+                        t.size()
+                    )));
+                }
+                if src.isnan().any().int64_value(&[]) != 0 {
+                    return Err(bad(format!("variable {name} holds NaN")));
+                }
+                t.copy_(&src.to_device(t.device()).to_kind(t.kind()));
+            }
+            Ok(())
+        })?;
+        if optimiser {
+            for (name, opt, st) in [
+                ("policy", &mut self.opt_policy, steps[0]),
+                ("critic", &mut self.opt_critic, steps[1]),
+                ("alpha", &mut self.opt_alpha, steps[2]),
+            ] {
+                let prefix = format!("adam.{name}.");
+                opt.load_state(st, |k| {
+                    map.get(&format!("{prefix}{k}")).map(|t| t.shallow_clone())
+                })
+                .map_err(bad)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny(agents: i64, dims: Vec<i64>) -> Learner {
+        tch::manual_seed(0);
+        let cfg = SacConfig {
+            hidden: 16,
+            features: 8,
+            attention: 4,
+            batch_size: 8,
+            ..SacConfig::default()
+        };
+        Learner::new(
+            NetShape {
+                agents,
+                obs: 3,
+                option_dims: dims,
+                hidden: 0,
+                features: 0,
+                attention: 0,
+            },
+            cfg,
+            Device::Cpu,
+        )
+        .unwrap()
+    }
+
+    fn batch(n: i64, b: i64, c: i64) -> Batch {
+        let f = (Kind::Float, Device::Cpu);
+        Batch {
+            obs: Tensor::randn([n, b, 3], f),
+            option: Tensor::zeros([n, b], (Kind::Int64, Device::Cpu)),
+            action: Tensor::rand([n, b, c], f) * 2.0 - 1.0,
+            reward: Tensor::randn([n, b], f),
+            next_obs: Tensor::randn([n, b, 3], f),
+            terminal: Tensor::zeros([b], f),
+        }
+    }
+
+    #[test]
+    fn targets_start_equal_and_move_by_tau() {
+        let mut sut = tiny(2, vec![1, 2]);
+        let p = group(&sut.vs, "q0");
+        let t = group(&sut.vs, "target_q0");
+        let before: Vec<Tensor> = t.iter().map(|(_, x)| x.detach().copy()).collect();
+        for ((_, a), (_, b)) in p.iter().zip(&t) {
+            assert!(a.allclose(b, 0.0, 0.0, false));
+        }
+        sut.update(&batch(2, 8, 3)).unwrap();
+        let tau = sut.cfg.tau;
+        let p = group(&sut.vs, "q0");
+        let t = group(&sut.vs, "target_q0");
+        for (((_, a), (_, b)), old) in p.iter().zip(&t).zip(&before) {
+            let want = a * tau + old * (1.0 - tau);
+            assert!(b.allclose(&want, 1e-6, 1e-7, false));
+        }
+    }
+
+    #[test]
+    fn update_rejects_a_batch_of_the_wrong_shape() {
+        let mut sut = tiny(2, vec![1, 2]);
+        let mut b = batch(2, 8, 3);
+        b.action = Tensor::zeros([2, 8, 5], (Kind::Float, Device::Cpu));
+        assert!(matches!(sut.update(&b), Err(AgentError::Batch(_))));
+    }
+
+    #[test]
+    fn state_round_trips_through_load_state() {
+        let mut a = tiny(2, vec![1, 2]);
+        a.update(&batch(2, 8, 3)).unwrap();
+        let (st, steps) = a.state();
+        let mut b = tiny(2, vec![1, 2]);
+        b.load_state(st, steps, true).unwrap();
+        let obs = Tensor::randn([2, 4, 3], (Kind::Float, Device::Cpu));
+        let (_, xa) = a.act(&obs, true);
+        let (_, xb) = b.act(&obs, true);
+        assert!(xa.allclose(&xb, 0.0, 0.0, false));
+        assert_eq!(b.opt_critic.steps, 1);
+    }
+
+    #[test]
+    fn load_state_refuses_other_shapes() {
+        let a = tiny(2, vec![1, 2]);
+        let (st, steps) = a.state();
+        let mut b = tiny(3, vec![1, 2]);
+        assert!(matches!(
+            b.load_state(st, steps, true),
+            Err(AgentError::Checkpoint(_))
+        ));
+    }
+}

@@ -1,0 +1,599 @@
+//! Single-process training (Algorithm 1): a [`VecEnv`] feeds a [`ReplayBuffer`], the [`Learner`]
+//! updates from batches of it, checkpoints are written atomically and can be resumed.
+//!
+//! **Schedule** (our choice; Algorithm 1 updates once per episode, which is too few on one
+//! machine): `envs` games step together; the first `warmup` transitions use uniform random actions;
+//! after that the learner does `update_ratio` updates per transition collected.
+//!
+//! **Determinism**: the field, the episode starts, the random warm-up, the minibatch indices (all
+//! ChaCha8 from the run's seed) and libtorch's generator (`tch::manual_seed`) are seeded, and torch
+//! runs with a fixed number of threads, so the same seed and budget in episodes give the same
+//! weights. A resumed run is reproducible from its checkpoint, but is not bit-identical to a run
+//! that never stopped: the replay buffer is not saved (it would be up to 1.6 GB) and the streams
+//! are reseeded from `(seed, episodes done)`.
+//!
+//! **Checkpoint** (a folder): `checkpoint.json` (method, every parameter, the field, counters, the
+//! name of the tensor file) and `weights-<updates>.ot` (networks, targets, temperatures, Adam
+//! moments). The tensor file is written under a new name first, then `checkpoint.json` is replaced
+//! by rename, then older tensor files are removed: a crash at any point leaves a loadable
+//! checkpoint. `curve.json` holds one point per finished episode (Fig. 5).
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use tch::{Device, Tensor};
+
+use hexgait_core::metrics::{EpisodeRecord, Summary};
+use hexgait_core::terrain::{Terrain, TerrainData};
+use hexgait_core::ModelConfig;
+
+use crate::buffer::{ExperienceShape, ReplayBuffer};
+use crate::error::AgentError;
+use crate::rollout::{ThreadedTfm, VecEnv};
+use crate::sac::{Learner, SacConfig, UpdateStats};
+use crate::spec::Method;
+
+/// Schedule and bookkeeping of a training run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// Games stepped together.
+    pub envs: usize,
+    /// Transitions with uniform random actions before learning starts.
+    pub warmup: usize,
+    /// Updates per transition collected, after the warm-up.
+    pub update_ratio: f64,
+    /// Replay buffer capacity (Table 4: 1e6).
+    pub buffer_size: usize,
+    /// Seconds between checkpoints.
+    pub checkpoint_secs: f64,
+    /// libtorch intra-op threads (0: libtorch's default).
+    pub torch_threads: usize,
+    /// Threads that solve feasibility batches.
+    pub tfm_threads: usize,
+    /// Episodes in the moving success rate (section 4.1: 200).
+    pub window: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            envs: 16,
+            warmup: 5000,
+            update_ratio: 0.25,
+            buffer_size: 1_000_000,
+            checkpoint_secs: 120.0,
+            torch_threads: 2,
+            tfm_threads: 2,
+            window: 200,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Checks ranges.
+    pub fn validate(&self) -> Result<(), AgentError> {
+        let bad = |f: &str, why: &str| Err(AgentError::config(format!("train.{f}"), why));
+        if self.envs == 0 || self.envs > 4096 {
+            return bad("envs", "must be in 1..=4096");
+        }
+        if !(self.update_ratio >= 0.0 && self.update_ratio <= 64.0) {
+            return bad("update_ratio", "must be in [0, 64]");
+        }
+        if self.buffer_size == 0 {
+            return bad("buffer_size", "must be positive");
+        }
+        if !(self.checkpoint_secs > 0.0) {
+            return bad("checkpoint_secs", "must be positive");
+        }
+        if self.window == 0 {
+            return bad("window", "must be positive");
+        }
+        Ok(())
+    }
+}
+
+/// Everything a learned method needs besides the model: learner and schedule.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AgentConfig {
+    /// Learner hyperparameters.
+    pub sac: SacConfig,
+    /// Schedule.
+    pub train: TrainConfig,
+}
+
+impl AgentConfig {
+    /// Checks both parts.
+    pub fn validate(&self) -> Result<(), AgentError> {
+        self.sac.validate()?;
+        self.train.validate()
+    }
+}
+
+/// How long to train; the first limit reached stops the run. Counts are totals over resumes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Budget {
+    /// Wall-clock seconds of this invocation.
+    pub seconds: Option<f64>,
+    /// Total episodes.
+    pub episodes: Option<u64>,
+}
+
+/// Counters kept across resumes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Counters {
+    /// Finished episodes.
+    pub episodes: u64,
+    /// Transitions collected.
+    pub transitions: u64,
+    /// Learner updates.
+    pub updates: u64,
+    /// Seconds spent training, over all invocations.
+    pub train_secs: f64,
+}
+
+/// One point of the learning curve: a finished episode.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CurvePoint {
+    /// Episode number (1-based).
+    pub episode: u64,
+    /// Transitions collected so far.
+    pub transitions: u64,
+    /// Updates so far.
+    pub updates: u64,
+    /// Training seconds so far.
+    pub secs: f64,
+    /// Steps of the episode.
+    pub steps: usize,
+    /// Reward per step of the episode (AER of one episode).
+    pub reward_per_step: f64,
+    /// Steps per millimetre of the episode (AES of one episode).
+    pub steps_per_mm: f64,
+    /// Reached the target.
+    pub success: bool,
+}
+
+/// Where a run's field came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FieldInfo {
+    /// `e1`, `e2`, `e3` or `custom`.
+    pub env: String,
+    /// Piles.
+    pub piles: usize,
+    /// Field seed, when generated.
+    pub seed: Option<u64>,
+}
+
+impl FieldInfo {
+    /// Describes a terrain.
+    pub fn of(t: &Terrain) -> Self {
+        Self {
+            env: t.kind().to_string(),
+            piles: t.piles().len(),
+            seed: t.data().seed,
+        }
+    }
+}
+
+/// The JSON part of a checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointMeta {
+    /// Format version (1).
+    pub version: u32,
+    /// The method.
+    pub method: Method,
+    /// Run seed.
+    pub seed: u64,
+    /// Model parameters.
+    pub model: ModelConfig,
+    /// Learner and schedule.
+    pub agent: AgentConfig,
+    /// The field's description.
+    pub field: FieldInfo,
+    /// The field itself.
+    pub terrain: TerrainData,
+    /// Counters.
+    pub counters: Counters,
+    /// Adam steps of the policy, critic and temperature optimisers.
+    pub optimiser_steps: [i64; 3],
+    /// Tensor file, relative to the folder.
+    pub weights: String,
+    /// The checkpoint this run started from, if it was fine-tuned.
+    #[serde(default)]
+    pub init_from: Option<String>,
+}
+
+/// Name of the JSON file of a checkpoint folder.
+pub const CHECKPOINT_FILE: &str = "checkpoint.json";
+/// Name of the learning curve file.
+pub const CURVE_FILE: &str = "curve.json";
+
+/// Writes `bytes` to `path` through a temporary file and a rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), AgentError> {
+    use std::io::Write;
+    let tmp = path.with_extension("tmp");
+    let mut f = std::fs::File::create(&tmp).map_err(|e| AgentError::io(&tmp, e))?;
+    f.write_all(bytes).map_err(|e| AgentError::io(&tmp, e))?;
+    f.sync_all().map_err(|e| AgentError::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| AgentError::io(path, e))
+}
+
+/// A loaded checkpoint: its description and a learner with its weights.
+#[derive(Debug)]
+pub struct Loaded {
+    /// The JSON part.
+    pub meta: CheckpointMeta,
+    /// The learner, weights and optimiser state restored.
+    pub learner: Learner,
+    /// The field.
+    pub terrain: Arc<Terrain>,
+}
+
+/// Reads a checkpoint folder. Every failure is an error naming what is wrong; nothing is changed.
+pub fn load_checkpoint(dir: &Path, device: Device) -> Result<Loaded, AgentError> {
+    let path = dir.join(CHECKPOINT_FILE);
+    let text = std::fs::read_to_string(&path).map_err(|e| AgentError::io(&path, e))?;
+    let meta: CheckpointMeta = serde_json::from_str(&text)
+        .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", path.display())))?;
+    if meta.version != 1 {
+        return Err(AgentError::Checkpoint(format!(
+            "version {} is not supported (1 is)",
+            meta.version
+        )));
+    }
+    meta.model.validate()?;
+    meta.agent.validate()?;
+    if meta.weights.contains('/') || meta.weights.contains("..") {
+        return Err(AgentError::Checkpoint(format!(
+            "weights file {:?} is not a plain name",
+            meta.weights
+        )));
+    }
+    let terrain = Arc::new(Terrain::from_data(meta.terrain.clone())?);
+    let mut learner = Learner::new(meta.method.net_shape(), meta.agent.sac.clone(), device)?;
+    let wpath = dir.join(&meta.weights);
+    let tensors = Tensor::load_multi(&wpath)
+        .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", wpath.display())))?;
+    learner.load_state(tensors, meta.optimiser_steps, true)?;
+    learner.updates = meta.counters.updates;
+    Ok(Loaded {
+        meta,
+        learner,
+        terrain,
+    })
+}
+
+/// What the trainer reports while it runs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Progress {
+    /// Counters.
+    pub counters: Counters,
+    /// Over the last `window` episodes.
+    pub recent: Summary,
+    /// Updates per second in this invocation.
+    pub updates_per_sec: f64,
+    /// Last update's statistics.
+    pub last: UpdateStats,
+    /// Fraction of the budget used, when it is known.
+    pub fraction: Option<f64>,
+}
+
+/// A training run on one field.
+#[derive(Debug)]
+pub struct Trainer {
+    meta: CheckpointMeta,
+    terrain: Arc<Terrain>,
+    learner: Learner,
+    buffer: ReplayBuffer,
+    env: VecEnv,
+    oracle: ThreadedTfm,
+    warmup_rng: ChaCha8Rng,
+    batch_rng: ChaCha8Rng,
+    recent: VecDeque<EpisodeRecord>,
+    curve: Vec<CurvePoint>,
+    out: PathBuf,
+    owed: f64,
+    fresh: bool,
+    last: UpdateStats,
+}
+
+fn threads(cfg: &TrainConfig) {
+    if cfg.torch_threads > 0 {
+        tch::set_num_threads(cfg.torch_threads as i32);
+    }
+}
+
+impl Trainer {
+    /// A new run of `method` on `terrain`, writing to `out`.
+    pub fn new(
+        method: Method,
+        model: ModelConfig,
+        agent: AgentConfig,
+        terrain: Arc<Terrain>,
+        seed: u64,
+        out: &Path,
+    ) -> Result<Self, AgentError> {
+        model.validate()?;
+        agent.validate()?;
+        threads(&agent.train);
+        tch::manual_seed(seed as i64);
+        let learner = Learner::new(
+            method.net_shape(),
+            agent.sac.clone(),
+            Device::cuda_if_available(),
+        )?;
+        let meta = CheckpointMeta {
+            version: 1,
+            method,
+            seed,
+            model,
+            agent,
+            field: FieldInfo::of(&terrain),
+            terrain: terrain.data().clone(),
+            counters: Counters::default(),
+            optimiser_steps: [0; 3],
+            weights: String::new(),
+            init_from: None,
+        };
+        Self::assemble(meta, terrain, learner, out, Vec::new(), true)
+    }
+
+    /// Continues the run saved in `dir` (written back to `dir`).
+    pub fn resume(dir: &Path) -> Result<Self, AgentError> {
+        let l = load_checkpoint(dir, Device::cuda_if_available())?;
+        threads(&l.meta.agent.train);
+        tch::manual_seed((l.meta.seed ^ l.meta.counters.episodes.rotate_left(20)) as i64);
+        let curve = std::fs::read_to_string(dir.join(CURVE_FILE))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or_default();
+        Self::assemble(l.meta, l.terrain, l.learner, dir, curve, false)
+    }
+
+    /// Fine-tunes the policy saved in `from` on another field (Table 5): weights and optimiser
+    /// state are kept, counters start at zero, the buffer starts empty.
+    pub fn fine_tune(
+        from: &Path,
+        terrain: Arc<Terrain>,
+        seed: u64,
+        out: &Path,
+        agent: Option<AgentConfig>,
+    ) -> Result<Self, AgentError> {
+        let l = load_checkpoint(from, Device::cuda_if_available())?;
+        let mut meta = l.meta;
+        if let Some(a) = agent {
+            a.validate()?;
+            meta.agent = a;
+        }
+        threads(&meta.agent.train);
+        tch::manual_seed(seed as i64);
+        meta.seed = seed;
+        meta.field = FieldInfo::of(&terrain);
+        meta.terrain = terrain.data().clone();
+        meta.counters = Counters::default();
+        meta.init_from = Some(from.display().to_string());
+        let mut learner = l.learner;
+        learner.updates = 0;
+        Self::assemble(meta, terrain, learner, out, Vec::new(), false)
+    }
+
+    fn assemble(
+        meta: CheckpointMeta,
+        terrain: Arc<Terrain>,
+        learner: Learner,
+        out: &Path,
+        curve: Vec<CurvePoint>,
+        fresh: bool,
+    ) -> Result<Self, AgentError> {
+        let m = meta.method;
+        let t = &meta.agent.train;
+        let stream = meta.seed ^ meta.counters.episodes.rotate_left(32);
+        let env = VecEnv::training(m, &meta.model, terrain.clone(), t.envs, stream ^ 0x0e57)?;
+        let oracle = ThreadedTfm::new(meta.model.build_tfm(m.gait())?, t.tfm_threads);
+        let buffer = ReplayBuffer::new(
+            ExperienceShape {
+                agents: m.agents(),
+                obs: m.obs_dim(),
+                action: m.action_dim(),
+                options: m.option_dims().len(),
+            },
+            t.buffer_size,
+        )?;
+        std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
+        let recent = curve
+            .iter()
+            .rev()
+            .take(t.window)
+            .rev()
+            .map(|p: &CurvePoint| EpisodeRecord {
+                steps: p.steps,
+                distance_mm: p.steps as f64 / p.steps_per_mm.max(1e-12),
+                total_reward: Some(p.reward_per_step * p.steps as f64),
+                success: p.success,
+            })
+            .collect();
+        Ok(Self {
+            warmup_rng: ChaCha8Rng::seed_from_u64(stream ^ 0x3a2d),
+            batch_rng: ChaCha8Rng::seed_from_u64(stream ^ 0xba7c),
+            meta,
+            terrain,
+            learner,
+            buffer,
+            env,
+            oracle,
+            recent,
+            curve,
+            out: out.to_path_buf(),
+            owed: 0.0,
+            fresh,
+            last: UpdateStats::default(),
+        })
+    }
+
+    /// The learner.
+    pub fn learner(&self) -> &Learner {
+        &self.learner
+    }
+
+    /// The checkpoint description (counters are current).
+    pub fn meta(&self) -> &CheckpointMeta {
+        &self.meta
+    }
+
+    /// The field.
+    pub fn terrain(&self) -> &Arc<Terrain> {
+        &self.terrain
+    }
+
+    /// The learning curve so far.
+    pub fn curve(&self) -> &[CurvePoint] {
+        &self.curve
+    }
+
+    /// The replay buffer.
+    pub fn buffer(&self) -> &ReplayBuffer {
+        &self.buffer
+    }
+
+    /// AER/AES/ASR over the last `window` episodes.
+    pub fn recent(&self) -> Summary {
+        Summary::of(&self.recent.iter().copied().collect::<Vec<_>>())
+    }
+
+    /// Trains until the budget is used, calling `progress` about twice a second and writing a
+    /// checkpoint every `checkpoint_secs` and at the end.
+    pub fn run(
+        &mut self,
+        budget: Budget,
+        progress: &mut dyn FnMut(&Progress),
+    ) -> Result<(), AgentError> {
+        let t0 = Instant::now();
+        let secs0 = self.meta.counters.train_secs;
+        let updates0 = self.meta.counters.updates;
+        let mut last_report = Instant::now();
+        let mut last_ckpt = Instant::now();
+        let cfg = self.meta.agent.train.clone();
+        let batch = self.meta.agent.sac.batch_size;
+        let start_learning = if self.fresh {
+            cfg.warmup.max(batch)
+        } else {
+            batch
+        };
+        let device = self.learner.device();
+        loop {
+            let elapsed = t0.elapsed().as_secs_f64();
+            let done_time = budget.seconds.is_some_and(|s| elapsed >= s);
+            let done_eps = budget
+                .episodes
+                .is_some_and(|e| self.meta.counters.episodes >= e);
+            if done_time || done_eps {
+                break;
+            }
+            let random = (self.fresh && (self.meta.counters.transitions as usize) < cfg.warmup)
+                .then_some(&mut self.warmup_rng);
+            let steps = self
+                .env
+                .step(&self.learner, false, random, &mut self.oracle)?;
+            for s in &steps {
+                self.buffer.push(&s.experience)?;
+                self.meta.counters.transitions += 1;
+                if let Some(r) = s.finished {
+                    self.finish_episode(r, secs0 + t0.elapsed().as_secs_f64());
+                    if budget
+                        .episodes
+                        .is_some_and(|e| self.meta.counters.episodes >= e)
+                    {
+                        break;
+                    }
+                }
+            }
+            if self.buffer.len() >= start_learning {
+                self.owed += steps.len() as f64 * cfg.update_ratio;
+                while self.owed >= 1.0 {
+                    let b = self.buffer.sample(&mut self.batch_rng, batch, device)?;
+                    self.last = self.learner.update(&b)?;
+                    self.meta.counters.updates += 1;
+                    self.owed -= 1.0;
+                }
+            }
+            self.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
+            if last_report.elapsed().as_secs_f64() >= 0.5 {
+                last_report = Instant::now();
+                progress(&self.progress(&budget, t0, updates0));
+            }
+            if last_ckpt.elapsed().as_secs_f64() >= cfg.checkpoint_secs {
+                last_ckpt = Instant::now();
+                self.save()?;
+            }
+        }
+        self.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
+        progress(&self.progress(&budget, t0, updates0));
+        self.save()
+    }
+
+    fn progress(&self, budget: &Budget, t0: Instant, updates0: u64) -> Progress {
+        let el = t0.elapsed().as_secs_f64();
+        let f_time = budget.seconds.map(|s| el / s.max(1e-9));
+        let f_eps = budget
+            .episodes
+            .map(|e| self.meta.counters.episodes as f64 / e.max(1) as f64);
+        let fraction = match (f_time, f_eps) {
+            (Some(a), Some(b)) => Some(a.max(b)),
+            (a, b) => a.or(b),
+        };
+        Progress {
+            counters: self.meta.counters,
+            recent: self.recent(),
+            updates_per_sec: (self.meta.counters.updates - updates0) as f64 / el.max(1e-9),
+            last: self.last,
+            fraction: fraction.map(|f| f.min(1.0)),
+        }
+    }
+
+    fn finish_episode(&mut self, r: EpisodeRecord, secs: f64) {
+        self.meta.counters.episodes += 1;
+        self.recent.push_back(r);
+        while self.recent.len() > self.meta.agent.train.window {
+            self.recent.pop_front();
+        }
+        self.curve.push(CurvePoint {
+            episode: self.meta.counters.episodes,
+            transitions: self.meta.counters.transitions,
+            updates: self.meta.counters.updates,
+            secs,
+            steps: r.steps,
+            reward_per_step: r.total_reward.unwrap_or(0.0) / r.steps.max(1) as f64,
+            steps_per_mm: r.steps as f64 / r.distance_mm.max(1e-9),
+            success: r.success,
+        });
+    }
+
+    /// Writes the checkpoint and the learning curve (atomically, see the module docs).
+    pub fn save(&mut self) -> Result<(), AgentError> {
+        let (tensors, steps) = self.learner.state();
+        let name = format!("weights-{:08}.ot", self.meta.counters.updates);
+        let wpath = self.out.join(&name);
+        let tmp = self.out.join(format!("{name}.tmp"));
+        Tensor::save_multi(&tensors, &tmp)?;
+        std::fs::rename(&tmp, &wpath).map_err(|e| AgentError::io(&wpath, e))?;
+        let old = std::mem::replace(&mut self.meta.weights, name.clone());
+        self.meta.optimiser_steps = steps;
+        let json = serde_json::to_vec_pretty(&self.meta)
+            .map_err(|e| AgentError::Checkpoint(e.to_string()))?;
+        write_atomic(&self.out.join(CHECKPOINT_FILE), &json)?;
+        let curve =
+            serde_json::to_vec(&self.curve).map_err(|e| AgentError::Checkpoint(e.to_string()))?;
+        write_atomic(&self.out.join(CURVE_FILE), &curve)?;
+        if !old.is_empty() && old != name {
+            let _ = std::fs::remove_file(self.out.join(old));
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,60 @@
+//! Tiny budgets for tests that train.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use hexgait_agents::sac::SacConfig;
+use hexgait_agents::train::{AgentConfig, TrainConfig, Trainer};
+use hexgait_agents::Method;
+use hexgait_core::terrain::{EnvKind, Terrain};
+use hexgait_core::ModelConfig;
+
+/// Small networks and a short schedule.
+pub fn tiny_agent() -> AgentConfig {
+    AgentConfig {
+        sac: SacConfig {
+            hidden: 16,
+            features: 8,
+            attention: 4,
+            batch_size: 32,
+            ..SacConfig::default()
+        },
+        train: TrainConfig {
+            envs: 2,
+            warmup: 64,
+            update_ratio: 0.5,
+            buffer_size: 10_000,
+            checkpoint_secs: 1e6,
+            torch_threads: 1,
+            tfm_threads: 1,
+            window: 200,
+        },
+    }
+}
+
+/// The default field, E3 with 150 piles, seed 1.
+pub fn field() -> Arc<Terrain> {
+    let m = ModelConfig::default();
+    Arc::new(Terrain::generate(EnvKind::E3, 150, 1, &m.terrain).unwrap())
+}
+
+/// A fresh trainer of `method` writing to `dir`.
+pub fn trainer(method: Method, dir: &Path, seed: u64) -> Trainer {
+    Trainer::new(
+        method,
+        ModelConfig::default(),
+        tiny_agent(),
+        field(),
+        seed,
+        dir,
+    )
+    .unwrap()
+}
+
+/// A scratch folder under the target directory, emptied.
+pub fn scratch(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("hexgait-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}

@@ -1,0 +1,152 @@
+//! Training, checkpoints, resume and evaluation on tiny budgets.
+
+mod common;
+
+use hexgait_agents::rollout::{evaluate, ThreadedTfm};
+use hexgait_agents::train::{load_checkpoint, Budget, Trainer, CHECKPOINT_FILE, CURVE_FILE};
+use hexgait_agents::{AgentError, Method};
+use hexgait_core::metrics::evaluation_pairs;
+use hexgait_core::tfm::GaitMode;
+use hexgait_core::ModelConfig;
+use tch::Device;
+
+fn episodes(n: u64) -> Budget {
+    Budget {
+        seconds: None,
+        episodes: Some(n),
+    }
+}
+
+#[test]
+fn every_learned_method_trains_and_checkpoints() {
+    for m in Method::ALL {
+        let dir = common::scratch(&format!("all-{m}"));
+        let mut sut = common::trainer(m, &dir, 1);
+        let mut calls = 0;
+        sut.run(episodes(2), &mut |_| calls += 1).unwrap();
+        assert!(calls >= 1, "{m}: progress was never reported");
+        assert!(sut.meta().counters.episodes >= 2, "{m}");
+        assert!(sut.meta().counters.updates > 0, "{m}: no update ran");
+        let l = load_checkpoint(&dir, Device::Cpu).unwrap();
+        assert_eq!(l.meta.method, m);
+        assert_eq!(l.meta.counters, sut.meta().counters);
+    }
+}
+
+#[test]
+fn resume_continues_the_counters_and_the_curve() {
+    let dir = common::scratch("resume");
+    let mut first = common::trainer(Method::HybridMasac, &dir, 2);
+    first.run(episodes(2), &mut |_| {}).unwrap();
+    let c1 = first.meta().counters;
+    let w1 = first.meta().weights.clone();
+    drop(first);
+    let mut sut = Trainer::resume(&dir).unwrap();
+    assert_eq!(sut.meta().counters, c1);
+    sut.run(episodes(4), &mut |_| {}).unwrap();
+    let c2 = sut.meta().counters;
+    assert!(c2.episodes >= 4 && c2.updates > c1.updates && c2.train_secs > c1.train_secs);
+    assert_eq!(sut.curve().len() as u64, c2.episodes);
+    let curve: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(dir.join(CURVE_FILE)).unwrap()).unwrap();
+    assert_eq!(curve.len() as u64, c2.episodes);
+    // The old tensor file is gone, the new one is named in the checkpoint.
+    assert!(!dir.join(&w1).exists());
+    assert!(dir.join(&sut.meta().weights).exists());
+}
+
+#[test]
+fn a_damaged_checkpoint_is_a_clear_error_and_is_left_alone() {
+    let dir = common::scratch("damaged");
+    let mut t = common::trainer(Method::SacTripod, &dir, 3);
+    t.run(episodes(1), &mut |_| {}).unwrap();
+    let weights = dir.join(&t.meta().weights);
+    drop(t);
+    // Garbage tensors.
+    let good = std::fs::read(&weights).unwrap();
+    std::fs::write(&weights, b"not a tensor file").unwrap();
+    let e = load_checkpoint(&dir, Device::Cpu).unwrap_err();
+    assert!(matches!(e, AgentError::Checkpoint(_)), "{e}");
+    assert!(Trainer::resume(&dir).is_err());
+    assert_eq!(std::fs::read(&weights).unwrap(), b"not a tensor file");
+    std::fs::write(&weights, &good).unwrap();
+    // A truncated description.
+    let json = std::fs::read_to_string(dir.join(CHECKPOINT_FILE)).unwrap();
+    std::fs::write(dir.join(CHECKPOINT_FILE), &json[..json.len() / 2]).unwrap();
+    let e = load_checkpoint(&dir, Device::Cpu).unwrap_err();
+    assert!(e.to_string().contains("checkpoint.json"), "{e}");
+    // A weights name that escapes the folder.
+    let bad = json.replace(&format!("\"{}\"", t_weights_name(&json)), "\"../x.ot\"");
+    std::fs::write(dir.join(CHECKPOINT_FILE), bad).unwrap();
+    assert!(load_checkpoint(&dir, Device::Cpu).is_err());
+    std::fs::write(dir.join(CHECKPOINT_FILE), &json).unwrap();
+    assert!(load_checkpoint(&dir, Device::Cpu).is_ok());
+}
+
+fn t_weights_name(json: &str) -> String {
+    let v: serde_json::Value = serde_json::from_str(json).unwrap();
+    v["weights"].as_str().unwrap().to_string()
+}
+
+#[test]
+fn evaluation_of_a_checkpoint_is_repeatable() {
+    let dir = common::scratch("eval");
+    let mut t = common::trainer(Method::HybridMasac, &dir, 4);
+    t.run(episodes(2), &mut |_| {}).unwrap();
+    drop(t);
+    let l = load_checkpoint(&dir, Device::Cpu).unwrap();
+    let model = ModelConfig::default();
+    let tfm = model.build_tfm(GaitMode::Free).unwrap();
+    let pairs = evaluation_pairs(&tfm, &l.terrain, &model.game, 6, 2).unwrap();
+    let mut oracle = ThreadedTfm::new(tfm.clone(), 2);
+    let a = evaluate(
+        &l.learner,
+        l.meta.method,
+        &model,
+        l.terrain.clone(),
+        &pairs,
+        &mut oracle,
+    )
+    .unwrap();
+    let b = evaluate(
+        &l.learner,
+        l.meta.method,
+        &model,
+        l.terrain.clone(),
+        &pairs,
+        &mut ThreadedTfm::new(tfm, 1),
+    )
+    .unwrap();
+    assert_eq!(a.len(), 6);
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(x.record, y.record);
+        assert_eq!(x.plan, y.plan);
+        assert!(x.record.steps >= 1 && x.record.steps <= 100);
+        assert_eq!(x.plan.stances.len(), x.plan.phases.len() + 1);
+    }
+}
+
+#[test]
+fn fine_tuning_starts_from_the_saved_policy_on_another_field() {
+    let src = common::scratch("ft-src");
+    let dst = common::scratch("ft-dst");
+    let mut t = common::trainer(Method::HybridMasac, &src, 5);
+    t.run(episodes(1), &mut |_| {}).unwrap();
+    drop(t);
+    let other = std::sync::Arc::new(
+        hexgait_core::terrain::Terrain::generate(
+            hexgait_core::terrain::EnvKind::E1,
+            200,
+            9,
+            &ModelConfig::default().terrain,
+        )
+        .unwrap(),
+    );
+    let mut sut = Trainer::fine_tune(&src, other, 9, &dst, None).unwrap();
+    assert_eq!(sut.meta().counters.episodes, 0);
+    assert_eq!(sut.meta().field.env, "e1");
+    sut.run(episodes(1), &mut |_| {}).unwrap();
+    let l = load_checkpoint(&dst, Device::Cpu).unwrap();
+    assert!(l.meta.init_from.is_some());
+    assert_eq!(l.meta.field.piles, 200);
+}

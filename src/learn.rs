@@ -1,0 +1,289 @@
+//! `hexgait train` and `hexgait eval`: the learned methods on one machine.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+
+use hexgait_agents::rollout::{evaluate, Evaluated, ThreadedTfm};
+use hexgait_agents::train::{
+    load_checkpoint, AgentConfig, Budget, Progress, Trainer, CHECKPOINT_FILE,
+};
+use hexgait_agents::Method;
+use hexgait_core::astar::Plan;
+use hexgait_core::metrics::{evaluation_pairs, EpisodeRecord, Summary};
+use hexgait_core::terrain::Terrain;
+use hexgait_core::tfm::{GaitMode, TRIPODS};
+use hexgait_core::ModelConfig;
+
+use crate::{field, write_atomic, FieldSpec};
+
+/// Name of the evaluation file `hexgait train` writes into its folder.
+pub const EVAL_FILE: &str = "eval.json";
+
+/// Share of steps by gait type (Fig. 7), from the number of swinging legs.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct GaitStats {
+    /// Three legs swing, alternating (a tripod).
+    pub tripod: f64,
+    /// Two legs swing.
+    pub quadruped: f64,
+    /// One leg swings.
+    pub wave: f64,
+    /// Anything else (no leg or three non-alternating legs).
+    pub other: f64,
+    /// Steps counted.
+    pub steps: usize,
+}
+
+impl GaitStats {
+    /// Counts the feasible steps of `plans`.
+    pub fn of<'a>(plans: impl IntoIterator<Item = &'a Plan>) -> Self {
+        let mut c = [0usize; 4];
+        for p in plans {
+            for s in &p.phases {
+                let swing = s.iter().filter(|x| !**x).count();
+                let k = match swing {
+                    3 if TRIPODS.contains(s) => 0,
+                    2 => 1,
+                    1 => 2,
+                    _ => 3,
+                };
+                c[k] += 1;
+            }
+        }
+        let n: usize = c.iter().sum();
+        let f = |k: usize| c[k] as f64 / n.max(1) as f64;
+        Self {
+            tripod: f(0),
+            quadruped: f(1),
+            wave: f(2),
+            other: f(3),
+            steps: n,
+        }
+    }
+}
+
+/// What `hexgait eval` prints with `--json` and `hexgait train` writes to `eval.json`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EvalReport {
+    /// Method name.
+    pub method: String,
+    /// Checkpoint folder.
+    pub checkpoint: String,
+    /// Field evaluated on.
+    pub env: String,
+    /// Piles.
+    pub piles: usize,
+    /// Field seed.
+    pub seed: Option<u64>,
+    /// Whether the field is the one the policy was trained on.
+    pub same_field: bool,
+    /// Pair seed.
+    pub pair_seed: u64,
+    /// AER, AES, ASR.
+    #[serde(flatten)]
+    pub summary: Summary,
+    /// Gait types of the successful and failed plans together.
+    pub gaits: GaitStats,
+    /// Training episodes behind the policy.
+    pub trained_episodes: u64,
+    /// Training seconds behind the policy.
+    pub trained_secs: f64,
+    /// Mean wall time of one policy step for all pairs at once [ms].
+    pub step_ms: f64,
+    /// Every pair: start, record, plan.
+    pub pairs: Vec<Evaluated>,
+}
+
+/// Evaluates the checkpoint in `dir` on `pairs` pairs of `terrain` (its own field when `None`).
+pub fn eval_checkpoint(
+    dir: &Path,
+    terrain: Option<Terrain>,
+    pairs: usize,
+    pair_seed: u64,
+) -> Result<EvalReport> {
+    let l = load_checkpoint(dir, tch::Device::cuda_if_available())
+        .with_context(|| format!("loading checkpoint {}", dir.display()))?;
+    let same_field = terrain.is_none();
+    let terrain = Arc::new(terrain.unwrap_or_else(|| (*l.terrain).clone()));
+    let m = l.meta.method;
+    let model = &l.meta.model;
+    let tfm = model.build_tfm(GaitMode::Free)?;
+    let starts = evaluation_pairs(&tfm, &terrain, &model.game, pairs, pair_seed)?;
+    let mut oracle = ThreadedTfm::new(model.build_tfm(m.gait())?, l.meta.agent.train.tfm_threads);
+    let t0 = Instant::now();
+    let done = evaluate(&l.learner, m, model, terrain.clone(), &starts, &mut oracle)?;
+    let secs = t0.elapsed().as_secs_f64();
+    let records: Vec<EpisodeRecord> = done.iter().map(|e| e.record).collect();
+    let max_steps = records.iter().map(|r| r.steps).max().unwrap_or(1).max(1);
+    Ok(EvalReport {
+        method: m.name().into(),
+        checkpoint: dir.display().to_string(),
+        env: terrain.kind().to_string(),
+        piles: terrain.piles().len(),
+        seed: terrain.data().seed,
+        same_field,
+        pair_seed,
+        summary: Summary::of(&records),
+        gaits: GaitStats::of(done.iter().map(|e| &e.plan)),
+        trained_episodes: l.meta.counters.episodes,
+        trained_secs: l.meta.counters.train_secs,
+        step_ms: 1000.0 * secs / max_steps as f64,
+        pairs: done,
+    })
+}
+
+/// Options of `hexgait train`.
+#[derive(Debug, Clone)]
+pub struct TrainArgs {
+    /// Method.
+    pub method: Method,
+    /// Field (ignored with `resume`).
+    pub field: FieldSpec,
+    /// Budget.
+    pub budget: Budget,
+    /// Folder.
+    pub out: PathBuf,
+    /// Continue the run in `out`.
+    pub resume: bool,
+    /// Fine-tune from this checkpoint on `field`.
+    pub init: Option<PathBuf>,
+    /// Learner/schedule overrides (JSON file).
+    pub agent: Option<PathBuf>,
+    /// Evaluation pairs after training (0: none).
+    pub pairs: usize,
+    /// Their seed.
+    pub pair_seed: u64,
+    /// Show a progress bar.
+    pub progress: bool,
+}
+
+/// Reads an agent configuration file (any subset of `hexgait agent-config`).
+pub fn load_agent_config(path: Option<&Path>) -> Result<AgentConfig> {
+    let Some(p) = path else {
+        return Ok(AgentConfig::default());
+    };
+    let text = std::fs::read_to_string(p)
+        .with_context(|| format!("reading agent config {}", p.display()))?;
+    let c: AgentConfig =
+        serde_json::from_str(&text).with_context(|| format!("in agent config {}", p.display()))?;
+    c.validate()
+        .with_context(|| format!("in agent config {}", p.display()))?;
+    Ok(c)
+}
+
+/// `hexgait train`: trains, checkpoints, then evaluates into `out/eval.json`.
+pub fn train(model: &ModelConfig, a: &TrainArgs) -> Result<Option<EvalReport>> {
+    if a.budget.seconds.is_none() && a.budget.episodes.is_none() {
+        bail!("give a budget: --minutes and/or --episodes");
+    }
+    let ckpt = a.out.join(CHECKPOINT_FILE);
+    let mut trainer = if a.resume {
+        if a.init.is_some() {
+            bail!("--resume and --init exclude each other");
+        }
+        Trainer::resume(&a.out).with_context(|| format!("resuming from {}", a.out.display()))?
+    } else {
+        if ckpt.exists() {
+            bail!(
+                "{} already holds a checkpoint: pass --resume to continue it, or choose another --out",
+                a.out.display()
+            );
+        }
+        let terrain = Arc::new(field(model, &a.field)?);
+        let seed = a.field.seed;
+        match &a.init {
+            Some(from) => {
+                let agent = a
+                    .agent
+                    .as_deref()
+                    .map(|p| load_agent_config(Some(p)))
+                    .transpose()?;
+                Trainer::fine_tune(from, terrain, seed, &a.out, agent)
+                    .with_context(|| format!("fine-tuning from {}", from.display()))?
+            }
+            None => {
+                let agent = load_agent_config(a.agent.as_deref())?;
+                Trainer::new(a.method, model.clone(), agent, terrain, seed, &a.out)?
+            }
+        }
+    };
+    let bar = if a.progress {
+        ProgressBar::new(1000)
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{prefix} [{bar:25}] {elapsed_precise} {msg}")
+            .expect("static template")
+            .progress_chars("=> "),
+    );
+    bar.set_prefix(trainer.meta().method.name().to_string());
+    // Without a terminal the bar is hidden; a line every 30 s goes to stderr instead.
+    let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
+    let mut last_line = Instant::now();
+    let mut report = |p: &Progress| {
+        if let Some(f) = p.fraction {
+            bar.set_position((f * 1000.0) as u64);
+        }
+        let msg = format!(
+            "ep {} | ASR(200) {:.0}% | AER {:.2} | AES {:.3} | {:.1} upd/s | alpha {:.3}/{:.3}",
+            p.counters.episodes,
+            100.0 * p.recent.asr,
+            p.recent.aer.unwrap_or(0.0),
+            p.recent.aes,
+            p.updates_per_sec,
+            p.last.alpha_discrete,
+            p.last.alpha_continuous,
+        );
+        if a.progress && !tty && last_line.elapsed().as_secs_f64() >= 30.0 {
+            last_line = Instant::now();
+            eprintln!("[{:>6.0} s] {msg}", p.counters.train_secs);
+        }
+        bar.set_message(msg);
+    };
+    let res = trainer.run(a.budget, &mut report);
+    bar.finish();
+    res.with_context(|| format!("training into {}", a.out.display()))?;
+    let c = trainer.meta().counters;
+    eprintln!(
+        "trained {} episodes, {} transitions, {} updates in {:.0} s; checkpoint {}",
+        c.episodes,
+        c.transitions,
+        c.updates,
+        c.train_secs,
+        ckpt.display()
+    );
+    drop(trainer);
+    if a.pairs == 0 {
+        return Ok(None);
+    }
+    let r = eval_checkpoint(&a.out, None, a.pairs, a.pair_seed)?;
+    write_atomic(
+        &a.out.join(EVAL_FILE),
+        serde_json::to_string(&r)?.as_bytes(),
+    )?;
+    Ok(Some(r))
+}
+
+/// The one-line summary of an evaluation.
+pub fn eval_line(r: &EvalReport) -> String {
+    format!(
+        "{} on {} ({} piles, seed {}): AER {:.3}, AES {:.3}, ASR {:.0}% over {} pairs; gaits tripod {:.0}% quadruped {:.0}% wave {:.0}%",
+        r.method,
+        r.env,
+        r.piles,
+        r.seed.map(|s| s.to_string()).unwrap_or_else(|| "-".into()),
+        r.summary.aer.unwrap_or(f64::NAN),
+        r.summary.aes,
+        100.0 * r.summary.asr,
+        r.summary.episodes,
+        100.0 * r.gaits.tripod,
+        100.0 * r.gaits.quadruped,
+        100.0 * r.gaits.wave,
+    )
+}
