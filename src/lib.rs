@@ -5,8 +5,10 @@
 //!
 //! Output formats are documented in `docs/cli.md`.
 
+pub mod charts;
 pub mod draw;
 pub mod learn;
+pub mod report;
 
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
@@ -290,93 +292,74 @@ pub fn run_astar(
     })
 }
 
-/// `hexgait run`: the main job on one machine. Until training exists: both A* baselines on the
-/// default field (E3, 150 piles), their metrics on stdout and in `DIR/metrics.json`, a Markdown
-/// report and pictures in `DIR`.
+/// `hexgait run`: the main job on one machine. Both A* baselines on the field (E3, 150 piles by
+/// default) into `DIR/astar.json`; Hybrid-MASAC trained for `minutes` into
+/// `DIR/hybrid-masac-<env>-<piles>-s<seed>` and evaluated; `DIR/report.md` with the figures.
+/// Rerunning is safe: A* results and a finished run are reused, an unfinished run is resumed for
+/// the minutes it still has.
 pub fn run_main_job(
     cfg: &ModelConfig,
     spec: &FieldSpec,
     pairs: usize,
     pair_seed: u64,
+    minutes: f64,
     out_dir: &Path,
 ) -> Result<Vec<AstarReport>> {
     std::fs::create_dir_all(out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
     let terrain = field(cfg, spec)?;
-    let t0 = Instant::now();
     let mut reports = Vec::new();
     for mode in [GaitMode::Tripod, GaitMode::Free] {
         reports.push(run_astar(cfg, &terrain, mode, pairs, pair_seed, true)?);
     }
-    let robot = Robot::new(cfg.robot.clone())?;
+    let astar = out_dir.join("astar.json");
+    write_atomic(&astar, serde_json::to_string_pretty(&reports)?.as_bytes())?;
     draw::terrain_svg(&terrain, &out_dir.join("terrain.svg"))?;
-    let mut pictures = Vec::new();
-    for r in &reports {
-        let name = format!("{}-plan.svg", r.method.replace('*', "star"));
-        if let Some(i) = r.draw_first_plan(
-            &terrain,
-            &robot,
-            cfg.game.target_radius,
-            &out_dir.join(&name),
-        )? {
-            pictures.push((r.method.clone(), name, i));
+    let run = out_dir.join(format!(
+        "hybrid-masac-{}-{}-s{}",
+        terrain.kind(),
+        terrain.piles().len(),
+        spec.seed
+    ));
+    let done = run.join(learn::EVAL_FILE).exists();
+    if !done {
+        let resume = run.join(hexgait_agents::train::CHECKPOINT_FILE).exists();
+        let left = if resume {
+            let l = hexgait_agents::train::load_checkpoint(&run, tch::Device::Cpu)?;
+            (minutes * 60.0 - l.meta.counters.train_secs).max(1.0)
+        } else {
+            minutes * 60.0
+        };
+        let args = learn::TrainArgs {
+            method: hexgait_agents::Method::HybridMasac,
+            field: spec.clone(),
+            budget: hexgait_agents::train::Budget {
+                seconds: Some(left),
+                episodes: None,
+            },
+            out: run.clone(),
+            resume,
+            init: None,
+            agent: None,
+            pairs,
+            pair_seed,
+            progress: true,
+        };
+        if let Some(r) = learn::train(cfg, &args)? {
+            println!("{}", learn::eval_line(&r));
         }
     }
-    let elapsed = t0.elapsed().as_secs_f64();
-    write_atomic(
-        &out_dir.join("metrics.json"),
-        serde_json::to_string_pretty(&reports)?.as_bytes(),
-    )?;
-    write_atomic(
+    let runs = report::collect_runs(std::slice::from_ref(&run))?;
+    let commands = format!(
+        "hexgait run --env {} --piles {} --seed {} --pairs {pairs} --pair-seed {pair_seed} --minutes {minutes} --out {}",
+        spec.env, spec.piles, spec.seed, out_dir.display()
+    );
+    report::write_report(
+        &runs,
+        std::slice::from_ref(&astar),
         &out_dir.join("report.md"),
-        report_markdown(&reports, &pictures, pairs, elapsed).as_bytes(),
+        &commands,
     )?;
     Ok(reports)
-}
-
-fn report_markdown(
-    reports: &[AstarReport],
-    pictures: &[(String, String, usize)],
-    pairs: usize,
-    elapsed: f64,
-) -> String {
-    let mut s = String::new();
-    s.push_str("# hexgait report\n\n");
-    if let Some(r) = reports.first() {
-        s.push_str(&format!(
-            "Field: {} with {} piles, seed {}; {} start/target pairs from pair seed {}. Wall clock: {:.1} s.\n\n",
-            r.env,
-            r.piles,
-            r.seed.map(|v| v.to_string()).unwrap_or_else(|| "-".into()),
-            pairs,
-            r.pair_seed,
-            elapsed
-        ));
-    }
-    s.push_str("## A* baselines (Table 2, first two rows)\n\n");
-    s.push_str("| Method | AES (ours) | ASR (ours) | AES (paper) | ASR (paper) | mean plan time / pair |\n");
-    s.push_str("|---|---|---|---|---|---|\n");
-    for r in reports {
-        let paper = match r.method.as_str() {
-            "a*-tripod" => ("0.257 ± 0.021", "21% ± 5%"),
-            _ => ("0.189 ± 0.018", "42% ± 3%"),
-        };
-        s.push_str(&format!(
-            "| {} | {:.3} | {:.0}% | {} | {} | {:.3} s |\n",
-            r.method,
-            r.summary.aes,
-            100.0 * r.summary.asr,
-            paper.0,
-            paper.1,
-            r.mean_plan_seconds
-        ));
-    }
-    s.push_str("\nThe paper's numbers are over 5 seeds in its own E3; ours are one field and one pair seed. ");
-    s.push_str("Failed pairs count the 100-step budget in AES (docs/decisions.md).\n\n");
-    s.push_str("## Pictures\n\n- Field: ![terrain](terrain.svg)\n");
-    for (m, f, i) in pictures {
-        s.push_str(&format!("- {m}, pair {i}: ![{m}]({f})\n"));
-    }
-    s
 }
 
 /// Writes a file through a temporary file and a rename, so a reader never sees half of it.

@@ -126,14 +126,33 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
     },
+    /// Write Tables 1, 2 and 5 and the figures for recorded runs, beside the paper's numbers.
+    Report {
+        /// Run folders, or folders holding run folders (two levels deep).
+        #[arg(long, required = true, value_name = "DIR")]
+        runs: Vec<PathBuf>,
+        /// A* results (`hexgait astar --json` output or `hexgait run`'s astar.json).
+        #[arg(long, value_name = "FILE")]
+        astar: Vec<PathBuf>,
+        /// The Markdown file to write; figures go next to it.
+        #[arg(long, default_value = "report/report.md")]
+        out: PathBuf,
+        /// A text file with the commands that made the runs, quoted in the report.
+        #[arg(long, value_name = "FILE")]
+        commands: Option<PathBuf>,
+    },
     /// Print every learner and schedule parameter (Table 4 and our choices) as JSON.
     AgentConfig,
-    /// The main job on one machine: the A* baselines on the default field, metrics and a report.
+    /// The main job on one machine: train Hybrid-MASAC on the default field (E3, 150 piles), evaluate
+    /// it and both A* baselines, write the report. Rerunning continues or reuses what is there.
     Run {
         #[command(flatten)]
         field: FieldArgs,
         #[command(flatten)]
         pairs: PairArgs,
+        /// Training budget [minutes].
+        #[arg(long, default_value_t = 30.0)]
+        minutes: f64,
         /// Output folder for report.md, metrics.json and the pictures.
         #[arg(long, default_value = "out")]
         out: PathBuf,
@@ -288,6 +307,24 @@ fn main() -> Result<()> {
                 println!("{}", hexgait::learn::eval_line(&r));
             }
         }
+        Command::Report {
+            runs,
+            astar,
+            out,
+            commands,
+        } => {
+            let found = hexgait::report::collect_runs(&runs)?;
+            if found.is_empty() {
+                anyhow::bail!("no run folders (with checkpoint.json) under the --runs given");
+            }
+            let cmds = match commands {
+                Some(p) => std::fs::read_to_string(&p)
+                    .with_context(|| format!("reading {}", p.display()))?,
+                None => String::new(),
+            };
+            hexgait::report::write_report(&found, &astar, &out, &cmds)?;
+            println!("{} runs; report: {}", found.len(), out.display());
+        }
         Command::AgentConfig => println!(
             "{}",
             serde_json::to_string_pretty(&hexgait_agents::train::AgentConfig::default())?
@@ -373,11 +410,16 @@ fn main() -> Result<()> {
         Command::Run {
             field,
             pairs: PairArgs { pairs, pair_seed },
+            minutes,
             out,
         } => {
             positive("pairs", pairs)?;
-            let reports = hexgait::run_main_job(&cfg, &field.spec()?, pairs, pair_seed, &out)
-                .with_context(|| format!("main job into {}", out.display()))?;
+            if !(minutes > 0.0 && minutes.is_finite()) {
+                anyhow::bail!("--minutes must be a positive number");
+            }
+            let reports =
+                hexgait::run_main_job(&cfg, &field.spec()?, pairs, pair_seed, minutes, &out)
+                    .with_context(|| format!("main job into {}", out.display()))?;
             println!(
                 "{:<10} {:>7} {:>6} {:>12}",
                 "method", "AES", "ASR", "s/pair"

@@ -87,6 +87,18 @@ pub struct EnvStep {
     pub finished: Option<EpisodeRecord>,
     /// Whether the feasibility model accepted the transition.
     pub feasible: bool,
+    /// When the episode ended: what was left of the start-target distance (x-y) [mm], and the
+    /// share of its steps the feasibility model accepted.
+    pub end: Option<EpisodeEnd>,
+}
+
+/// How far an episode got.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EpisodeEnd {
+    /// Distance left to the target centre (x-y) [mm].
+    pub remaining_mm: f64,
+    /// Share of steps that were feasible.
+    pub feasible_share: f64,
 }
 
 /// Games stepped together.
@@ -297,6 +309,15 @@ impl VecEnv {
             }
             let mut next_obs = Vec::with_capacity(per_obs);
             m.observe(&self.games[g], &mut next_obs);
+            let end = outcome.done.then(|| {
+                let game = &self.games[g];
+                EpisodeEnd {
+                    remaining_mm: 1000.0
+                        * (game.state().stance.pose.position.xy() - game.start().target).norm(),
+                    feasible_share: self.plans[g].phases.len() as f64
+                        / f64::from(game.state().step.max(1)),
+                }
+            });
             let finished = outcome.done.then(|| EpisodeRecord {
                 steps: self.games[g].state().step as usize,
                 distance_mm: self.games[g].start().distance() * 1000.0,
@@ -315,6 +336,7 @@ impl VecEnv {
                 },
                 finished,
                 feasible: verdict.feasible,
+                end,
             });
             if outcome.done {
                 self.restart(g)?;

@@ -16,10 +16,13 @@
 //!
 //! **HFG-DRL's lower layer** (our reading of [24]: "selecting gait types based on some rules"): the
 //! learned upper layer moves the body; the legs whose feet have the least workspace margin at the
-//! new pose swing, to the pile nearest their nominal position there. Gaits are tried in the order
-//! tripod (the tripod of the worst leg), quadruped (the worst leg and the one opposite), wave (the
-//! worst leg alone); the first with a legal phase pattern and every foot inside its polyhedron is
-//! taken, else the tripod.
+//! new pose swing first, each to the pile (of the eight nearest its nominal position two full
+//! steps ahead, within one swing, inside the workspace now) deepest inside the workspace two steps
+//! ahead. Gaits are tried in the order: tripod (the one
+//! that did not swing last, then the other), quadruped (a leg and the one opposite, the three
+//! legs of least margin first), wave (one leg, least margin first); the first with a legal phase
+//! pattern and every foot inside its polyhedron is taken. When none is, the body step is shortened
+//! (1, 1/2, 1/4, 0) and the gaits tried again; else the first tripod.
 
 use serde::{Deserialize, Serialize};
 
@@ -245,50 +248,87 @@ pub fn hfg_lower_layer(game: &Game, body: [f64; 5]) -> HybridAction {
     let robot = game.robot();
     let terrain = game.terrain();
     let cur = game.state().stance;
-    let support_action = LegAction::from_normalized(Phase::Support, [0.0; 3], body, b);
-    let mut pose = cur.pose;
-    pose.position += support_action.body;
-    pose.roll += support_action.tilt[0];
-    pose.pitch += support_action.tilt[1];
-    let margins: [f64; LEGS] =
-        std::array::from_fn(|i| robot.foot_margin(LegId(i as u8), &pose, &cur.feet[i]));
-    let worst = (0..LEGS)
-        .min_by(|&a, &c| margins[a].total_cmp(&margins[c]))
-        .unwrap_or(0);
-    let tripod = if TRIPODS[0][worst] {
-        TRIPODS[0]
-    } else {
-        TRIPODS[1]
-    };
-    let mut quad = [false; LEGS];
-    quad[worst] = true;
-    quad[(worst + 3) % LEGS] = true;
-    let mut wave = [false; LEGS];
-    wave[worst] = true;
-    let build = |swing: &[bool; LEGS]| HybridAction {
-        legs: std::array::from_fn(|i| {
-            if swing[i] {
-                let nominal = pose.to_world(&robot.nominal_foot(LegId(i as u8)));
-                let (pile, _) = terrain.nearest(&nominal);
-                let mut a = support_action;
-                a.phase = Phase::Swing;
-                a.swing = terrain.top(pile) - cur.feet[i];
-                a
-            } else {
-                support_action
-            }
-        }),
-    };
-    let candidates = [tripod, quad, wave];
-    for swing in &candidates {
-        let act = build(swing);
-        if let Ok(p) = game.propose(&act) {
-            if !p.phase_illegal && p.kinematic_violations == 0 {
-                return act;
+    let mut fallback = None;
+    // Swing feet aim at their nominal places under the full step, even when the body moves less.
+    let full = LegAction::from_normalized(Phase::Support, [0.0; 3], body, b);
+    let mut aim = cur.pose;
+    aim.position += full.body * 2.0;
+    aim.roll += full.tilt[0];
+    aim.pitch += full.tilt[1];
+    // Full body step first, then shorter ones: a step the legs cannot follow is shortened.
+    for scale in [1.0, 0.5, 0.25, 0.0] {
+        let scaled = body.map(|v| v * scale);
+        let support_action = LegAction::from_normalized(Phase::Support, [0.0; 3], scaled, b);
+        let mut pose = cur.pose;
+        pose.position += support_action.body;
+        pose.roll += support_action.tilt[0];
+        pose.pitch += support_action.tilt[1];
+        let margins: [f64; LEGS] =
+            std::array::from_fn(|i| robot.foot_margin(LegId(i as u8), &pose, &cur.feet[i]));
+        let mut order: Vec<usize> = (0..LEGS).collect();
+        order.sort_by(|&a, &c| margins[a].total_cmp(&margins[c]));
+        let next = game.next_swing_tripod();
+        let mut candidates: Vec<[bool; LEGS]> = vec![TRIPODS[1 - next], TRIPODS[next]]
+            .into_iter()
+            .map(|support| support.map(|x| !x))
+            .collect();
+        for &leg in order.iter().take(3) {
+            let mut quad = [false; LEGS];
+            quad[leg] = true;
+            quad[(leg + 3) % LEGS] = true;
+            candidates.push(quad);
+        }
+        for &leg in &order {
+            let mut wave = [false; LEGS];
+            wave[leg] = true;
+            candidates.push(wave);
+        }
+        // Foothold: of the piles nearest the nominal foot at the new pose and within one swing,
+        // the one deepest inside the workspace.
+        let foothold = |i: usize| {
+            let leg = LegId(i as u8);
+            let nominal = aim.to_world(&robot.nominal_foot(leg));
+            terrain
+                .nearest_n(&nominal, 8)
+                .into_iter()
+                .map(|(p, _)| terrain.top(p))
+                .filter(|top| {
+                    let d = top - cur.feet[i];
+                    d.x.abs() <= b.swing_xy && d.y.abs() <= b.swing_xy && d.z.abs() <= b.swing_z
+                })
+                .filter(|top| robot.foot_margin(leg, &pose, top) > 0.0)
+                .max_by(|p, q| {
+                    robot
+                        .foot_margin(leg, &aim, p)
+                        .total_cmp(&robot.foot_margin(leg, &aim, q))
+                })
+                .unwrap_or(cur.feet[i])
+        };
+        let build = |swing: &[bool; LEGS]| HybridAction {
+            legs: std::array::from_fn(|i| {
+                if swing[i] {
+                    let mut a = support_action;
+                    a.phase = Phase::Swing;
+                    a.swing = foothold(i) - cur.feet[i];
+                    a
+                } else {
+                    support_action
+                }
+            }),
+        };
+        for swing in &candidates {
+            let act = build(swing);
+            if let Ok(p) = game.propose(&act) {
+                if !p.phase_illegal && p.kinematic_violations == 0 {
+                    return act;
+                }
             }
         }
+        fallback.get_or_insert_with(|| build(&candidates[0]));
     }
-    build(&tripod)
+    fallback.unwrap_or(HybridAction {
+        legs: [LegAction::stay(); LEGS],
+    })
 }
 
 #[cfg(test)]

@@ -34,7 +34,7 @@ use hexgait_core::ModelConfig;
 
 use crate::buffer::{ExperienceShape, ReplayBuffer};
 use crate::error::AgentError;
-use crate::rollout::{ThreadedTfm, VecEnv};
+use crate::rollout::{EpisodeEnd, ThreadedTfm, VecEnv};
 use crate::sac::{Learner, SacConfig, UpdateStats};
 use crate::spec::Method;
 
@@ -157,6 +157,12 @@ pub struct CurvePoint {
     pub steps_per_mm: f64,
     /// Reached the target.
     pub success: bool,
+    /// Distance left to the target centre at the end [mm].
+    #[serde(default)]
+    pub remaining_mm: f64,
+    /// Share of the episode's steps the feasibility model accepted.
+    #[serde(default)]
+    pub feasible_share: f64,
 }
 
 /// Where a run's field came from.
@@ -283,6 +289,10 @@ pub struct Progress {
     pub last: UpdateStats,
     /// Fraction of the budget used, when it is known.
     pub fraction: Option<f64>,
+    /// Mean share of feasible steps over the last `window` episodes.
+    pub feasible_share: f64,
+    /// Mean distance left at the end over the last `window` episodes [mm].
+    pub remaining_mm: f64,
 }
 
 /// A training run on one field.
@@ -505,7 +515,7 @@ impl Trainer {
                 self.buffer.push(&s.experience)?;
                 self.meta.counters.transitions += 1;
                 if let Some(r) = s.finished {
-                    self.finish_episode(r, secs0 + t0.elapsed().as_secs_f64());
+                    self.finish_episode(r, s.end, secs0 + t0.elapsed().as_secs_f64());
                     if budget
                         .episodes
                         .is_some_and(|e| self.meta.counters.episodes >= e)
@@ -548,7 +558,18 @@ impl Trainer {
             (Some(a), Some(b)) => Some(a.max(b)),
             (a, b) => a.or(b),
         };
+        let tail: Vec<&CurvePoint> = self
+            .curve
+            .iter()
+            .rev()
+            .take(self.meta.agent.train.window)
+            .collect();
+        let avg = |f: fn(&CurvePoint) -> f64| {
+            tail.iter().map(|p| f(p)).sum::<f64>() / tail.len().max(1) as f64
+        };
         Progress {
+            feasible_share: avg(|p| p.feasible_share),
+            remaining_mm: avg(|p| p.remaining_mm),
             counters: self.meta.counters,
             recent: self.recent(),
             updates_per_sec: (self.meta.counters.updates - updates0) as f64 / el.max(1e-9),
@@ -557,7 +578,7 @@ impl Trainer {
         }
     }
 
-    fn finish_episode(&mut self, r: EpisodeRecord, secs: f64) {
+    fn finish_episode(&mut self, r: EpisodeRecord, end: Option<EpisodeEnd>, secs: f64) {
         self.meta.counters.episodes += 1;
         self.recent.push_back(r);
         while self.recent.len() > self.meta.agent.train.window {
@@ -572,6 +593,8 @@ impl Trainer {
             reward_per_step: r.total_reward.unwrap_or(0.0) / r.steps.max(1) as f64,
             steps_per_mm: r.steps as f64 / r.distance_mm.max(1e-9),
             success: r.success,
+            remaining_mm: end.map_or(0.0, |e| e.remaining_mm),
+            feasible_share: end.map_or(0.0, |e| e.feasible_share),
         });
     }
 

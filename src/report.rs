@@ -1,0 +1,596 @@
+//! `hexgait report`: Tables 1, 2 and 5 and Figures 4b, 5, 7, 8 and 9 from recorded runs, side by
+//! side with the paper's numbers.
+//!
+//! Inputs: run folders written by `hexgait train` (each with `checkpoint.json`, `curve.json`,
+//! `eval.json`, and optionally `transfer-*.json` written by `hexgait eval --out`), found up to two
+//! levels below each `--runs` folder; and A* results (`hexgait astar --json` output or the
+//! `metrics.json` of `hexgait run`). Runs are grouped by method, field kind and pile count; a
+//! group's cell is the mean ± standard deviation (n - 1) over its runs (seeds), with `n` shown.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use serde_json::Value;
+
+use hexgait_agents::train::{CheckpointMeta, CurvePoint, CHECKPOINT_FILE, CURVE_FILE};
+use hexgait_agents::Method;
+use hexgait_core::robot::{LegId, Robot, LEGS};
+use hexgait_core::terrain::Terrain;
+
+use crate::charts::{heat_map, line_chart, palette, stacked_bars, Line};
+use crate::learn::{EvalReport, EVAL_FILE};
+
+/// One recorded run.
+#[derive(Debug)]
+pub struct Run {
+    /// Folder.
+    pub dir: PathBuf,
+    /// Its checkpoint description.
+    pub meta: CheckpointMeta,
+    /// Its evaluation on its own field.
+    pub eval: Option<EvalReport>,
+    /// Evaluations on other fields.
+    pub transfers: Vec<EvalReport>,
+    /// Learning curve.
+    pub curve: Vec<CurvePoint>,
+}
+
+fn read_json<T: serde::de::DeserializeOwned>(p: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))
+}
+
+fn load_run(dir: &Path) -> Result<Run> {
+    let meta: CheckpointMeta = read_json(&dir.join(CHECKPOINT_FILE))?;
+    let eval = dir.join(EVAL_FILE);
+    let eval = if eval.exists() {
+        Some(read_json(&eval)?)
+    } else {
+        None
+    };
+    let curve = dir.join(CURVE_FILE);
+    let curve = if curve.exists() {
+        read_json(&curve)?
+    } else {
+        Vec::new()
+    };
+    let mut transfers = Vec::new();
+    let mut names: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("listing {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("transfer-") && n.ends_with(".json"))
+        })
+        .collect();
+    names.sort();
+    for p in names {
+        transfers.push(read_json(&p)?);
+    }
+    Ok(Run {
+        dir: dir.to_path_buf(),
+        meta,
+        eval,
+        transfers,
+        curve,
+    })
+}
+
+/// Finds run folders at `roots` and up to two levels below them, sorted by path.
+pub fn collect_runs(roots: &[PathBuf]) -> Result<Vec<Run>> {
+    let mut dirs = Vec::new();
+    for r in roots {
+        let mut stack = vec![(r.clone(), 0)];
+        while let Some((d, depth)) = stack.pop() {
+            if d.join(CHECKPOINT_FILE).exists() {
+                dirs.push(d);
+                continue;
+            }
+            if depth < 2 {
+                if let Ok(rd) = std::fs::read_dir(&d) {
+                    for e in rd.flatten() {
+                        if e.path().is_dir() {
+                            stack.push((e.path(), depth + 1));
+                        }
+                    }
+                }
+            }
+        }
+        if !r.exists() {
+            anyhow::bail!("{} does not exist", r.display());
+        }
+    }
+    dirs.sort();
+    dirs.dedup();
+    dirs.iter()
+        .map(|d| load_run(d).with_context(|| format!("run {}", d.display())))
+        .collect()
+}
+
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n.max(1.0);
+    let var = if v.len() > 1 {
+        v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0)
+    } else {
+        0.0
+    };
+    (m, var.sqrt())
+}
+
+fn cell(v: &[f64], pct: bool) -> String {
+    if v.is_empty() {
+        return "—".into();
+    }
+    let (m, s) = mean_std(v);
+    if pct {
+        format!("{:.0}% ± {:.0}% (n={})", 100.0 * m, 100.0 * s, v.len())
+    } else {
+        format!("{m:.3} ± {s:.3} (n={})", v.len())
+    }
+}
+
+/// Paper Table 1: `(piles, env) -> (AER, AES, ASR)`.
+fn paper_table1(piles: usize, env: &str) -> [&'static str; 3] {
+    match (piles, env) {
+        (300, "e1") => ["1.196 ± 0.460", "0.071 ± 0.022", "98% ± 1%"],
+        (300, "e2") => ["2.575 ± 0.514", "0.057 ± 0.012", "100% ± 0%"],
+        (300, "e3") => ["4.131 ± 0.469", "0.042 ± 0.017", "100% ± 0%"],
+        (200, "e1") => ["1.798 ± 0.329", "0.079 ± 0.025", "97% ± 2%"],
+        (200, "e2") => ["2.311 ± 0.513", "0.063 ± 0.021", "99% ± 1%"],
+        (200, "e3") => ["2.628 ± 0.290", "0.057 ± 0.016", "99% ± 1%"],
+        (150, "e1") => ["0.504 ± 0.358", "0.133 ± 0.058", "83% ± 9%"],
+        (150, "e2") => ["1.805 ± 0.412", "0.091 ± 0.021", "92% ± 5%"],
+        _ => ["1.867 ± 0.422", "0.085 ± 0.014", "96% ± 2%"],
+    }
+}
+
+/// Paper Table 2 rows: `(label, AER, AES, ASR)`.
+const PAPER_TABLE2: [(&str, &str, &str, &str); 7] = [
+    ("A*-Tripod", "-", "0.257 ± 0.021", "21% ± 5%"),
+    ("A*-Free", "-", "0.189 ± 0.018", "42% ± 3%"),
+    ("MASAC", "-0.696 ± 0.223", "0.215 ± 0.013", "46% ± 5%"),
+    ("SAC-Free", "-0.911 ± 0.180", "0.231 ± 0.019", "32% ± 9%"),
+    ("SAC-Tripod", "1.652 ± 0.385", "0.122 ± 0.018", "90% ± 4%"),
+    ("HFG-DRL", "0.355 ± 0.266", "0.202 ± 0.015", "58% ± 5%"),
+    (
+        "Hybrid-MASAC (ours)",
+        "1.867 ± 0.422",
+        "0.085 ± 0.014",
+        "96% ± 2%",
+    ),
+];
+
+/// Paper Table 5: env -> (direct, 100 episodes, 500 episodes).
+fn paper_table5(env: &str) -> [&'static str; 3] {
+    match env {
+        "e1" => ["6% ± 1%", "26% ± 5%", "58% ± 4%"],
+        "e2" => ["4% ± 1%", "33% ± 6%", "65% ± 3%"],
+        _ => ["62% ± 3%", "84% ± 2%", "90% ± 2%"],
+    }
+}
+
+/// Moving average of the last `w` values.
+fn moving(v: &[(f64, f64)], w: usize) -> Vec<(f64, f64)> {
+    let mut out = Vec::with_capacity(v.len());
+    let mut sum = 0.0;
+    for i in 0..v.len() {
+        sum += v[i].1;
+        if i >= w {
+            sum -= v[i - w].1;
+        }
+        out.push((v[i].0, sum / (i + 1).min(w) as f64));
+    }
+    out
+}
+
+fn coxa_angles(robot: &Robot, plan: &hexgait_core::astar::Plan) -> Vec<Vec<(f64, f64)>> {
+    (0..LEGS)
+        .map(|i| {
+            plan.stances
+                .iter()
+                .enumerate()
+                .filter_map(|(k, s)| {
+                    let leg = LegId(i as u8);
+                    let q = robot.ik_body(leg, &s.pose.to_body(&s.feet[i])).ok()?;
+                    Some((k as f64, q.coxa.to_degrees()))
+                })
+                .collect()
+        })
+        .collect()
+}
+
+fn passable(evals: &[&EvalReport], size: f64, n: usize) -> Vec<Vec<f64>> {
+    let mut grid = vec![vec![0.0; n]; n];
+    for e in evals {
+        for p in e.pairs.iter().filter(|p| p.record.success) {
+            let mut seen = vec![vec![false; n]; n];
+            for s in &p.plan.stances {
+                let c = ((s.pose.position.x / size) * n as f64)
+                    .floor()
+                    .clamp(0.0, (n - 1) as f64) as usize;
+                let r = ((s.pose.position.y / size) * n as f64)
+                    .floor()
+                    .clamp(0.0, (n - 1) as f64) as usize;
+                if !seen[r][c] {
+                    seen[r][c] = true;
+                    grid[r][c] += 1.0;
+                }
+            }
+        }
+    }
+    let max = grid.iter().flatten().copied().fold(0.0, f64::max);
+    if max > 0.0 {
+        for row in &mut grid {
+            for v in row {
+                *v /= max;
+            }
+        }
+    }
+    grid
+}
+
+/// Writes `out` (Markdown) and its figures next to it.
+pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str) -> Result<()> {
+    let dir = out
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut s =
+        String::from("# hexgait: Hybrid-MASAC and baselines, our numbers beside the paper's\n\n");
+    s.push_str("Each cell: ours, mean ± standard deviation over runs (n = runs, one seed each), evaluated on 100 seeded start/target pairs of the run's own field; the paper's number beside it. Runs listed at the end.\n\n");
+    // Group own-field evaluations of runs trained from scratch.
+    let scratch: Vec<&Run> = runs.iter().filter(|r| r.meta.init_from.is_none()).collect();
+    let mut groups: BTreeMap<(String, String, usize), Vec<&EvalReport>> = BTreeMap::new();
+    for r in &scratch {
+        if let Some(e) = &r.eval {
+            groups
+                .entry((
+                    r.meta.method.name().to_string(),
+                    r.meta.field.env.clone(),
+                    r.meta.field.piles,
+                ))
+                .or_default()
+                .push(e);
+        }
+    }
+    let metric = |v: &[&EvalReport], k: usize| -> Vec<f64> {
+        v.iter()
+            .filter_map(|e| match k {
+                0 => e.summary.aer,
+                1 => Some(e.summary.aes),
+                _ => Some(e.summary.asr),
+            })
+            .collect()
+    };
+    // Table 1.
+    s.push_str("## Table 1: Hybrid-MASAC in 9 environments\n\n| N_p | metric | E1 ours | E1 paper | E2 ours | E2 paper | E3 ours | E3 paper |\n|---|---|---|---|---|---|---|---|\n");
+    let mut missing = Vec::new();
+    for piles in [300, 200, 150] {
+        for (k, name) in ["AER", "AES", "ASR"].iter().enumerate() {
+            s.push_str(&format!("| {piles} | {name} |"));
+            for env in ["e1", "e2", "e3"] {
+                let g = groups
+                    .get(&("hybrid-masac".into(), env.into(), piles))
+                    .cloned()
+                    .unwrap_or_default();
+                if g.is_empty() && k == 0 {
+                    missing.push(format!("{}/{piles}", env.to_uppercase()));
+                }
+                s.push_str(&format!(
+                    " {} | {} |",
+                    cell(&metric(&g, k), k == 2),
+                    paper_table1(piles, env)[k]
+                ));
+            }
+            s.push('\n');
+        }
+    }
+    if !missing.is_empty() {
+        s.push_str(&format!(
+            "\nNo recorded run yet for: {}.\n",
+            missing.join(", ")
+        ));
+    }
+    s.push_str("\nOur AER is not on the paper's scale: the paper does not give its reward constants (ours: docs/decisions.md).\n\n");
+    // Table 2.
+    s.push_str("## Table 2: all methods in E3 with 150 piles\n\n| method | AER ours | AER paper | AES ours | AES paper | ASR ours | ASR paper |\n|---|---|---|---|---|---|---|\n");
+    let mut astar_rows: BTreeMap<String, (Vec<f64>, Vec<f64>)> = BTreeMap::new();
+    for p in astar {
+        let v: Value = read_json(p)?;
+        let items = match v {
+            Value::Array(a) => a,
+            other => vec![other],
+        };
+        for it in items {
+            let (Some(m), Some(aes), Some(asr)) = (
+                it["method"].as_str(),
+                it["aes"].as_f64(),
+                it["asr"].as_f64(),
+            ) else {
+                anyhow::bail!("{}: not an A* result (method, aes, asr)", p.display());
+            };
+            if it["env"].as_str() == Some("e3") && it["piles"].as_u64() == Some(150) {
+                let e = astar_rows.entry(m.to_string()).or_default();
+                e.0.push(aes);
+                e.1.push(asr);
+            }
+        }
+    }
+    for (label, aer_p, aes_p, asr_p) in PAPER_TABLE2 {
+        let (aer, aes, asr) = match label {
+            "A*-Tripod" | "A*-Free" => {
+                let key = if label == "A*-Tripod" {
+                    "a*-tripod"
+                } else {
+                    "a*-free"
+                };
+                let (a, b) = astar_rows.get(key).cloned().unwrap_or_default();
+                ("-".to_string(), cell(&a, false), cell(&b, true))
+            }
+            _ => {
+                let m = Method::ALL
+                    .into_iter()
+                    .find(|m| m.label() == label)
+                    .unwrap_or(Method::HybridMasac);
+                let g = groups
+                    .get(&(m.name().into(), "e3".into(), 150))
+                    .cloned()
+                    .unwrap_or_default();
+                (
+                    cell(&metric(&g, 0), false),
+                    cell(&metric(&g, 1), false),
+                    cell(&metric(&g, 2), true),
+                )
+            }
+        };
+        s.push_str(&format!(
+            "| {label} | {aer} | {aer_p} | {aes} | {aes_p} | {asr} | {asr_p} |\n"
+        ));
+    }
+    // Table 5.
+    s.push_str("\n## Table 5: Hybrid-MASAC trained in E3 (150 piles), transferred\n\n| to | direct ours | direct paper | fine-tune 100 ep. ours | paper | fine-tune 500 ep. ours | paper |\n|---|---|---|---|---|---|---|\n");
+    let sources: Vec<&Run> = scratch
+        .iter()
+        .copied()
+        .filter(|r| {
+            r.meta.method == Method::HybridMasac
+                && r.meta.field.env == "e3"
+                && r.meta.field.piles == 150
+        })
+        .collect();
+    for env in ["e1", "e2", "e3"] {
+        let direct: Vec<f64> = sources
+            .iter()
+            .flat_map(|r| r.transfers.iter())
+            .filter(|t| t.env == env && !t.same_field)
+            .map(|t| t.summary.asr)
+            .collect();
+        let ft = |eps: u64| -> Vec<f64> {
+            runs.iter()
+                .filter(|r| {
+                    r.meta.init_from.is_some()
+                        && r.meta.method == Method::HybridMasac
+                        && r.meta.field.env == env
+                })
+                .filter(|r| {
+                    let e = r.meta.counters.episodes;
+                    if eps == 100 {
+                        e < 300
+                    } else {
+                        e >= 300
+                    }
+                })
+                .filter_map(|r| r.eval.as_ref().map(|e| e.summary.asr))
+                .collect()
+        };
+        let p = paper_table5(env);
+        s.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} |\n",
+            env.to_uppercase(),
+            cell(&direct, true),
+            p[0],
+            cell(&ft(100), true),
+            p[1],
+            cell(&ft(500), true),
+            p[2]
+        ));
+    }
+    s.push_str("\n\"E3\" in Table 5 is another random E3 field (another seed).\n\n## Figures\n\n");
+    // Fig. 5: learning curves in E3/150.
+    let e3: Vec<&Run> = sources.clone();
+    if !e3.is_empty() {
+        for (k, (name, file, fixed)) in [
+            ("AER", "fig5-aer.svg", None),
+            ("AES", "fig5-aes.svg", None),
+            ("ASR", "fig5-asr.svg", Some((0.0, 1.0))),
+        ]
+        .iter()
+        .enumerate()
+        {
+            let lines: Vec<Line> = e3
+                .iter()
+                .enumerate()
+                .map(|(i, r)| {
+                    let raw: Vec<(f64, f64)> = r
+                        .curve
+                        .iter()
+                        .map(|p| {
+                            (
+                                p.episode as f64,
+                                match k {
+                                    0 => p.reward_per_step,
+                                    1 => p.steps_per_mm,
+                                    _ => f64::from(u8::from(p.success)),
+                                },
+                            )
+                        })
+                        .collect();
+                    Line {
+                        points: moving(&raw, 200),
+                        colour: palette(i),
+                        label: format!("seed {}", r.meta.seed),
+                    }
+                })
+                .collect();
+            line_chart(
+                &dir.join(file),
+                &format!(
+                    "Fig. 5: {name} while training, E3, 150 piles (mean of last 200 episodes)"
+                ),
+                "episode",
+                name,
+                &lines,
+                *fixed,
+            )?;
+            s.push_str(&format!("![Fig. 5 {name}]({file})\n"));
+        }
+        s.push('\n');
+    }
+    // Fig. 4b and Fig. 8: a trained plan.
+    if let Some((run, e)) = e3.iter().find_map(|r| r.eval.as_ref().map(|e| (r, e))) {
+        let terrain = Terrain::from_data(run.meta.terrain.clone())?;
+        let robot = Robot::new(run.meta.model.robot.clone())?;
+        let pick = e
+            .pairs
+            .iter()
+            .position(|p| p.record.success)
+            .or(if e.pairs.is_empty() { None } else { Some(0) });
+        if let Some(i) = pick {
+            let p = &e.pairs[i];
+            crate::draw::plan_svg(
+                &terrain,
+                &robot,
+                &p.plan,
+                &p.start,
+                run.meta.model.game.target_radius,
+                &dir.join("fig4b-plan.svg"),
+            )?;
+            s.push_str(&format!("Fig. 4b: pair {i} of the evaluation of {} ({}; {} steps): ![Fig. 4b](fig4b-plan.svg)\n\n", run.dir.display(), if p.record.success { "reached the target" } else { "did not reach the target" }, p.record.steps));
+            let lines: Vec<Line> = coxa_angles(&robot, &p.plan)
+                .into_iter()
+                .enumerate()
+                .map(|(l, pts)| Line {
+                    points: pts,
+                    colour: palette(l),
+                    label: LegId(l as u8).name().to_string(),
+                })
+                .collect();
+            line_chart(
+                &dir.join("fig8-coxa.svg"),
+                "Fig. 8: coxa angles along the plan of Fig. 4b (limits ±45°)",
+                "step",
+                "coxa angle [deg]",
+                &lines,
+                Some((-50.0, 50.0)),
+            )?;
+            s.push_str("![Fig. 8](fig8-coxa.svg)\n\n");
+        }
+    }
+    // Fig. 7: gait types.
+    let mut bars = Vec::new();
+    for piles in [300, 200, 150] {
+        for env in ["e1", "e2", "e3"] {
+            if let Some(g) = groups.get(&("hybrid-masac".into(), env.into(), piles)) {
+                let n = g.len() as f64;
+                let avg = |f: fn(&EvalReport) -> f64| g.iter().map(|e| f(e)).sum::<f64>() / n;
+                bars.push((
+                    format!("{}/{piles}", env.to_uppercase()),
+                    vec![
+                        avg(|e| e.gaits.tripod),
+                        avg(|e| e.gaits.quadruped),
+                        avg(|e| e.gaits.wave),
+                        avg(|e| e.gaits.other),
+                    ],
+                ));
+            }
+        }
+    }
+    if !bars.is_empty() {
+        stacked_bars(
+            &dir.join("fig7-gaits.svg"),
+            "Fig. 7: gait types of Hybrid-MASAC plans (share of steps)",
+            &bars,
+            &["tripod", "quadruped", "wave", "other"],
+        )?;
+        s.push_str("![Fig. 7](fig7-gaits.svg)\n\n");
+        s.push_str("| field | tripod | quadruped | wave | other |\n|---|---|---|---|---|\n");
+        for (name, v) in &bars {
+            s.push_str(&format!(
+                "| {name} | {:.0}% | {:.0}% | {:.0}% | {:.0}% |\n",
+                100.0 * v[0],
+                100.0 * v[1],
+                100.0 * v[2],
+                100.0 * v[3]
+            ));
+        }
+        s.push('\n');
+    }
+    // Fig. 9: passable areas, free (Hybrid-MASAC) versus tripod (SAC-Tripod).
+    for (m, file, title) in [
+        (
+            Method::HybridMasac,
+            "fig9-free.svg",
+            "Fig. 9a: COM cells passed by successful plans, free gait (Hybrid-MASAC)",
+        ),
+        (
+            Method::SacTripod,
+            "fig9-tripod.svg",
+            "Fig. 9b: the same, tripod gait (SAC-Tripod)",
+        ),
+    ] {
+        let evals: Vec<&EvalReport> = scratch
+            .iter()
+            .filter(|r| r.meta.method == m && r.meta.field.env == "e3" && r.meta.field.piles == 150)
+            .filter_map(|r| r.eval.as_ref())
+            .collect();
+        if let Some(first) = scratch
+            .iter()
+            .find(|r| r.meta.method == m && r.meta.field.env == "e3" && r.meta.field.piles == 150)
+        {
+            heat_map(
+                &dir.join(file),
+                title,
+                &passable(&evals, first.meta.terrain.size, 20),
+                first.meta.terrain.size,
+            )?;
+            s.push_str(&format!("![{title}]({file})\n"));
+        }
+    }
+    s.push_str("\n## Runs\n\n| folder | method | field | seed | episodes | updates | train time | eval AER | AES | ASR |\n|---|---|---|---|---|---|---|---|---|---|\n");
+    for r in runs {
+        let c = r.meta.counters;
+        let (aer, aes, asr) = r
+            .eval
+            .as_ref()
+            .map(|e| {
+                (
+                    e.summary.aer.map(|v| format!("{v:.3}")).unwrap_or_default(),
+                    format!("{:.3}", e.summary.aes),
+                    format!("{:.0}%", 100.0 * e.summary.asr),
+                )
+            })
+            .unwrap_or_default();
+        s.push_str(&format!(
+            "| {} | {} | {}/{} | {} | {} | {} | {:.1} min | {aer} | {aes} | {asr} |\n",
+            r.dir.display(),
+            r.meta.method,
+            r.meta.field.env,
+            r.meta.field.piles,
+            r.meta.seed,
+            c.episodes,
+            c.updates,
+            c.train_secs / 60.0
+        ));
+    }
+    if !commands.is_empty() {
+        s.push_str(&format!(
+            "\n## Commands\n\n```sh\n{}\n```\n",
+            commands.trim_end()
+        ));
+    }
+    crate::write_atomic(out, s.as_bytes())
+}
