@@ -1,12 +1,15 @@
 #!/usr/bin/env bash
-# The main job on one machine: builds hexgait and runs `hexgait run` (until training exists: the
-# A*-Tripod and A*-Free baselines on E3 with 150 piles, 100 seeded pairs), writing out/report.md,
-# out/metrics.json and pictures. Extra flags go to `hexgait run` (see `hexgait run --help`).
+# The main job on one machine: installs libtorch (PyPI torch, once), builds hexgait and runs
+# `hexgait run`: Hybrid-MASAC trained for 30 minutes on E3 with 150 piles (seed 1), evaluated on
+# 100 seeded pairs beside A*-Tripod and A*-Free, and out/report.md with the figures. Extra flags
+# go to `hexgait run` (see `hexgait run --help`, e.g. --minutes 5 --out other). Rerunning resumes
+# an unfinished run and reuses a finished one.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! command -v cargo >/dev/null 2>&1; then
   echo "run.sh: cargo is not on PATH; install the Rust toolchain (rustup) first" >&2
   exit 1
 fi
+./scripts/libtorch.sh >/dev/null
 cargo build --release --locked --bin hexgait
 exec ./target/release/hexgait run "$@"

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The whole test suite: formatting, lints, every test of the workspace.
-# Needs only the Rust toolchain of this machine kind (cargo, rustfmt, clippy); crates come from
-# crates.io. Idempotent: run it as often as you like.
+# Needs the Rust toolchain of this machine kind (cargo, rustfmt, clippy) and python3; crates come
+# from crates.io, libtorch from PyPI (scripts/libtorch.sh installs it into .venv/ once).
+# Idempotent: run it as often as you like.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! command -v cargo >/dev/null 2>&1; then
@@ -13,6 +14,8 @@ for comp in rustfmt clippy; do
     rustup component add "$comp"
   fi
 done
+echo "== libtorch"
+./scripts/libtorch.sh
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
 echo "== cargo clippy"

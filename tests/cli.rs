@@ -159,7 +159,7 @@ fn bad_flags_and_bad_config_are_clear_errors() {
 }
 
 #[test]
-fn the_main_job_writes_metrics_a_report_and_pictures() {
+fn the_main_job_trains_evaluates_and_writes_a_report() {
     let dir = std::env::temp_dir().join(format!("hexgait-run-{}", std::process::id()));
     let o = hexgait(&[
         "run",
@@ -169,6 +169,8 @@ fn the_main_job_writes_metrics_a_report_and_pictures() {
         "300",
         "--pairs",
         "3",
+        "--minutes",
+        "0.05",
         "--out",
         dir.to_str().unwrap(),
     ]);
@@ -177,11 +179,203 @@ fn the_main_job_writes_metrics_a_report_and_pictures() {
         text.contains("a*-tripod") && text.contains("a*-free"),
         "{text}"
     );
-    let metrics: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
-    assert_eq!(metrics.as_array().unwrap().len(), 2);
+    assert!(text.contains("hybrid-masac on e1"), "{text}");
+    let astar: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("astar.json")).unwrap()).unwrap();
+    assert_eq!(astar.as_array().unwrap().len(), 2);
     let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
-    assert!(report.contains("| a*-free |"));
+    assert!(
+        report.contains("## Table 2") && report.contains("| A*-Free |"),
+        "{report}"
+    );
+    assert!(report.contains("hybrid-masac-e1-300-s1"), "{report}");
     assert!(dir.join("terrain.svg").exists());
+    // A second run reuses the finished training run.
+    let again = stdout(&hexgait(&[
+        "run",
+        "--env",
+        "e1",
+        "--piles",
+        "300",
+        "--pairs",
+        "3",
+        "--minutes",
+        "0.05",
+        "--out",
+        dir.to_str().unwrap(),
+    ]));
+    assert!(!again.contains("hybrid-masac on e1"), "{again}");
     std::fs::remove_dir_all(&dir).ok();
+}
+
+fn tiny_agent_config(dir: &std::path::Path) -> std::path::PathBuf {
+    let p = dir.join("agent.json");
+    std::fs::write(
+        &p,
+        r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
+            "train": {"envs": 2, "warmup": 64, "update_ratio": 0.5, "buffer_size": 10000,
+                      "torch_threads": 1, "tfm_threads": 1}}"#,
+    )
+    .unwrap();
+    p
+}
+
+#[test]
+fn train_eval_resume_and_report_work_end_to_end() {
+    let root = std::env::temp_dir().join(format!("hexgait-train-{}", std::process::id()));
+    std::fs::create_dir_all(&root).unwrap();
+    let agent = tiny_agent_config(&root);
+    let run = root.join("runs").join("h1");
+    let (run_s, agent_s) = (run.to_str().unwrap(), agent.to_str().unwrap());
+    let text = stdout(&hexgait(&[
+        "train",
+        "--env",
+        "e3",
+        "--piles",
+        "150",
+        "--seed",
+        "1",
+        "--episodes",
+        "2",
+        "--pairs",
+        "3",
+        "--out",
+        run_s,
+        "--agent-config",
+        agent_s,
+    ]));
+    assert!(
+        text.contains("hybrid-masac on e3 (150 piles, seed 1)"),
+        "{text}"
+    );
+    assert!(run.join("eval.json").exists() && run.join("curve.json").exists());
+    // Evaluation is repeatable and prints the three metrics.
+    let eval = ["eval", "--checkpoint", run_s, "--pairs", "3", "--json"];
+    let a = stdout(&hexgait(&eval));
+    let timeless = |t: &str| {
+        let mut v: serde_json::Value = serde_json::from_str(t).unwrap();
+        v.as_object_mut().unwrap().remove("step_ms");
+        v
+    };
+    assert_eq!(timeless(&a), timeless(&stdout(&hexgait(&eval))));
+    let v: serde_json::Value = serde_json::from_str(&a).unwrap();
+    for k in ["aer", "aes", "asr"] {
+        assert!(v[k].is_number(), "{k} missing in {a}");
+    }
+    assert_eq!(v["same_field"], true);
+    // Transfer to another field, written where the report finds it.
+    let transfer = run.join("transfer-e1.json");
+    stdout(&hexgait(&[
+        "eval",
+        "--checkpoint",
+        run_s,
+        "--pairs",
+        "3",
+        "--env",
+        "e1",
+        "--piles",
+        "300",
+        "--out",
+        transfer.to_str().unwrap(),
+    ]));
+    let t: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&transfer).unwrap()).unwrap();
+    assert_eq!(t["env"], "e1");
+    assert_eq!(t["same_field"], false);
+    // A second train into the same folder needs --resume; with it the counters go on.
+    let o = hexgait(&["train", "--episodes", "3", "--out", run_s]);
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--resume"));
+    stdout(&hexgait(&[
+        "train",
+        "--resume",
+        "--episodes",
+        "3",
+        "--pairs",
+        "3",
+        "--out",
+        run_s,
+    ]));
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("checkpoint.json")).unwrap())
+            .unwrap();
+    assert!(meta["counters"]["episodes"].as_u64().unwrap() >= 3);
+    // The report finds the run two levels down.
+    let report = root.join("report").join("report.md");
+    let text = stdout(&hexgait(&[
+        "report",
+        "--runs",
+        root.join("runs").to_str().unwrap(),
+        "--out",
+        report.to_str().unwrap(),
+    ]));
+    assert!(text.contains("1 runs"), "{text}");
+    let md = std::fs::read_to_string(&report).unwrap();
+    assert!(
+        md.contains("## Table 1") && md.contains("## Table 5"),
+        "{md}"
+    );
+    assert!(root.join("report").join("fig5-asr.svg").exists());
+    assert!(root.join("report").join("fig8-coxa.svg").exists());
+    std::fs::remove_dir_all(&root).ok();
+}
+
+#[test]
+fn bad_training_input_is_a_clear_error() {
+    let root = std::env::temp_dir().join(format!("hexgait-bad-train-{}", std::process::id()));
+    std::fs::create_dir_all(&root).unwrap();
+    let out = root.join("r");
+    let out_s = out.to_str().unwrap();
+    let err = |args: &[&str]| {
+        let o = hexgait(args);
+        assert!(!o.status.success(), "{args:?} should fail");
+        String::from_utf8_lossy(&o.stderr).to_string()
+    };
+    assert!(err(&[
+        "train",
+        "--method",
+        "ppo",
+        "--episodes",
+        "1",
+        "--out",
+        out_s
+    ])
+    .contains("unknown method"));
+    assert!(err(&["train", "--out", out_s]).contains("budget"));
+    assert!(err(&["train", "--minutes", "0", "--out", out_s]).contains("--minutes"));
+    assert!(
+        err(&["eval", "--checkpoint", root.join("none").to_str().unwrap()]).contains("checkpoint")
+    );
+    let bad_agent = root.join("bad.json");
+    std::fs::write(&bad_agent, r#"{"sac": {"lr": -1}}"#).unwrap();
+    assert!(err(&[
+        "train",
+        "--episodes",
+        "1",
+        "--out",
+        out_s,
+        "--agent-config",
+        bad_agent.to_str().unwrap()
+    ])
+    .contains("lr"));
+    std::fs::write(&bad_agent, r#"{"sac": {"learning_rate": 0.1}}"#).unwrap();
+    assert!(err(&[
+        "train",
+        "--episodes",
+        "1",
+        "--out",
+        out_s,
+        "--agent-config",
+        bad_agent.to_str().unwrap()
+    ])
+    .contains("unknown field"));
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(out.join("checkpoint.json"), "{ not json").unwrap();
+    assert!(err(&["eval", "--checkpoint", out_s]).contains("checkpoint.json"));
+    assert!(err(&["train", "--resume", "--episodes", "1", "--out", out_s]).contains("checkpoint"));
+    assert_eq!(
+        std::fs::read_to_string(out.join("checkpoint.json")).unwrap(),
+        "{ not json"
+    );
+    std::fs::remove_dir_all(&root).ok();
 }
