@@ -231,7 +231,7 @@ pub fn train(model: &ModelConfig, a: &TrainArgs) -> Result<Option<EvalReport>> {
             bar.set_position((f * 1000.0) as u64);
         }
         let msg = format!(
-            "ep {} | ASR(200) {:.0}% | AER {:.2} | AES {:.3} | feasible {:.0}% | left {:.0} mm | {:.1} upd/s | alpha {:.3}/{:.3}",
+            "ep {} | ASR(200) {:.0}% | AER {:.2} | AES {:.3} | feasible {:.0}% | left {:.0} mm | {:.1} upd/s | alpha {:.3}/{:.3} | Q {:.2} | J_Q {:.3}",
             p.counters.episodes,
             100.0 * p.recent.asr,
             p.recent.aer.unwrap_or(0.0),
@@ -241,6 +241,8 @@ pub fn train(model: &ModelConfig, a: &TrainArgs) -> Result<Option<EvalReport>> {
             p.updates_per_sec,
             p.last.alpha_discrete,
             p.last.alpha_continuous,
+            p.last.q_mean,
+            p.last.critic_loss,
         );
         if a.progress && !tty && last_line.elapsed().as_secs_f64() >= 30.0 {
             last_line = Instant::now();

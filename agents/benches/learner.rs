@@ -1,4 +1,6 @@
 //! Learner updates at Table 4's batch of 1024 and policy inference for one step of six legs.
+//! `HEXGAIT_TORCH_THREADS` (default 2) and `HEXGAIT_BENCH_METHODS` (comma list) narrow it.
+#![allow(missing_docs)] // criterion's macros generate undocumented items
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use rand::SeedableRng;

@@ -3,7 +3,7 @@
 //! `cargo run --release -p hexgait-agents --example scripted -- [env] [piles] [pairs]`
 
 use hexgait_agents::spec::hfg_lower_layer;
-use hexgait_core::game::{FeasibilityOracle, Game};
+use hexgait_core::game::Game;
 
 use hexgait_core::metrics::{evaluation_pairs, EpisodeRecord, Summary};
 use hexgait_core::terrain::Terrain;
@@ -23,7 +23,7 @@ fn main() -> anyhow::Result<()> {
     let pairs = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(50);
     let model = ModelConfig::default();
     let terrain = Arc::new(Terrain::generate(env, piles, 1, &model.terrain)?);
-    let mut tfm = model.build_tfm(GaitMode::Free)?;
+    let tfm = model.build_tfm(GaitMode::Free)?;
     let starts = evaluation_pairs(&tfm, &terrain, &model.game, pairs, 2)?;
     let mut records = Vec::new();
     let mut feasible = 0usize;

@@ -71,7 +71,7 @@ impl FeasibilityOracle for ThreadedTfm {
 #[derive(Debug, Clone)]
 enum Starts {
     /// Drawn at random (training), from a seeded stream.
-    Random(ChaCha8Rng),
+    Random(Box<ChaCha8Rng>),
     /// A fixed list (evaluation); a game that ends is not restarted.
     Fixed,
 }
@@ -141,7 +141,7 @@ impl VecEnv {
             terrain,
             tfm,
             games,
-            Starts::Random(rng),
+            Starts::Random(Box::new(rng)),
         ))
     }
 

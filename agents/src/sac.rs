@@ -99,7 +99,7 @@ impl SacConfig {
         if self.hidden < 1 || self.features < 1 || self.attention < 1 {
             return bad("hidden/features/attention", "must be positive");
         }
-        if !(self.grad_clip >= 0.0) {
+        if self.grad_clip.is_nan() || self.grad_clip < 0.0 {
             return bad("grad_clip", "must be >= 0");
         }
         if !self.target_entropy_discrete.is_finite() || !self.target_entropy_continuous.is_finite()
@@ -385,10 +385,9 @@ impl Learner {
                 .gather(-1, &idx, false)
                 .squeeze_dim(-1);
             q_taken_mean = q.mean(Kind::Float).double_value(&[]);
-            critic_loss = critic_loss
-                + ((q - &y).square() * 0.5)
-                    .mean_dim(1, false, Kind::Float)
-                    .sum(Kind::Float);
+            critic_loss += ((q - &y).square() * 0.5)
+                .mean_dim(1, false, Kind::Float)
+                .sum(Kind::Float);
         }
         self.opt_critic.zero_grad();
         critic_loss.backward();
@@ -418,7 +417,7 @@ impl Learner {
             .mean_dim(1, false, Kind::Float);
         let mut alpha_loss = -(self.log_alpha_c.exp() * term_c).sum(Kind::Float);
         if k > 1 {
-            alpha_loss = alpha_loss - (self.log_alpha_d.exp() * term_d).sum(Kind::Float);
+            alpha_loss -= (self.log_alpha_d.exp() * term_d).sum(Kind::Float);
         }
         self.opt_alpha.zero_grad();
         alpha_loss.backward();

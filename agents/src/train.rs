@@ -82,13 +82,13 @@ impl TrainConfig {
         if self.envs == 0 || self.envs > 4096 {
             return bad("envs", "must be in 1..=4096");
         }
-        if !(self.update_ratio >= 0.0 && self.update_ratio <= 64.0) {
+        if !(0.0..=64.0).contains(&self.update_ratio) {
             return bad("update_ratio", "must be in [0, 64]");
         }
         if self.buffer_size == 0 {
             return bad("buffer_size", "must be positive");
         }
-        if !(self.checkpoint_secs > 0.0) {
+        if self.checkpoint_secs.is_nan() || self.checkpoint_secs <= 0.0 {
             return bad("checkpoint_secs", "must be positive");
         }
         if self.window == 0 {
