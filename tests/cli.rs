@@ -161,19 +161,23 @@ fn bad_flags_and_bad_config_are_clear_errors() {
 #[test]
 fn the_main_job_trains_evaluates_and_writes_a_report() {
     let dir = std::env::temp_dir().join(format!("hexgait-run-{}", std::process::id()));
-    let o = hexgait(&[
-        "run",
-        "--env",
-        "e1",
-        "--piles",
-        "300",
-        "--pairs",
-        "3",
-        "--minutes",
-        "0.05",
-        "--out",
-        dir.to_str().unwrap(),
-    ]);
+    let dir_s = dir.to_str().unwrap();
+    let main_job = || {
+        hexgait(&[
+            "run",
+            "--env",
+            "e1",
+            "--piles",
+            "300",
+            "--pairs",
+            "3",
+            "--minutes",
+            "0.05",
+            "--out",
+            dir_s,
+        ])
+    };
+    let o = main_job();
     let text = stdout(&o);
     assert!(
         text.contains("a*-tripod") && text.contains("a*-free"),
@@ -191,19 +195,7 @@ fn the_main_job_trains_evaluates_and_writes_a_report() {
     assert!(report.contains("hybrid-masac-e1-300-s1"), "{report}");
     assert!(dir.join("terrain.svg").exists());
     // A second run reuses the finished training run.
-    let again = stdout(&hexgait(&[
-        "run",
-        "--env",
-        "e1",
-        "--piles",
-        "300",
-        "--pairs",
-        "3",
-        "--minutes",
-        "0.05",
-        "--out",
-        dir.to_str().unwrap(),
-    ]));
+    let again = stdout(&main_job());
     assert!(!again.contains("hybrid-masac on e1"), "{again}");
     std::fs::remove_dir_all(&dir).ok();
 }
@@ -347,28 +339,24 @@ fn bad_training_input_is_a_clear_error() {
         err(&["eval", "--checkpoint", root.join("none").to_str().unwrap()]).contains("checkpoint")
     );
     let bad_agent = root.join("bad.json");
-    std::fs::write(&bad_agent, r#"{"sac": {"lr": -1}}"#).unwrap();
-    assert!(err(&[
-        "train",
-        "--episodes",
-        "1",
-        "--out",
-        out_s,
-        "--agent-config",
-        bad_agent.to_str().unwrap()
-    ])
-    .contains("lr"));
-    std::fs::write(&bad_agent, r#"{"sac": {"learning_rate": 0.1}}"#).unwrap();
-    assert!(err(&[
-        "train",
-        "--episodes",
-        "1",
-        "--out",
-        out_s,
-        "--agent-config",
-        bad_agent.to_str().unwrap()
-    ])
-    .contains("unknown field"));
+    for (text, message) in [
+        (r#"{"sac": {"lr": -1}}"#, "lr"),
+        (r#"{"sac": {"learning_rate": 0.1}}"#, "unknown field"),
+        (r#"{"train": {"envs": 0}}"#, "envs"),
+    ] {
+        std::fs::write(&bad_agent, text).unwrap();
+        let agent = bad_agent.to_str().unwrap();
+        let e = err(&[
+            "train",
+            "--episodes",
+            "1",
+            "--out",
+            out_s,
+            "--agent-config",
+            agent,
+        ]);
+        assert!(e.contains(message), "{text}: {e}");
+    }
     std::fs::create_dir_all(&out).unwrap();
     std::fs::write(out.join("checkpoint.json"), "{ not json").unwrap();
     assert!(err(&["eval", "--checkpoint", out_s]).contains("checkpoint.json"));

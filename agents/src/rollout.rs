@@ -125,24 +125,11 @@ impl VecEnv {
     ) -> Result<Self, AgentError> {
         let tfm = model.build_tfm(method.gait())?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut games = Vec::with_capacity(n);
-        for _ in 0..n.max(1) {
-            let s = sample_start(&tfm, &terrain, &model.game, &mut rng)?;
-            games.push(Game::new(
-                tfm.robot().clone(),
-                terrain.clone(),
-                model.game.clone(),
-                s,
-            )?);
-        }
-        Ok(Self::assemble(
-            method,
-            model,
-            terrain,
-            tfm,
-            games,
-            Starts::Random(Box::new(rng)),
-        ))
+        let starts = (0..n.max(1))
+            .map(|_| sample_start(&tfm, &terrain, &model.game, &mut rng))
+            .collect::<Result<Vec<_>, _>>()?;
+        let random = Starts::Random(Box::new(rng));
+        Self::assemble(method, model, terrain, tfm, &starts, random)
     }
 
     /// One game per start, each played once (evaluation).
@@ -153,23 +140,7 @@ impl VecEnv {
         starts: &[EpisodeStart],
     ) -> Result<Self, AgentError> {
         let tfm = model.build_tfm(method.gait())?;
-        let mut games = Vec::with_capacity(starts.len());
-        for s in starts {
-            games.push(Game::new(
-                tfm.robot().clone(),
-                terrain.clone(),
-                model.game.clone(),
-                *s,
-            )?);
-        }
-        Ok(Self::assemble(
-            method,
-            model,
-            terrain,
-            tfm,
-            games,
-            Starts::Fixed,
-        ))
+        Self::assemble(method, model, terrain, tfm, starts, Starts::Fixed)
     }
 
     fn assemble(
@@ -177,9 +148,13 @@ impl VecEnv {
         model: &ModelConfig,
         terrain: Arc<Terrain>,
         tfm: Tfm,
-        games: Vec<Game>,
-        starts: Starts,
-    ) -> Self {
+        starts: &[EpisodeStart],
+        source: Starts,
+    ) -> Result<Self, AgentError> {
+        let games = starts
+            .iter()
+            .map(|s| Game::new(tfm.robot().clone(), terrain.clone(), model.game.clone(), *s))
+            .collect::<Result<Vec<_>, _>>()?;
         let plans = games
             .iter()
             .map(|g| Plan {
@@ -187,16 +162,16 @@ impl VecEnv {
                 phases: Vec::new(),
             })
             .collect();
-        Self {
+        Ok(Self {
             method,
             active: vec![true; games.len()],
             games,
             plans,
             tfm,
-            starts,
+            starts: source,
             model: model.clone(),
             terrain,
-        }
+        })
     }
 
     /// The games.

@@ -98,25 +98,20 @@ fn evaluation_of_a_checkpoint_is_repeatable() {
     let model = ModelConfig::default();
     let tfm = model.build_tfm(GaitMode::Free).unwrap();
     let pairs = evaluation_pairs(&tfm, &l.terrain, &model.game, 6, 2).unwrap();
-    let mut oracle = ThreadedTfm::new(tfm.clone(), 2);
-    let a = evaluate(
-        &l.learner,
-        l.meta.method,
-        &model,
-        l.terrain.clone(),
-        &pairs,
-        &mut oracle,
-    )
-    .unwrap();
-    let b = evaluate(
-        &l.learner,
-        l.meta.method,
-        &model,
-        l.terrain.clone(),
-        &pairs,
-        &mut ThreadedTfm::new(tfm, 1),
-    )
-    .unwrap();
+    // Two threads and one solve the same batches: the answers must not depend on it.
+    let play = |threads: usize| {
+        let mut oracle = ThreadedTfm::new(tfm.clone(), threads);
+        evaluate(
+            &l.learner,
+            l.meta.method,
+            &model,
+            l.terrain.clone(),
+            &pairs,
+            &mut oracle,
+        )
+        .unwrap()
+    };
+    let (a, b) = (play(2), play(1));
     assert_eq!(a.len(), 6);
     for (x, y) in a.iter().zip(&b) {
         assert_eq!(x.record, y.record);
