@@ -14,15 +14,9 @@ main=out/hybrid-masac-e3-150-s1
 log() { echo "$*" >> "$runs/commands.txt"; echo "+ $*" >&2; "$@"; }
 : > "$runs/commands.txt"
 echo "./scripts/run.sh   # = hexgait run --minutes 30 --out out (E3, 150 piles, seed 1, 100 pairs, pair seed 2)" >> "$runs/commands.txt"
-# Table 4's learning rate, for the record (docs/decisions.md).
-# Kept out of the report's folders: it is not a second seed of the main run.
-ablation="${runs}-ablation"
-mkdir -p "$ablation"
-echo '{"sac": {"lr": 0.01}}' > "$ablation/lr-1e-2.json"
-log $h train --env e3 --piles 150 --seed 1 --minutes 3 --agent-config "$ablation/lr-1e-2.json" --out "$ablation/lr-1e-2-e3-150-s1"
 # The learned baselines of Table 2, same field, same defaults.
 for m in masac sac-free sac-tripod hfg-drl; do
-  log $h train --method $m --env e3 --piles 150 --seed 1 --minutes 5 --out "$runs/$m-e3-150-s1"
+  log $h train --method $m --env e3 --piles 150 --seed 1 --minutes 4 --out "$runs/$m-e3-150-s1"
 done
 # Table 5: direct transfer of the main run, then fine-tuning for 100 episodes.
 log $h eval --checkpoint $main --env e1 --piles 150 --seed 1 --out $main/transfer-e1.json
@@ -32,6 +26,4 @@ for e in "e1 1" "e2 1" "e3 7"; do
   set -- $e
   log $h train --init $main --env $1 --piles 150 --seed $2 --episodes 100 --out "$runs/ft100-$1-s$2"
 done
-# Table 1, the easiest cell.
-log $h train --env e1 --piles 300 --seed 1 --minutes 8 --out "$runs/hybrid-masac-e1-300-s1"
 log $h report --runs out --runs "$runs" --astar out/astar.json --out docs/results/learning/report.md --commands "$runs/commands.txt"

@@ -94,7 +94,9 @@ fn frame(labels: &mut Labels, title: &str, xlab: &str, ylab: &str, x: (f64, f64)
 }
 
 fn short(v: f64) -> String {
-    if v.abs() >= 100.0 {
+    if v == 0.0 {
+        "0".into()
+    } else if v.abs() >= 100.0 {
         format!("{v:.0}")
     } else if v.abs() >= 1.0 {
         format!("{v:.1}")
@@ -125,7 +127,7 @@ pub fn line_chart(
         y0 = y0.min(y);
         y1 = y1.max(y);
     }
-    let x = nice_range(x0, x1);
+    let x = if x1 > x0 { (x0, x1) } else { nice_range(x0, x1) };
     let y = y_fixed.unwrap_or_else(|| nice_range(y0, y1));
     let mut svg = String::new();
     {

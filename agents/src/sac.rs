@@ -24,8 +24,8 @@ use crate::adam::Adam;
 use crate::error::AgentError;
 use crate::nets::{sample, Critic, NetShape, Policy, PolicySample};
 
-/// Hyperparameters of the learner. Defaults: Table 4 where it speaks, except the learning rate
-/// (see `docs/decisions.md`: 1e-2 diverged here, 3e-4 is the default).
+/// Hyperparameters of the learner. Defaults: Table 4 where it speaks (learning rate 1e-2, discount
+/// 0.95, batch 1024, tau 1e-2, entropy targets 0.25 / -0.25); our choices elsewhere.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SacConfig {
@@ -60,7 +60,7 @@ pub struct SacConfig {
 impl Default for SacConfig {
     fn default() -> Self {
         Self {
-            lr: 3e-4,
+            lr: 1e-2,
             gamma: 0.95,
             tau: 1e-2,
             batch_size: 1024,
