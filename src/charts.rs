@@ -127,7 +127,11 @@ pub fn line_chart(
         y0 = y0.min(y);
         y1 = y1.max(y);
     }
-    let x = if x1 > x0 { (x0, x1) } else { nice_range(x0, x1) };
+    let x = if x1 > x0 {
+        (x0, x1)
+    } else {
+        nice_range(x0, x1)
+    };
     let y = y_fixed.unwrap_or_else(|| nice_range(y0, y1));
     let mut svg = String::new();
     {
