@@ -14,6 +14,7 @@
 //! processes, TFM workers, one learner) reuses this code as it is.
 
 pub mod adam;
+pub mod bandit;
 pub mod buffer;
 pub mod error;
 pub mod nets;

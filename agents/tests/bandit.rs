@@ -1,90 +1,30 @@
-//! A tiny hybrid-action task the algorithm must solve within a small budget: a two-phase bandit
-//! with a continuous optimum per agent. Agent 0 is paid most for option 0 with its action at 0.5,
-//! agent 1 for option 1 with its action at -0.3; the other option pays less everywhere.
+//! The algorithm solves a tiny hybrid-action task within a small budget: the two-phase bandit of
+//! `hexgait_agents::bandit` (best option and continuous optimum per agent).
 
-use rand::SeedableRng;
-use tch::{Device, Kind, Tensor};
-
-use hexgait_agents::buffer::{Experience, ExperienceShape, ReplayBuffer};
-use hexgait_agents::nets::NetShape;
-use hexgait_agents::sac::{Learner, SacConfig};
-
-/// `(best option, its optimum)` per agent.
-const BEST: [(i64, f32); 2] = [(0, 0.5), (1, -0.3)];
-
-fn reward(agent: usize, option: i64, a: &[f32]) -> f32 {
-    let (best, x) = BEST[agent];
-    let v = a[option as usize];
-    if option == best {
-        1.0 - 4.0 * (v - x).powi(2)
-    } else {
-        0.2 - 4.0 * (v - x).powi(2)
-    }
-}
+use hexgait_agents::bandit::{train_bandit, BEST};
 
 #[test]
 fn hybrid_masac_solves_a_two_phase_bandit() {
-    tch::manual_seed(7);
-    tch::set_num_threads(1);
-    let cfg = SacConfig {
-        lr: 3e-3,
-        hidden: 32,
-        features: 16,
-        attention: 8,
-        batch_size: 128,
-        init_alpha: 0.05,
-        ..SacConfig::default()
-    };
-    let shape = NetShape {
-        agents: 2,
-        obs: 2,
-        option_dims: vec![1, 1],
-        hidden: 0,
-        features: 0,
-        attention: 0,
-    };
-    let mut sut = Learner::new(shape, cfg, Device::Cpu).unwrap();
-    let es = ExperienceShape {
-        agents: 2,
-        obs: 2,
-        action: 2,
-        options: 2,
-    };
-    let mut buffer = ReplayBuffer::new(es, 10_000).unwrap();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-    let obs = Tensor::from_slice(&[0.3f32, -0.2, 0.3, -0.2]).view([2, 1, 2]);
-    for _ in 0..400 {
-        let (opt, act) = sut.act(&obs.repeat([1, 8, 1]), false);
-        let opt: Vec<i64> = Vec::try_from(opt.permute([1, 0]).contiguous().view([-1])).unwrap();
-        let act: Vec<f32> = Vec::try_from(act.permute([1, 0, 2]).contiguous().view([-1])).unwrap();
-        for row in 0..8 {
-            let o = &opt[2 * row..2 * row + 2];
-            let a = &act[4 * row..4 * row + 4];
-            let e = Experience {
-                obs: vec![0.3, -0.2, 0.3, -0.2],
-                option: o.to_vec(),
-                action: a.to_vec(),
-                reward: vec![reward(0, o[0], &a[0..2]), reward(1, o[1], &a[2..4])],
-                next_obs: vec![0.3, -0.2, 0.3, -0.2],
-                terminal: true,
-            };
-            buffer.push(&e).unwrap();
-        }
-        let b = buffer.sample(&mut rng, 128, Device::Cpu).unwrap();
-        sut.update(&b).unwrap();
-    }
-    let (opt, act) = sut.act(&obs, true);
+    let r = train_bandit(3e-3, 7, 400).unwrap();
     for (agent, (best, x)) in BEST.iter().enumerate() {
-        let o = opt.int64_value(&[agent as i64, 0]);
-        let a = act.double_value(&[agent as i64, 0, o]);
-        assert_eq!(o, *best, "agent {agent} picked option {o}");
+        assert_eq!(
+            r.options[agent], *best,
+            "agent {agent} picked option {}",
+            r.options[agent]
+        );
+        let a = r.actions[agent];
         assert!(
             (a - f64::from(*x)).abs() < 0.15,
             "agent {agent}: action {a}, optimum {x}"
         );
     }
-    // Entropy of the discrete policy is driven towards its target, not to zero.
-    let (alpha_d, _) = sut.temperatures();
-    assert!(alpha_d.iter().all(|a| a.is_finite() && *a > 0.0));
-    let _ = Kind::Float;
+    assert!(r.solved(0.15));
+    assert!(r.alpha_discrete.iter().all(|a| a.is_finite() && *a > 0.0));
+}
+
+#[test]
+fn a_learner_that_does_not_train_does_not_solve_it() {
+    // The check can fail: with no updates the policy is the random initial one.
+    let r = train_bandit(3e-3, 7, 0).unwrap();
+    assert!(!r.solved(0.05), "{r:?}");
 }
