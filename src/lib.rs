@@ -324,8 +324,8 @@ pub fn run_main_job(
     if !done {
         let resume = run.join(hexgait_agents::train::CHECKPOINT_FILE).exists();
         let left = if resume {
-            let l = hexgait_agents::train::load_checkpoint(&run, tch::Device::Cpu)?;
-            (minutes * 60.0 - l.meta.counters.train_secs).max(1.0)
+            let meta = hexgait_agents::train::read_checkpoint_meta(&run)?;
+            (minutes * 60.0 - meta.counters.train_secs).max(1.0)
         } else {
             minutes * 60.0
         };
@@ -375,6 +375,14 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
     Ok(())
+}
+
+/// Fails with a clear message unless `--minutes` is a positive finite number.
+pub fn positive_minutes(m: f64) -> Result<f64> {
+    if !(m > 0.0 && m.is_finite()) {
+        bail!("--minutes must be a positive number");
+    }
+    Ok(m)
 }
 
 /// Fails with a clear message when a count flag is zero.

@@ -239,11 +239,7 @@ fn main() -> Result<()> {
             no_eval,
         } => {
             let method = hexgait_agents::Method::parse(&method)?;
-            if let Some(m) = minutes {
-                if !(m > 0.0 && m.is_finite()) {
-                    anyhow::bail!("--minutes must be a positive number");
-                }
-            }
+            minutes.map(hexgait::positive_minutes).transpose()?;
             let args = hexgait::learn::TrainArgs {
                 method,
                 field: field.spec()?,
@@ -277,9 +273,8 @@ fn main() -> Result<()> {
                 || other.piles.is_some()
                 || other.seed.is_some()
             {
-                let meta = hexgait_agents::train::load_checkpoint(&checkpoint, tch::Device::Cpu)
-                    .with_context(|| format!("loading checkpoint {}", checkpoint.display()))?
-                    .meta;
+                let meta = hexgait_agents::train::read_checkpoint_meta(&checkpoint)
+                    .with_context(|| format!("loading checkpoint {}", checkpoint.display()))?;
                 let env = match other.env {
                     Some(e) => e,
                     None => meta.field.env.parse().map_err(anyhow::Error::msg)?,
@@ -414,9 +409,7 @@ fn main() -> Result<()> {
             out,
         } => {
             positive("pairs", pairs)?;
-            if !(minutes > 0.0 && minutes.is_finite()) {
-                anyhow::bail!("--minutes must be a positive number");
-            }
+            hexgait::positive_minutes(minutes)?;
             let reports =
                 hexgait::run_main_job(&cfg, &field.spec()?, pairs, pair_seed, minutes, &out)
                     .with_context(|| format!("main job into {}", out.display()))?;

@@ -162,6 +162,8 @@ pub struct Learner {
     opt_critic: Adam,
     opt_alpha: Adam,
     mask: Tensor,
+    /// `(network, target)` variable pairs, matched by name once, for [`Learner::soft_update`].
+    target_pairs: Vec<(Tensor, Tensor)>,
     /// Updates done.
     pub updates: u64,
 }
@@ -223,6 +225,12 @@ impl Learner {
             None,
         );
         let mask = shape.option_mask().to_device(device);
+        let mut target_pairs = Vec::new();
+        for src in std::iter::once("policy".to_string()).chain(critic_prefixes.iter().cloned()) {
+            let s = group(&vs, &src);
+            let d = group(&vs, &format!("target_{src}"));
+            target_pairs.extend(s.into_iter().zip(d).map(|((_, a), (_, b))| (a, b)));
+        }
         let mut sut = Self {
             vs,
             shape,
@@ -237,6 +245,7 @@ impl Learner {
             opt_critic,
             opt_alpha,
             mask,
+            target_pairs,
             updates: 0,
         };
         for (name, t) in sut.vs.variables() {
@@ -282,17 +291,10 @@ impl Learner {
 
     /// `theta-bar <- tau theta + (1 - tau) theta-bar` for the critics and the policy (line 23).
     pub fn soft_update(&mut self, tau: f64) {
-        let twins = self.critics.len();
-        let mut pairs = vec![("policy".to_string(), "target_policy".to_string())];
-        pairs.extend((0..twins).map(|i| (format!("q{i}"), format!("target_q{i}"))));
         tch::no_grad(|| {
-            for (src, dst) in &pairs {
-                let s = group(&self.vs, src);
-                let mut d = group(&self.vs, dst);
-                for ((_, a), (_, b)) in s.iter().zip(d.iter_mut()) {
-                    let mixed = a * tau + &*b * (1.0 - tau);
-                    b.copy_(&mixed);
-                }
+            for (a, b) in &mut self.target_pairs {
+                let mixed = &*a * tau + &*b * (1.0 - tau);
+                b.copy_(&mixed);
             }
         });
     }

@@ -242,8 +242,9 @@ pub struct Loaded {
     pub terrain: Arc<Terrain>,
 }
 
-/// Reads a checkpoint folder. Every failure is an error naming what is wrong; nothing is changed.
-pub fn load_checkpoint(dir: &Path, device: Device) -> Result<Loaded, AgentError> {
+/// Reads and checks a checkpoint's `checkpoint.json` only (no tensors). Every failure is an error
+/// naming what is wrong; nothing is changed.
+pub fn read_checkpoint_meta(dir: &Path) -> Result<CheckpointMeta, AgentError> {
     let path = dir.join(CHECKPOINT_FILE);
     let text = std::fs::read_to_string(&path).map_err(|e| AgentError::io(&path, e))?;
     let meta: CheckpointMeta = serde_json::from_str(&text)
@@ -262,6 +263,13 @@ pub fn load_checkpoint(dir: &Path, device: Device) -> Result<Loaded, AgentError>
             meta.weights
         )));
     }
+    Ok(meta)
+}
+
+/// Reads a checkpoint folder: its description and the learner with its weights. Every failure is
+/// an error naming what is wrong; nothing is changed.
+pub fn load_checkpoint(dir: &Path, device: Device) -> Result<Loaded, AgentError> {
+    let meta = read_checkpoint_meta(dir)?;
     let terrain = Arc::new(Terrain::from_data(meta.terrain.clone())?);
     let mut learner = Learner::new(meta.method.net_shape(), meta.agent.sac.clone(), device)?;
     let wpath = dir.join(&meta.weights);
