@@ -3,11 +3,11 @@
 //! `cargo run --release -p hexgait-agents --example scripted -- [env] [piles] [pairs]`
 
 use hexgait_agents::spec::hfg_lower_layer;
-use hexgait_core::game::Game;
+use hexgait_core::game::{Game, HybridAction, LegAction, Phase};
 
 use hexgait_core::metrics::{evaluation_pairs, EpisodeRecord, Summary};
 use hexgait_core::terrain::Terrain;
-use hexgait_core::tfm::GaitMode;
+use hexgait_core::tfm::{GaitMode, TRIPODS};
 use hexgait_core::ModelConfig;
 use std::sync::Arc;
 
@@ -62,7 +62,24 @@ fn main() -> anyhow::Result<()> {
         loop {
             let d = s.target - g.state().stance.pose.position.xy();
             let dir = d / d.norm().max(1e-9);
-            let act = hfg_lower_layer(&g, [dir.x, dir.y, 0.0, 0.0, 0.0]);
+            let act = if let Ok(speed) = std::env::var("SCRIPTED_TRIPOD") {
+                // The simplest walker: alternate tripods, swing feet to the pile nearest their
+                // nominal place (a zero swing action), body straight at the target.
+                let k: f64 = speed.parse().unwrap_or(1.0);
+                let swing = TRIPODS[g.next_swing_tripod()];
+                HybridAction {
+                    legs: std::array::from_fn(|i| {
+                        LegAction::from_normalized(
+                            Phase::from_support(!swing[i]),
+                            [0.0; 3],
+                            [k * dir.x, k * dir.y, 0.0, 0.0, 0.0],
+                            &model.game.bounds,
+                        )
+                    }),
+                }
+            } else {
+                hfg_lower_layer(&g, [dir.x, dir.y, 0.0, 0.0, 0.0])
+            };
             let p = g.propose(&act)?;
             let v = tfm
                 .check_batch(std::slice::from_ref(&p.transition))

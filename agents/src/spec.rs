@@ -293,7 +293,7 @@ pub fn hfg_lower_layer(game: &Game, body: [f64; 5]) -> HybridAction {
                 .into_iter()
                 .map(|(p, _)| terrain.top(p))
                 .filter(|top| {
-                    let d = top - cur.feet[i];
+                    let d = top - game.swing_base(i, &pose);
                     d.x.abs() <= b.swing_xy && d.y.abs() <= b.swing_xy && d.z.abs() <= b.swing_z
                 })
                 .filter(|top| robot.foot_margin(leg, &pose, top) > 0.0)
@@ -309,7 +309,7 @@ pub fn hfg_lower_layer(game: &Game, body: [f64; 5]) -> HybridAction {
                 if swing[i] {
                     let mut a = support_action;
                     a.phase = Phase::Swing;
-                    a.swing = foothold(i) - cur.feet[i];
+                    a.swing = foothold(i) - game.swing_base(i, &pose);
                     a
                 } else {
                     support_action

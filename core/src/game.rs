@@ -6,7 +6,8 @@
 //!   29 numbers in SI units, phases as 0 (swing) / 1 (support), most recent first.
 //!   `p^r_i = p^c_i - p^g_i` with `p^g_i` leg `i`'s nominal foot position with the body at the target.
 //! - **Action** of leg `i` (eq. 13): `<a_d, a_cs, a_cc>`; `a_d` 0 swing / 1 support; `a_cs = Delta r_F`
-//!   (3) moves a swing foot, then the foot snaps to the pile nearest in 3-D (section 3.1);
+//!   (3) moves a swing foot from its nominal position at the pending body pose (or from where it is:
+//!   [`SwingReference`]), then the foot snaps to the pile nearest in 3-D (section 3.1);
 //!   `a_cc = <Delta r_Bi (3), Delta theta_Bi (2)>`. The body moves by the mean of the support legs'
 //!   `a_cc` (B.2). Bounds: [`ActionBounds`]; physical actions outside them are clamped.
 //! - **Transition**: the pending stance goes to the feasibility model; infeasible leaves the state
@@ -63,6 +64,20 @@ impl Phase {
     }
 }
 
+/// What a swing action `a_cs = Delta r_F` is a change of (the paper says "the coordinate change of
+/// the swing phase" and no more).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SwingReference {
+    /// The foot's nominal position at the pending body pose: a zero action puts the foot on the
+    /// pile nearest its nominal position, wherever the support legs carry the body. The default,
+    /// because a swing leg (decentralised, eq. 12) cannot know how the other legs move the body.
+    #[default]
+    Nominal,
+    /// The foot's current position.
+    Foot,
+}
+
 /// Bounds of the continuous actions (our choice; the paper gives none).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -99,6 +114,9 @@ pub struct RewardParams {
     pub phase: f64,
     /// `r_k`: per leg whose pending foot is outside its workspace polyhedron.
     pub kinematic: f64,
+    /// Who pays `r_k` (the paper: "penalizes the hexapod robot for any leg that does not meet the
+    /// kinematics constraint").
+    pub kinematic_share: KinematicShare,
     /// `r_f`: the feasibility model rejected the transition.
     pub infeasible: f64,
     /// `r_s`: every step.
@@ -118,6 +136,7 @@ impl Default for RewardParams {
         Self {
             phase: -1.0,
             kinematic: -0.2,
+            kinematic_share: KinematicShare::default(),
             infeasible: -1.0,
             step: -0.1,
             same_phase: -0.2,
@@ -126,6 +145,19 @@ impl Default for RewardParams {
             goal: 10.0,
         }
     }
+}
+
+/// Who pays the kinematic penalty `r_k`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum KinematicShare {
+    /// Every leg pays `kinematic` times the number of legs outside: the robot is penalised, as
+    /// the paper words it. The default.
+    #[default]
+    Shared,
+    /// Leg `i` pays `kinematic` when its own pending foot is outside its polyhedron: the agent
+    /// that could have swung the foot (or put it elsewhere) hears about it.
+    Own,
 }
 
 /// Episode parameters.
@@ -150,6 +182,8 @@ pub struct GameParams {
     pub reset_attempts: usize,
     /// Continuous action bounds.
     pub bounds: ActionBounds,
+    /// What a swing action is relative to.
+    pub swing_reference: SwingReference,
     /// Reward constants.
     pub reward: RewardParams,
 }
@@ -166,6 +200,7 @@ impl Default for GameParams {
             stance_margin: 0.005,
             reset_attempts: 2000,
             bounds: ActionBounds::default(),
+            swing_reference: SwingReference::default(),
             reward: RewardParams::default(),
         }
     }
@@ -467,6 +502,8 @@ pub struct Proposal {
     pub transition: Transition,
     /// Number of legs whose pending foot is outside its polyhedron (for `r_k`).
     pub kinematic_violations: usize,
+    /// Which legs those are.
+    pub kinematic_legs: [bool; LEGS],
     /// Whether the phase combination is illegal for the free gait (for `r_w`).
     pub phase_illegal: bool,
 }
@@ -476,8 +513,8 @@ pub struct Proposal {
 pub struct RewardTerms {
     /// `r_w`.
     pub phase: f64,
-    /// `r_k`.
-    pub kinematic: f64,
+    /// `r_k`, per leg.
+    pub kinematic: [f64; LEGS],
     /// `r_f`.
     pub infeasible: f64,
     /// `r_s`.
@@ -495,7 +532,7 @@ impl RewardTerms {
     pub fn per_leg(&self) -> [f64; LEGS] {
         std::array::from_fn(|i| {
             self.phase
-                + self.kinematic
+                + self.kinematic[i]
                 + self.infeasible
                 + self.step
                 + self.same_phase[i]
@@ -730,6 +767,15 @@ impl Game {
         })
     }
 
+    /// Where a swing action of leg `i` starts from when the body is about to be at `pending`
+    /// ([`SwingReference`]): the pile a swing foot lands on is the one nearest this plus `a_cs`.
+    pub fn swing_base(&self, i: usize, pending: &BodyPose) -> Point3<f64> {
+        match self.params.swing_reference {
+            SwingReference::Nominal => pending.to_world(&self.robot.nominal_foot(LegId(i as u8))),
+            SwingReference::Foot => self.state.stance.feet[i],
+        }
+    }
+
     /// Builds the pending stance for an action (no feasibility check yet).
     pub fn propose(&self, action: &HybridAction) -> Result<Proposal, GameError> {
         if self.done {
@@ -782,7 +828,7 @@ impl Game {
                     a.swing.y.clamp(-b.swing_xy, b.swing_xy),
                     a.swing.z.clamp(-b.swing_z, b.swing_z),
                 );
-                let (pile, _) = self.terrain.nearest(&(cur.feet[i] + d));
+                let (pile, _) = self.terrain.nearest(&(self.swing_base(i, &pose) + d));
                 feet[i] = self.terrain.top(pile);
                 normals[i] = self.terrain.normal(pile);
             } else {
@@ -791,10 +837,9 @@ impl Game {
             }
         }
         let to = Stance { pose, feet };
-        let kinematic_violations = LegId::ALL
-            .iter()
-            .filter(|&&leg| self.robot.foot_margin(leg, &pose, &feet[leg.index()]) <= 0.0)
-            .count();
+        let kinematic_legs: [bool; LEGS] =
+            std::array::from_fn(|i| self.robot.foot_margin(LegId(i as u8), &pose, &feet[i]) <= 0.0);
+        let kinematic_violations = kinematic_legs.iter().filter(|v| **v).count();
         let (legal, _, _) = phase_check(GaitMode::Free, &support);
         Ok(Proposal {
             transition: Transition {
@@ -804,6 +849,7 @@ impl Game {
                 normals,
             },
             kinematic_violations,
+            kinematic_legs,
             phase_illegal: !legal,
         })
     }
@@ -817,7 +863,12 @@ impl Game {
         let phases: [Phase; LEGS] = std::array::from_fn(|i| Phase::from_support(t.support[i]));
         let mut terms = RewardTerms {
             phase: if proposal.phase_illegal { r.phase } else { 0.0 },
-            kinematic: r.kinematic * proposal.kinematic_violations as f64,
+            kinematic: std::array::from_fn(|i| match r.kinematic_share {
+                KinematicShare::Own => {
+                    r.kinematic * f64::from(u8::from(proposal.kinematic_legs[i]))
+                }
+                KinematicShare::Shared => r.kinematic * proposal.kinematic_violations as f64,
+            }),
             infeasible: if verdict.feasible { 0.0 } else { r.infeasible },
             step: r.step,
             same_phase: std::array::from_fn(|i| {

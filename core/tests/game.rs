@@ -6,7 +6,8 @@ use std::sync::Arc;
 
 use hexgait_core::astar::{AstarParams, Planner};
 use hexgait_core::game::{
-    random_action, sample_start, ActionLayout, Game, HybridAction, LegAction, Phase, OBS_DIM,
+    random_action, sample_start, ActionLayout, Game, HybridAction, KinematicShare, LegAction,
+    Phase, SwingReference, OBS_DIM,
 };
 use hexgait_core::metrics::evaluation_pairs;
 use hexgait_core::robot::{LegId, LEGS};
@@ -98,8 +99,55 @@ fn an_infeasible_transition_leaves_the_state_unchanged_and_is_penalised() {
     assert_eq!(out.terms.progress, [0.0; LEGS]);
     assert_eq!(out.terms.goal, 0.0);
     for (i, v) in out.rewards.iter().enumerate() {
-        let want = r.phase + out.terms.kinematic + r.infeasible + r.step + out.terms.same_phase[i];
+        let want =
+            r.phase + out.terms.kinematic[i] + r.infeasible + r.step + out.terms.same_phase[i];
         assert!((v - want).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn the_kinematic_penalty_goes_to_the_legs_outside_or_to_everyone() {
+    let (mut cfg, tfm, terrain) = setup(EnvKind::E3, 150, 1);
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let start = sample_start(&tfm, &terrain, &cfg.game, &mut rng).unwrap();
+    let game = Game::new(
+        tfm.robot().clone(),
+        terrain.clone(),
+        cfg.game.clone(),
+        start,
+    )
+    .unwrap();
+    // A seeded search for a step with some legs, not all, outside their polyhedra.
+    let (a, p) = (0..1000)
+        .map(|_| {
+            let a = random_action(&mut rng, &cfg.game.bounds, 0.7);
+            let p = game.propose(&a).unwrap();
+            (a, p)
+        })
+        .find(|(_, p)| (1..LEGS).contains(&p.kinematic_violations))
+        .expect("a partly violating step");
+    let k = cfg.game.reward.kinematic;
+    for share in [KinematicShare::Own, KinematicShare::Shared] {
+        cfg.game.reward.kinematic_share = share;
+        let mut g = Game::new(
+            tfm.robot().clone(),
+            terrain.clone(),
+            cfg.game.clone(),
+            start,
+        )
+        .unwrap();
+        let p2 = g.propose(&a).unwrap();
+        assert_eq!(p2, p);
+        let v = tfm.check(&p.transition).unwrap();
+        let out = g.apply(&p, &v);
+        for i in 0..LEGS {
+            let want = match share {
+                KinematicShare::Own if p.kinematic_legs[i] => k,
+                KinematicShare::Own => 0.0,
+                KinematicShare::Shared => k * p.kinematic_violations as f64,
+            };
+            assert_eq!(out.terms.kinematic[i], want, "leg {i}, {share:?}");
+        }
     }
 }
 
@@ -141,6 +189,61 @@ fn moving_the_body_towards_the_target_is_rewarded_per_leg() {
     assert!(
         (moved.xy() - dir).norm() < 1e-12,
         "the body moves by the mean of the support actions"
+    );
+}
+
+#[test]
+fn a_swing_action_is_a_change_of_the_nominal_foot_at_the_pending_pose_or_of_the_foot() {
+    let (mut cfg, tfm, terrain) = setup(EnvKind::E1, 300, 2);
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let start = sample_start(&tfm, &terrain, &cfg.game, &mut rng).unwrap();
+    let robot = tfm.robot().clone();
+    // Legs 0, 2, 4 swing with a zero action while the supports carry the body 40 mm along x.
+    let mut a = HybridAction {
+        legs: [LegAction::stay(); LEGS],
+    };
+    for (i, l) in a.legs.iter_mut().enumerate() {
+        l.body = Vector3::new(0.04, 0.0, 0.0);
+        if i % 2 == 0 {
+            l.phase = Phase::Swing;
+        }
+    }
+    for reference in [SwingReference::Nominal, SwingReference::Foot] {
+        cfg.game.swing_reference = reference;
+        let game = Game::new(robot.clone(), terrain.clone(), cfg.game.clone(), start).unwrap();
+        let p = game.propose(&a).unwrap();
+        let pending = p.transition.to.pose;
+        assert!((pending.position.x - start.stance.pose.position.x - 0.04).abs() < 1e-12);
+        for i in [0, 2, 4] {
+            let base = match reference {
+                SwingReference::Nominal => pending.to_world(&robot.nominal_foot(LegId(i as u8))),
+                SwingReference::Foot => start.stance.feet[i],
+            };
+            assert_eq!(game.swing_base(i, &pending), base);
+            let (pile, _) = terrain.nearest(&base);
+            assert_eq!(
+                p.transition.to.feet[i],
+                terrain.top(pile),
+                "leg {i}, {reference:?}"
+            );
+        }
+        for i in [1, 3, 5] {
+            assert_eq!(p.transition.to.feet[i], start.stance.feet[i]);
+        }
+    }
+    // With the body moved, the nominal reference lands somewhere else than the foot reference.
+    assert_ne!(
+        {
+            cfg.game.swing_reference = SwingReference::Nominal;
+            Game::new(robot.clone(), terrain.clone(), cfg.game.clone(), start)
+                .unwrap()
+                .propose(&a)
+                .unwrap()
+                .transition
+                .to
+                .feet
+        },
+        start.stance.feet
     );
 }
 
