@@ -8,7 +8,7 @@ use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
-use hexgait_agents::rollout::{evaluate, Evaluated, ThreadedTfm};
+use hexgait_agents::rollout::{evaluate, EvalPolicy, Evaluated, ThreadedTfm};
 use hexgait_agents::train::{
     load_checkpoint, AgentConfig, Budget, Progress, Trainer, CHECKPOINT_FILE,
 };
@@ -84,6 +84,9 @@ pub struct EvalReport {
     pub same_field: bool,
     /// Pair seed.
     pub pair_seed: u64,
+    /// The policy played (files from before it was recorded were deterministic).
+    #[serde(default = "deterministic")]
+    pub policy: EvalPolicy,
     /// AER, AES, ASR.
     #[serde(flatten)]
     pub summary: Summary,
@@ -99,12 +102,18 @@ pub struct EvalReport {
     pub pairs: Vec<Evaluated>,
 }
 
-/// Evaluates the checkpoint in `dir` on `pairs` pairs of `terrain` (its own field when `None`).
+fn deterministic() -> EvalPolicy {
+    EvalPolicy::Deterministic
+}
+
+/// Evaluates the checkpoint in `dir` on `pairs` pairs of `terrain` (its own field when `None`),
+/// playing `policy` (a stochastic one draws from a generator seeded with `pair_seed`).
 pub fn eval_checkpoint(
     dir: &Path,
     terrain: Option<Terrain>,
     pairs: usize,
     pair_seed: u64,
+    policy: EvalPolicy,
 ) -> Result<EvalReport> {
     let l = load_checkpoint(dir, tch::Device::cuda_if_available())
         .with_context(|| format!("loading checkpoint {}", dir.display()))?;
@@ -116,7 +125,16 @@ pub fn eval_checkpoint(
     let starts = evaluation_pairs(&tfm, &terrain, &model.game, pairs, pair_seed)?;
     let mut oracle = ThreadedTfm::new(model.build_tfm(m.gait())?, l.meta.agent.train.tfm_threads);
     let t0 = Instant::now();
-    let done = evaluate(&l.learner, m, model, terrain.clone(), &starts, &mut oracle)?;
+    let done = evaluate(
+        &l.learner,
+        m,
+        model,
+        terrain.clone(),
+        &starts,
+        policy,
+        pair_seed,
+        &mut oracle,
+    )?;
     let secs = t0.elapsed().as_secs_f64();
     let records: Vec<EpisodeRecord> = done.iter().map(|e| e.record).collect();
     let max_steps = records.iter().map(|r| r.steps).max().unwrap_or(1).max(1);
@@ -128,6 +146,7 @@ pub fn eval_checkpoint(
         seed: terrain.data().seed,
         same_field,
         pair_seed,
+        policy,
         summary: Summary::of(&records),
         gaits: GaitStats::of(done.iter().map(|e| &e.plan)),
         trained_episodes: l.meta.counters.episodes,
@@ -158,6 +177,8 @@ pub struct TrainArgs {
     pub pairs: usize,
     /// Their seed.
     pub pair_seed: u64,
+    /// The evaluation's policy.
+    pub policy: EvalPolicy,
     /// Show a progress bar.
     pub progress: bool,
 }
@@ -266,7 +287,7 @@ pub fn train(model: &ModelConfig, a: &TrainArgs) -> Result<Option<EvalReport>> {
     if a.pairs == 0 {
         return Ok(None);
     }
-    let r = eval_checkpoint(&a.out, None, a.pairs, a.pair_seed)?;
+    let r = eval_checkpoint(&a.out, None, a.pairs, a.pair_seed, a.policy)?;
     write_atomic(
         &a.out.join(EVAL_FILE),
         serde_json::to_string(&r)?.as_bytes(),

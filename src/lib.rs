@@ -302,6 +302,7 @@ pub fn run_main_job(
     spec: &FieldSpec,
     pairs: usize,
     pair_seed: u64,
+    policy: hexgait_agents::rollout::EvalPolicy,
     minutes: f64,
     out_dir: &Path,
 ) -> Result<Vec<AstarReport>> {
@@ -342,6 +343,7 @@ pub fn run_main_job(
             agent: None,
             pairs,
             pair_seed,
+            policy,
             progress: true,
         };
         if let Some(r) = learn::train(cfg, &args)? {
@@ -350,8 +352,8 @@ pub fn run_main_job(
     }
     let runs = report::collect_runs(std::slice::from_ref(&run))?;
     let commands = format!(
-        "hexgait run --env {} --piles {} --seed {} --pairs {pairs} --pair-seed {pair_seed} --minutes {minutes} --out {}",
-        spec.env, spec.piles, spec.seed, out_dir.display()
+        "hexgait run --env {} --piles {} --seed {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --minutes {minutes} --out {}",
+        spec.env, spec.piles, spec.seed, policy.name(), out_dir.display()
     );
     report::write_report(
         &runs,

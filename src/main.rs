@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use hexgait::{positive, FieldSpec};
+use hexgait_agents::rollout::EvalPolicy;
 use hexgait_core::terrain::EnvKind;
 use hexgait_core::tfm::GaitMode;
 
@@ -53,9 +54,17 @@ struct PairArgs {
     /// Start/target pairs.
     #[arg(long, default_value_t = 100)]
     pairs: usize,
-    /// Seed of the start/target pairs.
+    /// Seed of the start/target pairs (and of a stochastic policy's draws).
     #[arg(long, default_value_t = 2)]
     pair_seed: u64,
+    /// Policy of the evaluation: stochastic (draws, seeded) or deterministic (most likely phase,
+    /// mean action). A* ignores it.
+    #[arg(long, default_value = "stochastic", value_parser = parse_policy)]
+    policy: EvalPolicy,
+}
+
+fn parse_policy(s: &str) -> std::result::Result<EvalPolicy, String> {
+    EvalPolicy::parse(s).map_err(|e| e.to_string())
 }
 
 #[derive(Args, Clone)]
@@ -235,7 +244,12 @@ fn main() -> Result<()> {
             resume,
             init,
             agent_config,
-            pairs: PairArgs { pairs, pair_seed },
+            pairs:
+                PairArgs {
+                    pairs,
+                    pair_seed,
+                    policy,
+                },
             no_eval,
         } => {
             let method = hexgait_agents::Method::parse(&method)?;
@@ -253,6 +267,7 @@ fn main() -> Result<()> {
                 agent: agent_config,
                 pairs: if no_eval { 0 } else { pairs },
                 pair_seed,
+                policy,
                 progress: true,
             };
             if let Some(r) = hexgait::learn::train(&cfg, &args)? {
@@ -261,7 +276,12 @@ fn main() -> Result<()> {
         }
         Command::Eval {
             checkpoint,
-            pairs: PairArgs { pairs, pair_seed },
+            pairs:
+                PairArgs {
+                    pairs,
+                    pair_seed,
+                    policy,
+                },
             other,
             json,
             full,
@@ -289,7 +309,8 @@ fn main() -> Result<()> {
             } else {
                 None
             };
-            let mut r = hexgait::learn::eval_checkpoint(&checkpoint, terrain, pairs, pair_seed)?;
+            let mut r =
+                hexgait::learn::eval_checkpoint(&checkpoint, terrain, pairs, pair_seed, policy)?;
             if let Some(p) = out {
                 hexgait::write_atomic(&p, serde_json::to_string(&r)?.as_bytes())?;
             }
@@ -375,7 +396,9 @@ fn main() -> Result<()> {
         Command::Astar {
             gait,
             field,
-            pairs: PairArgs { pairs, pair_seed },
+            pairs: PairArgs {
+                pairs, pair_seed, ..
+            },
             json,
             svg,
         } => {
@@ -404,15 +427,27 @@ fn main() -> Result<()> {
         }
         Command::Run {
             field,
-            pairs: PairArgs { pairs, pair_seed },
+            pairs:
+                PairArgs {
+                    pairs,
+                    pair_seed,
+                    policy,
+                },
             minutes,
             out,
         } => {
             positive("pairs", pairs)?;
             hexgait::positive_minutes(minutes)?;
-            let reports =
-                hexgait::run_main_job(&cfg, &field.spec()?, pairs, pair_seed, minutes, &out)
-                    .with_context(|| format!("main job into {}", out.display()))?;
+            let reports = hexgait::run_main_job(
+                &cfg,
+                &field.spec()?,
+                pairs,
+                pair_seed,
+                policy,
+                minutes,
+                &out,
+            )
+            .with_context(|| format!("main job into {}", out.display()))?;
             println!(
                 "{:<10} {:>7} {:>6} {:>12}",
                 "method", "AES", "ASR", "s/pair"

@@ -255,6 +255,12 @@ fn train_eval_resume_and_report_work_end_to_end() {
         assert!(v[k].is_number(), "{k} missing in {a}");
     }
     assert_eq!(v["same_field"], true);
+    assert_eq!(v["policy"], "stochastic");
+    // The deterministic policy is a flag away, and repeatable too.
+    let det = [&eval[..], &["--policy", "deterministic"]].concat();
+    let d = stdout(&hexgait(&det));
+    assert_eq!(timeless(&d), timeless(&stdout(&hexgait(&det))));
+    assert_eq!(timeless(&d)["policy"], "deterministic");
     // Transfer to another field, written where the report finds it.
     let transfer = run.join("transfer-e1.json");
     stdout(&hexgait(&[
@@ -338,6 +344,8 @@ fn bad_training_input_is_a_clear_error() {
     assert!(
         err(&["eval", "--checkpoint", root.join("none").to_str().unwrap()]).contains("checkpoint")
     );
+    assert!(err(&["eval", "--checkpoint", out_s, "--policy", "greedy"])
+        .contains("stochastic or deterministic"));
     let bad_agent = root.join("bad.json");
     for (text, message) in [
         (r#"{"sac": {"lr": -1}}"#, "lr"),

@@ -220,6 +220,8 @@ pub struct Critic {
     f1: MultiLinear,
     f2: MultiLinear,
     shape: NetShape,
+    /// `[K, C]`: option `k`'s continuous dimensions, when the critic masks the others.
+    option_rows: Option<Tensor>,
 }
 
 /// The critic's values and, for inspection, its attention weights.
@@ -232,8 +234,9 @@ pub struct CriticOut {
 }
 
 impl Critic {
-    /// Variables under `p`.
-    pub fn new(p: &nn::Path, s: &NetShape) -> Self {
+    /// Variables under `p`. `masked`: an agent's continuous action enters `g_i` only in the
+    /// dimensions of the option it takes (own option `k`, or the option the others took).
+    pub fn new(p: &nn::Path, s: &NetShape, masked: bool) -> Self {
         let (n, e, a) = (s.agents, s.features, s.attention);
         let input = s.obs + s.options() + s.continuous();
         let bound = 1.0 / (e as f64).sqrt();
@@ -248,6 +251,7 @@ impl Critic {
             f1: MultiLinear::new(&(p / "f1"), n, 2 * e, s.hidden),
             f2: MultiLinear::new(&(p / "f2"), n, s.hidden, 1),
             shape: s.clone(),
+            option_rows: masked.then(|| s.option_mask().to_device(p.device()).tr()),
         }
     }
 
@@ -266,11 +270,16 @@ impl Critic {
         let b = obs.size()[1];
         // Own encodings for every option k: [N, K*B, in], option-major.
         let eye = Tensor::eye(k, (Kind::Float, obs.device()));
+        let c = s.continuous();
+        let own_k = match &self.option_rows {
+            Some(rows) => own.unsqueeze(1) * rows.view([1, k, 1, c]),
+            None => own.unsqueeze(1).expand([n, k, b, c], false),
+        };
         let own_in = Tensor::cat(
             &[
                 obs.unsqueeze(1).expand([n, k, b, s.obs], false),
                 eye.view([1, k, 1, k]).expand([n, k, b, k], false),
-                own.unsqueeze(1).expand([n, k, b, s.continuous()], false),
+                own_k,
             ],
             -1,
         )
@@ -278,7 +287,11 @@ impl Critic {
         let g_own = self.g.forward(&own_in).relu().view([n, k, b, e]);
         let (v, attention) = if n > 1 {
             let onehot = others_option.one_hot(k).to_kind(Kind::Float);
-            let other_in = Tensor::cat(&[obs, &onehot, others], -1);
+            let others = match &self.option_rows {
+                Some(rows) => others * onehot.matmul(rows),
+                None => others.shallow_clone(),
+            };
+            let other_in = Tensor::cat(&[obs, &onehot, &others], -1);
             let g_other = self.g.forward(&other_in).relu(); // [N, B, E]
             let query = g_own.matmul(&self.w_k); // [N, K, B, A]
             let key = g_other.matmul(&self.w_q); // [N, B, A]
@@ -401,7 +414,7 @@ mod tests {
         tch::manual_seed(1);
         let vs = nn::VarStore::new(tch::Device::Cpu);
         let s = shape(6);
-        let sut = Critic::new(&vs.root(), &s);
+        let sut = Critic::new(&vs.root(), &s, true);
         let obs = Tensor::randn([6, 5, 4], (Kind::Float, tch::Device::Cpu));
         let a = Tensor::rand([6, 5, 8], (Kind::Float, tch::Device::Cpu));
         let d = Tensor::zeros([6, 5], (Kind::Int64, tch::Device::Cpu));
@@ -416,11 +429,34 @@ mod tests {
     }
 
     #[test]
+    fn a_masked_critic_ignores_the_dimensions_of_options_not_taken() {
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let s = shape(3);
+        let masked = Critic::new(&(vs.root() / "m"), &s, true);
+        let plain = Critic::new(&(vs.root() / "p"), &s, false);
+        let f = (Kind::Float, tch::Device::Cpu);
+        let obs = Tensor::randn([3, 5, 4], f);
+        let a = Tensor::rand([3, 5, 8], f);
+        // Option 0 owns dimensions 0..3, option 1 owns 3..8. Everyone took option 1; change the
+        // numbers of option 0 (unused by every agent) and Q for own option 1 must not move.
+        let took = Tensor::ones([3, 5], (Kind::Int64, tch::Device::Cpu));
+        let b = a.copy();
+        b.narrow(2, 0, 3).copy_(&Tensor::rand([3, 5, 3], f));
+        let q = |c: &Critic, x: &Tensor| c.forward(&obs, x, x, &took).q.select(2, 1);
+        let moved = |c: &Critic| (q(c, &a) - q(c, &b)).abs().max().double_value(&[]);
+        assert!(moved(&masked) < 1e-6);
+        assert!(
+            moved(&plain) > 1e-4,
+            "without the mask the unused numbers count"
+        );
+    }
+
+    #[test]
     fn one_agent_critic_has_no_attention() {
         let vs = nn::VarStore::new(tch::Device::Cpu);
         let mut s = shape(1);
         s.option_dims = vec![14];
-        let sut = Critic::new(&vs.root(), &s);
+        let sut = Critic::new(&vs.root(), &s, true);
         let obs = Tensor::randn([1, 3, 4], (Kind::Float, tch::Device::Cpu));
         let a = Tensor::rand([1, 3, 14], (Kind::Float, tch::Device::Cpu));
         let d = Tensor::zeros([1, 3], (Kind::Int64, tch::Device::Cpu));

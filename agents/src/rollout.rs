@@ -9,6 +9,7 @@ use std::sync::Arc;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
 use hexgait_core::astar::Plan;
@@ -23,6 +24,57 @@ use crate::buffer::Experience;
 use crate::error::AgentError;
 use crate::sac::Learner;
 use crate::spec::Method;
+
+/// How the games' actions are chosen in one [`VecEnv::step`].
+#[derive(Debug)]
+pub enum Acting<'a> {
+    /// Uniform random options and continuous values (the warm-up).
+    Random(&'a mut ChaCha8Rng),
+    /// A draw from the policy with libtorch's generator (training).
+    Sample,
+    /// A draw from the policy with this generator (seeded evaluation).
+    Seeded(&'a mut ChaCha8Rng),
+    /// The most likely option and `tanh(mean)`.
+    Mean,
+}
+
+/// The policy an evaluation plays.
+///
+/// Stochastic is the default (our choice; the paper does not say): an infeasible transition leaves
+/// the state, and so the observation, unchanged, so a deterministic policy that proposes one
+/// infeasible step proposes it again until the episode is cut. A draw tries another step. The
+/// draws are seeded (the pair seed), so an evaluation is repeatable.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EvalPolicy {
+    /// Draws from the policy, from a generator seeded for the evaluation.
+    #[default]
+    Stochastic,
+    /// The most likely phase and `tanh(mean)`.
+    Deterministic,
+}
+
+impl EvalPolicy {
+    /// Name on the command line and in files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Stochastic => "stochastic",
+            Self::Deterministic => "deterministic",
+        }
+    }
+
+    /// Parses [`EvalPolicy::name`].
+    pub fn parse(s: &str) -> Result<Self, AgentError> {
+        match s {
+            "stochastic" => Ok(Self::Stochastic),
+            "deterministic" => Ok(Self::Deterministic),
+            _ => Err(AgentError::config(
+                "policy",
+                format!("unknown evaluation policy {s:?}: stochastic or deterministic"),
+            )),
+        }
+    }
+}
 
 /// The in-process feasibility model, its batches split over `threads` OS threads (results keep
 /// their order, so the answer does not depend on the thread count).
@@ -209,14 +261,12 @@ impl VecEnv {
         (t, idx)
     }
 
-    /// One step of every active game: the policy acts (or, with `random`, uniform actions from
-    /// `rng`), the oracle answers in one batch, the games move. Games that end are restarted
-    /// (training) or left (evaluation).
+    /// One step of every active game: actions chosen as `acting` says, the oracle answers in one
+    /// batch, the games move. Games that end are restarted (training) or left (evaluation).
     pub fn step(
         &mut self,
         learner: &Learner,
-        deterministic: bool,
-        random: Option<&mut ChaCha8Rng>,
+        acting: Acting<'_>,
         oracle: &mut dyn FeasibilityOracle,
     ) -> Result<Vec<EnvStep>, AgentError> {
         let m = self.method;
@@ -227,15 +277,20 @@ impl VecEnv {
             return Ok(Vec::new());
         }
         let b = idx.len();
-        let (options, actions): (Vec<i64>, Vec<f32>) = match random {
-            Some(rng) => (
+        let (options, actions): (Vec<i64>, Vec<f32>) = match acting {
+            Acting::Random(rng) => (
                 (0..b * n).map(|_| rng.random_range(0..k as i64)).collect(),
                 (0..b * n * c)
                     .map(|_| rng.random_range(-1.0f32..1.0))
                     .collect(),
             ),
-            None => {
-                let (o, a) = learner.act(&obs.to_device(learner.device()), deterministic);
+            acting => {
+                let obs = obs.to_device(learner.device());
+                let (o, a) = match acting {
+                    Acting::Seeded(rng) => learner.act_seeded(&obs, rng),
+                    Acting::Mean => learner.act(&obs, true),
+                    _ => learner.act(&obs, false),
+                };
                 // [N, B] -> [B, N]; [N, B, C] -> [B, N, C]
                 let o = Vec::<i64>::try_from(
                     o.permute([1, 0])
@@ -347,19 +402,28 @@ pub struct Evaluated {
     pub plan: Plan,
 }
 
-/// Plays every start once with the deterministic policy (most likely phase, `tanh(mean)`).
+/// Plays every start once with `policy`; a stochastic policy draws from a generator seeded with
+/// `seed`.
+#[allow(clippy::too_many_arguments)]
 pub fn evaluate(
     learner: &Learner,
     method: Method,
     model: &ModelConfig,
     terrain: Arc<Terrain>,
     starts: &[EpisodeStart],
+    policy: EvalPolicy,
+    seed: u64,
     oracle: &mut dyn FeasibilityOracle,
 ) -> Result<Vec<Evaluated>, AgentError> {
     let mut env = VecEnv::fixed(method, model, terrain, starts)?;
     let mut records: Vec<Option<EpisodeRecord>> = vec![None; starts.len()];
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6576_616c);
     while env.any_active() {
-        for s in env.step(learner, true, None, oracle)? {
+        let acting = match policy {
+            EvalPolicy::Stochastic => Acting::Seeded(&mut rng),
+            EvalPolicy::Deterministic => Acting::Mean,
+        };
+        for s in env.step(learner, acting, oracle)? {
             if let Some(r) = s.finished {
                 records[s.game] = Some(r);
             }

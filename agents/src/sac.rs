@@ -16,6 +16,9 @@
 //! option's log-probability by `pi^d`, the same expectation eq. 4 takes; gradients are clipped to a
 //! global norm.
 
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 use tch::nn::{self, VarStore};
 use tch::{Device, Kind, Tensor};
@@ -55,6 +58,10 @@ pub struct SacConfig {
     pub grad_clip: f64,
     /// Target value with the target policy `phi-bar` (true, as under eq. 8) or the current one.
     pub target_policy: bool,
+    /// The critics see each agent's continuous action only in the dimensions of the option it
+    /// takes (true), or every option's (false; the other option's numbers are then noise that
+    /// the game never uses).
+    pub critic_mask: bool,
 }
 
 impl Default for SacConfig {
@@ -73,6 +80,7 @@ impl Default for SacConfig {
             twin_critics: true,
             grad_clip: 10.0,
             target_policy: true,
+            critic_mask: true,
         }
     }
 }
@@ -198,11 +206,11 @@ impl Learner {
         let twins = if cfg.twin_critics { 2 } else { 1 };
         let policy = Policy::new(&(&root / "policy"), &shape);
         let critics: Vec<Critic> = (0..twins)
-            .map(|i| Critic::new(&(&root / format!("q{i}")), &shape))
+            .map(|i| Critic::new(&(&root / format!("q{i}")), &shape, cfg.critic_mask))
             .collect();
         let target_policy = Policy::new(&(&root / "target_policy"), &shape);
         let target_critics: Vec<Critic> = (0..twins)
-            .map(|i| Critic::new(&(&root / format!("target_q{i}")), &shape))
+            .map(|i| Critic::new(&(&root / format!("target_q{i}")), &shape, cfg.critic_mask))
             .collect();
         let a0 = cfg.init_alpha.ln();
         let log_alpha_d = (&root / "alpha").var("log_d", &[shape.agents], nn::Init::Const(a0));
@@ -286,6 +294,44 @@ impl Learner {
         tch::no_grad(|| {
             let s = sample(&self.policy.forward(obs), &self.mask, deterministic);
             (s.option, s.action)
+        })
+    }
+
+    /// Like [`Learner::act`] with a draw from the policy, but the randomness comes from `rng`
+    /// rather than libtorch's global generator: the same `rng` state gives the same actions,
+    /// whatever else uses libtorch meanwhile (evaluation with a seed).
+    pub fn act_seeded(&self, obs: &Tensor, rng: &mut ChaCha8Rng) -> (Tensor, Tensor) {
+        tch::no_grad(|| {
+            let out = self.policy.forward(obs);
+            let probs = out.logits.softmax(-1, Kind::Float).to_device(Device::Cpu);
+            let size = probs.size();
+            let k = size[2] as usize;
+            let p = Vec::<f32>::try_from(probs.contiguous().view([-1])).unwrap_or_default();
+            let options: Vec<i64> = p
+                .chunks(k.max(1))
+                .map(|row| {
+                    let u: f32 = rng.random();
+                    let mut acc = 0.0;
+                    row.iter()
+                        .position(|&q| {
+                            acc += q;
+                            u < acc
+                        })
+                        .unwrap_or(k - 1) as i64
+                })
+                .collect();
+            let msize = out.mean.size();
+            let eps: Vec<f32> = (0..msize.iter().product::<i64>())
+                .map(|_| rng.sample(StandardNormal))
+                .collect();
+            let eps = Tensor::from_slice(&eps)
+                .view(msize.as_slice())
+                .to_device(out.mean.device());
+            let action = (&out.mean + out.log_std.exp() * eps).tanh();
+            let option = Tensor::from_slice(&options)
+                .view([size[0], size[1]])
+                .to_device(out.mean.device());
+            (option, action)
         })
     }
 
@@ -613,6 +659,35 @@ mod tests {
         let (_, xb) = b.act(&obs, true);
         assert!(xa.allclose(&xb, 0.0, 0.0, false));
         assert_eq!(b.opt_critic.steps, 1);
+    }
+
+    #[test]
+    fn seeded_draws_repeat_and_follow_the_policy() {
+        use rand::SeedableRng;
+        let sut = tiny(2, vec![1, 2]);
+        let obs = Tensor::randn([2, 4000, 3], (Kind::Float, Device::Cpu)) * 0.0 + 0.5;
+        let draw = |seed: u64| sut.act_seeded(&obs, &mut ChaCha8Rng::seed_from_u64(seed));
+        let ((oa, aa), (ob, ab), (oc, _)) = (draw(1), draw(1), draw(2));
+        assert!(oa.equal(&ob) && aa.allclose(&ab, 0.0, 0.0, false));
+        assert!(!oa.equal(&oc), "another seed, other draws");
+        assert!(aa.abs().max().double_value(&[]) < 1.0);
+        // Every observation is the same, so the share of option 1 estimates pi^d(1 | o).
+        let p1 = tch::no_grad(|| {
+            sut.policy
+                .forward(&obs.narrow(1, 0, 1))
+                .logits
+                .softmax(-1, Kind::Float)
+                .select(-1, 1)
+                .view([-1])
+        });
+        let share = oa.to_kind(Kind::Float).mean_dim(1, false, Kind::Float);
+        for i in 0..2 {
+            let (want, got) = (p1.double_value(&[i]), share.double_value(&[i]));
+            assert!(
+                (want - got).abs() < 0.03,
+                "agent {i}: pi {want:.3}, drawn {got:.3}"
+            );
+        }
     }
 
     #[test]

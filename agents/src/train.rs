@@ -34,7 +34,7 @@ use hexgait_core::ModelConfig;
 
 use crate::buffer::{ExperienceShape, ReplayBuffer};
 use crate::error::AgentError;
-use crate::rollout::{EpisodeEnd, ThreadedTfm, VecEnv};
+use crate::rollout::{Acting, EpisodeEnd, ThreadedTfm, VecEnv};
 use crate::sac::{Learner, SacConfig, UpdateStats};
 use crate::spec::Method;
 
@@ -514,11 +514,12 @@ impl Trainer {
             if done_time || done_eps {
                 break;
             }
-            let random = (self.fresh && (self.meta.counters.transitions as usize) < cfg.warmup)
-                .then_some(&mut self.warmup_rng);
-            let steps = self
-                .env
-                .step(&self.learner, false, random, &mut self.oracle)?;
+            let acting = if self.fresh && (self.meta.counters.transitions as usize) < cfg.warmup {
+                Acting::Random(&mut self.warmup_rng)
+            } else {
+                Acting::Sample
+            };
+            let steps = self.env.step(&self.learner, acting, &mut self.oracle)?;
             for s in &steps {
                 self.buffer.push(&s.experience)?;
                 self.meta.counters.transitions += 1;

@@ -2,7 +2,7 @@
 
 mod common;
 
-use hexgait_agents::rollout::{evaluate, ThreadedTfm};
+use hexgait_agents::rollout::{evaluate, EvalPolicy, ThreadedTfm};
 use hexgait_agents::train::{load_checkpoint, Budget, Trainer, CHECKPOINT_FILE, CURVE_FILE};
 use hexgait_agents::{AgentError, Method};
 use hexgait_core::metrics::evaluation_pairs;
@@ -99,7 +99,7 @@ fn evaluation_of_a_checkpoint_is_repeatable() {
     let tfm = model.build_tfm(GaitMode::Free).unwrap();
     let pairs = evaluation_pairs(&tfm, &l.terrain, &model.game, 6, 2).unwrap();
     // Two threads and one solve the same batches: the answers must not depend on it.
-    let play = |threads: usize| {
+    let play = |threads: usize, policy: EvalPolicy| {
         let mut oracle = ThreadedTfm::new(tfm.clone(), threads);
         evaluate(
             &l.learner,
@@ -107,17 +107,21 @@ fn evaluation_of_a_checkpoint_is_repeatable() {
             &model,
             l.terrain.clone(),
             &pairs,
+            policy,
+            9,
             &mut oracle,
         )
         .unwrap()
     };
-    let (a, b) = (play(2), play(1));
-    assert_eq!(a.len(), 6);
-    for (x, y) in a.iter().zip(&b) {
-        assert_eq!(x.record, y.record);
-        assert_eq!(x.plan, y.plan);
-        assert!(x.record.steps >= 1 && x.record.steps <= 100);
-        assert_eq!(x.plan.stances.len(), x.plan.phases.len() + 1);
+    for policy in [EvalPolicy::Stochastic, EvalPolicy::Deterministic] {
+        let (a, b) = (play(2, policy), play(1, policy));
+        assert_eq!(a.len(), 6);
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!(x.record, y.record);
+            assert_eq!(x.plan, y.plan);
+            assert!(x.record.steps >= 1 && x.record.steps <= 100);
+            assert_eq!(x.plan.stances.len(), x.plan.phases.len() + 1);
+        }
     }
 }
 
