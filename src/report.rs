@@ -36,6 +36,36 @@ pub struct Run {
     pub curve: Vec<CurvePoint>,
 }
 
+/// Training ASR over the last `window` episodes after each episode of a curve.
+pub fn running_asr(curve: &[CurvePoint], window: usize) -> Vec<f64> {
+    let window = window.max(1);
+    let mut hits = 0usize;
+    curve
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            hits += usize::from(p.success);
+            if i >= window {
+                hits -= usize::from(curve[i - window].success);
+            }
+            hits as f64 / (i + 1).min(window) as f64
+        })
+        .collect()
+}
+
+/// Training seconds until the running ASR (last `window` episodes) first reached the value it
+/// ends with; `None` when it ends at 0.
+pub fn secs_to_final_asr(curve: &[CurvePoint], window: usize) -> Option<f64> {
+    let asr = running_asr(curve, window);
+    let last = *asr.last()?;
+    if last <= 0.0 {
+        return None;
+    }
+    asr.iter()
+        .position(|&a| a >= last - 1e-12)
+        .map(|i| curve[i].secs)
+}
+
 fn read_json<T: serde::de::DeserializeOwned>(p: &Path) -> Result<T> {
     let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
     serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))
@@ -560,14 +590,15 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
             s.push_str(&format!("![{title}]({file})\n"));
         }
     }
-    s.push_str("\n## Runs\n\n| folder | method | field | seed | episodes | updates | train time | eval AER | AES | ASR |\n|---|---|---|---|---|---|---|---|---|---|\n");
+    s.push_str("\n## Runs\n\n| folder | method | field | seed | episodes | updates | train time | training ASR (last window) | time to reach it | eval policy | eval AER | AES | ASR |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for r in runs {
         let c = r.meta.counters;
-        let (aer, aes, asr) = r
+        let (policy, aer, aes, asr) = r
             .eval
             .as_ref()
             .map(|e| {
                 (
+                    e.policy.name().to_string(),
                     e.summary.aer.map(|v| format!("{v:.3}")).unwrap_or_default(),
                     format!("{:.3}", e.summary.aes),
                     format!("{:.0}%", 100.0 * e.summary.asr),
@@ -575,7 +606,7 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
             })
             .unwrap_or_default();
         s.push_str(&format!(
-            "| {} | {} | {}/{} | {} | {} | {} | {:.1} min | {aer} | {aes} | {asr} |\n",
+            "| {} | {} | {}/{} | {} | {} | {} | {:.1} min | {} | {} | {policy} | {aer} | {aes} | {asr} |\n",
             r.dir.display(),
             r.meta.method,
             r.meta.field.env,
@@ -583,7 +614,14 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
             r.meta.seed,
             c.episodes,
             c.updates,
-            c.train_secs / 60.0
+            c.train_secs / 60.0,
+            running_asr(&r.curve, r.meta.agent.train.window)
+                .last()
+                .map(|a| format!("{:.0}%", 100.0 * a))
+                .unwrap_or_default(),
+            secs_to_final_asr(&r.curve, r.meta.agent.train.window)
+                .map(|t| format!("{:.1} min", t / 60.0))
+                .unwrap_or_else(|| "-".into()),
         ));
     }
     if !commands.is_empty() {
@@ -593,4 +631,39 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
         ));
     }
     crate::write_atomic(out, s.as_bytes())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn curve(successes: &[bool]) -> Vec<CurvePoint> {
+        successes
+            .iter()
+            .enumerate()
+            .map(|(i, &success)| CurvePoint {
+                episode: i as u64 + 1,
+                transitions: 0,
+                updates: 0,
+                secs: 10.0 * (i as f64 + 1.0),
+                steps: 1,
+                reward_per_step: 0.0,
+                steps_per_mm: 0.0,
+                success,
+                remaining_mm: 0.0,
+                feasible_share: 1.0,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_running_asr_slides_over_the_window_and_the_time_to_it_is_its_first_reach() {
+        let c = curve(&[false, true, true, false, true, true]);
+        let asr = running_asr(&c, 2);
+        assert_eq!(asr, vec![0.0, 0.5, 1.0, 0.5, 0.5, 1.0]);
+        // Ends at 1.0, first reached after episode 3 (30 s).
+        assert_eq!(secs_to_final_asr(&c, 2), Some(30.0));
+        assert_eq!(secs_to_final_asr(&curve(&[false, false]), 2), None);
+        assert_eq!(secs_to_final_asr(&[], 2), None);
+    }
 }
