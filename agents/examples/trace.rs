@@ -38,7 +38,7 @@ fn main() -> anyhow::Result<()> {
                 .view([1, m.agents() as i64, m.obs_dim() as i64])
                 .permute([1, 0, 2])
                 .contiguous();
-            let (o, a) = l.learner.act_seeded(&obs, &mut rng);
+            let (o, a) = l.learner.act_seeded(&obs, &mut rng)?;
             let o = Vec::<i64>::try_from(
                 o.permute([1, 0])
                     .contiguous()

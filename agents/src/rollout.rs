@@ -287,7 +287,7 @@ impl VecEnv {
             acting => {
                 let obs = obs.to_device(learner.device());
                 let (o, a) = match acting {
-                    Acting::Seeded(rng) => learner.act_seeded(&obs, rng),
+                    Acting::Seeded(rng) => learner.act_seeded(&obs, rng)?,
                     Acting::Mean => learner.act(&obs, true),
                     _ => learner.act(&obs, false),
                 };

@@ -300,13 +300,17 @@ impl Learner {
     /// Like [`Learner::act`] with a draw from the policy, but the randomness comes from `rng`
     /// rather than libtorch's global generator: the same `rng` state gives the same actions,
     /// whatever else uses libtorch meanwhile (evaluation with a seed).
-    pub fn act_seeded(&self, obs: &Tensor, rng: &mut ChaCha8Rng) -> (Tensor, Tensor) {
+    pub fn act_seeded(
+        &self,
+        obs: &Tensor,
+        rng: &mut ChaCha8Rng,
+    ) -> Result<(Tensor, Tensor), AgentError> {
         tch::no_grad(|| {
             let out = self.policy.forward(obs);
             let probs = out.logits.softmax(-1, Kind::Float).to_device(Device::Cpu);
             let size = probs.size();
             let k = size[2] as usize;
-            let p = Vec::<f32>::try_from(probs.contiguous().view([-1])).unwrap_or_default();
+            let p = Vec::<f32>::try_from(probs.contiguous().view([-1]))?;
             let options: Vec<i64> = p
                 .chunks(k.max(1))
                 .map(|row| {
@@ -331,7 +335,7 @@ impl Learner {
             let option = Tensor::from_slice(&options)
                 .view([size[0], size[1]])
                 .to_device(out.mean.device());
-            (option, action)
+            Ok((option, action))
         })
     }
 
@@ -666,7 +670,10 @@ mod tests {
         use rand::SeedableRng;
         let sut = tiny(2, vec![1, 2]);
         let obs = Tensor::randn([2, 4000, 3], (Kind::Float, Device::Cpu)) * 0.0 + 0.5;
-        let draw = |seed: u64| sut.act_seeded(&obs, &mut ChaCha8Rng::seed_from_u64(seed));
+        let draw = |seed: u64| {
+            sut.act_seeded(&obs, &mut ChaCha8Rng::seed_from_u64(seed))
+                .unwrap()
+        };
         let ((oa, aa), (ob, ab), (oc, _)) = (draw(1), draw(1), draw(2));
         assert!(oa.equal(&ob) && aa.allclose(&ab, 0.0, 0.0, false));
         assert!(!oa.equal(&oc), "another seed, other draws");
