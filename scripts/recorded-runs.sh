@@ -26,6 +26,8 @@ for e in "e1 1" "e2 1" "e3 7"; do
   set -- $e
   log $h train --init $main --env $1 --piles 150 --seed $2 --episodes 100 --out "$runs/ft100-$1-s$2"
 done
-# Table 1: one more cell, the easiest field (flat, 300 piles), 20 minutes.
+# Table 1: two more cells, the easiest field (flat, 300 piles, 20 minutes) and the stairs with
+# 300 piles (15 minutes).
 log $h train --method hybrid-masac --env e1 --piles 300 --seed 1 --minutes 20 --out "$runs/hybrid-masac-e1-300-s1"
+log $h train --method hybrid-masac --env e3 --piles 300 --seed 1 --minutes 15 --out "$runs/hybrid-masac-e3-300-s1"
 log $h report --runs out --runs "$runs" --astar out/astar.json --out docs/results/learning/report.md --commands "$runs/commands.txt"
