@@ -94,7 +94,7 @@ fn main() -> anyhow::Result<()> {
                     v.leg,
                     v.margin,
                     p.transition.support,
-                    p.kinematic_violations
+                    p.kinematic_violations()
                 );
             }
             total += 1;

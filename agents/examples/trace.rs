@@ -1,11 +1,12 @@
 //! Plays a checkpoint's stochastic policy on a few pairs and prints every step (diagnostics).
 //! `cargo run --release -p hexgait-agents --example trace -- DIR [pairs]`
+use hexgait_agents::rollout::game_major;
 use hexgait_agents::train::load_checkpoint;
 use hexgait_core::game::Game;
 use hexgait_core::metrics::evaluation_pairs;
 use hexgait_core::tfm::GaitMode;
 use rand::SeedableRng;
-use tch::{Kind, Tensor};
+use tch::Tensor;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
@@ -39,13 +40,7 @@ fn main() -> anyhow::Result<()> {
                 .permute([1, 0, 2])
                 .contiguous();
             let (o, a) = l.learner.act_seeded(&obs, &mut rng)?;
-            let o = Vec::<i64>::try_from(
-                o.permute([1, 0])
-                    .contiguous()
-                    .view([-1])
-                    .to_kind(Kind::Int64),
-            )?;
-            let a = Vec::<f32>::try_from(a.permute([1, 0, 2]).contiguous().view([-1]))?;
+            let (o, a) = game_major(&o, &a)?;
             let act = m.decode(&g, &o, &a)?;
             let p = g.propose(&act)?;
             let v = tfm.check(&p.transition)?;
@@ -64,7 +59,7 @@ fn main() -> anyhow::Result<()> {
             println!(
                 "{:3} {sup} body ({:+.3},{:+.3},{:+.3}) {} {:?}/{:?} kin {} dist {:.0}->{:.0} r {:.2}",
                 g.state().step, db.x, db.y, db.z,
-                if v.feasible { "ok " } else { "BAD" }, v.failed, v.leg, p.kinematic_violations,
+                if v.feasible { "ok " } else { "BAD" }, v.failed, v.leg, p.kinematic_violations(),
                 1000.0 * d0, 1000.0 * d1, out.rewards.iter().sum::<f64>() / 6.0
             );
             if out.done {

@@ -76,6 +76,28 @@ impl EvalPolicy {
     }
 }
 
+/// What the learner acts, option `[N, B]` and continuous action `[N, B, C]`, as flat game-major
+/// rows (`[B, N]`, `[B, N, C]`) for [`Method::decode`](crate::spec::Method::decode).
+pub fn game_major(option: &Tensor, action: &Tensor) -> Result<(Vec<i64>, Vec<f32>), AgentError> {
+    let o = Vec::<i64>::try_from(
+        option
+            .permute([1, 0])
+            .contiguous()
+            .view([-1])
+            .to_kind(Kind::Int64)
+            .to_device(tch::Device::Cpu),
+    )?;
+    let a = Vec::<f32>::try_from(
+        action
+            .permute([1, 0, 2])
+            .contiguous()
+            .view([-1])
+            .to_kind(Kind::Float)
+            .to_device(tch::Device::Cpu),
+    )?;
+    Ok((o, a))
+}
+
 /// The in-process feasibility model, its batches split over `threads` OS threads (results keep
 /// their order, so the answer does not depend on the thread count).
 #[derive(Debug, Clone)]
@@ -291,21 +313,7 @@ impl VecEnv {
                     Acting::Mean => learner.act(&obs, true),
                     _ => learner.act(&obs, false),
                 };
-                // [N, B] -> [B, N]; [N, B, C] -> [B, N, C]
-                let o = Vec::<i64>::try_from(
-                    o.permute([1, 0])
-                        .contiguous()
-                        .view([-1])
-                        .to_kind(Kind::Int64),
-                )?;
-                let a = Vec::<f32>::try_from(
-                    a.permute([1, 0, 2])
-                        .contiguous()
-                        .view([-1])
-                        .to_kind(Kind::Float)
-                        .to_device(tch::Device::Cpu),
-                )?;
-                (o, a)
+                game_major(&o, &a)?
             }
         };
         let obs_flat = Vec::<f32>::try_from(obs.permute([1, 0, 2]).contiguous().view([-1]))?;

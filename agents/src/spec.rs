@@ -319,7 +319,7 @@ pub fn hfg_lower_layer(game: &Game, body: [f64; 5]) -> HybridAction {
         for swing in &candidates {
             let act = build(swing);
             if let Ok(p) = game.propose(&act) {
-                if !p.phase_illegal && p.kinematic_violations == 0 {
+                if !p.phase_illegal && p.kinematic_violations() == 0 {
                     return act;
                 }
             }

@@ -500,12 +500,17 @@ impl EpisodeStart {
 pub struct Proposal {
     /// What to ask the feasibility model.
     pub transition: Transition,
-    /// Number of legs whose pending foot is outside its polyhedron (for `r_k`).
-    pub kinematic_violations: usize,
-    /// Which legs those are.
+    /// Legs whose pending foot is outside its polyhedron (for `r_k`).
     pub kinematic_legs: [bool; LEGS],
     /// Whether the phase combination is illegal for the free gait (for `r_w`).
     pub phase_illegal: bool,
+}
+
+impl Proposal {
+    /// Number of legs whose pending foot is outside its polyhedron.
+    pub fn kinematic_violations(&self) -> usize {
+        self.kinematic_legs.iter().filter(|v| **v).count()
+    }
 }
 
 /// The seven reward terms of one step; `r_hi` and `r_di` per leg.
@@ -839,7 +844,6 @@ impl Game {
         let to = Stance { pose, feet };
         let kinematic_legs: [bool; LEGS] =
             std::array::from_fn(|i| self.robot.foot_margin(LegId(i as u8), &pose, &feet[i]) <= 0.0);
-        let kinematic_violations = kinematic_legs.iter().filter(|v| **v).count();
         let (legal, _, _) = phase_check(GaitMode::Free, &support);
         Ok(Proposal {
             transition: Transition {
@@ -848,7 +852,6 @@ impl Game {
                 support,
                 normals,
             },
-            kinematic_violations,
             kinematic_legs,
             phase_illegal: !legal,
         })
@@ -864,10 +867,9 @@ impl Game {
         let mut terms = RewardTerms {
             phase: if proposal.phase_illegal { r.phase } else { 0.0 },
             kinematic: std::array::from_fn(|i| match r.kinematic_share {
-                KinematicShare::Own => {
-                    r.kinematic * f64::from(u8::from(proposal.kinematic_legs[i]))
-                }
-                KinematicShare::Shared => r.kinematic * proposal.kinematic_violations as f64,
+                KinematicShare::Own if proposal.kinematic_legs[i] => r.kinematic,
+                KinematicShare::Own => 0.0,
+                KinematicShare::Shared => r.kinematic * proposal.kinematic_violations() as f64,
             }),
             infeasible: if verdict.feasible { 0.0 } else { r.infeasible },
             step: r.step,

@@ -124,7 +124,7 @@ fn the_kinematic_penalty_goes_to_the_legs_outside_or_to_everyone() {
             let p = game.propose(&a).unwrap();
             (a, p)
         })
-        .find(|(_, p)| (1..LEGS).contains(&p.kinematic_violations))
+        .find(|(_, p)| (1..LEGS).contains(&p.kinematic_violations()))
         .expect("a partly violating step");
     let k = cfg.game.reward.kinematic;
     for share in [KinematicShare::Own, KinematicShare::Shared] {
@@ -144,7 +144,7 @@ fn the_kinematic_penalty_goes_to_the_legs_outside_or_to_everyone() {
             let want = match share {
                 KinematicShare::Own if p.kinematic_legs[i] => k,
                 KinematicShare::Own => 0.0,
-                KinematicShare::Shared => k * p.kinematic_violations as f64,
+                KinematicShare::Shared => k * p.kinematic_violations() as f64,
             };
             assert_eq!(out.terms.kinematic[i], want, "leg {i}, {share:?}");
         }
