@@ -17,18 +17,24 @@
 //! - `r_B(t) = r_0 + (r_1 - r_0) s(t/T)` and `theta(t) = theta_0 + (theta_1 - theta_0) s(t/T)` with the
 //!   quintic `s(u) = 10u^3 - 15u^4 + 6u^5` (zero velocity and acceleration at both ends: each
 //!   transition starts and ends at rest), duration `T`, `K` intervals, knots `t_k = kT/K`.
-//! - Velocities `v_k`, angular velocities `omega_k = ^W R_B E(theta_k) theta_dot_k` (eq. 17's matrix
-//!   `E`, used in its standard direction: Euler-angle rates to body angular velocity) and angular
-//!   momenta `L_k = I_k omega_k`, `I_k = R_k I_B R_k^T`, follow from the reference.
-//! - Trapezoidal collocation (eq. 18) of the velocity-level equations 16a and 16b (written as
-//!   `d(I omega)/dt = sum tau`, which equals `I omega_dot + omega x I omega`) between knots k, k+1:
-//!   `m (v_{k+1} - v_k) = h/2 (F_k + F_{k+1}) + h m g`, `L_{k+1} - L_k = h/2 (tau_k + tau_{k+1})`,
-//!   with `F_k = sum_i f_{ik}`, `tau_k = sum_i (p_i - r_k) x f_{ik}`: linear in the forces.
+//! - Accelerations `a_k = r_B''(t_k)` and the rate of angular momentum `dL/dt (t_k)` follow from the
+//!   reference, with `omega = ^W R_B E(theta) theta_dot` (eq. 17's matrix `E`, used in its standard
+//!   direction: Euler-angle rates to body angular velocity) and `L = I omega`, `I = R I_B R^T`.
+//! - Newton-Euler (eq. 16a and 16b) is imposed **at every knot** with that reference motion:
+//!   `sum_i f_{ik} = m (a_k - g)` and `sum_i (p_i - r_k) x f_{ik} = dL/dt (t_k)`: linear in the forces.
+//!   The paper collocates eq. 16 with the trapezoidal rule (eq. 18) because its path is a decision
+//!   variable; ours is known, and trapezoidal rows would constrain only `F_k + F_{k+1}`, which let
+//!   the solver carry a body at rest outside its support polygon with the middle knot's forces (at
+//!   `K = 2`, 3-12 mm outside was accepted). Per knot, the start and the end (both at rest) are
+//!   exactly static balance, whatever `K`.
 //! - Swing legs have no force variables (their forces are zero). Support forces lie in exact
 //!   friction cones (eq. 19 and 20 together): `||(f.t1, f.t2)|| <= mu f.n - s`, a second-order cone.
-//! - Clarabel maximises the margin `s` (bounded by `mu m g`). `s* >= min_dynamic_margin` is feasible;
-//!   the margin [N] is `s*`. If no force distribution satisfies the equalities at all (for example
-//!   fewer than three non-collinear supports), Clarabel reports primal infeasibility.
+//!   The exact cone is stricter than the paper's linearised pyramid (eq. 20), which admits tangential
+//!   forces up to `sqrt(2) mu f.n` along its diagonals: a transition feasible only in the pyramid's
+//!   corners is rejected here.
+//! - Clarabel maximises the margin `s` (bounded by `mu m g`). `s* >= min_dynamic_margin` (validated
+//!   `>= 0`) is feasible; the margin [N] is `s*`. If no force distribution satisfies the equalities at
+//!   all (for example fewer than three non-collinear supports), Clarabel reports primal infeasibility.
 //!
 //! Why `K = 2` by default: Clarabel's time grows about linearly with the knots (about 70 us per knot
 //! with six supports on this 2-core machine), and the motion is slow (a 50 mm step in 1 s peaks at
@@ -141,6 +147,13 @@ impl TfmParams {
         }
         if !self.min_dynamic_margin.is_finite() || !self.min_kinematic_margin.is_finite() {
             return Err(ConfigError::invalid("tfm.min_*_margin", "must be finite"));
+        }
+        if self.min_dynamic_margin < 0.0 {
+            // A negative margin would accept forces outside the friction cones.
+            return Err(ConfigError::invalid(
+                "tfm.min_dynamic_margin",
+                "must be at least 0 (a negative margin accepts forces outside the friction cones)",
+            ));
         }
         if !(1..=256).contains(&self.kinematic_samples) {
             return Err(ConfigError::invalid(
@@ -478,7 +491,6 @@ impl Tfm {
         let g = Vector3::new(0.0, 0.0, -p.gravity);
         let K = p.intervals;
         let T = p.duration;
-        let h = T / K as f64;
         let supports: Vec<usize> = (0..LEGS).filter(|&i| t.support[i]).collect();
         let ns = supports.len();
         if ns == 0 {
@@ -489,15 +501,10 @@ impl Tfm {
         let dr = to.position - from.position;
         let dth = Vector3::new(to.roll - from.roll, to.pitch - from.pitch, 0.0);
 
-        // Reference path at each knot: position, velocity, angular momentum.
-        let mut r = Vec::with_capacity(K + 1);
-        let mut v = Vec::with_capacity(K + 1);
-        let mut L = Vec::with_capacity(K + 1);
-        for k in 0..=K {
-            let (s, ds, _) = quintic(k as f64 / K as f64);
+        // Angular momentum `L(u) = I_w(u) omega_w(u)` along the reference path, `u = t / T`.
+        let momentum = |u: f64| {
+            let (s, ds, _) = quintic(u);
             let pose = pose_at(from, to, s);
-            r.push(pose.position);
-            v.push(dr * ds / T);
             let theta_dot = dth * ds / T;
             let (phi, th) = (pose.roll, pose.pitch);
             // Eq. 17's matrix E(theta): Euler rates -> body angular velocity (ZYX convention).
@@ -515,7 +522,26 @@ impl Tfm {
             let R: Rotation3<f64> = pose.rotation();
             let omega_w = R * (E * theta_dot);
             let I_w = R.matrix() * I_B * R.matrix().transpose();
-            L.push(I_w * omega_w);
+            I_w * omega_w
+        };
+
+        // Reference path at each knot: position, linear acceleration, rate of angular momentum.
+        // `dL/dt` by a central difference of the closed-form `L(u)` (step 1e-4 of the transition,
+        // error O(1e-8) relative); it is exactly zero at both ends, where the path is at rest.
+        const DU: f64 = 1e-4;
+        let mut r = Vec::with_capacity(K + 1);
+        let mut acc = Vec::with_capacity(K + 1);
+        let mut L_dot = Vec::with_capacity(K + 1);
+        for k in 0..=K {
+            let u = k as f64 / K as f64;
+            let (s, _, dds) = quintic(u);
+            r.push(pose_at(from, to, s).position);
+            acc.push(dr * dds / (T * T));
+            L_dot.push(if k == 0 || k == K {
+                Vector3::zeros()
+            } else {
+                (momentum(u + DU) - momentum(u - DU)) / (2.0 * DU * T)
+            });
         }
 
         // Decision variables: f_{k,j} (3 each, knot-major), then s.
@@ -534,30 +560,27 @@ impl Tfm {
                 vals.push(x);
             }
         };
-        // Eq. 16a/18: sum_i (f_{ik} + f_{i,k+1}) = (2m/h)(v_{k+1} - v_k) - 2 m g.
-        // Eq. 16b/18: sum_i [(p_i - r_k) x f_{ik} + (p_i - r_{k+1}) x f_{i,k+1}] = (2/h)(L_{k+1} - L_k).
-        for k in 0..K {
-            let lin = (v[k + 1] - v[k]) * (2.0 * m / h) - g * (2.0 * m);
-            let ang = (L[k + 1] - L[k]) * (2.0 / h);
+        // Newton-Euler at every knot with the reference motion (eq. 16a and 16b, which eq. 18
+        // collocates; the path is known, so each knot is imposed exactly):
+        //   sum_i f_{ik} = m (a_k - g),    sum_i (p_i - r_k) x f_{ik} = dL/dt (t_k).
+        for k in 0..=K {
+            let lin = (acc[k] - g) * m;
             for c in 0..3 {
                 for j in 0..ns {
                     push(row + c, var(k, j, c), 1.0);
-                    push(row + c, var(k + 1, j, c), 1.0);
                 }
                 b.push(lin[c]);
             }
-            for (kk, rk) in [(k, r[k]), (k + 1, r[k + 1])] {
-                for (j, &i) in supports.iter().enumerate() {
-                    let S = skew(&(t.from.feet[i] - rk));
-                    for a in 0..3 {
-                        for c in 0..3 {
-                            push(row + 3 + a, var(kk, j, c), S[(a, c)]);
-                        }
+            for (j, &i) in supports.iter().enumerate() {
+                let S = skew(&(t.from.feet[i] - r[k]));
+                for a in 0..3 {
+                    for c in 0..3 {
+                        push(row + 3 + a, var(k, j, c), S[(a, c)]);
                     }
                 }
             }
             for a in 0..3 {
-                b.push(ang[a]);
+                b.push(L_dot[k][a]);
             }
             row += 6;
         }

@@ -293,3 +293,101 @@ proptest! {
         let _ = sut.dynamics(&t);
     }
 }
+
+/// The default model with `intervals` collocation intervals.
+fn tfm_with_intervals(intervals: usize) -> hexgait_core::tfm::Tfm {
+    let mut c = hexgait_core::ModelConfig::default();
+    c.tfm.intervals = intervals;
+    c.build_tfm(GaitMode::Free).unwrap()
+}
+
+/// The tripod-A stance with the body shifted `offset` [m] outward (positive) or inward (negative)
+/// across the nearest edge of its support triangle, and the unit outward normal of that edge.
+fn body_across_the_nearest_edge(
+    sut: &hexgait_core::tfm::Tfm,
+    offset: f64,
+) -> (hexgait_core::tfm::Stance, Vector3<f64>) {
+    let mut s = nominal_stance(sut, 0.6, 0.6);
+    let feet: Vec<_> = (0..LEGS)
+        .filter(|&i| TRIPOD_A[i])
+        .map(|i| s.feet[i].xy())
+        .collect();
+    let c = s.pose.position.xy();
+    let mut best = (f64::INFINITY, Vector3::zeros());
+    for e in 0..3 {
+        let (p, q) = (feet[e], feet[(e + 1) % 3]);
+        let d = (q - p).normalize();
+        let mut nrm = nalgebra::Vector2::new(d.y, -d.x);
+        if nrm.dot(&(c - p)) > 0.0 {
+            nrm = -nrm;
+        }
+        let dist = -nrm.dot(&(c - p));
+        if dist < best.0 {
+            best = (dist, Vector3::new(nrm.x, nrm.y, 0.0));
+        }
+    }
+    s.pose.position += best.1 * (best.0 + offset);
+    (s, best.1)
+}
+
+fn dynamically_feasible(sut: &hexgait_core::tfm::Tfm, t: &Transition) -> bool {
+    match sut.dynamics(t).unwrap() {
+        DynamicOutcome::Margin(m) => m >= sut.params().min_dynamic_margin,
+        DynamicOutcome::Infeasible => false,
+        other => panic!("inconclusive: {other:?}"),
+    }
+}
+
+#[test]
+fn a_body_at_rest_just_outside_its_support_polygon_is_rejected_at_every_interval_count() {
+    for intervals in 1..=8 {
+        let sut = tfm_with_intervals(intervals);
+        for outside in [0.003, 0.006, 0.012] {
+            let (s, _) = body_across_the_nearest_edge(&sut, outside);
+            // At rest the whole transition: the body stays where it is.
+            let rest = transition(s, TRIPOD_A, Vector3::zeros(), Vector3::zeros());
+            assert!(
+                !dynamically_feasible(&sut, &rest),
+                "K={intervals}: at rest {outside} m outside was accepted"
+            );
+            // Starting outside and moving back to the middle of the triangle: the start is at rest.
+            let (inside, _) = body_across_the_nearest_edge(&sut, -0.04);
+            let back = transition(
+                s,
+                TRIPOD_A,
+                inside.pose.position - s.pose.position,
+                Vector3::zeros(),
+            );
+            assert!(
+                !dynamically_feasible(&sut, &back),
+                "K={intervals}: a start {outside} m outside was accepted"
+            );
+            // Ending outside, from the middle.
+            let out = transition(
+                inside,
+                TRIPOD_A,
+                s.pose.position - inside.pose.position,
+                Vector3::zeros(),
+            );
+            assert!(
+                !dynamically_feasible(&sut, &out),
+                "K={intervals}: an end {outside} m outside was accepted"
+            );
+        }
+        // 10 mm inside, at rest, is balanced.
+        let (s, _) = body_across_the_nearest_edge(&sut, -0.010);
+        let rest = transition(s, TRIPOD_A, Vector3::zeros(), Vector3::zeros());
+        assert!(
+            dynamically_feasible(&sut, &rest),
+            "K={intervals}: at rest 10 mm inside was rejected"
+        );
+    }
+}
+
+#[test]
+fn a_negative_minimum_dynamic_margin_is_refused_by_validation() {
+    let mut c = hexgait_core::ModelConfig::default();
+    c.tfm.min_dynamic_margin = -0.01;
+    let err = c.build_tfm(GaitMode::Free).unwrap_err();
+    assert!(err.to_string().contains("tfm.min_dynamic_margin"), "{err}");
+}
