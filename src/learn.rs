@@ -10,12 +10,13 @@ use serde::{Deserialize, Serialize};
 
 use hexgait_agents::rollout::{evaluate, EvalPolicy, Evaluated, ThreadedTfm};
 use hexgait_agents::train::{
-    load_checkpoint, AgentConfig, Budget, Progress, Trainer, CHECKPOINT_FILE,
+    load_checkpoint, read_checkpoint_meta, AgentConfig, Budget, CheckpointMeta, Progress, Trainer,
+    CHECKPOINT_FILE,
 };
 use hexgait_agents::Method;
 use hexgait_core::astar::Plan;
 use hexgait_core::metrics::{evaluation_pairs, EpisodeRecord, Summary};
-use hexgait_core::terrain::Terrain;
+use hexgait_core::terrain::{EnvKind, Terrain};
 use hexgait_core::tfm::{GaitMode, TRIPODS};
 use hexgait_core::ModelConfig;
 
@@ -126,7 +127,7 @@ pub fn eval_checkpoint(
     let mut oracle = ThreadedTfm::new(model.build_tfm(m.gait())?, l.meta.agent.train.tfm_threads);
     let t0 = Instant::now();
     let done = evaluate(
-        &l.learner,
+        l.learner.policy(),
         m,
         model,
         terrain.clone(),
@@ -156,6 +157,32 @@ pub fn eval_checkpoint(
     })
 }
 
+/// The field flags given on the command line (not their defaults).
+#[derive(Debug, Clone, Default)]
+pub struct GivenField {
+    /// `--env`.
+    pub env: Option<EnvKind>,
+    /// `--piles`.
+    pub piles: Option<usize>,
+    /// `--seed` (the run's seed).
+    pub seed: Option<u64>,
+    /// `--field-seed`.
+    pub field_seed: Option<u64>,
+    /// `--terrain`.
+    pub terrain: Option<PathBuf>,
+}
+
+/// What the command line set explicitly, so that `--resume` can refuse what it would not apply.
+#[derive(Debug, Clone, Default)]
+pub struct Given {
+    /// `--method`.
+    pub method: Option<Method>,
+    /// The field flags.
+    pub field: GivenField,
+    /// Whether `--config` was given.
+    pub model_config: bool,
+}
+
 /// Options of `hexgait train`.
 #[derive(Debug, Clone)]
 pub struct TrainArgs {
@@ -163,6 +190,10 @@ pub struct TrainArgs {
     pub method: Method,
     /// Field (ignored with `resume`).
     pub field: FieldSpec,
+    /// Seed of the run: networks, episode starts, warm-up, minibatches (ignored with `resume`).
+    pub seed: u64,
+    /// The flags given explicitly (checked against the checkpoint with `resume`).
+    pub given: Given,
     /// Budget.
     pub budget: Budget,
     /// Folder.
@@ -197,6 +228,77 @@ pub fn load_agent_config(path: Option<&Path>) -> Result<AgentConfig> {
     Ok(c)
 }
 
+/// With `--resume` a run goes on exactly as saved: every flag that would change it (method, field,
+/// seeds, model or agent configuration) must be absent or equal to the checkpoint's. A differing
+/// one is an error naming each difference, so nothing is dropped silently.
+fn check_resume_flags(meta: &CheckpointMeta, model: &ModelConfig, a: &TrainArgs) -> Result<()> {
+    let g = &a.given;
+    let mut diffs = Vec::new();
+    if let Some(m) = g.method {
+        if m != meta.method {
+            diffs.push(format!("--method {m} (the run is {})", meta.method));
+        }
+    }
+    if let Some(e) = g.field.env {
+        if e.to_string() != meta.field.env {
+            diffs.push(format!("--env {e} (the run's field is {})", meta.field.env));
+        }
+    }
+    if let Some(p) = g.field.piles {
+        if p != meta.field.piles {
+            diffs.push(format!(
+                "--piles {p} (the run's field has {})",
+                meta.field.piles
+            ));
+        }
+    }
+    if let Some(s) = g.field.seed {
+        if s != meta.seed {
+            diffs.push(format!("--seed {s} (the run's seed is {})", meta.seed));
+        }
+    }
+    if let Some(s) = g.field.field_seed {
+        if Some(s) != meta.field.seed {
+            let had = meta
+                .field
+                .seed
+                .map_or("none".to_string(), |v| v.to_string());
+            diffs.push(format!("--field-seed {s} (the run's field seed is {had})"));
+        }
+    }
+    if let Some(p) = &g.field.terrain {
+        let t = field(
+            model,
+            &FieldSpec {
+                file: Some(p.clone()),
+                ..a.field.clone()
+            },
+        )?;
+        if *t.data() != meta.terrain {
+            diffs.push(format!("--terrain {} (not the run's field)", p.display()));
+        }
+    }
+    if g.model_config && *model != meta.model {
+        diffs.push("--config (differs from the run's model parameters)".into());
+    }
+    if let Some(p) = &a.agent {
+        if load_agent_config(Some(p))? != meta.agent {
+            diffs.push(format!(
+                "--agent-config {} (differs from the run's learner and schedule)",
+                p.display()
+            ));
+        }
+    }
+    if !diffs.is_empty() {
+        bail!(
+            "--resume continues {} as it was saved; these flags differ from it: {}. Drop them, or start a new run with another --out",
+            a.out.display(),
+            diffs.join("; ")
+        );
+    }
+    Ok(())
+}
+
 /// `hexgait train`: trains, checkpoints, then evaluates into `out/eval.json`.
 pub fn train(model: &ModelConfig, a: &TrainArgs) -> Result<Option<EvalReport>> {
     if a.budget.seconds.is_none() && a.budget.episodes.is_none() {
@@ -207,6 +309,9 @@ pub fn train(model: &ModelConfig, a: &TrainArgs) -> Result<Option<EvalReport>> {
         if a.init.is_some() {
             bail!("--resume and --init exclude each other");
         }
+        let meta = read_checkpoint_meta(&a.out)
+            .with_context(|| format!("resuming from {}", a.out.display()))?;
+        check_resume_flags(&meta, model, a)?;
         Trainer::resume(&a.out).with_context(|| format!("resuming from {}", a.out.display()))?
     } else {
         if ckpt.exists() {
@@ -216,7 +321,7 @@ pub fn train(model: &ModelConfig, a: &TrainArgs) -> Result<Option<EvalReport>> {
             );
         }
         let terrain = Arc::new(field(model, &a.field)?);
-        let seed = a.field.seed;
+        let seed = a.seed;
         match &a.init {
             Some(from) => {
                 let agent = a

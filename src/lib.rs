@@ -294,12 +294,16 @@ pub fn run_astar(
 
 /// `hexgait run`: the main job on one machine. Both A* baselines on the field (E3, 150 piles by
 /// default) into `DIR/astar.json`; Hybrid-MASAC trained for `minutes` into
-/// `DIR/hybrid-masac-<env>-<piles>-s<seed>` and evaluated; `DIR/report.md` with the figures.
+/// `DIR/hybrid-masac-<env>-<piles>-s<seed>` (`-f<field seed>-s<seed>` when the field seed differs
+/// from the run's) and evaluated; `DIR/report.md` with the figures; `DIR/metrics.json` with the
+/// headline numbers for other tools (see `docs/cli.md`).
 /// Rerunning is safe: A* results and a finished run are reused, an unfinished run is resumed for
 /// the minutes it still has.
+#[allow(clippy::too_many_arguments)]
 pub fn run_main_job(
     cfg: &ModelConfig,
     spec: &FieldSpec,
+    seed: u64,
     pairs: usize,
     pair_seed: u64,
     policy: hexgait_agents::rollout::EvalPolicy,
@@ -315,11 +319,15 @@ pub fn run_main_job(
     let astar = out_dir.join("astar.json");
     write_atomic(&astar, serde_json::to_string_pretty(&reports)?.as_bytes())?;
     draw::terrain_svg(&terrain, &out_dir.join("terrain.svg"))?;
+    let seeds = if spec.seed == seed {
+        format!("s{seed}")
+    } else {
+        format!("f{}-s{seed}", spec.seed)
+    };
     let run = out_dir.join(format!(
-        "hybrid-masac-{}-{}-s{}",
+        "hybrid-masac-{}-{}-{seeds}",
         terrain.kind(),
         terrain.piles().len(),
-        spec.seed
     ));
     let done = run.join(learn::EVAL_FILE).exists();
     if !done {
@@ -333,6 +341,8 @@ pub fn run_main_job(
         let args = learn::TrainArgs {
             method: hexgait_agents::Method::HybridMasac,
             field: spec.clone(),
+            seed,
+            given: learn::Given::default(),
             budget: hexgait_agents::train::Budget {
                 seconds: Some(left),
                 episodes: None,
@@ -352,7 +362,7 @@ pub fn run_main_job(
     }
     let runs = report::collect_runs(std::slice::from_ref(&run))?;
     let commands = format!(
-        "hexgait run --env {} --piles {} --seed {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --minutes {minutes} --out {}",
+        "hexgait run --env {} --piles {} --seed {seed} --field-seed {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --minutes {minutes} --out {}",
         spec.env, spec.piles, spec.seed, policy.name(), out_dir.display()
     );
     report::write_report(
@@ -361,7 +371,28 @@ pub fn run_main_job(
         &out_dir.join("report.md"),
         &commands,
     )?;
+    write_metrics(out_dir, &run, &reports)?;
     Ok(reports)
+}
+
+/// The main job's headline numbers, `DIR/metrics.json`: the run folder, Hybrid-MASAC's evaluation
+/// summary (`eval.json` without its plans) and the A* summaries.
+fn write_metrics(out_dir: &Path, run: &Path, astar: &[AstarReport]) -> Result<()> {
+    let eval_path = run.join(learn::EVAL_FILE);
+    let text = std::fs::read_to_string(&eval_path)
+        .with_context(|| format!("reading {}", eval_path.display()))?;
+    let mut eval: learn::EvalReport =
+        serde_json::from_str(&text).with_context(|| format!("in {}", eval_path.display()))?;
+    eval.pairs.clear();
+    let metrics = serde_json::json!({
+        "run": run.display().to_string(),
+        "hybrid_masac": eval,
+        "astar": astar,
+    });
+    write_atomic(
+        &out_dir.join("metrics.json"),
+        serde_json::to_string_pretty(&metrics)?.as_bytes(),
+    )
 }
 
 /// Writes a file through a temporary file and a rename, so a reader never sees half of it.

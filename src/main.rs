@@ -23,15 +23,19 @@ struct Cli {
 
 #[derive(Args, Clone)]
 struct FieldArgs {
-    /// Environment: e1 (flat), e2 (random heights), e3 (stairs).
-    #[arg(long, default_value = "e3")]
-    env: EnvKind,
-    /// Number of piles.
-    #[arg(long, default_value_t = 150)]
-    piles: usize,
-    /// Seed of the field.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
+    /// Environment: e1 (flat), e2 (random heights), e3 (stairs) [default: e3].
+    #[arg(long)]
+    env: Option<EnvKind>,
+    /// Number of piles [default: 150].
+    #[arg(long)]
+    piles: Option<usize>,
+    /// Seed [default: 1]: of the field, and with `train` also of the run (networks, episode
+    /// starts, warm-up, minibatches).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Seed of the field when it differs from --seed, so several training seeds share one field.
+    #[arg(long)]
+    field_seed: Option<u64>,
     /// A terrain JSON file (as `hexgait terrain --json` writes) instead of a generated field.
     #[arg(long, value_name = "FILE")]
     terrain: Option<PathBuf>,
@@ -39,13 +43,29 @@ struct FieldArgs {
 
 impl FieldArgs {
     fn spec(&self) -> Result<FieldSpec> {
-        positive("piles", self.piles)?;
+        let piles = positive("piles", self.piles.unwrap_or(150))?;
         Ok(FieldSpec {
+            env: self.env.unwrap_or(EnvKind::E3),
+            piles,
+            seed: self.field_seed.unwrap_or(self.run_seed()),
+            file: self.terrain.clone(),
+        })
+    }
+
+    /// The run's seed (`--seed`, default 1).
+    fn run_seed(&self) -> u64 {
+        self.seed.unwrap_or(1)
+    }
+
+    /// What was given on the command line, for `--resume` to hold against the checkpoint.
+    fn given(&self) -> hexgait::learn::GivenField {
+        hexgait::learn::GivenField {
             env: self.env,
             piles: self.piles,
             seed: self.seed,
-            file: self.terrain.clone(),
-        })
+            field_seed: self.field_seed,
+            terrain: self.terrain.clone(),
+        }
     }
 }
 
@@ -87,9 +107,9 @@ struct OtherField {
 enum Command {
     /// Train a learned method (Hybrid-MASAC by default) on one field, checkpoint, then evaluate.
     Train {
-        /// hybrid-masac, masac, sac-free, sac-tripod or hfg-drl.
-        #[arg(long, default_value = "hybrid-masac")]
-        method: String,
+        /// hybrid-masac, masac, sac-free, sac-tripod or hfg-drl [default: hybrid-masac].
+        #[arg(long)]
+        method: Option<String>,
         #[command(flatten)]
         field: FieldArgs,
         /// Wall-clock budget of this invocation [minutes].
@@ -162,7 +182,7 @@ enum Command {
         /// Training budget [minutes].
         #[arg(long, default_value_t = 30.0)]
         minutes: f64,
-        /// Output folder for report.md, metrics.json and the pictures.
+        /// Output folder for report.md, metrics.json, astar.json, the run folder and the pictures.
         #[arg(long, default_value = "out")]
         out: PathBuf,
     },
@@ -252,11 +272,20 @@ fn main() -> Result<()> {
                 },
             no_eval,
         } => {
-            let method = hexgait_agents::Method::parse(&method)?;
+            let given_method = method
+                .as_deref()
+                .map(hexgait_agents::Method::parse)
+                .transpose()?;
             minutes.map(hexgait::positive_minutes).transpose()?;
             let args = hexgait::learn::TrainArgs {
-                method,
+                method: given_method.unwrap_or(hexgait_agents::Method::HybridMasac),
                 field: field.spec()?,
+                seed: field.run_seed(),
+                given: hexgait::learn::Given {
+                    method: given_method,
+                    field: field.given(),
+                    model_config: cli.config.is_some(),
+                },
                 budget: hexgait_agents::train::Budget {
                     seconds: minutes.map(|m| m * 60.0),
                     episodes,
@@ -441,6 +470,7 @@ fn main() -> Result<()> {
             let reports = hexgait::run_main_job(
                 &cfg,
                 &field.spec()?,
+                field.run_seed(),
                 pairs,
                 pair_seed,
                 policy,

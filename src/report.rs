@@ -4,7 +4,7 @@
 //! Inputs: run folders written by `hexgait train` (each with `checkpoint.json`, `curve.json`,
 //! `eval.json`, and optionally `transfer-*.json` written by `hexgait eval --out`), found up to two
 //! levels below each `--runs` folder; and A* results (`hexgait astar --json` output or the
-//! `metrics.json` of `hexgait run`). Runs are grouped by method, field kind and pile count; a
+//! `astar.json` of `hexgait run`). Runs are grouped by method, field kind and pile count; a
 //! group's cell is the mean ± standard deviation (n - 1) over its runs (seeds), with `n` shown.
 
 use std::collections::BTreeMap;
@@ -590,7 +590,7 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
             s.push_str(&format!("![{title}]({file})\n"));
         }
     }
-    s.push_str("\n## Runs\n\n| folder | method | field | seed | episodes | updates | train time | training ASR (last window) | time to reach it | eval policy | eval AER | AES | ASR |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    s.push_str("\n## Runs\n\n| folder | method | field (field seed) | run seed | episodes | updates | train time | training ASR (last window) | time to reach it | eval policy | eval AER | AES | ASR |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for r in runs {
         let c = r.meta.counters;
         let (policy, aer, aes, asr) = r
@@ -606,11 +606,12 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
             })
             .unwrap_or_default();
         s.push_str(&format!(
-            "| {} | {} | {}/{} | {} | {} | {} | {:.1} min | {} | {} | {policy} | {aer} | {aes} | {asr} |\n",
+            "| {} | {} | {}/{} ({}) | {} | {} | {} | {:.1} min | {} | {} | {policy} | {aer} | {aes} | {asr} |\n",
             r.dir.display(),
             r.meta.method,
             r.meta.field.env,
             r.meta.field.piles,
+            r.meta.field.seed.map_or("file".to_string(), |s| s.to_string()),
             r.meta.seed,
             c.episodes,
             c.updates,

@@ -194,6 +194,10 @@ fn the_main_job_trains_evaluates_and_writes_a_report() {
     );
     assert!(report.contains("hybrid-masac-e1-300-s1"), "{report}");
     assert!(dir.join("terrain.svg").exists());
+    let metrics: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
+    assert!(metrics["hybrid_masac"]["asr"].is_number(), "{metrics}");
+    assert_eq!(metrics["astar"].as_array().unwrap().len(), 2);
     // A second run reuses the finished training run.
     let again = stdout(&main_job());
     assert!(!again.contains("hybrid-masac on e1"), "{again}");
@@ -280,6 +284,29 @@ fn train_eval_resume_and_report_work_end_to_end() {
         serde_json::from_str(&std::fs::read_to_string(&transfer).unwrap()).unwrap();
     assert_eq!(t["env"], "e1");
     assert_eq!(t["same_field"], false);
+    // --resume refuses flags that would change the run, and leaves the checkpoint as it was.
+    let before = std::fs::read_to_string(run.join("checkpoint.json")).unwrap();
+    for (flags, named) in [
+        (&["--method", "masac"][..], "--method masac"),
+        (&["--env", "e1"][..], "--env e1"),
+        (&["--piles", "200"][..], "--piles 200"),
+        (&["--seed", "2"][..], "--seed 2"),
+        (&["--field-seed", "4"][..], "--field-seed 4"),
+    ] {
+        let args = [
+            &["train", "--resume", "--episodes", "3", "--out", run_s][..],
+            flags,
+        ]
+        .concat();
+        let o = hexgait(&args);
+        assert!(!o.status.success(), "{flags:?} was accepted");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains(named) && e.contains("--resume"), "{e}");
+    }
+    assert_eq!(
+        before,
+        std::fs::read_to_string(run.join("checkpoint.json")).unwrap()
+    );
     // A second train into the same folder needs --resume; with it the counters go on.
     let o = hexgait(&["train", "--episodes", "3", "--out", run_s]);
     assert!(!o.status.success());
@@ -291,6 +318,10 @@ fn train_eval_resume_and_report_work_end_to_end() {
         "3",
         "--pairs",
         "3",
+        "--seed",
+        "1",
+        "--env",
+        "e3",
         "--out",
         run_s,
     ]));
@@ -315,6 +346,48 @@ fn train_eval_resume_and_report_work_end_to_end() {
     );
     assert!(root.join("report").join("fig5-asr.svg").exists());
     assert!(root.join("report").join("fig8-coxa.svg").exists());
+    std::fs::remove_dir_all(&root).ok();
+}
+
+#[test]
+fn field_seed_fixes_the_field_while_seed_varies_the_run() {
+    let root = std::env::temp_dir().join(format!("hexgait-field-seed-{}", std::process::id()));
+    std::fs::create_dir_all(&root).unwrap();
+    let agent = tiny_agent_config(&root);
+    let field = stdout(&hexgait(&[
+        "terrain", "--env", "e1", "--piles", "200", "--seed", "4", "--json",
+    ]));
+    let field: serde_json::Value = serde_json::from_str(&field).unwrap();
+    let mut curves = Vec::new();
+    for seed in ["2", "3"] {
+        let run = root.join(format!("s{seed}"));
+        stdout(&hexgait(&[
+            "train",
+            "--env",
+            "e1",
+            "--piles",
+            "200",
+            "--seed",
+            seed,
+            "--field-seed",
+            "4",
+            "--episodes",
+            "2",
+            "--no-eval",
+            "--out",
+            run.to_str().unwrap(),
+            "--agent-config",
+            agent.to_str().unwrap(),
+        ]));
+        let meta: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("checkpoint.json")).unwrap())
+                .unwrap();
+        assert_eq!(meta["seed"], seed.parse::<u64>().unwrap());
+        assert_eq!(meta["field"]["seed"], 4);
+        assert_eq!(meta["terrain"]["piles"], field["piles"]);
+        curves.push(std::fs::read_to_string(run.join("curve.json")).unwrap());
+    }
+    assert_ne!(curves[0], curves[1], "two run seeds gave the same run");
     std::fs::remove_dir_all(&root).ok();
 }
 

@@ -1,12 +1,19 @@
 //! Learner updates at Table 4's batch of 1024 and policy inference for one step of six legs.
-//! `HEXGAIT_TORCH_THREADS` (default 2) and `HEXGAIT_BENCH_METHODS` (comma list) narrow it.
+//! `HEXGAIT_TORCH_THREADS` (default 2) and `HEXGAIT_BENCH_METHODS` (comma list) narrow it;
+//! `HEXGAIT_BENCH_WIDTHS=hidden,features,attention` (default `SacConfig`'s 64,32,16) sets the widths.
+//!
+//! - `update_batch_1024` times [`Learner::update`] alone: the minibatch is drawn in criterion's
+//!   untimed setup (`iter_batched`); `sample_batch_1024` times the draw on its own.
+//! - `act_one_step` times the seeded stochastic draw that evaluation and the rollout use
+//!   (`Learner::policy().act` with `Draw::Sample`); `act_one_step_deterministic` the most likely option and `tanh(mean)`.
 #![allow(missing_docs)] // criterion's macros generate undocumented items
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use rand::SeedableRng;
 use tch::{Device, Kind, Tensor};
 
 use hexgait_agents::buffer::{Experience, ExperienceShape, ReplayBuffer};
+use hexgait_agents::policy::Draw;
 use hexgait_agents::sac::{Learner, SacConfig};
 use hexgait_agents::Method;
 
@@ -54,14 +61,21 @@ fn bench(c: &mut Criterion) {
         if !only.is_empty() && !only.split(',').any(|x| x == m.name()) {
             continue;
         }
-        let mut learner = Learner::new(m.net_shape(), SacConfig::default(), Device::Cpu).unwrap();
+        let mut cfg = SacConfig::default();
+        if let Ok(w) = std::env::var("HEXGAIT_BENCH_WIDTHS") {
+            let v: Vec<i64> = w.split(',').map(|x| x.trim().parse().unwrap()).collect();
+            assert_eq!(v.len(), 3, "HEXGAIT_BENCH_WIDTHS=hidden,features,attention");
+            (cfg.hidden, cfg.features, cfg.attention) = (v[0], v[1], v[2]);
+        }
+        let mut learner = Learner::new(m.net_shape(), cfg, Device::Cpu).unwrap();
         let buffer = filled_buffer(m);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         c.bench_function(&format!("{}/update_batch_1024", m.name()), |b| {
-            b.iter(|| {
-                let batch = buffer.sample(&mut rng, 1024, Device::Cpu).unwrap();
-                learner.update(&batch).unwrap()
-            })
+            b.iter_batched(
+                || buffer.sample(&mut rng, 1024, Device::Cpu).unwrap(),
+                |batch| learner.update(&batch).unwrap(),
+                BatchSize::LargeInput,
+            )
         });
         c.bench_function(&format!("{}/sample_batch_1024", m.name()), |b| {
             b.iter(|| buffer.sample(&mut rng, 1024, Device::Cpu).unwrap())
@@ -70,8 +84,17 @@ fn bench(c: &mut Criterion) {
             [m.agents() as i64, 1, m.obs_dim() as i64],
             (Kind::Float, Device::Cpu),
         );
+        let mut draws = rand_chacha::ChaCha8Rng::seed_from_u64(2);
         c.bench_function(&format!("{}/act_one_step", m.name()), |b| {
-            b.iter(|| learner.act(&obs, true))
+            b.iter(|| {
+                learner
+                    .policy()
+                    .act(&obs, Draw::Sample(&mut draws))
+                    .unwrap()
+            })
+        });
+        c.bench_function(&format!("{}/act_one_step_deterministic", m.name()), |b| {
+            b.iter(|| learner.policy().act(&obs, Draw::Mean).unwrap())
         });
     }
 }

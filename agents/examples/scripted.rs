@@ -81,10 +81,7 @@ fn main() -> anyhow::Result<()> {
                 hfg_lower_layer(&g, [dir.x, dir.y, 0.0, 0.0, 0.0])
             };
             let p = g.propose(&act)?;
-            let v = tfm
-                .check_batch(std::slice::from_ref(&p.transition))
-                .pop()
-                .unwrap()?;
+            let v = tfm.check(&p.transition)?;
             feasible += usize::from(v.feasible);
             if !v.feasible && std::env::var("SCRIPTED_DEBUG").is_ok() {
                 eprintln!(

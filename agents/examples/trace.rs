@@ -1,5 +1,6 @@
 //! Plays a checkpoint's stochastic policy on a few pairs and prints every step (diagnostics).
 //! `cargo run --release -p hexgait-agents --example trace -- DIR [pairs]`
+use hexgait_agents::policy::Draw;
 use hexgait_agents::rollout::game_major;
 use hexgait_agents::train::load_checkpoint;
 use hexgait_core::game::Game;
@@ -39,7 +40,7 @@ fn main() -> anyhow::Result<()> {
                 .view([1, m.agents() as i64, m.obs_dim() as i64])
                 .permute([1, 0, 2])
                 .contiguous();
-            let (o, a) = l.learner.act_seeded(&obs, &mut rng)?;
+            let (o, a) = l.learner.policy().act(&obs, Draw::Sample(&mut rng))?;
             let (o, a) = game_major(&o, &a)?;
             let act = m.decode(&g, &o, &a)?;
             let p = g.propose(&act)?;

@@ -9,6 +9,7 @@ use tch::{Device, Tensor};
 use crate::buffer::{Experience, ExperienceShape, ReplayBuffer};
 use crate::error::AgentError;
 use crate::nets::NetShape;
+use crate::policy::Draw;
 use crate::sac::{Learner, SacConfig};
 
 /// `(best option, its optimum)` per agent.
@@ -72,10 +73,13 @@ pub fn train_bandit(lr: f64, seed: i64, updates: usize) -> Result<BanditOutcome,
     };
     let mut buffer = ReplayBuffer::new(es, 10_000)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed as u64);
+    let mut act_rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed as u64 ^ 0xac75);
     let o = [0.3f32, -0.2, 0.3, -0.2];
     let obs = Tensor::from_slice(&o).view([2, 1, 2]);
     for _ in 0..updates {
-        let (opt, act) = sut.act(&obs.repeat([1, 8, 1]), false);
+        let (opt, act) = sut
+            .policy()
+            .act(&obs.repeat([1, 8, 1]), Draw::Sample(&mut act_rng))?;
         let opt: Vec<i64> = Vec::try_from(opt.permute([1, 0]).contiguous().view([-1]))?;
         let act: Vec<f32> = Vec::try_from(act.permute([1, 0, 2]).contiguous().view([-1]))?;
         for row in 0..8 {
@@ -93,7 +97,7 @@ pub fn train_bandit(lr: f64, seed: i64, updates: usize) -> Result<BanditOutcome,
         let b = buffer.sample(&mut rng, 128, Device::Cpu)?;
         sut.update(&b)?;
     }
-    let (opt, act) = sut.act(&obs, true);
+    let (opt, act) = sut.policy().act(&obs, Draw::Mean)?;
     let options = [opt.int64_value(&[0, 0]), opt.int64_value(&[1, 0])];
     let actions = [
         act.double_value(&[0, 0, options[0]]),

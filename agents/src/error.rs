@@ -29,6 +29,12 @@ pub enum AgentError {
     /// A checkpoint is missing, unreadable or belongs to another model.
     #[error("bad checkpoint: {0}")]
     Checkpoint(String),
+    /// Policy weights (a broadcast message or a checkpoint's policy) do not fit the network.
+    #[error("bad policy weights: {0}")]
+    Weights(String),
+    /// The feasibility oracle failed (a transport or worker failure, not a verdict).
+    #[error(transparent)]
+    Oracle(#[from] hexgait_core::error::OracleError),
     /// Losses became NaN or infinite.
     #[error("training diverged: {0}")]
     Diverged(String),

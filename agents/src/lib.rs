@@ -3,6 +3,8 @@
 //!
 //! One library for training and inference, so there is one definition of a policy:
 //! - [`nets`]: per-agent hybrid policies and the attention critic (eq. 1-3, 5-7);
+//! - [`policy`]: the acting policy on its own (an actor's, the planner's) and the one seeded way
+//!   of drawing actions;
 //! - [`sac`]: the [`sac::Learner`], its losses (eq. 4, 8-11) and target networks;
 //! - [`buffer`]: the replay buffer, plain data in and tensor batches out;
 //! - [`spec`]: each [`spec::Method`]'s observations and how its outputs drive the game;
@@ -18,6 +20,7 @@ pub mod bandit;
 pub mod buffer;
 pub mod error;
 pub mod nets;
+pub mod policy;
 pub mod rollout;
 pub mod sac;
 pub mod spec;

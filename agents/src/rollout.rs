@@ -2,10 +2,20 @@
 //! feasibility call per step (Algorithm 1 lines 6-18).
 //!
 //! The feasibility model is reached only through [`FeasibilityOracle`], so the same rollout runs
-//! against the in-process [`ThreadedTfm`] or a pool of TFM workers in other processes: a step sends
-//! every game's pending transition in one batch and no game waits on another's solve.
+//! against the in-process [`ThreadedTfm`] or a pool of TFM workers in other processes. A step is
+//! split in two: [`VecEnv::submit`] chooses the actions, proposes every game's transition and sends
+//! them in one batch; [`VecEnv::poll`] applies the answers once they are in. In between the caller
+//! may step other `VecEnv`s, so one actor keeps many games in flight. [`VecEnv::step`] does both.
+//!
+//! No feasibility solve runs in the caller's thread: episode resets send their candidate start's
+//! standing check ([`hexgait_core::game::standing`]) in the same batch as the other games' steps,
+//! and a game sits out the steps until a candidate is accepted. A failure of the oracle is an
+//! error of the step, never an infeasible verdict: nothing reaches the replay buffer from a batch
+//! that was not answered.
 
-use std::sync::Arc;
+use std::collections::HashMap;
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -13,29 +23,27 @@ use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
 use hexgait_core::astar::Plan;
-use hexgait_core::error::TfmError;
-use hexgait_core::game::{sample_start, EpisodeStart, FeasibilityOracle, Game, Proposal};
+use hexgait_core::error::{GameError, OracleError};
+use hexgait_core::game::{
+    candidate_start, standing, Answers, EpisodeStart, FeasibilityOracle, Game, Proposal, Ticket,
+};
 use hexgait_core::metrics::EpisodeRecord;
 use hexgait_core::terrain::Terrain;
-use hexgait_core::tfm::{Margins, Tfm, Transition, Verdict};
+use hexgait_core::tfm::{GaitMode, Tfm, Transition};
 use hexgait_core::ModelConfig;
 
 use crate::buffer::Experience;
 use crate::error::AgentError;
-use crate::sac::Learner;
+use crate::policy::{Draw, PolicyRef};
 use crate::spec::Method;
 
-/// How the games' actions are chosen in one [`VecEnv::step`].
+/// How the games' actions are chosen in one [`VecEnv::submit`].
 #[derive(Debug)]
 pub enum Acting<'a> {
     /// Uniform random options and continuous values (the warm-up).
     Random(&'a mut ChaCha8Rng),
-    /// A draw from the policy with libtorch's generator (training).
-    Sample,
-    /// A draw from the policy with this generator (seeded evaluation).
-    Seeded(&'a mut ChaCha8Rng),
-    /// The most likely option and `tanh(mean)`.
-    Mean,
+    /// The policy, drawn or at its mean (see [`Draw`]).
+    Policy(PolicyRef<'a>, Draw<'a>),
 }
 
 /// The policy an evaluation plays.
@@ -98,46 +106,226 @@ pub fn game_major(option: &Tensor, action: &Tensor) -> Result<(Vec<i64>, Vec<f32
     Ok((o, a))
 }
 
-/// The in-process feasibility model, its batches split over `threads` OS threads (results keep
-/// their order, so the answer does not depend on the thread count).
-#[derive(Debug, Clone)]
+/// One part of a submitted batch, for a pool thread.
+struct Job {
+    ticket: u64,
+    mode: GaitMode,
+    offset: usize,
+    transitions: Vec<Transition>,
+}
+
+/// A part's answers, or the panic message of the thread that solved it.
+struct Done {
+    ticket: u64,
+    offset: usize,
+    answers: Result<Answers, String>,
+}
+
+/// A batch whose parts are not all in.
+#[derive(Debug)]
+struct InFlight {
+    len: usize,
+    parts_left: usize,
+    answers: Vec<Option<Result<hexgait_core::tfm::Verdict, hexgait_core::TfmError>>>,
+    failed: Option<String>,
+}
+
+/// The in-process feasibility model (both gaits): a pool of `threads` OS threads that solve the
+/// parts of each submitted batch. Answers keep their order, so they do not depend on the thread count. A thread
+/// that panics fails its batch with [`OracleError::Worker`] and the pool goes on.
+#[derive(Debug)]
 pub struct ThreadedTfm {
     tfm: Tfm,
     threads: usize,
+    jobs: Option<mpsc::Sender<Job>>,
+    done: mpsc::Receiver<Done>,
+    workers: Vec<std::thread::JoinHandle<()>>,
+    in_flight: HashMap<u64, InFlight>,
+    next: u64,
+}
+
+impl std::fmt::Debug for Job {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Job({}, {})", self.ticket, self.offset)
+    }
+}
+
+impl std::fmt::Debug for Done {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Done({}, {})", self.ticket, self.offset)
+    }
 }
 
 impl ThreadedTfm {
-    /// Wraps a model.
+    /// Starts `threads` (at least 1) solver threads for `tfm`.
     pub fn new(tfm: Tfm, threads: usize) -> Self {
+        let threads = threads.max(1);
+        let (job_tx, job_rx) = mpsc::channel::<Job>();
+        let (done_tx, done_rx) = mpsc::channel::<Done>();
+        let job_rx = Arc::new(Mutex::new(job_rx));
+        let workers = (0..threads)
+            .map(|i| {
+                let (rx, tx) = (job_rx.clone(), done_tx.clone());
+                let (free, tripod) = (
+                    tfm.with_mode(GaitMode::Free),
+                    tfm.with_mode(GaitMode::Tripod),
+                );
+                std::thread::Builder::new()
+                    .name(format!("tfm-{i}"))
+                    .spawn(move || loop {
+                        let job = match rx.lock() {
+                            Ok(r) => r.recv(),
+                            Err(_) => return,
+                        };
+                        let Ok(job) = job else { return };
+                        let tfm = match job.mode {
+                            GaitMode::Free => &free,
+                            GaitMode::Tripod => &tripod,
+                        };
+                        let answers =
+                            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                                tfm.check_batch(&job.transitions)
+                            }))
+                            .map_err(|p| panic_message(p.as_ref()));
+                        let msg = Done {
+                            ticket: job.ticket,
+                            offset: job.offset,
+                            answers,
+                        };
+                        if tx.send(msg).is_err() {
+                            return;
+                        }
+                    })
+                    .expect("spawning a TFM thread")
+            })
+            .collect();
         Self {
             tfm,
-            threads: threads.max(1),
+            threads,
+            jobs: Some(job_tx),
+            done: done_rx,
+            workers,
+            in_flight: HashMap::new(),
+            next: 0,
         }
     }
 
-    /// The model.
+    /// The model (in the gait it was made with).
     pub fn tfm(&self) -> &Tfm {
         &self.tfm
+    }
+
+    fn absorb(&mut self, d: Done) {
+        let Some(f) = self.in_flight.get_mut(&d.ticket) else {
+            return;
+        };
+        f.parts_left -= 1;
+        match d.answers {
+            Ok(a) => {
+                for (k, v) in a.into_iter().enumerate() {
+                    if let Some(slot) = f.answers.get_mut(d.offset + k) {
+                        *slot = Some(v);
+                    }
+                }
+            }
+            Err(m) => f.failed = Some(m),
+        }
+    }
+}
+
+fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
+    if let Some(s) = p.downcast_ref::<&str>() {
+        format!("panicked: {s}")
+    } else if let Some(s) = p.downcast_ref::<String>() {
+        format!("panicked: {s}")
+    } else {
+        "panicked".into()
+    }
+}
+
+impl Drop for ThreadedTfm {
+    fn drop(&mut self) {
+        self.jobs = None;
+        for w in self.workers.drain(..) {
+            let _ = w.join();
+        }
     }
 }
 
 impl FeasibilityOracle for ThreadedTfm {
-    fn check_batch(&mut self, transitions: &[Transition]) -> Vec<Result<Verdict, TfmError>> {
-        if self.threads == 1 || transitions.len() < 2 {
-            return self.tfm.check_batch(transitions);
+    fn submit(
+        &mut self,
+        mode: GaitMode,
+        transitions: Vec<Transition>,
+    ) -> Result<Ticket, OracleError> {
+        let ticket = self.next;
+        self.next += 1;
+        let len = transitions.len();
+        let chunk = len.div_ceil(self.threads).max(1);
+        let parts: Vec<Vec<Transition>> = transitions.chunks(chunk).map(<[_]>::to_vec).collect();
+        self.in_flight.insert(
+            ticket,
+            InFlight {
+                len,
+                parts_left: parts.len(),
+                answers: vec![None; len],
+                failed: None,
+            },
+        );
+        let jobs = self
+            .jobs
+            .as_ref()
+            .ok_or_else(|| OracleError::Unavailable("the pool is shut down".into()))?;
+        for (k, part) in parts.into_iter().enumerate() {
+            jobs.send(Job {
+                ticket,
+                mode,
+                offset: k * chunk,
+                transitions: part,
+            })
+            .map_err(|_| OracleError::Unavailable("every TFM thread has exited".into()))?;
         }
-        let chunk = transitions.len().div_ceil(self.threads);
-        let tfm = &self.tfm;
-        std::thread::scope(|s| {
-            let handles: Vec<_> = transitions
-                .chunks(chunk)
-                .map(|c| s.spawn(move || tfm.check_batch(c)))
-                .collect();
-            handles
-                .into_iter()
-                .flat_map(|h| h.join().unwrap_or_else(|_| Vec::new()))
-                .collect()
-        })
+        Ok(Ticket(ticket))
+    }
+
+    fn poll(&mut self, ticket: Ticket, wait: bool) -> Result<Option<Answers>, OracleError> {
+        let t = ticket.0;
+        if !self.in_flight.contains_key(&t) {
+            return Err(OracleError::UnknownTicket(t));
+        }
+        loop {
+            while let Ok(d) = self.done.try_recv() {
+                self.absorb(d);
+            }
+            let f = &self.in_flight[&t];
+            if f.parts_left == 0 {
+                break;
+            }
+            if !wait {
+                return Ok(None);
+            }
+            match self.done.recv() {
+                Ok(d) => self.absorb(d),
+                Err(_) => {
+                    self.in_flight.remove(&t);
+                    return Err(OracleError::Unavailable(
+                        "every TFM thread has exited".into(),
+                    ));
+                }
+            }
+        }
+        let f = self.in_flight.remove(&t).expect("checked above");
+        if let Some(reason) = f.failed {
+            return Err(OracleError::Worker {
+                worker: "in-process".into(),
+                reason,
+            });
+        }
+        let got = f.answers.iter().filter(|a| a.is_some()).count();
+        let answers: Option<Answers> = f.answers.into_iter().collect();
+        answers
+            .map(Some)
+            .ok_or(OracleError::Count { want: f.len, got })
     }
 }
 
@@ -148,6 +336,21 @@ enum Starts {
     Random(Box<ChaCha8Rng>),
     /// A fixed list (evaluation); a game that ends is not restarted.
     Fixed,
+}
+
+/// What a game is doing.
+#[derive(Debug, Clone, Copy)]
+#[allow(clippy::large_enum_variant)] // a few hundred bytes per game, and no allocation per reset
+enum Slot {
+    /// Playing an episode.
+    Playing,
+    /// Waiting for the oracle to accept `candidate` as its next start (`draws` so far).
+    Resetting {
+        candidate: EpisodeStart,
+        draws: usize,
+    },
+    /// Done for good (evaluation).
+    Finished,
 }
 
 /// What one game's step gave.
@@ -175,21 +378,40 @@ pub struct EpisodeEnd {
     pub feasible_share: f64,
 }
 
+/// A submitted step whose answers are not in yet.
+#[derive(Debug)]
+struct Pending {
+    /// The steps' batch (the method's gait) and its answers once in.
+    steps: Option<(Ticket, Option<Answers>)>,
+    /// The candidate starts' standing checks (free gait: standing on six legs is no tripod) and
+    /// their answers once in.
+    starts: Option<(Ticket, Option<Answers>)>,
+    /// Games that stepped, in batch order.
+    rows: Vec<usize>,
+    proposals: Vec<Proposal>,
+    options: Vec<i64>,
+    actions: Vec<f32>,
+    obs: Vec<f32>,
+    /// Games whose candidate start was sent, in batch order.
+    resets: Vec<usize>,
+}
+
 /// Games stepped together.
 #[derive(Debug)]
 pub struct VecEnv {
     method: Method,
     games: Vec<Game>,
-    active: Vec<bool>,
+    slots: Vec<Slot>,
     plans: Vec<Plan>,
-    tfm: Tfm,
     starts: Starts,
     model: ModelConfig,
     terrain: Arc<Terrain>,
+    pending: Option<Pending>,
 }
 
 impl VecEnv {
-    /// `n` games on `terrain`, restarted at random starts from `seed` when they end.
+    /// `n` games on `terrain`, started (and restarted when they end) at random starts from `seed`.
+    /// The starts are checked through the oracle on the first steps.
     pub fn training(
         method: Method,
         model: &ModelConfig,
@@ -199,14 +421,26 @@ impl VecEnv {
     ) -> Result<Self, AgentError> {
         let tfm = model.build_tfm(method.gait())?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let starts = (0..n.max(1))
-            .map(|_| sample_start(&tfm, &terrain, &model.game, &mut rng))
-            .collect::<Result<Vec<_>, _>>()?;
+        let mut slots = Vec::with_capacity(n.max(1));
+        for _ in 0..n.max(1) {
+            let (candidate, draws) = draw_candidate(tfm.robot(), &terrain, model, &mut rng, 0)?;
+            slots.push(Slot::Resetting { candidate, draws });
+        }
+        let firsts: Vec<EpisodeStart> = slots
+            .iter()
+            .map(|s| match s {
+                Slot::Resetting { candidate, .. } => *candidate,
+                _ => unreachable!("every slot starts resetting"),
+            })
+            .collect();
         let random = Starts::Random(Box::new(rng));
-        Self::assemble(method, model, terrain, tfm, &starts, random)
+        let mut env = Self::assemble(method, model, terrain, &tfm, &firsts, random)?;
+        env.slots = slots;
+        Ok(env)
     }
 
-    /// One game per start, each played once (evaluation).
+    /// One game per start, each played once (evaluation). The starts must already be valid (as
+    /// [`hexgait_core::metrics::evaluation_pairs`] makes them).
     pub fn fixed(
         method: Method,
         model: &ModelConfig,
@@ -214,14 +448,14 @@ impl VecEnv {
         starts: &[EpisodeStart],
     ) -> Result<Self, AgentError> {
         let tfm = model.build_tfm(method.gait())?;
-        Self::assemble(method, model, terrain, tfm, starts, Starts::Fixed)
+        Self::assemble(method, model, terrain, &tfm, starts, Starts::Fixed)
     }
 
     fn assemble(
         method: Method,
         model: &ModelConfig,
         terrain: Arc<Terrain>,
-        tfm: Tfm,
+        tfm: &Tfm,
         starts: &[EpisodeStart],
         source: Starts,
     ) -> Result<Self, AgentError> {
@@ -238,13 +472,13 @@ impl VecEnv {
             .collect();
         Ok(Self {
             method,
-            active: vec![true; games.len()],
+            slots: vec![Slot::Playing; games.len()],
             games,
             plans,
-            tfm,
             starts: source,
             model: model.clone(),
             terrain,
+            pending: None,
         })
     }
 
@@ -253,9 +487,14 @@ impl VecEnv {
         &self.games
     }
 
-    /// Whether any game is still playing.
+    /// Whether any game is still playing or waiting for a start.
     pub fn any_active(&self) -> bool {
-        self.active.iter().any(|a| *a)
+        self.slots.iter().any(|s| !matches!(s, Slot::Finished))
+    }
+
+    /// Whether a submitted step waits for its answers.
+    pub fn in_flight(&self) -> bool {
+        self.pending.is_some()
     }
 
     /// The plan (stances and support patterns of feasible steps) of each game's current or last
@@ -264,13 +503,15 @@ impl VecEnv {
         &self.plans
     }
 
-    fn active_indices(&self) -> Vec<usize> {
-        (0..self.games.len()).filter(|&i| self.active[i]).collect()
+    fn playing(&self) -> Vec<usize> {
+        (0..self.games.len())
+            .filter(|&i| matches!(self.slots[i], Slot::Playing))
+            .collect()
     }
 
-    /// Scaled observations of the active games as `[N, B, obs]`, and their indices.
+    /// Scaled observations of the playing games as `[N, B, obs]`, and their indices.
     pub fn observe(&self) -> (Tensor, Vec<usize>) {
-        let idx = self.active_indices();
+        let idx = self.playing();
         let m = self.method;
         let mut flat = Vec::with_capacity(idx.len() * m.agents() * m.obs_dim());
         for &i in &idx {
@@ -283,43 +524,53 @@ impl VecEnv {
         (t, idx)
     }
 
-    /// One step of every active game: actions chosen as `acting` says, the oracle answers in one
-    /// batch, the games move. Games that end are restarted (training) or left (evaluation).
-    pub fn step(
+    /// Chooses every playing game's action as `acting` says, proposes the transitions and sends
+    /// them (with the standing checks of candidate starts) to `oracle` in one batch. Returns
+    /// `false` when there was nothing to send. Collect the answers with [`VecEnv::poll`].
+    pub fn submit(
         &mut self,
-        learner: &Learner,
         acting: Acting<'_>,
         oracle: &mut dyn FeasibilityOracle,
-    ) -> Result<Vec<EnvStep>, AgentError> {
+    ) -> Result<bool, AgentError> {
+        if self.pending.is_some() {
+            return Err(AgentError::Batch(
+                "a step is already in flight: poll it first".into(),
+            ));
+        }
         let m = self.method;
         let (n, c) = (m.agents(), m.action_dim());
         let k = m.option_dims().len();
-        let (obs, idx) = self.observe();
-        if idx.is_empty() {
-            return Ok(Vec::new());
+        let (obs, rows) = self.observe();
+        let resets: Vec<usize> = (0..self.games.len())
+            .filter(|&i| matches!(self.slots[i], Slot::Resetting { .. }))
+            .collect();
+        if rows.is_empty() && resets.is_empty() {
+            return Ok(false);
         }
-        let b = idx.len();
-        let (options, actions): (Vec<i64>, Vec<f32>) = match acting {
-            Acting::Random(rng) => (
-                (0..b * n).map(|_| rng.random_range(0..k as i64)).collect(),
-                (0..b * n * c)
-                    .map(|_| rng.random_range(-1.0f32..1.0))
-                    .collect(),
-            ),
-            acting => {
-                let obs = obs.to_device(learner.device());
-                let (o, a) = match acting {
-                    Acting::Seeded(rng) => learner.act_seeded(&obs, rng)?,
-                    Acting::Mean => learner.act(&obs, true),
-                    _ => learner.act(&obs, false),
-                };
-                game_major(&o, &a)?
+        let b = rows.len();
+        let (options, actions): (Vec<i64>, Vec<f32>) = if b == 0 {
+            (Vec::new(), Vec::new())
+        } else {
+            match acting {
+                Acting::Random(rng) => (
+                    (0..b * n).map(|_| rng.random_range(0..k as i64)).collect(),
+                    (0..b * n * c)
+                        .map(|_| rng.random_range(-1.0f32..1.0))
+                        .collect(),
+                ),
+                Acting::Policy(policy, draw) => {
+                    let (o, a) = policy.act(&obs, draw)?;
+                    game_major(&o, &a)?
+                }
             }
         };
-        let obs_flat = Vec::<f32>::try_from(obs.permute([1, 0, 2]).contiguous().view([-1]))?;
-        let per_obs = n * m.obs_dim();
+        let obs_flat = if b == 0 {
+            Vec::new()
+        } else {
+            Vec::<f32>::try_from(obs.permute([1, 0, 2]).contiguous().view([-1]))?
+        };
         let mut proposals: Vec<Proposal> = Vec::with_capacity(b);
-        for (row, &g) in idx.iter().enumerate() {
+        for (row, &g) in rows.iter().enumerate() {
             let game = &self.games[g];
             let act = m.decode(
                 game,
@@ -328,22 +579,85 @@ impl VecEnv {
             )?;
             proposals.push(game.propose(&act)?);
         }
-        let transitions: Vec<Transition> = proposals.iter().map(|p| p.transition).collect();
-        let verdicts = oracle.check_batch(&transitions);
-        if verdicts.len() != b {
-            return Err(AgentError::Batch(format!(
-                "the feasibility oracle answered {} of {b} transitions",
-                verdicts.len()
-            )));
+        let steps = if b > 0 {
+            let transitions: Vec<Transition> = proposals.iter().map(|p| p.transition).collect();
+            Some((oracle.submit(m.gait(), transitions)?, None))
+        } else {
+            None
+        };
+        let starts = if resets.is_empty() {
+            None
+        } else {
+            let checks: Vec<Transition> = resets
+                .iter()
+                .filter_map(|&g| match self.slots[g] {
+                    Slot::Resetting { candidate, .. } => Some(standing(&candidate.stance)),
+                    _ => None,
+                })
+                .collect();
+            Some((oracle.submit(GaitMode::Free, checks)?, None))
+        };
+        self.pending = Some(Pending {
+            steps,
+            starts,
+            rows,
+            proposals,
+            options,
+            actions,
+            obs: obs_flat,
+            resets,
+        });
+        Ok(true)
+    }
+
+    /// The submitted step's outcome once the oracle has answered (`None`: not yet; with `wait`,
+    /// blocks). Games apply their verdicts; games that end are restarted (training: a candidate
+    /// start is drawn and checked in the next batch) or left (evaluation). With nothing in flight,
+    /// an empty list. On an oracle error the step is dropped: no game moves.
+    pub fn poll(
+        &mut self,
+        oracle: &mut dyn FeasibilityOracle,
+        wait: bool,
+    ) -> Result<Option<Vec<EnvStep>>, AgentError> {
+        let Some(mut p) = self.pending.take() else {
+            return Ok(Some(Vec::new()));
+        };
+        for part in [&mut p.steps, &mut p.starts].into_iter().flatten() {
+            if part.1.is_none() {
+                match oracle.poll(part.0, wait) {
+                    Ok(a) => part.1 = a,
+                    // The step is dropped whole: the other part's answers are not applied either.
+                    Err(e) => return Err(e.into()),
+                }
+            }
         }
-        let mut out = Vec::with_capacity(b);
-        for (row, (&g, verdict)) in idx.iter().zip(verdicts).enumerate() {
-            let verdict = verdict.unwrap_or_else(|e| unjudged(&e));
-            let outcome = self.games[g].apply(&proposals[row], &verdict);
+        let ready =
+            |x: &Option<(Ticket, Option<Answers>)>| x.as_ref().is_none_or(|t| t.1.is_some());
+        if !(ready(&p.steps) && ready(&p.starts)) {
+            self.pending = Some(p);
+            return Ok(None);
+        }
+        let step_answers = p.steps.take().and_then(|t| t.1).unwrap_or_default();
+        let start_answers = p.starts.take().and_then(|t| t.1).unwrap_or_default();
+        for (want, got) in [
+            (p.rows.len(), step_answers.len()),
+            (p.resets.len(), start_answers.len()),
+        ] {
+            if want != got {
+                return Err(OracleError::Count { want, got }.into());
+            }
+        }
+        let m = self.method;
+        let (n, c) = (m.agents(), m.action_dim());
+        let per_obs = n * m.obs_dim();
+        let mut out = Vec::with_capacity(p.rows.len());
+        for ((row, &g), verdict) in p.rows.iter().enumerate().zip(step_answers) {
+            let verdict = verdict.map_err(GameError::from)?;
+            let outcome = self.games[g].apply(&p.proposals[row], &verdict);
             if verdict.feasible {
                 let plan = &mut self.plans[g];
                 plan.stances.push(self.games[g].state().stance);
-                plan.phases.push(proposals[row].transition.support);
+                plan.phases.push(p.proposals[row].transition.support);
             }
             let mut next_obs = Vec::with_capacity(per_obs);
             m.observe(&self.games[g], &mut next_obs);
@@ -365,9 +679,9 @@ impl VecEnv {
             out.push(EnvStep {
                 game: g,
                 experience: Experience {
-                    obs: obs_flat[row * per_obs..(row + 1) * per_obs].to_vec(),
-                    option: options[row * n..(row + 1) * n].to_vec(),
-                    action: actions[row * n * c..(row + 1) * n * c].to_vec(),
+                    obs: p.obs[row * per_obs..(row + 1) * per_obs].to_vec(),
+                    option: p.options[row * n..(row + 1) * n].to_vec(),
+                    action: p.actions[row * n * c..(row + 1) * n * c].to_vec(),
                     reward: m.rewards(&outcome.rewards),
                     next_obs,
                     terminal: outcome.success,
@@ -377,26 +691,79 @@ impl VecEnv {
                 end,
             });
             if outcome.done {
-                self.restart(g)?;
+                self.end_episode(g)?;
             }
         }
-        Ok(out)
-    }
-
-    fn restart(&mut self, g: usize) -> Result<(), AgentError> {
-        match &mut self.starts {
-            Starts::Fixed => self.active[g] = false,
-            Starts::Random(rng) => {
-                let s = sample_start(&self.tfm, &self.terrain, &self.model.game, rng)?;
-                self.games[g].reset_to(s);
+        for (&g, verdict) in p.resets.iter().zip(start_answers) {
+            let verdict = verdict.map_err(GameError::from)?;
+            let Slot::Resetting { candidate, draws } = self.slots[g] else {
+                continue;
+            };
+            if verdict.feasible {
+                self.games[g].reset_to(candidate);
                 self.plans[g] = Plan {
-                    stances: vec![s.stance],
+                    stances: vec![candidate.stance],
                     phases: Vec::new(),
                 };
+                self.slots[g] = Slot::Playing;
+            } else {
+                self.slots[g] = self.redraw(draws)?;
             }
         }
+        Ok(Some(out))
+    }
+
+    /// [`VecEnv::submit`], then [`VecEnv::poll`] until the answers are in.
+    pub fn step(
+        &mut self,
+        acting: Acting<'_>,
+        oracle: &mut dyn FeasibilityOracle,
+    ) -> Result<Vec<EnvStep>, AgentError> {
+        if !self.submit(acting, oracle)? {
+            return Ok(Vec::new());
+        }
+        loop {
+            if let Some(steps) = self.poll(oracle, true)? {
+                return Ok(steps);
+            }
+        }
+    }
+
+    fn end_episode(&mut self, g: usize) -> Result<(), AgentError> {
+        self.slots[g] = match self.starts {
+            Starts::Fixed => Slot::Finished,
+            Starts::Random(_) => self.redraw(0)?,
+        };
         Ok(())
     }
+
+    /// A new candidate start after `draws` draws.
+    fn redraw(&mut self, draws: usize) -> Result<Slot, AgentError> {
+        let Starts::Random(rng) = &mut self.starts else {
+            return Ok(Slot::Finished);
+        };
+        let robot = self.games[0].robot().clone();
+        let (candidate, draws) = draw_candidate(&robot, &self.terrain, &self.model, rng, draws)?;
+        Ok(Slot::Resetting { candidate, draws })
+    }
+}
+
+/// Draws candidate starts until one has a stance; counts draws against `game.reset_attempts`.
+fn draw_candidate(
+    robot: &hexgait_core::robot::Robot,
+    terrain: &Terrain,
+    model: &ModelConfig,
+    rng: &mut ChaCha8Rng,
+    mut draws: usize,
+) -> Result<(EpisodeStart, usize), AgentError> {
+    let limit = model.game.reset_attempts;
+    while draws < limit {
+        draws += 1;
+        if let Some(s) = candidate_start(robot, terrain, &model.game, rng) {
+            return Ok((s, draws));
+        }
+    }
+    Err(GameError::NoValidStart { attempts: limit }.into())
 }
 
 /// One evaluated pair: its record and the plan the policy walked.
@@ -414,12 +781,12 @@ pub struct Evaluated {
 /// `seed`.
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate(
-    learner: &Learner,
+    policy: PolicyRef<'_>,
     method: Method,
     model: &ModelConfig,
     terrain: Arc<Terrain>,
     starts: &[EpisodeStart],
-    policy: EvalPolicy,
+    eval_policy: EvalPolicy,
     seed: u64,
     oracle: &mut dyn FeasibilityOracle,
 ) -> Result<Vec<Evaluated>, AgentError> {
@@ -427,11 +794,11 @@ pub fn evaluate(
     let mut records: Vec<Option<EpisodeRecord>> = vec![None; starts.len()];
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6576_616c);
     while env.any_active() {
-        let acting = match policy {
-            EvalPolicy::Stochastic => Acting::Seeded(&mut rng),
-            EvalPolicy::Deterministic => Acting::Mean,
+        let draw = match eval_policy {
+            EvalPolicy::Stochastic => Draw::Sample(&mut rng),
+            EvalPolicy::Deterministic => Draw::Mean,
         };
-        for s in env.step(learner, acting, oracle)? {
+        for s in env.step(Acting::Policy(policy, draw), oracle)? {
             if let Some(r) = s.finished {
                 records[s.game] = Some(r);
             }
@@ -452,22 +819,4 @@ pub fn evaluate(
             plan,
         })
         .collect())
-}
-
-/// The verdict used when the model could not judge a transition (an error, not an answer): the
-/// step is treated as infeasible and the state kept.
-fn unjudged(e: &TfmError) -> Verdict {
-    Verdict {
-        feasible: false,
-        failed: None,
-        leg: None,
-        stage: None,
-        margin: 0.0,
-        margins: Margins {
-            phase: 0.0,
-            kinematic: None,
-            dynamic: None,
-        },
-        solver_status: Some(e.to_string()),
-    }
 }

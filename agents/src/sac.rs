@@ -16,9 +16,6 @@
 //! option's log-probability by `pi^d`, the same expectation eq. 4 takes; gradients are clipped to a
 //! global norm.
 
-use rand::Rng;
-use rand_chacha::ChaCha8Rng;
-use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 use tch::nn::{self, VarStore};
 use tch::{Device, Kind, Tensor};
@@ -26,6 +23,7 @@ use tch::{Device, Kind, Tensor};
 use crate::adam::Adam;
 use crate::error::AgentError;
 use crate::nets::{sample, Critic, NetShape, Policy, PolicySample};
+use crate::policy::PolicyRef;
 
 /// Hyperparameters of the learner. Defaults: Table 4 where it speaks (learning rate 1e-2, discount
 /// 0.95, batch 1024, tau 1e-2, entropy targets 0.25 / -0.25); our choices elsewhere.
@@ -288,55 +286,19 @@ impl Learner {
         (v(&self.log_alpha_d), v(&self.log_alpha_c))
     }
 
-    /// Draws actions for `obs` (`[N, B, obs]`): the option `[N, B]` (int64) and every option's
-    /// squashed continuous action `[N, B, C]`. `deterministic`: most likely option, `tanh(mean)`.
-    pub fn act(&self, obs: &Tensor, deterministic: bool) -> (Tensor, Tensor) {
-        tch::no_grad(|| {
-            let s = sample(&self.policy.forward(obs), &self.mask, deterministic);
-            (s.option, s.action)
-        })
+    /// The current policy, as the rollout and evaluation take it.
+    pub fn policy(&self) -> PolicyRef<'_> {
+        PolicyRef::new(&self.policy, &self.shape, self.vs.device())
     }
 
-    /// Like [`Learner::act`] with a draw from the policy, but the randomness comes from `rng`
-    /// rather than libtorch's global generator: the same `rng` state gives the same actions,
-    /// whatever else uses libtorch meanwhile (evaluation with a seed).
-    pub fn act_seeded(
-        &self,
-        obs: &Tensor,
-        rng: &mut ChaCha8Rng,
-    ) -> Result<(Tensor, Tensor), AgentError> {
-        tch::no_grad(|| {
-            let out = self.policy.forward(obs);
-            let probs = out.logits.softmax(-1, Kind::Float).to_device(Device::Cpu);
-            let size = probs.size();
-            let k = size[2] as usize;
-            let p = Vec::<f32>::try_from(probs.contiguous().view([-1]))?;
-            let options: Vec<i64> = p
-                .chunks(k.max(1))
-                .map(|row| {
-                    let u: f32 = rng.random();
-                    let mut acc = 0.0;
-                    row.iter()
-                        .position(|&q| {
-                            acc += q;
-                            u < acc
-                        })
-                        .unwrap_or(k - 1) as i64
-                })
-                .collect();
-            let msize = out.mean.size();
-            let eps: Vec<f32> = (0..msize.iter().product::<i64>())
-                .map(|_| rng.sample(StandardNormal))
-                .collect();
-            let eps = Tensor::from_slice(&eps)
-                .view(msize.as_slice())
-                .to_device(out.mean.device());
-            let action = (&out.mean + out.log_std.exp() * eps).tanh();
-            let option = Tensor::from_slice(&options)
-                .view([size[0], size[1]])
-                .to_device(out.mean.device());
-            Ok((option, action))
-        })
+    /// The current policy's variables as bytes for [`crate::policy::ActingPolicy::load_weights`]
+    /// (what the learner broadcasts to actors).
+    pub fn policy_weights(&self) -> Result<Vec<u8>, AgentError> {
+        let named: Vec<(String, Tensor)> = group(&self.vs, "policy")
+            .into_iter()
+            .map(|(k, t)| (k["policy.".len()..].to_string(), t))
+            .collect();
+        crate::policy::weights_bytes(&named)
     }
 
     /// `theta-bar <- tau theta + (1 - tau) theta-bar` for the critics and the policy (line 23).
@@ -652,26 +614,72 @@ mod tests {
     }
 
     #[test]
+    fn an_acting_policy_loaded_from_the_learners_weights_acts_the_same() {
+        use crate::policy::{ActingPolicy, Draw};
+        let mut l = tiny(2, vec![1, 2]);
+        l.update(&batch(2, 8, 3)).unwrap();
+        let mut sut = ActingPolicy::new(l.shape().clone(), l.config(), Device::Cpu).unwrap();
+        let obs = Tensor::randn([2, 5, 3], (Kind::Float, Device::Cpu));
+        let (_, before) = sut.as_ref().act(&obs, Draw::Mean).unwrap();
+        let (_, want) = l.policy().act(&obs, Draw::Mean).unwrap();
+        assert!(
+            !before.allclose(&want, 0.0, 0.0, false),
+            "fresh weights differ"
+        );
+        sut.load_weights(7, &l.policy_weights().unwrap()).unwrap();
+        assert_eq!(sut.version(), 7);
+        let (_, got) = sut.as_ref().act(&obs, Draw::Mean).unwrap();
+        assert!(got.allclose(&want, 0.0, 0.0, false));
+    }
+
+    #[test]
+    fn bad_weights_leave_an_acting_policy_unchanged() {
+        use crate::policy::{ActingPolicy, Draw};
+        let l = tiny(2, vec![1, 2]);
+        let mut sut = ActingPolicy::new(l.shape().clone(), l.config(), Device::Cpu).unwrap();
+        sut.load_weights(1, &l.policy_weights().unwrap()).unwrap();
+        let obs = Tensor::randn([2, 5, 3], (Kind::Float, Device::Cpu));
+        let (_, before) = sut.as_ref().act(&obs, Draw::Mean).unwrap();
+        let other = tiny(3, vec![1, 2]);
+        for bad in [
+            b"not a tensor file".to_vec(),
+            other.policy_weights().unwrap(),
+        ] {
+            assert!(matches!(
+                sut.load_weights(2, &bad),
+                Err(AgentError::Weights(_))
+            ));
+        }
+        assert_eq!(sut.version(), 1);
+        let (_, after) = sut.as_ref().act(&obs, Draw::Mean).unwrap();
+        assert!(after.allclose(&before, 0.0, 0.0, false));
+    }
+
+    #[test]
     fn state_round_trips_through_load_state() {
+        use crate::policy::Draw;
         let mut a = tiny(2, vec![1, 2]);
         a.update(&batch(2, 8, 3)).unwrap();
         let (st, steps) = a.state();
         let mut b = tiny(2, vec![1, 2]);
         b.load_state(st, steps, true).unwrap();
         let obs = Tensor::randn([2, 4, 3], (Kind::Float, Device::Cpu));
-        let (_, xa) = a.act(&obs, true);
-        let (_, xb) = b.act(&obs, true);
+        let (_, xa) = a.policy().act(&obs, Draw::Mean).unwrap();
+        let (_, xb) = b.policy().act(&obs, Draw::Mean).unwrap();
         assert!(xa.allclose(&xb, 0.0, 0.0, false));
         assert_eq!(b.opt_critic.steps, 1);
     }
 
     #[test]
     fn seeded_draws_repeat_and_follow_the_policy() {
+        use crate::policy::Draw;
         use rand::SeedableRng;
+        use rand_chacha::ChaCha8Rng;
         let sut = tiny(2, vec![1, 2]);
         let obs = Tensor::randn([2, 4000, 3], (Kind::Float, Device::Cpu)) * 0.0 + 0.5;
         let draw = |seed: u64| {
-            sut.act_seeded(&obs, &mut ChaCha8Rng::seed_from_u64(seed))
+            sut.policy()
+                .act(&obs, Draw::Sample(&mut ChaCha8Rng::seed_from_u64(seed)))
                 .unwrap()
         };
         let ((oa, aa), (ob, ab), (oc, _)) = (draw(1), draw(1), draw(2));

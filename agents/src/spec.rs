@@ -193,17 +193,24 @@ impl Method {
         let b = &game.params().bounds;
         let v: Vec<f64> = action.iter().map(|&x| f64::from(x)).collect();
         let act = match self {
-            Self::HybridMasac => HybridAction {
-                legs: std::array::from_fn(|i| {
-                    let x = &v[8 * i..8 * i + 8];
-                    LegAction::from_normalized(
-                        Phase::from_support(option[i] == 1),
-                        [x[0], x[1], x[2]],
-                        [x[3], x[4], x[5], x[6], x[7]],
-                        b,
-                    )
-                }),
-            },
+            Self::HybridMasac => {
+                // The game's one decoder of hybrid actions: per leg `[a_d, cs (3), cc (5)]`.
+                if option.len() != LEGS || v.len() != 8 * LEGS {
+                    return Err(AgentError::Batch(format!(
+                        "hybrid-masac acts with {LEGS} options and {} values, got {} and {}",
+                        8 * LEGS,
+                        option.len(),
+                        v.len()
+                    )));
+                }
+                let flat: Vec<f64> = (0..LEGS)
+                    .flat_map(|i| {
+                        std::iter::once(if option[i] == 1 { 1.0 } else { 0.0 })
+                            .chain(v[8 * i..8 * i + 8].iter().copied())
+                    })
+                    .collect();
+                ActionLayout::Hybrid.decode(&flat, 0, b)?
+            }
             Self::Masac => ActionLayout::Masac.decode(&v, 0, b)?,
             Self::SacFree => ActionLayout::SacFree.decode(&v, 0, b)?,
             Self::SacTripod => ActionLayout::SacTripod.decode(&v, game.next_swing_tripod(), b)?,

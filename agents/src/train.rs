@@ -5,8 +5,9 @@
 //! machine): `envs` games step together; the first `warmup` transitions use uniform random actions;
 //! after that the learner does `update_ratio` updates per transition collected.
 //!
-//! **Determinism**: the field, the episode starts, the random warm-up, the minibatch indices (all
-//! ChaCha8 from the run's seed) and libtorch's generator (`tch::manual_seed`) are seeded, and torch
+//! **Determinism**: the field, the episode starts, the random warm-up, the policy's draws, the
+//! minibatch indices (all ChaCha8 from the run's seed) and libtorch's generator (`tch::manual_seed`,
+//! used only by the update's reparameterised samples) are seeded, and torch
 //! runs with a fixed number of threads, so the same seed and budget in episodes give the same
 //! weights. A resumed run is reproducible from its checkpoint, but is not bit-identical to a run
 //! that never stopped: the replay buffer is not saved (it would be up to 1.6 GB) and the streams
@@ -34,6 +35,7 @@ use hexgait_core::ModelConfig;
 
 use crate::buffer::{ExperienceShape, ReplayBuffer};
 use crate::error::AgentError;
+use crate::policy::Draw;
 use crate::rollout::{Acting, EpisodeEnd, ThreadedTfm, VecEnv};
 use crate::sac::{Learner, SacConfig, UpdateStats};
 use crate::spec::Method;
@@ -313,6 +315,7 @@ pub struct Trainer {
     env: VecEnv,
     oracle: ThreadedTfm,
     warmup_rng: ChaCha8Rng,
+    act_rng: ChaCha8Rng,
     batch_rng: ChaCha8Rng,
     recent: VecDeque<EpisodeRecord>,
     curve: Vec<CurvePoint>,
@@ -439,6 +442,7 @@ impl Trainer {
             .collect();
         Ok(Self {
             warmup_rng: ChaCha8Rng::seed_from_u64(stream ^ 0x3a2d),
+            act_rng: ChaCha8Rng::seed_from_u64(stream ^ 0xac75),
             batch_rng: ChaCha8Rng::seed_from_u64(stream ^ 0xba7c),
             meta,
             terrain,
@@ -517,9 +521,9 @@ impl Trainer {
             let acting = if self.fresh && (self.meta.counters.transitions as usize) < cfg.warmup {
                 Acting::Random(&mut self.warmup_rng)
             } else {
-                Acting::Sample
+                Acting::Policy(self.learner.policy(), Draw::Sample(&mut self.act_rng))
             };
-            let steps = self.env.step(&self.learner, acting, &mut self.oracle)?;
+            let steps = self.env.step(acting, &mut self.oracle)?;
             for s in &steps {
                 self.buffer.push(&s.experience)?;
                 self.meta.counters.transitions += 1;

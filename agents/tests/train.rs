@@ -102,7 +102,7 @@ fn evaluation_of_a_checkpoint_is_repeatable() {
     let play = |threads: usize, policy: EvalPolicy| {
         let mut oracle = ThreadedTfm::new(tfm.clone(), threads);
         evaluate(
-            &l.learner,
+            l.learner.policy(),
             l.meta.method,
             &model,
             l.terrain.clone(),
@@ -142,6 +142,29 @@ fn fine_tuning_starts_from_the_saved_policy_on_another_field() {
         .unwrap(),
     );
     let mut sut = Trainer::fine_tune(&src, other, 9, &dst, None).unwrap();
+    // Every network variable starts equal to the saved one.
+    let saved = load_checkpoint(&src, Device::Cpu).unwrap();
+    let (want, _) = saved.learner.state();
+    let (got, _) = sut.learner().state();
+    let vars = |v: Vec<(String, tch::Tensor)>| -> Vec<(String, tch::Tensor)> {
+        v.into_iter()
+            .filter(|(k, _)| k.starts_with("var."))
+            .collect()
+    };
+    let (want, got) = (vars(want), vars(got));
+    assert!(!want.is_empty());
+    assert_eq!(want.len(), got.len());
+    for ((kw, tw), (kg, tg)) in want.iter().zip(&got) {
+        assert_eq!(kw, kg);
+        assert!(tw.equal(tg), "{kw} differs from the saved policy");
+    }
+    // A fresh learner with another seed is not equal: the comparison can fail.
+    let fresh = common::trainer(Method::HybridMasac, &common::scratch("ft-fresh"), 77);
+    let (other_vars, _) = fresh.learner().state();
+    assert!(vars(other_vars)
+        .iter()
+        .zip(&want)
+        .any(|((_, a), (_, b))| !a.equal(b)));
     assert_eq!(sut.meta().counters.episodes, 0);
     assert_eq!(sut.meta().field.env, "e1");
     sut.run(episodes(1), &mut |_| {}).unwrap();

@@ -126,3 +126,36 @@ pub enum GameError {
     #[error(transparent)]
     Tfm(#[from] TfmError),
 }
+
+/// A failure of a feasibility oracle itself (transport, worker, bookkeeping): never a verdict.
+/// An infeasible transition is an answer ([`crate::tfm::Verdict`]); this is the absence of one,
+/// and the caller must not turn it into a reward.
+#[derive(Debug, Clone, PartialEq, Error)]
+#[non_exhaustive]
+pub enum OracleError {
+    /// Sending a batch to a worker or reading its answer failed.
+    #[error("feasibility transport failed: {0}")]
+    Transport(String),
+    /// A worker failed while solving (it panicked, died or sent a malformed answer).
+    #[error("feasibility worker {worker} failed: {reason}")]
+    Worker {
+        /// Which worker.
+        worker: String,
+        /// What happened.
+        reason: String,
+    },
+    /// No worker is there to solve the batch.
+    #[error("no feasibility worker is available: {0}")]
+    Unavailable(String),
+    /// The answers do not match the batch.
+    #[error("the feasibility oracle answered {got} of {want} transitions")]
+    Count {
+        /// Transitions sent.
+        want: usize,
+        /// Answers received.
+        got: usize,
+    },
+    /// A ticket that was never issued or was already collected.
+    #[error("unknown feasibility ticket {0}")]
+    UnknownTicket(u64),
+}

@@ -19,7 +19,8 @@
 //!
 //! The step is split into [`Game::propose`] and [`Game::apply`] so that many games can send their
 //! transitions to a feasibility model in one batch (another process may serve it); [`Game::step`]
-//! does both with any [`FeasibilityOracle`].
+//! does both with a local [`Tfm`]. The rollout of `hexgait-agents` sends batches to any
+//! [`FeasibilityOracle`] (submit, then poll), episode resets included ([`candidate_start`]).
 
 use std::sync::Arc;
 
@@ -27,7 +28,7 @@ use nalgebra::{Point2, Point3, Vector3};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::error::{ConfigError, GameError, TfmError};
+use crate::error::{ConfigError, GameError, OracleError, TfmError};
 use crate::robot::{BodyPose, LegId, Robot, LEGS};
 use crate::terrain::Terrain;
 use crate::tfm::{phase_check, GaitMode, Stance, Tfm, Transition, Verdict, TRIPODS};
@@ -455,16 +456,48 @@ impl ActionLayout {
     }
 }
 
-/// Anything that answers feasibility questions in batches: the local [`Tfm`], or a client of a
-/// worker pool in another process.
-pub trait FeasibilityOracle {
-    /// One result per transition, in order.
-    fn check_batch(&mut self, transitions: &[Transition]) -> Vec<Result<Verdict, TfmError>>;
-}
+/// The answers to one batch: one per transition, in order. An `Err` inside is malformed input
+/// (the transition itself is bad), not a failure of the oracle.
+pub type Answers = Vec<Result<Verdict, TfmError>>;
 
-impl FeasibilityOracle for Tfm {
-    fn check_batch(&mut self, transitions: &[Transition]) -> Vec<Result<Verdict, TfmError>> {
-        Tfm::check_batch(self, transitions)
+/// A batch submitted to a [`FeasibilityOracle`] and not collected yet.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Ticket(pub u64);
+
+/// Anything that answers feasibility questions in batches, without blocking the caller: the
+/// in-process thread pool of `hexgait-agents`, or a client of TFM workers in other processes.
+///
+/// Submit a batch, do other work (step other games), poll for the answers. A failure of the
+/// oracle itself is an [`OracleError`], never an infeasible verdict.
+pub trait FeasibilityOracle {
+    /// Starts checking `transitions` with the free-gait or the fixed-gait model; returns at once
+    /// with a ticket for [`FeasibilityOracle::poll`].
+    fn submit(
+        &mut self,
+        mode: GaitMode,
+        transitions: Vec<Transition>,
+    ) -> Result<Ticket, OracleError>;
+
+    /// The answers to `ticket` once they are all in (`None`: not yet). With `wait`, blocks until
+    /// they are (or the oracle fails). A ticket's answers are returned once.
+    fn poll(&mut self, ticket: Ticket, wait: bool) -> Result<Option<Answers>, OracleError>;
+
+    /// Submits and waits: one answer per transition, in order.
+    fn check_batch(
+        &mut self,
+        mode: GaitMode,
+        transitions: &[Transition],
+    ) -> Result<Answers, OracleError> {
+        let want = transitions.len();
+        let ticket = self.submit(mode, transitions.to_vec())?;
+        loop {
+            if let Some(a) = self.poll(ticket, true)? {
+                if a.len() != want {
+                    return Err(OracleError::Count { want, got: a.len() });
+                }
+                return Ok(a);
+            }
+        }
     }
 }
 
@@ -596,46 +629,65 @@ pub fn stance_at(
 
 /// Whether a stance can stand still: the all-support, zero-motion transition is feasible.
 pub fn stance_is_valid(tfm: &Tfm, stance: &Stance) -> bool {
-    let t = Transition {
-        from: *stance,
-        to: *stance,
-        support: [true; LEGS],
-        normals: [Vector3::z(); LEGS],
-    };
     tfm.with_mode(GaitMode::Free)
-        .check(&t)
+        .check(&standing(stance))
         .map(|v| v.feasible)
         .unwrap_or(false)
 }
 
-/// Draws a valid start stance and a target (appendix D).
+/// The transition that checks a stance can stand still: all legs support, no motion. A stance is
+/// a valid start when the free-gait model accepts it ([`stance_is_valid`]).
+pub fn standing(stance: &Stance) -> Transition {
+    Transition {
+        from: *stance,
+        to: *stance,
+        support: [true; LEGS],
+        normals: [Vector3::z(); LEGS],
+    }
+}
+
+/// One candidate start of [`sample_start`] from geometry alone (no feasibility solve): a start and
+/// target at least `min_distance` apart and a stance placed on the piles; `None` when this draw
+/// found no stance (draw again). Its standing transition ([`standing`]) still has to be accepted by
+/// the free-gait model; the rollout sends it through its oracle.
+pub fn candidate_start(
+    robot: &Robot,
+    terrain: &Terrain,
+    p: &GameParams,
+    rng: &mut impl Rng,
+) -> Option<EpisodeStart> {
+    let size = terrain.size();
+    let lo = p.field_margin.min(size / 2.0);
+    let hi = (size - p.field_margin).max(lo + 1e-9);
+    let s = Point2::new(rng.random_range(lo..hi), rng.random_range(lo..hi));
+    let t = Point2::new(rng.random_range(lo..hi), rng.random_range(lo..hi));
+    if (s - t).norm() <= p.min_distance {
+        return None;
+    }
+    let stance = stance_at(
+        robot,
+        terrain,
+        s,
+        p.yaw,
+        p.stance_candidates,
+        p.stance_margin,
+    )?;
+    Some(EpisodeStart { stance, target: t })
+}
+
+/// Draws a valid start stance and a target (appendix D): [`candidate_start`] until one stands
+/// ([`stance_is_valid`]), at most `reset_attempts` draws.
 pub fn sample_start(
     tfm: &Tfm,
     terrain: &Terrain,
     p: &GameParams,
     rng: &mut impl Rng,
 ) -> Result<EpisodeStart, GameError> {
-    let size = terrain.size();
-    let lo = p.field_margin.min(size / 2.0);
-    let hi = (size - p.field_margin).max(lo + 1e-9);
     for _ in 0..p.reset_attempts {
-        let s = Point2::new(rng.random_range(lo..hi), rng.random_range(lo..hi));
-        let t = Point2::new(rng.random_range(lo..hi), rng.random_range(lo..hi));
-        if (s - t).norm() <= p.min_distance {
-            continue;
-        }
-        let Some(stance) = stance_at(
-            tfm.robot(),
-            terrain,
-            s,
-            p.yaw,
-            p.stance_candidates,
-            p.stance_margin,
-        ) else {
-            continue;
-        };
-        if stance_is_valid(tfm, &stance) {
-            return Ok(EpisodeStart { stance, target: t });
+        if let Some(start) = candidate_start(tfm.robot(), terrain, p, rng) {
+            if stance_is_valid(tfm, &start.stance) {
+                return Ok(start);
+            }
         }
     }
     Err(GameError::NoValidStart {
@@ -917,17 +969,11 @@ impl Game {
         }
     }
 
-    /// Proposes, asks the oracle, applies.
-    pub fn step(
-        &mut self,
-        action: &HybridAction,
-        oracle: &mut dyn FeasibilityOracle,
-    ) -> Result<StepOutcome, GameError> {
+    /// Proposes, checks with `tfm` in this thread, applies (tests and tools; the rollout goes
+    /// through a [`FeasibilityOracle`]).
+    pub fn step(&mut self, action: &HybridAction, tfm: &Tfm) -> Result<StepOutcome, GameError> {
         let p = self.propose(action)?;
-        let verdict = oracle
-            .check_batch(std::slice::from_ref(&p.transition))
-            .pop()
-            .expect("one result per transition")?;
+        let verdict = tfm.check(&p.transition)?;
         Ok(self.apply(&p, &verdict))
     }
 }

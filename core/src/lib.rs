@@ -18,4 +18,4 @@ pub mod terrain;
 pub mod tfm;
 
 pub use config::ModelConfig;
-pub use error::{ConfigError, GameError, TerrainError, TfmError};
+pub use error::{ConfigError, GameError, OracleError, TerrainError, TfmError};

@@ -31,14 +31,14 @@ fn setup(
 
 /// Runs one seeded episode with random actions; returns every state and reward bit for bit.
 fn episode_bits(seed: u64) -> Vec<u64> {
-    let (cfg, mut tfm, terrain) = setup(EnvKind::E3, 150, 1);
+    let (cfg, tfm, terrain) = setup(EnvKind::E3, 150, 1);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let start = sample_start(&tfm, &terrain, &cfg.game, &mut rng).unwrap();
     let mut game = Game::new(tfm.robot().clone(), terrain, cfg.game.clone(), start).unwrap();
     let mut bits = Vec::new();
     loop {
         let a = random_action(&mut rng, &cfg.game.bounds, 0.7);
-        let out = game.step(&a, &mut tfm).unwrap();
+        let out = game.step(&a, &tfm).unwrap();
         bits.extend(out.rewards.iter().map(|r| r.to_bits()));
         bits.extend(game.observations().iter().flatten().map(|v| v.to_bits()));
         if out.done {
@@ -75,7 +75,7 @@ fn starts_and_targets_follow_appendix_d_and_stand_on_piles() {
 
 #[test]
 fn an_infeasible_transition_leaves_the_state_unchanged_and_is_penalised() {
-    let (cfg, mut tfm, terrain) = setup(EnvKind::E1, 300, 2);
+    let (cfg, tfm, terrain) = setup(EnvKind::E1, 300, 2);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let start = sample_start(&tfm, &terrain, &cfg.game, &mut rng).unwrap();
     let mut game = Game::new(tfm.robot().clone(), terrain, cfg.game.clone(), start).unwrap();
@@ -87,7 +87,7 @@ fn an_infeasible_transition_leaves_the_state_unchanged_and_is_penalised() {
     for l in a.legs.iter_mut() {
         l.phase = Phase::Swing;
     }
-    let out = game.step(&a, &mut tfm).unwrap();
+    let out = game.step(&a, &tfm).unwrap();
     assert!(!out.verdict.feasible);
     assert_eq!(game.state().stance, before.stance);
     assert_eq!(game.state().history, before.history);
@@ -153,7 +153,7 @@ fn the_kinematic_penalty_goes_to_the_legs_outside_or_to_everyone() {
 
 #[test]
 fn standing_still_is_feasible_and_four_equal_phases_are_penalised() {
-    let (cfg, mut tfm, terrain) = setup(EnvKind::E1, 300, 2);
+    let (cfg, tfm, terrain) = setup(EnvKind::E1, 300, 2);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let start = sample_start(&tfm, &terrain, &cfg.game, &mut rng).unwrap();
     let mut game = Game::new(tfm.robot().clone(), terrain, cfg.game.clone(), start).unwrap();
@@ -161,7 +161,7 @@ fn standing_still_is_feasible_and_four_equal_phases_are_penalised() {
         legs: [LegAction::stay(); LEGS],
     };
     // History starts all-support, so a fourth support step in a row is penalised at once.
-    let out = game.step(&stay, &mut tfm).unwrap();
+    let out = game.step(&stay, &tfm).unwrap();
     assert!(out.verdict.feasible, "{:?}", out.verdict);
     assert_eq!(out.terms.same_phase, [cfg.game.reward.same_phase; LEGS]);
     assert_eq!(game.state().history[0], [Phase::Support; 3]);
@@ -169,7 +169,7 @@ fn standing_still_is_feasible_and_four_equal_phases_are_penalised() {
 
 #[test]
 fn moving_the_body_towards_the_target_is_rewarded_per_leg() {
-    let (cfg, mut tfm, terrain) = setup(EnvKind::E1, 300, 2);
+    let (cfg, tfm, terrain) = setup(EnvKind::E1, 300, 2);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let start = sample_start(&tfm, &terrain, &cfg.game, &mut rng).unwrap();
     let mut game = Game::new(tfm.robot().clone(), terrain, cfg.game.clone(), start).unwrap();
@@ -180,7 +180,7 @@ fn moving_the_body_towards_the_target_is_rewarded_per_leg() {
     for l in a.legs.iter_mut() {
         l.body = Vector3::new(dir.x, dir.y, 0.0);
     }
-    let out = game.step(&a, &mut tfm).unwrap();
+    let out = game.step(&a, &tfm).unwrap();
     assert!(out.verdict.feasible, "{:?}", out.verdict);
     for p in out.terms.progress {
         assert!(p > 0.0);

@@ -1,4 +1,5 @@
 //! Tiny budgets for tests that train.
+#![allow(dead_code)]
 
 use std::path::Path;
 use std::sync::Arc;

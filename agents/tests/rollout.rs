@@ -1,0 +1,182 @@
+//! The rollout against its feasibility oracle: failures are errors, resets go through the oracle,
+//! and several environments can be in flight at once.
+
+mod common;
+
+use hexgait_agents::policy::Draw;
+use hexgait_agents::rollout::{Acting, ThreadedTfm, VecEnv};
+use hexgait_agents::Method;
+use hexgait_core::game::{Answers, FeasibilityOracle, Ticket};
+use hexgait_core::tfm::{GaitMode, Transition};
+use hexgait_core::{ModelConfig, OracleError};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// The in-process pool, counting what it is asked, and failing every batch once `fail` is set.
+struct Counting {
+    inner: ThreadedTfm,
+    sent: Vec<usize>,
+    fail: bool,
+}
+
+impl FeasibilityOracle for Counting {
+    fn submit(
+        &mut self,
+        mode: GaitMode,
+        transitions: Vec<Transition>,
+    ) -> Result<Ticket, OracleError> {
+        self.sent.push(transitions.len());
+        if self.fail {
+            return Err(OracleError::Transport("the link is down".into()));
+        }
+        self.inner.submit(mode, transitions)
+    }
+
+    fn poll(&mut self, ticket: Ticket, wait: bool) -> Result<Option<Answers>, OracleError> {
+        self.inner.poll(ticket, wait)
+    }
+}
+
+fn counting(threads: usize) -> Counting {
+    let tfm = ModelConfig::default()
+        .build_tfm(Method::HybridMasac.gait())
+        .unwrap();
+    Counting {
+        inner: ThreadedTfm::new(tfm, threads),
+        sent: Vec::new(),
+        fail: false,
+    }
+}
+
+fn env(seed: u64) -> VecEnv {
+    VecEnv::training(
+        Method::HybridMasac,
+        &ModelConfig::default(),
+        common::field(),
+        4,
+        seed,
+    )
+    .unwrap()
+}
+
+#[test]
+fn new_games_are_started_through_the_oracle_not_in_the_callers_thread() {
+    let mut sut = env(3);
+    let mut oracle = counting(1);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    // Nothing is playing before the oracle has accepted the starts: the first batch holds only
+    // the four standing checks, and no transition comes out of it.
+    let first = sut.step(Acting::Random(&mut rng), &mut oracle).unwrap();
+    assert!(first.is_empty());
+    assert_eq!(oracle.sent, vec![4]);
+    // Within a few batches the games are playing and stepping.
+    let mut stepped = 0;
+    for _ in 0..10 {
+        stepped += sut
+            .step(Acting::Random(&mut rng), &mut oracle)
+            .unwrap()
+            .len();
+    }
+    assert!(stepped >= 4, "games must start playing: {stepped} steps");
+}
+
+#[test]
+fn an_oracle_failure_is_an_error_and_no_game_moves() {
+    let mut sut = env(4);
+    let mut oracle = counting(1);
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    for _ in 0..5 {
+        sut.step(Acting::Random(&mut rng), &mut oracle).unwrap();
+    }
+    let before: Vec<_> = sut.games().iter().map(|g| *g.state()).collect();
+    oracle.fail = true;
+    let err = sut.step(Acting::Random(&mut rng), &mut oracle).unwrap_err();
+    assert!(err.to_string().contains("the link is down"), "{err}");
+    let after: Vec<_> = sut.games().iter().map(|g| *g.state()).collect();
+    assert_eq!(before, after, "a failed batch must not move any game");
+    // The oracle back, the environment goes on.
+    oracle.fail = false;
+    sut.step(Acting::Random(&mut rng), &mut oracle).unwrap();
+}
+
+#[test]
+fn two_environments_in_flight_give_what_stepping_them_in_turn_gives() {
+    let tfm = ModelConfig::default()
+        .build_tfm(Method::HybridMasac.gait())
+        .unwrap();
+    tch::manual_seed(0);
+    let learner = hexgait_agents::sac::Learner::new(
+        Method::HybridMasac.net_shape(),
+        common::tiny_agent().sac,
+        tch::Device::Cpu,
+    )
+    .unwrap();
+    let play = |interleave: bool| {
+        let mut oracle = ThreadedTfm::new(tfm.clone(), 2);
+        let (mut a, mut b) = (env(5), env(6));
+        let (mut ra, mut rb) = (ChaCha8Rng::seed_from_u64(7), ChaCha8Rng::seed_from_u64(8));
+        let mut out = Vec::new();
+        for _ in 0..12 {
+            if interleave {
+                a.submit(
+                    Acting::Policy(learner.policy(), Draw::Sample(&mut ra)),
+                    &mut oracle,
+                )
+                .unwrap();
+                b.submit(
+                    Acting::Policy(learner.policy(), Draw::Sample(&mut rb)),
+                    &mut oracle,
+                )
+                .unwrap();
+                assert!(a.in_flight() && b.in_flight());
+                let sb = b.poll(&mut oracle, true).unwrap().unwrap();
+                let sa = a.poll(&mut oracle, true).unwrap().unwrap();
+                out.push((sa.len(), sb.len()));
+                out.extend(
+                    sa.iter()
+                        .chain(&sb)
+                        .map(|s| (s.game, usize::from(s.feasible))),
+                );
+            } else {
+                let sa = a
+                    .step(
+                        Acting::Policy(learner.policy(), Draw::Sample(&mut ra)),
+                        &mut oracle,
+                    )
+                    .unwrap();
+                let sb = b
+                    .step(
+                        Acting::Policy(learner.policy(), Draw::Sample(&mut rb)),
+                        &mut oracle,
+                    )
+                    .unwrap();
+                out.push((sa.len(), sb.len()));
+                out.extend(
+                    sa.iter()
+                        .chain(&sb)
+                        .map(|s| (s.game, usize::from(s.feasible))),
+                );
+            }
+        }
+        let states: Vec<_> = a
+            .games()
+            .iter()
+            .chain(b.games())
+            .map(|g| *g.state())
+            .collect();
+        (out, states)
+    };
+    let (seq, seq_states) = play(false);
+    let (par, par_states) = play(true);
+    assert!(seq.iter().skip(2).any(|&(x, _)| x > 0));
+    assert_eq!(seq, par);
+    assert_eq!(seq_states, par_states);
+}
+
+#[test]
+fn polling_with_nothing_in_flight_returns_no_steps() {
+    let mut sut = env(9);
+    let mut oracle = counting(1);
+    assert!(sut.poll(&mut oracle, false).unwrap().unwrap().is_empty());
+    assert!(oracle.sent.is_empty());
+}
