@@ -74,7 +74,7 @@ fn bench(c: &mut Criterion) {
             b.iter_batched(
                 || buffer.sample(&mut rng, 1024, Device::Cpu).unwrap(),
                 |batch| learner.update(&batch).unwrap(),
-                BatchSize::LargeInput,
+                BatchSize::PerIteration,
             )
         });
         c.bench_function(&format!("{}/sample_batch_1024", m.name()), |b| {

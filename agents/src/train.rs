@@ -305,6 +305,168 @@ pub struct Progress {
     pub remaining_mm: f64,
 }
 
+/// The update-to-data ratio, as in DeepMind's Reverb rate limiter (`SampleToInsertRatio`): once the
+/// replay holds `min_size` transitions, every inserted transition earns `ratio` updates, and an
+/// update spends one. The single-process trainer and the learner process both ask it, so the ratio
+/// is the same whatever the number of actors. It never blocks an insert: an actor that outruns
+/// the learner only lowers the replay's average age, and [`RateLimiter::owed`] says by how much
+/// the learner is behind.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RateLimiter {
+    ratio: f64,
+    min_size: usize,
+    credit: f64,
+}
+
+impl RateLimiter {
+    /// `ratio` updates per inserted transition once the replay holds `min_size`.
+    pub fn new(ratio: f64, min_size: usize) -> Self {
+        Self {
+            ratio,
+            min_size,
+            credit: 0.0,
+        }
+    }
+
+    /// `n` transitions were inserted; the replay now holds `size`.
+    pub fn inserted(&mut self, n: usize, size: usize) {
+        if size >= self.min_size {
+            self.credit += n as f64 * self.ratio;
+        }
+    }
+
+    /// Takes one update if one is earned.
+    pub fn try_update(&mut self) -> bool {
+        if self.credit >= 1.0 {
+            self.credit -= 1.0;
+            true
+        } else {
+            false
+        }
+    }
+
+    /// Updates earned and not done yet.
+    pub fn owed(&self) -> f64 {
+        self.credit
+    }
+
+    /// The replay size below which nothing is earned.
+    pub fn min_size(&self) -> usize {
+        self.min_size
+    }
+}
+
+/// The learning curve and the moving window of the last episodes (section 4.1's ASR over 200).
+#[derive(Debug, Clone, Default)]
+pub struct EpisodeStats {
+    window: usize,
+    recent: VecDeque<EpisodeRecord>,
+    curve: Vec<CurvePoint>,
+}
+
+impl EpisodeStats {
+    /// Statistics that go on from a saved curve.
+    pub fn from_curve(curve: Vec<CurvePoint>, window: usize) -> Self {
+        let recent = curve
+            .iter()
+            .rev()
+            .take(window)
+            .rev()
+            .map(|p| EpisodeRecord {
+                steps: p.steps,
+                distance_mm: p.steps as f64 / p.steps_per_mm.max(1e-12),
+                total_reward: Some(p.reward_per_step * p.steps as f64),
+                success: p.success,
+            })
+            .collect();
+        Self {
+            window,
+            recent,
+            curve,
+        }
+    }
+
+    /// Records a finished episode; `counters` already count it.
+    pub fn finish(
+        &mut self,
+        counters: &Counters,
+        r: EpisodeRecord,
+        end: Option<EpisodeEnd>,
+        secs: f64,
+    ) {
+        self.recent.push_back(r);
+        while self.recent.len() > self.window {
+            self.recent.pop_front();
+        }
+        self.curve.push(CurvePoint {
+            episode: counters.episodes,
+            transitions: counters.transitions,
+            updates: counters.updates,
+            secs,
+            steps: r.steps,
+            reward_per_step: r.total_reward.unwrap_or(0.0) / r.steps.max(1) as f64,
+            steps_per_mm: r.steps as f64 / r.distance_mm.max(1e-9),
+            success: r.success,
+            remaining_mm: end.map_or(0.0, |e| e.remaining_mm),
+            feasible_share: end.map_or(0.0, |e| e.feasible_share),
+        });
+    }
+
+    /// AER/AES/ASR over the window.
+    pub fn summary(&self) -> Summary {
+        Summary::of(&self.recent.iter().copied().collect::<Vec<_>>())
+    }
+
+    /// The curve, one point per finished episode.
+    pub fn curve(&self) -> &[CurvePoint] {
+        &self.curve
+    }
+
+    /// Mean of `f` over the window's curve points.
+    fn tail_mean(&self, f: fn(&CurvePoint) -> f64) -> f64 {
+        let tail: Vec<&CurvePoint> = self.curve.iter().rev().take(self.window).collect();
+        tail.iter().map(|p| f(p)).sum::<f64>() / tail.len().max(1) as f64
+    }
+
+    /// Mean share of feasible steps over the window.
+    pub fn feasible_share(&self) -> f64 {
+        self.tail_mean(|p| p.feasible_share)
+    }
+
+    /// Mean distance left at the end over the window [mm].
+    pub fn remaining_mm(&self) -> f64 {
+        self.tail_mean(|p| p.remaining_mm)
+    }
+}
+
+/// Writes a checkpoint into `dir` (atomically, see the module docs): the learner's tensors under a
+/// new name, then `checkpoint.json` (with `meta`'s counters) by rename, then the learning curve,
+/// then the older tensor file is removed. `meta.weights` and `meta.optimiser_steps` are updated.
+pub fn save_checkpoint(
+    dir: &Path,
+    meta: &mut CheckpointMeta,
+    learner: &Learner,
+    curve: &[CurvePoint],
+) -> Result<(), AgentError> {
+    let (tensors, steps) = learner.state();
+    let name = format!("weights-{:08}.ot", meta.counters.updates);
+    let wpath = dir.join(&name);
+    let tmp = dir.join(format!("{name}.tmp"));
+    Tensor::save_multi(&tensors, &tmp)?;
+    std::fs::rename(&tmp, &wpath).map_err(|e| AgentError::io(&wpath, e))?;
+    let old = std::mem::replace(&mut meta.weights, name.clone());
+    meta.optimiser_steps = steps;
+    let json =
+        serde_json::to_vec_pretty(&*meta).map_err(|e| AgentError::Checkpoint(e.to_string()))?;
+    write_atomic(&dir.join(CHECKPOINT_FILE), &json)?;
+    let curve = serde_json::to_vec(curve).map_err(|e| AgentError::Checkpoint(e.to_string()))?;
+    write_atomic(&dir.join(CURVE_FILE), &curve)?;
+    if !old.is_empty() && old != name {
+        let _ = std::fs::remove_file(dir.join(old));
+    }
+    Ok(())
+}
+
 /// A training run on one field.
 #[derive(Debug)]
 pub struct Trainer {
@@ -317,10 +479,9 @@ pub struct Trainer {
     warmup_rng: ChaCha8Rng,
     act_rng: ChaCha8Rng,
     batch_rng: ChaCha8Rng,
-    recent: VecDeque<EpisodeRecord>,
-    curve: Vec<CurvePoint>,
+    stats: EpisodeStats,
+    limiter: RateLimiter,
     out: PathBuf,
-    owed: f64,
     fresh: bool,
     last: UpdateStats,
 }
@@ -428,18 +589,11 @@ impl Trainer {
             t.buffer_size,
         )?;
         std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
-        let recent = curve
-            .iter()
-            .rev()
-            .take(t.window)
-            .rev()
-            .map(|p: &CurvePoint| EpisodeRecord {
-                steps: p.steps,
-                distance_mm: p.steps as f64 / p.steps_per_mm.max(1e-12),
-                total_reward: Some(p.reward_per_step * p.steps as f64),
-                success: p.success,
-            })
-            .collect();
+        let stats = EpisodeStats::from_curve(curve, t.window);
+        let batch = meta.agent.sac.batch_size;
+        // A fresh run learns once the warm-up is in; a resumed one once a batch is.
+        let min_size = if fresh { t.warmup.max(batch) } else { batch };
+        let limiter = RateLimiter::new(t.update_ratio, min_size);
         Ok(Self {
             warmup_rng: ChaCha8Rng::seed_from_u64(stream ^ 0x3a2d),
             act_rng: ChaCha8Rng::seed_from_u64(stream ^ 0xac75),
@@ -450,10 +604,9 @@ impl Trainer {
             buffer,
             env,
             oracle,
-            recent,
-            curve,
+            stats,
+            limiter,
             out: out.to_path_buf(),
-            owed: 0.0,
             fresh,
             last: UpdateStats::default(),
         })
@@ -476,7 +629,7 @@ impl Trainer {
 
     /// The learning curve so far.
     pub fn curve(&self) -> &[CurvePoint] {
-        &self.curve
+        self.stats.curve()
     }
 
     /// The replay buffer.
@@ -486,7 +639,7 @@ impl Trainer {
 
     /// AER/AES/ASR over the last `window` episodes.
     pub fn recent(&self) -> Summary {
-        Summary::of(&self.recent.iter().copied().collect::<Vec<_>>())
+        self.stats.summary()
     }
 
     /// Trains until the budget is used, calling `progress` about twice a second and writing a
@@ -503,11 +656,6 @@ impl Trainer {
         let mut last_ckpt = Instant::now();
         let cfg = self.meta.agent.train.clone();
         let batch = self.meta.agent.sac.batch_size;
-        let start_learning = if self.fresh {
-            cfg.warmup.max(batch)
-        } else {
-            batch
-        };
         let device = self.learner.device();
         loop {
             let elapsed = t0.elapsed().as_secs_f64();
@@ -537,14 +685,11 @@ impl Trainer {
                     }
                 }
             }
-            if self.buffer.len() >= start_learning {
-                self.owed += steps.len() as f64 * cfg.update_ratio;
-                while self.owed >= 1.0 {
-                    let b = self.buffer.sample(&mut self.batch_rng, batch, device)?;
-                    self.last = self.learner.update(&b)?;
-                    self.meta.counters.updates += 1;
-                    self.owed -= 1.0;
-                }
+            self.limiter.inserted(steps.len(), self.buffer.len());
+            while self.limiter.try_update() {
+                let b = self.buffer.sample(&mut self.batch_rng, batch, device)?;
+                self.last = self.learner.update(&b)?;
+                self.meta.counters.updates += 1;
             }
             self.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
             if last_report.elapsed().as_secs_f64() >= 0.5 {
@@ -571,18 +716,9 @@ impl Trainer {
             (Some(a), Some(b)) => Some(a.max(b)),
             (a, b) => a.or(b),
         };
-        let tail: Vec<&CurvePoint> = self
-            .curve
-            .iter()
-            .rev()
-            .take(self.meta.agent.train.window)
-            .collect();
-        let avg = |f: fn(&CurvePoint) -> f64| {
-            tail.iter().map(|p| f(p)).sum::<f64>() / tail.len().max(1) as f64
-        };
         Progress {
-            feasible_share: avg(|p| p.feasible_share),
-            remaining_mm: avg(|p| p.remaining_mm),
+            feasible_share: self.stats.feasible_share(),
+            remaining_mm: self.stats.remaining_mm(),
             counters: self.meta.counters,
             recent: self.recent(),
             updates_per_sec: (self.meta.counters.updates - updates0) as f64 / el.max(1e-9),
@@ -593,43 +729,63 @@ impl Trainer {
 
     fn finish_episode(&mut self, r: EpisodeRecord, end: Option<EpisodeEnd>, secs: f64) {
         self.meta.counters.episodes += 1;
-        self.recent.push_back(r);
-        while self.recent.len() > self.meta.agent.train.window {
-            self.recent.pop_front();
-        }
-        self.curve.push(CurvePoint {
-            episode: self.meta.counters.episodes,
-            transitions: self.meta.counters.transitions,
-            updates: self.meta.counters.updates,
-            secs,
-            steps: r.steps,
-            reward_per_step: r.total_reward.unwrap_or(0.0) / r.steps.max(1) as f64,
-            steps_per_mm: r.steps as f64 / r.distance_mm.max(1e-9),
-            success: r.success,
-            remaining_mm: end.map_or(0.0, |e| e.remaining_mm),
-            feasible_share: end.map_or(0.0, |e| e.feasible_share),
-        });
+        self.stats.finish(&self.meta.counters, r, end, secs);
     }
 
     /// Writes the checkpoint and the learning curve (atomically, see the module docs).
     pub fn save(&mut self) -> Result<(), AgentError> {
-        let (tensors, steps) = self.learner.state();
-        let name = format!("weights-{:08}.ot", self.meta.counters.updates);
-        let wpath = self.out.join(&name);
-        let tmp = self.out.join(format!("{name}.tmp"));
-        Tensor::save_multi(&tensors, &tmp)?;
-        std::fs::rename(&tmp, &wpath).map_err(|e| AgentError::io(&wpath, e))?;
-        let old = std::mem::replace(&mut self.meta.weights, name.clone());
-        self.meta.optimiser_steps = steps;
-        let json = serde_json::to_vec_pretty(&self.meta)
-            .map_err(|e| AgentError::Checkpoint(e.to_string()))?;
-        write_atomic(&self.out.join(CHECKPOINT_FILE), &json)?;
-        let curve =
-            serde_json::to_vec(&self.curve).map_err(|e| AgentError::Checkpoint(e.to_string()))?;
-        write_atomic(&self.out.join(CURVE_FILE), &curve)?;
-        if !old.is_empty() && old != name {
-            let _ = std::fs::remove_file(self.out.join(old));
+        save_checkpoint(&self.out, &mut self.meta, &self.learner, self.stats.curve())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_rate_limiter_earns_nothing_below_its_minimum_size_and_ratio_updates_above() {
+        let mut sut = RateLimiter::new(0.25, 100);
+        sut.inserted(80, 80);
+        assert!(
+            !sut.try_update(),
+            "below the minimum size nothing is earned"
+        );
+        sut.inserted(20, 100);
+        let mut n = 0;
+        while sut.try_update() {
+            n += 1;
         }
-        Ok(())
+        assert_eq!(n, 5, "20 transitions at 0.25 earn 5 updates");
+        // Many small inserts from several actors earn the same as one large one.
+        for _ in 0..40 {
+            sut.inserted(1, 200);
+        }
+        let mut m = 0;
+        while sut.try_update() {
+            m += 1;
+        }
+        assert_eq!(m, 10);
+        assert!(sut.owed() < 1.0);
+    }
+
+    #[test]
+    fn episode_stats_keep_the_window_and_go_on_from_a_saved_curve() {
+        let mut sut = EpisodeStats::from_curve(Vec::new(), 2);
+        let mut c = Counters::default();
+        for (i, success) in [false, true, true].into_iter().enumerate() {
+            c.episodes += 1;
+            let r = EpisodeRecord {
+                steps: 10 + i,
+                distance_mm: 400.0,
+                total_reward: Some(1.0),
+                success,
+            };
+            sut.finish(&c, r, None, i as f64);
+        }
+        assert_eq!(sut.curve().len(), 3);
+        assert_eq!(sut.summary().asr, 1.0, "the window holds the last two");
+        let again = EpisodeStats::from_curve(sut.curve().to_vec(), 2);
+        assert_eq!(again.summary().asr, 1.0);
+        assert_eq!(again.summary().episodes, 2);
     }
 }
