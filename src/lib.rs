@@ -9,6 +9,7 @@ pub mod charts;
 pub mod draw;
 pub mod learn;
 pub mod report;
+pub mod service;
 
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};

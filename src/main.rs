@@ -204,6 +204,50 @@ enum Command {
         #[command(subcommand)]
         command: TfmCommand,
     },
+    /// Serve a checkpoint's policy over gRPC: the Planner service, health checking, reflection.
+    Serve {
+        /// Run folder written by `hexgait train`.
+        #[arg(long, value_name = "DIR")]
+        checkpoint: PathBuf,
+        /// Address to listen on (port 0: a free port, printed on the first line).
+        #[arg(long, default_value = "127.0.0.1:50051")]
+        listen: std::net::SocketAddr,
+        /// Require this bearer token from clients (or set HEXGAIT_TOKEN).
+        #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
+        token: Option<String>,
+    },
+    /// Ask a running learner or `hexgait serve` for a plan; print it (or --json) and draw it (--svg).
+    Plan {
+        /// Server address, HOST:PORT.
+        #[arg(long, default_value = "127.0.0.1:50051")]
+        server: String,
+        #[command(flatten)]
+        field: FieldArgs,
+        /// Start of the centre of mass, X,Y [m].
+        #[arg(long, value_parser = hexgait::service::parse_xy, allow_hyphen_values = true)]
+        start: (f64, f64),
+        /// Target centre, X,Y [m].
+        #[arg(long, value_parser = hexgait::service::parse_xy, allow_hyphen_values = true)]
+        target: (f64, f64),
+        /// Step limit (default: the server's model, 100).
+        #[arg(long)]
+        max_steps: Option<u32>,
+        /// stochastic (seeded draws) or deterministic.
+        #[arg(long, default_value = "stochastic")]
+        policy: String,
+        /// Seed of a stochastic policy's draws.
+        #[arg(long, default_value_t = 0)]
+        policy_seed: u64,
+        /// Bearer token, when the server requires one (or set HEXGAIT_TOKEN).
+        #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
+        token: Option<String>,
+        /// Print the plan as JSON.
+        #[arg(long)]
+        json: bool,
+        /// Draw the plan on its field as SVG (the field is made here with --config's parameters).
+        #[arg(long, value_name = "FILE")]
+        svg: Option<PathBuf>,
+    },
     /// A*-Tripod or A*-Free on seeded start/target pairs: AES and ASR.
     Astar {
         /// tripod or free.
@@ -454,6 +498,37 @@ fn main() -> Result<()> {
                 );
             }
         }
+        Command::Serve {
+            checkpoint,
+            listen,
+            token,
+        } => hexgait::service::serve(&checkpoint, listen, token)?,
+        Command::Plan {
+            server,
+            field,
+            start,
+            target,
+            max_steps,
+            policy,
+            policy_seed,
+            token,
+            json,
+            svg,
+        } => hexgait::service::plan(
+            &cfg,
+            &hexgait::service::PlanArgs {
+                server,
+                field: field.spec()?,
+                start,
+                target,
+                max_steps,
+                policy,
+                policy_seed,
+                token,
+                json,
+                svg,
+            },
+        )?,
         Command::Run {
             field,
             pairs:

@@ -1,0 +1,427 @@
+//! The `Planner` service: walks a trained policy from a start to a target on a field and returns
+//! the steps the TFM accepted. Served by `hexgait serve --checkpoint DIR` (a fixed policy) and by
+//! the learner (its newest policy, through [`PolicySource::Watch`]).
+//!
+//! A plan is one seeded episode of the rollout's own evaluation path
+//! ([`hexgait_agents::rollout::evaluate`]) on one start: the same policy, decoder, game and TFM
+//! as training and `hexgait eval`, nothing written twice. Planning runs on tokio's blocking pool;
+//! the policy is behind a mutex (a libtorch tensor is `Send`, not `Sync`), so plans share the
+//! policy one at a time while their feasibility checks run in their own threads.
+//!
+//! Every request is validated before any work ([`validate`]); a bad one gets `INVALID_ARGUMENT`
+//! with what is wrong, and the server goes on.
+
+use std::sync::{Arc, Mutex};
+
+use nalgebra::Point2;
+use tonic::{Request, Response, Status};
+
+use hexgait_agents::policy::ActingPolicy;
+use hexgait_agents::rollout::{evaluate, EvalPolicy, ThreadedTfm};
+use hexgait_agents::Method;
+use hexgait_core::game::{stance_at, stance_is_valid, EpisodeStart};
+use hexgait_core::metrics::{EpisodeRecord, Summary};
+use hexgait_core::robot::{Robot, LEGS};
+use hexgait_core::terrain::{EnvKind, Pile, Terrain, TerrainData};
+use hexgait_core::tfm::{GaitMode, Stance};
+use hexgait_core::ModelConfig;
+use hexgait_proto::v1 as pb;
+
+use crate::weights::WeightsRx;
+
+/// Most piles a request may generate or send.
+pub const MAX_PILES: usize = 5000;
+/// Largest `max_steps` a request may ask for.
+pub const MAX_STEPS: u32 = 1000;
+
+/// Where the planner's policy comes from.
+#[derive(Debug)]
+pub enum PolicySource {
+    /// A fixed policy (a checkpoint's).
+    Fixed,
+    /// The learner's broadcast: the newest version is loaded before a plan.
+    Watch(WeightsRx),
+}
+
+/// What a plan needs: the policy, its method and the model it was trained with.
+#[derive(Debug)]
+pub struct PlannerCore {
+    policy: Mutex<ActingPolicy>,
+    source: PolicySource,
+    method: Method,
+    model: ModelConfig,
+    robot: Robot,
+}
+
+impl PlannerCore {
+    /// A planner for `policy` of `method` trained on `model`.
+    pub fn new(
+        policy: ActingPolicy,
+        method: Method,
+        model: ModelConfig,
+        source: PolicySource,
+    ) -> Result<Self, hexgait_core::ConfigError> {
+        let robot = Robot::new(model.robot.clone())?;
+        Ok(Self {
+            policy: Mutex::new(policy),
+            source,
+            method,
+            model,
+            robot,
+        })
+    }
+
+    /// The policy saved in a checkpoint folder, fixed.
+    pub fn from_checkpoint(dir: &std::path::Path) -> Result<Self, hexgait_agents::AgentError> {
+        let meta = hexgait_agents::train::read_checkpoint_meta(dir)?;
+        let policy = ActingPolicy::from_checkpoint(dir, tch::Device::Cpu)?;
+        Ok(Self::new(
+            policy,
+            meta.method,
+            meta.model,
+            PolicySource::Fixed,
+        )?)
+    }
+
+    /// The version of the policy planning now.
+    pub fn policy_version(&self) -> u64 {
+        self.policy.lock().map(|p| p.version()).unwrap_or(0)
+    }
+
+    /// Plans one request (blocking: call it off the async runtime).
+    pub fn plan(&self, req: &pb::PlanRequest) -> Result<pb::PlanReply, Status> {
+        let valid = validate(req, &self.model)?;
+        let terrain = Arc::new(match valid.field {
+            FieldChoice::Generated { env, piles, seed } => {
+                Terrain::generate(env, piles, seed, &self.model.terrain).map_err(|e| {
+                    Status::invalid_argument(format!(
+                        "cannot generate {env} with {piles} piles: {e}"
+                    ))
+                })?
+            }
+            FieldChoice::Given(data) => Terrain::from_data(data)
+                .map_err(|e| Status::invalid_argument(format!("field: {e}")))?,
+        });
+        let tfm = self
+            .model
+            .build_tfm(GaitMode::Free)
+            .map_err(|e| Status::internal(format!("model: {e}")))?;
+        let g = &self.model.game;
+        let stance = stance_at(
+            &self.robot,
+            &terrain,
+            valid.start,
+            g.yaw,
+            g.stance_candidates,
+            g.stance_margin,
+        )
+        .filter(|s| stance_is_valid(&tfm, s))
+        .ok_or_else(|| {
+            Status::invalid_argument(format!(
+                "no stance stands at start ({:.3}, {:.3}): no pile within reach of every leg there",
+                valid.start.x, valid.start.y
+            ))
+        })?;
+        let start = EpisodeStart {
+            stance,
+            target: valid.target,
+        };
+        let mut model = self.model.clone();
+        if let Some(n) = valid.max_steps {
+            model.game.max_steps = n;
+        }
+        self.refresh()?;
+        let mut oracle = ThreadedTfm::new(tfm.with_mode(self.method.gait()), 1);
+        let policy = self
+            .policy
+            .lock()
+            .map_err(|_| Status::internal("the policy lock is poisoned"))?;
+        let version = policy.version();
+        let done = evaluate(
+            policy.as_ref(),
+            self.method,
+            &model,
+            terrain,
+            std::slice::from_ref(&start),
+            valid.policy,
+            valid.policy_seed,
+            &mut oracle,
+        )
+        .map_err(|e| Status::internal(format!("planning failed: {e}")))?;
+        drop(policy);
+        let e = done
+            .into_iter()
+            .next()
+            .ok_or_else(|| Status::internal("no episode"))?;
+        Ok(reply(&e.plan, &e.record, &start, version, self.method))
+    }
+
+    /// Loads the newest broadcast weights, if the planner follows a learner.
+    fn refresh(&self) -> Result<(), Status> {
+        let PolicySource::Watch(rx) = &self.source else {
+            return Ok(());
+        };
+        let newest = rx.borrow().clone();
+        let Some(w) = newest else {
+            return Err(Status::unavailable("the learner has no policy weights yet"));
+        };
+        let mut p = self
+            .policy
+            .lock()
+            .map_err(|_| Status::internal("the policy lock is poisoned"))?;
+        if p.version() != w.version || p.version() == 0 {
+            p.load_weights(w.version, &w.bytes)
+                .map_err(|e| Status::internal(format!("loading weights: {e}")))?;
+        }
+        Ok(())
+    }
+}
+
+/// The field of a validated request.
+#[derive(Debug)]
+enum FieldChoice {
+    Generated {
+        env: EnvKind,
+        piles: usize,
+        seed: u64,
+    },
+    Given(TerrainData),
+}
+
+/// A validated request.
+#[derive(Debug)]
+struct Valid {
+    field: FieldChoice,
+    start: Point2<f64>,
+    target: Point2<f64>,
+    max_steps: Option<u32>,
+    policy: EvalPolicy,
+    policy_seed: u64,
+}
+
+fn bad(msg: impl Into<String>) -> Status {
+    Status::invalid_argument(msg.into())
+}
+
+fn point(name: &str, p: Option<&pb::Point2>, size: f64) -> Result<Point2<f64>, Status> {
+    let p = p.ok_or_else(|| bad(format!("{name} is missing")))?;
+    if !(p.x.is_finite() && p.y.is_finite()) {
+        return Err(bad(format!("{name} is not finite: ({}, {})", p.x, p.y)));
+    }
+    if !(0.0..=size).contains(&p.x) || !(0.0..=size).contains(&p.y) {
+        return Err(bad(format!(
+            "{name} ({}, {}) is off the field [0, {size}] m square",
+            p.x, p.y
+        )));
+    }
+    Ok(Point2::new(p.x, p.y))
+}
+
+/// Checks every field of a request against the model (sizes, finiteness, spacing, bounds).
+fn validate(req: &pb::PlanRequest, model: &ModelConfig) -> Result<Valid, Status> {
+    let size = model.terrain.size;
+    let field = if req.field.is_empty() {
+        let env: EnvKind = req
+            .env
+            .parse()
+            .map_err(|e| bad(format!("env {:?}: {e} (or send a field)", req.env)))?;
+        let piles = req.piles as usize;
+        if piles == 0 || piles > MAX_PILES {
+            return Err(bad(format!(
+                "piles must be in 1..={MAX_PILES}, got {piles}"
+            )));
+        }
+        FieldChoice::Generated {
+            env,
+            piles,
+            seed: req.seed,
+        }
+    } else {
+        if req.field.len() > MAX_PILES {
+            return Err(bad(format!(
+                "the field has {} piles, at most {MAX_PILES} are accepted",
+                req.field.len()
+            )));
+        }
+        let mut piles = Vec::with_capacity(req.field.len());
+        for (i, p) in req.field.iter().enumerate() {
+            if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) {
+                return Err(bad(format!("pile {i} is not finite")));
+            }
+            if !(0.0..=size).contains(&p.x) || !(0.0..=size).contains(&p.y) {
+                return Err(bad(format!(
+                    "pile {i} ({}, {}) is off the field [0, {size}] m square",
+                    p.x, p.y
+                )));
+            }
+            piles.push(Pile {
+                top: nalgebra::Point3::new(p.x, p.y, p.z),
+            });
+        }
+        if let Some((i, j, d)) = closest_pair_below(&piles, model.terrain.min_spacing) {
+            return Err(bad(format!(
+                "piles {i} and {j} are {:.1} mm apart, closer than the minimum spacing of {:.1} mm",
+                1000.0 * d,
+                1000.0 * model.terrain.min_spacing
+            )));
+        }
+        FieldChoice::Given(TerrainData {
+            kind: EnvKind::Custom,
+            size,
+            pile_radius: model.terrain.pile_radius,
+            seed: None,
+            piles,
+        })
+    };
+    let start = point("start", req.start.as_ref(), size)?;
+    let target = point("target", req.target.as_ref(), size)?;
+    if let Some(n) = req.max_steps {
+        if n == 0 || n > MAX_STEPS {
+            return Err(bad(format!(
+                "max_steps must be in 1..={MAX_STEPS}, got {n}"
+            )));
+        }
+    }
+    let policy = match req.policy.as_str() {
+        "" => EvalPolicy::Stochastic,
+        s => EvalPolicy::parse(s).map_err(|e| bad(e.to_string()))?,
+    };
+    Ok(Valid {
+        field,
+        start,
+        target,
+        max_steps: req.max_steps,
+        policy,
+        policy_seed: req.policy_seed,
+    })
+}
+
+/// The first pair of piles closer than `min` in x-y (sweep over x), if any.
+fn closest_pair_below(piles: &[Pile], min: f64) -> Option<(usize, usize, f64)> {
+    let mut order: Vec<usize> = (0..piles.len()).collect();
+    order.sort_by(|&a, &b| piles[a].top.x.total_cmp(&piles[b].top.x));
+    for (k, &a) in order.iter().enumerate() {
+        for &b in &order[k + 1..] {
+            let (pa, pb) = (piles[a].top, piles[b].top);
+            if pb.x - pa.x >= min {
+                break;
+            }
+            let d = (pa.xy() - pb.xy()).norm();
+            if d < min {
+                return Some((a.min(b), a.max(b), d));
+            }
+        }
+    }
+    None
+}
+
+fn vec3(p: &nalgebra::Point3<f64>) -> pb::Vec3 {
+    pb::Vec3 {
+        x: p.x,
+        y: p.y,
+        z: p.z,
+    }
+}
+
+fn stance(s: &Stance) -> pb::Stance {
+    pb::Stance {
+        com: Some(vec3(&s.pose.position)),
+        euler: Some(pb::Euler {
+            roll: s.pose.roll,
+            pitch: s.pose.pitch,
+            yaw: s.pose.yaw,
+        }),
+        feet: s.feet.iter().map(vec3).collect(),
+    }
+}
+
+fn reply(
+    plan: &hexgait_core::astar::Plan,
+    record: &EpisodeRecord,
+    start: &EpisodeStart,
+    version: u64,
+    method: Method,
+) -> pb::PlanReply {
+    let steps = plan
+        .phases
+        .iter()
+        .zip(plan.stances.iter().skip(1))
+        .map(|(support, s)| {
+            let st = stance(s);
+            pb::PlanStep {
+                phases: (0..LEGS)
+                    .map(|i| {
+                        if support[i] {
+                            pb::Phase::Support as i32
+                        } else {
+                            pb::Phase::Swing as i32
+                        }
+                    })
+                    .collect(),
+                com: st.com,
+                euler: st.euler,
+                feet: st.feet,
+                feasible: true,
+            }
+        })
+        .collect();
+    pb::PlanReply {
+        steps,
+        success: record.success,
+        aes: Summary::of(std::slice::from_ref(record)).aes,
+        policy_version: version,
+        start: Some(stance(&start.stance)),
+        method: method.name().into(),
+        steps_tried: record.steps as u32,
+    }
+}
+
+/// The tonic service over a shared [`PlannerCore`].
+#[derive(Debug, Clone)]
+pub struct PlannerService {
+    core: Arc<PlannerCore>,
+}
+
+impl PlannerService {
+    /// Serves `core`.
+    pub fn new(core: Arc<PlannerCore>) -> Self {
+        Self { core }
+    }
+}
+
+#[tonic::async_trait]
+impl pb::planner_server::Planner for PlannerService {
+    async fn plan(
+        &self,
+        request: Request<pb::PlanRequest>,
+    ) -> Result<Response<pb::PlanReply>, Status> {
+        let core = self.core.clone();
+        let req = request.into_inner();
+        let span = tracing::info_span!("plan", env = %req.env, piles = req.piles);
+        let out = tokio::task::spawn_blocking(move || span.in_scope(|| core.plan(&req)))
+            .await
+            .map_err(|e| Status::internal(format!("the planning task failed: {e}")))??;
+        Ok(Response::new(out))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pile(x: f64, y: f64) -> Pile {
+        Pile {
+            top: nalgebra::Point3::new(x, y, 0.0),
+        }
+    }
+
+    #[test]
+    fn the_closest_pair_sweep_finds_piles_closer_than_the_spacing() {
+        let ok = [pile(0.0, 0.0), pile(0.05, 0.0), pile(0.0, 0.05)];
+        assert_eq!(closest_pair_below(&ok, 0.04), None);
+        let close = [pile(0.5, 0.5), pile(0.1, 0.1), pile(0.51, 0.52)];
+        let (i, j, d) = closest_pair_below(&close, 0.04).unwrap();
+        assert_eq!((i, j), (0, 2));
+        assert!((d - (0.0005f64).sqrt()).abs() < 1e-12);
+    }
+}

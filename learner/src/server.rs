@@ -1,0 +1,141 @@
+//! One gRPC server for the roles: the services it is given, gRPC health checking
+//! (`grpc.health.v1`: `""` and each service report `SERVING`), server reflection (`grpc.reflection.v1`)
+//! and, when a token is set, a bearer-token check on the hexgait services.
+//!
+//! - **Where it listens**: the address it is given; the CLI's default is `127.0.0.1`, so nothing is
+//!   reachable from another machine unless a user asks for it (`--listen 0.0.0.0:PORT`).
+//! - **Token**: with [`ServerOptions::token`] set, a hexgait call without `authorization: Bearer
+//!   <token>` gets `UNAUTHENTICATED`. Health and reflection stay open, so probes (Kubernetes,
+//!   compose) need no secret and reveal nothing but names.
+//! - **Limits**: messages up to [`MAX_MESSAGE_BYTES`] each way (transition batches are large).
+
+use std::future::Future;
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+use tokio_stream::wrappers::TcpListenerStream;
+use tonic::metadata::MetadataValue;
+use tonic::service::interceptor::InterceptedService;
+use tonic::transport::Server;
+use tonic::{Request, Status};
+
+use hexgait_proto::v1 as pb;
+
+use crate::planner::{PlannerCore, PlannerService};
+
+/// Largest gRPC message accepted or sent [bytes].
+pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
+
+/// How a server runs.
+#[derive(Debug, Clone, Default)]
+pub struct ServerOptions {
+    /// A bearer token the hexgait services require (`None`: open).
+    pub token: Option<String>,
+}
+
+/// The interceptor that checks the bearer token.
+#[derive(Clone)]
+pub struct TokenCheck {
+    expected: Option<Arc<MetadataValue<tonic::metadata::Ascii>>>,
+}
+
+impl std::fmt::Debug for TokenCheck {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TokenCheck")
+            .field("required", &self.expected.is_some())
+            .finish()
+    }
+}
+
+impl TokenCheck {
+    /// A check for `token` (`None`: everything passes).
+    pub fn new(token: Option<&str>) -> Result<Self, ServerError> {
+        let expected = token
+            .map(|t| {
+                format!("Bearer {t}")
+                    .parse::<MetadataValue<_>>()
+                    .map_err(|_| ServerError::Token)
+            })
+            .transpose()?
+            .map(Arc::new);
+        Ok(Self { expected })
+    }
+}
+
+impl tonic::service::Interceptor for TokenCheck {
+    fn call(&mut self, req: Request<()>) -> Result<Request<()>, Status> {
+        let Some(want) = &self.expected else {
+            return Ok(req);
+        };
+        match req.metadata().get("authorization") {
+            Some(got) if got == want.as_ref() => Ok(req),
+            Some(_) => Err(Status::unauthenticated("the bearer token is wrong")),
+            None => Err(Status::unauthenticated(
+                "this server requires a bearer token (authorization: Bearer <token>)",
+            )),
+        }
+    }
+}
+
+/// What can stop a server from starting.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ServerError {
+    /// The token has characters a header cannot carry.
+    #[error("the token must be printable ASCII without spaces")]
+    Token,
+    /// Binding the address failed.
+    #[error("cannot listen on {addr}: {source}")]
+    Bind {
+        /// The address.
+        addr: SocketAddr,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Reflection could not be built.
+    #[error("reflection: {0}")]
+    Reflection(String),
+    /// The transport failed while serving.
+    #[error("serving: {0}")]
+    Transport(#[from] tonic::transport::Error),
+}
+
+/// Binds `addr` (port 0 picks a free one) and returns the listener with its real address.
+pub async fn bind(addr: SocketAddr) -> Result<(tokio::net::TcpListener, SocketAddr), ServerError> {
+    let l = tokio::net::TcpListener::bind(addr)
+        .await
+        .map_err(|source| ServerError::Bind { addr, source })?;
+    let local = l
+        .local_addr()
+        .map_err(|source| ServerError::Bind { addr, source })?;
+    Ok((l, local))
+}
+
+/// Serves the `Planner` (and health, reflection) on `listener` until `shutdown` completes.
+pub async fn serve_planner(
+    listener: tokio::net::TcpListener,
+    core: Arc<PlannerCore>,
+    opts: ServerOptions,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ServerError> {
+    let check = TokenCheck::new(opts.token.as_deref())?;
+    let (health, health_service) = tonic_health::server::health_reporter();
+    let planner = pb::planner_server::PlannerServer::new(PlannerService::new(core))
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    health
+        .set_serving::<pb::planner_server::PlannerServer<PlannerService>>()
+        .await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .map_err(|e| ServerError::Reflection(e.to_string()))?;
+    Server::builder()
+        .add_service(health_service)
+        .add_service(reflection)
+        .add_service(InterceptedService::new(planner, check))
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
+        .await?;
+    Ok(())
+}

@@ -1,0 +1,297 @@
+//! `hexgait serve` and `hexgait plan`: the `Planner` service on its own, and its client.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{bail, Context, Result};
+use serde_json::json;
+use tonic::metadata::MetadataValue;
+use tonic::transport::Channel;
+
+use hexgait_core::astar::Plan;
+use hexgait_core::game::EpisodeStart;
+use hexgait_core::robot::{BodyPose, LEGS};
+use hexgait_core::tfm::Stance;
+use hexgait_core::ModelConfig;
+use hexgait_learner::server::{self, ServerOptions, MAX_MESSAGE_BYTES};
+use hexgait_learner::PlannerCore;
+use hexgait_proto::v1 as pb;
+
+use crate::{field, FieldSpec};
+
+/// A multi-threaded tokio runtime for a command.
+pub fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
+}
+
+/// Resolves when the process gets Ctrl-C or SIGTERM.
+pub async fn stop_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = term => {},
+    }
+}
+
+/// `hexgait serve`: the checkpoint's policy behind the `Planner` service until Ctrl-C or SIGTERM.
+/// Prints `listening on ADDR` (the real port when `listen` has port 0) once it accepts calls.
+pub fn serve(checkpoint: &Path, listen: SocketAddr, token: Option<String>) -> Result<()> {
+    let core = PlannerCore::from_checkpoint(checkpoint)
+        .with_context(|| format!("loading checkpoint {}", checkpoint.display()))?;
+    let version = core.policy_version();
+    let core = Arc::new(core);
+    let rt = runtime()?;
+    rt.block_on(async move {
+        let (listener, addr) = server::bind(listen).await?;
+        println!(
+            "hexgait serve: listening on {addr} (checkpoint {}, policy version {version}{})",
+            checkpoint.display(),
+            if token.is_some() {
+                ", token required"
+            } else {
+                ""
+            }
+        );
+        use std::io::Write;
+        std::io::stdout().flush().ok();
+        server::serve_planner(listener, core, ServerOptions { token }, stop_signal()).await?;
+        eprintln!("hexgait serve: stopped");
+        anyhow::Ok(())
+    })
+}
+
+/// The address of a server as a URI (`host:port` gets `http://`).
+pub fn endpoint(server: &str) -> String {
+    if server.contains("://") {
+        server.to_string()
+    } else {
+        format!("http://{server}")
+    }
+}
+
+/// Options of `hexgait plan`.
+#[derive(Debug, Clone)]
+pub struct PlanArgs {
+    /// Server address.
+    pub server: String,
+    /// The field.
+    pub field: FieldSpec,
+    /// Start (x, y) [m].
+    pub start: (f64, f64),
+    /// Target (x, y) [m].
+    pub target: (f64, f64),
+    /// Step limit.
+    pub max_steps: Option<u32>,
+    /// `stochastic` or `deterministic`.
+    pub policy: String,
+    /// Seed of the draws.
+    pub policy_seed: u64,
+    /// Bearer token.
+    pub token: Option<String>,
+    /// Print JSON.
+    pub json: bool,
+    /// Draw the plan.
+    pub svg: Option<PathBuf>,
+}
+
+/// Parses `X,Y` in metres.
+pub fn parse_xy(s: &str) -> std::result::Result<(f64, f64), String> {
+    let parts: Vec<&str> = s.split(',').collect();
+    let [x, y] = parts[..] else {
+        return Err(format!("{s:?}: write X,Y in metres, e.g. 0.3,0.6"));
+    };
+    let f = |v: &str| {
+        v.trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| format!("{v:?} is not a finite number"))
+    };
+    Ok((f(x)?, f(y)?))
+}
+
+/// `hexgait plan`: asks a server for a plan, prints it (a line or JSON) and draws it.
+pub fn plan(cfg: &ModelConfig, a: &PlanArgs) -> Result<()> {
+    let mut req = pb::PlanRequest {
+        start: Some(pb::Point2 {
+            x: a.start.0,
+            y: a.start.1,
+        }),
+        target: Some(pb::Point2 {
+            x: a.target.0,
+            y: a.target.1,
+        }),
+        max_steps: a.max_steps,
+        policy: a.policy.clone(),
+        policy_seed: a.policy_seed,
+        ..Default::default()
+    };
+    let terrain = field(cfg, &a.field)?;
+    if a.field.file.is_some() {
+        req.field = terrain
+            .piles()
+            .iter()
+            .map(|p| pb::Pile {
+                x: p.top.x,
+                y: p.top.y,
+                z: p.top.z,
+            })
+            .collect();
+    } else {
+        req.env = a.field.env.to_string();
+        req.piles = a.field.piles as u32;
+        req.seed = a.field.seed;
+    }
+    let reply = runtime()?.block_on(request_plan(&a.server, a.token.as_deref(), req))?;
+    if let Some(p) = &a.svg {
+        let (start, plan) = domain_plan(&reply, a.target)?;
+        let robot = hexgait_core::robot::Robot::new(cfg.robot.clone())?;
+        crate::draw::plan_svg(&terrain, &robot, &plan, &start, cfg.game.target_radius, p)?;
+    }
+    if a.json {
+        println!("{}", serde_json::to_string(&reply_json(&reply))?);
+    } else {
+        println!(
+            "{} plan: {} steps ({} tried), {}, AES {:.3}, policy version {}",
+            reply.method,
+            reply.steps.len(),
+            reply.steps_tried,
+            if reply.success {
+                "reached the target"
+            } else {
+                "did not reach the target"
+            },
+            reply.aes,
+            reply.policy_version
+        );
+    }
+    Ok(())
+}
+
+/// One `Plan` call.
+pub async fn request_plan(
+    server: &str,
+    token: Option<&str>,
+    req: pb::PlanRequest,
+) -> Result<pb::PlanReply> {
+    let channel = Channel::from_shared(endpoint(server))
+        .with_context(|| format!("bad server address {server:?}"))?
+        .connect()
+        .await
+        .with_context(|| format!("connecting to {server}"))?;
+    let auth: Option<MetadataValue<_>> = token
+        .map(|t| format!("Bearer {t}").parse())
+        .transpose()
+        .context("the token must be printable ASCII")?;
+    let mut client = pb::planner_client::PlannerClient::with_interceptor(
+        channel,
+        move |mut r: tonic::Request<()>| {
+            if let Some(a) = &auth {
+                r.metadata_mut().insert("authorization", a.clone());
+            }
+            Ok(r)
+        },
+    )
+    .max_decoding_message_size(MAX_MESSAGE_BYTES);
+    match client.plan(req).await {
+        Ok(r) => Ok(r.into_inner()),
+        Err(s) => bail!(
+            "the server refused the plan: {:?}: {}",
+            s.code(),
+            s.message()
+        ),
+    }
+}
+
+fn point(v: &Option<pb::Vec3>) -> nalgebra::Point3<f64> {
+    v.as_ref().map_or(nalgebra::Point3::origin(), |v| {
+        nalgebra::Point3::new(v.x, v.y, v.z)
+    })
+}
+
+fn to_stance(
+    com: &Option<pb::Vec3>,
+    euler: &Option<pb::Euler>,
+    feet: &[pb::Vec3],
+) -> Result<Stance> {
+    if feet.len() != LEGS {
+        bail!("a stance has {} feet, expected {LEGS}", feet.len());
+    }
+    let e = euler.unwrap_or_default();
+    let mut pose = BodyPose::level(point(com), e.yaw);
+    pose.roll = e.roll;
+    pose.pitch = e.pitch;
+    Ok(Stance {
+        pose,
+        feet: std::array::from_fn(|i| point(&Some(feet[i]))),
+    })
+}
+
+/// The reply as the domain's start and plan (for drawing and checking).
+pub fn domain_plan(reply: &pb::PlanReply, target: (f64, f64)) -> Result<(EpisodeStart, Plan)> {
+    let s = reply
+        .start
+        .as_ref()
+        .context("the reply has no start stance")?;
+    let first = to_stance(&s.com, &s.euler, &s.feet)?;
+    let mut plan = Plan {
+        stances: vec![first],
+        phases: Vec::new(),
+    };
+    for st in &reply.steps {
+        if st.phases.len() != LEGS {
+            bail!("a step has {} phases, expected {LEGS}", st.phases.len());
+        }
+        plan.phases.push(std::array::from_fn(|i| {
+            st.phases[i] == pb::Phase::Support as i32
+        }));
+        plan.stances.push(to_stance(&st.com, &st.euler, &st.feet)?);
+    }
+    Ok((
+        EpisodeStart {
+            stance: first,
+            target: nalgebra::Point2::new(target.0, target.1),
+        },
+        plan,
+    ))
+}
+
+fn reply_json(r: &pb::PlanReply) -> serde_json::Value {
+    let v3 = |v: &Option<pb::Vec3>| v.as_ref().map(|v| [v.x, v.y, v.z]);
+    let eu = |e: &Option<pb::Euler>| e.as_ref().map(|e| [e.roll, e.pitch, e.yaw]);
+    let feet = |f: &[pb::Vec3]| f.iter().map(|v| [v.x, v.y, v.z]).collect::<Vec<_>>();
+    json!({
+        "method": r.method,
+        "policy_version": r.policy_version,
+        "success": r.success,
+        "aes": r.aes,
+        "steps_tried": r.steps_tried,
+        "start": r.start.as_ref().map(|s| json!({
+            "com": v3(&s.com), "euler": eu(&s.euler), "feet": feet(&s.feet),
+        })),
+        "steps": r.steps.iter().map(|s| json!({
+            "phases": s.phases.iter().map(|p| if *p == pb::Phase::Support as i32 { "support" } else { "swing" }).collect::<Vec<_>>(),
+            "com": v3(&s.com),
+            "euler": eu(&s.euler),
+            "feet": feet(&s.feet),
+            "feasible": s.feasible,
+        })).collect::<Vec<_>>(),
+    })
+}

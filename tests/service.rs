@@ -1,0 +1,400 @@
+//! `hexgait serve` as a real process on 127.0.0.1 (port 0), asked over real gRPC: plans the TFM
+//! accepts when checked again here, a status code for each kind of bad request, the token, 32
+//! concurrent clients, health checking and reflection.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::OnceLock;
+
+use hexgait_core::tfm::{GaitMode, Transition};
+use hexgait_core::ModelConfig;
+use hexgait_proto::v1 as pb;
+use nalgebra::Vector3;
+use tonic::Code;
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_hexgait")
+}
+
+/// A tiny Hybrid-MASAC checkpoint, trained once for every test of this file.
+fn checkpoint() -> &'static Path {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let root = std::env::temp_dir().join(format!("hexgait-service-{}", std::process::id()));
+        std::fs::create_dir_all(&root).unwrap();
+        let agent = root.join("agent.json");
+        std::fs::write(
+            &agent,
+            r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
+                "train": {"envs": 2, "warmup": 64, "update_ratio": 0.5, "buffer_size": 10000,
+                          "torch_threads": 1, "tfm_threads": 1}}"#,
+        )
+        .unwrap();
+        let run = root.join("run");
+        let o = Command::new(bin())
+            .args(["train", "--env", "e1", "--piles", "300", "--episodes", "2"])
+            .args(["--no-eval", "--out", run.to_str().unwrap()])
+            .args(["--agent-config", agent.to_str().unwrap()])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        run
+    })
+}
+
+/// A running `hexgait serve`, killed on drop.
+struct Server {
+    child: Child,
+    addr: String,
+}
+
+impl Server {
+    fn start(token: Option<&str>) -> Self {
+        let mut cmd = Command::new(bin());
+        cmd.args(["serve", "--checkpoint", checkpoint().to_str().unwrap()])
+            .args(["--listen", "127.0.0.1:0"])
+            .env_remove("HEXGAIT_TOKEN")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit());
+        if let Some(t) = token {
+            cmd.args(["--token", t]);
+        }
+        let mut child = cmd.spawn().unwrap();
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let addr = line
+            .split_whitespace()
+            .find(|w| w.starts_with("127.0.0.1:"))
+            .unwrap_or_else(|| panic!("no address in {line:?}"))
+            .to_string();
+        Self { child, addr }
+    }
+
+    fn alive(&mut self) -> bool {
+        self.child.try_wait().unwrap().is_none()
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn rt() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+async fn client(addr: &str) -> pb::planner_client::PlannerClient<tonic::transport::Channel> {
+    pb::planner_client::PlannerClient::connect(format!("http://{addr}"))
+        .await
+        .unwrap()
+}
+
+fn good_request() -> pb::PlanRequest {
+    pb::PlanRequest {
+        env: "e1".into(),
+        piles: 300,
+        seed: 1,
+        start: Some(pb::Point2 { x: 0.3, y: 0.3 }),
+        target: Some(pb::Point2 { x: 0.8, y: 0.8 }),
+        max_steps: Some(40),
+        policy_seed: 3,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn a_plan_on_a_generated_field_is_accepted_step_by_step_by_the_tfm_checked_from_outside() {
+    let server = Server::start(None);
+    let reply = rt().block_on(async {
+        client(&server.addr)
+            .await
+            .plan(good_request())
+            .await
+            .unwrap()
+            .into_inner()
+    });
+    assert_eq!(reply.method, "hybrid-masac");
+    assert!(reply.policy_version > 0);
+    assert!(reply.steps_tried >= 1 && reply.steps_tried <= 40);
+    assert!(!reply.steps.is_empty(), "the policy took no feasible step");
+    let (start, plan) = hexgait::service::domain_plan(&reply, (0.8, 0.8)).unwrap();
+    let s = start.stance.pose.position;
+    assert!(
+        (s.x - 0.3).abs() < 0.05 && (s.y - 0.3).abs() < 0.05,
+        "{s:?}"
+    );
+    let tfm = ModelConfig::default().build_tfm(GaitMode::Free).unwrap();
+    for (k, support) in plan.phases.iter().enumerate() {
+        let t = Transition {
+            from: plan.stances[k],
+            to: plan.stances[k + 1],
+            support: *support,
+            normals: [Vector3::z(); 6],
+        };
+        let v = tfm.check(&t).unwrap();
+        assert!(v.feasible, "step {k} is not feasible: {v:?}");
+        assert!(reply.steps[k].feasible);
+    }
+    // The same request with the same seed gives the same plan.
+    let again = rt().block_on(async {
+        client(&server.addr)
+            .await
+            .plan(good_request())
+            .await
+            .unwrap()
+            .into_inner()
+    });
+    assert_eq!(again, reply);
+}
+
+#[test]
+fn each_kind_of_bad_plan_request_gets_its_status_and_the_server_stays_up() {
+    let mut server = Server::start(None);
+    let pile = |x, y| pb::Pile { x, y, z: 0.0 };
+    let cases: Vec<(&str, pb::PlanRequest, &str)> = vec![
+        (
+            "unknown env",
+            pb::PlanRequest {
+                env: "e9".into(),
+                ..good_request()
+            },
+            "env",
+        ),
+        (
+            "no piles",
+            pb::PlanRequest {
+                piles: 0,
+                ..good_request()
+            },
+            "piles",
+        ),
+        (
+            "too many piles",
+            pb::PlanRequest {
+                piles: 6000,
+                ..good_request()
+            },
+            "piles",
+        ),
+        (
+            "a pile that is not finite",
+            pb::PlanRequest {
+                field: vec![pile(0.5, 0.5), pile(f64::NAN, 0.2)],
+                ..good_request()
+            },
+            "not finite",
+        ),
+        (
+            "a pile off the field",
+            pb::PlanRequest {
+                field: vec![pile(0.5, 0.5), pile(3.0, 0.2)],
+                ..good_request()
+            },
+            "off the field",
+        ),
+        (
+            "piles closer than the spacing",
+            pb::PlanRequest {
+                field: vec![pile(0.5, 0.5), pile(0.501, 0.5)],
+                ..good_request()
+            },
+            "minimum spacing",
+        ),
+        (
+            "too large a field",
+            pb::PlanRequest {
+                field: (0..5001).map(|i| pile(i as f64 * 1e-4, 0.0)).collect(),
+                ..good_request()
+            },
+            "at most",
+        ),
+        (
+            "no start",
+            pb::PlanRequest {
+                start: None,
+                ..good_request()
+            },
+            "start is missing",
+        ),
+        (
+            "a start that is not finite",
+            pb::PlanRequest {
+                start: Some(pb::Point2 {
+                    x: f64::INFINITY,
+                    y: 0.3,
+                }),
+                ..good_request()
+            },
+            "not finite",
+        ),
+        (
+            "a target off the field",
+            pb::PlanRequest {
+                target: Some(pb::Point2 { x: 0.8, y: -0.1 }),
+                ..good_request()
+            },
+            "off the field",
+        ),
+        (
+            "zero steps",
+            pb::PlanRequest {
+                max_steps: Some(0),
+                ..good_request()
+            },
+            "max_steps",
+        ),
+        (
+            "too many steps",
+            pb::PlanRequest {
+                max_steps: Some(100_000),
+                ..good_request()
+            },
+            "max_steps",
+        ),
+        (
+            "unknown policy",
+            pb::PlanRequest {
+                policy: "greedy".into(),
+                ..good_request()
+            },
+            "policy",
+        ),
+        (
+            "a start where no stance stands",
+            pb::PlanRequest {
+                field: vec![pile(0.3, 0.3)],
+                ..good_request()
+            },
+            "no stance",
+        ),
+    ];
+    rt().block_on(async {
+        let mut c = client(&server.addr).await;
+        for (what, req, says) in cases {
+            let err = c.plan(req).await.expect_err(what);
+            assert_eq!(err.code(), Code::InvalidArgument, "{what}: {err:?}");
+            assert!(err.message().contains(says), "{what}: {:?}", err.message());
+        }
+        // Still serving, and a good request still plans.
+        c.plan(good_request()).await.unwrap();
+    });
+    assert!(server.alive());
+}
+
+#[test]
+fn without_the_token_a_plan_is_unauthenticated_while_health_stays_open() {
+    let server = Server::start(Some("s3cret"));
+    rt().block_on(async {
+        let err = client(&server.addr)
+            .await
+            .plan(good_request())
+            .await
+            .unwrap_err();
+        assert_eq!(err.code(), Code::Unauthenticated, "{err:?}");
+        for (token, ok) in [("wrong", false), ("s3cret", true)] {
+            let r = hexgait::service::request_plan(&server.addr, Some(token), good_request()).await;
+            assert_eq!(r.is_ok(), ok, "token {token}: {r:?}");
+            if let Err(e) = r {
+                assert!(e.to_string().contains("Unauthenticated"), "{e}");
+            }
+        }
+        let channel = tonic::transport::Channel::from_shared(format!("http://{}", server.addr))
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
+        let mut health = tonic_health::pb::health_client::HealthClient::new(channel);
+        let st = health
+            .check(tonic_health::pb::HealthCheckRequest {
+                service: "hexgait.v1.Planner".into(),
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(
+            st.status(),
+            tonic_health::pb::health_check_response::ServingStatus::Serving
+        );
+    });
+}
+
+#[test]
+fn thirty_two_concurrent_plan_clients_are_all_served() {
+    let server = Server::start(None);
+    let addr = server.addr.clone();
+    let replies = rt().block_on(async move {
+        let tasks: Vec<_> = (0..32u64)
+            .map(|i| {
+                let addr = addr.clone();
+                tokio::spawn(async move {
+                    let req = pb::PlanRequest {
+                        policy_seed: i,
+                        max_steps: Some(20),
+                        ..good_request()
+                    };
+                    client(&addr).await.plan(req).await.map(|r| r.into_inner())
+                })
+            })
+            .collect();
+        let mut out = Vec::new();
+        for t in tasks {
+            out.push(t.await.unwrap());
+        }
+        out
+    });
+    assert_eq!(replies.len(), 32);
+    for r in &replies {
+        let r = r.as_ref().expect("every client is served");
+        assert!(r.steps_tried >= 1 && r.steps_tried <= 20);
+    }
+}
+
+#[test]
+fn reflection_lists_the_planner_and_health_services() {
+    use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
+    use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
+    use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
+    use tonic_reflection::pb::v1::ServerReflectionRequest;
+    let server = Server::start(None);
+    let names = rt().block_on(async {
+        let channel = tonic::transport::Channel::from_shared(format!("http://{}", server.addr))
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
+        let mut c = ServerReflectionClient::new(channel);
+        let req = ServerReflectionRequest {
+            host: String::new(),
+            message_request: Some(MessageRequest::ListServices(String::new())),
+        };
+        let mut stream = c
+            .server_reflection_info(tokio_stream::iter(vec![req]))
+            .await
+            .unwrap()
+            .into_inner();
+        let resp = stream.message().await.unwrap().unwrap();
+        match resp.message_response.unwrap() {
+            MessageResponse::ListServicesResponse(l) => {
+                l.service.into_iter().map(|s| s.name).collect::<Vec<_>>()
+            }
+            other => panic!("{other:?}"),
+        }
+    });
+    assert!(
+        names.contains(&"hexgait.v1.Planner".to_string()),
+        "{names:?}"
+    );
+    assert!(
+        names.contains(&"grpc.health.v1.Health".to_string()),
+        "{names:?}"
+    );
+}
