@@ -231,7 +231,7 @@ pub fn load_agent_config(path: Option<&Path>) -> Result<AgentConfig> {
 /// With `--resume` a run goes on exactly as saved: every flag that would change it (method, field,
 /// seeds, model or agent configuration) must be absent or equal to the checkpoint's. A differing
 /// one is an error naming each difference, so nothing is dropped silently.
-fn check_resume_flags(meta: &CheckpointMeta, model: &ModelConfig, a: &TrainArgs) -> Result<()> {
+pub fn check_resume_flags(meta: &CheckpointMeta, model: &ModelConfig, a: &TrainArgs) -> Result<()> {
     let g = &a.given;
     let mut diffs = Vec::new();
     if let Some(m) = g.method {

@@ -204,6 +204,39 @@ enum Command {
         #[command(subcommand)]
         command: TfmCommand,
     },
+    /// The learner role: replay buffer with a durable log, updates, weight broadcast, Status and
+    /// Plan over gRPC; actors (`hexgait actor`, or any client of proto/) push transitions to it.
+    Learner {
+        /// hybrid-masac, masac, sac-free, sac-tripod or hfg-drl [default: hybrid-masac].
+        #[arg(long)]
+        method: Option<String>,
+        #[command(flatten)]
+        field: FieldArgs,
+        /// Run folder: checkpoint.json, weights, curve.json, replay/ (the log).
+        #[arg(long)]
+        out: PathBuf,
+        /// Continue the run saved in --out (its replay log refills the buffer).
+        #[arg(long)]
+        resume: bool,
+        /// Learner and schedule parameters (JSON, any subset of `hexgait agent-config`).
+        #[arg(long, value_name = "FILE")]
+        agent_config: Option<PathBuf>,
+        /// Address to listen on (port 0: a free port, printed on the first line).
+        #[arg(long, default_value = "127.0.0.1:50051")]
+        listen: std::net::SocketAddr,
+        /// Require this bearer token from actors and clients (or set HEXGAIT_TOKEN).
+        #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
+        token: Option<String>,
+        /// Stop after this many updates in total.
+        #[arg(long)]
+        max_updates: Option<u64>,
+        /// Stop after this many minutes.
+        #[arg(long)]
+        minutes: Option<f64>,
+        /// Updates between two published policy versions.
+        #[arg(long, default_value_t = 25)]
+        publish_every: u64,
+    },
     /// Serve a checkpoint's policy over gRPC: the Planner service, health checking, reflection.
     Serve {
         /// Run folder written by `hexgait train`.
@@ -503,6 +536,54 @@ fn main() -> Result<()> {
             listen,
             token,
         } => hexgait::service::serve(&checkpoint, listen, token)?,
+        Command::Learner {
+            method,
+            field,
+            out,
+            resume,
+            agent_config,
+            listen,
+            token,
+            max_updates,
+            minutes,
+            publish_every,
+        } => {
+            let given_method = method
+                .as_deref()
+                .map(hexgait_agents::Method::parse)
+                .transpose()?;
+            minutes.map(hexgait::positive_minutes).transpose()?;
+            let run = hexgait::learn::TrainArgs {
+                method: given_method.unwrap_or(hexgait_agents::Method::HybridMasac),
+                field: field.spec()?,
+                seed: field.run_seed(),
+                given: hexgait::learn::Given {
+                    method: given_method,
+                    field: field.given(),
+                    model_config: cli.config.is_some(),
+                },
+                budget: hexgait_agents::train::Budget::default(),
+                out,
+                resume,
+                init: None,
+                agent: agent_config,
+                pairs: 0,
+                pair_seed: 0,
+                policy: EvalPolicy::Stochastic,
+                progress: false,
+            };
+            hexgait::service::learner(
+                &cfg,
+                &hexgait::service::LearnerArgs {
+                    run,
+                    listen,
+                    token,
+                    max_updates,
+                    minutes,
+                    publish_every,
+                },
+            )?
+        }
         Command::Plan {
             server,
             field,

@@ -295,3 +295,111 @@ fn reply_json(r: &pb::PlanReply) -> serde_json::Value {
         })).collect::<Vec<_>>(),
     })
 }
+
+/// Options of `hexgait learner`.
+#[derive(Debug, Clone)]
+pub struct LearnerArgs {
+    /// The run (method, field, seed, folder, resume, agent config) as `hexgait train` takes it.
+    pub run: crate::learn::TrainArgs,
+    /// Address to listen on.
+    pub listen: SocketAddr,
+    /// Bearer token required from actors and clients.
+    pub token: Option<String>,
+    /// Stop after this many updates in total.
+    pub max_updates: Option<u64>,
+    /// Stop after this many minutes.
+    pub minutes: Option<f64>,
+    /// Updates between published policy versions.
+    pub publish_every: u64,
+}
+
+/// `hexgait learner`: the learner role until Ctrl-C, SIGTERM, or its budget; a checkpoint at the
+/// end. Prints `listening on ADDR` once it accepts calls, and a status line every 10 s on stderr.
+pub fn learner(model: &ModelConfig, a: &LearnerArgs) -> Result<()> {
+    use hexgait_learner::learner::{LearnerOptions, LearnerProcess, Start};
+    let r = &a.run;
+    let start = if r.resume {
+        let meta = hexgait_agents::train::read_checkpoint_meta(&r.out)
+            .with_context(|| format!("resuming from {}", r.out.display()))?;
+        crate::learn::check_resume_flags(&meta, model, r)?;
+        Start::Resume
+    } else {
+        let terrain = Arc::new(field(model, &r.field)?);
+        Start::New {
+            method: r.method,
+            model: model.clone(),
+            agent: crate::learn::load_agent_config(r.agent.as_deref())?,
+            terrain,
+            seed: r.seed,
+        }
+    };
+    let mut opts = LearnerOptions::new(&r.out);
+    opts.max_updates = a.max_updates;
+    opts.publish_every = a.publish_every.max(1);
+    let process = LearnerProcess::start(start, opts)
+        .with_context(|| format!("starting the learner in {}", r.out.display()))?;
+    let rt = runtime()?;
+    let served = rt.block_on(async {
+        let (listener, addr) = server::bind(a.listen).await?;
+        let s = process.status();
+        println!(
+            "hexgait learner: listening on {addr} ({}, {} transitions in the replay, policy version {}{})",
+            s.method,
+            s.replay_size,
+            s.policy_version,
+            if a.token.is_some() { ", token required" } else { "" }
+        );
+        use std::io::Write;
+        std::io::stdout().flush().ok();
+        let minutes = a.minutes;
+        let stop = async {
+            let budget = async {
+                match minutes {
+                    Some(m) => tokio::time::sleep(std::time::Duration::from_secs_f64(m * 60.0)).await,
+                    None => std::future::pending::<()>().await,
+                }
+            };
+            tokio::select! {
+                _ = stop_signal() => {},
+                _ = budget => {},
+                _ = process.stopped() => {},
+            }
+        };
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let report = async {
+            let mut tick = tokio::time::interval(std::time::Duration::from_secs(10));
+            tick.tick().await;
+            loop {
+                tick.tick().await;
+                let s = process.status();
+                eprintln!(
+                    "learner: replay {} | updates {} ({:.1}/s, owed {:.0}) | transitions {} ({:.0}/s) | episodes {} | ASR(200) {:.0}% | policy v{} | actors {}",
+                    s.replay_size, s.updates, s.updates_per_sec, s.owed_updates,
+                    s.transitions_received, s.transitions_per_sec, s.episodes,
+                    100.0 * s.train_asr, s.policy_version, s.actors_connected
+                );
+            }
+        };
+        let serve = server::serve_learner(listener, &process, ServerOptions { token: a.token.clone() }, async {
+            let _ = stop_rx.await;
+        });
+        tokio::pin!(serve);
+        tokio::select! {
+            r = &mut serve => return r.map_err(anyhow::Error::from),
+            _ = stop => {},
+            _ = report => {},
+        }
+        let _ = stop_tx.send(());
+        serve.await.map_err(anyhow::Error::from)
+    });
+    let stopped = process.shutdown();
+    served?;
+    if let Err(why) = stopped {
+        bail!("the learner stopped on a failure: {why}");
+    }
+    eprintln!(
+        "hexgait learner: stopped; checkpoint in {}",
+        r.out.display()
+    );
+    Ok(())
+}

@@ -42,6 +42,16 @@ pub struct ExperienceShape {
 }
 
 impl ExperienceShape {
+    /// The shape of `method`'s transitions.
+    pub fn of(method: crate::Method) -> Self {
+        Self {
+            agents: method.agents(),
+            obs: method.obs_dim(),
+            action: method.action_dim(),
+            options: method.option_dims().len(),
+        }
+    }
+
     /// Checks an experience against the shape: lengths, finiteness, option range.
     pub fn check(&self, e: &Experience) -> Result<(), AgentError> {
         let n = self.agents;
@@ -162,6 +172,13 @@ impl ReplayBuffer {
         }
         self.next = (self.next + 1) % self.capacity;
         Ok(())
+    }
+
+    /// Memory of the storage at full capacity [bytes] (it grows to this as it fills).
+    pub fn memory_bytes(&self) -> u64 {
+        let s = self.shape;
+        let f32s = 2 * s.agents * s.obs + s.agents * s.action + s.agents + 1;
+        (self.capacity * (4 * f32s + 8 * s.agents)) as u64
     }
 
     /// The experience at `i` (0 is the oldest held).

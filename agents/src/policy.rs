@@ -175,7 +175,8 @@ impl ActingPolicy {
         let wpath = dir.join(&meta.weights);
         let tensors = Tensor::load_multi(&wpath)
             .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", wpath.display())))?;
-        sut.load_named(meta.counters.updates, tensors, "var.policy.")
+        // Versions count as the learner's broadcast does: 1 + the updates behind the weights.
+        sut.load_named(meta.counters.updates + 1, tensors, "var.policy.")
             .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", wpath.display())))?;
         Ok(sut)
     }

@@ -216,6 +216,10 @@ pub struct CheckpointMeta {
     /// The checkpoint this run started from, if it was fine-tuned.
     #[serde(default)]
     pub init_from: Option<String>,
+    /// The learner process: records of its replay log that the counters and the curve include
+    /// (later records are counted again on resume). `None` for `hexgait train`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub replay_log_records: Option<u64>,
 }
 
 /// Name of the JSON file of a checkpoint folder.
@@ -284,6 +288,46 @@ pub fn load_checkpoint(dir: &Path, device: Device) -> Result<Loaded, AgentError>
         learner,
         terrain,
     })
+}
+
+/// The description and fresh learner of a new run of `method` on `terrain` (networks initialised
+/// from `seed`, libtorch threads set): shared by `hexgait train` and the learner process.
+pub fn new_run(
+    method: Method,
+    model: ModelConfig,
+    agent: AgentConfig,
+    terrain: &Terrain,
+    seed: u64,
+) -> Result<(CheckpointMeta, Learner), AgentError> {
+    model.validate()?;
+    agent.validate()?;
+    threads(&agent.train);
+    tch::manual_seed(seed as i64);
+    let learner = Learner::new(
+        method.net_shape(),
+        agent.sac.clone(),
+        Device::cuda_if_available(),
+    )?;
+    let meta = CheckpointMeta {
+        version: 1,
+        method,
+        seed,
+        model,
+        agent,
+        field: FieldInfo::of(terrain),
+        terrain: terrain.data().clone(),
+        counters: Counters::default(),
+        optimiser_steps: [0; 3],
+        weights: String::new(),
+        init_from: None,
+        replay_log_records: None,
+    };
+    Ok((meta, learner))
+}
+
+/// Sets libtorch's intra-op threads from the schedule (0: libtorch's default).
+pub fn set_threads(cfg: &TrainConfig) {
+    threads(cfg);
 }
 
 /// What the trainer reports while it runs.
@@ -502,28 +546,7 @@ impl Trainer {
         seed: u64,
         out: &Path,
     ) -> Result<Self, AgentError> {
-        model.validate()?;
-        agent.validate()?;
-        threads(&agent.train);
-        tch::manual_seed(seed as i64);
-        let learner = Learner::new(
-            method.net_shape(),
-            agent.sac.clone(),
-            Device::cuda_if_available(),
-        )?;
-        let meta = CheckpointMeta {
-            version: 1,
-            method,
-            seed,
-            model,
-            agent,
-            field: FieldInfo::of(&terrain),
-            terrain: terrain.data().clone(),
-            counters: Counters::default(),
-            optimiser_steps: [0; 3],
-            weights: String::new(),
-            init_from: None,
-        };
+        let (meta, learner) = new_run(method, model, agent, &terrain, seed)?;
         Self::assemble(meta, terrain, learner, out, Vec::new(), true)
     }
 

@@ -1,7 +1,10 @@
 //! `hexgait-learner`: the service roles over gRPC (package `hexgait.v1` of `hexgait-proto`).
 //!
+//! - [`learner`]: the learner process: durable ingest, the updates, the broadcast, `Status`;
 //! - [`planner`]: the `Planner` service, a trained policy walked on a field, for `hexgait serve`
 //!   and the learner;
+//! - [`replay_log`]: every acknowledged transition batch on disk exactly once (append-only
+//!   segments, group commit, crash recovery);
 //! - [`weights`]: the newest policy weights, broadcast with `tokio::sync::watch` (a slow reader
 //!   skips versions and never stalls the writer), cut into chunks for the wire;
 //! - [`server`]: one gRPC server with health checking (`grpc.health.v1`), reflection, message
@@ -11,7 +14,9 @@
 //! The domain (game, TFM, policy, rollout) comes from `hexgait-core` and `hexgait-agents`; this
 //! crate only moves messages and calls them.
 
+pub mod learner;
 pub mod planner;
+pub mod replay_log;
 pub mod server;
 pub mod weights;
 

@@ -139,3 +139,45 @@ pub async fn serve_planner(
         .await?;
     Ok(())
 }
+
+/// Serves the `Learner` and the `Planner` over its newest weights (and health, reflection) on
+/// `listener` until `shutdown` completes.
+pub async fn serve_learner(
+    listener: tokio::net::TcpListener,
+    process: &crate::learner::LearnerProcess,
+    opts: ServerOptions,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ServerError> {
+    let check = TokenCheck::new(opts.token.as_deref())?;
+    let core = Arc::new(
+        process
+            .planner()
+            .map_err(|e| ServerError::Reflection(format!("planner: {e}")))?,
+    );
+    let (health, health_service) = tonic_health::server::health_reporter();
+    let planner = pb::planner_server::PlannerServer::new(PlannerService::new(core))
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    let learner = pb::learner_server::LearnerServer::new(process.service())
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    health
+        .set_serving::<pb::planner_server::PlannerServer<PlannerService>>()
+        .await;
+    health
+        .set_serving::<pb::learner_server::LearnerServer<crate::learner::LearnerService>>()
+        .await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .map_err(|e| ServerError::Reflection(e.to_string()))?;
+    Server::builder()
+        .add_service(health_service)
+        .add_service(reflection)
+        .add_service(InterceptedService::new(planner, check.clone()))
+        .add_service(InterceptedService::new(learner, check))
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
+        .await?;
+    Ok(())
+}

@@ -1,0 +1,937 @@
+//! The learner process: one replay buffer, the updates, the weight broadcast, the `Learner` and
+//! `Planner` services.
+//!
+//! Three parts, joined by channels:
+//! - **gRPC handlers** (tokio): validate each incoming batch ([`validate_batch`]) and hand it to
+//!   the writer with a one-shot for its acknowledgement; acknowledgements go back in order.
+//! - **Writer thread**: takes every batch waiting (a group), appends the new ones to the
+//!   [`ReplayLog`] with one `fsync`, acknowledges the group, then passes the new batches on. An
+//!   acknowledgement therefore always means durable, and a batch sent twice is stored once.
+//!   While the learner owes more than `max_owed_updates` updates the writer waits before taking
+//!   the next group: actors then wait for acknowledgements, so the update-to-data ratio holds
+//!   whatever the number of actors (Reverb's rate limiter blocks inserts the same way).
+//! - **Trainer thread** (libtorch): inserts batches into the [`ReplayBuffer`], asks the
+//!   [`RateLimiter`] for updates, runs [`hexgait_agents::sac::Learner::update`], publishes the
+//!   policy every `publish_every` updates (newest wins, `tokio::sync::watch`) and writes a
+//!   checkpoint every `checkpoint_secs` and at the end (the same [`save_checkpoint`] as
+//!   `hexgait train`).
+//!
+//! **Restart** (`--resume`): the checkpoint gives the networks, optimiser state and counters; the
+//! replay log refills the buffer, and the records after the checkpoint's
+//! `replay_log_records` are counted again (transitions, episodes), so the counters match the log.
+//! Updates done after the last checkpoint are lost with the process; the policy version goes on
+//! from the checkpoint's.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::pin::Pin;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{mpsc, Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use rand::SeedableRng;
+use tokio_stream::wrappers::ReceiverStream;
+use tokio_stream::Stream;
+use tonic::{Request, Response, Status, Streaming};
+
+use hexgait_agents::buffer::{Experience, ExperienceShape, ReplayBuffer};
+use hexgait_agents::policy::ActingPolicy;
+use hexgait_agents::rollout::EpisodeEnd;
+use hexgait_agents::sac::Learner;
+use hexgait_agents::train::{
+    load_checkpoint, new_run, save_checkpoint, set_threads, AgentConfig, CheckpointMeta,
+    EpisodeStats, RateLimiter, CURVE_FILE,
+};
+use hexgait_agents::{AgentError, Method};
+use hexgait_core::metrics::EpisodeRecord;
+use hexgait_core::terrain::Terrain;
+use hexgait_core::ModelConfig;
+use hexgait_proto::v1 as pb;
+
+use crate::replay_log::{Appended, LogError, LogOptions, ReplayLog};
+use crate::weights::{self, Weights, WeightsRx, WeightsTx};
+
+/// Largest transitions per batch.
+pub const MAX_BATCH: u32 = 65_536;
+/// Longest actor id [bytes].
+pub const MAX_ACTOR_ID: usize = 128;
+
+/// How the learner runs (besides the run's own configuration).
+#[derive(Debug, Clone)]
+pub struct LearnerOptions {
+    /// Run folder: checkpoint, curve, `replay/` log.
+    pub out: PathBuf,
+    /// Updates between two published policy versions.
+    pub publish_every: u64,
+    /// Updates owed above which inserts wait (the rate limiter's back-pressure).
+    pub max_owed_updates: f64,
+    /// The replay log's settings.
+    pub log: LogOptions,
+    /// Updates after which the learner stops by itself (`None`: until told).
+    pub max_updates: Option<u64>,
+}
+
+impl LearnerOptions {
+    /// Defaults for a run folder.
+    pub fn new(out: &Path) -> Self {
+        Self {
+            out: out.to_path_buf(),
+            publish_every: 25,
+            max_owed_updates: 200.0,
+            log: LogOptions::default(),
+            max_updates: None,
+        }
+    }
+}
+
+/// A new run or the one in the folder.
+#[derive(Debug, Clone)]
+#[allow(clippy::large_enum_variant)] // made once per process
+pub enum Start {
+    /// A new run.
+    New {
+        /// The method.
+        method: Method,
+        /// Model parameters.
+        model: ModelConfig,
+        /// Learner and schedule.
+        agent: AgentConfig,
+        /// The field.
+        terrain: Arc<Terrain>,
+        /// The run seed.
+        seed: u64,
+    },
+    /// The run saved in the folder.
+    Resume,
+}
+
+/// What the learner reports ([`pb::StatusReply`]'s fields).
+pub type StatusSnapshot = pb::StatusReply;
+
+/// State the gRPC handlers share with the threads.
+#[derive(Debug)]
+struct Shared {
+    status: Mutex<StatusSnapshot>,
+    actors: Mutex<HashMap<String, usize>>,
+    owed: AtomicU64,
+    /// Transitions durably stored (the writer counts them when it acknowledges).
+    received: AtomicU64,
+    stop: AtomicBool,
+    failed: Mutex<Option<String>>,
+}
+
+impl Shared {
+    fn owed(&self) -> f64 {
+        f64::from_bits(self.owed.load(Ordering::Relaxed))
+    }
+
+    fn fail(&self, why: String) {
+        tracing::error!("{why}");
+        if let Ok(mut f) = self.failed.lock() {
+            f.get_or_insert(why);
+        }
+        self.stop.store(true, Ordering::SeqCst);
+    }
+}
+
+/// One batch waiting for the log.
+struct Incoming {
+    batch: pb::TransitionBatch,
+    ack: tokio::sync::oneshot::Sender<Result<pb::PushAck, Status>>,
+}
+
+/// A running learner: its threads and what the services need.
+#[derive(Debug)]
+pub struct LearnerProcess {
+    shared: Arc<Shared>,
+    writer_tx: Option<mpsc::Sender<Incoming>>,
+    threads: Vec<std::thread::JoinHandle<()>>,
+    weights: WeightsRx,
+    method: Method,
+    meta_json: String,
+    model: ModelConfig,
+    agent: AgentConfig,
+    stopped: Arc<tokio::sync::Notify>,
+}
+
+impl std::fmt::Debug for Incoming {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "Incoming({}, {})",
+            self.batch.actor_id, self.batch.sequence
+        )
+    }
+}
+
+/// Why the learner could not start.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum LearnerError {
+    /// The run (checkpoint, configuration) is unusable.
+    #[error(transparent)]
+    Agent(#[from] AgentError),
+    /// The replay log is unusable.
+    #[error(transparent)]
+    Log(#[from] LogError),
+    /// The log holds batches of another shape than the run's.
+    #[error("the replay log does not belong to this run: {0}")]
+    Mismatch(String),
+    /// The folder already holds a run and `--resume` was not given.
+    #[error("{0} already holds a run: pass --resume to continue it, or choose another --out")]
+    Exists(String),
+}
+
+/// A batch of `method`'s experiences for `PushTransitions` (what an actor sends).
+pub fn batch_from(
+    actor_id: &str,
+    sequence: u64,
+    method: Method,
+    policy_version: u64,
+    rows: &[Experience],
+    episodes: Vec<pb::EpisodeSummary>,
+) -> pb::TransitionBatch {
+    let s = ExperienceShape::of(method);
+    let mut b = pb::TransitionBatch {
+        actor_id: actor_id.into(),
+        sequence,
+        method: method.name().into(),
+        count: rows.len() as u32,
+        agents: s.agents as u32,
+        obs_dim: s.obs as u32,
+        action_dim: s.action as u32,
+        episodes,
+        policy_version,
+        ..Default::default()
+    };
+    for e in rows {
+        b.obs.extend_from_slice(&e.obs);
+        b.option.extend_from_slice(&e.option);
+        b.action.extend_from_slice(&e.action);
+        b.reward.extend_from_slice(&e.reward);
+        b.next_obs.extend_from_slice(&e.next_obs);
+        b.terminal.push(e.terminal);
+    }
+    b
+}
+
+/// Turns a batch into the buffer's rows.
+fn experiences(b: &pb::TransitionBatch) -> impl Iterator<Item = Experience> + '_ {
+    let (n, o, c) = (b.agents as usize, b.obs_dim as usize, b.action_dim as usize);
+    (0..b.count as usize).map(move |t| Experience {
+        obs: b.obs[t * n * o..(t + 1) * n * o].to_vec(),
+        option: b.option[t * n..(t + 1) * n].to_vec(),
+        action: b.action[t * n * c..(t + 1) * n * c].to_vec(),
+        reward: b.reward[t * n..(t + 1) * n].to_vec(),
+        next_obs: b.next_obs[t * n * o..(t + 1) * n * o].to_vec(),
+        terminal: b.terminal[t],
+    })
+}
+
+/// Checks a batch against the run's method: ids, counts, lengths, values. The message says what
+/// is wrong.
+pub fn validate_batch(b: &pb::TransitionBatch, method: Method) -> Result<(), String> {
+    if b.actor_id.is_empty() || b.actor_id.len() > MAX_ACTOR_ID {
+        return Err(format!(
+            "actor_id must have 1..={MAX_ACTOR_ID} bytes, has {}",
+            b.actor_id.len()
+        ));
+    }
+    if b.method != method.name() {
+        return Err(format!(
+            "batch of method {:?}, this learner trains {}",
+            b.method,
+            method.name()
+        ));
+    }
+    let s = ExperienceShape::of(method);
+    if (b.agents as usize, b.obs_dim as usize, b.action_dim as usize) != (s.agents, s.obs, s.action)
+    {
+        return Err(format!(
+            "shape agents {} x obs {} x action {}, {} needs {} x {} x {}",
+            b.agents,
+            b.obs_dim,
+            b.action_dim,
+            method.name(),
+            s.agents,
+            s.obs,
+            s.action
+        ));
+    }
+    if b.count == 0 || b.count > MAX_BATCH {
+        return Err(format!("count must be in 1..={MAX_BATCH}, is {}", b.count));
+    }
+    let t = b.count as usize;
+    let want = [
+        ("obs", b.obs.len(), t * s.agents * s.obs),
+        ("next_obs", b.next_obs.len(), t * s.agents * s.obs),
+        ("action", b.action.len(), t * s.agents * s.action),
+        ("option", b.option.len(), t * s.agents),
+        ("reward", b.reward.len(), t * s.agents),
+        ("terminal", b.terminal.len(), t),
+    ];
+    for (name, got, need) in want {
+        if got != need {
+            return Err(format!(
+                "{name} has {got} values, {t} transitions need {need}"
+            ));
+        }
+    }
+    for (name, v) in [
+        ("obs", &b.obs),
+        ("next_obs", &b.next_obs),
+        ("reward", &b.reward),
+    ] {
+        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+            return Err(format!("{name}[{i}] is not finite"));
+        }
+    }
+    if let Some(i) = b
+        .action
+        .iter()
+        .position(|x| !(x.is_finite() && x.abs() <= 1.0 + 1e-5))
+    {
+        return Err(format!("action[{i}] = {} is not in [-1, 1]", b.action[i]));
+    }
+    let k = s.options as i64;
+    if let Some(i) = b.option.iter().position(|o| !(0..k).contains(o)) {
+        return Err(format!("option[{i}] = {} is not in 0..{k}", b.option[i]));
+    }
+    for (i, e) in b.episodes.iter().enumerate() {
+        let ok = [
+            e.distance_mm,
+            e.total_reward,
+            e.remaining_mm,
+            e.feasible_share,
+        ]
+        .iter()
+        .all(|v| v.is_finite());
+        if !ok || e.steps == 0 {
+            return Err(format!("episodes[{i}] has a non-finite value or no steps"));
+        }
+    }
+    Ok(())
+}
+
+/// The trainer thread's state.
+struct Trainer {
+    meta: CheckpointMeta,
+    learner: Learner,
+    buffer: ReplayBuffer,
+    limiter: RateLimiter,
+    stats: EpisodeStats,
+    batch_rng: rand_chacha::ChaCha8Rng,
+    out: PathBuf,
+    log_records: u64,
+}
+
+impl Trainer {
+    /// Inserts a batch; `count` says whether it is new to the counters.
+    fn insert(
+        &mut self,
+        b: &pb::TransitionBatch,
+        count: bool,
+        secs: f64,
+    ) -> Result<(), AgentError> {
+        for e in experiences(b) {
+            self.buffer.push(&e)?;
+        }
+        self.log_records += 1;
+        if !count {
+            return Ok(());
+        }
+        self.meta.counters.transitions += u64::from(b.count);
+        self.limiter.inserted(b.count as usize, self.buffer.len());
+        for e in &b.episodes {
+            self.meta.counters.episodes += 1;
+            let r = EpisodeRecord {
+                steps: e.steps as usize,
+                distance_mm: e.distance_mm,
+                total_reward: Some(e.total_reward),
+                success: e.success,
+            };
+            let end = EpisodeEnd {
+                remaining_mm: e.remaining_mm,
+                feasible_share: e.feasible_share,
+            };
+            self.stats.finish(&self.meta.counters, r, Some(end), secs);
+        }
+        Ok(())
+    }
+
+    fn save(&mut self) -> Result<(), AgentError> {
+        self.meta.replay_log_records = Some(self.log_records);
+        save_checkpoint(&self.out, &mut self.meta, &self.learner, self.stats.curve())
+    }
+
+    fn publish(&self, tx: &WeightsTx) -> Result<(), AgentError> {
+        let bytes = self.learner.policy_weights()?;
+        tx.send_replace(Some(Arc::new(Weights {
+            version: self.meta.counters.updates + 1,
+            method: self.meta.method.name().into(),
+            bytes,
+        })));
+        Ok(())
+    }
+}
+
+impl LearnerProcess {
+    /// Opens the run (new or resumed), replays the log and starts the writer and trainer threads.
+    pub fn start(start: Start, opts: LearnerOptions) -> Result<Self, LearnerError> {
+        let out = &opts.out;
+        std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
+        let ckpt = out.join(hexgait_agents::train::CHECKPOINT_FILE);
+        let (meta, learner, curve) = match start {
+            Start::New {
+                method,
+                model,
+                agent,
+                terrain,
+                seed,
+            } => {
+                if ckpt.exists() {
+                    return Err(LearnerError::Exists(out.display().to_string()));
+                }
+                let (meta, learner) = new_run(method, model, agent, &terrain, seed)?;
+                (meta, learner, Vec::new())
+            }
+            Start::Resume => {
+                let l = load_checkpoint(out, tch::Device::cuda_if_available())?;
+                set_threads(&l.meta.agent.train);
+                let curve = std::fs::read_to_string(out.join(CURVE_FILE))
+                    .ok()
+                    .and_then(|t| serde_json::from_str(&t).ok())
+                    .unwrap_or_default();
+                (l.meta, l.learner, curve)
+            }
+        };
+        let method = meta.method;
+        let t = meta.agent.train.clone();
+        let batch = meta.agent.sac.batch_size;
+        let buffer = ReplayBuffer::new(ExperienceShape::of(method), t.buffer_size)?;
+        let stats = EpisodeStats::from_curve(curve, t.window);
+        let fresh = meta.counters.updates == 0 && meta.replay_log_records.is_none();
+        let min_size = if fresh { t.warmup.max(batch) } else { batch };
+        let counted = meta.replay_log_records.unwrap_or(0);
+        let mut trainer = Trainer {
+            batch_rng: rand_chacha::ChaCha8Rng::seed_from_u64(
+                meta.seed ^ meta.counters.updates.rotate_left(17) ^ 0xba7c,
+            ),
+            learner,
+            buffer,
+            limiter: RateLimiter::new(t.update_ratio, min_size),
+            stats,
+            out: out.clone(),
+            log_records: 0,
+            meta,
+        };
+        // Refill the buffer from the log; records after the checkpoint count again.
+        let mut replay_err = None;
+        let secs = trainer.meta.counters.train_secs;
+        let log = ReplayLog::open(&out.join("replay"), opts.log.clone(), |b| {
+            if replay_err.is_some() {
+                return;
+            }
+            if let Err(e) = validate_batch(&b, method) {
+                replay_err = Some(e);
+                return;
+            }
+            let count = trainer.log_records >= counted;
+            if let Err(e) = trainer.insert(&b, count, secs) {
+                replay_err = Some(e.to_string());
+            }
+        })?;
+        if let Some(e) = replay_err {
+            return Err(LearnerError::Mismatch(e));
+        }
+        let (wtx, wrx) = weights::channel();
+        trainer.publish(&wtx)?;
+        trainer.save()?;
+        let meta_json = serde_json::to_string(&trainer.meta)
+            .map_err(|e| AgentError::Checkpoint(e.to_string()))?;
+        let model = trainer.meta.model.clone();
+        let agent = trainer.meta.agent.clone();
+        let received = trainer.meta.counters.transitions;
+        let shared = Arc::new(Shared {
+            status: Mutex::new(StatusSnapshot {
+                method: method.name().into(),
+                ..Default::default()
+            }),
+            actors: Mutex::new(HashMap::new()),
+            owed: AtomicU64::new(0f64.to_bits()),
+            received: AtomicU64::new(received),
+            stop: AtomicBool::new(false),
+            failed: Mutex::new(None),
+        });
+        let (writer_tx, writer_rx) = mpsc::channel::<Incoming>();
+        let (train_tx, train_rx) = mpsc::channel::<pb::TransitionBatch>();
+        let stopped = Arc::new(tokio::sync::Notify::new());
+        let w = {
+            let shared = shared.clone();
+            let max_owed = opts.max_owed_updates;
+            std::thread::Builder::new()
+                .name("replay-writer".into())
+                .spawn(move || writer_loop(log, writer_rx, train_tx, &shared, max_owed))
+                .map_err(|e| AgentError::io(out, e))?
+        };
+        let tr = {
+            let shared = shared.clone();
+            let opts = opts.clone();
+            let stopped = stopped.clone();
+            std::thread::Builder::new()
+                .name("trainer".into())
+                .spawn(move || {
+                    trainer_loop(trainer, train_rx, &wtx, &shared, &opts);
+                    stopped.notify_waiters();
+                    stopped.notify_one();
+                })
+                .map_err(|e| AgentError::io(out, e))?
+        };
+        Ok(Self {
+            shared,
+            writer_tx: Some(writer_tx),
+            threads: vec![w, tr],
+            weights: wrx,
+            method,
+            meta_json,
+            model,
+            agent,
+            stopped,
+        })
+    }
+
+    /// The newest weights.
+    pub fn weights(&self) -> WeightsRx {
+        self.weights.clone()
+    }
+
+    /// A snapshot of the counters.
+    pub fn status(&self) -> StatusSnapshot {
+        let mut s = self
+            .shared
+            .status
+            .lock()
+            .map(|s| s.clone())
+            .unwrap_or_default();
+        s.actors_connected = self
+            .shared
+            .actors
+            .lock()
+            .map(|a| a.len() as u32)
+            .unwrap_or(0);
+        s.transitions_received = self.shared.received.load(Ordering::SeqCst);
+        s
+    }
+
+    /// The planner over the newest weights.
+    pub fn planner(&self) -> Result<crate::PlannerCore, AgentError> {
+        let policy = ActingPolicy::new(self.method.net_shape(), &self.agent.sac, tch::Device::Cpu)?;
+        Ok(crate::PlannerCore::new(
+            policy,
+            self.method,
+            self.model.clone(),
+            crate::PolicySource::Watch(self.weights.clone()),
+        )?)
+    }
+
+    /// Resolves when the trainer has stopped (told to, a budget reached, or a failure).
+    pub async fn stopped(&self) {
+        if self.threads.iter().any(|t| t.is_finished()) || self.shared.stop.load(Ordering::SeqCst) {
+            return;
+        }
+        self.stopped.notified().await;
+    }
+
+    /// Stops: no new batches, the queued ones logged and inserted, a final checkpoint. Returns the
+    /// failure that stopped the learner, if one did.
+    pub fn shutdown(mut self) -> Result<(), String> {
+        self.writer_tx = None;
+        self.shared.stop.store(true, Ordering::SeqCst);
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+        match self.shared.failed.lock().map(|f| f.clone()) {
+            Ok(Some(why)) => Err(why),
+            _ => Ok(()),
+        }
+    }
+
+    /// The tonic service of `Learner`.
+    pub fn service(&self) -> LearnerService {
+        LearnerService {
+            shared: self.shared.clone(),
+            writer: Arc::new(Mutex::new(self.writer_tx.clone())),
+            weights: self.weights.clone(),
+            method: self.method,
+            meta_json: self.meta_json.clone(),
+        }
+    }
+}
+
+fn writer_loop(
+    mut log: ReplayLog,
+    rx: mpsc::Receiver<Incoming>,
+    train: mpsc::Sender<pb::TransitionBatch>,
+    shared: &Shared,
+    max_owed: f64,
+) {
+    loop {
+        // Back-pressure: while the learner is far behind, do not take more.
+        while shared.owed() > max_owed && !shared.stop.load(Ordering::SeqCst) {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let Ok(first) = rx.recv_timeout(Duration::from_millis(100)) else {
+            if shared.stop.load(Ordering::SeqCst) {
+                // Drain what is queued, then end.
+                let rest: Vec<Incoming> = rx.try_iter().collect();
+                if rest.is_empty() {
+                    return;
+                }
+                commit(&mut log, rest, &train, shared);
+            }
+            continue;
+        };
+        let mut group = vec![first];
+        let mut bytes = 0usize;
+        while bytes < (32 << 20) {
+            match rx.try_recv() {
+                Ok(i) => {
+                    bytes += i.batch.obs.len() * 8;
+                    group.push(i);
+                }
+                Err(_) => break,
+            }
+        }
+        commit(&mut log, group, &train, shared);
+    }
+}
+
+fn commit(
+    log: &mut ReplayLog,
+    group: Vec<Incoming>,
+    train: &mpsc::Sender<pb::TransitionBatch>,
+    shared: &Shared,
+) {
+    let batches: Vec<pb::TransitionBatch> = group.iter().map(|i| i.batch.clone()).collect();
+    match log.append(&batches) {
+        Ok(results) => {
+            for ((inc, res), batch) in group.into_iter().zip(results).zip(batches) {
+                let duplicate = res == Appended::Duplicate;
+                let ack = pb::PushAck {
+                    actor_id: batch.actor_id.clone(),
+                    sequence: batch.sequence,
+                    accepted: if duplicate { 0 } else { batch.count },
+                    duplicate,
+                };
+                if !duplicate {
+                    shared
+                        .received
+                        .fetch_add(u64::from(batch.count), Ordering::SeqCst);
+                }
+                if !duplicate && train.send(batch).is_err() {
+                    shared.fail("the trainer thread has stopped".into());
+                }
+                let _ = inc.ack.send(Ok(ack));
+            }
+        }
+        Err(e) => {
+            let why = format!("replay log: {e}");
+            for inc in group {
+                let _ = inc.ack.send(Err(Status::unavailable(why.clone())));
+            }
+            shared.fail(why);
+        }
+    }
+}
+
+fn trainer_loop(
+    mut t: Trainer,
+    rx: mpsc::Receiver<pb::TransitionBatch>,
+    wtx: &WeightsTx,
+    shared: &Shared,
+    opts: &LearnerOptions,
+) {
+    let t0 = Instant::now();
+    let secs0 = t.meta.counters.train_secs;
+    let batch = t.meta.agent.sac.batch_size;
+    let ckpt_every = t.meta.agent.train.checkpoint_secs;
+    let device = t.learner.device();
+    let mut last_ckpt = Instant::now();
+    let mut last_rate = (
+        Instant::now(),
+        t.meta.counters.updates,
+        t.meta.counters.transitions,
+    );
+    let mut rates = (0.0, 0.0);
+    let mut since_publish = 0u64;
+    let result = (|| -> Result<(), AgentError> {
+        loop {
+            // Take every batch waiting; block briefly when nothing is owed.
+            let wait = if t.limiter.owed() >= 1.0 {
+                Duration::ZERO
+            } else {
+                Duration::from_millis(50)
+            };
+            let mut got = match rx.recv_timeout(wait) {
+                Ok(b) => vec![b],
+                Err(mpsc::RecvTimeoutError::Timeout) => Vec::new(),
+                // The writer has ended (it drains its queue first when stopping).
+                Err(mpsc::RecvTimeoutError::Disconnected) => return Ok(()),
+            };
+            got.extend(rx.try_iter());
+            let secs = secs0 + t0.elapsed().as_secs_f64();
+            for b in &got {
+                t.insert(b, true, secs)?;
+            }
+            // A few updates at a time, so new batches go in between.
+            for _ in 0..4 {
+                if opts
+                    .max_updates
+                    .is_some_and(|m| t.meta.counters.updates >= m)
+                {
+                    break;
+                }
+                if !t.limiter.try_update() {
+                    break;
+                }
+                let b = t.buffer.sample(&mut t.batch_rng, batch, device)?;
+                t.learner.update(&b)?;
+                t.meta.counters.updates += 1;
+                since_publish += 1;
+            }
+            if since_publish >= opts.publish_every {
+                t.publish(wtx)?;
+                since_publish = 0;
+            }
+            shared
+                .owed
+                .store(t.limiter.owed().to_bits(), Ordering::Relaxed);
+            t.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
+            let dt = last_rate.0.elapsed().as_secs_f64();
+            if dt >= 1.0 {
+                rates = (
+                    (t.meta.counters.updates - last_rate.1) as f64 / dt,
+                    (t.meta.counters.transitions - last_rate.2) as f64 / dt,
+                );
+                last_rate = (
+                    Instant::now(),
+                    t.meta.counters.updates,
+                    t.meta.counters.transitions,
+                );
+            }
+            if let Ok(mut s) = shared.status.lock() {
+                let sum = t.stats.summary();
+                s.replay_size = t.buffer.len() as u64;
+                s.replay_capacity = t.buffer.capacity() as u64;
+                s.replay_bytes = t.buffer.memory_bytes();
+                s.updates = t.meta.counters.updates;
+                s.policy_version = wtx.borrow().as_ref().map_or(0, |w| w.version);
+                s.transitions_received = shared.received.load(Ordering::SeqCst);
+                s.episodes = t.meta.counters.episodes;
+                s.train_asr = sum.asr;
+                s.train_aer = sum.aer.unwrap_or(0.0);
+                s.train_aes = sum.aes;
+                s.updates_per_sec = rates.0;
+                s.transitions_per_sec = rates.1;
+                s.owed_updates = t.limiter.owed();
+            }
+            if last_ckpt.elapsed().as_secs_f64() >= ckpt_every {
+                last_ckpt = Instant::now();
+                t.save()?;
+            }
+            if opts
+                .max_updates
+                .is_some_and(|m| t.meta.counters.updates >= m)
+            {
+                shared.stop.store(true, Ordering::SeqCst);
+            }
+        }
+    })();
+    if since_publish > 0 {
+        let _ = t.publish(wtx);
+    }
+    let saved = t.save();
+    match result.and(saved) {
+        Ok(()) => {}
+        Err(e) => shared.fail(format!("trainer: {e}")),
+    }
+}
+
+/// Counts an actor's open streams for `actors_connected`.
+struct ActorGuard {
+    shared: Arc<Shared>,
+    id: String,
+}
+
+impl ActorGuard {
+    fn new(shared: Arc<Shared>, id: String) -> Self {
+        if let Ok(mut a) = shared.actors.lock() {
+            *a.entry(id.clone()).or_insert(0) += 1;
+        }
+        Self { shared, id }
+    }
+}
+
+impl Drop for ActorGuard {
+    fn drop(&mut self) {
+        if let Ok(mut a) = self.shared.actors.lock() {
+            if let Some(n) = a.get_mut(&self.id) {
+                *n -= 1;
+                if *n == 0 {
+                    a.remove(&self.id);
+                }
+            }
+        }
+    }
+}
+
+/// The tonic service of `Learner`.
+#[derive(Debug, Clone)]
+pub struct LearnerService {
+    shared: Arc<Shared>,
+    writer: Arc<Mutex<Option<mpsc::Sender<Incoming>>>>,
+    weights: WeightsRx,
+    method: Method,
+    meta_json: String,
+}
+
+type AckStream = Pin<Box<dyn Stream<Item = Result<pb::PushAck, Status>> + Send>>;
+type WeightsStream = Pin<Box<dyn Stream<Item = Result<pb::PolicyWeights, Status>> + Send>>;
+
+#[tonic::async_trait]
+impl pb::learner_server::Learner for LearnerService {
+    type PushTransitionsStream = AckStream;
+    type SubscribeWeightsStream = WeightsStream;
+
+    async fn push_transitions(
+        &self,
+        request: Request<Streaming<pb::TransitionBatch>>,
+    ) -> Result<Response<AckStream>, Status> {
+        let mut inbound = request.into_inner();
+        let writer = self
+            .writer
+            .lock()
+            .map_err(|_| Status::internal("writer lock"))?
+            .clone()
+            .ok_or_else(|| Status::unavailable("the learner is stopping"))?;
+        let (out_tx, out_rx) = tokio::sync::mpsc::channel::<Result<pb::PushAck, Status>>(256);
+        let (pend_tx, mut pend_rx) = tokio::sync::mpsc::channel::<
+            tokio::sync::oneshot::Receiver<Result<pb::PushAck, Status>>,
+        >(1024);
+        let (shared, method) = (self.shared.clone(), self.method);
+        // Acknowledgements in the order the batches came.
+        let acks_out = out_tx.clone();
+        tokio::spawn(async move {
+            while let Some(rx) = pend_rx.recv().await {
+                let ack = rx
+                    .await
+                    .unwrap_or_else(|_| Err(Status::unavailable("the learner is stopping")));
+                let failed = ack.is_err();
+                if acks_out.send(ack).await.is_err() || failed {
+                    return;
+                }
+            }
+        });
+        tokio::spawn(async move {
+            let mut guard: Option<ActorGuard> = None;
+            loop {
+                let batch = match inbound.message().await {
+                    Ok(Some(b)) => b,
+                    Ok(None) => return,
+                    Err(e) => {
+                        tracing::debug!("push stream ended: {e}");
+                        return;
+                    }
+                };
+                if let Err(why) = validate_batch(&batch, method) {
+                    let _ = out_tx
+                        .send(Err(Status::invalid_argument(format!(
+                            "batch {} of {:?}: {why}",
+                            batch.sequence, batch.actor_id
+                        ))))
+                        .await;
+                    return;
+                }
+                if guard.as_ref().is_none_or(|g| g.id != batch.actor_id) {
+                    guard = Some(ActorGuard::new(shared.clone(), batch.actor_id.clone()));
+                }
+                let (ack_tx, ack_rx) = tokio::sync::oneshot::channel();
+                if writer.send(Incoming { batch, ack: ack_tx }).is_err()
+                    || pend_tx.send(ack_rx).await.is_err()
+                {
+                    let _ = out_tx
+                        .send(Err(Status::unavailable("the learner is stopping")))
+                        .await;
+                    return;
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(out_rx))))
+    }
+
+    async fn subscribe_weights(
+        &self,
+        request: Request<pb::SubscribeWeightsRequest>,
+    ) -> Result<Response<WeightsStream>, Status> {
+        let req = request.into_inner();
+        if req.actor_id.len() > MAX_ACTOR_ID {
+            return Err(Status::invalid_argument(format!(
+                "actor_id must have at most {MAX_ACTOR_ID} bytes"
+            )));
+        }
+        let mut rx = self.weights.clone();
+        let (tx, out) = tokio::sync::mpsc::channel(4);
+        let guard = (!req.actor_id.is_empty())
+            .then(|| ActorGuard::new(self.shared.clone(), req.actor_id.clone()));
+        tokio::spawn(async move {
+            let _guard = guard;
+            let mut have = req.have_version;
+            loop {
+                let newest = rx.borrow_and_update().clone();
+                if let Some(w) = newest.filter(|w| w.version > have) {
+                    for c in weights::chunks(&w) {
+                        if tx.send(Ok(c)).await.is_err() {
+                            return;
+                        }
+                    }
+                    have = w.version;
+                }
+                tokio::select! {
+                    changed = rx.changed() => if changed.is_err() { return },
+                    _ = tx.closed() => return,
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(out))))
+    }
+
+    async fn status(
+        &self,
+        _request: Request<pb::StatusRequest>,
+    ) -> Result<Response<pb::StatusReply>, Status> {
+        let mut s = self
+            .shared
+            .status
+            .lock()
+            .map(|s| s.clone())
+            .map_err(|_| Status::internal("status lock"))?;
+        s.actors_connected = self
+            .shared
+            .actors
+            .lock()
+            .map(|a| a.len() as u32)
+            .unwrap_or(0);
+        s.transitions_received = self.shared.received.load(Ordering::SeqCst);
+        Ok(Response::new(s))
+    }
+
+    async fn describe(
+        &self,
+        _request: Request<pb::DescribeRequest>,
+    ) -> Result<Response<pb::RunDescription>, Status> {
+        Ok(Response::new(pb::RunDescription {
+            method: self.method.name().into(),
+            checkpoint_json: self.meta_json.clone(),
+        }))
+    }
+}

@@ -1,0 +1,391 @@
+//! `hexgait learner` as a real process on 127.0.0.1 (port 0), driven over real gRPC: durable,
+//! deduplicated acknowledgements across `kill -9`, the weight broadcast, bad batches, the token.
+//! The batches are random but valid transitions of Hybrid-MASAC's shape.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+
+use hexgait_agents::buffer::Experience;
+use hexgait_agents::Method;
+use hexgait_learner::learner::batch_from;
+use hexgait_proto::v1 as pb;
+use pb::learner_client::LearnerClient;
+use rand::{Rng, SeedableRng};
+use tonic::transport::Channel;
+use tonic::Code;
+
+fn root(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("hexgait-learner-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::write(
+        d.join("agent.json"),
+        r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
+            "train": {"envs": 2, "warmup": 64, "update_ratio": 0.25, "buffer_size": 100000,
+                      "torch_threads": 1, "tfm_threads": 1}}"#,
+    )
+    .unwrap();
+    d
+}
+
+/// A running `hexgait learner`.
+struct Learner {
+    child: Child,
+    addr: String,
+}
+
+impl Learner {
+    fn start(dir: &Path, resume: bool, extra: &[&str]) -> Self {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_hexgait"));
+        cmd.args([
+            "learner",
+            "--env",
+            "e1",
+            "--piles",
+            "300",
+            "--listen",
+            "127.0.0.1:0",
+        ])
+        .args(["--out", dir.join("run").to_str().unwrap()])
+        .args(["--publish-every", "5"])
+        .args(extra)
+        .env_remove("HEXGAIT_TOKEN")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit());
+        if resume {
+            cmd.arg("--resume");
+        } else {
+            cmd.args(["--agent-config", dir.join("agent.json").to_str().unwrap()]);
+        }
+        let mut child = cmd.spawn().unwrap();
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let addr = line
+            .split_whitespace()
+            .find(|w| w.starts_with("127.0.0.1:"))
+            .unwrap_or_else(|| panic!("no address in {line:?}"))
+            .to_string();
+        Self { child, addr }
+    }
+
+    fn kill9(&mut self) {
+        self.child.kill().unwrap();
+        self.child.wait().unwrap();
+    }
+
+    fn alive(&mut self) -> bool {
+        self.child.try_wait().unwrap().is_none()
+    }
+}
+
+impl Drop for Learner {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn rt() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+async fn client(addr: &str) -> LearnerClient<Channel> {
+    LearnerClient::connect(format!("http://{addr}"))
+        .await
+        .unwrap()
+        .max_decoding_message_size(64 << 20)
+        .max_encoding_message_size(64 << 20)
+}
+
+/// `n` random valid Hybrid-MASAC transitions.
+fn rows(seed: u64, n: usize) -> Vec<Experience> {
+    let m = Method::HybridMasac;
+    let (a, o, c) = (m.agents(), m.obs_dim(), m.action_dim());
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| Experience {
+            obs: (0..a * o).map(|_| rng.random_range(-1.0..1.0)).collect(),
+            option: (0..a).map(|_| rng.random_range(0..2)).collect(),
+            action: (0..a * c).map(|_| rng.random_range(-1.0..1.0)).collect(),
+            reward: (0..a).map(|_| rng.random_range(-1.0..0.0)).collect(),
+            next_obs: (0..a * o).map(|_| rng.random_range(-1.0..1.0)).collect(),
+            terminal: false,
+        })
+        .collect()
+}
+
+fn batch(actor: &str, seq: u64, n: usize) -> pb::TransitionBatch {
+    let episodes = vec![pb::EpisodeSummary {
+        steps: 100,
+        distance_mm: 500.0,
+        total_reward: -20.0,
+        success: seq.is_multiple_of(2),
+        remaining_mm: 300.0,
+        feasible_share: 0.5,
+    }];
+    batch_from(actor, seq, Method::HybridMasac, 0, &rows(seq, n), episodes)
+}
+
+/// Pushes `batches` on one stream; the acknowledgements (or the status that ended the stream).
+async fn push(
+    c: &mut LearnerClient<Channel>,
+    batches: Vec<pb::TransitionBatch>,
+) -> (Vec<pb::PushAck>, Option<tonic::Status>) {
+    let n = batches.len();
+    let mut acks = Vec::new();
+    let mut stream = match c.push_transitions(tokio_stream::iter(batches)).await {
+        Ok(r) => r.into_inner(),
+        Err(s) => return (acks, Some(s)),
+    };
+    while acks.len() < n {
+        match stream.message().await {
+            Ok(Some(a)) => acks.push(a),
+            Ok(None) => break,
+            Err(s) => return (acks, Some(s)),
+        }
+    }
+    (acks, None)
+}
+
+async fn status(c: &mut LearnerClient<Channel>) -> pb::StatusReply {
+    c.status(pb::StatusRequest {}).await.unwrap().into_inner()
+}
+
+/// The status once the trainer has inserted `replay` transitions (acknowledged batches are
+/// durable at once and inserted into the buffer just after).
+async fn status_at(c: &mut LearnerClient<Channel>, replay: u64) -> pb::StatusReply {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    loop {
+        let s = status(c).await;
+        if s.replay_size >= replay || std::time::Instant::now() > deadline {
+            return s;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+}
+
+#[test]
+fn acknowledged_batches_survive_kill_9_exactly_once_and_resends_are_not_stored_twice() {
+    let dir = root("durable");
+    let mut learner = Learner::start(&dir, false, &[]);
+    rt().block_on(async {
+        let mut c = client(&learner.addr).await;
+        let (acks, err) = push(&mut c, (0..20).map(|s| batch("a", s, 50)).collect()).await;
+        assert!(err.is_none(), "{err:?}");
+        assert_eq!(acks.len(), 20);
+        for (s, a) in acks.iter().enumerate() {
+            assert_eq!((a.sequence, a.accepted, a.duplicate), (s as u64, 50, false));
+        }
+        // A resend (an actor that did not see its acknowledgements) is not stored again.
+        let (acks, _) = push(&mut c, (5..10).map(|s| batch("a", s, 50)).collect()).await;
+        assert!(
+            acks.iter().all(|a| a.duplicate && a.accepted == 0),
+            "{acks:?}"
+        );
+        // Another actor's sequence 0 is its own.
+        let (acks, _) = push(&mut c, vec![batch("b", 0, 30)]).await;
+        assert!(!acks[0].duplicate);
+        assert_eq!(status(&mut c).await.transitions_received, 1030);
+        let s = status_at(&mut c, 1030).await;
+        assert_eq!(s.replay_size, 1030);
+        assert_eq!(s.episodes, 21);
+        assert_eq!(s.method, "hybrid-masac");
+        assert!(s.replay_bytes > 0 && s.replay_capacity == 100_000);
+    });
+    learner.kill9();
+    let learner = Learner::start(&dir, true, &[]);
+    rt().block_on(async {
+        let mut c = client(&learner.addr).await;
+        let s = status_at(&mut c, 1030).await;
+        assert_eq!(
+            s.replay_size, 1030,
+            "the replay holds every acknowledged transition once"
+        );
+        assert_eq!(s.transitions_received, 1030);
+        assert_eq!(s.episodes, 21);
+        let (acks, _) = push(&mut c, (0..21).map(|s| batch("a", s, 50)).collect()).await;
+        assert!(
+            acks[..20].iter().all(|a| a.duplicate),
+            "after the restart too"
+        );
+        assert!(!acks[20].duplicate);
+        assert_eq!(status_at(&mut c, 1080).await.replay_size, 1080);
+    });
+}
+
+#[test]
+fn weights_reach_a_subscriber_with_increasing_versions_that_load_into_a_policy() {
+    let dir = root("weights");
+    let learner = Learner::start(&dir, false, &[]);
+    rt().block_on(async {
+        let mut c = client(&learner.addr).await;
+        let mut sub = c
+            .subscribe_weights(pb::SubscribeWeightsRequest {
+                actor_id: "watcher".into(),
+                have_version: 0,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let mut re = hexgait_learner::weights::Reassembler::default();
+        let mut versions = Vec::new();
+        let mut pusher = client(&learner.addr).await;
+        let mut seq = 0;
+        let run = std::fs::read_to_string(dir.join("run").join("checkpoint.json")).unwrap();
+        let meta: hexgait_agents::train::CheckpointMeta = serde_json::from_str(&run).unwrap();
+        let mut policy = hexgait_agents::policy::ActingPolicy::new(
+            Method::HybridMasac.net_shape(),
+            &meta.agent.sac,
+            tch::Device::Cpu,
+        )
+        .unwrap();
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+        while versions.len() < 3 {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "versions {versions:?}"
+            );
+            // Feed the learner so that it updates and publishes.
+            push(&mut pusher, vec![batch("feeder", seq, 200)]).await;
+            seq += 1;
+            let chunk =
+                tokio::time::timeout(std::time::Duration::from_millis(500), sub.message()).await;
+            if let Ok(Ok(Some(chunk))) = chunk {
+                if let Some(w) = re.push(chunk).unwrap() {
+                    policy.load_weights(w.version, &w.bytes).unwrap();
+                    versions.push(w.version);
+                }
+            }
+        }
+        assert!(versions.windows(2).all(|v| v[0] < v[1]), "{versions:?}");
+        assert_eq!(policy.version(), *versions.last().unwrap());
+        let s = status(&mut c).await;
+        assert!(s.updates > 0 && s.policy_version >= *versions.last().unwrap());
+        assert!(s.actors_connected >= 1);
+        // The learner plans with its newest policy.
+        let mut planner =
+            pb::planner_client::PlannerClient::connect(format!("http://{}", learner.addr))
+                .await
+                .unwrap();
+        let plan = planner
+            .plan(pb::PlanRequest {
+                env: "e1".into(),
+                piles: 300,
+                seed: 1,
+                start: Some(pb::Point2 { x: 0.3, y: 0.3 }),
+                target: Some(pb::Point2 { x: 0.8, y: 0.8 }),
+                max_steps: Some(10),
+                ..Default::default()
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(plan.policy_version >= versions[0]);
+    });
+}
+
+#[test]
+fn a_bad_batch_gets_invalid_argument_and_the_learner_loses_nothing() {
+    let dir = root("bad");
+    let mut learner = Learner::start(&dir, false, &[]);
+    rt().block_on(async {
+        let mut c = client(&learner.addr).await;
+        let (acks, _) = push(&mut c, vec![batch("a", 0, 10)]).await;
+        assert_eq!(acks.len(), 1);
+        let good = batch("a", 1, 10);
+        let mut cases: Vec<(&str, pb::TransitionBatch, &str)> = Vec::new();
+        cases.push((
+            "another method",
+            pb::TransitionBatch {
+                method: "masac".into(),
+                ..good.clone()
+            },
+            "method",
+        ));
+        cases.push((
+            "an unknown method",
+            pb::TransitionBatch {
+                method: "ppo".into(),
+                ..good.clone()
+            },
+            "method",
+        ));
+        cases.push((
+            "the wrong shape",
+            pb::TransitionBatch {
+                obs_dim: 30,
+                ..good.clone()
+            },
+            "shape",
+        ));
+        let mut short = good.clone();
+        short.obs.pop();
+        cases.push(("a short obs", short, "obs has"));
+        let mut nan = good.clone();
+        nan.reward[3] = f32::NAN;
+        cases.push(("a NaN reward", nan, "not finite"));
+        let mut opt = good.clone();
+        opt.option[0] = 7;
+        cases.push(("an option out of range", opt, "option"));
+        cases.push((
+            "no actor id",
+            pb::TransitionBatch {
+                actor_id: String::new(),
+                ..good.clone()
+            },
+            "actor_id",
+        ));
+        cases.push((
+            "no transitions",
+            pb::TransitionBatch {
+                count: 0,
+                ..good.clone()
+            },
+            "count",
+        ));
+        for (what, b, says) in cases {
+            let (acks, err) = push(&mut c, vec![b]).await;
+            assert!(acks.is_empty(), "{what}");
+            let err = err.unwrap_or_else(|| panic!("{what} was accepted"));
+            assert_eq!(err.code(), Code::InvalidArgument, "{what}: {err:?}");
+            assert!(err.message().contains(says), "{what}: {}", err.message());
+        }
+        let s = status(&mut c).await;
+        assert_eq!(s.transitions_received, 10);
+        // The good batch still goes in.
+        let (acks, _) = push(&mut c, vec![good]).await;
+        assert_eq!(acks[0].accepted, 10);
+    });
+    assert!(learner.alive());
+}
+
+#[test]
+fn without_the_token_the_learner_answers_unauthenticated() {
+    let dir = root("token");
+    let learner = Learner::start(&dir, false, &["--token", "t0ken"]);
+    rt().block_on(async {
+        let mut c = client(&learner.addr).await;
+        let err = c.status(pb::StatusRequest {}).await.unwrap_err();
+        assert_eq!(err.code(), Code::Unauthenticated);
+        let (acks, err) = push(&mut c, vec![batch("a", 0, 5)]).await;
+        assert!(acks.is_empty());
+        assert_eq!(err.unwrap().code(), Code::Unauthenticated);
+        let channel = Channel::from_shared(format!("http://{}", learner.addr))
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
+        let token: tonic::metadata::MetadataValue<_> = "Bearer t0ken".parse().unwrap();
+        let mut ok = LearnerClient::with_interceptor(channel, move |mut r: tonic::Request<()>| {
+            r.metadata_mut().insert("authorization", token.clone());
+            Ok(r)
+        });
+        ok.status(pb::StatusRequest {}).await.unwrap();
+    });
+}
