@@ -17,6 +17,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         prost::Message::encode_to_vec(&fds),
     )?;
     tonic_prost_build::configure()
+        // The transition arrays decode without a copy.
+        .bytes(".hexgait.v1.TransitionBatch")
         .build_server(true)
         .build_client(true)
         .compile_fds(fds)?;

@@ -325,13 +325,17 @@ fn a_bad_batch_gets_invalid_argument_and_the_learner_loses_nothing() {
             "shape",
         ));
         let mut short = good.clone();
-        short.obs.pop();
+        short.obs = short.obs.slice(..short.obs.len() - 4);
         cases.push(("a short obs", short, "obs has"));
         let mut nan = good.clone();
-        nan.reward[3] = f32::NAN;
+        let mut r = hexgait_learner::learner::f32s(&nan.reward);
+        r[3] = f32::NAN;
+        nan.reward = hexgait_learner::learner::f32_bytes(&r).into();
         cases.push(("a NaN reward", nan, "not finite"));
         let mut opt = good.clone();
-        opt.option[0] = 7;
+        let mut o = opt.option.to_vec();
+        o[0] = 7;
+        opt.option = o.into();
         cases.push(("an option out of range", opt, "option"));
         cases.push((
             "no actor id",

@@ -11,6 +11,24 @@ use tch::{Device, Kind, Tensor};
 use crate::error::AgentError;
 use crate::sac::Batch;
 
+/// One transition borrowed from wherever it lies (a decoded batch of the learner, an
+/// [`Experience`]), for [`ReplayBuffer::push_row`].
+#[derive(Debug, Clone, Copy)]
+pub struct Row<'a> {
+    /// `o_t`, `N * obs`.
+    pub obs: &'a [f32],
+    /// Option taken by each agent, `N`.
+    pub option: &'a [i64],
+    /// Squashed continuous actions of every option, `N * C`.
+    pub action: &'a [f32],
+    /// `r_i`, `N`.
+    pub reward: &'a [f32],
+    /// `o_{t+1}`, `N * obs`.
+    pub next_obs: &'a [f32],
+    /// The episode ended at the target.
+    pub terminal: bool,
+}
+
 /// One transition of all agents, agent-major (`obs[i * obs_dim + ..]` is agent `i`'s).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Experience {
@@ -26,6 +44,20 @@ pub struct Experience {
     pub next_obs: Vec<f32>,
     /// The episode ended at the target (a step-budget cut is not terminal).
     pub terminal: bool,
+}
+
+impl Experience {
+    /// The experience as a borrowed row.
+    pub fn row(&self) -> Row<'_> {
+        Row {
+            obs: &self.obs,
+            option: &self.option,
+            action: &self.action,
+            reward: &self.reward,
+            next_obs: &self.next_obs,
+            terminal: self.terminal,
+        }
+    }
 }
 
 /// Sizes of one [`Experience`].
@@ -54,6 +86,11 @@ impl ExperienceShape {
 
     /// Checks an experience against the shape: lengths, finiteness, option range.
     pub fn check(&self, e: &Experience) -> Result<(), AgentError> {
+        self.check_row(&e.row())
+    }
+
+    /// [`ExperienceShape::check`] of a borrowed row.
+    pub fn check_row(&self, e: &Row<'_>) -> Result<(), AgentError> {
         let n = self.agents;
         let bad = |what: &str, got: usize, want: usize| {
             Err(AgentError::Batch(format!(
@@ -76,7 +113,7 @@ impl ExperienceShape {
             return bad("reward", e.reward.len(), n);
         }
         let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
-        if !finite(&e.obs) || !finite(&e.next_obs) || !finite(&e.action) || !finite(&e.reward) {
+        if !finite(e.obs) || !finite(e.next_obs) || !finite(e.action) || !finite(e.reward) {
             return Err(AgentError::Batch("experience holds NaN or infinity".into()));
         }
         if e.option
@@ -150,24 +187,29 @@ impl ReplayBuffer {
     /// Adds one experience, dropping the oldest when full. A malformed one is refused and the
     /// buffer is left as it was.
     pub fn push(&mut self, e: &Experience) -> Result<(), AgentError> {
-        self.shape.check(e)?;
+        self.push_row(&e.row())
+    }
+
+    /// [`ReplayBuffer::push`] of a borrowed row (no allocation per transition).
+    pub fn push_row(&mut self, e: &Row<'_>) -> Result<(), AgentError> {
+        self.shape.check_row(e)?;
         let s = self.shape;
         let (o, a, n) = (s.agents * s.obs, s.agents * s.action, s.agents);
         if self.len < self.capacity {
-            self.obs.extend_from_slice(&e.obs);
-            self.next_obs.extend_from_slice(&e.next_obs);
-            self.action.extend_from_slice(&e.action);
-            self.option.extend_from_slice(&e.option);
-            self.reward.extend_from_slice(&e.reward);
+            self.obs.extend_from_slice(e.obs);
+            self.next_obs.extend_from_slice(e.next_obs);
+            self.action.extend_from_slice(e.action);
+            self.option.extend_from_slice(e.option);
+            self.reward.extend_from_slice(e.reward);
             self.terminal.push(f32::from(u8::from(e.terminal)));
             self.len += 1;
         } else {
             let i = self.next;
-            self.obs[i * o..(i + 1) * o].copy_from_slice(&e.obs);
-            self.next_obs[i * o..(i + 1) * o].copy_from_slice(&e.next_obs);
-            self.action[i * a..(i + 1) * a].copy_from_slice(&e.action);
-            self.option[i * n..(i + 1) * n].copy_from_slice(&e.option);
-            self.reward[i * n..(i + 1) * n].copy_from_slice(&e.reward);
+            self.obs[i * o..(i + 1) * o].copy_from_slice(e.obs);
+            self.next_obs[i * o..(i + 1) * o].copy_from_slice(e.next_obs);
+            self.action[i * a..(i + 1) * a].copy_from_slice(e.action);
+            self.option[i * n..(i + 1) * n].copy_from_slice(e.option);
+            self.reward[i * n..(i + 1) * n].copy_from_slice(e.reward);
             self.terminal[i] = f32::from(u8::from(e.terminal));
         }
         self.next = (self.next + 1) % self.capacity;

@@ -34,7 +34,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tokio_stream::Stream;
 use tonic::{Request, Response, Status, Streaming};
 
-use hexgait_agents::buffer::{Experience, ExperienceShape, ReplayBuffer};
+use hexgait_agents::buffer::{Experience, ExperienceShape, ReplayBuffer, Row};
 use hexgait_agents::policy::ActingPolicy;
 use hexgait_agents::rollout::EpisodeEnd;
 use hexgait_agents::sac::Learner;
@@ -182,6 +182,23 @@ pub enum LearnerError {
     Exists(String),
 }
 
+/// Little-endian bytes of f32 values (the batch's array encoding).
+pub fn f32_bytes(v: &[f32]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(4 * v.len());
+    for x in v {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+    out
+}
+
+/// The f32 values of little-endian bytes (a trailing partial value is ignored; lengths are
+/// validated before).
+pub fn f32s(b: &[u8]) -> Vec<f32> {
+    b.chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
+}
+
 /// A batch of `method`'s experiences for `PushTransitions` (what an actor sends).
 pub fn batch_from(
     actor_id: &str,
@@ -192,7 +209,22 @@ pub fn batch_from(
     episodes: Vec<pb::EpisodeSummary>,
 ) -> pb::TransitionBatch {
     let s = ExperienceShape::of(method);
-    let mut b = pb::TransitionBatch {
+    let (mut obs, mut next_obs, mut action, mut reward) = (
+        Vec::with_capacity(rows.len() * s.agents * s.obs),
+        Vec::with_capacity(rows.len() * s.agents * s.obs),
+        Vec::with_capacity(rows.len() * s.agents * s.action),
+        Vec::with_capacity(rows.len() * s.agents),
+    );
+    let (mut option, mut terminal) = (Vec::new(), Vec::new());
+    for e in rows {
+        obs.extend_from_slice(&e.obs);
+        next_obs.extend_from_slice(&e.next_obs);
+        action.extend_from_slice(&e.action);
+        reward.extend_from_slice(&e.reward);
+        option.extend(e.option.iter().map(|&o| o.clamp(0, 255) as u8));
+        terminal.push(u8::from(e.terminal));
+    }
+    pb::TransitionBatch {
         actor_id: actor_id.into(),
         sequence,
         method: method.name().into(),
@@ -200,32 +232,38 @@ pub fn batch_from(
         agents: s.agents as u32,
         obs_dim: s.obs as u32,
         action_dim: s.action as u32,
+        obs: f32_bytes(&obs).into(),
+        option: option.into(),
+        action: f32_bytes(&action).into(),
+        reward: f32_bytes(&reward).into(),
+        next_obs: f32_bytes(&next_obs).into(),
+        terminal: terminal.into(),
         episodes,
         policy_version,
-        ..Default::default()
-    };
-    for e in rows {
-        b.obs.extend_from_slice(&e.obs);
-        b.option.extend_from_slice(&e.option);
-        b.action.extend_from_slice(&e.action);
-        b.reward.extend_from_slice(&e.reward);
-        b.next_obs.extend_from_slice(&e.next_obs);
-        b.terminal.push(e.terminal);
     }
-    b
 }
 
-/// Turns a batch into the buffer's rows.
-fn experiences(b: &pb::TransitionBatch) -> impl Iterator<Item = Experience> + '_ {
-    let (n, o, c) = (b.agents as usize, b.obs_dim as usize, b.action_dim as usize);
-    (0..b.count as usize).map(move |t| Experience {
-        obs: b.obs[t * n * o..(t + 1) * n * o].to_vec(),
-        option: b.option[t * n..(t + 1) * n].to_vec(),
-        action: b.action[t * n * c..(t + 1) * n * c].to_vec(),
-        reward: b.reward[t * n..(t + 1) * n].to_vec(),
-        next_obs: b.next_obs[t * n * o..(t + 1) * n * o].to_vec(),
-        terminal: b.terminal[t],
-    })
+/// A batch's arrays decoded (one allocation per array, not per transition).
+struct Decoded {
+    obs: Vec<f32>,
+    next_obs: Vec<f32>,
+    action: Vec<f32>,
+    reward: Vec<f32>,
+    option: Vec<i64>,
+    terminal: Vec<bool>,
+}
+
+impl Decoded {
+    fn of(b: &pb::TransitionBatch) -> Self {
+        Self {
+            obs: f32s(&b.obs),
+            next_obs: f32s(&b.next_obs),
+            action: f32s(&b.action),
+            reward: f32s(&b.reward),
+            option: b.option.iter().map(|&o| i64::from(o)).collect(),
+            terminal: b.terminal.iter().map(|&t| t != 0).collect(),
+        }
+    }
 }
 
 /// Checks a batch against the run's method: ids, counts, lengths, values. The message says what
@@ -263,39 +301,53 @@ pub fn validate_batch(b: &pb::TransitionBatch, method: Method) -> Result<(), Str
     }
     let t = b.count as usize;
     let want = [
-        ("obs", b.obs.len(), t * s.agents * s.obs),
-        ("next_obs", b.next_obs.len(), t * s.agents * s.obs),
-        ("action", b.action.len(), t * s.agents * s.action),
+        ("obs", b.obs.len(), 4 * t * s.agents * s.obs),
+        ("next_obs", b.next_obs.len(), 4 * t * s.agents * s.obs),
+        ("action", b.action.len(), 4 * t * s.agents * s.action),
         ("option", b.option.len(), t * s.agents),
-        ("reward", b.reward.len(), t * s.agents),
+        ("reward", b.reward.len(), 4 * t * s.agents),
         ("terminal", b.terminal.len(), t),
     ];
     for (name, got, need) in want {
         if got != need {
             return Err(format!(
-                "{name} has {got} values, {t} transitions need {need}"
+                "{name} has {got} bytes, {t} transitions need {need}"
             ));
         }
     }
+    let values = |v: &'_ [u8]| {
+        v.chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect::<Vec<f32>>()
+    };
     for (name, v) in [
         ("obs", &b.obs),
         ("next_obs", &b.next_obs),
         ("reward", &b.reward),
     ] {
-        if let Some(i) = v.iter().position(|x| !x.is_finite()) {
+        // Non-finite f32: every exponent bit set.
+        if let Some(i) = v
+            .chunks_exact(4)
+            .position(|c| (u32::from_le_bytes([c[0], c[1], c[2], c[3]]) >> 23) & 0xff == 0xff)
+        {
             return Err(format!("{name}[{i}] is not finite"));
         }
     }
-    if let Some(i) = b
-        .action
-        .iter()
-        .position(|x| !(x.is_finite() && x.abs() <= 1.0 + 1e-5))
-    {
-        return Err(format!("action[{i}] = {} is not in [-1, 1]", b.action[i]));
+    if let Some(i) = b.action.chunks_exact(4).position(|c| {
+        let x = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
+        !(x.is_finite() && x.abs() <= 1.0 + 1e-5)
+    }) {
+        return Err(format!(
+            "action[{i}] = {} is not in [-1, 1]",
+            values(&b.action)[i]
+        ));
     }
-    let k = s.options as i64;
-    if let Some(i) = b.option.iter().position(|o| !(0..k).contains(o)) {
+    let k = s.options as u8;
+    if let Some(i) = b.option.iter().position(|&o| o >= k) {
         return Err(format!("option[{i}] = {} is not in 0..{k}", b.option[i]));
+    }
+    if let Some(i) = b.terminal.iter().position(|&x| x > 1) {
+        return Err(format!("terminal[{i}] = {} is not 0 or 1", b.terminal[i]));
     }
     for (i, e) in b.episodes.iter().enumerate() {
         let ok = [
@@ -333,8 +385,17 @@ impl Trainer {
         count: bool,
         secs: f64,
     ) -> Result<(), AgentError> {
-        for e in experiences(b) {
-            self.buffer.push(&e)?;
+        let d = Decoded::of(b);
+        let (n, o, c) = (b.agents as usize, b.obs_dim as usize, b.action_dim as usize);
+        for t in 0..b.count as usize {
+            self.buffer.push_row(&Row {
+                obs: &d.obs[t * n * o..(t + 1) * n * o],
+                option: &d.option[t * n..(t + 1) * n],
+                action: &d.action[t * n * c..(t + 1) * n * c],
+                reward: &d.reward[t * n..(t + 1) * n],
+                next_obs: &d.next_obs[t * n * o..(t + 1) * n * o],
+                terminal: d.terminal[t],
+            })?;
         }
         self.log_records += 1;
         if !count {
@@ -596,7 +657,7 @@ fn writer_loop(
         while bytes < (32 << 20) {
             match rx.try_recv() {
                 Ok(i) => {
-                    bytes += i.batch.obs.len() * 8;
+                    bytes += i.batch.obs.len() * 2;
                     group.push(i);
                 }
                 Err(_) => break,
@@ -612,10 +673,11 @@ fn commit(
     train: &mpsc::Sender<pb::TransitionBatch>,
     shared: &Shared,
 ) {
-    let batches: Vec<pb::TransitionBatch> = group.iter().map(|i| i.batch.clone()).collect();
+    let (batches, acks): (Vec<pb::TransitionBatch>, Vec<_>) =
+        group.into_iter().map(|i| (i.batch, i.ack)).unzip();
     match log.append(&batches) {
         Ok(results) => {
-            for ((inc, res), batch) in group.into_iter().zip(results).zip(batches) {
+            for ((ack_tx, res), batch) in acks.into_iter().zip(results).zip(batches) {
                 let duplicate = res == Appended::Duplicate;
                 let ack = pb::PushAck {
                     actor_id: batch.actor_id.clone(),
@@ -631,13 +693,13 @@ fn commit(
                 if !duplicate && train.send(batch).is_err() {
                     shared.fail("the trainer thread has stopped".into());
                 }
-                let _ = inc.ack.send(Ok(ack));
+                let _ = ack_tx.send(Ok(ack));
             }
         }
         Err(e) => {
             let why = format!("replay log: {e}");
-            for inc in group {
-                let _ = inc.ack.send(Err(Status::unavailable(why.clone())));
+            for ack_tx in acks {
+                let _ = ack_tx.send(Err(Status::unavailable(why.clone())));
             }
             shared.fail(why);
         }

@@ -225,15 +225,20 @@ impl ReplayLog {
                 out.push(Appended::Duplicate);
                 continue;
             }
-            let payload = b.encode_to_vec();
-            if self.len > 0 && self.len + 8 + payload.len() as u64 > self.opts.segment_bytes {
+            let len = b.encoded_len();
+            if self.len > 0 && self.len + 8 + len as u64 > self.opts.segment_bytes {
                 self.flush(&mut buf)?;
                 self.rotate()?;
             }
-            buf.extend_from_slice(&(payload.len() as u32).to_le_bytes());
-            buf.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
-            buf.extend_from_slice(&payload);
-            self.len += 8 + payload.len() as u64;
+            // Header, then the message encoded in place; the checksum is filled in after.
+            let at = buf.len();
+            buf.reserve(8 + len);
+            buf.extend_from_slice(&(len as u32).to_le_bytes());
+            buf.extend_from_slice(&[0; 4]);
+            b.encode(&mut buf).expect("the buffer grows as needed");
+            let crc = crc32fast::hash(&buf[at + 8..]);
+            buf[at + 4..at + 8].copy_from_slice(&crc.to_le_bytes());
+            self.len += 8 + len as u64;
             self.seen.insert(key);
             self.records += 1;
             wrote = true;
@@ -288,7 +293,7 @@ mod tests {
             sequence: seq,
             method: "hybrid-masac".into(),
             count: n as u32,
-            obs: vec![0.5; n * 3],
+            obs: vec![7u8; n * 12].into(),
             ..Default::default()
         }
     }
