@@ -237,6 +237,37 @@ enum Command {
         #[arg(long, default_value_t = 25)]
         publish_every: u64,
     },
+    /// The actor role: plays the learner's run (many games, the newest policy) and streams the
+    /// transitions to it; unacknowledged batches wait in a spool and are resent after a restart.
+    Actor {
+        /// The learner's address, HOST:PORT.
+        #[arg(long, default_value = "127.0.0.1:50051")]
+        learner: String,
+        /// This actor's id: stable across restarts (it names the spool and the sequence stream).
+        #[arg(long)]
+        id: String,
+        /// Games stepped together.
+        #[arg(long, default_value_t = 16)]
+        envs: usize,
+        /// Transitions per batch sent.
+        #[arg(long, default_value_t = 256)]
+        batch: usize,
+        /// Batches that may wait for acknowledgement before the rollout waits.
+        #[arg(long, default_value_t = 64)]
+        max_unacked: usize,
+        /// Spool folder (unacknowledged batches, per actor id).
+        #[arg(long, default_value = "spool")]
+        spool: PathBuf,
+        /// Solver threads of the feasibility model.
+        #[arg(long, default_value_t = 2)]
+        tfm_threads: usize,
+        /// Stop after this many transitions.
+        #[arg(long)]
+        max_transitions: Option<u64>,
+        /// Bearer token the learner requires (or set HEXGAIT_TOKEN).
+        #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
+        token: Option<String>,
+    },
     /// Serve a checkpoint's policy over gRPC: the Planner service, health checking, reflection.
     Serve {
         /// Run folder written by `hexgait train`.
@@ -536,6 +567,35 @@ fn main() -> Result<()> {
             listen,
             token,
         } => hexgait::service::serve(&checkpoint, listen, token)?,
+        Command::Actor {
+            learner,
+            id,
+            envs,
+            batch,
+            max_unacked,
+            spool,
+            tfm_threads,
+            max_transitions,
+            token,
+        } => {
+            positive("envs", envs)?;
+            positive("batch", batch)?;
+            positive("max-unacked", max_unacked)?;
+            if id.is_empty() || id.len() > 128 {
+                anyhow::bail!("--id must have 1 to 128 bytes");
+            }
+            hexgait::service::actor(hexgait_learner::actor::ActorOptions {
+                learner,
+                id,
+                envs,
+                batch,
+                max_unacked,
+                token,
+                spool,
+                tfm_threads,
+                max_transitions,
+            })?
+        }
         Command::Learner {
             method,
             field,

@@ -77,14 +77,7 @@ pub fn serve(checkpoint: &Path, listen: SocketAddr, token: Option<String>) -> Re
     })
 }
 
-/// The address of a server as a URI (`host:port` gets `http://`).
-pub fn endpoint(server: &str) -> String {
-    if server.contains("://") {
-        server.to_string()
-    } else {
-        format!("http://{server}")
-    }
-}
+pub use hexgait_learner::server::endpoint;
 
 /// Options of `hexgait plan`.
 #[derive(Debug, Clone)]
@@ -400,6 +393,53 @@ pub fn learner(model: &ModelConfig, a: &LearnerArgs) -> Result<()> {
     eprintln!(
         "hexgait learner: stopped; checkpoint in {}",
         r.out.display()
+    );
+    Ok(())
+}
+
+/// `hexgait actor`: plays the learner's run and streams transitions to it until Ctrl-C, SIGTERM
+/// or `--max-transitions`; then delivers what is spooled (up to 30 s).
+pub fn actor(opts: hexgait_learner::actor::ActorOptions) -> Result<()> {
+    use hexgait_learner::actor::{run_actor, ActorCounters};
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let stop = Arc::new(AtomicBool::new(false));
+    let counters = Arc::new(ActorCounters::default());
+    let rt = runtime()?;
+    let id = opts.id.clone();
+    rt.block_on(async {
+        let s = stop.clone();
+        tokio::spawn(async move {
+            stop_signal().await;
+            s.store(true, Ordering::SeqCst);
+        });
+        let c = counters.clone();
+        let report = tokio::spawn(async move {
+            let mut tick = tokio::time::interval(std::time::Duration::from_secs(10));
+            tick.tick().await;
+            loop {
+                tick.tick().await;
+                eprintln!(
+                    "actor {}: transitions {} | acknowledged {} | duplicates {} | policy v{} | reconnects {}",
+                    id,
+                    c.transitions.load(Ordering::Relaxed),
+                    c.acknowledged.load(Ordering::Relaxed),
+                    c.duplicates.load(Ordering::Relaxed),
+                    c.policy_version.load(Ordering::Relaxed),
+                    c.reconnects.load(Ordering::Relaxed),
+                );
+            }
+        });
+        let r = run_actor(opts, stop, counters.clone(), std::time::Duration::from_secs(30)).await;
+        report.abort();
+        r
+    })?;
+    use std::sync::atomic::Ordering as O;
+    println!(
+        "actor done: {} transitions made, {} acknowledged, {} duplicate batches, policy version {}",
+        counters.transitions.load(O::Relaxed),
+        counters.acknowledged.load(O::Relaxed),
+        counters.duplicates.load(O::Relaxed),
+        counters.policy_version.load(O::Relaxed)
     );
     Ok(())
 }

@@ -420,6 +420,23 @@ impl Trainer {
         Ok(())
     }
 
+    /// Writes the counters into a status snapshot.
+    fn fill_status(&self, s: &mut StatusSnapshot, wtx: &WeightsTx, rates: (f64, f64)) {
+        let sum = self.stats.summary();
+        s.replay_size = self.buffer.len() as u64;
+        s.replay_capacity = self.buffer.capacity() as u64;
+        s.replay_bytes = self.buffer.memory_bytes();
+        s.updates = self.meta.counters.updates;
+        s.policy_version = wtx.borrow().as_ref().map_or(0, |w| w.version);
+        s.episodes = self.meta.counters.episodes;
+        s.train_asr = sum.asr;
+        s.train_aer = sum.aer.unwrap_or(0.0);
+        s.train_aes = sum.aes;
+        s.updates_per_sec = rates.0;
+        s.transitions_per_sec = rates.1;
+        s.owed_updates = self.limiter.owed();
+    }
+
     fn save(&mut self) -> Result<(), AgentError> {
         self.meta.replay_log_records = Some(self.log_records);
         save_checkpoint(&self.out, &mut self.meta, &self.learner, self.stats.curve())
@@ -513,11 +530,13 @@ impl LearnerProcess {
         let model = trainer.meta.model.clone();
         let agent = trainer.meta.agent.clone();
         let received = trainer.meta.counters.transitions;
+        let mut first = StatusSnapshot {
+            method: method.name().into(),
+            ..Default::default()
+        };
+        trainer.fill_status(&mut first, &wtx, (0.0, 0.0));
         let shared = Arc::new(Shared {
-            status: Mutex::new(StatusSnapshot {
-                method: method.name().into(),
-                ..Default::default()
-            }),
+            status: Mutex::new(first),
             actors: Mutex::new(HashMap::new()),
             owed: AtomicU64::new(0f64.to_bits()),
             received: AtomicU64::new(received),
@@ -782,20 +801,7 @@ fn trainer_loop(
                 );
             }
             if let Ok(mut s) = shared.status.lock() {
-                let sum = t.stats.summary();
-                s.replay_size = t.buffer.len() as u64;
-                s.replay_capacity = t.buffer.capacity() as u64;
-                s.replay_bytes = t.buffer.memory_bytes();
-                s.updates = t.meta.counters.updates;
-                s.policy_version = wtx.borrow().as_ref().map_or(0, |w| w.version);
-                s.transitions_received = shared.received.load(Ordering::SeqCst);
-                s.episodes = t.meta.counters.episodes;
-                s.train_asr = sum.asr;
-                s.train_aer = sum.aer.unwrap_or(0.0);
-                s.train_aes = sum.aes;
-                s.updates_per_sec = rates.0;
-                s.transitions_per_sec = rates.1;
-                s.owed_updates = t.limiter.owed();
+                t.fill_status(&mut s, wtx, rates);
             }
             if last_ckpt.elapsed().as_secs_f64() >= ckpt_every {
                 last_ckpt = Instant::now();

@@ -1,5 +1,6 @@
 //! `hexgait-learner`: the service roles over gRPC (package `hexgait.v1` of `hexgait-proto`).
 //!
+//! - [`actor`]: the actor process: games, inference on the newest weights, spooled delivery;
 //! - [`learner`]: the learner process: durable ingest, the updates, the broadcast, `Status`;
 //! - [`planner`]: the `Planner` service, a trained policy walked on a field, for `hexgait serve`
 //!   and the learner;
@@ -14,6 +15,7 @@
 //! The domain (game, TFM, policy, rollout) comes from `hexgait-core` and `hexgait-agents`; this
 //! crate only moves messages and calls them.
 
+pub mod actor;
 pub mod learner;
 pub mod planner;
 pub mod replay_log;

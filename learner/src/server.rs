@@ -100,6 +100,15 @@ pub enum ServerError {
     Transport(#[from] tonic::transport::Error),
 }
 
+/// The address of a server as a URI (`host:port` gets `http://`).
+pub fn endpoint(server: &str) -> String {
+    if server.contains("://") {
+        server.to_string()
+    } else {
+        format!("http://{server}")
+    }
+}
+
 /// Binds `addr` (port 0 picks a free one) and returns the listener with its real address.
 pub async fn bind(addr: SocketAddr) -> Result<(tokio::net::TcpListener, SocketAddr), ServerError> {
     let l = tokio::net::TcpListener::bind(addr)

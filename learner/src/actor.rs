@@ -1,0 +1,651 @@
+//! The actor process: many games ([`VecEnv`]) on the learner's run, batched policy inference on
+//! the newest weights, transitions streamed to the learner, nothing lost and nothing counted twice.
+//!
+//! - **The run**: the actor asks the learner what it trains (`Describe`: method, model, field), so
+//!   both play the same game; its own streams are seeded from the run seed and its id.
+//! - **Acting**: uniform random actions while the learner's policy is at version 1 (no update yet:
+//!   the warm-up), then draws of the newest policy (`SubscribeWeights`; a version is loaded
+//!   between two steps). All randomness is ChaCha8, seeded.
+//! - **Feasibility**: the [`FeasibilityOracle`] it is given (the in-process [`ThreadedTfm`] pool by
+//!   default); the rollout never solves in its own thread.
+//! - **Delivery**: transitions are sealed into batches of `batch` with the next sequence number,
+//!   written to the spool folder (`spool/<actor>/`, atomically, fsync) and only then sent. A batch
+//!   leaves the spool when the learner acknowledges it (durable there). On a lost connection the
+//!   actor reconnects with exponential backoff (100 ms doubling to 5 s) and resends every spooled
+//!   batch in order; the learner deduplicates by actor id and sequence. A restarted actor (same
+//!   id, same spool) resends what its previous life had not seen acknowledged and goes on with the
+//!   next sequence number. At most `max_unacked` batches wait: then the rollout waits too.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use prost::Message;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tonic::metadata::MetadataValue;
+use tonic::transport::Channel;
+
+use hexgait_agents::buffer::Experience;
+use hexgait_agents::policy::{ActingPolicy, Draw};
+use hexgait_agents::rollout::{Acting, ThreadedTfm, VecEnv};
+use hexgait_agents::train::CheckpointMeta;
+use hexgait_agents::AgentError;
+use hexgait_core::game::FeasibilityOracle;
+use hexgait_core::terrain::Terrain;
+use hexgait_proto::v1 as pb;
+
+use crate::learner::batch_from;
+use crate::server::MAX_MESSAGE_BYTES;
+use crate::weights::{Reassembler, Weights};
+
+/// How an actor runs.
+#[derive(Debug, Clone)]
+pub struct ActorOptions {
+    /// The learner's address (`HOST:PORT` or a URI).
+    pub learner: String,
+    /// This actor's id (stable across restarts: it names the spool and the sequence stream).
+    pub id: String,
+    /// Games stepped together.
+    pub envs: usize,
+    /// Transitions per batch.
+    pub batch: usize,
+    /// Batches that may wait for acknowledgement before the rollout waits.
+    pub max_unacked: usize,
+    /// Bearer token.
+    pub token: Option<String>,
+    /// Spool folder (batches not yet acknowledged); `spool/<id>/` below it.
+    pub spool: PathBuf,
+    /// Solver threads of the in-process TFM pool.
+    pub tfm_threads: usize,
+    /// Stop after this many transitions (`None`: until stopped).
+    pub max_transitions: Option<u64>,
+}
+
+/// What went wrong in an actor.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ActorError {
+    /// The rollout failed.
+    #[error(transparent)]
+    Agent(#[from] AgentError),
+    /// The spool could not be read or written.
+    #[error("spool {path}: {source}")]
+    Spool {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The learner's description of the run is unusable.
+    #[error("the learner's run: {0}")]
+    Run(String),
+    /// The learner refused a batch (a bug or a version mismatch: it will not accept it later).
+    #[error("the learner refused batch {sequence}: {message}")]
+    Refused {
+        /// The batch.
+        sequence: u64,
+        /// The learner's message.
+        message: String,
+    },
+}
+
+fn spool_err(path: &Path) -> impl FnOnce(std::io::Error) -> ActorError + '_ {
+    move |source| ActorError::Spool {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// The batches written and not yet acknowledged, on disk and in memory.
+#[derive(Debug)]
+pub struct Spool {
+    dir: PathBuf,
+    pending: BTreeMap<u64, pb::TransitionBatch>,
+    next: u64,
+}
+
+impl Spool {
+    /// Opens `dir`, reading the batches a previous run left.
+    pub fn open(dir: &Path) -> Result<Self, ActorError> {
+        std::fs::create_dir_all(dir).map_err(spool_err(dir))?;
+        let mut pending = BTreeMap::new();
+        let mut next = std::fs::read_to_string(dir.join("next"))
+            .ok()
+            .and_then(|t| t.trim().parse::<u64>().ok())
+            .unwrap_or(0);
+        for e in std::fs::read_dir(dir).map_err(spool_err(dir))? {
+            let e = e.map_err(spool_err(dir))?;
+            let name = e.file_name().to_string_lossy().to_string();
+            let Some(seq) = name
+                .strip_prefix("batch-")
+                .and_then(|s| s.strip_suffix(".pb"))
+                .and_then(|s| s.parse::<u64>().ok())
+            else {
+                continue;
+            };
+            let bytes = std::fs::read(e.path()).map_err(spool_err(&e.path()))?;
+            match pb::TransitionBatch::decode(bytes.as_slice()) {
+                Ok(b) if b.sequence == seq => {
+                    next = next.max(seq + 1);
+                    pending.insert(seq, b);
+                }
+                // A file cut short by a crash before its rename cannot be here (renamed only
+                // when complete); anything else unreadable is skipped with a warning.
+                _ => tracing::warn!("spool file {} is unreadable; skipped", e.path().display()),
+            }
+        }
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            pending,
+            next,
+        })
+    }
+
+    /// The next sequence number.
+    pub fn next_sequence(&self) -> u64 {
+        self.next
+    }
+
+    /// Batches waiting.
+    pub fn len(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// Whether nothing waits.
+    pub fn is_empty(&self) -> bool {
+        self.pending.is_empty()
+    }
+
+    /// Writes a sealed batch (its sequence is the next one) durably.
+    pub fn add(&mut self, b: pb::TransitionBatch) -> Result<(), ActorError> {
+        use std::io::Write;
+        let seq = b.sequence;
+        let path = self.dir.join(format!("batch-{seq:016}.pb"));
+        let tmp = self.dir.join(format!("batch-{seq:016}.tmp"));
+        let mut f = std::fs::File::create(&tmp).map_err(spool_err(&tmp))?;
+        f.write_all(&b.encode_to_vec()).map_err(spool_err(&tmp))?;
+        f.sync_all().map_err(spool_err(&tmp))?;
+        std::fs::rename(&tmp, &path).map_err(spool_err(&path))?;
+        self.next = seq + 1;
+        let next = self.dir.join("next");
+        let ntmp = self.dir.join("next.tmp");
+        std::fs::write(&ntmp, self.next.to_string()).map_err(spool_err(&ntmp))?;
+        std::fs::rename(&ntmp, &next).map_err(spool_err(&next))?;
+        std::fs::File::open(&self.dir)
+            .and_then(|d| d.sync_all())
+            .map_err(spool_err(&self.dir))?;
+        self.pending.insert(seq, b);
+        Ok(())
+    }
+
+    /// Drops an acknowledged batch.
+    pub fn acknowledged(&mut self, seq: u64) -> Result<(), ActorError> {
+        if self.pending.remove(&seq).is_some() {
+            let path = self.dir.join(format!("batch-{seq:016}.pb"));
+            std::fs::remove_file(&path).map_err(spool_err(&path))?;
+        }
+        Ok(())
+    }
+
+    /// The waiting batches in order.
+    pub fn batches(&self) -> impl Iterator<Item = &pb::TransitionBatch> {
+        self.pending.values()
+    }
+}
+
+/// Counters of an actor.
+#[derive(Debug, Default)]
+pub struct ActorCounters {
+    /// Transitions the rollout made.
+    pub transitions: AtomicU64,
+    /// Transitions the learner acknowledged (new, not duplicates).
+    pub acknowledged: AtomicU64,
+    /// Batches acknowledged as duplicates (resends of what was stored already).
+    pub duplicates: AtomicU64,
+    /// The policy version acted with.
+    pub policy_version: AtomicU64,
+    /// Reconnections to the learner.
+    pub reconnects: AtomicU64,
+}
+
+/// A connected client with the token.
+pub type LearnerClient = pb::learner_client::LearnerClient<
+    tonic::service::interceptor::InterceptedService<Channel, TokenHeader>,
+>;
+
+/// Adds the bearer token to every call.
+#[derive(Clone, Debug)]
+pub struct TokenHeader(Option<MetadataValue<tonic::metadata::Ascii>>);
+
+impl tonic::service::Interceptor for TokenHeader {
+    fn call(&mut self, mut r: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
+        if let Some(t) = &self.0 {
+            r.metadata_mut().insert("authorization", t.clone());
+        }
+        Ok(r)
+    }
+}
+
+/// Connects to the learner, retrying with backoff until `stop` is set.
+pub async fn connect(
+    addr: &str,
+    token: Option<&str>,
+    stop: &AtomicBool,
+) -> Result<LearnerClient, ActorError> {
+    let uri = crate::server::endpoint(addr);
+    let header = TokenHeader(
+        token
+            .map(|t| format!("Bearer {t}").parse())
+            .transpose()
+            .map_err(|_| ActorError::Run("the token must be printable ASCII".into()))?,
+    );
+    let mut wait = Duration::from_millis(100);
+    loop {
+        let ch = Channel::from_shared(uri.clone())
+            .map_err(|e| ActorError::Run(format!("bad learner address {addr:?}: {e}")))?;
+        match ch.connect().await {
+            Ok(ch) => {
+                return Ok(
+                    pb::learner_client::LearnerClient::with_interceptor(ch, header)
+                        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+                        .max_encoding_message_size(MAX_MESSAGE_BYTES),
+                )
+            }
+            Err(e) => {
+                if stop.load(Ordering::SeqCst) {
+                    return Err(ActorError::Run(format!("stopped before connecting: {e}")));
+                }
+                tracing::info!("learner at {addr} not reachable ({e}); retrying in {wait:?}");
+                tokio::time::sleep(wait).await;
+                wait = (wait * 2).min(Duration::from_secs(5));
+            }
+        }
+    }
+}
+
+/// Asks the learner for its run.
+pub async fn describe(c: &mut LearnerClient) -> Result<CheckpointMeta, ActorError> {
+    let d = c
+        .describe(pb::DescribeRequest {})
+        .await
+        .map_err(|s| ActorError::Run(format!("Describe: {:?}: {}", s.code(), s.message())))?
+        .into_inner();
+    serde_json::from_str(&d.checkpoint_json).map_err(|e| ActorError::Run(e.to_string()))
+}
+
+/// What the delivery task and the rollout share.
+#[derive(Debug)]
+struct Outbox {
+    spool: Mutex<Spool>,
+    wake: tokio::sync::Notify,
+    space: std::sync::Condvar,
+    space_lock: Mutex<()>,
+}
+
+/// Runs an actor until `stop` is set (or its budget is used), then delivers what is spooled
+/// (giving up after `drain` when the learner is gone; the spool keeps it for the next run).
+pub async fn run_actor(
+    opts: ActorOptions,
+    stop: Arc<AtomicBool>,
+    counters: Arc<ActorCounters>,
+    drain: Duration,
+) -> Result<(), ActorError> {
+    let mut client = connect(&opts.learner, opts.token.as_deref(), &stop).await?;
+    let meta = describe(&mut client).await?;
+    let spool = Spool::open(&opts.spool.join(&opts.id))?;
+    tracing::info!(
+        "actor {}: {} on {}/{}, {} batches to resend, next sequence {}",
+        opts.id,
+        meta.method,
+        meta.field.env,
+        meta.field.piles,
+        spool.len(),
+        spool.next_sequence()
+    );
+    let outbox = Arc::new(Outbox {
+        spool: Mutex::new(spool),
+        wake: tokio::sync::Notify::new(),
+        space: std::sync::Condvar::new(),
+        space_lock: Mutex::new(()),
+    });
+    let newest: Arc<Mutex<Option<Arc<Weights>>>> = Arc::new(Mutex::new(None));
+    let weights_task = tokio::spawn(follow_weights(
+        client.clone(),
+        opts.id.clone(),
+        newest.clone(),
+        stop.clone(),
+    ));
+    let delivery = tokio::spawn(deliver(
+        client.clone(),
+        opts.clone(),
+        outbox.clone(),
+        stop.clone(),
+        counters.clone(),
+    ));
+    let rollout = {
+        let (opts, outbox, stop, counters) =
+            (opts.clone(), outbox.clone(), stop.clone(), counters.clone());
+        tokio::task::spawn_blocking(move || {
+            rollout(&opts, &meta, &outbox, &newest, &stop, &counters)
+        })
+    };
+    let rolled = rollout
+        .await
+        .map_err(|e| ActorError::Run(format!("the rollout thread failed: {e}")))?;
+    stop.store(true, Ordering::SeqCst);
+    outbox.wake.notify_one();
+    // Deliver what is left, for at most `drain`.
+    let delivered = tokio::time::timeout(drain, delivery).await;
+    weights_task.abort();
+    rolled?;
+    match delivered {
+        Ok(Ok(r)) => r,
+        Ok(Err(e)) => Err(ActorError::Run(format!("the delivery task failed: {e}"))),
+        Err(_) => {
+            tracing::warn!("learner unreachable at exit; the spool keeps the undelivered batches");
+            Ok(())
+        }
+    }
+}
+
+/// Keeps `newest` at the learner's newest weights, reconnecting as needed.
+async fn follow_weights(
+    mut client: LearnerClient,
+    id: String,
+    newest: Arc<Mutex<Option<Arc<Weights>>>>,
+    stop: Arc<AtomicBool>,
+) {
+    let mut wait = Duration::from_millis(100);
+    while !stop.load(Ordering::SeqCst) {
+        let have = newest
+            .lock()
+            .ok()
+            .and_then(|w| w.as_ref().map(|w| w.version))
+            .unwrap_or(0);
+        let req = pb::SubscribeWeightsRequest {
+            actor_id: id.clone(),
+            have_version: have,
+        };
+        match client.subscribe_weights(req).await {
+            Ok(s) => {
+                wait = Duration::from_millis(100);
+                let mut s = s.into_inner();
+                let mut re = Reassembler::default();
+                while let Ok(Some(chunk)) = s.message().await {
+                    match re.push(chunk) {
+                        Ok(Some(w)) => {
+                            if let Ok(mut n) = newest.lock() {
+                                *n = Some(Arc::new(w));
+                            }
+                        }
+                        Ok(None) => {}
+                        Err(e) => tracing::warn!("weights: {e}"),
+                    }
+                }
+            }
+            Err(e) => tracing::debug!("SubscribeWeights: {e}"),
+        }
+        tokio::time::sleep(wait).await;
+        wait = (wait * 2).min(Duration::from_secs(5));
+    }
+}
+
+/// Sends spooled batches and takes acknowledgements, reconnecting and resending on failure.
+async fn deliver(
+    mut client: LearnerClient,
+    opts: ActorOptions,
+    outbox: Arc<Outbox>,
+    stop: Arc<AtomicBool>,
+    counters: Arc<ActorCounters>,
+) -> Result<(), ActorError> {
+    let mut wait = Duration::from_millis(100);
+    loop {
+        let (tx, rx) = tokio::sync::mpsc::channel::<pb::TransitionBatch>(opts.max_unacked.max(1));
+        let resp = client
+            .push_transitions(tokio_stream::wrappers::ReceiverStream::new(rx))
+            .await;
+        let mut acks = match resp {
+            Ok(r) => r.into_inner(),
+            Err(s) => {
+                tracing::info!("PushTransitions: {}; retrying in {wait:?}", s.message());
+                if stop.load(Ordering::SeqCst)
+                    && outbox.spool.lock().map(|s| s.is_empty()).unwrap_or(true)
+                {
+                    return Ok(());
+                }
+                tokio::time::sleep(wait).await;
+                wait = (wait * 2).min(Duration::from_secs(5));
+                counters.reconnects.fetch_add(1, Ordering::Relaxed);
+                continue;
+            }
+        };
+        wait = Duration::from_millis(100);
+        // Everything spooled goes (again) first, in order; then new batches as they come.
+        let mut sent_upto: Option<u64> = None;
+        let result: Result<bool, tonic::Status> = loop {
+            let to_send: Vec<pb::TransitionBatch> = outbox
+                .spool
+                .lock()
+                .map(|s| {
+                    s.batches()
+                        .filter(|b| sent_upto.is_none_or(|u| b.sequence > u))
+                        .cloned()
+                        .collect()
+                })
+                .unwrap_or_default();
+            for b in to_send {
+                sent_upto = Some(b.sequence);
+                if tx.send(b).await.is_err() {
+                    break;
+                }
+            }
+            let empty = outbox.spool.lock().map(|s| s.is_empty()).unwrap_or(true);
+            if stop.load(Ordering::SeqCst) && empty {
+                break Ok(true);
+            }
+            tokio::select! {
+                _ = outbox.wake.notified() => {},
+                _ = tokio::time::sleep(Duration::from_millis(200)) => {},
+                ack = acks.message() => match ack {
+                    Ok(Some(a)) => {
+                        let mut s = match outbox.spool.lock() {
+                            Ok(s) => s,
+                            Err(_) => break Ok(true),
+                        };
+                        s.acknowledged(a.sequence)?;
+                        drop(s);
+                        if a.duplicate {
+                            counters.duplicates.fetch_add(1, Ordering::Relaxed);
+                        } else {
+                            counters.acknowledged.fetch_add(u64::from(a.accepted), Ordering::Relaxed);
+                        }
+                        let _g = outbox.space_lock.lock();
+                        outbox.space.notify_all();
+                    }
+                    Ok(None) => break Err(tonic::Status::unavailable("the learner closed the stream")),
+                    Err(s) => break Err(s),
+                },
+            }
+        };
+        match result {
+            Ok(_) => return Ok(()),
+            Err(s) if s.code() == tonic::Code::InvalidArgument => {
+                return Err(ActorError::Refused {
+                    sequence: sent_upto.unwrap_or(0),
+                    message: s.message().into(),
+                })
+            }
+            Err(s) => {
+                tracing::info!("the learner stream ended ({}); reconnecting", s.message());
+                counters.reconnects.fetch_add(1, Ordering::Relaxed);
+                tokio::time::sleep(wait).await;
+                wait = (wait * 2).min(Duration::from_secs(5));
+            }
+        }
+    }
+}
+
+/// The rollout thread: steps the games, seals batches into the spool.
+fn rollout(
+    opts: &ActorOptions,
+    meta: &CheckpointMeta,
+    outbox: &Outbox,
+    newest: &Mutex<Option<Arc<Weights>>>,
+    stop: &AtomicBool,
+    counters: &ActorCounters,
+) -> Result<(), ActorError> {
+    let method = meta.method;
+    let terrain = Arc::new(Terrain::from_data(meta.terrain.clone()).map_err(AgentError::from)?);
+    // The actor's own streams: the run seed mixed with a hash of its id.
+    let salt = opts.id.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
+    });
+    let stream = meta.seed ^ salt;
+    let mut env = VecEnv::training(method, &meta.model, terrain, opts.envs.max(1), stream)?;
+    let mut oracle: Box<dyn FeasibilityOracle> = Box::new(ThreadedTfm::new(
+        meta.model
+            .build_tfm(method.gait())
+            .map_err(AgentError::from)?,
+        opts.tfm_threads,
+    ));
+    let mut policy = ActingPolicy::new(method.net_shape(), &meta.agent.sac, tch::Device::Cpu)?;
+    let mut warm_rng = ChaCha8Rng::seed_from_u64(stream ^ 0x3a2d);
+    let mut act_rng = ChaCha8Rng::seed_from_u64(stream ^ 0xac75);
+    let mut rows: Vec<Experience> = Vec::with_capacity(opts.batch);
+    let mut episodes = Vec::new();
+    let mut made = 0u64;
+    while !stop.load(Ordering::SeqCst) {
+        if opts.max_transitions.is_some_and(|m| made >= m) {
+            break;
+        }
+        let latest = newest.lock().ok().and_then(|w| w.clone());
+        if let Some(w) = latest.filter(|w| w.version != policy.version()) {
+            policy.load_weights(w.version, &w.bytes)?;
+            counters.policy_version.store(w.version, Ordering::Relaxed);
+        }
+        let acting = if policy.version() <= 1 {
+            Acting::Random(&mut warm_rng)
+        } else {
+            Acting::Policy(policy.as_ref(), Draw::Sample(&mut act_rng))
+        };
+        for s in env.step(acting, oracle.as_mut())? {
+            if let (Some(r), Some(end)) = (s.finished, s.end) {
+                episodes.push(pb::EpisodeSummary {
+                    steps: r.steps as u32,
+                    distance_mm: r.distance_mm,
+                    total_reward: r.total_reward.unwrap_or(0.0),
+                    success: r.success,
+                    remaining_mm: end.remaining_mm,
+                    feasible_share: end.feasible_share,
+                });
+            }
+            rows.push(s.experience);
+            made += 1;
+            counters.transitions.fetch_add(1, Ordering::Relaxed);
+            if rows.len() >= opts.batch {
+                seal(
+                    opts,
+                    method,
+                    &policy,
+                    &mut rows,
+                    &mut episodes,
+                    outbox,
+                    stop,
+                )?;
+            }
+        }
+    }
+    if !rows.is_empty() {
+        seal(
+            opts,
+            method,
+            &policy,
+            &mut rows,
+            &mut episodes,
+            outbox,
+            stop,
+        )?;
+    }
+    Ok(())
+}
+
+fn seal(
+    opts: &ActorOptions,
+    method: hexgait_agents::Method,
+    policy: &ActingPolicy,
+    rows: &mut Vec<Experience>,
+    episodes: &mut Vec<pb::EpisodeSummary>,
+    outbox: &Outbox,
+    stop: &AtomicBool,
+) -> Result<(), ActorError> {
+    // Wait for room (bounded unacknowledged batches), unless stopping.
+    loop {
+        let full = outbox
+            .spool
+            .lock()
+            .map(|s| s.len() >= opts.max_unacked.max(1))
+            .unwrap_or(false);
+        if !full || stop.load(Ordering::SeqCst) {
+            break;
+        }
+        let g = outbox
+            .space_lock
+            .lock()
+            .map_err(|_| ActorError::Run("lock".into()))?;
+        let _ = outbox.space.wait_timeout(g, Duration::from_millis(100));
+    }
+    let mut s = outbox
+        .spool
+        .lock()
+        .map_err(|_| ActorError::Run("the spool lock is poisoned".into()))?;
+    let b = batch_from(
+        &opts.id,
+        s.next_sequence(),
+        method,
+        policy.version(),
+        rows,
+        std::mem::take(episodes),
+    );
+    s.add(b)?;
+    drop(s);
+    rows.clear();
+    outbox.wake.notify_one();
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_spool_keeps_unacknowledged_batches_and_the_next_sequence_across_reopening() {
+        let d = std::env::temp_dir().join(format!("hexgait-spool-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        let mut sut = Spool::open(&d).unwrap();
+        assert_eq!(sut.next_sequence(), 0);
+        for seq in 0..3 {
+            sut.add(pb::TransitionBatch {
+                actor_id: "a".into(),
+                sequence: seq,
+                count: 1,
+                ..Default::default()
+            })
+            .unwrap();
+        }
+        sut.acknowledged(1).unwrap();
+        drop(sut);
+        let sut = Spool::open(&d).unwrap();
+        let left: Vec<u64> = sut.batches().map(|b| b.sequence).collect();
+        assert_eq!(left, vec![0, 2]);
+        assert_eq!(sut.next_sequence(), 3);
+        // With every batch acknowledged the next sequence still goes on.
+        let mut sut = sut;
+        sut.acknowledged(0).unwrap();
+        sut.acknowledged(2).unwrap();
+        drop(sut);
+        assert_eq!(Spool::open(&d).unwrap().next_sequence(), 3);
+    }
+}

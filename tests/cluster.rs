@@ -1,0 +1,280 @@
+//! The service as processes on 127.0.0.1: one `hexgait learner`, `hexgait actor`s, real gRPC,
+//! real libtorch, real Clarabel (the actors' in-process TFM pool). Kill -9 an actor or the
+//! learner: nothing acknowledged is lost, nothing is counted twice, the actors reconnect.
+
+use std::io::{BufRead, BufReader, Read};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use hexgait_learner::replay_log::{LogOptions, ReplayLog};
+use hexgait_proto::v1 as pb;
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_hexgait")
+}
+
+fn root(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("hexgait-cluster-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::write(
+        d.join("agent.json"),
+        r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
+            "train": {"warmup": 100, "update_ratio": 0.1, "buffer_size": 100000,
+                      "torch_threads": 1, "checkpoint_secs": 2}}"#,
+    )
+    .unwrap();
+    d
+}
+
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Starts `hexgait learner` in `dir/run`, on `listen`; returns it and its address.
+fn learner(dir: &Path, listen: &str, resume: bool) -> (Proc, String) {
+    let mut cmd = Command::new(bin());
+    cmd.args([
+        "learner", "--env", "e1", "--piles", "300", "--listen", listen,
+    ])
+    .args([
+        "--out",
+        dir.join("run").to_str().unwrap(),
+        "--publish-every",
+        "5",
+    ])
+    .env_remove("HEXGAIT_TOKEN")
+    .stdout(Stdio::piped())
+    .stderr(Stdio::null());
+    if resume {
+        cmd.arg("--resume");
+    } else {
+        cmd.args(["--agent-config", dir.join("agent.json").to_str().unwrap()]);
+    }
+    let mut child = cmd.spawn().unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let addr = line
+        .split_whitespace()
+        .find(|w| w.starts_with("127.0.0.1:"))
+        .unwrap_or_else(|| panic!("no address in {line:?}"))
+        .to_string();
+    (Proc(child), addr)
+}
+
+fn actor(dir: &Path, addr: &str, id: &str, max: u64) -> Proc {
+    let child = Command::new(bin())
+        .args([
+            "actor",
+            "--learner",
+            addr,
+            "--id",
+            id,
+            "--envs",
+            "4",
+            "--batch",
+            "50",
+        ])
+        .args(["--tfm-threads", "1", "--max-transitions", &max.to_string()])
+        .args(["--spool", dir.join("spool").to_str().unwrap()])
+        .env_remove("HEXGAIT_TOKEN")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    Proc(child)
+}
+
+/// Waits for an actor to finish; its final line's numbers.
+fn finish(mut p: Proc, within: Duration) -> (u64, u64, u64) {
+    let t0 = Instant::now();
+    loop {
+        if let Some(st) = p.0.try_wait().unwrap() {
+            assert!(st.success(), "the actor failed: {st:?}");
+            break;
+        }
+        assert!(
+            t0.elapsed() < within,
+            "the actor did not finish in {within:?}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let mut out = String::new();
+    p.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
+    let nums: Vec<u64> = out
+        .split(|c: char| !c.is_ascii_digit())
+        .filter_map(|w| w.parse().ok())
+        .collect();
+    // "actor done: M transitions made, A acknowledged, D duplicate batches, policy version V"
+    assert!(nums.len() >= 4, "{out}");
+    (nums[0], nums[1], nums[3])
+}
+
+fn rt() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap()
+}
+
+fn status(addr: &str) -> pb::StatusReply {
+    rt().block_on(async {
+        let mut c = pb::learner_client::LearnerClient::connect(format!("http://{addr}"))
+            .await
+            .unwrap();
+        c.status(pb::StatusRequest {}).await.unwrap().into_inner()
+    })
+}
+
+fn wait_for(
+    addr: &str,
+    what: &str,
+    within: Duration,
+    f: impl Fn(&pb::StatusReply) -> bool,
+) -> pb::StatusReply {
+    let t0 = Instant::now();
+    loop {
+        let s = status(addr);
+        if f(&s) {
+            return s;
+        }
+        assert!(t0.elapsed() < within, "{what}: {s:?}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn stop(mut p: Proc) {
+    let _ = Command::new("kill")
+        .args(["-TERM", &p.0.id().to_string()])
+        .status();
+    let t0 = Instant::now();
+    while p.0.try_wait().unwrap().is_none() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the learner did not stop"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Each actor's sequences in the learner's log, and the transitions per actor.
+fn logged(dir: &Path) -> std::collections::BTreeMap<String, (Vec<u64>, u64)> {
+    let mut out: std::collections::BTreeMap<String, (Vec<u64>, u64)> = Default::default();
+    ReplayLog::open(
+        &dir.join("run").join("replay"),
+        LogOptions::default(),
+        |b| {
+            let e = out.entry(b.actor_id.clone()).or_default();
+            e.0.push(b.sequence);
+            e.1 += u64::from(b.count);
+        },
+    )
+    .unwrap();
+    out
+}
+
+fn contiguous(seqs: &[u64]) -> bool {
+    let mut s = seqs.to_vec();
+    s.sort();
+    s.iter().enumerate().all(|(i, &q)| q == i as u64)
+}
+
+#[test]
+fn two_actors_train_a_learner_and_the_replay_holds_exactly_what_was_acknowledged() {
+    let dir = root("two");
+    let (l, addr) = learner(&dir, "127.0.0.1:0", false);
+    let (a, b) = (
+        actor(&dir, &addr, "a0", 3000),
+        actor(&dir, &addr, "a1", 3000),
+    );
+    let (made_a, acked_a, version_a) = finish(a, Duration::from_secs(240));
+    let (made_b, acked_b, version_b) = finish(b, Duration::from_secs(240));
+    assert_eq!((made_a, acked_a, made_b, acked_b), (3000, 3000, 3000, 3000));
+    let s = wait_for(&addr, "the replay", Duration::from_secs(30), |s| {
+        s.replay_size >= 6000
+    });
+    assert_eq!(s.transitions_received, 6000);
+    assert_eq!(s.replay_size, 6000);
+    assert!(s.updates > 0, "the learner updated");
+    assert!(
+        version_a > 1 && version_b > 1,
+        "weights reached both actors: {version_a} {version_b}"
+    );
+    stop(l);
+    let log = logged(&dir);
+    assert_eq!(log.len(), 2);
+    for (id, (seqs, n)) in &log {
+        assert!(contiguous(seqs), "{id}: {seqs:?}");
+        assert_eq!(*n, 3000, "{id}");
+    }
+}
+
+#[test]
+fn a_killed_actor_restarted_resends_its_spool_and_nothing_is_lost_or_counted_twice() {
+    let dir = root("actor-kill");
+    let (l, addr) = learner(&dir, "127.0.0.1:0", false);
+    let mut a = actor(&dir, &addr, "a0", 100_000);
+    wait_for(&addr, "first batches", Duration::from_secs(120), |s| {
+        s.transitions_received >= 300
+    });
+    a.0.kill().unwrap();
+    a.0.wait().unwrap();
+    let before = status(&addr).transitions_received;
+    // The same id and spool: it resends what was not acknowledged, then goes on.
+    let (_, acked, _) = finish(actor(&dir, &addr, "a0", 200), Duration::from_secs(240));
+    let s = wait_for(&addr, "the replay", Duration::from_secs(30), |s| {
+        s.replay_size >= s.transitions_received
+    });
+    assert!(s.transitions_received >= before + 200, "{s:?}");
+    assert_eq!(s.transitions_received, before + acked);
+    stop(l);
+    let log = logged(&dir);
+    let (seqs, n) = &log["a0"];
+    assert!(contiguous(seqs), "a sequence is missing or twice: {seqs:?}");
+    assert_eq!(*n, s.transitions_received);
+}
+
+#[test]
+fn a_killed_learner_resumes_with_its_replay_and_the_actors_reconnect_by_themselves() {
+    let dir = root("learner-kill");
+    let (mut l, addr) = learner(&dir, "127.0.0.1:0", false);
+    let a = actor(&dir, &addr, "a0", 1500);
+    let s = wait_for(&addr, "first batches", Duration::from_secs(120), |s| {
+        s.transitions_received >= 300 && s.updates > 0
+    });
+    std::thread::sleep(Duration::from_millis(2500)); // a periodic checkpoint (every 2 s)
+    let before = status(&addr);
+    assert!(before.transitions_received >= s.transitions_received);
+    l.0.kill().unwrap();
+    l.0.wait().unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    let (l, addr2) = learner(&dir, &addr, true);
+    assert_eq!(addr2, addr);
+    let after = status(&addr);
+    assert!(
+        after.transitions_received >= before.transitions_received,
+        "{after:?} {before:?}"
+    );
+    assert!(
+        after.policy_version > 1,
+        "the policy version comes back from the checkpoint"
+    );
+    let (made, _, _) = finish(a, Duration::from_secs(240));
+    assert_eq!(made, 1500);
+    let s = wait_for(&addr, "the replay", Duration::from_secs(30), |s| {
+        s.replay_size >= 1500
+    });
+    assert_eq!(s.transitions_received, 1500, "every transition once");
+    assert_eq!(s.replay_size, 1500);
+    stop(l);
+    let log = logged(&dir);
+    assert!(contiguous(&log["a0"].0));
+}
