@@ -266,7 +266,10 @@ fn weights_reach_a_subscriber_with_increasing_versions_that_load_into_a_policy()
         assert!(versions.windows(2).all(|v| v[0] < v[1]), "{versions:?}");
         assert_eq!(policy.version(), *versions.last().unwrap());
         let s = status(&mut c).await;
-        assert!(s.updates > 0 && s.policy_version >= *versions.last().unwrap());
+        assert!(
+            s.updates > 0 && s.policy_version >= *versions.last().unwrap(),
+            "{s:?} {versions:?}"
+        );
         assert!(s.actors_connected >= 1);
         // The learner plans with its newest policy.
         let mut planner =

@@ -600,6 +600,7 @@ impl LearnerProcess {
             .map(|a| a.len() as u32)
             .unwrap_or(0);
         s.transitions_received = self.shared.received.load(Ordering::SeqCst);
+        s.policy_version = self.weights.borrow().as_ref().map_or(0, |w| w.version);
         s
     }
 
@@ -990,6 +991,8 @@ impl pb::learner_server::Learner for LearnerService {
             .map(|a| a.len() as u32)
             .unwrap_or(0);
         s.transitions_received = self.shared.received.load(Ordering::SeqCst);
+        // The broadcast itself, not the trainer's last snapshot, says which version is out.
+        s.policy_version = self.weights.borrow().as_ref().map_or(0, |w| w.version);
         Ok(Response::new(s))
     }
 
