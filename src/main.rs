@@ -237,6 +237,48 @@ enum Command {
         #[arg(long, default_value_t = 25)]
         publish_every: u64,
     },
+    /// One machine, one command: the learner and N actors as processes, one progress view,
+    /// restarts of a role that dies, Ctrl-C stops everything cleanly leaving a checkpoint.
+    Up {
+        /// Actor processes.
+        #[arg(long, default_value_t = 1)]
+        actors: usize,
+        /// The learner's address (port 0: a free one).
+        #[arg(long, default_value = "127.0.0.1:50051")]
+        listen: std::net::SocketAddr,
+        /// hybrid-masac, masac, sac-free, sac-tripod or hfg-drl [default: hybrid-masac].
+        #[arg(long)]
+        method: Option<String>,
+        #[command(flatten)]
+        field: FieldArgs,
+        /// Wall-clock budget [minutes].
+        #[arg(long)]
+        minutes: Option<f64>,
+        /// Budget in training episodes (total).
+        #[arg(long)]
+        episodes: Option<u64>,
+        /// Run folder (the learner's checkpoint and replay log, the actors' spool).
+        #[arg(long)]
+        out: PathBuf,
+        /// Continue the run saved in --out.
+        #[arg(long)]
+        resume: bool,
+        /// Learner and schedule parameters (JSON, any subset of `hexgait agent-config`).
+        #[arg(long, value_name = "FILE")]
+        agent_config: Option<PathBuf>,
+        /// Games per actor.
+        #[arg(long, default_value_t = 16)]
+        envs: usize,
+        /// Transitions per batch.
+        #[arg(long, default_value_t = 256)]
+        batch: usize,
+        /// Feasibility solver threads per actor.
+        #[arg(long, default_value_t = 1)]
+        tfm_threads: usize,
+        /// Bearer token between the roles (or set HEXGAIT_TOKEN).
+        #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
+        token: Option<String>,
+    },
     /// The actor role: plays the learner's run (many games, the newest policy) and streams the
     /// transitions to it; unacknowledged batches wait in a spool and are resent after a restart.
     Actor {
@@ -567,6 +609,65 @@ fn main() -> Result<()> {
             listen,
             token,
         } => hexgait::service::serve(&checkpoint, listen, token)?,
+        Command::Up {
+            actors,
+            listen,
+            method,
+            field,
+            minutes,
+            episodes,
+            out,
+            resume,
+            agent_config,
+            envs,
+            batch,
+            tfm_threads,
+            token,
+        } => {
+            positive("actors", actors)?;
+            positive("envs", envs)?;
+            positive("batch", batch)?;
+            minutes.map(hexgait::positive_minutes).transpose()?;
+            if minutes.is_none() && episodes.is_none() {
+                anyhow::bail!("give a budget: --minutes and/or --episodes");
+            }
+            let given_method = method
+                .as_deref()
+                .map(hexgait_agents::Method::parse)
+                .transpose()?;
+            let run = hexgait::learn::TrainArgs {
+                method: given_method.unwrap_or(hexgait_agents::Method::HybridMasac),
+                field: field.spec()?,
+                seed: field.run_seed(),
+                given: hexgait::learn::Given {
+                    method: given_method,
+                    field: field.given(),
+                    model_config: cli.config.is_some(),
+                },
+                budget: hexgait_agents::train::Budget {
+                    seconds: minutes.map(|m| m * 60.0),
+                    episodes,
+                },
+                out,
+                resume,
+                init: None,
+                agent: agent_config,
+                pairs: 0,
+                pair_seed: 0,
+                policy: EvalPolicy::Stochastic,
+                progress: true,
+            };
+            hexgait::service::up(&hexgait::service::UpArgs {
+                run,
+                config: cli.config.clone(),
+                actors,
+                listen,
+                envs,
+                batch,
+                tfm_threads,
+                token,
+            })?
+        }
         Command::Actor {
             learner,
             id,

@@ -1,0 +1,114 @@
+//! `hexgait up` on one machine: the learner and two actors as processes, a killed actor started
+//! again, Ctrl-C (SIGINT) stops everything and leaves a checkpoint that counts the episodes.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+#[test]
+fn up_restarts_a_killed_actor_and_stops_cleanly_on_ctrl_c_leaving_a_checkpoint() {
+    let root = std::env::temp_dir().join(format!("hexgait-up-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    std::fs::create_dir_all(&root).unwrap();
+    let agent = root.join("agent.json");
+    std::fs::write(
+        &agent,
+        r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
+            "train": {"warmup": 100, "update_ratio": 0.1, "buffer_size": 100000,
+                      "torch_threads": 1}}"#,
+    )
+    .unwrap();
+    let out = root.join("run");
+    let mut up = Command::new(env!("CARGO_BIN_EXE_hexgait"))
+        .args(["up", "--actors", "2", "--env", "e1", "--piles", "300"])
+        .args([
+            "--listen",
+            "127.0.0.1:0",
+            "--minutes",
+            "5",
+            "--envs",
+            "4",
+            "--batch",
+            "50",
+        ])
+        .args([
+            "--out",
+            out.to_str().unwrap(),
+            "--agent-config",
+            agent.to_str().unwrap(),
+        ])
+        .env_remove("HEXGAIT_TOKEN")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let (tx, rx) = mpsc::channel::<String>();
+    let err = up.stderr.take().unwrap();
+    std::thread::spawn(move || {
+        for l in BufReader::new(err).lines().map_while(Result::ok) {
+            let _ = tx.send(l);
+        }
+    });
+    let wait_line = |what: &str, within: Duration| {
+        let t0 = Instant::now();
+        loop {
+            let left = within.saturating_sub(t0.elapsed());
+            match rx.recv_timeout(left) {
+                Ok(l) if l.contains(what) => return l,
+                Ok(_) => {}
+                Err(_) => panic!("no line with {what:?} within {within:?}"),
+            }
+        }
+    };
+    wait_line("hexgait up: learner on", Duration::from_secs(60));
+    // Wait until the actors have delivered something (an acknowledgement line or the learner's).
+    std::thread::sleep(Duration::from_secs(3));
+    let pids = Command::new("pgrep")
+        .args([
+            "-f",
+            &format!("actor-0 --spool {}", out.join("spool").display()),
+        ])
+        .output()
+        .unwrap();
+    let pid = String::from_utf8_lossy(&pids.stdout)
+        .split_whitespace()
+        .next()
+        .expect("actor-0 runs")
+        .to_string();
+    Command::new("kill").args(["-KILL", &pid]).status().unwrap();
+    wait_line("actor-0 died; restarting", Duration::from_secs(30));
+    std::thread::sleep(Duration::from_secs(2));
+    Command::new("kill")
+        .args(["-INT", &up.id().to_string()])
+        .status()
+        .unwrap();
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(s) = up.try_wait().unwrap() {
+            break s;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(120), "up did not stop");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(status.success(), "{status:?}");
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("checkpoint.json")).unwrap())
+            .unwrap();
+    assert!(
+        meta["counters"]["transitions"].as_u64().unwrap() > 0,
+        "{meta}"
+    );
+    assert_eq!(meta["method"], "hybrid-masac");
+    // No role is left running.
+    let left = Command::new("pgrep")
+        .args(["-f", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        left.stdout.is_empty(),
+        "left running: {}",
+        String::from_utf8_lossy(&left.stdout)
+    );
+    std::fs::remove_dir_all(&root).ok();
+}
