@@ -113,18 +113,15 @@ pub type StatusSnapshot = pb::StatusReply;
 struct Shared {
     status: Mutex<StatusSnapshot>,
     actors: Mutex<HashMap<String, usize>>,
-    owed: AtomicU64,
     /// Transitions durably stored (the writer counts them when it acknowledges).
     received: AtomicU64,
+    /// Updates done (the trainer counts them).
+    updates: AtomicU64,
     stop: AtomicBool,
     failed: Mutex<Option<String>>,
 }
 
 impl Shared {
-    fn owed(&self) -> f64 {
-        f64::from_bits(self.owed.load(Ordering::Relaxed))
-    }
-
     fn fail(&self, why: String) {
         tracing::error!("{why}");
         if let Ok(mut f) = self.failed.lock() {
@@ -530,6 +527,15 @@ impl LearnerProcess {
         let model = trainer.meta.model.clone();
         let agent = trainer.meta.agent.clone();
         let received = trainer.meta.counters.transitions;
+        let updates0 = trainer.meta.counters.updates;
+        // What the writer holds the learner to: updates earned by what it has acknowledged,
+        // as the trainer's rate limiter will count them once inserted.
+        let pace = Pace {
+            ratio: t.update_ratio,
+            start: if fresh { min_size as u64 } else { received },
+            updates0,
+            max_owed: opts.max_owed_updates,
+        };
         let mut first = StatusSnapshot {
             method: method.name().into(),
             ..Default::default()
@@ -538,8 +544,8 @@ impl LearnerProcess {
         let shared = Arc::new(Shared {
             status: Mutex::new(first),
             actors: Mutex::new(HashMap::new()),
-            owed: AtomicU64::new(0f64.to_bits()),
             received: AtomicU64::new(received),
+            updates: AtomicU64::new(updates0),
             stop: AtomicBool::new(false),
             failed: Mutex::new(None),
         });
@@ -548,10 +554,10 @@ impl LearnerProcess {
         let stopped = Arc::new(tokio::sync::Notify::new());
         let w = {
             let shared = shared.clone();
-            let max_owed = opts.max_owed_updates;
+
             std::thread::Builder::new()
                 .name("replay-writer".into())
-                .spawn(move || writer_loop(log, writer_rx, train_tx, &shared, max_owed))
+                .spawn(move || writer_loop(log, writer_rx, train_tx, &shared, pace))
                 .map_err(|e| AgentError::io(out, e))?
         };
         let tr = {
@@ -649,16 +655,38 @@ impl LearnerProcess {
     }
 }
 
+/// The update-to-data ratio the writer holds the learner to.
+#[derive(Debug, Clone, Copy)]
+struct Pace {
+    ratio: f64,
+    /// Acknowledged transitions from which updates are earned.
+    start: u64,
+    /// Updates done when the process started.
+    updates0: u64,
+    max_owed: f64,
+}
+
+impl Pace {
+    /// Updates earned by the acknowledged transitions and not done yet. Counted from what was
+    /// acknowledged, not from what the trainer has inserted, so a burst of batches is held back
+    /// before it is taken (the trainer inserts them a little later).
+    fn owed(&self, shared: &Shared) -> f64 {
+        let received = shared.received.load(Ordering::SeqCst);
+        let done = shared.updates.load(Ordering::SeqCst) - self.updates0;
+        received.saturating_sub(self.start) as f64 * self.ratio - done as f64
+    }
+}
+
 fn writer_loop(
     mut log: ReplayLog,
     rx: mpsc::Receiver<Incoming>,
     train: mpsc::Sender<pb::TransitionBatch>,
     shared: &Shared,
-    max_owed: f64,
+    pace: Pace,
 ) {
     loop {
         // Back-pressure: while the learner is far behind, do not take more.
-        while shared.owed() > max_owed && !shared.stop.load(Ordering::SeqCst) {
+        while pace.owed(shared) > pace.max_owed && !shared.stop.load(Ordering::SeqCst) {
             std::thread::sleep(Duration::from_millis(5));
         }
         let Ok(first) = rx.recv_timeout(Duration::from_millis(100)) else {
@@ -674,7 +702,7 @@ fn writer_loop(
         };
         let mut group = vec![first];
         let mut bytes = 0usize;
-        while bytes < (32 << 20) {
+        while bytes < (32 << 20) && pace.owed(shared) <= pace.max_owed {
             match rx.try_recv() {
                 Ok(i) => {
                     bytes += i.batch.obs.len() * 2;
@@ -779,15 +807,15 @@ fn trainer_loop(
                 let b = t.buffer.sample(&mut t.batch_rng, batch, device)?;
                 t.learner.update(&b)?;
                 t.meta.counters.updates += 1;
+                shared
+                    .updates
+                    .store(t.meta.counters.updates, Ordering::SeqCst);
                 since_publish += 1;
             }
             if since_publish >= opts.publish_every {
                 t.publish(wtx)?;
                 since_publish = 0;
             }
-            shared
-                .owed
-                .store(t.limiter.owed().to_bits(), Ordering::Relaxed);
             t.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
             let dt = last_rate.0.elapsed().as_secs_f64();
             if dt >= 1.0 {
