@@ -16,6 +16,11 @@ for comp in rustfmt clippy; do
 done
 echo "== libtorch"
 ./scripts/libtorch.sh
+echo "== grpcio-tools (the Python client test)"
+venv_py="${HEXGAIT_VENV:-$PWD/.venv}/bin/python"
+if ! "$venv_py" -c "import grpc, grpc_tools" 2>/dev/null; then
+  "$venv_py" -m pip install --quiet --disable-pip-version-check grpcio grpcio-tools
+fi
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
 echo "== cargo clippy"

@@ -294,8 +294,9 @@ enum Command {
         /// Transitions per batch sent.
         #[arg(long, default_value_t = 256)]
         batch: usize,
-        /// Batches that may wait for acknowledgement before the rollout waits.
-        #[arg(long, default_value_t = 64)]
+        /// Batches that may wait for acknowledgement before the rollout waits (small keeps the
+        /// actor's data fresh when the learner paces it).
+        #[arg(long, default_value_t = 8)]
         max_unacked: usize,
         /// Spool folder (unacknowledged batches, per actor id).
         #[arg(long, default_value = "spool")]

@@ -96,7 +96,6 @@ fn main() {
         let t0 = Instant::now();
         let tasks: Vec<_> = (0..32u64)
             .map(|k| {
-                let addr = addr;
                 tokio::spawn(async move {
                     let mut c = pb::planner_client::PlannerClient::connect(format!("http://{addr}"))
                         .await

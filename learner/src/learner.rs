@@ -671,7 +671,12 @@ impl Pace {
     /// acknowledged, not from what the trainer has inserted, so a burst of batches is held back
     /// before it is taken (the trainer inserts them a little later).
     fn owed(&self, shared: &Shared) -> f64 {
-        let received = shared.received.load(Ordering::SeqCst);
+        self.owed_with(shared, 0)
+    }
+
+    /// [`Pace::owed`] once `extra` more transitions are acknowledged.
+    fn owed_with(&self, shared: &Shared, extra: u64) -> f64 {
+        let received = shared.received.load(Ordering::SeqCst) + extra;
         let done = shared.updates.load(Ordering::SeqCst) - self.updates0;
         received.saturating_sub(self.start) as f64 * self.ratio - done as f64
     }
@@ -700,12 +705,15 @@ fn writer_loop(
             }
             continue;
         };
+        let mut extra = u64::from(first.batch.count);
         let mut group = vec![first];
         let mut bytes = 0usize;
-        while bytes < (32 << 20) && pace.owed(shared) <= pace.max_owed {
+        // A group holds what waits, up to 32 MB and what the pace allows.
+        while bytes < (32 << 20) && pace.owed_with(shared, extra) <= pace.max_owed {
             match rx.try_recv() {
                 Ok(i) => {
                     bytes += i.batch.obs.len() * 2;
+                    extra += u64::from(i.batch.count);
                     group.push(i);
                 }
                 Err(_) => break,
