@@ -69,6 +69,60 @@ impl FieldArgs {
     }
 }
 
+/// What names a training run: `train`, `learner` and `up` take the same flags.
+#[derive(Args, Clone)]
+struct RunFlags {
+    /// hybrid-masac, masac, sac-free, sac-tripod or hfg-drl [default: hybrid-masac].
+    #[arg(long)]
+    method: Option<String>,
+    #[command(flatten)]
+    field: FieldArgs,
+    /// Run folder: checkpoint.json, weights, curve.json (and eval.json after `train`; replay/
+    /// and spool/ of the service).
+    #[arg(long)]
+    out: PathBuf,
+    /// Continue the run saved in --out (flags that would change it are refused).
+    #[arg(long)]
+    resume: bool,
+    /// Learner and schedule parameters (JSON, any subset of `hexgait agent-config`).
+    #[arg(long, value_name = "FILE")]
+    agent_config: Option<PathBuf>,
+}
+
+impl RunFlags {
+    /// The run as `hexgait::learn::train` takes it, with no evaluation and no progress bar.
+    fn train_args(
+        self,
+        model_config: bool,
+        budget: hexgait_agents::train::Budget,
+    ) -> Result<hexgait::learn::TrainArgs> {
+        let given_method = self
+            .method
+            .as_deref()
+            .map(hexgait_agents::Method::parse)
+            .transpose()?;
+        Ok(hexgait::learn::TrainArgs {
+            method: given_method.unwrap_or(hexgait_agents::Method::HybridMasac),
+            field: self.field.spec()?,
+            seed: self.field.run_seed(),
+            given: hexgait::learn::Given {
+                method: given_method,
+                field: self.field.given(),
+                model_config,
+            },
+            budget,
+            out: self.out,
+            resume: self.resume,
+            init: None,
+            agent: self.agent_config,
+            pairs: 0,
+            pair_seed: 0,
+            policy: EvalPolicy::Stochastic,
+            progress: false,
+        })
+    }
+}
+
 #[derive(Args, Clone)]
 struct PairArgs {
     /// Start/target pairs.
@@ -107,29 +161,17 @@ struct OtherField {
 enum Command {
     /// Train a learned method (Hybrid-MASAC by default) on one field, checkpoint, then evaluate.
     Train {
-        /// hybrid-masac, masac, sac-free, sac-tripod or hfg-drl [default: hybrid-masac].
-        #[arg(long)]
-        method: Option<String>,
         #[command(flatten)]
-        field: FieldArgs,
+        run: RunFlags,
         /// Wall-clock budget of this invocation [minutes].
         #[arg(long)]
         minutes: Option<f64>,
         /// Budget in training episodes (totals, counting earlier invocations of a resumed run).
         #[arg(long)]
         episodes: Option<u64>,
-        /// Run folder: checkpoint.json, weights, curve.json, eval.json.
-        #[arg(long)]
-        out: PathBuf,
-        /// Continue the run saved in --out.
-        #[arg(long)]
-        resume: bool,
         /// Fine-tune the policy of this checkpoint on the field given (Table 5).
         #[arg(long, value_name = "DIR")]
         init: Option<PathBuf>,
-        /// Learner and schedule parameters (JSON, any subset of `hexgait agent-config`).
-        #[arg(long, value_name = "FILE")]
-        agent_config: Option<PathBuf>,
         #[command(flatten)]
         pairs: PairArgs,
         /// Skip the evaluation after training.
@@ -207,20 +249,8 @@ enum Command {
     /// The learner role: replay buffer with a durable log, updates, weight broadcast, Status and
     /// Plan over gRPC; actors (`hexgait actor`, or any client of proto/) push transitions to it.
     Learner {
-        /// hybrid-masac, masac, sac-free, sac-tripod or hfg-drl [default: hybrid-masac].
-        #[arg(long)]
-        method: Option<String>,
         #[command(flatten)]
-        field: FieldArgs,
-        /// Run folder: checkpoint.json, weights, curve.json, replay/ (the log).
-        #[arg(long)]
-        out: PathBuf,
-        /// Continue the run saved in --out (its replay log refills the buffer).
-        #[arg(long)]
-        resume: bool,
-        /// Learner and schedule parameters (JSON, any subset of `hexgait agent-config`).
-        #[arg(long, value_name = "FILE")]
-        agent_config: Option<PathBuf>,
+        run: RunFlags,
         /// Address to listen on (port 0: a free port, printed on the first line).
         #[arg(long, default_value = "127.0.0.1:50051")]
         listen: std::net::SocketAddr,
@@ -246,26 +276,14 @@ enum Command {
         /// The learner's address (port 0: a free one).
         #[arg(long, default_value = "127.0.0.1:50051")]
         listen: std::net::SocketAddr,
-        /// hybrid-masac, masac, sac-free, sac-tripod or hfg-drl [default: hybrid-masac].
-        #[arg(long)]
-        method: Option<String>,
         #[command(flatten)]
-        field: FieldArgs,
+        run: RunFlags,
         /// Wall-clock budget [minutes].
         #[arg(long)]
         minutes: Option<f64>,
         /// Budget in training episodes (total).
         #[arg(long)]
         episodes: Option<u64>,
-        /// Run folder (the learner's checkpoint and replay log, the actors' spool).
-        #[arg(long)]
-        out: PathBuf,
-        /// Continue the run saved in --out.
-        #[arg(long)]
-        resume: bool,
-        /// Learner and schedule parameters (JSON, any subset of `hexgait agent-config`).
-        #[arg(long, value_name = "FILE")]
-        agent_config: Option<PathBuf>,
         /// Games per actor.
         #[arg(long, default_value_t = 16)]
         envs: usize,
@@ -407,14 +425,10 @@ fn main() -> Result<()> {
     let stdout = std::io::stdout();
     match cli.command {
         Command::Train {
-            method,
-            field,
+            run,
             minutes,
             episodes,
-            out,
-            resume,
             init,
-            agent_config,
             pairs:
                 PairArgs {
                     pairs,
@@ -423,32 +437,18 @@ fn main() -> Result<()> {
                 },
             no_eval,
         } => {
-            let given_method = method
-                .as_deref()
-                .map(hexgait_agents::Method::parse)
-                .transpose()?;
             minutes.map(hexgait::positive_minutes).transpose()?;
+            let budget = hexgait_agents::train::Budget {
+                seconds: minutes.map(|m| m * 60.0),
+                episodes,
+            };
             let args = hexgait::learn::TrainArgs {
-                method: given_method.unwrap_or(hexgait_agents::Method::HybridMasac),
-                field: field.spec()?,
-                seed: field.run_seed(),
-                given: hexgait::learn::Given {
-                    method: given_method,
-                    field: field.given(),
-                    model_config: cli.config.is_some(),
-                },
-                budget: hexgait_agents::train::Budget {
-                    seconds: minutes.map(|m| m * 60.0),
-                    episodes,
-                },
-                out,
-                resume,
                 init,
-                agent: agent_config,
                 pairs: if no_eval { 0 } else { pairs },
                 pair_seed,
                 policy,
                 progress: true,
+                ..run.train_args(cli.config.is_some(), budget)?
             };
             if let Some(r) = hexgait::learn::train(&cfg, &args)? {
                 println!("{}", hexgait::learn::eval_line(&r));
@@ -613,13 +613,9 @@ fn main() -> Result<()> {
         Command::Up {
             actors,
             listen,
-            method,
-            field,
+            run,
             minutes,
             episodes,
-            out,
-            resume,
-            agent_config,
             envs,
             batch,
             tfm_threads,
@@ -632,32 +628,11 @@ fn main() -> Result<()> {
             if minutes.is_none() && episodes.is_none() {
                 anyhow::bail!("give a budget: --minutes and/or --episodes");
             }
-            let given_method = method
-                .as_deref()
-                .map(hexgait_agents::Method::parse)
-                .transpose()?;
-            let run = hexgait::learn::TrainArgs {
-                method: given_method.unwrap_or(hexgait_agents::Method::HybridMasac),
-                field: field.spec()?,
-                seed: field.run_seed(),
-                given: hexgait::learn::Given {
-                    method: given_method,
-                    field: field.given(),
-                    model_config: cli.config.is_some(),
-                },
-                budget: hexgait_agents::train::Budget {
-                    seconds: minutes.map(|m| m * 60.0),
-                    episodes,
-                },
-                out,
-                resume,
-                init: None,
-                agent: agent_config,
-                pairs: 0,
-                pair_seed: 0,
-                policy: EvalPolicy::Stochastic,
-                progress: true,
+            let budget = hexgait_agents::train::Budget {
+                seconds: minutes.map(|m| m * 60.0),
+                episodes,
             };
+            let run = run.train_args(cli.config.is_some(), budget)?;
             hexgait::service::up(&hexgait::service::UpArgs {
                 run,
                 config: cli.config.clone(),
@@ -699,41 +674,18 @@ fn main() -> Result<()> {
             })?
         }
         Command::Learner {
-            method,
-            field,
-            out,
-            resume,
-            agent_config,
+            run,
             listen,
             token,
             max_updates,
             minutes,
             publish_every,
         } => {
-            let given_method = method
-                .as_deref()
-                .map(hexgait_agents::Method::parse)
-                .transpose()?;
             minutes.map(hexgait::positive_minutes).transpose()?;
-            let run = hexgait::learn::TrainArgs {
-                method: given_method.unwrap_or(hexgait_agents::Method::HybridMasac),
-                field: field.spec()?,
-                seed: field.run_seed(),
-                given: hexgait::learn::Given {
-                    method: given_method,
-                    field: field.given(),
-                    model_config: cli.config.is_some(),
-                },
-                budget: hexgait_agents::train::Budget::default(),
-                out,
-                resume,
-                init: None,
-                agent: agent_config,
-                pairs: 0,
-                pair_seed: 0,
-                policy: EvalPolicy::Stochastic,
-                progress: false,
-            };
+            let run = run.train_args(
+                cli.config.is_some(),
+                hexgait_agents::train::Budget::default(),
+            )?;
             hexgait::service::learner(
                 &cfg,
                 &hexgait::service::LearnerArgs {

@@ -2,7 +2,9 @@
 //! real libtorch, real Clarabel (the actors' in-process TFM pool). Kill -9 an actor or the
 //! learner: nothing acknowledged is lost, nothing is counted twice, the actors reconnect.
 
-use std::io::{BufRead, BufReader, Read};
+mod common;
+
+use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -58,15 +60,7 @@ fn learner(dir: &Path, listen: &str, resume: bool) -> (Proc, String) {
         cmd.args(["--agent-config", dir.join("agent.json").to_str().unwrap()]);
     }
     let mut child = cmd.spawn().unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let addr = line
-        .split_whitespace()
-        .find(|w| w.starts_with("127.0.0.1:"))
-        .unwrap_or_else(|| panic!("no address in {line:?}"))
-        .to_string();
+    let addr = common::listening_address(&mut child);
     (Proc(child), addr)
 }
 

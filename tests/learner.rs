@@ -2,7 +2,8 @@
 //! deduplicated acknowledgements across `kill -9`, the weight broadcast, bad batches, the token.
 //! The batches are random but valid transitions of Hybrid-MASAC's shape.
 
-use std::io::{BufRead, BufReader};
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
@@ -59,15 +60,7 @@ impl Learner {
             cmd.args(["--agent-config", dir.join("agent.json").to_str().unwrap()]);
         }
         let mut child = cmd.spawn().unwrap();
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        let addr = line
-            .split_whitespace()
-            .find(|w| w.starts_with("127.0.0.1:"))
-            .unwrap_or_else(|| panic!("no address in {line:?}"))
-            .to_string();
+        let addr = common::listening_address(&mut child);
         Self { child, addr }
     }
 
@@ -88,12 +81,7 @@ impl Drop for Learner {
     }
 }
 
-fn rt() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .unwrap()
-}
+use common::rt;
 
 async fn client(addr: &str) -> LearnerClient<Channel> {
     LearnerClient::connect(format!("http://{addr}"))

@@ -2,7 +2,8 @@
 //! run against a real `hexgait serve` on 127.0.0.1. `scripts/test.sh` installs grpcio-tools into
 //! `.venv/`; without it the test fails under CI and is skipped (with a message) elsewhere.
 
-use std::io::{BufRead, BufReader};
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
@@ -83,15 +84,7 @@ fn the_python_client_gets_a_plan_and_a_clear_refusal_from_hexgait_serve() {
         .stdout(Stdio::piped())
         .spawn()
         .unwrap();
-    let mut line = String::new();
-    BufReader::new(serve.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    let addr = line
-        .split_whitespace()
-        .find(|w| w.starts_with("127.0.0.1:"))
-        .unwrap()
-        .to_string();
+    let addr = common::listening_address(&mut serve);
     let client = |start: &str| {
         Command::new(&py)
             .arg(root.join("examples/python/client.py"))

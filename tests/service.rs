@@ -2,7 +2,8 @@
 //! accepts when checked again here, a status code for each kind of bad request, the token, 32
 //! concurrent clients, health checking and reflection.
 
-use std::io::{BufRead, BufReader};
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::OnceLock;
@@ -61,15 +62,7 @@ impl Server {
             cmd.args(["--token", t]);
         }
         let mut child = cmd.spawn().unwrap();
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut line)
-            .unwrap();
-        let addr = line
-            .split_whitespace()
-            .find(|w| w.starts_with("127.0.0.1:"))
-            .unwrap_or_else(|| panic!("no address in {line:?}"))
-            .to_string();
+        let addr = common::listening_address(&mut child);
         Self { child, addr }
     }
 
@@ -85,12 +78,7 @@ impl Drop for Server {
     }
 }
 
-fn rt() -> tokio::runtime::Runtime {
-    tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .unwrap()
-}
+use common::rt;
 
 async fn client(addr: &str) -> pb::planner_client::PlannerClient<tonic::transport::Channel> {
     pb::planner_client::PlannerClient::connect(format!("http://{addr}"))

@@ -122,6 +122,16 @@ struct Shared {
 }
 
 impl Shared {
+    /// The trainer's last snapshot with the live counters: connected actors, transitions
+    /// acknowledged, and the version the broadcast holds (not the trainer's last view of it).
+    fn snapshot(&self, weights: &WeightsRx) -> StatusSnapshot {
+        let mut s = self.status.lock().map(|s| s.clone()).unwrap_or_default();
+        s.actors_connected = self.actors.lock().map(|a| a.len() as u32).unwrap_or(0);
+        s.transitions_received = self.received.load(Ordering::SeqCst);
+        s.policy_version = weights.borrow().as_ref().map_or(0, |w| w.version);
+        s
+    }
+
     fn fail(&self, why: String) {
         tracing::error!("{why}");
         if let Ok(mut f) = self.failed.lock() {
@@ -593,21 +603,7 @@ impl LearnerProcess {
 
     /// A snapshot of the counters.
     pub fn status(&self) -> StatusSnapshot {
-        let mut s = self
-            .shared
-            .status
-            .lock()
-            .map(|s| s.clone())
-            .unwrap_or_default();
-        s.actors_connected = self
-            .shared
-            .actors
-            .lock()
-            .map(|a| a.len() as u32)
-            .unwrap_or(0);
-        s.transitions_received = self.shared.received.load(Ordering::SeqCst);
-        s.policy_version = self.weights.borrow().as_ref().map_or(0, |w| w.version);
-        s
+        self.shared.snapshot(&self.weights)
     }
 
     /// The planner over the newest weights.
@@ -1014,22 +1010,7 @@ impl pb::learner_server::Learner for LearnerService {
         &self,
         _request: Request<pb::StatusRequest>,
     ) -> Result<Response<pb::StatusReply>, Status> {
-        let mut s = self
-            .shared
-            .status
-            .lock()
-            .map(|s| s.clone())
-            .map_err(|_| Status::internal("status lock"))?;
-        s.actors_connected = self
-            .shared
-            .actors
-            .lock()
-            .map(|a| a.len() as u32)
-            .unwrap_or(0);
-        s.transitions_received = self.shared.received.load(Ordering::SeqCst);
-        // The broadcast itself, not the trainer's last snapshot, says which version is out.
-        s.policy_version = self.weights.borrow().as_ref().map_or(0, |w| w.version);
-        Ok(Response::new(s))
+        Ok(Response::new(self.shared.snapshot(&self.weights)))
     }
 
     async fn describe(

@@ -120,6 +120,20 @@ pub async fn bind(addr: SocketAddr) -> Result<(tokio::net::TcpListener, SocketAd
     Ok((l, local))
 }
 
+/// Server reflection of `hexgait.v1` and `grpc.health.v1`.
+fn reflection() -> Result<
+    tonic_reflection::server::v1::ServerReflectionServer<
+        impl tonic_reflection::server::v1::ServerReflection,
+    >,
+    ServerError,
+> {
+    tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .map_err(|e| ServerError::Reflection(e.to_string()))
+}
+
 /// Serves the `Planner` (and health, reflection) on `listener` until `shutdown` completes.
 pub async fn serve_planner(
     listener: tokio::net::TcpListener,
@@ -135,11 +149,7 @@ pub async fn serve_planner(
     health
         .set_serving::<pb::planner_server::PlannerServer<PlannerService>>()
         .await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()
-        .map_err(|e| ServerError::Reflection(e.to_string()))?;
+    let reflection = reflection()?;
     Server::builder()
         .add_service(health_service)
         .add_service(reflection)
@@ -176,11 +186,7 @@ pub async fn serve_learner(
     health
         .set_serving::<pb::learner_server::LearnerServer<crate::learner::LearnerService>>()
         .await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()
-        .map_err(|e| ServerError::Reflection(e.to_string()))?;
+    let reflection = reflection()?;
     Server::builder()
         .add_service(health_service)
         .add_service(reflection)
