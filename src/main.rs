@@ -266,6 +266,12 @@ enum Command {
         /// Updates between two published policy versions.
         #[arg(long, default_value_t = 25)]
         publish_every: u64,
+        /// TLS certificate chain (PEM); with --tls-key the server speaks TLS.
+        #[arg(long, value_name = "FILE")]
+        tls_cert: Option<PathBuf>,
+        /// TLS private key (PEM).
+        #[arg(long, value_name = "FILE")]
+        tls_key: Option<PathBuf>,
     },
     /// One machine, one command: the learner and N actors as processes, one progress view,
     /// restarts of a role that dies, Ctrl-C stops everything cleanly leaving a checkpoint.
@@ -328,6 +334,12 @@ enum Command {
         /// Bearer token the learner requires (or set HEXGAIT_TOKEN).
         #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
         token: Option<String>,
+        /// The CA certificate (PEM) to check a TLS server with; the address then uses TLS.
+        #[arg(long, value_name = "FILE")]
+        tls_ca: Option<PathBuf>,
+        /// The name the server's certificate must carry (default: the address's host).
+        #[arg(long)]
+        tls_domain: Option<String>,
     },
     /// Serve a checkpoint's policy over gRPC: the Planner service, health checking, reflection.
     Serve {
@@ -340,6 +352,12 @@ enum Command {
         /// Require this bearer token from clients (or set HEXGAIT_TOKEN).
         #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
         token: Option<String>,
+        /// TLS certificate chain (PEM); with --tls-key the server speaks TLS.
+        #[arg(long, value_name = "FILE")]
+        tls_cert: Option<PathBuf>,
+        /// TLS private key (PEM).
+        #[arg(long, value_name = "FILE")]
+        tls_key: Option<PathBuf>,
     },
     /// Ask a running learner or `hexgait serve` for a plan; print it (or --json) and draw it (--svg).
     Plan {
@@ -372,6 +390,12 @@ enum Command {
         /// Draw the plan on its field as SVG (the field is made here with --config's parameters).
         #[arg(long, value_name = "FILE")]
         svg: Option<PathBuf>,
+        /// The CA certificate (PEM) to check a TLS server with; the address then uses TLS.
+        #[arg(long, value_name = "FILE")]
+        tls_ca: Option<PathBuf>,
+        /// The name the server's certificate must carry (default: the address's host).
+        #[arg(long)]
+        tls_domain: Option<String>,
     },
     /// A*-Tripod or A*-Free on seeded start/target pairs: AES and ASR.
     Astar {
@@ -609,7 +633,14 @@ fn main() -> Result<()> {
             checkpoint,
             listen,
             token,
-        } => hexgait::service::serve(&checkpoint, listen, token)?,
+            tls_cert,
+            tls_key,
+        } => hexgait::service::serve(
+            &checkpoint,
+            listen,
+            token,
+            hexgait::service::tls_identity(tls_cert.as_deref(), tls_key.as_deref())?,
+        )?,
         Command::Up {
             actors,
             listen,
@@ -654,6 +685,8 @@ fn main() -> Result<()> {
             tfm_threads,
             max_transitions,
             token,
+            tls_ca,
+            tls_domain,
         } => {
             positive("envs", envs)?;
             positive("batch", batch)?;
@@ -671,6 +704,7 @@ fn main() -> Result<()> {
                 spool,
                 tfm_threads,
                 max_transitions,
+                tls: hexgait::service::client_tls(tls_ca.as_deref(), tls_domain)?,
             })?
         }
         Command::Learner {
@@ -680,6 +714,8 @@ fn main() -> Result<()> {
             max_updates,
             minutes,
             publish_every,
+            tls_cert,
+            tls_key,
         } => {
             minutes.map(hexgait::positive_minutes).transpose()?;
             let run = run.train_args(
@@ -695,6 +731,7 @@ fn main() -> Result<()> {
                     max_updates,
                     minutes,
                     publish_every,
+                    tls: hexgait::service::tls_identity(tls_cert.as_deref(), tls_key.as_deref())?,
                 },
             )?
         }
@@ -709,6 +746,8 @@ fn main() -> Result<()> {
             token,
             json,
             svg,
+            tls_ca,
+            tls_domain,
         } => hexgait::service::plan(
             &cfg,
             &hexgait::service::PlanArgs {
@@ -722,6 +761,7 @@ fn main() -> Result<()> {
                 token,
                 json,
                 svg,
+                tls: hexgait::service::client_tls(tls_ca.as_deref(), tls_domain)?,
             },
         )?,
         Command::Run {

@@ -7,14 +7,13 @@ use std::sync::Arc;
 use anyhow::{bail, Context, Result};
 use serde_json::json;
 use tonic::metadata::MetadataValue;
-use tonic::transport::Channel;
 
 use hexgait_core::astar::Plan;
 use hexgait_core::game::EpisodeStart;
 use hexgait_core::robot::{BodyPose, LEGS};
 use hexgait_core::tfm::Stance;
 use hexgait_core::ModelConfig;
-use hexgait_learner::server::{self, ServerOptions, MAX_MESSAGE_BYTES};
+use hexgait_learner::server::{self, ClientTls, ServerOptions, TlsIdentity, MAX_MESSAGE_BYTES};
 use hexgait_learner::PlannerCore;
 use hexgait_proto::v1 as pb;
 
@@ -52,7 +51,12 @@ pub async fn stop_signal() {
 
 /// `hexgait serve`: the checkpoint's policy behind the `Planner` service until Ctrl-C or SIGTERM.
 /// Prints `listening on ADDR` (the real port when `listen` has port 0) once it accepts calls.
-pub fn serve(checkpoint: &Path, listen: SocketAddr, token: Option<String>) -> Result<()> {
+pub fn serve(
+    checkpoint: &Path,
+    listen: SocketAddr,
+    token: Option<String>,
+    tls: Option<TlsIdentity>,
+) -> Result<()> {
     let core = PlannerCore::from_checkpoint(checkpoint)
         .with_context(|| format!("loading checkpoint {}", checkpoint.display()))?;
     let version = core.policy_version();
@@ -61,17 +65,18 @@ pub fn serve(checkpoint: &Path, listen: SocketAddr, token: Option<String>) -> Re
     rt.block_on(async move {
         let (listener, addr) = server::bind(listen).await?;
         println!(
-            "hexgait serve: listening on {addr} (checkpoint {}, policy version {version}{})",
+            "hexgait serve: listening on {addr} (checkpoint {}, policy version {version}{}{})",
             checkpoint.display(),
             if token.is_some() {
                 ", token required"
             } else {
                 ""
-            }
+            },
+            if tls.is_some() { ", TLS" } else { "" }
         );
         use std::io::Write;
         std::io::stdout().flush().ok();
-        server::serve_planner(listener, core, ServerOptions { token }, stop_signal()).await?;
+        server::serve_planner(listener, core, ServerOptions { token, tls }, stop_signal()).await?;
         eprintln!("hexgait serve: stopped");
         anyhow::Ok(())
     })
@@ -102,6 +107,32 @@ pub struct PlanArgs {
     pub json: bool,
     /// Draw the plan.
     pub svg: Option<PathBuf>,
+    /// TLS to the server.
+    pub tls: Option<ClientTls>,
+}
+
+/// Reads `--tls-cert` and `--tls-key` (both or neither).
+pub fn tls_identity(cert: Option<&Path>, key: Option<&Path>) -> Result<Option<TlsIdentity>> {
+    match (cert, key) {
+        (None, None) => Ok(None),
+        (Some(c), Some(k)) => Ok(Some(TlsIdentity {
+            cert_pem: std::fs::read(c).with_context(|| format!("reading {}", c.display()))?,
+            key_pem: std::fs::read(k).with_context(|| format!("reading {}", k.display()))?,
+        })),
+        _ => bail!("give both --tls-cert and --tls-key, or neither"),
+    }
+}
+
+/// Reads `--tls-ca` (and `--tls-domain`).
+pub fn client_tls(ca: Option<&Path>, domain: Option<String>) -> Result<Option<ClientTls>> {
+    match ca {
+        None if domain.is_some() => bail!("--tls-domain needs --tls-ca"),
+        None => Ok(None),
+        Some(p) => Ok(Some(ClientTls {
+            ca_pem: std::fs::read(p).with_context(|| format!("reading {}", p.display()))?,
+            domain,
+        })),
+    }
 }
 
 /// Parses `X,Y` in metres.
@@ -152,7 +183,12 @@ pub fn plan(cfg: &ModelConfig, a: &PlanArgs) -> Result<()> {
         req.piles = a.field.piles as u32;
         req.seed = a.field.seed;
     }
-    let reply = runtime()?.block_on(request_plan(&a.server, a.token.as_deref(), req))?;
+    let reply = runtime()?.block_on(request_plan(
+        &a.server,
+        a.token.as_deref(),
+        a.tls.as_ref(),
+        req,
+    ))?;
     if let Some(p) = &a.svg {
         let (start, plan) = domain_plan(&reply, a.target)?;
         let robot = hexgait_core::robot::Robot::new(cfg.robot.clone())?;
@@ -178,14 +214,15 @@ pub fn plan(cfg: &ModelConfig, a: &PlanArgs) -> Result<()> {
     Ok(())
 }
 
-/// One `Plan` call.
+/// One `Plan` call (over TLS when `tls` is given).
 pub async fn request_plan(
     server: &str,
     token: Option<&str>,
+    tls: Option<&ClientTls>,
     req: pb::PlanRequest,
 ) -> Result<pb::PlanReply> {
-    let channel = Channel::from_shared(endpoint(server))
-        .with_context(|| format!("bad server address {server:?}"))?
+    let channel = hexgait_learner::server::endpoint_for(server, tls)
+        .map_err(anyhow::Error::msg)?
         .connect()
         .await
         .with_context(|| format!("connecting to {server}"))?;
@@ -304,6 +341,8 @@ pub struct LearnerArgs {
     pub minutes: Option<f64>,
     /// Updates between published policy versions.
     pub publish_every: u64,
+    /// TLS identity (`None`: plain text).
+    pub tls: Option<TlsIdentity>,
 }
 
 /// `hexgait learner`: the learner role until Ctrl-C, SIGTERM, or its budget; a checkpoint at the
@@ -373,7 +412,11 @@ pub fn learner(model: &ModelConfig, a: &LearnerArgs) -> Result<()> {
                 );
             }
         };
-        let serve = server::serve_learner(listener, &process, ServerOptions { token: a.token.clone() }, async {
+        let opts = ServerOptions {
+            token: a.token.clone(),
+            tls: a.tls.clone(),
+        };
+        let serve = server::serve_learner(listener, &process, opts, async {
             let _ = stop_rx.await;
         });
         tokio::pin!(serve);
@@ -714,7 +757,7 @@ pub fn up(a: &UpArgs) -> Result<()> {
 async fn learner_status(addr: &str, token: Option<&str>) -> Option<pb::StatusReply> {
     let never = std::sync::atomic::AtomicBool::new(true);
     let fut = async {
-        let mut c = hexgait_learner::actor::connect(addr, token, &never)
+        let mut c = hexgait_learner::actor::connect(addr, token, None, &never)
             .await
             .ok()?;
         c.status(pb::StatusRequest {})

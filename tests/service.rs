@@ -52,6 +52,10 @@ struct Server {
 
 impl Server {
     fn start(token: Option<&str>) -> Self {
+        Self::start_with(token, &[])
+    }
+
+    fn start_with(token: Option<&str>, extra: &[&str]) -> Self {
         let mut cmd = Command::new(bin());
         cmd.args(["serve", "--checkpoint", checkpoint().to_str().unwrap()])
             .args(["--listen", "127.0.0.1:0"])
@@ -61,6 +65,7 @@ impl Server {
         if let Some(t) = token {
             cmd.args(["--token", t]);
         }
+        cmd.args(extra);
         let mut child = cmd.spawn().unwrap();
         let addr = common::listening_address(&mut child);
         Self { child, addr }
@@ -289,7 +294,8 @@ fn without_the_token_a_plan_is_unauthenticated_while_health_stays_open() {
             .unwrap_err();
         assert_eq!(err.code(), Code::Unauthenticated, "{err:?}");
         for (token, ok) in [("wrong", false), ("s3cret", true)] {
-            let r = hexgait::service::request_plan(&server.addr, Some(token), good_request()).await;
+            let r = hexgait::service::request_plan(&server.addr, Some(token), None, good_request())
+                .await;
             assert_eq!(r.is_ok(), ok, "token {token}: {r:?}");
             if let Err(e) = r {
                 assert!(e.to_string().contains("Unauthenticated"), "{e}");
@@ -385,4 +391,56 @@ fn reflection_lists_the_planner_and_health_services() {
         names.contains(&"grpc.health.v1.Health".to_string()),
         "{names:?}"
     );
+}
+
+#[test]
+fn over_tls_a_client_with_the_ca_is_served_and_a_plain_text_client_is_not() {
+    let dir = std::env::temp_dir().join(format!("hexgait-tls-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cert = rcgen::generate_simple_self_signed(vec!["localhost".to_string()]).unwrap();
+    let (cert_pem, key_pem) = (cert.cert.pem(), cert.key_pair.serialize_pem());
+    let (cert_path, key_path) = (dir.join("cert.pem"), dir.join("key.pem"));
+    std::fs::write(&cert_path, &cert_pem).unwrap();
+    std::fs::write(&key_path, &key_pem).unwrap();
+    let server = Server::start_with(
+        Some("t0k"),
+        &[
+            "--tls-cert",
+            cert_path.to_str().unwrap(),
+            "--tls-key",
+            key_path.to_str().unwrap(),
+        ],
+    );
+    let tls = hexgait_learner::server::ClientTls {
+        ca_pem: cert_pem.into_bytes(),
+        domain: Some("localhost".into()),
+    };
+    rt().block_on(async {
+        let ok =
+            hexgait::service::request_plan(&server.addr, Some("t0k"), Some(&tls), good_request())
+                .await
+                .unwrap();
+        assert!(ok.steps_tried >= 1);
+        // TLS does not replace the token.
+        let no_token =
+            hexgait::service::request_plan(&server.addr, None, Some(&tls), good_request()).await;
+        assert!(no_token
+            .unwrap_err()
+            .to_string()
+            .contains("Unauthenticated"));
+        // A plain-text client gets no answer from a TLS server.
+        let plain =
+            hexgait::service::request_plan(&server.addr, Some("t0k"), None, good_request()).await;
+        assert!(plain.is_err());
+        // Nor does a client that expects another name.
+        let other = hexgait_learner::server::ClientTls {
+            domain: Some("example.invalid".into()),
+            ..tls.clone()
+        };
+        let wrong =
+            hexgait::service::request_plan(&server.addr, Some("t0k"), Some(&other), good_request())
+                .await;
+        assert!(wrong.is_err());
+    });
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -62,6 +62,8 @@ pub struct ActorOptions {
     pub tfm_threads: usize,
     /// Stop after this many transitions (`None`: until stopped).
     pub max_transitions: Option<u64>,
+    /// TLS to the learner (`None`: plain text).
+    pub tls: Option<crate::server::ClientTls>,
 }
 
 /// What went wrong in an actor.
@@ -233,9 +235,9 @@ impl tonic::service::Interceptor for TokenHeader {
 pub async fn connect(
     addr: &str,
     token: Option<&str>,
+    tls: Option<&crate::server::ClientTls>,
     stop: &AtomicBool,
 ) -> Result<LearnerClient, ActorError> {
-    let uri = crate::server::endpoint(addr);
     let header = TokenHeader(
         token
             .map(|t| format!("Bearer {t}").parse())
@@ -244,8 +246,7 @@ pub async fn connect(
     );
     let mut wait = Duration::from_millis(100);
     loop {
-        let ch = Channel::from_shared(uri.clone())
-            .map_err(|e| ActorError::Run(format!("bad learner address {addr:?}: {e}")))?;
+        let ch = crate::server::endpoint_for(addr, tls).map_err(ActorError::Run)?;
         match ch.connect().await {
             Ok(ch) => {
                 return Ok(
@@ -293,7 +294,13 @@ pub async fn run_actor(
     counters: Arc<ActorCounters>,
     drain: Duration,
 ) -> Result<(), ActorError> {
-    let mut client = connect(&opts.learner, opts.token.as_deref(), &stop).await?;
+    let mut client = connect(
+        &opts.learner,
+        opts.token.as_deref(),
+        opts.tls.as_ref(),
+        &stop,
+    )
+    .await?;
     let meta = describe(&mut client).await?;
     let spool = Spool::open(&opts.spool.join(&opts.id))?;
     tracing::info!(

@@ -7,6 +7,8 @@
 //! - **Token**: with [`ServerOptions::token`] set, a hexgait call without `authorization: Bearer
 //!   <token>` gets `UNAUTHENTICATED`. Health and reflection stay open, so probes (Kubernetes,
 //!   compose) need no secret and reveal nothing but names.
+//! - **TLS**: with [`ServerOptions::tls`] the server speaks TLS (rustls); clients check it
+//!   against a CA certificate ([`ClientTls`], [`endpoint_for`]).
 //! - **Limits**: messages up to [`MAX_MESSAGE_BYTES`] each way (transition batches are large).
 
 use std::future::Future;
@@ -31,6 +33,65 @@ pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
 pub struct ServerOptions {
     /// A bearer token the hexgait services require (`None`: open).
     pub token: Option<String>,
+    /// TLS: the server's certificate chain and private key, PEM (`None`: plain text).
+    pub tls: Option<TlsIdentity>,
+}
+
+/// A server's TLS identity, PEM.
+#[derive(Debug, Clone)]
+pub struct TlsIdentity {
+    /// Certificate chain.
+    pub cert_pem: Vec<u8>,
+    /// Private key.
+    pub key_pem: Vec<u8>,
+}
+
+/// How a client checks a TLS server: the CA certificate (PEM) and the name to expect.
+#[derive(Debug, Clone)]
+pub struct ClientTls {
+    /// The CA (or the server's self-signed certificate), PEM.
+    pub ca_pem: Vec<u8>,
+    /// The server name its certificate must carry (default: the address's host).
+    pub domain: Option<String>,
+}
+
+/// A channel to `addr` (`HOST:PORT` or a URI), over TLS when `tls` is given.
+pub fn endpoint_for(
+    addr: &str,
+    tls: Option<&ClientTls>,
+) -> Result<tonic::transport::Endpoint, String> {
+    let uri = match tls {
+        Some(_) if !addr.contains("://") => format!("https://{addr}"),
+        _ => endpoint(addr),
+    };
+    let ep = tonic::transport::Endpoint::from_shared(uri)
+        .map_err(|e| format!("bad server address {addr:?}: {e}"))?;
+    match tls {
+        None => Ok(ep),
+        Some(t) => {
+            let host = addr
+                .rsplit_once("://")
+                .map_or(addr, |(_, rest)| rest)
+                .rsplit_once(':')
+                .map_or(addr, |(h, _)| h)
+                .to_string();
+            let cfg = tonic::transport::ClientTlsConfig::new()
+                .ca_certificate(tonic::transport::Certificate::from_pem(&t.ca_pem))
+                .domain_name(t.domain.clone().unwrap_or(host));
+            ep.tls_config(cfg).map_err(|e| format!("TLS: {e}"))
+        }
+    }
+}
+
+fn builder(opts: &ServerOptions) -> Result<Server, ServerError> {
+    let mut b = Server::builder();
+    if let Some(id) = &opts.tls {
+        let identity = tonic::transport::Identity::from_pem(&id.cert_pem, &id.key_pem);
+        b = b
+            .tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))
+            .map_err(|e| ServerError::Tls(e.to_string()))?;
+    }
+    Ok(b)
 }
 
 /// The interceptor that checks the bearer token.
@@ -92,6 +153,9 @@ pub enum ServerError {
         /// Why.
         source: std::io::Error,
     },
+    /// The TLS certificate or key is unusable.
+    #[error("TLS: {0}")]
+    Tls(String),
     /// Reflection could not be built.
     #[error("reflection: {0}")]
     Reflection(String),
@@ -150,7 +214,7 @@ pub async fn serve_planner(
         .set_serving::<pb::planner_server::PlannerServer<PlannerService>>()
         .await;
     let reflection = reflection()?;
-    Server::builder()
+    builder(&opts)?
         .add_service(health_service)
         .add_service(reflection)
         .add_service(InterceptedService::new(planner, check))
@@ -187,7 +251,7 @@ pub async fn serve_learner(
         .set_serving::<pb::learner_server::LearnerServer<crate::learner::LearnerService>>()
         .await;
     let reflection = reflection()?;
-    Server::builder()
+    builder(&opts)?
         .add_service(health_service)
         .add_service(reflection)
         .add_service(InterceptedService::new(planner, check.clone()))
