@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The main job on one machine: installs libtorch (PyPI torch, once), builds hexgait and runs
-# `hexgait run`: Hybrid-MASAC trained for 30 minutes on E3 with 150 piles (seed 1), evaluated on
+# `hexgait run`: Hybrid-MASAC trained for 30 minutes on E3 with 150 piles (seed 1) through the
+# service (learner + 1 actor as processes; `--actors 0`: in one process), evaluated on
 # 100 seeded pairs beside A*-Tripod and A*-Free, and out/report.md with the figures. Extra flags
 # go to `hexgait run` (see `hexgait run --help`, e.g. --minutes 5 --out other). Rerunning resumes
 # an unfinished run and reuses a finished one.

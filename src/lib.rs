@@ -293,6 +293,15 @@ pub fn run_astar(
     })
 }
 
+/// How `hexgait run --actors N` trains: through the service (`hexgait up`).
+#[derive(Debug, Clone)]
+pub struct MainJobService {
+    /// Actor processes.
+    pub actors: usize,
+    /// The `--config` file, passed on to the roles.
+    pub config: Option<PathBuf>,
+}
+
 /// `hexgait run`: the main job on one machine. Both A* baselines on the field (E3, 150 piles by
 /// default) into `DIR/astar.json`; Hybrid-MASAC trained for `minutes` into
 /// `DIR/hybrid-masac-<env>-<piles>-s<seed>` (`-f<field seed>-s<seed>` when the field seed differs
@@ -310,6 +319,7 @@ pub fn run_main_job(
     policy: hexgait_agents::rollout::EvalPolicy,
     minutes: f64,
     out_dir: &Path,
+    service: Option<&MainJobService>,
 ) -> Result<Vec<AstarReport>> {
     std::fs::create_dir_all(out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
     let terrain = field(cfg, spec)?;
@@ -357,13 +367,40 @@ pub fn run_main_job(
             policy,
             progress: true,
         };
-        if let Some(r) = learn::train(cfg, &args)? {
-            println!("{}", learn::eval_line(&r));
+        match service {
+            None => {
+                if let Some(r) = learn::train(cfg, &args)? {
+                    println!("{}", learn::eval_line(&r));
+                }
+            }
+            Some(sv) => {
+                // The same run through the service: the learner and actors as processes.
+                service::up(&service::UpArgs {
+                    run: learn::TrainArgs {
+                        progress: false,
+                        ..args
+                    },
+                    config: sv.config.clone(),
+                    actors: sv.actors,
+                    listen: "127.0.0.1:0".parse().expect("a valid address"),
+                    envs: 16,
+                    batch: 256,
+                    tfm_threads: 1,
+                    token: None,
+                })?;
+                let r = learn::eval_checkpoint(&run, None, pairs, pair_seed, policy)?;
+                write_atomic(
+                    &run.join(learn::EVAL_FILE),
+                    serde_json::to_string(&r)?.as_bytes(),
+                )?;
+                println!("{}", learn::eval_line(&r));
+            }
         }
     }
     let runs = report::collect_runs(std::slice::from_ref(&run))?;
+    let actors = service.map_or(String::new(), |s| format!(" --actors {}", s.actors));
     let commands = format!(
-        "hexgait run --env {} --piles {} --seed {seed} --field-seed {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --minutes {minutes} --out {}",
+        "hexgait run --env {} --piles {} --seed {seed} --field-seed {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --minutes {minutes}{actors} --out {}",
         spec.env, spec.piles, spec.seed, policy.name(), out_dir.display()
     );
     report::write_report(

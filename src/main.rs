@@ -224,6 +224,10 @@ enum Command {
         /// Training budget [minutes].
         #[arg(long, default_value_t = 30.0)]
         minutes: f64,
+        /// Train through the service with this many actor processes (`hexgait up`: the learner
+        /// and the actors as processes on 127.0.0.1); 0 trains in this process (`hexgait train`).
+        #[arg(long, default_value_t = 1)]
+        actors: usize,
         /// Output folder for report.md, metrics.json, astar.json, the run folder and the pictures.
         #[arg(long, default_value = "out")]
         out: PathBuf,
@@ -773,10 +777,15 @@ fn main() -> Result<()> {
                     policy,
                 },
             minutes,
+            actors,
             out,
         } => {
             positive("pairs", pairs)?;
             hexgait::positive_minutes(minutes)?;
+            let service = (actors > 0).then(|| hexgait::MainJobService {
+                actors,
+                config: cli.config.clone(),
+            });
             let reports = hexgait::run_main_job(
                 &cfg,
                 &field.spec()?,
@@ -786,6 +795,7 @@ fn main() -> Result<()> {
                 policy,
                 minutes,
                 &out,
+                service.as_ref(),
             )
             .with_context(|| format!("main job into {}", out.display()))?;
             println!(

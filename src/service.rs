@@ -368,11 +368,12 @@ pub fn learner(model: &ModelConfig, a: &LearnerArgs) -> Result<()> {
     let mut opts = LearnerOptions::new(&r.out);
     opts.max_updates = a.max_updates;
     opts.publish_every = a.publish_every.max(1);
+    // Bind first: a port in use must not leave a new run folder behind.
+    let rt = runtime()?;
+    let (listener, addr) = rt.block_on(server::bind(a.listen))?;
     let process = LearnerProcess::start(start, opts)
         .with_context(|| format!("starting the learner in {}", r.out.display()))?;
-    let rt = runtime()?;
     let served = rt.block_on(async {
-        let (listener, addr) = server::bind(a.listen).await?;
         let s = process.status();
         println!(
             "hexgait learner: listening on {addr} ({}, {} transitions in the replay, policy version {}{})",

@@ -193,6 +193,8 @@ fn the_main_job_trains_evaluates_and_writes_a_report() {
         "{report}"
     );
     assert!(report.contains("hybrid-masac-e1-300-s1"), "{report}");
+    // By default the main job trains through the service: the learner's replay log is there.
+    assert!(dir.join("hybrid-masac-e1-300-s1").join("replay").is_dir());
     assert!(dir.join("terrain.svg").exists());
     let metrics: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
