@@ -695,6 +695,12 @@ fn main() -> Result<()> {
             positive("envs", envs)?;
             positive("batch", batch)?;
             positive("max-unacked", max_unacked)?;
+            if batch > hexgait_learner::learner::MAX_BATCH as usize {
+                anyhow::bail!(
+                    "--batch must be at most {}",
+                    hexgait_learner::learner::MAX_BATCH
+                );
+            }
             if id.is_empty() || id.len() > 128 {
                 anyhow::bail!("--id must have 1 to 128 bytes");
             }

@@ -426,8 +426,16 @@ pub fn learner(model: &ModelConfig, a: &LearnerArgs) -> Result<()> {
             _ = stop => {},
             _ = report => {},
         }
+        // Stop taking batches and end the open streams, then let the server close.
+        process.close();
         let _ = stop_tx.send(());
-        serve.await.map_err(anyhow::Error::from)
+        match tokio::time::timeout(std::time::Duration::from_secs(15), serve).await {
+            Ok(r) => r.map_err(anyhow::Error::from),
+            Err(_) => {
+                eprintln!("hexgait learner: connections still open after 15 s; closing anyway");
+                Ok(())
+            }
+        }
     });
     let stopped = process.shutdown();
     served?;
@@ -543,6 +551,15 @@ impl Role {
         self.child
             .as_mut()
             .is_some_and(|c| matches!(c.try_wait(), Ok(None)))
+    }
+
+    /// Sends SIGTERM.
+    fn signal_term(&mut self) {
+        if let Some(c) = self.child.as_mut() {
+            let _ = std::process::Command::new("kill")
+                .args(["-TERM", &c.id().to_string()])
+                .status();
+        }
     }
 
     /// SIGTERM, then wait up to `grace` (SIGKILL after).
@@ -743,6 +760,9 @@ pub fn up(a: &UpArgs) -> Result<()> {
     }
     bar.finish_and_clear();
     eprintln!("hexgait up: stopping the actors");
+    for act in &mut actors {
+        act.signal_term();
+    }
     for act in &mut actors {
         act.stop(std::time::Duration::from_secs(40));
     }

@@ -272,3 +272,26 @@ fn a_killed_learner_resumes_with_its_replay_and_the_actors_reconnect_by_themselv
     let log = logged(&dir);
     assert!(contiguous(&log["a0"].0));
 }
+
+#[test]
+fn a_learner_told_to_stop_while_an_actor_is_connected_exits_and_leaves_a_checkpoint() {
+    let dir = root("stop");
+    let (l, addr) = learner(&dir, "127.0.0.1:0", false);
+    let _a = actor(&dir, &addr, "a0", 1_000_000);
+    wait_for(&addr, "an actor streaming", Duration::from_secs(120), |s| {
+        s.transitions_received >= 200 && s.actors_connected >= 1
+    });
+    let before = status(&addr).transitions_received;
+    // SIGTERM with the actor still pushing and subscribed: the learner must not wait for it.
+    stop(l);
+    let meta: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("run").join("checkpoint.json")).unwrap(),
+    )
+    .unwrap();
+    assert!(
+        meta["counters"]["transitions"].as_u64().unwrap() >= before,
+        "{meta}"
+    );
+    let log = logged(&dir);
+    assert!(contiguous(&log["a0"].0));
+}

@@ -114,10 +114,17 @@ impl Spool {
     pub fn open(dir: &Path) -> Result<Self, ActorError> {
         std::fs::create_dir_all(dir).map_err(spool_err(dir))?;
         let mut pending = BTreeMap::new();
-        let mut next = std::fs::read_to_string(dir.join("next"))
-            .ok()
-            .and_then(|t| t.trim().parse::<u64>().ok())
-            .unwrap_or(0);
+        // A missing `next` is a new spool; an unreadable one must not restart the numbering
+        // (the learner would take the new batches for duplicates).
+        let next_path = dir.join("next");
+        let mut next = match std::fs::read_to_string(&next_path) {
+            Ok(t) => t.trim().parse::<u64>().map_err(|e| ActorError::Spool {
+                path: next_path.clone(),
+                source: std::io::Error::new(std::io::ErrorKind::InvalidData, e),
+            })?,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => 0,
+            Err(e) => return Err(spool_err(&next_path)(e)),
+        };
         for e in std::fs::read_dir(dir).map_err(spool_err(dir))? {
             let e = e.map_err(spool_err(dir))?;
             let name = e.file_name().to_string_lossy().to_string();
@@ -174,7 +181,10 @@ impl Spool {
         self.next = seq + 1;
         let next = self.dir.join("next");
         let ntmp = self.dir.join("next.tmp");
-        std::fs::write(&ntmp, self.next.to_string()).map_err(spool_err(&ntmp))?;
+        let mut nf = std::fs::File::create(&ntmp).map_err(spool_err(&ntmp))?;
+        nf.write_all(self.next.to_string().as_bytes())
+            .and_then(|_| nf.sync_all())
+            .map_err(spool_err(&ntmp))?;
         std::fs::rename(&ntmp, &next).map_err(spool_err(&next))?;
         std::fs::File::open(&self.dir)
             .and_then(|d| d.sync_all())
@@ -325,13 +335,24 @@ pub async fn run_actor(
         newest.clone(),
         stop.clone(),
     ));
-    let delivery = tokio::spawn(deliver(
-        client.clone(),
-        opts.clone(),
-        outbox.clone(),
-        stop.clone(),
-        counters.clone(),
-    ));
+    let delivery = {
+        let (client, opts, outbox, stop, counters) = (
+            client.clone(),
+            opts.clone(),
+            outbox.clone(),
+            stop.clone(),
+            counters.clone(),
+        );
+        tokio::spawn(async move {
+            let r = deliver(client, opts, outbox, stop.clone(), counters).await;
+            if let Err(e) = &r {
+                // Delivery cannot go on: the rollout must stop too, not wait for room forever.
+                tracing::error!("delivery stopped: {e}");
+                stop.store(true, Ordering::SeqCst);
+            }
+            r
+        })
+    };
     let rollout = {
         let (opts, outbox, stop, counters) =
             (opts.clone(), outbox.clone(), stop.clone(), counters.clone());
@@ -616,6 +637,11 @@ fn seal(
         rows,
         std::mem::take(episodes),
     );
+    // A batch the learner would refuse must not enter the spool (it would be refused forever).
+    crate::learner::validate_batch(&b, method).map_err(|message| ActorError::Refused {
+        sequence: b.sequence,
+        message: format!("made an invalid batch: {message}"),
+    })?;
     s.add(b)?;
     drop(s);
     rows.clear();

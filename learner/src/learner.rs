@@ -119,6 +119,8 @@ struct Shared {
     updates: AtomicU64,
     stop: AtomicBool,
     failed: Mutex<Option<String>>,
+    /// Ends the handlers' streams when the learner stops (so the server can close).
+    closing: tokio::sync::watch::Sender<bool>,
 }
 
 impl Shared {
@@ -138,6 +140,12 @@ impl Shared {
             f.get_or_insert(why);
         }
         self.stop.store(true, Ordering::SeqCst);
+    }
+
+    /// Stops taking batches and ends every open stream.
+    fn close(&self) {
+        self.stop.store(true, Ordering::SeqCst);
+        self.closing.send_replace(true);
     }
 }
 
@@ -542,7 +550,8 @@ impl LearnerProcess {
         // as the trainer's rate limiter will count them once inserted.
         let pace = Pace {
             ratio: t.update_ratio,
-            start: if fresh { min_size as u64 } else { received },
+            // The limiter earns from the transition that fills the buffer to its minimum.
+            start: received + min_size.saturating_sub(trainer.buffer.len()) as u64,
             updates0,
             max_owed: opts.max_owed_updates,
         };
@@ -558,6 +567,7 @@ impl LearnerProcess {
             updates: AtomicU64::new(updates0),
             stop: AtomicBool::new(false),
             failed: Mutex::new(None),
+            closing: tokio::sync::watch::channel(false).0,
         });
         let (writer_tx, writer_rx) = mpsc::channel::<Incoming>();
         let (train_tx, train_rx) = mpsc::channel::<pb::TransitionBatch>();
@@ -577,9 +587,20 @@ impl LearnerProcess {
             std::thread::Builder::new()
                 .name("trainer".into())
                 .spawn(move || {
+                    /// Whatever ends the trainer (a return or a panic) stops the learner.
+                    struct Ended(Arc<Shared>, Arc<tokio::sync::Notify>);
+                    impl Drop for Ended {
+                        fn drop(&mut self) {
+                            if std::thread::panicking() {
+                                self.0.fail("the trainer thread panicked".into());
+                            }
+                            self.0.close();
+                            self.1.notify_waiters();
+                            self.1.notify_one();
+                        }
+                    }
+                    let _ended = Ended(shared.clone(), stopped);
                     trainer_loop(trainer, train_rx, &wtx, &shared, &opts);
-                    stopped.notify_waiters();
-                    stopped.notify_one();
                 })
                 .map_err(|e| AgentError::io(out, e))?
         };
@@ -617,19 +638,33 @@ impl LearnerProcess {
         )?)
     }
 
-    /// Resolves when the trainer has stopped (told to, a budget reached, or a failure).
+    /// Resolves when the learner has stopped or is stopping (told to, a budget reached, or a
+    /// failure in any of its threads).
     pub async fn stopped(&self) {
-        if self.threads.iter().any(|t| t.is_finished()) || self.shared.stop.load(Ordering::SeqCst) {
-            return;
+        loop {
+            if self.threads.iter().any(|t| t.is_finished())
+                || self.shared.stop.load(Ordering::SeqCst)
+            {
+                return;
+            }
+            tokio::select! {
+                _ = self.stopped.notified() => {},
+                _ = tokio::time::sleep(Duration::from_millis(200)) => {},
+            }
         }
-        self.stopped.notified().await;
+    }
+
+    /// Begins to stop: no new batches, every open stream ends (acknowledgements still owed are
+    /// sent first), so the gRPC server can close. [`LearnerProcess::shutdown`] then waits.
+    pub fn close(&self) {
+        self.shared.close();
     }
 
     /// Stops: no new batches, the queued ones logged and inserted, a final checkpoint. Returns the
     /// failure that stopped the learner, if one did.
     pub fn shutdown(mut self) -> Result<(), String> {
         self.writer_tx = None;
-        self.shared.stop.store(true, Ordering::SeqCst);
+        self.shared.close();
         for t in self.threads.drain(..) {
             let _ = t.join();
         }
@@ -689,6 +724,14 @@ fn writer_loop(
         // Back-pressure: while the learner is far behind, do not take more.
         while pace.owed(shared) > pace.max_owed && !shared.stop.load(Ordering::SeqCst) {
             std::thread::sleep(Duration::from_millis(5));
+        }
+        if shared.stop.load(Ordering::SeqCst) {
+            // What is queued now is logged and acknowledged; then the writer ends.
+            let rest: Vec<Incoming> = rx.try_iter().collect();
+            if !rest.is_empty() {
+                commit(&mut log, rest, &train, shared);
+            }
+            return;
         }
         let Ok(first) = rx.recv_timeout(Duration::from_millis(100)) else {
             if shared.stop.load(Ordering::SeqCst) {
@@ -781,7 +824,10 @@ fn trainer_loop(
     let result = (|| -> Result<(), AgentError> {
         loop {
             // Take every batch waiting; block briefly when nothing is owed.
-            let wait = if t.limiter.owed() >= 1.0 {
+            let capped = opts
+                .max_updates
+                .is_some_and(|m| t.meta.counters.updates >= m);
+            let wait = if t.limiter.owed() >= 1.0 && !capped {
                 Duration::ZERO
             } else {
                 Duration::from_millis(50)
@@ -933,10 +979,16 @@ impl pb::learner_server::Learner for LearnerService {
                 }
             }
         });
+        let mut closing = shared.closing.subscribe();
         tokio::spawn(async move {
             let mut guard: Option<ActorGuard> = None;
             loop {
-                let batch = match inbound.message().await {
+                let next = tokio::select! {
+                    m = inbound.message() => m,
+                    // Stopping: read no more; the acknowledgements owed still go out.
+                    _ = closing.wait_for(|c| *c) => return,
+                };
+                let batch = match next {
                     Ok(Some(b)) => b,
                     Ok(None) => return,
                     Err(e) => {
@@ -984,6 +1036,7 @@ impl pb::learner_server::Learner for LearnerService {
         let (tx, out) = tokio::sync::mpsc::channel(4);
         let guard = (!req.actor_id.is_empty())
             .then(|| ActorGuard::new(self.shared.clone(), req.actor_id.clone()));
+        let mut closing = self.shared.closing.subscribe();
         tokio::spawn(async move {
             let _guard = guard;
             let mut have = req.have_version;
@@ -1000,6 +1053,7 @@ impl pb::learner_server::Learner for LearnerService {
                 tokio::select! {
                     changed = rx.changed() => if changed.is_err() { return },
                     _ = tx.closed() => return,
+                    _ = closing.wait_for(|c| *c) => return,
                 }
             }
         });

@@ -94,6 +94,9 @@ pub struct ReplayLog {
     len: u64,
     seen: HashSet<(String, u64)>,
     records: u64,
+    /// Set by the first failed write: the file's state is unknown, so every later append fails
+    /// too (nothing may be acknowledged after a write that did not reach the disk).
+    failed: Option<String>,
 }
 
 fn segment_path(dir: &Path, index: u64) -> PathBuf {
@@ -154,7 +157,8 @@ impl ReplayLog {
                         let crc = u32::from_le_bytes(rest[4..8].try_into().expect("4 bytes"));
                         (len as usize, crc)
                     })
-                    .filter(|(len, _)| rest.len() >= 8 + len)
+                    // A record is never empty (a batch has an actor id): zeros are no record.
+                    .filter(|(len, _)| *len > 0 && rest.len() >= 8 + len)
                     .filter(|(len, crc)| crc32fast::hash(&rest[8..8 + len]) == *crc);
                 let Some((len, _)) = parsed else {
                     if k == last {
@@ -200,6 +204,7 @@ impl ReplayLog {
             len,
             seen,
             records,
+            failed: None,
         })
     }
 
@@ -216,12 +221,27 @@ impl ReplayLog {
     /// Writes the batches not yet in the log and makes them durable with one `fsync`; one answer
     /// per batch, in order. A batch repeated within `batches` is written once.
     pub fn append(&mut self, batches: &[pb::TransitionBatch]) -> Result<Vec<Appended>, LogError> {
+        if let Some(why) = &self.failed {
+            return Err(LogError::Io {
+                path: self.path.clone(),
+                source: std::io::Error::other(format!("an earlier write failed: {why}")),
+            });
+        }
+        let r = self.append_inner(batches);
+        if let Err(e) = &r {
+            self.failed = Some(e.to_string());
+        }
+        r
+    }
+
+    fn append_inner(&mut self, batches: &[pb::TransitionBatch]) -> Result<Vec<Appended>, LogError> {
         let mut out = Vec::with_capacity(batches.len());
         let mut buf = Vec::new();
-        let mut wrote = false;
+        // Keys become "seen" only once their write is durable.
+        let mut new_keys: HashSet<(String, u64)> = HashSet::new();
         for b in batches {
             let key = (b.actor_id.clone(), b.sequence);
-            if self.seen.contains(&key) {
+            if self.seen.contains(&key) || new_keys.contains(&key) {
                 out.push(Appended::Duplicate);
                 continue;
             }
@@ -239,15 +259,15 @@ impl ReplayLog {
             let crc = crc32fast::hash(&buf[at + 8..]);
             buf[at + 4..at + 8].copy_from_slice(&crc.to_le_bytes());
             self.len += 8 + len as u64;
-            self.seen.insert(key);
-            self.records += 1;
-            wrote = true;
+            new_keys.insert(key);
             out.push(Appended::New);
         }
         self.flush(&mut buf)?;
-        if wrote && self.opts.sync {
+        if !new_keys.is_empty() && self.opts.sync {
             self.file.sync_data().map_err(io(&self.path))?;
         }
+        self.records += new_keys.len() as u64;
+        self.seen.extend(new_keys);
         Ok(out)
     }
 
@@ -364,6 +384,23 @@ mod tests {
         );
         drop(sut);
         assert_eq!(reopen(&d, LogOptions::default()).1.len(), 3);
+    }
+
+    #[test]
+    fn zeros_at_the_end_are_no_records_and_are_truncated() {
+        let d = dir("zeros");
+        let (mut sut, _) = reopen(&d, LogOptions::default());
+        sut.append(&[batch("a", 0, 4)]).unwrap();
+        drop(sut);
+        let (_, path) = segments(&d).unwrap().pop().unwrap();
+        let full = std::fs::metadata(&path).unwrap().len();
+        let mut f = OpenOptions::new().append(true).open(&path).unwrap();
+        f.write_all(&[0u8; 64]).unwrap();
+        drop(f);
+        let (sut, got) = reopen(&d, LogOptions::default());
+        assert_eq!(got.len(), 1);
+        assert_eq!(sut.records(), 1);
+        assert_eq!(std::fs::metadata(&path).unwrap().len(), full);
     }
 
     #[test]
