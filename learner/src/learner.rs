@@ -997,12 +997,13 @@ impl pb::learner_server::Learner for LearnerService {
                     }
                 };
                 if let Err(why) = validate_batch(&batch, method) {
-                    let _ = out_tx
-                        .send(Err(Status::invalid_argument(format!(
-                            "batch {} of {:?}: {why}",
-                            batch.sequence, batch.actor_id
-                        ))))
-                        .await;
+                    // In order: the acknowledgements of the batches before it go out first.
+                    let (tx, rx) = tokio::sync::oneshot::channel();
+                    let _ = tx.send(Err(Status::invalid_argument(format!(
+                        "batch {} of {:?}: {why}",
+                        batch.sequence, batch.actor_id
+                    ))));
+                    let _ = pend_tx.send(rx).await;
                     return;
                 }
                 if guard.as_ref().is_none_or(|g| g.id != batch.actor_id) {
@@ -1042,7 +1043,9 @@ impl pb::learner_server::Learner for LearnerService {
             let mut have = req.have_version;
             loop {
                 let newest = rx.borrow_and_update().clone();
-                if let Some(w) = newest.filter(|w| w.version > have) {
+                // Any other version than the subscriber's: after a learner restart the versions
+                // go on from its checkpoint and may be lower than what an actor holds.
+                if let Some(w) = newest.filter(|w| w.version != have) {
                     for c in weights::chunks(&w) {
                         if tx.send(Ok(c)).await.is_err() {
                             return;

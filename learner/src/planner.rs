@@ -135,7 +135,8 @@ impl PlannerCore {
         let policy = self
             .policy
             .lock()
-            .map_err(|_| Status::internal("the policy lock is poisoned"))?;
+            // A plan that panicked leaves the weights as they were: go on with them.
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
         let version = policy.version();
         let done = evaluate(
             policy.as_ref(),
@@ -168,7 +169,8 @@ impl PlannerCore {
         let mut p = self
             .policy
             .lock()
-            .map_err(|_| Status::internal("the policy lock is poisoned"))?;
+            // A plan that panicked leaves the weights as they were: go on with them.
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
         if p.version() != w.version || p.version() == 0 {
             p.load_weights(w.version, &w.bytes)
                 .map_err(|e| Status::internal(format!("loading weights: {e}")))?;
