@@ -41,25 +41,10 @@ impl Drop for Proc {
 
 /// Starts `hexgait learner` in `dir/run`, on `listen`; returns it and its address.
 fn learner(dir: &Path, listen: &str, resume: bool) -> (Proc, String) {
-    let mut cmd = Command::new(bin());
-    cmd.args([
-        "learner", "--env", "e1", "--piles", "300", "--listen", listen,
-    ])
-    .args([
-        "--out",
-        dir.join("run").to_str().unwrap(),
-        "--publish-every",
-        "5",
-    ])
-    .env_remove("HEXGAIT_TOKEN")
-    .stdout(Stdio::piped())
-    .stderr(Stdio::null());
-    if resume {
-        cmd.arg("--resume");
-    } else {
-        cmd.args(["--agent-config", dir.join("agent.json").to_str().unwrap()]);
-    }
-    let mut child = cmd.spawn().unwrap();
+    let mut child = common::learner_command(dir, listen, resume, &[])
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
     let addr = common::listening_address(&mut child);
     (Proc(child), addr)
 }

@@ -5,7 +5,7 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Stdio};
 
 use hexgait_agents::buffer::Experience;
 use hexgait_agents::Method;
@@ -38,28 +38,10 @@ struct Learner {
 
 impl Learner {
     fn start(dir: &Path, resume: bool, extra: &[&str]) -> Self {
-        let mut cmd = Command::new(env!("CARGO_BIN_EXE_hexgait"));
-        cmd.args([
-            "learner",
-            "--env",
-            "e1",
-            "--piles",
-            "300",
-            "--listen",
-            "127.0.0.1:0",
-        ])
-        .args(["--out", dir.join("run").to_str().unwrap()])
-        .args(["--publish-every", "5"])
-        .args(extra)
-        .env_remove("HEXGAIT_TOKEN")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::inherit());
-        if resume {
-            cmd.arg("--resume");
-        } else {
-            cmd.args(["--agent-config", dir.join("agent.json").to_str().unwrap()]);
-        }
-        let mut child = cmd.spawn().unwrap();
+        let mut child = common::learner_command(dir, "127.0.0.1:0", resume, extra)
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap();
         let addr = common::listening_address(&mut child);
         Self { child, addr }
     }

@@ -58,7 +58,7 @@ fn main() {
                 let _ = stop_rx.await;
             },
         ));
-        let req = |i: u64| pb::PlanRequest {
+        let req = move |i: u64| pb::PlanRequest {
             env: "e3".into(),
             piles: 150,
             seed: 1,
@@ -103,18 +103,7 @@ fn main() {
                     let mut lat = Vec::new();
                     for i in 0..4 {
                         let t = Instant::now();
-                        c.plan(pb::PlanRequest {
-                            env: "e3".into(),
-                            piles: 150,
-                            seed: 1,
-                            start: Some(pb::Point2 { x: 0.3, y: 0.6 }),
-                            target: Some(pb::Point2 { x: 0.9, y: 0.6 }),
-                            max_steps: Some(steps),
-                            policy_seed: 100 + 4 * k + i,
-                            ..Default::default()
-                        })
-                        .await
-                        .unwrap();
+                        c.plan(req(100 + 4 * k + i)).await.unwrap();
                         lat.push(t.elapsed().as_secs_f64() * 1000.0);
                     }
                     lat
