@@ -298,6 +298,8 @@ pub fn run_astar(
 pub struct MainJobService {
     /// Actor processes.
     pub actors: usize,
+    /// TFM worker processes the actors share (0: solver threads in each actor).
+    pub tfm_workers: u32,
     /// The `--config` file, passed on to the roles.
     pub config: Option<PathBuf>,
 }
@@ -386,6 +388,7 @@ pub fn run_main_job(
                     envs: 16,
                     batch: 256,
                     tfm_threads: 1,
+                    tfm_workers: sv.tfm_workers,
                     token: None,
                 })?;
                 let r = learn::eval_checkpoint(&run, None, pairs, pair_seed, policy)?;

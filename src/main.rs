@@ -228,6 +228,9 @@ enum Command {
         /// and the actors as processes on 127.0.0.1); 0 trains in this process (`hexgait train`).
         #[arg(long, default_value_t = 1)]
         actors: usize,
+        /// With --actors: TFM worker processes the actors share over iceoryx2 (0: threads).
+        #[arg(long, default_value_t = 2)]
+        tfm_workers: u32,
         /// Output folder for report.md, metrics.json, astar.json, the run folder and the pictures.
         #[arg(long, default_value = "out")]
         out: PathBuf,
@@ -300,9 +303,13 @@ enum Command {
         /// Transitions per batch.
         #[arg(long, default_value_t = 256)]
         batch: usize,
-        /// Feasibility solver threads per actor.
+        /// Feasibility solver threads per actor (with --tfm-workers 0).
         #[arg(long, default_value_t = 1)]
         tfm_threads: usize,
+        /// TFM worker processes (`hexgait tfm-worker`) the actors share over iceoryx2 shared
+        /// memory; 0: each actor solves in its own threads (--tfm-threads).
+        #[arg(long, default_value_t = 2)]
+        tfm_workers: u32,
         /// Bearer token between the roles (or set HEXGAIT_TOKEN).
         #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
         token: Option<String>,
@@ -329,9 +336,16 @@ enum Command {
         /// Spool folder (unacknowledged batches, per actor id).
         #[arg(long, default_value = "spool")]
         spool: PathBuf,
-        /// Solver threads of the feasibility model.
+        /// Solver threads of the feasibility model (with --tfm-workers 0).
         #[arg(long, default_value_t = 2)]
         tfm_threads: usize,
+        /// Use TFM workers `0..N` of --tfm-group on this machine (`hexgait tfm-worker`, over
+        /// iceoryx2 shared memory) instead of solver threads; 0: threads.
+        #[arg(long, default_value_t = 0)]
+        tfm_workers: u32,
+        /// The TFM workers' group (their `--group`).
+        #[arg(long, default_value = "default")]
+        tfm_group: String,
         /// Stop after this many transitions.
         #[arg(long)]
         max_transitions: Option<u64>,
@@ -345,6 +359,9 @@ enum Command {
         #[arg(long)]
         tls_domain: Option<String>,
     },
+    /// The TFM worker role: serves the free-gait and fixed-gait feasibility model over iceoryx2
+    /// shared memory to the actors of this machine that name its group (`--tfm-group`).
+    TfmWorker(hexgait_tfm_worker::cli::WorkerArgs),
     /// Serve a checkpoint's policy over gRPC: the Planner service, health checking, reflection.
     Serve {
         /// Run folder written by `hexgait train`.
@@ -654,6 +671,7 @@ fn main() -> Result<()> {
             envs,
             batch,
             tfm_threads,
+            tfm_workers,
             token,
         } => {
             positive("actors", actors)?;
@@ -676,9 +694,11 @@ fn main() -> Result<()> {
                 envs,
                 batch,
                 tfm_threads,
+                tfm_workers,
                 token,
             })?
         }
+        Command::TfmWorker(args) => hexgait_tfm_worker::cli::run(&args)?,
         Command::Actor {
             learner,
             id,
@@ -687,11 +707,14 @@ fn main() -> Result<()> {
             max_unacked,
             spool,
             tfm_threads,
+            tfm_workers,
+            tfm_group,
             max_transitions,
             token,
             tls_ca,
             tls_domain,
         } => {
+            hexgait_tfm_worker::ipc::check_group(&tfm_group).map_err(anyhow::Error::msg)?;
             positive("envs", envs)?;
             positive("batch", batch)?;
             positive("max-unacked", max_unacked)?;
@@ -713,6 +736,8 @@ fn main() -> Result<()> {
                 token,
                 spool,
                 tfm_threads,
+                tfm_workers: (tfm_workers > 0)
+                    .then(|| hexgait_tfm_worker::PoolOptions::new(tfm_group, tfm_workers)),
                 max_transitions,
                 tls: hexgait::service::client_tls(tls_ca.as_deref(), tls_domain)?,
             })?
@@ -784,12 +809,14 @@ fn main() -> Result<()> {
                 },
             minutes,
             actors,
+            tfm_workers,
             out,
         } => {
             positive("pairs", pairs)?;
             hexgait::positive_minutes(minutes)?;
             let service = (actors > 0).then(|| hexgait::MainJobService {
                 actors,
+                tfm_workers,
                 config: cli.config.clone(),
             });
             let reports = hexgait::run_main_job(

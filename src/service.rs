@@ -511,8 +511,10 @@ pub struct UpArgs {
     pub envs: usize,
     /// Transitions per batch.
     pub batch: usize,
-    /// Solver threads per actor.
+    /// Solver threads per actor (with no TFM workers).
     pub tfm_threads: usize,
+    /// TFM worker processes shared by the actors (0: threads in each actor).
+    pub tfm_workers: u32,
     /// Bearer token for the roles (passed in the environment, not on command lines).
     pub token: Option<String>,
 }
@@ -652,6 +654,25 @@ pub fn up(a: &UpArgs) -> Result<()> {
     learner
         .args
         .extend(["--listen".into(), addr.clone(), "--resume".into()]);
+    // This run's own worker group: two `up`s on one machine do not share workers.
+    let group = format!("up-{}", std::process::id());
+    let mut workers: Vec<Role> = (0..a.tfm_workers)
+        .map(|i| Role {
+            name: format!("tfm-worker-{i}"),
+            args: vec![
+                "tfm-worker".into(),
+                "--group".into(),
+                group.clone(),
+                "--id".into(),
+                i.to_string(),
+            ],
+            child: None,
+            restarts: 0,
+        })
+        .collect();
+    for w in &mut workers {
+        w.spawn(None)?;
+    }
     let mut actors: Vec<Role> = (0..a.actors)
         .map(|i| Role {
             name: format!("actor-{i}"),
@@ -669,6 +690,10 @@ pub fn up(a: &UpArgs) -> Result<()> {
                 a.batch.to_string(),
                 "--tfm-threads".into(),
                 a.tfm_threads.to_string(),
+                "--tfm-workers".into(),
+                a.tfm_workers.to_string(),
+                "--tfm-group".into(),
+                group.clone(),
             ],
             child: None,
             restarts: 0,
@@ -678,8 +703,8 @@ pub fn up(a: &UpArgs) -> Result<()> {
         act.spawn(a.token.as_deref())?;
     }
     eprintln!(
-        "hexgait up: learner on {addr}, {} actors; Ctrl-C stops (actors first, then the learner's checkpoint)",
-        a.actors
+        "hexgait up: learner on {addr}, {} actors, {} TFM workers (group {group}); Ctrl-C stops (actors first, then the learner's checkpoint)",
+        a.actors, a.tfm_workers
     );
     let rt = runtime()?;
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -704,6 +729,10 @@ pub fn up(a: &UpArgs) -> Result<()> {
             .iter_mut()
             .map(|x| usize::from(x.alive()))
             .sum::<usize>();
+        let workers_alive = workers
+            .iter_mut()
+            .map(|x| usize::from(x.alive()))
+            .sum::<usize>();
         if let Some(s) = &s {
             let done_time = r
                 .budget
@@ -711,7 +740,7 @@ pub fn up(a: &UpArgs) -> Result<()> {
                 .is_some_and(|b| t0.elapsed().as_secs_f64() >= b);
             let done_eps = r.budget.episodes.is_some_and(|e| s.episodes >= e);
             let msg = format!(
-                "ep {} | ASR(200) {:.0}% | {:.1} upd/s | {:.0} transitions/s | replay {} | policy v{} (lag {} updates) | actors {}/{} alive, {} connected | restarts {}",
+                "ep {} | ASR(200) {:.0}% | {:.1} upd/s | {:.0} transitions/s | replay {} | policy v{} (lag {} updates) | actors {}/{} alive, {} connected | TFM workers {}/{} alive | restarts {}",
                 s.episodes,
                 100.0 * s.train_asr,
                 s.updates_per_sec,
@@ -722,7 +751,11 @@ pub fn up(a: &UpArgs) -> Result<()> {
                 alive,
                 a.actors,
                 s.actors_connected,
-                learner.restarts + actors.iter().map(|x| x.restarts).sum::<u32>(),
+                workers_alive,
+                a.tfm_workers,
+                learner.restarts
+                    + actors.iter().map(|x| x.restarts).sum::<u32>()
+                    + workers.iter().map(|x| x.restarts).sum::<u32>(),
             );
             if tty {
                 bar.set_message(msg);
@@ -756,6 +789,13 @@ pub fn up(a: &UpArgs) -> Result<()> {
                 act.spawn(a.token.as_deref())?;
             }
         }
+        for w in &mut workers {
+            if !w.alive() {
+                w.restarts += 1;
+                eprintln!("hexgait up: {} died; restarting it", w.name);
+                w.spawn(None)?;
+            }
+        }
         std::thread::sleep(std::time::Duration::from_millis(500));
     }
     bar.finish_and_clear();
@@ -765,6 +805,9 @@ pub fn up(a: &UpArgs) -> Result<()> {
     }
     for act in &mut actors {
         act.stop(std::time::Duration::from_secs(40));
+    }
+    for w in &mut workers {
+        w.stop(std::time::Duration::from_secs(5));
     }
     eprintln!("hexgait up: stopping the learner");
     learner.stop(std::time::Duration::from_secs(60));

@@ -1,5 +1,6 @@
-//! The service as processes on 127.0.0.1: one `hexgait learner`, `hexgait actor`s, real gRPC,
-//! real libtorch, real Clarabel (the actors' in-process TFM pool). Kill -9 an actor or the
+//! The service as processes on 127.0.0.1: one `hexgait learner`, `hexgait actor`s, `hexgait
+//! tfm-worker`s, real gRPC, real iceoryx2, real libtorch, real Clarabel (in the workers, or the
+//! actors' in-process TFM pool). Kill -9 an actor or the
 //! learner: nothing acknowledged is lost, nothing is counted twice, the actors reconnect.
 
 mod common;
@@ -50,6 +51,11 @@ fn learner(dir: &Path, listen: &str, resume: bool) -> (Proc, String) {
 }
 
 fn actor(dir: &Path, addr: &str, id: &str, max: u64) -> Proc {
+    actor_with(dir, addr, id, max, &[])
+}
+
+/// An actor with more flags (`--tfm-workers`, `--tfm-group`).
+fn actor_with(dir: &Path, addr: &str, id: &str, max: u64, extra: &[&str]) -> Proc {
     let child = Command::new(bin())
         .args([
             "actor",
@@ -64,8 +70,20 @@ fn actor(dir: &Path, addr: &str, id: &str, max: u64) -> Proc {
         ])
         .args(["--tfm-threads", "1", "--max-transitions", &max.to_string()])
         .args(["--spool", dir.join("spool").to_str().unwrap()])
+        .args(extra)
         .env_remove("HEXGAIT_TOKEN")
         .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    Proc(child)
+}
+
+/// `hexgait tfm-worker --group GROUP --id ID`.
+fn tfm_worker(group: &str, id: u32) -> Proc {
+    let child = Command::new(bin())
+        .args(["tfm-worker", "--group", group, "--id", &id.to_string()])
+        .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
@@ -167,12 +185,16 @@ fn contiguous(seqs: &[u64]) -> bool {
 }
 
 #[test]
-fn two_actors_train_a_learner_and_the_replay_holds_exactly_what_was_acknowledged() {
+fn two_actors_and_two_tfm_workers_train_a_learner_and_the_replay_holds_exactly_what_was_acknowledged(
+) {
     let dir = root("two");
+    let group = format!("test-{}-cluster", std::process::id());
+    let _workers = [tfm_worker(&group, 0), tfm_worker(&group, 1)];
     let (l, addr) = learner(&dir, "127.0.0.1:0", false);
+    let pool = ["--tfm-workers", "2", "--tfm-group", &group];
     let (a, b) = (
-        actor(&dir, &addr, "a0", 3000),
-        actor(&dir, &addr, "a1", 3000),
+        actor_with(&dir, &addr, "a0", 3000, &pool),
+        actor_with(&dir, &addr, "a1", 3000, &pool),
     );
     let (made_a, acked_a, version_a) = finish(a, Duration::from_secs(240));
     let (made_b, acked_b, version_b) = finish(b, Duration::from_secs(240));
@@ -194,6 +216,38 @@ fn two_actors_train_a_learner_and_the_replay_holds_exactly_what_was_acknowledged
         assert!(contiguous(seqs), "{id}: {seqs:?}");
         assert_eq!(*n, 3000, "{id}");
     }
+}
+
+#[test]
+fn a_tfm_worker_killed_mid_run_the_actor_goes_on_through_the_other_and_nothing_is_lost() {
+    let dir = root("worker-kill");
+    let group = format!("test-{}-wkill", std::process::id());
+    let mut w0 = tfm_worker(&group, 0);
+    let _w1 = tfm_worker(&group, 1);
+    let (l, addr) = learner(&dir, "127.0.0.1:0", false);
+    let a = actor_with(
+        &dir,
+        &addr,
+        "a0",
+        3000,
+        &["--tfm-workers", "2", "--tfm-group", &group],
+    );
+    wait_for(&addr, "the first batches", Duration::from_secs(120), |s| {
+        s.replay_size >= 500
+    });
+    w0.0.kill().unwrap(); // SIGKILL, while the actor is stepping its games through both
+    w0.0.wait().unwrap();
+    let (made, acked, _) = finish(a, Duration::from_secs(240));
+    assert_eq!((made, acked), (3000, 3000));
+    let s = wait_for(&addr, "the replay", Duration::from_secs(30), |s| {
+        s.replay_size >= 3000
+    });
+    assert_eq!((s.transitions_received, s.replay_size), (3000, 3000));
+    stop(l);
+    let log = logged(&dir);
+    let (seqs, n) = &log["a0"];
+    assert!(contiguous(seqs), "{seqs:?}");
+    assert_eq!(*n, 3000);
 }
 
 #[test]

@@ -12,10 +12,10 @@ use std::time::Instant;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use hexgait_core::astar::Planner;
-use hexgait_core::game::{random_action, sample_start, Game, HybridAction};
+use hexgait_core::game::{random_action, sample_start, sample_transitions, Game, HybridAction};
 use hexgait_core::metrics::evaluation_pairs;
 use hexgait_core::terrain::{EnvKind, Terrain};
-use hexgait_core::tfm::{GaitMode, Tfm, Transition};
+use hexgait_core::tfm::GaitMode;
 use hexgait_core::ModelConfig;
 use nalgebra::Point3;
 use rand::{Rng, SeedableRng};
@@ -25,42 +25,11 @@ fn action(rng: &mut ChaCha8Rng, cfg: &ModelConfig) -> HybridAction {
     random_action(rng, &cfg.game.bounds, 0.7)
 }
 
-/// Transitions that reach `T_d` (legal phases, reachable feet): the expensive, full check.
-fn full_check_transitions(
-    cfg: &ModelConfig,
-    tfm: &Tfm,
-    terrain: &Arc<Terrain>,
-    n: usize,
-) -> Vec<Transition> {
-    let mut rng = ChaCha8Rng::seed_from_u64(1);
-    let start = sample_start(tfm, terrain, &cfg.game, &mut rng).unwrap();
-    let mut game = Game::new(
-        tfm.robot().clone(),
-        terrain.clone(),
-        cfg.game.clone(),
-        start,
-    )
-    .unwrap();
-    let mut out = Vec::new();
-    while out.len() < n {
-        if game.finished().0 {
-            game.reset_to(sample_start(tfm, terrain, &cfg.game, &mut rng).unwrap());
-        }
-        let p = game.propose(&action(&mut rng, cfg)).unwrap();
-        let v = tfm.check(&p.transition).unwrap();
-        if v.margins.kinematic.is_some_and(|k| k > 0.0) {
-            out.push(p.transition);
-        }
-        game.apply(&p, &v);
-    }
-    out
-}
-
 fn benches(c: &mut Criterion) {
     let cfg = ModelConfig::default();
     let tfm = cfg.build_tfm(GaitMode::Free).unwrap();
     let terrain = Arc::new(Terrain::generate(EnvKind::E3, 150, 1, &cfg.terrain).unwrap());
-    let transitions = full_check_transitions(&cfg, &tfm, &terrain, 200);
+    let transitions = sample_transitions(&tfm, &terrain, &cfg.game, 200, 1, true).unwrap();
 
     let mut i = 0;
     c.bench_function("tfm_full_free_gait_check", |b| {

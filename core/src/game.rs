@@ -675,6 +675,36 @@ pub fn candidate_start(
     Some(EpisodeStart { stance, target: t })
 }
 
+/// Transitions met in random play on `terrain` (seeded): the games' own proposals, checked with
+/// `tfm` to play on. With `full_only`, only those that reach `T_d` (legal phases, reachable
+/// feet), the expensive check. For benches and tests that need realistic batches.
+pub fn sample_transitions(
+    tfm: &Tfm,
+    terrain: &Arc<Terrain>,
+    params: &GameParams,
+    n: usize,
+    seed: u64,
+    full_only: bool,
+) -> Result<Vec<Transition>, Box<dyn std::error::Error + Send + Sync>> {
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let start = sample_start(tfm, terrain, params, &mut rng)?;
+    let mut game = Game::new(tfm.robot().clone(), terrain.clone(), params.clone(), start)?;
+    let mut out = Vec::with_capacity(n);
+    while out.len() < n {
+        if game.finished().0 {
+            game.reset_to(sample_start(tfm, terrain, params, &mut rng)?);
+        }
+        let p = game.propose(&random_action(&mut rng, &params.bounds, 0.7))?;
+        let v = tfm.check(&p.transition)?;
+        if !full_only || v.margins.kinematic.is_some_and(|k| k > 0.0) {
+            out.push(p.transition);
+        }
+        game.apply(&p, &v);
+    }
+    Ok(out)
+}
+
 /// Draws a valid start stance and a target (appendix D): [`candidate_start`] until one stands
 /// ([`stance_is_valid`]), at most `reset_attempts` draws.
 pub fn sample_start(

@@ -6,8 +6,8 @@
 //! - **Acting**: uniform random actions while the learner's policy is at version 1 (no update yet:
 //!   the warm-up), then draws of the newest policy (`SubscribeWeights`; a version is loaded
 //!   between two steps). All randomness is ChaCha8, seeded.
-//! - **Feasibility**: the [`FeasibilityOracle`] it is given (the in-process [`ThreadedTfm`] pool by
-//!   default); the rollout never solves in its own thread.
+//! - **Feasibility**: the in-process [`ThreadedTfm`] pool, or TFM worker processes over iceoryx2
+//!   ([`hexgait_tfm_worker::TfmPool`], `tfm_workers`); the rollout never solves in its own thread.
 //! - **Delivery**: transitions are sealed into batches of `batch` with the next sequence number,
 //!   written to the spool folder (`spool/<actor>/`, atomically, fsync) and only then sent. A batch
 //!   leaves the spool when the learner acknowledges it (durable there). On a lost connection the
@@ -58,8 +58,10 @@ pub struct ActorOptions {
     pub token: Option<String>,
     /// Spool folder (batches not yet acknowledged); `spool/<id>/` below it.
     pub spool: PathBuf,
-    /// Solver threads of the in-process TFM pool.
+    /// Solver threads of the in-process TFM pool (when `tfm_workers` is `None`).
     pub tfm_threads: usize,
+    /// TFM worker processes over iceoryx2 to use instead of in-process threads.
+    pub tfm_workers: Option<hexgait_tfm_worker::PoolOptions>,
     /// Stop after this many transitions (`None`: until stopped).
     pub max_transitions: Option<u64>,
     /// TLS to the learner (`None`: plain text).
@@ -533,12 +535,18 @@ fn rollout(
     });
     let stream = meta.seed ^ salt;
     let mut env = VecEnv::training(method, &meta.model, terrain, opts.envs.max(1), stream)?;
-    let mut oracle: Box<dyn FeasibilityOracle> = Box::new(ThreadedTfm::new(
-        meta.model
-            .build_tfm(method.gait())
-            .map_err(AgentError::from)?,
-        opts.tfm_threads,
-    ));
+    let tfm = meta
+        .model
+        .build_tfm(method.gait())
+        .map_err(AgentError::from)?;
+    // Made on this thread: iceoryx2's ports stay on the thread that made them.
+    let mut oracle: Box<dyn FeasibilityOracle> = match &opts.tfm_workers {
+        None => Box::new(ThreadedTfm::new(tfm, opts.tfm_threads)),
+        Some(pool) => Box::new(
+            hexgait_tfm_worker::TfmPool::new(&tfm, pool.clone())
+                .map_err(|e| ActorError::Run(format!("the TFM worker pool: {e}")))?,
+        ),
+    };
     let mut policy = ActingPolicy::new(method.net_shape(), &meta.agent.sac, tch::Device::Cpu)?;
     let mut warm_rng = ChaCha8Rng::seed_from_u64(stream ^ 0x3a2d);
     let mut act_rng = ChaCha8Rng::seed_from_u64(stream ^ 0xac75);

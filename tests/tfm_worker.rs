@@ -1,0 +1,112 @@
+//! `hexgait tfm-worker` processes over real iceoryx2, reached through the actors' oracle
+//! ([`TfmPool`]): a worker killed with SIGKILL mid-request loses no step and answers none twice;
+//! a restarted worker is used again.
+
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use hexgait_core::game::{sample_transitions, FeasibilityOracle};
+use hexgait_core::terrain::{EnvKind, Terrain};
+use hexgait_core::tfm::GaitMode;
+use hexgait_core::ModelConfig;
+use hexgait_tfm_worker::{PoolOptions, TfmPool};
+
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn worker(group: &str, id: u32) -> Proc {
+    Proc(
+        Command::new(env!("CARGO_BIN_EXE_hexgait"))
+            .args(["tfm-worker", "--group", group, "--id", &id.to_string()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    )
+}
+
+fn kill9(p: &mut Proc) {
+    p.0.kill().unwrap(); // SIGKILL
+    p.0.wait().unwrap();
+}
+
+/// Drives the pool with small batches until `n` workers are connected and configured.
+fn wait_ready(pool: &mut TfmPool, probe: &[hexgait_core::tfm::Transition], n: usize) {
+    let t0 = Instant::now();
+    while pool.ready_workers() < n {
+        pool.check_batch(GaitMode::Free, probe).unwrap();
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "{n} workers not ready: {:?}",
+            pool.stats()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn a_worker_killed_mid_request_loses_no_step_answers_none_twice_and_a_restarted_one_is_used() {
+    let group = format!("test-{}-kill", std::process::id());
+    let cfg = ModelConfig::default();
+    let tfm = cfg.build_tfm(GaitMode::Free).unwrap();
+    let terrain = Arc::new(Terrain::generate(EnvKind::E3, 150, 1, &cfg.terrain).unwrap());
+    // Full checks (~0.15 ms each): each worker's half takes tens of milliseconds.
+    let batch = sample_transitions(&tfm, &terrain, &cfg.game, 600, 5, true).unwrap();
+    let want = tfm.check_batch(&batch);
+    let mut w0 = worker(&group, 0);
+    let mut w1 = worker(&group, 1);
+    let mut pool = TfmPool::new(
+        &tfm,
+        PoolOptions {
+            unavailable_after: Duration::from_secs(30),
+            ..PoolOptions::new(&group, 2)
+        },
+    )
+    .unwrap();
+    wait_ready(&mut pool, &batch[..2], 2);
+
+    let ticket = pool.submit(GaitMode::Free, batch.clone()).unwrap();
+    std::thread::sleep(Duration::from_millis(5));
+    kill9(&mut w0);
+    let got = loop {
+        if let Some(a) = pool.poll(ticket, true).unwrap() {
+            break a;
+        }
+    };
+    assert_eq!(got.len(), batch.len());
+    assert_eq!(got, want, "every answer once, and the right one");
+    let s = pool.stats();
+    assert_eq!(s.workers_lost, 1, "{s:?}");
+    assert!(
+        s.parts_resent >= 1,
+        "the dead worker's part went elsewhere: {s:?}"
+    );
+
+    // Through the survivor alone.
+    assert_eq!(pool.check_batch(GaitMode::Free, &batch).unwrap(), want);
+
+    // Worker 0 again (its dead node is cleaned up), then worker 1 killed: worker 0 serves.
+    let _w0 = worker(&group, 0);
+    wait_ready(&mut pool, &batch[..2], 2);
+    kill9(&mut w1);
+    assert_eq!(pool.check_batch(GaitMode::Free, &batch).unwrap(), want);
+    assert_eq!(pool.stats().workers_lost, 2);
+}
+
+#[test]
+fn a_worker_started_with_a_bad_group_exits_with_a_clear_error() {
+    let out = Command::new(env!("CARGO_BIN_EXE_hexgait"))
+        .args(["tfm-worker", "--group", "no/slashes", "--id", "0"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("letters, digits"), "{err}");
+}

@@ -1,0 +1,54 @@
+//! The `tfm-worker` command line, shared by `hexgait tfm-worker` and the light
+//! `hexgait-tfm-worker` binary (no libtorch).
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use crate::worker::{serve, WorkerCounters, WorkerError, WorkerOptions};
+
+/// One TFM worker: serves the free-gait and fixed-gait TFM over iceoryx2 shared memory to the
+/// actors on this machine that name the same `--group`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct WorkerArgs {
+    /// The pool's name; actors name the same one (`--tfm-group`). Letters, digits, '-', '_'.
+    #[arg(long, default_value = "default")]
+    pub group: String,
+    /// This worker's index in the pool, `0..M`; actors use workers `0..--tfm-workers`.
+    #[arg(long)]
+    pub id: u32,
+    /// Models (distinct robot/TFM configurations) kept at once.
+    #[arg(long, default_value_t = 8)]
+    pub max_models: usize,
+}
+
+/// Serves until SIGINT or SIGTERM; logs what it did every minute.
+pub fn run(args: &WorkerArgs) -> Result<(), WorkerError> {
+    let opts = WorkerOptions {
+        max_models: args.max_models,
+        handle_signals: true,
+        ..WorkerOptions::new(args.group.clone(), args.id)
+    };
+    let stop = AtomicBool::new(false);
+    let counters = WorkerCounters::default();
+    let done = AtomicBool::new(false);
+    std::thread::scope(|s| {
+        s.spawn(|| {
+            let mut last = Instant::now();
+            while !done.load(Ordering::SeqCst) {
+                std::thread::sleep(Duration::from_millis(200));
+                if last.elapsed() >= Duration::from_secs(60) {
+                    last = Instant::now();
+                    tracing::info!(
+                        requests = counters.requests.load(Ordering::Relaxed),
+                        transitions = counters.transitions.load(Ordering::Relaxed),
+                        refused = counters.refused.load(Ordering::Relaxed),
+                        "TFM worker"
+                    );
+                }
+            }
+        });
+        let r = serve(&opts, &stop, &counters);
+        done.store(true, Ordering::SeqCst);
+        r
+    })
+}

@@ -1,0 +1,132 @@
+//! The iceoryx2 services a worker and its clients share: their names and the one place their
+//! limits are set (a client opens a service with the same settings the worker created it with).
+//!
+//! Worker `ID` of group `GROUP` serves request-response `hexgait/GROUP/tfm/ID` (payload `[u8]`
+//! both ways, the bytes of [`crate::wire`]) and listens on event `hexgait/GROUP/tfm/ID/wake`,
+//! which a client notifies after every request so an idle worker sleeps instead of polling.
+
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, request_response};
+
+/// Request-response service of one worker.
+pub type RrService = request_response::PortFactory<ipc::Service, [u8], (), [u8], ()>;
+/// Wake-up event service of one worker.
+pub type WakeService = event::PortFactory<ipc::Service>;
+
+/// Clients (actors, benches) one worker can serve at once.
+pub const MAX_CLIENTS: usize = 128;
+/// Requests one client may have in flight at one worker.
+pub const MAX_ACTIVE_REQUESTS_PER_CLIENT: usize = 4;
+/// Initial size of a request or reply buffer [bytes]; larger ones are allocated as needed.
+pub const INITIAL_SLICE_BYTES: usize = 64 * 1024;
+
+/// The name of worker `id`'s request-response service.
+pub fn service_name(group: &str, id: u32) -> String {
+    format!("hexgait/{group}/tfm/{id}")
+}
+
+/// A failure of iceoryx2 itself, with what was being done.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("iceoryx2: {what}: {detail}")]
+pub struct IpcError {
+    /// What was being done.
+    pub what: String,
+    /// iceoryx2's error.
+    pub detail: String,
+}
+
+pub(crate) fn ipc_err(what: impl Into<String>) -> impl FnOnce(&dyn std::fmt::Debug) -> IpcError {
+    let what = what.into();
+    move |e| IpcError {
+        what,
+        detail: format!("{e:?}"),
+    }
+}
+
+/// Checks a group name: it becomes part of service names.
+pub fn check_group(group: &str) -> Result<(), String> {
+    let ok = !group.is_empty()
+        && group.len() <= 64
+        && group
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+    if ok {
+        Ok(())
+    } else {
+        Err(format!(
+            "TFM worker group {group:?}: use 1 to 64 letters, digits, '-' or '_'"
+        ))
+    }
+}
+
+/// A node named `name`. With `handle_signals`, iceoryx2 catches SIGINT and SIGTERM and the
+/// program asks [`Node::wait`] whether to stop; without, signals are left to the program.
+pub fn node(name: &str, handle_signals: bool) -> Result<Node<ipc::Service>, IpcError> {
+    let name: NodeName = name
+        .try_into()
+        .map_err(|e| ipc_err(format!("node name {name:?}"))(&e))?;
+    NodeBuilder::new()
+        .name(&name)
+        .signal_handling_mode(if handle_signals {
+            SignalHandlingMode::HandleTerminationRequests
+        } else {
+            SignalHandlingMode::Disabled
+        })
+        .create::<ipc::Service>()
+        .map_err(|e| ipc_err("creating a node")(&e))
+}
+
+fn service(name: &str) -> Result<ServiceName, IpcError> {
+    name.try_into()
+        .map_err(|e| ipc_err(format!("service name {name:?}"))(&e))
+}
+
+/// Opens (`create`: or creates) worker `id`'s request-response service.
+pub fn request_response(
+    node: &Node<ipc::Service>,
+    group: &str,
+    id: u32,
+    create: bool,
+) -> Result<RrService, IpcError> {
+    let name = service_name(group, id);
+    let b = node
+        .service_builder(&service(&name)?)
+        .request_response::<[u8], [u8]>()
+        .max_servers(1)
+        .max_clients(MAX_CLIENTS)
+        .max_nodes(MAX_CLIENTS + 2)
+        .max_active_requests_per_client(MAX_ACTIVE_REQUESTS_PER_CLIENT)
+        .max_response_buffer_size(2)
+        .max_borrowed_responses_per_pending_response(2)
+        .max_loaned_requests(2);
+    if create {
+        b.open_or_create()
+            .map_err(|e| ipc_err(format!("creating service {name}"))(&e))
+    } else {
+        b.open()
+            .map_err(|e| ipc_err(format!("opening service {name}"))(&e))
+    }
+}
+
+/// Opens (`create`: or creates) worker `id`'s wake-up event service.
+pub fn wake(
+    node: &Node<ipc::Service>,
+    group: &str,
+    id: u32,
+    create: bool,
+) -> Result<WakeService, IpcError> {
+    let name = format!("{}/wake", service_name(group, id));
+    let b = node
+        .service_builder(&service(&name)?)
+        .event()
+        .max_listeners(2)
+        .max_notifiers(MAX_CLIENTS)
+        .max_nodes(MAX_CLIENTS + 2);
+    if create {
+        b.open_or_create()
+            .map_err(|e| ipc_err(format!("creating service {name}"))(&e))
+    } else {
+        b.open()
+            .map_err(|e| ipc_err(format!("opening service {name}"))(&e))
+    }
+}

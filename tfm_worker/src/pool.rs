@@ -1,0 +1,531 @@
+//! The actor's side: a [`FeasibilityOracle`] over a pool of TFM workers in other processes.
+//!
+//! - **Spreading**: a submitted batch is cut into parts (one per live worker by default); parts
+//!   wait in one queue and each goes to whichever worker is idle first (first ready, first
+//!   served, as EnvPool does). One request is in flight per worker, so a slow or dead worker
+//!   holds back one part, never a queue.
+//! - **Failover**: a worker that dies mid-request (its node is found dead and cleaned up, or it
+//!   does not answer within `request_timeout`) loses its connection; its part goes back to the
+//!   front of the queue and is sent to another worker. A part's answers are taken once, from
+//!   the first reply that carries them; a late reply from a dropped connection is never read.
+//!   A part that has failed on `max_attempts` workers fails its batch ([`OracleError::Worker`]).
+//! - **Rejoin**: workers that are not connected are looked for again every `reconnect_every`;
+//!   a restarted worker (same group and id) is configured and used again.
+//! - **No worker**: parts wait; when no worker has been connected for `unavailable_after`, the
+//!   batch fails with [`OracleError::Unavailable`].
+//!
+//! The ports are iceoryx2 `ipc` ports, which are not `Send`: make the pool on the thread that
+//! steps the games.
+
+use std::collections::{HashMap, VecDeque};
+use std::time::{Duration, Instant};
+
+use hexgait_core::error::OracleError;
+use hexgait_core::game::{Answers, FeasibilityOracle, Ticket};
+use hexgait_core::tfm::{GaitMode, Tfm, Transition};
+use iceoryx2::pending_response::PendingResponse;
+use iceoryx2::port::client::Client;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::prelude::PortFactory;
+use iceoryx2::prelude::{AllocationStrategy, Node};
+use iceoryx2::service::ipc::Service as Ipc;
+
+use crate::ipc::{self, IpcError};
+use crate::wire::{encode_check, Reply, Request, TfmSpec, MAX_BATCH};
+
+/// How the pool reaches its workers.
+#[derive(Debug, Clone)]
+pub struct PoolOptions {
+    /// The workers' group.
+    pub group: String,
+    /// Workers `0..workers` of the group.
+    pub workers: u32,
+    /// Parts per live worker a batch is cut into.
+    pub parts_per_worker: usize,
+    /// A request not answered in this long counts its worker as dead.
+    pub request_timeout: Duration,
+    /// How often missing workers are looked for (and dead nodes cleaned up).
+    pub reconnect_every: Duration,
+    /// With no worker connected for this long, waiting batches fail.
+    pub unavailable_after: Duration,
+    /// Workers a part may fail on before its batch fails.
+    pub max_attempts: u32,
+    /// While waiting, spin (yielding) this long before sleeping between looks.
+    pub spin: Duration,
+}
+
+impl PoolOptions {
+    /// Workers `0..workers` of `group`, with the defaults.
+    pub fn new(group: impl Into<String>, workers: u32) -> Self {
+        Self {
+            group: group.into(),
+            workers,
+            parts_per_worker: 1,
+            request_timeout: Duration::from_secs(30),
+            reconnect_every: Duration::from_millis(100),
+            unavailable_after: Duration::from_secs(60),
+            max_attempts: 3,
+            spin: Duration::from_micros(200),
+        }
+    }
+}
+
+type RrClient = Client<Ipc, [u8], (), [u8], ()>;
+type Pending = PendingResponse<Ipc, [u8], (), [u8], ()>;
+
+struct Part {
+    ticket: u64,
+    offset: usize,
+    mode: GaitMode,
+    transitions: Vec<Transition>,
+    attempts: u32,
+}
+
+enum Busy {
+    Configuring(Pending, Instant),
+    Checking(Part, Pending, Instant),
+}
+
+struct Conn {
+    client: RrClient,
+    notifier: Notifier<Ipc>,
+    configured: bool,
+    busy: Option<Busy>,
+    // Kept open for as long as the ports.
+    _rr: ipc::RrService,
+    _wake: ipc::WakeService,
+}
+
+struct Slot {
+    id: u32,
+    conn: Option<Conn>,
+}
+
+struct InFlight {
+    answers: Vec<Option<Result<hexgait_core::tfm::Verdict, hexgait_core::error::TfmError>>>,
+    missing: usize,
+    failed: Option<OracleError>,
+}
+
+/// What the pool has seen (for logs, tests and the progress view).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct PoolStats {
+    /// Workers connected now.
+    pub connected: usize,
+    /// Parts sent.
+    pub parts_sent: u64,
+    /// Parts sent again after their worker was lost.
+    pub parts_resent: u64,
+    /// Connections dropped (worker dead or silent).
+    pub workers_lost: u64,
+}
+
+/// A [`FeasibilityOracle`] over TFM worker processes.
+pub struct TfmPool {
+    opts: PoolOptions,
+    node: Node<Ipc>,
+    spec: String,
+    fingerprint: u64,
+    slots: Vec<Slot>,
+    queue: VecDeque<Part>,
+    in_flight: HashMap<u64, InFlight>,
+    next_ticket: u64,
+    last_look: Option<Instant>,
+    last_connected: Instant,
+    stats: PoolStats,
+}
+
+impl std::fmt::Debug for TfmPool {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TfmPool")
+            .field("group", &self.opts.group)
+            .field("workers", &self.opts.workers)
+            .field("stats", &self.stats)
+            .finish()
+    }
+}
+
+impl TfmPool {
+    /// A pool for the model `tfm` (its robot and parameters are sent to each worker; the gait
+    /// comes with each batch). Connects to the workers that are up now; the others are looked for
+    /// as it runs.
+    pub fn new(tfm: &Tfm, opts: PoolOptions) -> Result<Self, IpcError> {
+        ipc::check_group(&opts.group).map_err(|e| IpcError {
+            what: "pool options".into(),
+            detail: e,
+        })?;
+        let (spec, fingerprint) = TfmSpec {
+            robot: tfm.robot().params().clone(),
+            tfm: tfm.params().clone(),
+        }
+        .encoded();
+        let node = ipc::node(&format!("hexgait-tfm-client-{}", std::process::id()), false)?;
+        let slots = (0..opts.workers)
+            .map(|id| Slot { id, conn: None })
+            .collect();
+        let mut pool = Self {
+            opts,
+            node,
+            spec,
+            fingerprint,
+            slots,
+            queue: VecDeque::new(),
+            in_flight: HashMap::new(),
+            next_ticket: 0,
+            last_look: None,
+            last_connected: Instant::now(),
+            stats: PoolStats::default(),
+        };
+        pool.look_for_workers();
+        Ok(pool)
+    }
+
+    /// What the pool has seen so far.
+    pub fn stats(&self) -> PoolStats {
+        PoolStats {
+            connected: self.slots.iter().filter(|s| s.conn.is_some()).count(),
+            ..self.stats
+        }
+    }
+
+    /// Workers connected and configured now.
+    pub fn ready_workers(&self) -> usize {
+        self.slots
+            .iter()
+            .filter(|s| s.conn.as_ref().is_some_and(|c| c.configured))
+            .count()
+    }
+
+    /// Cleans up dead nodes and opens the services of workers not connected.
+    fn look_for_workers(&mut self) {
+        self.last_look = Some(Instant::now());
+        self.node.try_cleanup_dead_nodes();
+        for k in 0..self.slots.len() {
+            if self.slots[k].conn.is_none() {
+                let id = self.slots[k].id;
+                match self.connect(id) {
+                    Ok(Some(c)) => {
+                        tracing::info!(worker = id, "TFM worker connected");
+                        self.slots[k].conn = Some(c);
+                    }
+                    Ok(None) => {}
+                    Err(e) => tracing::debug!(worker = id, "TFM worker not reachable: {e}"),
+                }
+            }
+        }
+    }
+
+    fn connect(&self, id: u32) -> Result<Option<Conn>, IpcError> {
+        let group = &self.opts.group;
+        let Ok(rr) = ipc::request_response(&self.node, group, id, false) else {
+            return Ok(None);
+        };
+        if rr.dynamic_config().number_of_servers() == 0 {
+            return Ok(None);
+        }
+        let wake = ipc::wake(&self.node, group, id, false)?;
+        let client = rr
+            .client_builder()
+            .initial_max_slice_len(ipc::INITIAL_SLICE_BYTES)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(|e| ipc::ipc_err("creating a client")(&e))?;
+        let notifier = wake
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc::ipc_err("creating a notifier")(&e))?;
+        Ok(Some(Conn {
+            client,
+            notifier,
+            configured: false,
+            busy: None,
+            _rr: rr,
+            _wake: wake,
+        }))
+    }
+
+    fn send(conn: &Conn, bytes: &[u8]) -> Result<Pending, String> {
+        let req = conn
+            .client
+            .loan_slice_uninit(bytes.len())
+            .map_err(|e| format!("{e:?}"))?;
+        let pending = req
+            .write_from_slice(bytes)
+            .send()
+            .map_err(|e| format!("{e:?}"))?;
+        if pending.number_of_server_connections() == 0 {
+            return Err("no server received the request".into());
+        }
+        conn.notifier.notify().map_err(|e| format!("{e:?}"))?;
+        Ok(pending)
+    }
+
+    /// Drops slot `k`'s connection; its part (if any) goes back to the front of the queue.
+    fn lose(&mut self, k: usize, why: &str) {
+        let Some(conn) = self.slots[k].conn.take() else {
+            return;
+        };
+        tracing::warn!(worker = self.slots[k].id, "TFM worker lost: {why}");
+        self.stats.workers_lost += 1;
+        if let Some(Busy::Checking(mut part, _, _)) = conn.busy {
+            part.attempts += 1;
+            if part.attempts >= self.opts.max_attempts {
+                self.fail(
+                    part.ticket,
+                    OracleError::Worker {
+                        worker: format!("{}/{}", self.opts.group, self.slots[k].id),
+                        reason: format!("a part failed on {} workers; last: {why}", part.attempts),
+                    },
+                );
+            } else {
+                self.stats.parts_resent += 1;
+                self.queue.push_front(part);
+            }
+        }
+    }
+
+    fn fail(&mut self, ticket: u64, e: OracleError) {
+        if let Some(f) = self.in_flight.get_mut(&ticket) {
+            f.failed.get_or_insert(e);
+        }
+        self.queue.retain(|p| p.ticket != ticket);
+    }
+
+    /// Reads replies, notices lost workers, sends queued parts to idle workers.
+    fn pump(&mut self) {
+        let now = Instant::now();
+        for k in 0..self.slots.len() {
+            let event = {
+                let Some(Some(busy)) = self.slots[k].conn.as_ref().map(|c| c.busy.as_ref()) else {
+                    continue;
+                };
+                let (pending, since) = match busy {
+                    Busy::Configuring(p, t) | Busy::Checking(_, p, t) => (p, *t),
+                };
+                match pending.receive() {
+                    Ok(Some(r)) => Ok(Reply::decode(r.payload())),
+                    Ok(None) if !pending.is_connected() => {
+                        Err("its node died mid-request".to_string())
+                    }
+                    Ok(None) if now.duration_since(since) > self.opts.request_timeout => {
+                        Err(format!("no reply in {:?}", self.opts.request_timeout))
+                    }
+                    Ok(None) => continue,
+                    Err(e) => Err(format!("receiving failed: {e:?}")),
+                }
+            };
+            match event {
+                Err(why) => self.lose(k, &why),
+                Ok(Err(e)) => self.lose(k, &format!("unreadable reply: {e}")),
+                Ok(Ok(reply)) => {
+                    let conn = self.slots[k].conn.as_mut().expect("connected");
+                    let busy = conn.busy.take().expect("busy");
+                    self.absorb(k, busy, reply);
+                }
+            }
+        }
+        let look_due = self
+            .last_look
+            .is_none_or(|t| now.duration_since(t) >= self.opts.reconnect_every);
+        // Dead nodes are found by cleaning them up (then their requests read as disconnected):
+        // worth it when a worker is missing or a request is taking a while.
+        let missing = self.slots.iter().any(|s| s.conn.is_none());
+        let slow = self.slots.iter().any(|s| {
+            s.conn
+                .as_ref()
+                .and_then(|c| c.busy.as_ref())
+                .is_some_and(|b| {
+                    let (Busy::Configuring(_, t) | Busy::Checking(_, _, t)) = b;
+                    now.duration_since(*t) >= self.opts.reconnect_every
+                })
+        });
+        if look_due && (missing || slow) {
+            self.look_for_workers();
+        }
+        if self.slots.iter().any(|s| s.conn.is_some()) {
+            self.last_connected = now;
+        }
+        self.dispatch();
+    }
+
+    /// Takes worker `k`'s reply to `busy`.
+    fn absorb(&mut self, k: usize, busy: Busy, reply: Reply) {
+        let worker = format!("{}/{}", self.opts.group, self.slots[k].id);
+        match (busy, reply) {
+            (Busy::Configuring(..), Reply::Configured(fp)) if fp == self.fingerprint => {
+                if let Some(c) = self.slots[k].conn.as_mut() {
+                    c.configured = true;
+                }
+            }
+            (Busy::Configuring(..), other) => {
+                // The worker cannot build this model: every batch would fail the same way.
+                let reason = format!("refused the configuration: {other:?}");
+                for f in self.in_flight.values_mut() {
+                    f.failed.get_or_insert(OracleError::Worker {
+                        worker: worker.clone(),
+                        reason: reason.clone(),
+                    });
+                }
+                self.queue.clear();
+            }
+            (Busy::Checking(part, _, _), Reply::UnknownConfig(_)) => {
+                if let Some(c) = self.slots[k].conn.as_mut() {
+                    c.configured = false;
+                }
+                self.queue.push_front(part);
+            }
+            (Busy::Checking(part, _, _), Reply::Answers(a)) => {
+                if a.len() != part.transitions.len() {
+                    let e = OracleError::Count {
+                        want: part.transitions.len(),
+                        got: a.len(),
+                    };
+                    self.fail(part.ticket, e);
+                } else if let Some(f) = self.in_flight.get_mut(&part.ticket) {
+                    for (j, v) in a.into_iter().enumerate() {
+                        let slot = &mut f.answers[part.offset + j];
+                        if slot.is_none() {
+                            f.missing -= 1;
+                        }
+                        *slot = Some(v);
+                    }
+                }
+            }
+            (Busy::Checking(part, _, _), other) => {
+                let reason = match other {
+                    Reply::Error(m) => m,
+                    o => format!("unexpected reply {o:?}"),
+                };
+                self.fail(part.ticket, OracleError::Worker { worker, reason });
+            }
+        }
+    }
+
+    fn dispatch(&mut self) {
+        for k in 0..self.slots.len() {
+            let Some(conn) = self.slots[k].conn.as_mut() else {
+                continue;
+            };
+            if conn.busy.is_some() || self.queue.is_empty() {
+                continue;
+            }
+            let lost = if !conn.configured {
+                let bytes = Request::Configure {
+                    fingerprint: self.fingerprint,
+                    spec: self.spec.clone(),
+                }
+                .encode();
+                match Self::send(conn, &bytes) {
+                    Ok(p) => {
+                        conn.busy = Some(Busy::Configuring(p, Instant::now()));
+                        None
+                    }
+                    Err(e) => Some(e),
+                }
+            } else {
+                let part = self.queue.pop_front().expect("not empty");
+                let bytes = encode_check(self.fingerprint, part.mode, &part.transitions);
+                match Self::send(conn, &bytes) {
+                    Ok(p) => {
+                        self.stats.parts_sent += 1;
+                        conn.busy = Some(Busy::Checking(part, p, Instant::now()));
+                        None
+                    }
+                    Err(e) => {
+                        self.queue.push_front(part);
+                        Some(e)
+                    }
+                }
+            };
+            if let Some(e) = lost {
+                self.lose(k, &format!("sending failed: {e}"));
+            }
+        }
+    }
+
+    fn take_if_done(&mut self, t: u64) -> Option<Result<Answers, OracleError>> {
+        let f = self.in_flight.get(&t)?;
+        if f.failed.is_none() && f.missing > 0 {
+            return None;
+        }
+        let f = self.in_flight.remove(&t).expect("present");
+        if let Some(e) = f.failed {
+            self.queue.retain(|p| p.ticket != t);
+            return Some(Err(e));
+        }
+        Some(Ok(f
+            .answers
+            .into_iter()
+            .map(|a| a.expect("all in"))
+            .collect()))
+    }
+}
+
+impl FeasibilityOracle for TfmPool {
+    fn submit(
+        &mut self,
+        mode: GaitMode,
+        transitions: Vec<Transition>,
+    ) -> Result<Ticket, OracleError> {
+        let ticket = self.next_ticket;
+        self.next_ticket += 1;
+        let len = transitions.len();
+        let live = self
+            .slots
+            .iter()
+            .filter(|s| s.conn.is_some())
+            .count()
+            .max(1);
+        let parts = (live * self.opts.parts_per_worker.max(1)).max(1);
+        let chunk = len.div_ceil(parts).clamp(1, MAX_BATCH);
+        for (k, c) in transitions.chunks(chunk).enumerate() {
+            self.queue.push_back(Part {
+                ticket,
+                offset: k * chunk,
+                mode,
+                transitions: c.to_vec(),
+                attempts: 0,
+            });
+        }
+        self.in_flight.insert(
+            ticket,
+            InFlight {
+                answers: vec![None; len],
+                missing: len,
+                failed: None,
+            },
+        );
+        self.pump();
+        Ok(Ticket(ticket))
+    }
+
+    fn poll(&mut self, ticket: Ticket, wait: bool) -> Result<Option<Answers>, OracleError> {
+        let t = ticket.0;
+        if !self.in_flight.contains_key(&t) {
+            return Err(OracleError::UnknownTicket(t));
+        }
+        let start = Instant::now();
+        loop {
+            self.pump();
+            if let Some(done) = self.take_if_done(t) {
+                return done.map(Some);
+            }
+            if self.last_connected.elapsed() > self.opts.unavailable_after {
+                self.in_flight.remove(&t);
+                self.queue.retain(|p| p.ticket != t);
+                return Err(OracleError::Unavailable(format!(
+                    "no TFM worker of group {:?} (ids 0..{}) has been reachable for {:?}; start them with `hexgait tfm-worker --group {} --id N`",
+                    self.opts.group, self.opts.workers, self.opts.unavailable_after, self.opts.group
+                )));
+            }
+            if !wait {
+                return Ok(None);
+            }
+            if start.elapsed() < self.opts.spin {
+                std::thread::yield_now();
+            } else {
+                std::thread::sleep(Duration::from_micros(50));
+            }
+        }
+    }
+}

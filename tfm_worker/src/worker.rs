@@ -1,0 +1,243 @@
+//! The worker process: one solver thread serving [`hexgait_core::tfm::Tfm::check_batch`] on its
+//! own iceoryx2 service, for any number of clients.
+//!
+//! A worker needs no model flags: each client sends its robot and TFM parameters once
+//! (`Configure`), and the worker keeps up to `max_models` models keyed by their fingerprint. A
+//! request it cannot read, a configuration it cannot build or a solve that panics is answered
+//! with `Error` and the worker goes on. It sleeps on its wake-up event when idle.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+
+use hexgait_core::config::ModelConfig;
+use hexgait_core::tfm::{GaitMode, Tfm};
+use iceoryx2::prelude::*;
+
+use crate::ipc::{self, ipc_err, IpcError};
+use crate::wire::{fingerprint, Reply, Request, TfmSpec};
+
+/// How a worker runs.
+#[derive(Debug, Clone)]
+pub struct WorkerOptions {
+    /// The pool's name (part of the service names; actors name the same group).
+    pub group: String,
+    /// This worker's index in the pool (`0..M`).
+    pub id: u32,
+    /// Models kept at once (one per distinct robot/TFM configuration its clients use).
+    pub max_models: usize,
+    /// Longest sleep between two looks at the stop flag.
+    pub idle_check: Duration,
+    /// Stop on SIGINT or SIGTERM (the `hexgait tfm-worker` process); off for workers in threads.
+    pub handle_signals: bool,
+}
+
+impl WorkerOptions {
+    /// Worker `id` of `group` with the defaults.
+    pub fn new(group: impl Into<String>, id: u32) -> Self {
+        Self {
+            group: group.into(),
+            id,
+            max_models: 8,
+            idle_check: Duration::from_millis(100),
+            handle_signals: false,
+        }
+    }
+}
+
+/// Why a worker stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum WorkerError {
+    /// The options are not usable.
+    #[error("{0}")]
+    Options(String),
+    /// iceoryx2 failed.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+}
+
+/// What a worker has done (read from another thread for logs and tests).
+#[derive(Debug, Default)]
+pub struct WorkerCounters {
+    /// Requests answered (any reply).
+    pub requests: AtomicU64,
+    /// Transitions checked.
+    pub transitions: AtomicU64,
+    /// Requests refused (malformed, unknown model, failed build, panicked solve).
+    pub refused: AtomicU64,
+}
+
+struct Model {
+    fingerprint: u64,
+    free: Tfm,
+    tripod: Tfm,
+}
+
+/// The models a worker holds and how it answers one request.
+struct Solver {
+    models: VecDeque<Model>,
+    max_models: usize,
+}
+
+impl Solver {
+    fn answer(&mut self, bytes: &[u8], counters: &WorkerCounters) -> Reply {
+        let reply = match Request::decode(bytes) {
+            Err(e) => Reply::Error(e.to_string()),
+            Ok(Request::Configure {
+                fingerprint: fp,
+                spec,
+            }) => self.configure(fp, &spec),
+            Ok(Request::Check {
+                fingerprint: fp,
+                mode,
+                transitions,
+            }) => match self.models.iter().find(|m| m.fingerprint == fp) {
+                None => Reply::UnknownConfig(fp),
+                Some(m) => {
+                    let tfm = match mode {
+                        GaitMode::Free => &m.free,
+                        GaitMode::Tripod => &m.tripod,
+                    };
+                    let solved = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        tfm.check_batch(&transitions)
+                    }));
+                    match solved {
+                        Ok(a) => {
+                            counters
+                                .transitions
+                                .fetch_add(a.len() as u64, Ordering::Relaxed);
+                            Reply::Answers(a)
+                        }
+                        Err(p) => Reply::Error(format!("the solve panicked: {}", panic_text(&p))),
+                    }
+                }
+            },
+        };
+        if matches!(reply, Reply::Error(_) | Reply::UnknownConfig(_)) {
+            counters.refused.fetch_add(1, Ordering::Relaxed);
+        }
+        counters.requests.fetch_add(1, Ordering::Relaxed);
+        reply
+    }
+
+    fn configure(&mut self, fp: u64, spec: &str) -> Reply {
+        if fingerprint(spec.as_bytes()) != fp {
+            return Reply::Error(format!(
+                "configuration fingerprint {fp:#018x} does not match its document"
+            ));
+        }
+        if self.models.iter().any(|m| m.fingerprint == fp) {
+            return Reply::Configured(fp);
+        }
+        let spec: TfmSpec = match serde_json::from_str(spec) {
+            Ok(s) => s,
+            Err(e) => return Reply::Error(format!("configuration: {e}")),
+        };
+        let config = ModelConfig {
+            robot: spec.robot,
+            tfm: spec.tfm,
+            ..ModelConfig::default()
+        };
+        match config.build_tfm(GaitMode::Free) {
+            Err(e) => Reply::Error(format!("configuration: {e}")),
+            Ok(free) => {
+                let tripod = free.with_mode(GaitMode::Tripod);
+                if self.models.len() >= self.max_models.max(1) {
+                    self.models.pop_front();
+                }
+                self.models.push_back(Model {
+                    fingerprint: fp,
+                    free,
+                    tripod,
+                });
+                Reply::Configured(fp)
+            }
+        }
+    }
+}
+
+fn panic_text(p: &Box<dyn std::any::Any + Send>) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "no message".into())
+}
+
+/// Serves until `stop` is set. Fails at once when another live worker serves the same id.
+pub fn serve(
+    opts: &WorkerOptions,
+    stop: &AtomicBool,
+    counters: &WorkerCounters,
+) -> Result<(), WorkerError> {
+    ipc::check_group(&opts.group).map_err(WorkerError::Options)?;
+    let node = ipc::node(
+        &format!("hexgait-tfm-worker-{}-{}", opts.group, opts.id),
+        opts.handle_signals,
+    )?;
+    // A worker killed before this one (same id) left its ports behind: remove them first.
+    node.try_cleanup_dead_nodes();
+    let rr = ipc::request_response(&node, &opts.group, opts.id, true)?;
+    let server = rr
+        .server_builder()
+        .initial_max_slice_len(ipc::INITIAL_SLICE_BYTES)
+        .allocation_strategy(AllocationStrategy::PowerOfTwo)
+        .create()
+        .map_err(|e| {
+            WorkerError::Options(format!(
+                "cannot serve {} (is another live worker serving id {}?): {e:?}",
+                ipc::service_name(&opts.group, opts.id),
+                opts.id
+            ))
+        })?;
+    let wake = ipc::wake(&node, &opts.group, opts.id, true)?;
+    let listener = wake
+        .listener_builder()
+        .create()
+        .map_err(|e| ipc_err("creating the wake-up listener")(&e))?;
+    tracing::info!(
+        service = %ipc::service_name(&opts.group, opts.id),
+        "TFM worker serving"
+    );
+    let mut solver = Solver {
+        models: VecDeque::new(),
+        max_models: opts.max_models,
+    };
+    while !stop.load(Ordering::SeqCst) {
+        let mut served = false;
+        loop {
+            let active = match server.receive() {
+                Ok(Some(a)) => a,
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!("receiving a request failed: {e:?}");
+                    break;
+                }
+            };
+            served = true;
+            let reply = solver.answer(active.payload(), counters).encode();
+            let sent = active
+                .loan_slice_uninit(reply.len())
+                .map_err(|e| format!("{e:?}"))
+                .and_then(|r| {
+                    r.write_from_slice(&reply)
+                        .send()
+                        .map_err(|e| format!("{e:?}"))
+                });
+            if let Err(e) = sent {
+                // The client went away (or its buffer is full): its part goes elsewhere.
+                tracing::debug!("a reply could not be sent: {e}");
+            }
+        }
+        if !served {
+            if let Err(e) = listener.timed_wait(|_| {}, opts.idle_check) {
+                tracing::debug!("waiting for requests: {e:?}");
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            if opts.handle_signals && node.wait(Duration::ZERO).is_err() {
+                break;
+            }
+        }
+    }
+    tracing::info!("TFM worker stopping");
+    Ok(())
+}
