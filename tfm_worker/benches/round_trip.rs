@@ -7,7 +7,8 @@
 //! - `full16`: transitions that reach `T_d` (the expensive, realistic check).
 //!
 //! Overhead per batch = median(iceoryx2) - median(in_process). Run with
-//! `cargo bench -p hexgait-tfm-worker --bench round_trip`.
+//! `cargo bench -p hexgait-tfm-worker --bench round_trip` (`HEXGAIT_BENCH_POOL_SPIN_US=N`: the
+//! client spins N microseconds before blocking on its wake-up event, default 50).
 
 #![allow(missing_docs)]
 
@@ -55,7 +56,16 @@ fn benches(c: &mut Criterion) {
             .spawn()
             .expect("starting hexgait-tfm-worker"),
     );
-    let mut pool = TfmPool::new(&tfm, PoolOptions::new(&group, 1)).unwrap();
+    // HEXGAIT_BENCH_POOL_SPIN_US: the client's spin before it blocks (default: the pool's).
+    let mut opts = PoolOptions::new(&group, 1);
+    if let Some(us) = std::env::var("HEXGAIT_BENCH_POOL_SPIN_US")
+        .ok()
+        .and_then(|v| v.parse().ok())
+    {
+        opts.spin = Duration::from_micros(us);
+    }
+    eprintln!("pool spin {:?}", opts.spin);
+    let mut pool = TfmPool::new(&tfm, opts).unwrap();
     let t0 = Instant::now();
     while pool.ready_workers() == 0 {
         // The first batch connects and configures.
@@ -80,6 +90,7 @@ fn benches(c: &mut Criterion) {
         });
     }
     g.finish();
+    eprintln!("pool: {:?}", pool.stats());
 }
 
 criterion_group!(benches_group, benches);

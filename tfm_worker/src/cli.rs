@@ -19,6 +19,9 @@ pub struct WorkerArgs {
     /// Models (distinct robot/TFM configurations) kept at once.
     #[arg(long, default_value_t = 8)]
     pub max_models: usize,
+    /// After a request, look for the next one this long before sleeping [microseconds].
+    #[arg(long, default_value_t = 50)]
+    pub spin_us: u64,
 }
 
 /// Serves until SIGINT or SIGTERM; logs what it did every minute.
@@ -26,6 +29,7 @@ pub fn run(args: &WorkerArgs) -> Result<(), WorkerError> {
     let opts = WorkerOptions {
         max_models: args.max_models,
         handle_signals: true,
+        spin: Duration::from_micros(args.spin_us),
         ..WorkerOptions::new(args.group.clone(), args.id)
     };
     let stop = AtomicBool::new(false);

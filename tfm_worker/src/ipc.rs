@@ -108,6 +108,37 @@ pub fn request_response(
     }
 }
 
+/// The prefix of a client's own wake-up event service in `group` (the worker opens only names
+/// under it).
+pub fn client_wake_prefix(group: &str) -> String {
+    format!("hexgait/{group}/tfm-client/")
+}
+
+/// Opens (`create`: or creates) a client's wake-up event service `name`: one listener (the
+/// client), a notifier per worker.
+pub fn client_wake(
+    node: &Node<ipc::Service>,
+    name: &str,
+    create: bool,
+) -> Result<WakeService, IpcError> {
+    let b = node
+        .service_builder(&service(name)?)
+        .event()
+        .max_listeners(1)
+        .max_notifiers(MAX_WORKERS_NOTIFYING)
+        .max_nodes(MAX_WORKERS_NOTIFYING + 1);
+    if create {
+        b.open_or_create()
+            .map_err(|e| ipc_err(format!("creating service {name}"))(&e))
+    } else {
+        b.open()
+            .map_err(|e| ipc_err(format!("opening service {name}"))(&e))
+    }
+}
+
+/// Workers that may notify one client.
+pub const MAX_WORKERS_NOTIFYING: usize = 64;
+
 /// Opens (`create`: or creates) worker `id`'s wake-up event service.
 pub fn wake(
     node: &Node<ipc::Service>,

@@ -18,6 +18,7 @@
 //! steps the games.
 
 use std::collections::{HashMap, VecDeque};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use hexgait_core::error::OracleError;
@@ -25,6 +26,7 @@ use hexgait_core::game::{Answers, FeasibilityOracle, Ticket};
 use hexgait_core::tfm::{GaitMode, Tfm, Transition};
 use iceoryx2::pending_response::PendingResponse;
 use iceoryx2::port::client::Client;
+use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::PortFactory;
 use iceoryx2::prelude::{AllocationStrategy, Node};
@@ -50,8 +52,11 @@ pub struct PoolOptions {
     pub unavailable_after: Duration,
     /// Workers a part may fail on before its batch fails.
     pub max_attempts: u32,
-    /// While waiting, spin (yielding) this long before sleeping between looks.
+    /// While waiting, spin (yielding) this long before blocking on the wake-up event.
     pub spin: Duration,
+    /// Longest block on the wake-up event before looking again (workers notify this pool after
+    /// every reply; the bound covers a worker that cannot, and dead workers).
+    pub max_block: Duration,
 }
 
 impl PoolOptions {
@@ -65,7 +70,8 @@ impl PoolOptions {
             reconnect_every: Duration::from_millis(100),
             unavailable_after: Duration::from_secs(60),
             max_attempts: 3,
-            spin: Duration::from_micros(200),
+            spin: Duration::from_micros(50),
+            max_block: Duration::from_millis(1),
         }
     }
 }
@@ -118,12 +124,18 @@ pub struct PoolStats {
     pub parts_resent: u64,
     /// Connections dropped (worker dead or silent).
     pub workers_lost: u64,
+    /// Times a waiting poll blocked on the wake-up event.
+    pub blocks: u64,
 }
 
 /// A [`FeasibilityOracle`] over TFM worker processes.
 pub struct TfmPool {
     opts: PoolOptions,
     node: Node<Ipc>,
+    /// This pool's own wake-up service (workers notify it after each reply) and its listener.
+    wake_name: String,
+    wake: Listener<Ipc>,
+    _wake_service: ipc::WakeService,
     spec: String,
     fingerprint: u64,
     slots: Vec<Slot>,
@@ -160,12 +172,27 @@ impl TfmPool {
         }
         .encoded();
         let node = ipc::node(&format!("hexgait-tfm-client-{}", std::process::id()), false)?;
+        static POOLS: AtomicU64 = AtomicU64::new(0);
+        let wake_name = format!(
+            "{}{}-{}",
+            ipc::client_wake_prefix(&opts.group),
+            std::process::id(),
+            POOLS.fetch_add(1, Ordering::Relaxed)
+        );
+        let wake_service = ipc::client_wake(&node, &wake_name, true)?;
+        let wake = wake_service
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc::ipc_err("creating the pool's wake-up listener")(&e))?;
         let slots = (0..opts.workers)
             .map(|id| Slot { id, conn: None })
             .collect();
         let mut pool = Self {
             opts,
             node,
+            wake_name,
+            wake,
+            _wake_service: wake_service,
             spec,
             fingerprint,
             slots,
@@ -296,15 +323,24 @@ impl TfmPool {
         let now = Instant::now();
         for k in 0..self.slots.len() {
             let event = {
-                let Some(Some(busy)) = self.slots[k].conn.as_ref().map(|c| c.busy.as_ref()) else {
+                let Some(conn) = self.slots[k].conn.as_ref() else {
+                    continue;
+                };
+                let Some(busy) = conn.busy.as_ref() else {
                     continue;
                 };
                 let (pending, since) = match busy {
                     Busy::Configuring(p, t) | Busy::Checking(_, p, t) => (p, *t),
                 };
+                // `is_connected` alone is no proof of death (it reads false for a moment while a
+                // reply is on its way): a worker is dead when its service has no server left,
+                // which is so once its dead node has been cleaned up.
                 match pending.receive() {
                     Ok(Some(r)) => Ok(Reply::decode(r.payload())),
-                    Ok(None) if !pending.is_connected() => {
+                    Ok(None)
+                        if !pending.is_connected()
+                            && conn._rr.dynamic_config().number_of_servers() == 0 =>
+                    {
                         Err("its node died mid-request".to_string())
                     }
                     Ok(None) if now.duration_since(since) > self.opts.request_timeout => {
@@ -413,6 +449,7 @@ impl TfmPool {
                 let bytes = Request::Configure {
                     fingerprint: self.fingerprint,
                     spec: self.spec.clone(),
+                    wake: self.wake_name.clone(),
                 }
                 .encode();
                 match Self::send(conn, &bytes) {
@@ -523,7 +560,11 @@ impl FeasibilityOracle for TfmPool {
             }
             if start.elapsed() < self.opts.spin {
                 std::thread::yield_now();
-            } else {
+            } else if let Err(e) = {
+                self.stats.blocks += 1;
+                self.wake.timed_wait(|_| {}, self.opts.max_block)
+            } {
+                tracing::debug!("waiting for a reply: {e:?}");
                 std::thread::sleep(Duration::from_micros(50));
             }
         }

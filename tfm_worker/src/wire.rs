@@ -3,8 +3,10 @@
 //! does not understand: a malformed message is answered with an error, never a panic.
 //!
 //! Requests:
-//! - `Configure { fingerprint, spec }`: the robot and TFM parameters as JSON ([`TfmSpec`]); the
-//!   worker builds the model once and keys it by the fingerprint (FNV-1a of the JSON);
+//! - `Configure { fingerprint, spec, wake }`: the robot and TFM parameters as JSON ([`TfmSpec`]);
+//!   the worker builds the model once and keys it by the fingerprint (FNV-1a of the JSON). `wake`
+//!   names the client's own event service, which the worker notifies after each reply to that
+//!   client (empty: none; the client then polls);
 //! - `Check { fingerprint, mode, transitions }`: one batch, answered in order.
 //!
 //! Replies: `Configured`, `Answers`, `UnknownConfig` (the worker does not hold that model: it
@@ -73,6 +75,8 @@ pub enum Request {
         fingerprint: u64,
         /// [`TfmSpec`] as JSON.
         spec: String,
+        /// The client's wake-up event service (empty: none).
+        wake: String,
     },
     /// Check a batch with the model `fingerprint`.
     Check {
@@ -263,11 +267,16 @@ impl Request {
     /// The message's bytes.
     pub fn encode(&self) -> Vec<u8> {
         match self {
-            Self::Configure { fingerprint, spec } => {
-                let mut w = Writer::new(REQ_CONFIGURE, 12 + spec.len());
+            Self::Configure {
+                fingerprint,
+                spec,
+                wake,
+            } => {
+                let mut w = Writer::new(REQ_CONFIGURE, 14 + spec.len() + wake.len());
                 w.u64(*fingerprint);
                 w.u32(spec.len() as u32);
                 w.0.extend_from_slice(spec.as_bytes());
+                w.text(wake);
                 w.0
             }
             Self::Check {
@@ -292,7 +301,12 @@ impl Request {
                 }
                 let spec = String::from_utf8(r.take(n)?.to_vec())
                     .map_err(|_| bad("the configuration is not UTF-8"))?;
-                Self::Configure { fingerprint, spec }
+                let wake = r.text()?;
+                Self::Configure {
+                    fingerprint,
+                    spec,
+                    wake,
+                }
             }
             REQ_CHECK => {
                 let fingerprint = r.u64()?;

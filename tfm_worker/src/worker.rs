@@ -6,13 +6,15 @@
 //! request it cannot read, a configuration it cannot build or a solve that panics is answered
 //! with `Error` and the worker goes on. It sleeps on its wake-up event when idle.
 
-use std::collections::VecDeque;
+use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use hexgait_core::config::ModelConfig;
 use hexgait_core::tfm::{GaitMode, Tfm};
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
+use iceoryx2::service::ipc::Service as Ipc;
 
 use crate::ipc::{self, ipc_err, IpcError};
 use crate::wire::{fingerprint, Reply, Request, TfmSpec};
@@ -30,6 +32,9 @@ pub struct WorkerOptions {
     pub idle_check: Duration,
     /// Stop on SIGINT or SIGTERM (the `hexgait tfm-worker` process); off for workers in threads.
     pub handle_signals: bool,
+    /// After a request, look for the next one this long before sleeping on the wake-up event
+    /// (back-to-back requests skip the wake-up latency; costs CPU only right after work).
+    pub spin: Duration,
 }
 
 impl WorkerOptions {
@@ -41,6 +46,7 @@ impl WorkerOptions {
             max_models: 8,
             idle_check: Duration::from_millis(100),
             handle_signals: false,
+            spin: Duration::from_micros(50),
         }
     }
 }
@@ -80,13 +86,22 @@ struct Solver {
 }
 
 impl Solver {
-    fn answer(&mut self, bytes: &[u8], counters: &WorkerCounters) -> Reply {
+    /// The reply, and the client's wake-up service when the request configured one.
+    fn answer(&mut self, bytes: &[u8], counters: &WorkerCounters) -> (Reply, Option<String>) {
+        let mut wake_name = None;
         let reply = match Request::decode(bytes) {
             Err(e) => Reply::Error(e.to_string()),
             Ok(Request::Configure {
                 fingerprint: fp,
                 spec,
-            }) => self.configure(fp, &spec),
+                wake,
+            }) => {
+                let r = self.configure(fp, &spec);
+                if matches!(r, Reply::Configured(_)) && !wake.is_empty() {
+                    wake_name = Some(wake);
+                }
+                r
+            }
             Ok(Request::Check {
                 fingerprint: fp,
                 mode,
@@ -117,7 +132,7 @@ impl Solver {
             counters.refused.fetch_add(1, Ordering::Relaxed);
         }
         counters.requests.fetch_add(1, Ordering::Relaxed);
-        reply
+        (reply, wake_name)
     }
 
     fn configure(&mut self, fp: u64, spec: &str) -> Reply {
@@ -163,6 +178,26 @@ fn panic_text(p: &Box<dyn std::any::Any + Send>) -> String {
         .unwrap_or_else(|| "no message".into())
 }
 
+/// Opens client wake-up service `name`, which must be one of `group`'s client services.
+fn open_client_wake(
+    node: &Node<Ipc>,
+    group: &str,
+    name: &str,
+) -> Result<(Notifier<Ipc>, ipc::WakeService), String> {
+    let prefix = ipc::client_wake_prefix(group);
+    if !name.starts_with(&prefix) || name.len() > 200 {
+        return Err(format!(
+            "a client wake-up service must be named {prefix}..."
+        ));
+    }
+    let w = ipc::client_wake(node, name, false).map_err(|e| e.to_string())?;
+    let n = w
+        .notifier_builder()
+        .create()
+        .map_err(|e| format!("creating a notifier: {e:?}"))?;
+    Ok((n, w))
+}
+
 /// Serves until `stop` is set. Fails at once when another live worker serves the same id.
 pub fn serve(
     opts: &WorkerOptions,
@@ -202,6 +237,9 @@ pub fn serve(
         models: VecDeque::new(),
         max_models: opts.max_models,
     };
+    // Each configured client's wake-up notifier, by its client port id.
+    let mut wakes: HashMap<u128, (Notifier<Ipc>, ipc::WakeService)> = HashMap::new();
+    let mut last_served: Option<Instant> = None;
     while !stop.load(Ordering::SeqCst) {
         let mut served = false;
         loop {
@@ -214,7 +252,20 @@ pub fn serve(
                 }
             };
             served = true;
-            let reply = solver.answer(active.payload(), counters).encode();
+            let client = active.origin().value();
+            let (reply, wake_name) = solver.answer(active.payload(), counters);
+            if let Some(name) = wake_name {
+                match open_client_wake(&node, &opts.group, &name) {
+                    Ok(w) => {
+                        if wakes.len() >= 4 * ipc::MAX_CLIENTS {
+                            wakes.clear();
+                        }
+                        wakes.insert(client, w);
+                    }
+                    Err(e) => tracing::warn!("cannot notify client {name}: {e}"),
+                }
+            }
+            let reply = reply.encode();
             let sent = active
                 .loan_slice_uninit(reply.len())
                 .map_err(|e| format!("{e:?}"))
@@ -223,19 +274,32 @@ pub fn serve(
                         .send()
                         .map_err(|e| format!("{e:?}"))
                 });
-            if let Err(e) = sent {
+            match sent {
+                Ok(()) => {
+                    if let Some((n, _)) = wakes.get(&client) {
+                        if !matches!(n.notify(), Ok(k) if k > 0) {
+                            wakes.remove(&client);
+                        }
+                    }
+                }
                 // The client went away (or its buffer is full): its part goes elsewhere.
-                tracing::debug!("a reply could not be sent: {e}");
+                Err(e) => tracing::debug!("a reply could not be sent: {e}"),
             }
         }
-        if !served {
-            if let Err(e) = listener.timed_wait(|_| {}, opts.idle_check) {
-                tracing::debug!("waiting for requests: {e:?}");
-                std::thread::sleep(Duration::from_millis(1));
-            }
-            if opts.handle_signals && node.wait(Duration::ZERO).is_err() {
-                break;
-            }
+        if served {
+            last_served = Some(Instant::now());
+            continue;
+        }
+        if last_served.is_some_and(|t| t.elapsed() < opts.spin) {
+            std::hint::spin_loop();
+            continue;
+        }
+        if let Err(e) = listener.timed_wait(|_| {}, opts.idle_check) {
+            tracing::debug!("waiting for requests: {e:?}");
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        if opts.handle_signals && node.wait(Duration::ZERO).is_err() {
+            break;
         }
     }
     tracing::info!("TFM worker stopping");

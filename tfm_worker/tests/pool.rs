@@ -178,6 +178,7 @@ fn malformed_requests_get_error_replies_and_the_worker_keeps_serving() {
             Request::Configure {
                 fingerprint: fp ^ 1,
                 spec: spec.clone(),
+                wake: String::new(),
             }
             .encode(),
             "does not match",
@@ -186,6 +187,7 @@ fn malformed_requests_get_error_replies_and_the_worker_keeps_serving() {
             Request::Configure {
                 fingerprint: hexgait_tfm_worker::wire::fingerprint(b"{}"),
                 spec: "{}".into(),
+                wake: String::new(),
             }
             .encode(),
             "configuration",
