@@ -379,6 +379,12 @@ enum Command {
         /// TLS private key (PEM).
         #[arg(long, value_name = "FILE")]
         tls_key: Option<PathBuf>,
+        /// Plans computed at once (default: one per core, at least 2).
+        #[arg(long)]
+        max_running_plans: Option<usize>,
+        /// Plans that may wait beyond those; one more gets RESOURCE_EXHAUSTED.
+        #[arg(long, default_value_t = hexgait_learner::planner::MAX_WAITING_PLANS)]
+        max_waiting_plans: usize,
     },
     /// Ask a running learner or `hexgait serve` for a plan; print it (or --json) and draw it (--svg).
     Plan {
@@ -656,12 +662,22 @@ fn main() -> Result<()> {
             token,
             tls_cert,
             tls_key,
-        } => hexgait::service::serve(
-            &checkpoint,
-            listen,
-            token,
-            hexgait::service::tls_identity(tls_cert.as_deref(), tls_key.as_deref())?,
-        )?,
+            max_running_plans,
+            max_waiting_plans,
+        } => {
+            if max_running_plans == Some(0) {
+                anyhow::bail!("--max-running-plans must be at least 1");
+            }
+            let running =
+                max_running_plans.unwrap_or_else(hexgait_learner::planner::default_running_plans);
+            hexgait::service::serve(
+                &checkpoint,
+                listen,
+                token,
+                hexgait::service::tls_identity(tls_cert.as_deref(), tls_key.as_deref())?,
+                Some((running, max_waiting_plans)),
+            )?
+        }
         Command::Up {
             actors,
             listen,

@@ -56,6 +56,7 @@ pub fn serve(
     listen: SocketAddr,
     token: Option<String>,
     tls: Option<TlsIdentity>,
+    plan_limits: Option<(usize, usize)>,
 ) -> Result<()> {
     let core = PlannerCore::from_checkpoint(checkpoint)
         .with_context(|| format!("loading checkpoint {}", checkpoint.display()))?;
@@ -76,7 +77,12 @@ pub fn serve(
         );
         use std::io::Write;
         std::io::stdout().flush().ok();
-        server::serve_planner(listener, core, ServerOptions { token, tls }, stop_signal()).await?;
+        let opts = ServerOptions {
+            token,
+            tls,
+            plan_limits,
+        };
+        server::serve_planner(listener, core, opts, stop_signal()).await?;
         eprintln!("hexgait serve: stopped");
         anyhow::Ok(())
     })
@@ -416,6 +422,7 @@ pub fn learner(model: &ModelConfig, a: &LearnerArgs) -> Result<()> {
         let opts = ServerOptions {
             token: a.token.clone(),
             tls: a.tls.clone(),
+            plan_limits: None,
         };
         let serve = server::serve_learner(listener, &process, opts, async {
             let _ = stop_rx.await;

@@ -353,6 +353,56 @@ fn thirty_two_concurrent_plan_clients_are_all_served() {
 }
 
 #[test]
+fn plans_beyond_the_running_and_waiting_bounds_get_resource_exhausted_and_the_server_goes_on() {
+    let mut server = Server::start_with(
+        None,
+        &["--max-running-plans", "1", "--max-waiting-plans", "1"],
+    );
+    let addr = server.addr.clone();
+    let codes = rt().block_on(async move {
+        let tasks: Vec<_> = (0..8u64)
+            .map(|i| {
+                let addr = addr.clone();
+                tokio::spawn(async move {
+                    let req = pb::PlanRequest {
+                        policy_seed: i,
+                        max_steps: Some(40),
+                        ..good_request()
+                    };
+                    client(&addr).await.plan(req).await.map(|_| ())
+                })
+            })
+            .collect();
+        let mut out = Vec::new();
+        for t in tasks {
+            out.push(
+                t.await
+                    .unwrap()
+                    .map_err(|s| (s.code(), s.message().to_string())),
+            );
+        }
+        out
+    });
+    let served = codes.iter().filter(|c| c.is_ok()).count();
+    let refused: Vec<_> = codes.iter().filter_map(|c| c.as_ref().err()).collect();
+    assert!(
+        served >= 2,
+        "the running and the waiting plan are served: {codes:?}"
+    );
+    assert!(!refused.is_empty(), "8 at once exceed 1 + 1: {codes:?}");
+    for (code, msg) in &refused {
+        assert_eq!(*code, tonic::Code::ResourceExhausted, "{msg}");
+        assert!(msg.contains("try again"), "{msg}");
+    }
+    assert!(server.alive());
+    let after = rt().block_on(async { client(&server.addr).await.plan(good_request()).await });
+    assert!(
+        after.is_ok(),
+        "served again once the queue is empty: {after:?}"
+    );
+}
+
+#[test]
 fn reflection_lists_the_planner_and_health_services() {
     use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
     use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;

@@ -3,7 +3,9 @@
 //! `HEXGAIT_BENCH_WIDTHS=hidden,features,attention` (default `SacConfig`'s 64,32,16) sets the widths.
 //!
 //! - `update_batch_1024` times [`Learner::update`] alone: the minibatch is drawn in criterion's
-//!   untimed setup (`iter_batched`); `sample_batch_1024` times the draw on its own.
+//!   untimed setup (`iter_batched`); `update_batch_1024_unfrozen` the same with the critics'
+//!   weight gradients computed in the policy step (as before they were frozen there);
+//!   `sample_batch_1024` times the draw on its own.
 //! - `act_one_step` times the seeded stochastic draw that evaluation and the rollout use
 //!   (`Learner::policy().act` with `Draw::Sample`); `act_one_step_deterministic` the most likely option and `tanh(mean)`.
 #![allow(missing_docs)] // criterion's macros generate undocumented items
@@ -77,6 +79,17 @@ fn bench(c: &mut Criterion) {
                 BatchSize::PerIteration,
             )
         });
+        // The same update with the critics' weight gradients computed in the policy step (the
+        // waste the default removes), back to back with the one above.
+        learner.set_freeze_critics(false);
+        c.bench_function(&format!("{}/update_batch_1024_unfrozen", m.name()), |b| {
+            b.iter_batched(
+                || buffer.sample(&mut rng, 1024, Device::Cpu).unwrap(),
+                |batch| learner.update(&batch).unwrap(),
+                BatchSize::PerIteration,
+            )
+        });
+        learner.set_freeze_critics(true);
         c.bench_function(&format!("{}/sample_batch_1024", m.name()), |b| {
             b.iter(|| buffer.sample(&mut rng, 1024, Device::Cpu).unwrap())
         });

@@ -170,8 +170,34 @@ pub struct Learner {
     mask: Tensor,
     /// `(network, target)` variable pairs, matched by name once, for [`Learner::soft_update`].
     target_pairs: Vec<(Tensor, Tensor)>,
+    /// The critics' variables, frozen during the policy step.
+    critic_params: Vec<Tensor>,
+    /// Freeze the critics during the policy step (their weight gradients there were computed and
+    /// thrown away); off only to show that it changes no number.
+    freeze_critics: bool,
     /// Updates done.
     pub updates: u64,
+}
+
+/// Makes variables not require gradients while it lives.
+struct Frozen<'a>(&'a [Tensor]);
+
+impl<'a> Frozen<'a> {
+    fn new(params: &'a [Tensor], on: bool) -> Self {
+        let params = if on { params } else { &[] };
+        for p in params {
+            let _ = p.set_requires_grad(false);
+        }
+        Self(params)
+    }
+}
+
+impl Drop for Frozen<'_> {
+    fn drop(&mut self) {
+        for p in self.0 {
+            let _ = p.set_requires_grad(true);
+        }
+    }
 }
 
 /// Variables of `vs` whose name starts with `prefix.`, sorted by name (a fixed order).
@@ -224,7 +250,12 @@ impl Learner {
         let critic_prefixes: Vec<String> = (0..twins).map(|i| format!("q{i}")).collect();
         let critic_refs: Vec<&str> = critic_prefixes.iter().map(String::as_str).collect();
         let opt_policy = Adam::new(params(&["policy"]), cfg.lr, clip);
-        let opt_critic = Adam::new(params(&critic_refs), cfg.lr, clip);
+        let critic_params = params(&critic_refs);
+        let opt_critic = Adam::new(
+            critic_params.iter().map(Tensor::shallow_clone).collect(),
+            cfg.lr,
+            clip,
+        );
         let opt_alpha = Adam::new(
             vec![log_alpha_d.shallow_clone(), log_alpha_c.shallow_clone()],
             cfg.lr,
@@ -252,6 +283,8 @@ impl Learner {
             opt_alpha,
             mask,
             target_pairs,
+            critic_params,
+            freeze_critics: true,
             updates: 0,
         };
         for (name, t) in sut.vs.variables() {
@@ -343,6 +376,13 @@ impl Learner {
         )
     }
 
+    /// Whether the critics are frozen during the policy step (default: on). Turning it off only
+    /// wastes work; it exists so a test can show that the numbers do not change.
+    #[doc(hidden)]
+    pub fn set_freeze_critics(&mut self, on: bool) {
+        self.freeze_critics = on;
+    }
+
     /// One gradient step of the critics, the policies and the temperatures, then the targets.
     pub fn update(&mut self, b: &Batch) -> Result<UpdateStats, AgentError> {
         let n = self.shape.agents;
@@ -408,15 +448,21 @@ impl Learner {
         self.opt_critic.step();
 
         // Policy (eq. 9): others' actions from the current policy without gradient, own with.
+        // The critics are frozen meanwhile: the gradient flows through them to the actions, and
+        // no weight gradient of theirs is computed.
         let s = sample(&self.policy.forward(&b.obs), &self.mask, false);
-        let others = s.action.detach();
-        let q = Self::q_min(&self.critics, &b.obs, &s.action, &others, &s.option);
-        let policy_loss = (&s.probs * (&ad_c * &s.log_probs + &ac_c * &s.log_prob_c - q))
-            .sum_dim_intlist(-1, false, Kind::Float)
-            .mean_dim(1, false, Kind::Float)
-            .sum(Kind::Float);
-        self.opt_policy.zero_grad();
-        policy_loss.backward();
+        let policy_loss = {
+            let _frozen = Frozen::new(&self.critic_params, self.freeze_critics);
+            let others = s.action.detach();
+            let q = Self::q_min(&self.critics, &b.obs, &s.action, &others, &s.option);
+            let policy_loss = (&s.probs * (&ad_c * &s.log_probs + &ac_c * &s.log_prob_c - q))
+                .sum_dim_intlist(-1, false, Kind::Float)
+                .mean_dim(1, false, Kind::Float)
+                .sum(Kind::Float);
+            self.opt_policy.zero_grad();
+            policy_loss.backward();
+            policy_loss
+        };
         self.opt_policy.step();
 
         // Temperatures (eq. 10, 11).
@@ -602,6 +648,30 @@ mod tests {
         for (((_, a), (_, b)), old) in p.iter().zip(&t).zip(&before) {
             let want = a * tau + old * (1.0 - tau);
             assert!(b.allclose(&want, 1e-6, 1e-7, false));
+        }
+    }
+
+    #[test]
+    fn freezing_the_critics_in_the_policy_step_changes_no_weight_and_leaves_them_trainable() {
+        let run = |freeze: bool| {
+            let mut sut = tiny(2, vec![1, 2]);
+            sut.set_freeze_critics(freeze);
+            tch::manual_seed(7);
+            for _ in 0..3 {
+                sut.update(&batch(2, 8, 3)).unwrap();
+            }
+            let mut v: Vec<(String, Tensor)> = sut.vs.variables().into_iter().collect();
+            v.sort_by(|a, b| a.0.cmp(&b.0));
+            (sut, v)
+        };
+        let (frozen, a) = run(true);
+        let (_, b) = run(false);
+        assert_eq!(a.len(), b.len());
+        for ((name, x), (_, y)) in a.iter().zip(&b) {
+            assert!(x.equal(y), "{name} differs");
+        }
+        for (name, t) in frozen.vs.variables() {
+            assert_eq!(t.requires_grad(), !name.starts_with("target_"), "{name}");
         }
     }
 

@@ -378,16 +378,49 @@ fn reply(
     }
 }
 
-/// The tonic service over a shared [`PlannerCore`].
+/// Plans that run at once (each on a blocking thread): one per core, at least 2.
+pub fn default_running_plans() -> usize {
+    std::thread::available_parallelism().map_or(2, |n| n.get().max(2))
+}
+
+/// Plans that may wait for a free slot; one more is refused with `RESOURCE_EXHAUSTED`.
+pub const MAX_WAITING_PLANS: usize = 256;
+
+/// The tonic service over a shared [`PlannerCore`]: at most `running` plans at once (more would
+/// only share the cores and hold memory), at most `waiting` more queued; beyond that a call is
+/// refused with `RESOURCE_EXHAUSTED` at once and the server goes on.
 #[derive(Debug, Clone)]
 pub struct PlannerService {
     core: Arc<PlannerCore>,
+    running: Arc<tokio::sync::Semaphore>,
+    admitted: Arc<std::sync::atomic::AtomicUsize>,
+    limit: usize,
 }
 
 impl PlannerService {
-    /// Serves `core`.
+    /// Serves `core` with the default bounds ([`default_running_plans`], [`MAX_WAITING_PLANS`]).
     pub fn new(core: Arc<PlannerCore>) -> Self {
-        Self { core }
+        Self::with_limits(core, default_running_plans(), MAX_WAITING_PLANS)
+    }
+
+    /// Serves `core` with `running` plans at once (at least 1) and `waiting` queued.
+    pub fn with_limits(core: Arc<PlannerCore>, running: usize, waiting: usize) -> Self {
+        let running = running.max(1);
+        Self {
+            core,
+            running: Arc::new(tokio::sync::Semaphore::new(running)),
+            admitted: Arc::new(std::sync::atomic::AtomicUsize::new(0)),
+            limit: running + waiting,
+        }
+    }
+}
+
+/// Counts a call as admitted while it lives.
+struct Admitted(Arc<std::sync::atomic::AtomicUsize>);
+
+impl Drop for Admitted {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, std::sync::atomic::Ordering::SeqCst);
     }
 }
 
@@ -397,6 +430,20 @@ impl pb::planner_server::Planner for PlannerService {
         &self,
         request: Request<pb::PlanRequest>,
     ) -> Result<Response<pb::PlanReply>, Status> {
+        use std::sync::atomic::Ordering;
+        if self.admitted.fetch_add(1, Ordering::SeqCst) >= self.limit {
+            self.admitted.fetch_sub(1, Ordering::SeqCst);
+            return Err(Status::resource_exhausted(format!(
+                "{} plans are running or waiting, the most this server takes; try again later",
+                self.limit
+            )));
+        }
+        let _admitted = Admitted(self.admitted.clone());
+        let _slot = self
+            .running
+            .acquire()
+            .await
+            .map_err(|_| Status::unavailable("the planner is shutting down"))?;
         let core = self.core.clone();
         let req = request.into_inner();
         let span = tracing::info_span!("plan", env = %req.env, piles = req.piles);

@@ -35,6 +35,16 @@ pub struct ServerOptions {
     pub token: Option<String>,
     /// TLS: the server's certificate chain and private key, PEM (`None`: plain text).
     pub tls: Option<TlsIdentity>,
+    /// `Plan` calls running at once and waiting (`None`: one per core, and
+    /// [`crate::planner::MAX_WAITING_PLANS`]).
+    pub plan_limits: Option<(usize, usize)>,
+}
+
+fn planner_service(core: Arc<PlannerCore>, opts: &ServerOptions) -> PlannerService {
+    match opts.plan_limits {
+        Some((running, waiting)) => PlannerService::with_limits(core, running, waiting),
+        None => PlannerService::new(core),
+    }
 }
 
 /// A server's TLS identity, PEM.
@@ -207,7 +217,7 @@ pub async fn serve_planner(
 ) -> Result<(), ServerError> {
     let check = TokenCheck::new(opts.token.as_deref())?;
     let (health, health_service) = tonic_health::server::health_reporter();
-    let planner = pb::planner_server::PlannerServer::new(PlannerService::new(core))
+    let planner = pb::planner_server::PlannerServer::new(planner_service(core, &opts))
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
     health
@@ -238,7 +248,7 @@ pub async fn serve_learner(
             .map_err(|e| ServerError::Reflection(format!("planner: {e}")))?,
     );
     let (health, health_service) = tonic_health::server::health_reporter();
-    let planner = pb::planner_server::PlannerServer::new(PlannerService::new(core))
+    let planner = pb::planner_server::PlannerServer::new(planner_service(core, &opts))
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
     let learner = pb::learner_server::LearnerServer::new(process.service())
