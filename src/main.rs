@@ -466,6 +466,15 @@ enum TfmCommand {
     },
 }
 
+/// `--tfm-workers` within what one pool takes.
+fn tfm_worker_count(n: u32) -> Result<()> {
+    let max = hexgait_tfm_worker::ipc::MAX_WORKERS_NOTIFYING;
+    if n as usize > max {
+        anyhow::bail!("--tfm-workers must be at most {max}");
+    }
+    Ok(())
+}
+
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
@@ -691,6 +700,7 @@ fn main() -> Result<()> {
             token,
         } => {
             positive("actors", actors)?;
+            tfm_worker_count(tfm_workers)?;
             positive("envs", envs)?;
             positive("batch", batch)?;
             minutes.map(hexgait::positive_minutes).transpose()?;
@@ -731,6 +741,7 @@ fn main() -> Result<()> {
             tls_domain,
         } => {
             hexgait_tfm_worker::ipc::check_group(&tfm_group).map_err(anyhow::Error::msg)?;
+            tfm_worker_count(tfm_workers)?;
             positive("envs", envs)?;
             positive("batch", batch)?;
             positive("max-unacked", max_unacked)?;
@@ -830,6 +841,7 @@ fn main() -> Result<()> {
         } => {
             positive("pairs", pairs)?;
             hexgait::positive_minutes(minutes)?;
+            tfm_worker_count(tfm_workers)?;
             let service = (actors > 0).then(|| hexgait::MainJobService {
                 actors,
                 tfm_workers,

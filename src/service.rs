@@ -797,7 +797,16 @@ pub fn up(a: &UpArgs) -> Result<()> {
             }
         }
         for w in &mut workers {
-            if !w.alive() {
+            if w.child.is_some() && !w.alive() {
+                if w.restarts >= 10 {
+                    // The actors go on with the other workers (or fail as unavailable).
+                    eprintln!(
+                        "hexgait up: {} died 10 times; not starting it again",
+                        w.name
+                    );
+                    w.child = None;
+                    continue;
+                }
                 w.restarts += 1;
                 eprintln!("hexgait up: {} died; restarting it", w.name);
                 w.spawn(None)?;

@@ -84,6 +84,7 @@ fn a_worker_killed_mid_request_loses_no_step_answers_none_twice_and_a_restarted_
     assert_eq!(got, want, "every answer once, and the right one");
     let s = pool.stats();
     assert_eq!(s.workers_lost, 1, "{s:?}");
+    assert_eq!(s.duplicate_answers, 0, "{s:?}");
     assert!(
         s.parts_resent >= 1,
         "the dead worker's part went elsewhere: {s:?}"
@@ -98,6 +99,7 @@ fn a_worker_killed_mid_request_loses_no_step_answers_none_twice_and_a_restarted_
     kill9(&mut w1);
     assert_eq!(pool.check_batch(GaitMode::Free, &batch).unwrap(), want);
     assert_eq!(pool.stats().workers_lost, 2);
+    assert_eq!(pool.stats().duplicate_answers, 0);
 }
 
 #[test]

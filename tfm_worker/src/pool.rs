@@ -96,6 +96,8 @@ struct Conn {
     client: RrClient,
     notifier: Notifier<Ipc>,
     configured: bool,
+    /// Why this worker refused the configuration (then it gets no parts until it reconnects).
+    refused: Option<String>,
     busy: Option<Busy>,
     // Kept open for as long as the ports.
     _rr: ipc::RrService,
@@ -126,6 +128,8 @@ pub struct PoolStats {
     pub workers_lost: u64,
     /// Times a waiting poll blocked on the wake-up event.
     pub blocks: u64,
+    /// Answers that arrived for a transition already answered (never expected; not taken).
+    pub duplicate_answers: u64,
 }
 
 /// A [`FeasibilityOracle`] over TFM worker processes.
@@ -171,7 +175,19 @@ impl TfmPool {
             tfm: tfm.params().clone(),
         }
         .encoded();
+        if opts.workers as usize > ipc::MAX_WORKERS_NOTIFYING {
+            return Err(IpcError {
+                what: "pool options".into(),
+                detail: format!(
+                    "{} TFM workers: at most {} per pool",
+                    opts.workers,
+                    ipc::MAX_WORKERS_NOTIFYING
+                ),
+            });
+        }
         let node = ipc::node(&format!("hexgait-tfm-client-{}", std::process::id()), false)?;
+        // A crashed process with this pid may have left a listener on this pool's wake name.
+        node.try_cleanup_dead_nodes();
         static POOLS: AtomicU64 = AtomicU64::new(0);
         let wake_name = format!(
             "{}{}-{}",
@@ -219,7 +235,11 @@ impl TfmPool {
     pub fn ready_workers(&self) -> usize {
         self.slots
             .iter()
-            .filter(|s| s.conn.as_ref().is_some_and(|c| c.configured))
+            .filter(|s| {
+                s.conn
+                    .as_ref()
+                    .is_some_and(|c| c.configured && c.refused.is_none())
+            })
             .count()
     }
 
@@ -265,6 +285,7 @@ impl TfmPool {
             client,
             notifier,
             configured: false,
+            refused: None,
             busy: None,
             _rr: rr,
             _wake: wake,
@@ -294,20 +315,36 @@ impl TfmPool {
         };
         tracing::warn!(worker = self.slots[k].id, "TFM worker lost: {why}");
         self.stats.workers_lost += 1;
-        if let Some(Busy::Checking(mut part, _, _)) = conn.busy {
-            part.attempts += 1;
-            if part.attempts >= self.opts.max_attempts {
-                self.fail(
-                    part.ticket,
-                    OracleError::Worker {
-                        worker: format!("{}/{}", self.opts.group, self.slots[k].id),
-                        reason: format!("a part failed on {} workers; last: {why}", part.attempts),
-                    },
-                );
-            } else {
-                self.stats.parts_resent += 1;
-                self.queue.push_front(part);
-            }
+        if let Some(Busy::Checking(part, _, _)) = conn.busy {
+            self.retry(k, part, why);
+        }
+    }
+
+    /// Whether `ticket` still waits for answers (not collected, not failed).
+    fn live(&self, ticket: u64) -> bool {
+        self.in_flight
+            .get(&ticket)
+            .is_some_and(|f| f.failed.is_none())
+    }
+
+    /// Puts `part` back at the front of the queue, counting an attempt; after `max_attempts`
+    /// its batch fails. A part of a batch that is over (collected or failed) is dropped.
+    fn retry(&mut self, k: usize, mut part: Part, why: &str) {
+        if !self.live(part.ticket) {
+            return;
+        }
+        part.attempts += 1;
+        if part.attempts >= self.opts.max_attempts {
+            self.fail(
+                part.ticket,
+                OracleError::Worker {
+                    worker: format!("{}/{}", self.opts.group, self.slots[k].id),
+                    reason: format!("a part failed {} times; last: {why}", part.attempts),
+                },
+            );
+        } else {
+            self.stats.parts_resent += 1;
+            self.queue.push_front(part);
         }
     }
 
@@ -323,26 +360,23 @@ impl TfmPool {
         let now = Instant::now();
         for k in 0..self.slots.len() {
             let event = {
-                let Some(conn) = self.slots[k].conn.as_ref() else {
-                    continue;
-                };
-                let Some(busy) = conn.busy.as_ref() else {
+                let Some(Some(busy)) = self.slots[k].conn.as_ref().map(|c| c.busy.as_ref()) else {
                     continue;
                 };
                 let (pending, since) = match busy {
                     Busy::Configuring(p, t) | Busy::Checking(_, p, t) => (p, *t),
                 };
-                // `is_connected` alone is no proof of death (it reads false for a moment while a
-                // reply is on its way): a worker is dead when its service has no server left,
-                // which is so once its dead node has been cleaned up.
+                // The worker drops a request only after sending its reply, so a request that was
+                // already disconnected before a look that finds no reply will never get one: the
+                // worker died (its dead node was cleaned up), restarted, or could not send. The
+                // other order would race with a reply on its way.
+                let connected = pending.is_connected();
                 match pending.receive() {
                     Ok(Some(r)) => Ok(Reply::decode(r.payload())),
-                    Ok(None)
-                        if !pending.is_connected()
-                            && conn._rr.dynamic_config().number_of_servers() == 0 =>
-                    {
-                        Err("its node died mid-request".to_string())
-                    }
+                    Ok(None) if !connected => Err(
+                        "its request was dropped unanswered (the worker died or restarted)"
+                            .to_string(),
+                    ),
                     Ok(None) if now.duration_since(since) > self.opts.request_timeout => {
                         Err(format!("no reply in {:?}", self.opts.request_timeout))
                     }
@@ -394,21 +428,33 @@ impl TfmPool {
                 }
             }
             (Busy::Configuring(..), other) => {
-                // The worker cannot build this model: every batch would fail the same way.
+                // This worker cannot build the model (another version?): it is left out until it
+                // reconnects. Only when no connected worker accepts it do the batches fail.
                 let reason = format!("refused the configuration: {other:?}");
-                for f in self.in_flight.values_mut() {
-                    f.failed.get_or_insert(OracleError::Worker {
-                        worker: worker.clone(),
-                        reason: reason.clone(),
-                    });
+                tracing::warn!(worker = %worker, "{reason}");
+                if let Some(c) = self.slots[k].conn.as_mut() {
+                    c.refused = Some(reason.clone());
                 }
-                self.queue.clear();
+                let all_refuse = self
+                    .slots
+                    .iter()
+                    .filter_map(|s| s.conn.as_ref())
+                    .all(|c| c.refused.is_some());
+                if all_refuse {
+                    for f in self.in_flight.values_mut() {
+                        f.failed.get_or_insert(OracleError::Worker {
+                            worker: worker.clone(),
+                            reason: reason.clone(),
+                        });
+                    }
+                    self.queue.clear();
+                }
             }
             (Busy::Checking(part, _, _), Reply::UnknownConfig(_)) => {
                 if let Some(c) = self.slots[k].conn.as_mut() {
                     c.configured = false;
                 }
-                self.queue.push_front(part);
+                self.retry(k, part, "the worker no longer held the model");
             }
             (Busy::Checking(part, _, _), Reply::Answers(a)) => {
                 if a.len() != part.transitions.len() {
@@ -420,9 +466,12 @@ impl TfmPool {
                 } else if let Some(f) = self.in_flight.get_mut(&part.ticket) {
                     for (j, v) in a.into_iter().enumerate() {
                         let slot = &mut f.answers[part.offset + j];
-                        if slot.is_none() {
-                            f.missing -= 1;
+                        if slot.is_some() {
+                            // Never expected: each part is answered once. Counted, not taken.
+                            self.stats.duplicate_answers += 1;
+                            continue;
                         }
+                        f.missing -= 1;
                         *slot = Some(v);
                     }
                 }
@@ -442,8 +491,15 @@ impl TfmPool {
             let Some(conn) = self.slots[k].conn.as_mut() else {
                 continue;
             };
-            if conn.busy.is_some() || self.queue.is_empty() {
+            if conn.busy.is_some() || conn.refused.is_some() {
                 continue;
+            }
+            // Parts of batches that are over are not sent.
+            let in_flight = &self.in_flight;
+            self.queue
+                .retain(|p| in_flight.get(&p.ticket).is_some_and(|f| f.failed.is_none()));
+            if self.queue.is_empty() {
+                return;
             }
             let lost = if !conn.configured {
                 let bytes = Request::Configure {
@@ -457,7 +513,7 @@ impl TfmPool {
                         conn.busy = Some(Busy::Configuring(p, Instant::now()));
                         None
                     }
-                    Err(e) => Some(e),
+                    Err(e) => Some((e, None)),
                 }
             } else {
                 let part = self.queue.pop_front().expect("not empty");
@@ -468,14 +524,15 @@ impl TfmPool {
                         conn.busy = Some(Busy::Checking(part, p, Instant::now()));
                         None
                     }
-                    Err(e) => {
-                        self.queue.push_front(part);
-                        Some(e)
-                    }
+                    Err(e) => Some((e, Some(part))),
                 }
             };
-            if let Some(e) = lost {
-                self.lose(k, &format!("sending failed: {e}"));
+            if let Some((e, part)) = lost {
+                let why = format!("sending failed: {e}");
+                self.lose(k, &why);
+                if let Some(part) = part {
+                    self.retry(k, part, &why);
+                }
             }
         }
     }

@@ -138,7 +138,12 @@ impl Writer {
         self.f64(v.unwrap_or(0.0));
     }
     fn text(&mut self, s: &str) {
-        let b = &s.as_bytes()[..s.len().min(u16::MAX as usize)];
+        // Cut at a character boundary, so what is sent is still UTF-8.
+        let mut end = s.len().min(u16::MAX as usize);
+        while !s.is_char_boundary(end) {
+            end -= 1;
+        }
+        let b = &s.as_bytes()[..end];
         self.u16(b.len() as u16);
         self.0.extend_from_slice(b);
     }

@@ -106,9 +106,13 @@ impl Solver {
                 fingerprint: fp,
                 mode,
                 transitions,
-            }) => match self.models.iter().find(|m| m.fingerprint == fp) {
+            }) => match self.models.iter().position(|m| m.fingerprint == fp) {
                 None => Reply::UnknownConfig(fp),
-                Some(m) => {
+                Some(i) => {
+                    // Least recently used goes first when the cache is full.
+                    let m = self.models.remove(i).expect("found");
+                    self.models.push_back(m);
+                    let m = self.models.back().expect("just pushed");
                     let tfm = match mode {
                         GaitMode::Free => &m.free,
                         GaitMode::Tripod => &m.tripod,
@@ -148,6 +152,14 @@ impl Solver {
             Ok(s) => s,
             Err(e) => return Reply::Error(format!("configuration: {e}")),
         };
+        // The parameters must survive the trip exactly (another version of this program could
+        // write or read them differently): written again, they must give the same fingerprint.
+        if spec.encoded().1 != fp {
+            return Reply::Error(
+                "configuration: the parameters do not read back exactly as sent (a client of another hexgait version?)"
+                    .into(),
+            );
+        }
         let config = ModelConfig {
             robot: spec.robot,
             tfm: spec.tfm,
@@ -237,8 +249,11 @@ pub fn serve(
         models: VecDeque::new(),
         max_models: opts.max_models,
     };
-    // Each configured client's wake-up notifier, by its client port id.
-    let mut wakes: HashMap<u128, (Notifier<Ipc>, ipc::WakeService)> = HashMap::new();
+    // Each configured client's wake-up notifier by service name, and which name each client
+    // port gave; swept every 10 s (dead nodes cleaned up, names nobody listens on dropped).
+    let mut wakes: HashMap<String, (Notifier<Ipc>, ipc::WakeService)> = HashMap::new();
+    let mut wake_of: HashMap<u128, String> = HashMap::new();
+    let mut last_sweep = Instant::now();
     let mut last_served: Option<Instant> = None;
     while !stop.load(Ordering::SeqCst) {
         let mut served = false;
@@ -255,15 +270,15 @@ pub fn serve(
             let client = active.origin().value();
             let (reply, wake_name) = solver.answer(active.payload(), counters);
             if let Some(name) = wake_name {
-                match open_client_wake(&node, &opts.group, &name) {
-                    Ok(w) => {
-                        if wakes.len() >= 4 * ipc::MAX_CLIENTS {
-                            wakes.clear();
+                if !wakes.contains_key(&name) {
+                    match open_client_wake(&node, &opts.group, &name) {
+                        Ok(w) => {
+                            wakes.insert(name.clone(), w);
                         }
-                        wakes.insert(client, w);
+                        Err(e) => tracing::warn!("cannot notify client {name}: {e}"),
                     }
-                    Err(e) => tracing::warn!("cannot notify client {name}: {e}"),
                 }
+                wake_of.insert(client, name);
             }
             let reply = reply.encode();
             let sent = active
@@ -276,15 +291,20 @@ pub fn serve(
                 });
             match sent {
                 Ok(()) => {
-                    if let Some((n, _)) = wakes.get(&client) {
-                        if !matches!(n.notify(), Ok(k) if k > 0) {
-                            wakes.remove(&client);
-                        }
+                    if let Some((n, _)) = wake_of.get(&client).and_then(|w| wakes.get(w)) {
+                        let _ = n.notify();
                     }
                 }
-                // The client went away (or its buffer is full): its part goes elsewhere.
+                // The client went away, or cannot take the reply: its pool sees the request
+                // dropped unanswered and sends the part to another worker.
                 Err(e) => tracing::debug!("a reply could not be sent: {e}"),
             }
+        }
+        if last_sweep.elapsed() >= Duration::from_secs(10) {
+            last_sweep = Instant::now();
+            node.try_cleanup_dead_nodes();
+            wakes.retain(|_, (n, _)| matches!(n.notify(), Ok(k) if k > 0));
+            wake_of.retain(|_, name| wakes.contains_key(name));
         }
         if served {
             last_served = Some(Instant::now());
