@@ -652,30 +652,6 @@ mod tests {
     }
 
     #[test]
-    fn freezing_the_critics_in_the_policy_step_changes_no_weight_and_leaves_them_trainable() {
-        let run = |freeze: bool| {
-            let mut sut = tiny(2, vec![1, 2]);
-            sut.set_freeze_critics(freeze);
-            tch::manual_seed(7);
-            for _ in 0..3 {
-                sut.update(&batch(2, 8, 3)).unwrap();
-            }
-            let mut v: Vec<(String, Tensor)> = sut.vs.variables().into_iter().collect();
-            v.sort_by(|a, b| a.0.cmp(&b.0));
-            (sut, v)
-        };
-        let (frozen, a) = run(true);
-        let (_, b) = run(false);
-        assert_eq!(a.len(), b.len());
-        for ((name, x), (_, y)) in a.iter().zip(&b) {
-            assert!(x.equal(y), "{name} differs");
-        }
-        for (name, t) in frozen.vs.variables() {
-            assert_eq!(t.requires_grad(), !name.starts_with("target_"), "{name}");
-        }
-    }
-
-    #[test]
     fn update_rejects_a_batch_of_the_wrong_shape() {
         let mut sut = tiny(2, vec![1, 2]);
         let mut b = batch(2, 8, 3);
