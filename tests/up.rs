@@ -1,5 +1,6 @@
-//! `hexgait up` on one machine: the learner and two actors as processes, a killed actor started
-//! again, Ctrl-C (SIGINT) stops everything and leaves a checkpoint that counts the episodes.
+//! `hexgait up` on one machine: the learner, two actors and two TFM workers as processes, a
+//! killed actor and a killed worker started again, Ctrl-C (SIGINT) stops everything and leaves a
+//! checkpoint that counts the episodes.
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
@@ -7,7 +8,7 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 #[test]
-fn up_restarts_a_killed_actor_and_stops_cleanly_on_ctrl_c_leaving_a_checkpoint() {
+fn up_restarts_a_killed_actor_and_worker_and_stops_cleanly_on_ctrl_c_leaving_a_checkpoint() {
     let root = std::env::temp_dir().join(format!("hexgait-up-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
     std::fs::create_dir_all(&root).unwrap();
@@ -78,6 +79,21 @@ fn up_restarts_a_killed_actor_and_stops_cleanly_on_ctrl_c_leaving_a_checkpoint()
         .to_string();
     Command::new("kill").args(["-KILL", &pid]).status().unwrap();
     wait_line("actor-0 died; restarting", Duration::from_secs(30));
+    let group = format!("tfm-worker --group up-{} ", up.id());
+    let worker = |id: u32| {
+        let o = Command::new("pgrep")
+            .args(["-f", &format!("{group}--id {id}")])
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&o.stdout)
+            .split_whitespace()
+            .next()
+            .map(str::to_string)
+    };
+    let w0 = worker(0).expect("tfm-worker-0 runs");
+    assert!(worker(1).is_some(), "tfm-worker-1 runs");
+    Command::new("kill").args(["-KILL", &w0]).status().unwrap();
+    wait_line("tfm-worker-0 died; restarting", Duration::from_secs(30));
     std::thread::sleep(Duration::from_secs(2));
     Command::new("kill")
         .args(["-INT", &up.id().to_string()])
@@ -109,6 +125,11 @@ fn up_restarts_a_killed_actor_and_stops_cleanly_on_ctrl_c_leaving_a_checkpoint()
         left.stdout.is_empty(),
         "left running: {}",
         String::from_utf8_lossy(&left.stdout)
+    );
+    assert_eq!(
+        (worker(0), worker(1)),
+        (None, None),
+        "TFM workers left running"
     );
     std::fs::remove_dir_all(&root).ok();
 }

@@ -72,23 +72,21 @@ fn bench(c: &mut Criterion) {
         let mut learner = Learner::new(m.net_shape(), cfg, Device::Cpu).unwrap();
         let buffer = filled_buffer(m);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        c.bench_function(&format!("{}/update_batch_1024", m.name()), |b| {
-            b.iter_batched(
-                || buffer.sample(&mut rng, 1024, Device::Cpu).unwrap(),
-                |batch| learner.update(&batch).unwrap(),
-                BatchSize::PerIteration,
-            )
-        });
-        // The same update with the critics' weight gradients computed in the policy step (the
-        // waste the default removes), back to back with the one above.
-        learner.set_freeze_critics(false);
-        c.bench_function(&format!("{}/update_batch_1024_unfrozen", m.name()), |b| {
-            b.iter_batched(
-                || buffer.sample(&mut rng, 1024, Device::Cpu).unwrap(),
-                |batch| learner.update(&batch).unwrap(),
-                BatchSize::PerIteration,
-            )
-        });
+        // Then the same update with the critics' weight gradients computed in the policy step
+        // (the waste the default removes), back to back with the first.
+        for (name, freeze) in [
+            ("update_batch_1024", true),
+            ("update_batch_1024_unfrozen", false),
+        ] {
+            learner.set_freeze_critics(freeze);
+            c.bench_function(&format!("{}/{name}", m.name()), |b| {
+                b.iter_batched(
+                    || buffer.sample(&mut rng, 1024, Device::Cpu).unwrap(),
+                    |batch| learner.update(&batch).unwrap(),
+                    BatchSize::PerIteration,
+                )
+            });
+        }
         learner.set_freeze_critics(true);
         c.bench_function(&format!("{}/sample_batch_1024", m.name()), |b| {
             b.iter(|| buffer.sample(&mut rng, 1024, Device::Cpu).unwrap())

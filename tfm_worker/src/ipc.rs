@@ -8,6 +8,19 @@
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, request_response};
 
+/// `b.open_or_create()` (with `create`) or `b.open()`, its error saying which service.
+macro_rules! open_or_create {
+    ($b:expr, $create:expr, $name:expr) => {
+        if $create {
+            $b.open_or_create()
+                .map_err(|e| ipc_err(format!("creating service {}", $name))(&e))
+        } else {
+            $b.open()
+                .map_err(|e| ipc_err(format!("opening service {}", $name))(&e))
+        }
+    };
+}
+
 /// Request-response service of one worker.
 pub type RrService = request_response::PortFactory<ipc::Service, [u8], (), [u8], ()>;
 /// Wake-up event service of one worker.
@@ -99,13 +112,7 @@ pub fn request_response(
         .max_response_buffer_size(2)
         .max_borrowed_responses_per_pending_response(2)
         .max_loaned_requests(2);
-    if create {
-        b.open_or_create()
-            .map_err(|e| ipc_err(format!("creating service {name}"))(&e))
-    } else {
-        b.open()
-            .map_err(|e| ipc_err(format!("opening service {name}"))(&e))
-    }
+    open_or_create!(b, create, name)
 }
 
 /// The prefix of a client's own wake-up event service in `group` (the worker opens only names
@@ -121,19 +128,23 @@ pub fn client_wake(
     name: &str,
     create: bool,
 ) -> Result<WakeService, IpcError> {
+    event(node, name, 1, MAX_WORKERS_NOTIFYING, create)
+}
+
+fn event(
+    node: &Node<ipc::Service>,
+    name: &str,
+    listeners: usize,
+    notifiers: usize,
+    create: bool,
+) -> Result<WakeService, IpcError> {
     let b = node
         .service_builder(&service(name)?)
         .event()
-        .max_listeners(1)
-        .max_notifiers(MAX_WORKERS_NOTIFYING)
-        .max_nodes(MAX_WORKERS_NOTIFYING + 1);
-    if create {
-        b.open_or_create()
-            .map_err(|e| ipc_err(format!("creating service {name}"))(&e))
-    } else {
-        b.open()
-            .map_err(|e| ipc_err(format!("opening service {name}"))(&e))
-    }
+        .max_listeners(listeners)
+        .max_notifiers(notifiers)
+        .max_nodes(notifiers + listeners);
+    open_or_create!(b, create, name)
 }
 
 /// Workers that may notify one client.
@@ -147,17 +158,5 @@ pub fn wake(
     create: bool,
 ) -> Result<WakeService, IpcError> {
     let name = format!("{}/wake", service_name(group, id));
-    let b = node
-        .service_builder(&service(&name)?)
-        .event()
-        .max_listeners(2)
-        .max_notifiers(MAX_CLIENTS)
-        .max_nodes(MAX_CLIENTS + 2);
-    if create {
-        b.open_or_create()
-            .map_err(|e| ipc_err(format!("creating service {name}"))(&e))
-    } else {
-        b.open()
-            .map_err(|e| ipc_err(format!("opening service {name}"))(&e))
-    }
+    event(node, &name, 2, MAX_CLIENTS, create)
 }
