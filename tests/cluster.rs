@@ -210,6 +210,20 @@ fn two_actors_and_two_tfm_workers_train_a_learner_and_the_replay_holds_exactly_w
         "weights reached both actors: {version_a} {version_b}"
     );
     stop(l);
+    // The learner's scalars, every 10 updates (`scalars.jsonl`).
+    let scalars = std::fs::read_to_string(dir.join("run").join("scalars.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = scalars
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let meta: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("run").join("checkpoint.json")).unwrap(),
+    )
+    .unwrap();
+    let updates = meta["counters"]["updates"].as_u64().unwrap();
+    assert!(updates >= s.updates);
+    assert_eq!(lines.len() as u64, updates / 10, "{scalars}");
+    assert!(lines.iter().all(|l| l["critic_loss"].is_f64()));
     let log = logged(&dir);
     assert_eq!(log.len(), 2);
     for (id, (seqs, n)) in &log {

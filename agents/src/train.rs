@@ -528,6 +528,7 @@ pub struct Trainer {
     out: PathBuf,
     fresh: bool,
     last: UpdateStats,
+    scalars: ScalarLog,
 }
 
 fn threads(cfg: &TrainConfig) {
@@ -617,7 +618,9 @@ impl Trainer {
         // A fresh run learns once the warm-up is in; a resumed one once a batch is.
         let min_size = if fresh { t.warmup.max(batch) } else { batch };
         let limiter = RateLimiter::new(t.update_ratio, min_size);
+        let scalars = ScalarLog::open(out, meta.counters.updates, SCALARS_EVERY)?;
         Ok(Self {
+            scalars,
             warmup_rng: ChaCha8Rng::seed_from_u64(stream ^ 0x3a2d),
             act_rng: ChaCha8Rng::seed_from_u64(stream ^ 0xac75),
             batch_rng: ChaCha8Rng::seed_from_u64(stream ^ 0xba7c),
@@ -713,6 +716,10 @@ impl Trainer {
                 let b = self.buffer.sample(&mut self.batch_rng, batch, device)?;
                 self.last = self.learner.update(&b)?;
                 self.meta.counters.updates += 1;
+                self.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
+                let recent = self.recent();
+                self.scalars
+                    .record(&self.meta.counters, &recent, &self.last)?;
             }
             self.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
             if last_report.elapsed().as_secs_f64() >= 0.5 {
@@ -757,6 +764,7 @@ impl Trainer {
 
     /// Writes the checkpoint and the learning curve (atomically, see the module docs).
     pub fn save(&mut self) -> Result<(), AgentError> {
+        self.scalars.flush()?;
         save_checkpoint(&self.out, &mut self.meta, &self.learner, self.stats.curve())
     }
 }
@@ -810,5 +818,134 @@ mod tests {
         let again = EpisodeStats::from_curve(sut.curve().to_vec(), 2);
         assert_eq!(again.summary().asr, 1.0);
         assert_eq!(again.summary().episodes, 2);
+    }
+}
+
+/// Name of the learner's scalar log in a run folder.
+pub const SCALARS_FILE: &str = "scalars.jsonl";
+
+/// Updates between two lines of [`SCALARS_FILE`].
+pub const SCALARS_EVERY: u64 = 10;
+
+/// One line of [`SCALARS_FILE`]: the learner's state after `updates` updates. Schema in
+/// `docs/cli.md`; every number is finite or the line is not written.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ScalarRecord {
+    /// Training seconds so far (over all invocations).
+    pub secs: f64,
+    /// Updates so far.
+    pub updates: u64,
+    /// Transitions so far.
+    pub transitions: u64,
+    /// Finished episodes so far.
+    pub episodes: u64,
+    /// Success rate over the last window of episodes, in `[0, 1]`.
+    pub train_asr: f64,
+    /// Average episode reward per step over the window (0 before any).
+    pub train_aer: f64,
+    /// Average steps per millimetre over the window.
+    pub train_aes: f64,
+    /// The last update's statistics (losses, temperatures, entropies, mean Q).
+    #[serde(flatten)]
+    pub last: UpdateStats,
+}
+
+/// Appends a [`ScalarRecord`] every `every` updates to `DIR/scalars.jsonl`, so other tools can
+/// read a run as it goes. Opening for a resumed run drops the lines past the checkpoint's update
+/// count (a run killed after its last checkpoint wrote them; the resumed run writes them again),
+/// so each update count appears once. Lines are flushed when the checkpoint is written.
+#[derive(Debug)]
+pub struct ScalarLog {
+    out: std::io::BufWriter<std::fs::File>,
+    path: PathBuf,
+    every: u64,
+    last: u64,
+}
+
+impl ScalarLog {
+    /// Opens (or creates) the log of the run in `dir`, keeping the lines up to `updates`.
+    pub fn open(dir: &Path, updates: u64, every: u64) -> Result<Self, AgentError> {
+        let path = dir.join(SCALARS_FILE);
+        let err = |e: std::io::Error| AgentError::Checkpoint(format!("{}: {e}", path.display()));
+        let kept: String = match std::fs::read_to_string(&path) {
+            Ok(text) => text
+                .lines()
+                .filter(|l| {
+                    serde_json::from_str::<ScalarRecord>(l).is_ok_and(|r| r.updates <= updates)
+                })
+                .map(|l| format!("{l}\n"))
+                .collect(),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+            Err(e) => return Err(err(e)),
+        };
+        // Rewritten whole through a rename, so a crash here leaves the old file.
+        let tmp = dir.join(format!("{SCALARS_FILE}.tmp"));
+        std::fs::write(&tmp, kept).map_err(err)?;
+        std::fs::rename(&tmp, &path).map_err(err)?;
+        let file = std::fs::OpenOptions::new()
+            .append(true)
+            .open(&path)
+            .map_err(err)?;
+        Ok(Self {
+            out: std::io::BufWriter::new(file),
+            path,
+            every: every.max(1),
+            last: updates,
+        })
+    }
+
+    /// Writes a line when `every` updates have passed since the last one.
+    pub fn record(
+        &mut self,
+        counters: &Counters,
+        recent: &Summary,
+        last: &UpdateStats,
+    ) -> Result<(), AgentError> {
+        if counters.updates < self.last + self.every {
+            return Ok(());
+        }
+        self.last = counters.updates;
+        let r = ScalarRecord {
+            secs: counters.train_secs,
+            updates: counters.updates,
+            transitions: counters.transitions,
+            episodes: counters.episodes,
+            train_asr: recent.asr,
+            train_aer: recent.aer.unwrap_or(0.0),
+            train_aes: recent.aes,
+            last: *last,
+        };
+        let l = &r.last;
+        let finite = [
+            r.secs,
+            r.train_asr,
+            r.train_aer,
+            r.train_aes,
+            l.critic_loss,
+            l.policy_loss,
+            l.alpha_discrete,
+            l.alpha_continuous,
+            l.entropy_discrete,
+            l.entropy_continuous,
+            l.q_mean,
+        ]
+        .iter()
+        .all(|v| v.is_finite());
+        // A non-finite number has no JSON form; the update itself reports it.
+        let line = match serde_json::to_string(&r) {
+            Ok(line) if finite => line,
+            _ => return Ok(()),
+        };
+        use std::io::Write;
+        writeln!(self.out, "{line}")
+            .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", self.path.display())))
+    }
+
+    /// Writes what is buffered to the file.
+    pub fn flush(&mut self) -> Result<(), AgentError> {
+        use std::io::Write;
+        self.out
+            .flush()
+            .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", self.path.display())))
     }
 }

@@ -3,7 +3,10 @@
 mod common;
 
 use hexgait_agents::rollout::{evaluate, EvalPolicy, ThreadedTfm};
-use hexgait_agents::train::{load_checkpoint, Budget, Trainer, CHECKPOINT_FILE, CURVE_FILE};
+use hexgait_agents::train::{
+    load_checkpoint, Budget, ScalarRecord, Trainer, CHECKPOINT_FILE, CURVE_FILE, SCALARS_EVERY,
+    SCALARS_FILE,
+};
 use hexgait_agents::{AgentError, Method};
 use hexgait_core::metrics::evaluation_pairs;
 use hexgait_core::tfm::GaitMode;
@@ -53,6 +56,58 @@ fn resume_continues_the_counters_and_the_curve() {
     // The old tensor file is gone, the new one is named in the checkpoint.
     assert!(!dir.join(&w1).exists());
     assert!(dir.join(&sut.meta().weights).exists());
+}
+
+fn scalars(dir: &std::path::Path) -> Vec<ScalarRecord> {
+    std::fs::read_to_string(dir.join(SCALARS_FILE))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+#[test]
+fn the_scalar_log_grows_every_ten_updates_and_a_resume_drops_lines_past_the_checkpoint() {
+    let dir = common::scratch("scalars");
+    let mut first = common::trainer(Method::HybridMasac, &dir, 3);
+    first.run(episodes(2), &mut |_| {}).unwrap();
+    let c1 = first.meta().counters;
+    drop(first);
+    let s1 = scalars(&dir);
+    assert_eq!(s1.len() as u64, c1.updates / SCALARS_EVERY, "{c1:?}");
+    for (k, r) in s1.iter().enumerate() {
+        assert_eq!(r.updates, (k as u64 + 1) * SCALARS_EVERY);
+        assert!(r.transitions <= c1.transitions && r.last.critic_loss.is_finite());
+        assert!(r.last.alpha_continuous > 0.0);
+    }
+    // A run killed after its checkpoint had written past it.
+    let mut stale = s1.last().copied().unwrap();
+    stale.updates = c1.updates + 3;
+    let mut text = std::fs::read_to_string(dir.join(SCALARS_FILE)).unwrap();
+    text.push_str(&serde_json::to_string(&stale).unwrap());
+    text.push('\n');
+    std::fs::write(dir.join(SCALARS_FILE), text).unwrap();
+
+    let mut sut = Trainer::resume(&dir).unwrap();
+    sut.run(episodes(4), &mut |_| {}).unwrap();
+    let s2 = scalars(&dir);
+    assert!(s2.len() > s1.len());
+    assert_eq!(
+        &s2[..s1.len()],
+        &s1[..],
+        "the lines up to the checkpoint are kept"
+    );
+    for w in s2.windows(2) {
+        assert!(
+            w[1].updates > w[0].updates,
+            "each update count once, in order"
+        );
+        assert!(w[1].updates - w[0].updates >= SCALARS_EVERY);
+    }
+    assert!(
+        !s2.iter().any(|r| r.updates == c1.updates + 3),
+        "the stale line is gone"
+    );
 }
 
 #[test]

@@ -40,7 +40,7 @@ use hexgait_agents::rollout::EpisodeEnd;
 use hexgait_agents::sac::Learner;
 use hexgait_agents::train::{
     load_checkpoint, new_run, save_checkpoint, set_threads, AgentConfig, CheckpointMeta,
-    EpisodeStats, RateLimiter, CURVE_FILE,
+    EpisodeStats, RateLimiter, ScalarLog, CURVE_FILE, SCALARS_EVERY,
 };
 use hexgait_agents::{AgentError, Method};
 use hexgait_core::metrics::EpisodeRecord;
@@ -390,6 +390,7 @@ struct Trainer {
     batch_rng: rand_chacha::ChaCha8Rng,
     out: PathBuf,
     log_records: u64,
+    scalars: ScalarLog,
 }
 
 impl Trainer {
@@ -453,6 +454,7 @@ impl Trainer {
     }
 
     fn save(&mut self) -> Result<(), AgentError> {
+        self.scalars.flush()?;
         self.meta.replay_log_records = Some(self.log_records);
         save_checkpoint(&self.out, &mut self.meta, &self.learner, self.stats.curve())
     }
@@ -506,7 +508,10 @@ impl LearnerProcess {
         let fresh = meta.counters.updates == 0 && meta.replay_log_records.is_none();
         let min_size = if fresh { t.warmup.max(batch) } else { batch };
         let counted = meta.replay_log_records.unwrap_or(0);
+        std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
+        let scalars = ScalarLog::open(out, meta.counters.updates, SCALARS_EVERY)?;
         let mut trainer = Trainer {
+            scalars,
             batch_rng: rand_chacha::ChaCha8Rng::seed_from_u64(
                 meta.seed ^ meta.counters.updates.rotate_left(17) ^ 0xba7c,
             ),
@@ -855,8 +860,11 @@ fn trainer_loop(
                     break;
                 }
                 let b = t.buffer.sample(&mut t.batch_rng, batch, device)?;
-                t.learner.update(&b)?;
+                let last = t.learner.update(&b)?;
                 t.meta.counters.updates += 1;
+                t.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
+                let recent = t.stats.summary();
+                t.scalars.record(&t.meta.counters, &recent, &last)?;
                 shared
                     .updates
                     .store(t.meta.counters.updates, Ordering::SeqCst);
