@@ -717,9 +717,9 @@ impl Trainer {
                 self.last = self.learner.update(&b)?;
                 self.meta.counters.updates += 1;
                 self.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
-                let recent = self.recent();
+                let stats = &self.stats;
                 self.scalars
-                    .record(&self.meta.counters, &recent, &self.last)?;
+                    .record(&self.meta.counters, || stats.summary(), &self.last)?;
             }
             self.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
             if last_report.elapsed().as_secs_f64() >= 0.5 {
@@ -894,17 +894,19 @@ impl ScalarLog {
         })
     }
 
-    /// Writes a line when `every` updates have passed since the last one.
+    /// Writes a line when `every` updates have passed since the last one; `recent` (the window's
+    /// summary) is computed only then.
     pub fn record(
         &mut self,
         counters: &Counters,
-        recent: &Summary,
+        recent: impl FnOnce() -> Summary,
         last: &UpdateStats,
     ) -> Result<(), AgentError> {
         if counters.updates < self.last + self.every {
             return Ok(());
         }
         self.last = counters.updates;
+        let recent = recent();
         let r = ScalarRecord {
             secs: counters.train_secs,
             updates: counters.updates,

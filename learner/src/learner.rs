@@ -863,8 +863,9 @@ fn trainer_loop(
                 let last = t.learner.update(&b)?;
                 t.meta.counters.updates += 1;
                 t.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
-                let recent = t.stats.summary();
-                t.scalars.record(&t.meta.counters, &recent, &last)?;
+                let stats = &t.stats;
+                t.scalars
+                    .record(&t.meta.counters, || stats.summary(), &last)?;
                 shared
                     .updates
                     .store(t.meta.counters.updates, Ordering::SeqCst);

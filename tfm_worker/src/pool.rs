@@ -92,6 +92,15 @@ enum Busy {
     Checking(Part, Pending, Instant),
 }
 
+impl Busy {
+    /// The request in flight and when it was sent.
+    fn pending(&self) -> (&Pending, Instant) {
+        match self {
+            Self::Configuring(p, t) | Self::Checking(_, p, t) => (p, *t),
+        }
+    }
+}
+
 struct Conn {
     client: RrClient,
     notifier: Notifier<Ipc>,
@@ -363,9 +372,7 @@ impl TfmPool {
                 let Some(Some(busy)) = self.slots[k].conn.as_ref().map(|c| c.busy.as_ref()) else {
                     continue;
                 };
-                let (pending, since) = match busy {
-                    Busy::Configuring(p, t) | Busy::Checking(_, p, t) => (p, *t),
-                };
+                let (pending, since) = busy.pending();
                 // The worker drops a request only after sending its reply, so a request that was
                 // already disconnected before a look that finds no reply will never get one: the
                 // worker died (its dead node was cleaned up), restarted, or could not send. The
@@ -404,10 +411,7 @@ impl TfmPool {
             s.conn
                 .as_ref()
                 .and_then(|c| c.busy.as_ref())
-                .is_some_and(|b| {
-                    let (Busy::Configuring(_, t) | Busy::Checking(_, _, t)) = b;
-                    now.duration_since(*t) >= self.opts.reconnect_every
-                })
+                .is_some_and(|b| now.duration_since(b.pending().1) >= self.opts.reconnect_every)
         });
         if look_due && (missing || slow) {
             self.look_for_workers();
@@ -491,15 +495,13 @@ impl TfmPool {
             let Some(conn) = self.slots[k].conn.as_mut() else {
                 continue;
             };
-            if conn.busy.is_some() || conn.refused.is_some() {
-                continue;
-            }
-            // Parts of batches that are over are not sent.
-            let in_flight = &self.in_flight;
-            self.queue
-                .retain(|p| in_flight.get(&p.ticket).is_some_and(|f| f.failed.is_none()));
+            // The queue holds parts of live batches only: `fail`, `retry` and `take_if_done`
+            // keep it so.
             if self.queue.is_empty() {
                 return;
+            }
+            if conn.busy.is_some() || conn.refused.is_some() {
+                continue;
             }
             let lost = if !conn.configured {
                 let bytes = Request::Configure {
