@@ -82,13 +82,24 @@ fn answers_from_two_workers_equal_the_in_process_model_in_both_gaits() {
     let workers = [Worker::start(&g, 0), Worker::start(&g, 1)];
     let (tfm, batch) = model();
     let mut pool = TfmPool::new(&tfm, options(&g, 2)).unwrap();
+    // A worker is configured on its first request, and an idle configured worker takes the next
+    // part: until both are configured one of them may serve a whole batch. Warm up until both are.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while pool.ready_workers() < 2 {
+        assert!(Instant::now() < deadline, "both workers configured");
+        pool.check_batch(GaitMode::Free, &batch[..2]).unwrap();
+    }
+    let before: Vec<u64> = workers
+        .iter()
+        .map(|w| w.counters.transitions.load(Ordering::Relaxed))
+        .collect();
     for mode in [GaitMode::Free, GaitMode::Tripod] {
         let got = pool.check_batch(mode, &batch).unwrap();
         assert_eq!(got, tfm.with_mode(mode).check_batch(&batch), "{mode:?}");
     }
-    // Both workers took part.
-    for w in &workers {
-        assert!(w.counters.transitions.load(Ordering::Relaxed) > 0);
+    // Both workers took part: with both idle and configured, two parts go one to each.
+    for (w, b) in workers.iter().zip(&before) {
+        assert!(w.counters.transitions.load(Ordering::Relaxed) > *b);
     }
     assert!(pool.stats().parts_sent >= 4);
     for w in workers {
