@@ -21,6 +21,18 @@ venv_py="${HEXGAIT_VENV:-$PWD/.venv}/bin/python"
 if ! "$venv_py" -c "import grpc, grpc_tools" 2>/dev/null; then
   "$venv_py" -m pip install --quiet --disable-pip-version-check grpcio grpcio-tools
 fi
+echo "== chromium (the dashboard's browser test)"
+if ! command -v chromium >/dev/null 2>&1; then
+  if [ "$(id -u)" = 0 ]; then
+    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null \
+      || echo "test.sh: chromium could not be installed; the browser test will say it skipped" >&2
+  elif sudo -n true 2>/dev/null; then
+    sudo apt-get update -qq && sudo DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null \
+      || echo "test.sh: chromium could not be installed; the browser test will say it skipped" >&2
+  else
+    echo "test.sh: not root and no sudo: chromium is not installed; the browser test will say it skipped" >&2
+  fi
+fi
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
 echo "== cargo clippy"

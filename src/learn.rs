@@ -181,6 +181,8 @@ pub struct Given {
     pub field: GivenField,
     /// Whether `--config` was given.
     pub model_config: bool,
+    /// `--obs` (already applied to the model configuration).
+    pub obs: Option<hexgait_core::game::ObservationMode>,
 }
 
 /// Options of `hexgait train`.
@@ -212,6 +214,8 @@ pub struct TrainArgs {
     pub policy: EvalPolicy,
     /// Show a progress bar.
     pub progress: bool,
+    /// Serve the live view here.
+    pub dashboard: Option<std::net::SocketAddr>,
 }
 
 /// Reads an agent configuration file (any subset of `hexgait agent-config`).
@@ -276,6 +280,16 @@ pub fn check_resume_flags(meta: &CheckpointMeta, model: &ModelConfig, a: &TrainA
         )?;
         if *t.data() != meta.terrain {
             diffs.push(format!("--terrain {} (not the run's field)", p.display()));
+        }
+    }
+    if let Some(o) = g.obs {
+        let had = meta.model.game.observation;
+        if o != had {
+            diffs.push(format!(
+                "--obs {} (the run observes {})",
+                o.name(),
+                had.name()
+            ));
         }
     }
     if g.model_config && *model != meta.model {
@@ -352,7 +366,24 @@ pub fn train(model: &ModelConfig, a: &TrainArgs) -> Result<Option<EvalReport>> {
     // Without a terminal the bar is hidden; a line every 30 s goes to stderr instead.
     let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let mut last_line = Instant::now();
+    let live = crate::dashboard::live_status();
+    let _dashboard = a
+        .dashboard
+        .map(|addr| {
+            crate::dashboard::Dashboard::start(
+                addr,
+                crate::dashboard::Runs::Live {
+                    dir: a.out.clone(),
+                    status: live.clone(),
+                },
+                None,
+            )
+        })
+        .transpose()?;
+    let mut rate = crate::dashboard::Rate::new();
     let mut report = |p: &Progress| {
+        let tps = rate.of(p.counters.transitions);
+        crate::dashboard::set_status(&live, crate::dashboard::train_status(p, tps));
         if let Some(f) = p.fraction {
             bar.set_position((f * 1000.0) as u64);
         }

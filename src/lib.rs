@@ -6,6 +6,7 @@
 //! Output formats are documented in `docs/cli.md`.
 
 pub mod charts;
+pub mod dashboard;
 pub mod draw;
 pub mod learn;
 pub mod report;
@@ -322,6 +323,7 @@ pub fn run_main_job(
     minutes: f64,
     out_dir: &Path,
     service: Option<&MainJobService>,
+    dashboard: Option<std::net::SocketAddr>,
 ) -> Result<Vec<AstarReport>> {
     std::fs::create_dir_all(out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
     let terrain = field(cfg, spec)?;
@@ -337,8 +339,12 @@ pub fn run_main_job(
     } else {
         format!("f{}-s{seed}", spec.seed)
     };
+    let obs = match cfg.game.observation {
+        hexgait_core::game::ObservationMode::Paper => "",
+        hexgait_core::game::ObservationMode::Local => "-local",
+    };
     let run = out_dir.join(format!(
-        "hybrid-masac-{}-{}-{seeds}",
+        "hybrid-masac-{}-{}-{seeds}{obs}",
         terrain.kind(),
         terrain.piles().len(),
     ));
@@ -355,7 +361,10 @@ pub fn run_main_job(
             method: hexgait_agents::Method::HybridMasac,
             field: spec.clone(),
             seed,
-            given: learn::Given::default(),
+            given: learn::Given {
+                obs: Some(cfg.game.observation),
+                ..learn::Given::default()
+            },
             budget: hexgait_agents::train::Budget {
                 seconds: Some(left),
                 episodes: None,
@@ -368,6 +377,7 @@ pub fn run_main_job(
             pair_seed,
             policy,
             progress: true,
+            dashboard,
         };
         match service {
             None => {
@@ -403,8 +413,8 @@ pub fn run_main_job(
     let runs = report::collect_runs(std::slice::from_ref(&run))?;
     let actors = service.map_or(String::new(), |s| format!(" --actors {}", s.actors));
     let commands = format!(
-        "hexgait run --env {} --piles {} --seed {seed} --field-seed {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --minutes {minutes}{actors} --out {}",
-        spec.env, spec.piles, spec.seed, policy.name(), out_dir.display()
+        "hexgait run --env {} --piles {} --seed {seed} --field-seed {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --minutes {minutes}{actors} --obs {} --out {}",
+        spec.env, spec.piles, spec.seed, policy.name(), cfg.game.observation.name(), out_dir.display()
     );
     report::write_report(
         &runs,

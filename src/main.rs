@@ -87,6 +87,14 @@ struct RunFlags {
     /// Learner and schedule parameters (JSON, any subset of `hexgait agent-config`).
     #[arg(long, value_name = "FILE")]
     agent_config: Option<PathBuf>,
+    /// What each leg agent observes: paper (eq. 12, the default) or local (eq. 12 and the piles
+    /// nearest each foot; docs/decisions.md). Sets `game.observation` of the model configuration.
+    #[arg(long, value_name = "MODE", value_parser = hexgait_core::game::ObservationMode::parse)]
+    obs: Option<hexgait_core::game::ObservationMode>,
+    /// Serve the live view (web page: curves, counters, the newest evaluation plan) on PORT of
+    /// 127.0.0.1, or on HOST:PORT; port 0 picks a free one. Off unless given.
+    #[arg(long, value_name = "PORT", value_parser = hexgait::dashboard::parse_listen)]
+    dashboard: Option<std::net::SocketAddr>,
 }
 
 impl RunFlags {
@@ -109,6 +117,7 @@ impl RunFlags {
                 method: given_method,
                 field: self.field.given(),
                 model_config,
+                obs: self.obs,
             },
             budget,
             out: self.out,
@@ -119,6 +128,7 @@ impl RunFlags {
             pair_seed: 0,
             policy: EvalPolicy::Stochastic,
             progress: false,
+            dashboard: self.dashboard,
         })
     }
 }
@@ -234,6 +244,13 @@ enum Command {
         /// Output folder for report.md, metrics.json, astar.json, the run folder and the pictures.
         #[arg(long, default_value = "out")]
         out: PathBuf,
+        /// What each leg agent observes: paper (eq. 12, the default) or local (with the piles
+        /// near each foot); a local run's folder ends in `-local`.
+        #[arg(long, value_name = "MODE", value_parser = hexgait_core::game::ObservationMode::parse)]
+        obs: Option<hexgait_core::game::ObservationMode>,
+        /// Serve the live view of the training on PORT of 127.0.0.1 (or HOST:PORT).
+        #[arg(long, value_name = "PORT", value_parser = hexgait::dashboard::parse_listen)]
+        dashboard: Option<std::net::SocketAddr>,
     },
     /// Generate a field: a summary, `--json` for the piles, `--svg FILE` for a top view.
     Terrain {
@@ -252,6 +269,18 @@ enum Command {
     Tfm {
         #[command(subcommand)]
         command: TfmCommand,
+    },
+    /// Serve the live view of run folders (finished or running), side by side, until Ctrl-C.
+    Dashboard {
+        /// A run folder, or a folder holding run folders (two levels deep).
+        #[arg(long, value_name = "DIR")]
+        runs: PathBuf,
+        /// PORT on 127.0.0.1, or HOST:PORT.
+        #[arg(long, default_value = "6006", value_parser = hexgait::dashboard::parse_listen)]
+        listen: std::net::SocketAddr,
+        /// Require this token from the page (`?token=` in its address) and API clients.
+        #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
+        token: Option<String>,
     },
     /// The learner role: replay buffer with a durable log, updates, weight broadcast, Status and
     /// Plan over gRPC; actors (`hexgait actor`, or any client of proto/) push transitions to it.
@@ -481,7 +510,17 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    let cfg = hexgait::load_config(cli.config.as_deref())?;
+    let mut cfg = hexgait::load_config(cli.config.as_deref())?;
+    let obs = match &cli.command {
+        Command::Train { run, .. } | Command::Learner { run, .. } | Command::Up { run, .. } => {
+            run.obs
+        }
+        Command::Run { obs, .. } => *obs,
+        _ => None,
+    };
+    if let Some(o) = obs {
+        cfg.game.observation = o;
+    }
     let stdout = std::io::stdout();
     match cli.command {
         Command::Train {
@@ -797,6 +836,11 @@ fn main() -> Result<()> {
                 },
             )?
         }
+        Command::Dashboard {
+            runs,
+            listen,
+            token,
+        } => hexgait::dashboard::serve_folders(&runs, listen, token)?,
         Command::Plan {
             server,
             field,
@@ -838,6 +882,8 @@ fn main() -> Result<()> {
             actors,
             tfm_workers,
             out,
+            dashboard,
+            obs: _,
         } => {
             positive("pairs", pairs)?;
             hexgait::positive_minutes(minutes)?;
@@ -857,6 +903,7 @@ fn main() -> Result<()> {
                 minutes,
                 &out,
                 service.as_ref(),
+                dashboard,
             )
             .with_context(|| format!("main job into {}", out.display()))?;
             println!(

@@ -590,7 +590,7 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
             s.push_str(&format!("![{title}]({file})\n"));
         }
     }
-    s.push_str("\n## Runs\n\n| folder | method | field (field seed) | run seed | episodes | updates | train time | training ASR (last window) | time to reach it | eval policy | eval AER | AES | ASR |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    s.push_str("\n## Runs\n\n| folder | method | observation | field (field seed) | run seed | episodes | updates | train time | training ASR (last window) | time to reach it | eval policy | eval AER | AES | ASR |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for r in runs {
         let c = r.meta.counters;
         let (policy, aer, aes, asr) = r
@@ -606,9 +606,10 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
             })
             .unwrap_or_default();
         s.push_str(&format!(
-            "| {} | {} | {}/{} ({}) | {} | {} | {} | {:.1} min | {} | {} | {policy} | {aer} | {aes} | {asr} |\n",
+            "| {} | {} | {} | {}/{} ({}) | {} | {} | {} | {:.1} min | {} | {} | {policy} | {aer} | {aes} | {asr} |\n",
             r.dir.display(),
             r.meta.method,
+            r.meta.model.game.observation.name(),
             r.meta.field.env,
             r.meta.field.piles,
             r.meta.field.seed.map_or("file".to_string(), |s| s.to_string()),

@@ -377,6 +377,20 @@ pub fn learner(model: &ModelConfig, a: &LearnerArgs) -> Result<()> {
     // Bind first: a port in use must not leave a new run folder behind.
     let rt = runtime()?;
     let (listener, addr) = rt.block_on(server::bind(a.listen))?;
+    let live = crate::dashboard::live_status();
+    let _dashboard = r
+        .dashboard
+        .map(|addr| {
+            crate::dashboard::Dashboard::start(
+                addr,
+                crate::dashboard::Runs::Live {
+                    dir: r.out.clone(),
+                    status: live.clone(),
+                },
+                a.token.clone(),
+            )
+        })
+        .transpose()?;
     let process = LearnerProcess::start(start, opts)
         .with_context(|| format!("starting the learner in {}", r.out.display()))?;
     let served = rt.block_on(async {
@@ -406,11 +420,16 @@ pub fn learner(model: &ModelConfig, a: &LearnerArgs) -> Result<()> {
         };
         let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
         let report = async {
-            let mut tick = tokio::time::interval(std::time::Duration::from_secs(10));
-            tick.tick().await;
+            let mut tick = tokio::time::interval(std::time::Duration::from_secs(1));
+            let mut n = 0u64;
             loop {
                 tick.tick().await;
                 let s = process.status();
+                crate::dashboard::set_status(&live, crate::dashboard::learner_status(&s, None));
+                n += 1;
+                if !n.is_multiple_of(10) {
+                    continue;
+                }
                 eprintln!(
                     "learner: replay {} | updates {} ({:.1}/s, owed {:.0}) | transitions {} ({:.0}/s) | episodes {} | ASR(200) {:.0}% | policy v{} | actors {}",
                     s.replay_size, s.updates, s.updates_per_sec, s.owed_updates,
@@ -619,6 +638,21 @@ fn learner_address(role: &mut Role) -> Result<String> {
 /// (it writes its checkpoint).
 pub fn up(a: &UpArgs) -> Result<()> {
     let r = &a.run;
+    // Bound before any role starts: an address in use stops nothing half-started.
+    let live = crate::dashboard::live_status();
+    let _dashboard = r
+        .dashboard
+        .map(|addr| {
+            crate::dashboard::Dashboard::start(
+                addr,
+                crate::dashboard::Runs::Live {
+                    dir: r.out.clone(),
+                    status: live.clone(),
+                },
+                a.token.clone(),
+            )
+        })
+        .transpose()?;
     let f = &r.field;
     let mut base = vec![
         "learner".to_string(),
@@ -640,6 +674,9 @@ pub fn up(a: &UpArgs) -> Result<()> {
     }
     if let Some(c) = &a.config {
         base.extend(["--config".into(), c.display().to_string()]);
+    }
+    if let Some(o) = r.given.obs {
+        base.extend(["--obs".into(), o.name().into()]);
     }
     let mut first = base.clone();
     first.extend(["--listen".into(), a.listen.to_string()]);
@@ -741,6 +778,10 @@ pub fn up(a: &UpArgs) -> Result<()> {
             .map(|x| usize::from(x.alive()))
             .sum::<usize>();
         if let Some(s) = &s {
+            crate::dashboard::set_status(
+                &live,
+                crate::dashboard::learner_status(s, Some((workers_alive, workers.len()))),
+            );
             let done_time = r
                 .budget
                 .seconds

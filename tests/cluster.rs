@@ -205,6 +205,19 @@ fn two_actors_and_two_tfm_workers_train_a_learner_and_the_replay_holds_exactly_w
     assert_eq!(s.transitions_received, 6000);
     assert_eq!(s.replay_size, 6000);
     assert!(s.updates > 0, "the learner updated");
+    // Status names each actor with what it delivered and the policy it played.
+    let mut actors: Vec<(String, u64)> = s
+        .actors
+        .iter()
+        .map(|a| (a.actor_id.clone(), a.transitions))
+        .collect();
+    actors.sort();
+    assert_eq!(actors, [("a0".to_string(), 3000), ("a1".to_string(), 3000)]);
+    assert!(s
+        .actors
+        .iter()
+        .all(|a| a.policy_version <= s.policy_version));
+    assert!(s.alpha_continuous > 0.0 && s.alpha_discrete > 0.0);
     assert!(
         version_a > 1 && version_b > 1,
         "weights reached both actors: {version_a} {version_b}"

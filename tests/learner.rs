@@ -76,7 +76,11 @@ async fn client(addr: &str) -> LearnerClient<Channel> {
 /// `n` random valid Hybrid-MASAC transitions.
 fn rows(seed: u64, n: usize) -> Vec<Experience> {
     let m = Method::HybridMasac;
-    let (a, o, c) = (m.agents(), m.obs_dim(), m.action_dim());
+    let (a, o, c) = (
+        m.agents(),
+        m.obs_dim(&hexgait_core::game::GameParams::default()),
+        m.action_dim(),
+    );
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     (0..n)
         .map(|_| Experience {
@@ -99,7 +103,18 @@ fn batch(actor: &str, seq: u64, n: usize) -> pb::TransitionBatch {
         remaining_mm: 300.0,
         feasible_share: 0.5,
     }];
-    batch_from(actor, seq, Method::HybridMasac, 0, &rows(seq, n), episodes)
+    batch_from(
+        actor,
+        seq,
+        Method::HybridMasac,
+        hexgait_agents::buffer::ExperienceShape::of(
+            Method::HybridMasac,
+            &hexgait_core::game::GameParams::default(),
+        ),
+        0,
+        &rows(seq, n),
+        episodes,
+    )
 }
 
 /// Pushes `batches` on one stream; the acknowledgements (or the status that ended the stream).
@@ -210,7 +225,7 @@ fn weights_reach_a_subscriber_with_increasing_versions_that_load_into_a_policy()
         let run = std::fs::read_to_string(dir.join("run").join("checkpoint.json")).unwrap();
         let meta: hexgait_agents::train::CheckpointMeta = serde_json::from_str(&run).unwrap();
         let mut policy = hexgait_agents::policy::ActingPolicy::new(
-            Method::HybridMasac.net_shape(),
+            Method::HybridMasac.net_shape(&hexgait_core::game::GameParams::default()),
             &meta.agent.sac,
             tch::Device::Cpu,
         )

@@ -22,7 +22,7 @@ use hexgait_agents::Method;
 fn filled_buffer(m: Method) -> ReplayBuffer {
     let shape = ExperienceShape {
         agents: m.agents(),
-        obs: m.obs_dim(),
+        obs: m.obs_dim(&hexgait_core::game::GameParams::default()),
         action: m.action_dim(),
         options: m.option_dims().len(),
     };
@@ -37,13 +37,19 @@ fn filled_buffer(m: Method) -> ReplayBuffer {
                 .collect::<Vec<_>>()
         };
         b.push(&Experience {
-            obs: r(n * m.obs_dim(), &mut rng),
+            obs: r(
+                n * m.obs_dim(&hexgait_core::game::GameParams::default()),
+                &mut rng,
+            ),
             option: (0..n)
                 .map(|_| rng.random_range(0..m.option_dims().len() as i64))
                 .collect(),
             action: r(n * m.action_dim(), &mut rng),
             reward: r(n, &mut rng),
-            next_obs: r(n * m.obs_dim(), &mut rng),
+            next_obs: r(
+                n * m.obs_dim(&hexgait_core::game::GameParams::default()),
+                &mut rng,
+            ),
             terminal: false,
         })
         .unwrap();
@@ -69,7 +75,12 @@ fn bench(c: &mut Criterion) {
             assert_eq!(v.len(), 3, "HEXGAIT_BENCH_WIDTHS=hidden,features,attention");
             (cfg.hidden, cfg.features, cfg.attention) = (v[0], v[1], v[2]);
         }
-        let mut learner = Learner::new(m.net_shape(), cfg, Device::Cpu).unwrap();
+        let mut learner = Learner::new(
+            m.net_shape(&hexgait_core::game::GameParams::default()),
+            cfg,
+            Device::Cpu,
+        )
+        .unwrap();
         let buffer = filled_buffer(m);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         // Then the same update with the critics' weight gradients computed in the policy step
@@ -92,7 +103,11 @@ fn bench(c: &mut Criterion) {
             b.iter(|| buffer.sample(&mut rng, 1024, Device::Cpu).unwrap())
         });
         let obs = Tensor::randn(
-            [m.agents() as i64, 1, m.obs_dim() as i64],
+            [
+                m.agents() as i64,
+                1,
+                m.obs_dim(&hexgait_core::game::GameParams::default()) as i64,
+            ],
             (Kind::Float, Device::Cpu),
         );
         let mut draws = rand_chacha::ChaCha8Rng::seed_from_u64(2);

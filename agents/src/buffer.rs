@@ -74,11 +74,11 @@ pub struct ExperienceShape {
 }
 
 impl ExperienceShape {
-    /// The shape of `method`'s transitions.
-    pub fn of(method: crate::Method) -> Self {
+    /// The shape of `method`'s transitions under the game's observation mode.
+    pub fn of(method: crate::Method, game: &hexgait_core::game::GameParams) -> Self {
         Self {
             agents: method.agents(),
-            obs: method.obs_dim(),
+            obs: method.obs_dim(game),
             action: method.action_dim(),
             options: method.option_dims().len(),
         }

@@ -20,6 +20,7 @@ pub mod bandit;
 pub mod buffer;
 pub mod error;
 pub mod nets;
+pub mod periodic;
 pub mod policy;
 pub mod rollout;
 pub mod sac;

@@ -171,7 +171,11 @@ impl ActingPolicy {
     /// The policy of a checkpoint's tensor file (`var.policy.*`), without loading critics.
     pub fn from_checkpoint(dir: &std::path::Path, device: Device) -> Result<Self, AgentError> {
         let meta = crate::train::read_checkpoint_meta(dir)?;
-        let mut sut = Self::new(meta.method.net_shape(), &meta.agent.sac, device)?;
+        let mut sut = Self::new(
+            meta.method.net_shape(&meta.model.game),
+            &meta.agent.sac,
+            device,
+        )?;
         let wpath = dir.join(&meta.weights);
         let tensors = Tensor::load_multi(&wpath)
             .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", wpath.display())))?;

@@ -513,12 +513,13 @@ impl VecEnv {
     pub fn observe(&self) -> (Tensor, Vec<usize>) {
         let idx = self.playing();
         let m = self.method;
-        let mut flat = Vec::with_capacity(idx.len() * m.agents() * m.obs_dim());
+        let od = m.obs_dim(&self.model.game);
+        let mut flat = Vec::with_capacity(idx.len() * m.agents() * od);
         for &i in &idx {
             m.observe(&self.games[i], &mut flat);
         }
         let t = Tensor::from_slice(&flat)
-            .view([idx.len() as i64, m.agents() as i64, m.obs_dim() as i64])
+            .view([idx.len() as i64, m.agents() as i64, od as i64])
             .permute([1, 0, 2])
             .contiguous();
         (t, idx)
@@ -649,7 +650,7 @@ impl VecEnv {
         }
         let m = self.method;
         let (n, c) = (m.agents(), m.action_dim());
-        let per_obs = n * m.obs_dim();
+        let per_obs = n * m.obs_dim(&self.model.game);
         let mut out = Vec::with_capacity(p.rows.len());
         for ((row, &g), verdict) in p.rows.iter().enumerate().zip(step_answers) {
             let verdict = verdict.map_err(GameError::from)?;

@@ -26,7 +26,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use hexgait_core::game::{ActionLayout, Game, HybridAction, LegAction, Phase, OBS_DIM};
+use hexgait_core::game::{ActionLayout, Game, GameParams, HybridAction, LegAction, Phase, OBS_DIM};
 use hexgait_core::robot::{LegId, LEGS};
 use hexgait_core::tfm::{GaitMode, TRIPODS};
 
@@ -113,11 +113,14 @@ impl Method {
         }
     }
 
-    /// Observation length per agent.
-    pub fn obs_dim(self) -> usize {
+    /// Observation length per agent under the game's observation mode: eq. 12 (or the single
+    /// agent's state), then the local piles of `observation: local` (each leg's for a leg agent,
+    /// all six legs' for a single agent).
+    pub fn obs_dim(self, game: &GameParams) -> usize {
+        let local = game.local_obs_len();
         match self {
-            Self::HybridMasac | Self::Masac => OBS_DIM,
-            _ => STATE_DIM,
+            Self::HybridMasac | Self::Masac => OBS_DIM + local,
+            _ => STATE_DIM + LEGS * local,
         }
     }
 
@@ -137,11 +140,12 @@ impl Method {
         self.option_dims().iter().sum::<i64>() as usize
     }
 
-    /// Network shape (widths are filled in from the learner's config).
-    pub fn net_shape(self) -> NetShape {
+    /// Network shape under the game's observation mode (widths are filled in from the
+    /// learner's config).
+    pub fn net_shape(self, game: &GameParams) -> NetShape {
         NetShape {
             agents: self.agents() as i64,
-            obs: self.obs_dim() as i64,
+            obs: self.obs_dim(game) as i64,
             option_dims: self.option_dims(),
             hidden: 0,
             features: 0,
@@ -154,10 +158,20 @@ impl Method {
         let size = game.terrain().size();
         let obs = game.observations();
         let scaled: [[f32; OBS_DIM]; LEGS] = std::array::from_fn(|i| scale(&obs[i], size));
+        let local: Option<[Vec<f32>; LEGS]> = (game.params().local_obs_len() > 0).then(|| {
+            game.local_piles().map(|near| {
+                near.iter()
+                    .flat_map(|d| d.iter().map(|v| (v / LOCAL_SCALE) as f32))
+                    .collect()
+            })
+        });
         match self {
             Self::HybridMasac | Self::Masac => {
-                for o in &scaled {
+                for (i, o) in scaled.iter().enumerate() {
                     out.extend_from_slice(o);
+                    if let Some(l) = &local {
+                        out.extend_from_slice(&l[i]);
+                    }
                 }
             }
             _ => {
@@ -167,6 +181,9 @@ impl Method {
                 }
                 for o in &scaled {
                     out.extend_from_slice(&o[26..29]);
+                }
+                for l in local.iter().flatten() {
+                    out.extend_from_slice(l);
                 }
             }
         }
@@ -225,6 +242,9 @@ impl std::fmt::Display for Method {
         f.write_str(self.name())
     }
 }
+
+/// Local pile offsets are divided by this [m] (a swing reaches about this far).
+const LOCAL_SCALE: f64 = 0.1;
 
 fn scale(o: &[f64; OBS_DIM], size: f64) -> [f32; OBS_DIM] {
     let c = size / 2.0;

@@ -35,6 +35,7 @@ use hexgait_core::ModelConfig;
 
 use crate::buffer::{ExperienceShape, ReplayBuffer};
 use crate::error::AgentError;
+use crate::periodic::PeriodicEval;
 use crate::policy::Draw;
 use crate::rollout::{Acting, EpisodeEnd, ThreadedTfm, VecEnv};
 use crate::sac::{Learner, SacConfig, UpdateStats};
@@ -60,6 +61,13 @@ pub struct TrainConfig {
     pub tfm_threads: usize,
     /// Episodes in the moving success rate (section 4.1: 200).
     pub window: usize,
+    /// Updates between two evaluations on fixed pairs during training (0: none). Counted in
+    /// updates, not seconds, so a seeded run evaluates at the same points every time.
+    pub eval_every_updates: u64,
+    /// Start/target pairs of each periodic evaluation (appendix D's rules, drawn once).
+    pub eval_pairs: usize,
+    /// Seed of those pairs (and of the evaluation's stochastic draws).
+    pub eval_seed: u64,
 }
 
 impl Default for TrainConfig {
@@ -73,6 +81,9 @@ impl Default for TrainConfig {
             torch_threads: 2,
             tfm_threads: 2,
             window: 200,
+            eval_every_updates: 2000,
+            eval_pairs: 10,
+            eval_seed: 2,
         }
     }
 }
@@ -95,6 +106,9 @@ impl TrainConfig {
         }
         if self.window == 0 {
             return bad("window", "must be positive");
+        }
+        if self.eval_pairs > 1000 {
+            return bad("eval_pairs", "must be at most 1000");
         }
         Ok(())
     }
@@ -277,7 +291,11 @@ pub fn read_checkpoint_meta(dir: &Path) -> Result<CheckpointMeta, AgentError> {
 pub fn load_checkpoint(dir: &Path, device: Device) -> Result<Loaded, AgentError> {
     let meta = read_checkpoint_meta(dir)?;
     let terrain = Arc::new(Terrain::from_data(meta.terrain.clone())?);
-    let mut learner = Learner::new(meta.method.net_shape(), meta.agent.sac.clone(), device)?;
+    let mut learner = Learner::new(
+        meta.method.net_shape(&meta.model.game),
+        meta.agent.sac.clone(),
+        device,
+    )?;
     let wpath = dir.join(&meta.weights);
     let tensors = Tensor::load_multi(&wpath)
         .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", wpath.display())))?;
@@ -304,7 +322,7 @@ pub fn new_run(
     threads(&agent.train);
     tch::manual_seed(seed as i64);
     let learner = Learner::new(
-        method.net_shape(),
+        method.net_shape(&model.game),
         agent.sac.clone(),
         Device::cuda_if_available(),
     )?;
@@ -347,6 +365,10 @@ pub struct Progress {
     pub feasible_share: f64,
     /// Mean distance left at the end over the last `window` episodes [mm].
     pub remaining_mm: f64,
+    /// Transitions in the replay buffer.
+    pub replay_size: usize,
+    /// Its capacity.
+    pub replay_capacity: usize,
 }
 
 /// The update-to-data ratio, as in DeepMind's Reverb rate limiter (`SampleToInsertRatio`): once the
@@ -529,6 +551,7 @@ pub struct Trainer {
     fresh: bool,
     last: UpdateStats,
     scalars: ScalarLog,
+    eval: Option<PeriodicEval>,
 }
 
 fn threads(cfg: &TrainConfig) {
@@ -603,15 +626,7 @@ impl Trainer {
         let stream = meta.seed ^ meta.counters.episodes.rotate_left(32);
         let env = VecEnv::training(m, &meta.model, terrain.clone(), t.envs, stream ^ 0x0e57)?;
         let oracle = ThreadedTfm::new(meta.model.build_tfm(m.gait())?, t.tfm_threads);
-        let buffer = ReplayBuffer::new(
-            ExperienceShape {
-                agents: m.agents(),
-                obs: m.obs_dim(),
-                action: m.action_dim(),
-                options: m.option_dims().len(),
-            },
-            t.buffer_size,
-        )?;
+        let buffer = ReplayBuffer::new(ExperienceShape::of(m, &meta.model.game), t.buffer_size)?;
         std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
         let stats = EpisodeStats::from_curve(curve, t.window);
         let batch = meta.agent.sac.batch_size;
@@ -619,8 +634,10 @@ impl Trainer {
         let min_size = if fresh { t.warmup.max(batch) } else { batch };
         let limiter = RateLimiter::new(t.update_ratio, min_size);
         let scalars = ScalarLog::open(out, meta.counters.updates, SCALARS_EVERY)?;
+        let eval = PeriodicEval::open(&meta, &terrain, out)?;
         Ok(Self {
             scalars,
+            eval,
             warmup_rng: ChaCha8Rng::seed_from_u64(stream ^ 0x3a2d),
             act_rng: ChaCha8Rng::seed_from_u64(stream ^ 0xac75),
             batch_rng: ChaCha8Rng::seed_from_u64(stream ^ 0xba7c),
@@ -722,6 +739,21 @@ impl Trainer {
                     .record(&self.meta.counters, || stats.summary(), &self.last)?;
             }
             self.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
+            if let Some(eval) = self
+                .eval
+                .as_mut()
+                .filter(|e| e.due(self.meta.counters.updates))
+            {
+                let policy = self.learner.policy();
+                eval.run(
+                    &self.learner,
+                    policy,
+                    &self.meta,
+                    &self.terrain,
+                    self.stats.curve(),
+                )?;
+                self.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
+            }
             if last_report.elapsed().as_secs_f64() >= 0.5 {
                 last_report = Instant::now();
                 progress(&self.progress(&budget, t0, updates0));
@@ -754,6 +786,8 @@ impl Trainer {
             updates_per_sec: (self.meta.counters.updates - updates0) as f64 / el.max(1e-9),
             last: self.last,
             fraction: fraction.map(|f| f.min(1.0)),
+            replay_size: self.buffer.len(),
+            replay_capacity: self.buffer.capacity(),
         }
     }
 
@@ -853,13 +887,15 @@ pub struct ScalarRecord {
 /// Appends a [`ScalarRecord`] every `every` updates to `DIR/scalars.jsonl`, so other tools can
 /// read a run as it goes. Opening for a resumed run drops the lines past the checkpoint's update
 /// count (a run killed after its last checkpoint wrote them; the resumed run writes them again),
-/// so each update count appears once. Lines are flushed when the checkpoint is written.
+/// so each update count appears once. Lines are flushed at most a second after they are written
+/// (a live view reads the file as it grows) and when the checkpoint is written.
 #[derive(Debug)]
 pub struct ScalarLog {
     out: std::io::BufWriter<std::fs::File>,
     path: PathBuf,
     every: u64,
     last: u64,
+    flushed: Instant,
 }
 
 impl ScalarLog {
@@ -891,6 +927,7 @@ impl ScalarLog {
             path,
             every: every.max(1),
             last: updates,
+            flushed: Instant::now(),
         })
     }
 
@@ -940,7 +977,12 @@ impl ScalarLog {
         };
         use std::io::Write;
         writeln!(self.out, "{line}")
-            .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", self.path.display())))
+            .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", self.path.display())))?;
+        if self.flushed.elapsed().as_secs_f64() >= 1.0 {
+            self.flushed = Instant::now();
+            self.flush()?;
+        }
+        Ok(())
     }
 
     /// Writes what is buffered to the file.

@@ -13,7 +13,19 @@ fn run(
     Vec<hexgait_agents::train::CurvePoint>,
     Vec<(String, Tensor)>,
 ) {
-    let mut sut = common::trainer(Method::HybridMasac, dir, seed);
+    // With periodic evaluations (every 10 updates on 2 pairs): they must not disturb the run.
+    let mut agent = common::tiny_agent();
+    agent.train.eval_every_updates = 10;
+    agent.train.eval_pairs = 2;
+    let mut sut = hexgait_agents::train::Trainer::new(
+        Method::HybridMasac,
+        hexgait_core::ModelConfig::default(),
+        agent,
+        common::field(),
+        seed,
+        dir,
+    )
+    .unwrap();
     sut.run(
         Budget {
             seconds: None,
@@ -29,7 +41,7 @@ fn run(
 }
 
 #[test]
-fn same_seed_gives_the_same_curve_and_weights() {
+fn same_seed_gives_the_same_curve_weights_and_periodic_evaluations() {
     let (a, b, c) = (
         common::scratch("det-a"),
         common::scratch("det-b"),
@@ -56,6 +68,25 @@ fn same_seed_gives_the_same_curve_and_weights() {
             .collect::<Vec<_>>()
     };
     assert_eq!(strip(&curve_a), strip(&curve_b));
+    // The evaluations at the same points with the same results (their seconds differ).
+    let evals = |d: &std::path::Path| -> Vec<(u64, u64, u64, u64, bool)> {
+        std::fs::read_to_string(d.join(hexgait_agents::periodic::EVALS_FILE))
+            .unwrap()
+            .lines()
+            .map(|l| {
+                let e: hexgait_agents::periodic::EvalRecord = serde_json::from_str(l).unwrap();
+                (
+                    e.updates,
+                    e.asr.to_bits(),
+                    e.aer.to_bits(),
+                    e.aes.to_bits(),
+                    e.best,
+                )
+            })
+            .collect()
+    };
+    assert!(!evals(&a).is_empty(), "the run evaluated");
+    assert_eq!(evals(&a), evals(&b));
     assert_eq!(w_a.len(), w_b.len());
     for ((na, ta), (nb, tb)) in w_a.iter().zip(&w_b) {
         assert_eq!(na, nb);

@@ -30,10 +30,19 @@ fn freezing_the_critics_in_the_policy_step_changes_no_weight_and_leaves_them_tra
             batch_size: 8,
             ..SacConfig::default()
         };
-        let mut sut = Learner::new(m.net_shape(), cfg, Device::Cpu).unwrap();
+        let mut sut = Learner::new(
+            m.net_shape(&hexgait_core::game::GameParams::default()),
+            cfg,
+            Device::Cpu,
+        )
+        .unwrap();
         sut.set_freeze_critics(freeze);
         tch::manual_seed(7);
-        let (n, obs, c) = (m.agents() as i64, m.obs_dim() as i64, m.action_dim() as i64);
+        let (n, obs, c) = (
+            m.agents() as i64,
+            m.obs_dim(&hexgait_core::game::GameParams::default()) as i64,
+            m.action_dim() as i64,
+        );
         for _ in 0..3 {
             sut.update(&batch(n, 8, obs, c)).unwrap();
         }

@@ -106,7 +106,7 @@ fn two_environments_in_flight_give_what_stepping_them_in_turn_gives() {
         .unwrap();
     tch::manual_seed(0);
     let learner = hexgait_agents::sac::Learner::new(
-        Method::HybridMasac.net_shape(),
+        Method::HybridMasac.net_shape(&hexgait_core::game::GameParams::default()),
         common::tiny_agent().sac,
         tch::Device::Cpu,
     )

@@ -227,3 +227,117 @@ fn fine_tuning_starts_from_the_saved_policy_on_another_field() {
     assert!(l.meta.init_from.is_some());
     assert_eq!(l.meta.field.piles, 200);
 }
+
+#[test]
+fn periodic_evaluations_write_records_a_plan_and_a_loadable_best_checkpoint() {
+    use hexgait_agents::periodic::{EvalRecord, PlanView, BEST_DIR, EVALS_FILE, PLAN_FILE};
+    use hexgait_agents::policy::ActingPolicy;
+    let run = |name: &str| {
+        let dir = common::scratch(name);
+        let mut agent = common::tiny_agent();
+        agent.train.eval_every_updates = 10;
+        agent.train.eval_pairs = 2;
+        let mut sut = Trainer::new(
+            Method::HybridMasac,
+            ModelConfig::default(),
+            agent,
+            common::field(),
+            4,
+            &dir,
+        )
+        .unwrap();
+        sut.run(episodes(3), &mut |_| {}).unwrap();
+        let updates = sut.meta().counters.updates;
+        let evals: Vec<EvalRecord> = std::fs::read_to_string(dir.join(EVALS_FILE))
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        (dir, updates, evals)
+    };
+    let (dir, updates, evals) = run("periodic-a");
+    assert!(updates >= 20, "the budget gives two evaluations: {updates}");
+    assert_eq!(evals.len() as u64, updates / 10, "one every 10 updates");
+    for (k, e) in evals.iter().enumerate() {
+        assert_eq!(e.updates, (k as u64 + 1) * 10);
+        assert_eq!(e.pairs, 2);
+        assert!((0.0..=1.0).contains(&e.asr) && e.aes > 0.0);
+    }
+    assert!(evals[0].best, "the first evaluation is the best so far");
+    // `best` marks exactly the strict improvements (ASR, then AER).
+    let mut top = (evals[0].asr, evals[0].aer);
+    for e in &evals[1..] {
+        assert_eq!(e.best, (e.asr, e.aer) > top, "{e:?}");
+        if e.best {
+            top = (e.asr, e.aer);
+        }
+    }
+    let view: PlanView =
+        serde_json::from_str(&std::fs::read_to_string(dir.join(PLAN_FILE)).unwrap()).unwrap();
+    assert_eq!(view.updates, evals.last().unwrap().updates);
+    assert!(!view.stances.is_empty() && view.piles.len() == 150);
+    for s in &view.stances {
+        assert_eq!(s.feet.len(), 6);
+        assert_eq!(s.outline.len(), 7);
+        assert_eq!(s.outline[0], s.outline[6], "the outline closes");
+    }
+    let best = dir.join(BEST_DIR);
+    let meta = hexgait_agents::train::read_checkpoint_meta(&best).unwrap();
+    let best_updates = evals.iter().rev().find(|e| e.best).unwrap().updates;
+    assert_eq!(meta.counters.updates, best_updates);
+    assert!(best.join(&meta.weights).is_file());
+    assert_eq!(
+        std::fs::read_dir(&best)
+            .unwrap()
+            .filter(|e| e
+                .as_ref()
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x == "ot"))
+            .count(),
+        1,
+        "one weights file in best/"
+    );
+    ActingPolicy::from_checkpoint(&best, Device::Cpu).unwrap();
+}
+
+#[test]
+fn every_method_trains_with_local_observations_and_its_checkpoint_loads_with_the_wider_input() {
+    use hexgait_core::game::ObservationMode;
+    let mut model = ModelConfig::default();
+    model.game.observation = ObservationMode::Local;
+    for m in Method::ALL {
+        let paper = m.obs_dim(&ModelConfig::default().game);
+        let local = m.obs_dim(&model.game);
+        let per_leg = 3 * model.game.local_piles;
+        assert_eq!(
+            local - paper,
+            if m.agents() == 6 {
+                per_leg
+            } else {
+                6 * per_leg
+            }
+        );
+        let dir = common::scratch(&format!("local-{m}"));
+        let mut sut = Trainer::new(
+            m,
+            model.clone(),
+            common::tiny_agent(),
+            common::field(),
+            5,
+            &dir,
+        )
+        .unwrap();
+        sut.run(episodes(2), &mut |_| {}).unwrap();
+        assert!(sut.meta().counters.updates > 0, "{m}");
+        assert_eq!(
+            sut.buffer().shape().obs,
+            local,
+            "{m}: the replay holds the wider rows"
+        );
+        let l = load_checkpoint(&dir, Device::Cpu).unwrap();
+        assert_eq!(l.meta.model.game.observation, ObservationMode::Local);
+        assert_eq!(l.learner.shape().obs, local as i64, "{m}");
+    }
+}

@@ -148,6 +148,39 @@ impl Default for RewardParams {
     }
 }
 
+/// What each leg agent observes (`--obs`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ObservationMode {
+    /// Eq. 12 only: the paper's observation, used for the reproduction tables. The default.
+    #[default]
+    Paper,
+    /// Eq. 12 and, per leg, the offsets from where a zero swing action would land the foot now
+    /// (its swing reference at the current pose) to the tops of the `game.local_piles` nearest
+    /// piles, nearest first: what a leg needs to pick a foothold, and the same on any field.
+    /// Beyond the paper (docs/decisions.md).
+    Local,
+}
+
+impl ObservationMode {
+    /// `paper` or `local`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Paper => "paper",
+            Self::Local => "local",
+        }
+    }
+
+    /// Parses `paper` or `local`.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s {
+            "paper" => Ok(Self::Paper),
+            "local" => Ok(Self::Local),
+            _ => Err(format!("observation {s:?}: use paper (eq. 12) or local")),
+        }
+    }
+}
+
 /// Who pays the kinematic penalty `r_k`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -187,6 +220,10 @@ pub struct GameParams {
     pub swing_reference: SwingReference,
     /// Reward constants.
     pub reward: RewardParams,
+    /// What each leg agent observes.
+    pub observation: ObservationMode,
+    /// Piles each leg sees with `observation: local` (1..=16).
+    pub local_piles: usize,
 }
 
 impl Default for GameParams {
@@ -203,11 +240,21 @@ impl Default for GameParams {
             bounds: ActionBounds::default(),
             swing_reference: SwingReference::default(),
             reward: RewardParams::default(),
+            observation: ObservationMode::default(),
+            local_piles: 4,
         }
     }
 }
 
 impl GameParams {
+    /// Values each leg observes beyond eq. 12: three per local pile with `observation: local`.
+    pub fn local_obs_len(&self) -> usize {
+        match self.observation {
+            ObservationMode::Paper => 0,
+            ObservationMode::Local => 3 * self.local_piles,
+        }
+    }
+
     /// Checks every value.
     pub fn validate(&self) -> Result<(), ConfigError> {
         if self.max_steps == 0 {
@@ -236,6 +283,12 @@ impl GameParams {
         }
         if !self.yaw.is_finite() {
             return Err(ConfigError::invalid("game.yaw", "must be finite"));
+        }
+        if !(1..=16).contains(&self.local_piles) {
+            return Err(ConfigError::invalid(
+                "game.local_piles",
+                "must be in 1..=16",
+            ));
         }
         if self.stance_candidates == 0 || self.reset_attempts == 0 {
             return Err(ConfigError::invalid(
@@ -851,6 +904,21 @@ impl Game {
             let pr = s.feet[i] - self.goal_feet[i];
             o[26..29].copy_from_slice(pr.as_slice());
             o
+        })
+    }
+
+    /// Per leg, the offsets [m] from its swing reference at the current pose to the tops of the
+    /// `game.local_piles` nearest piles (in 3-D, as a swing foot snaps), nearest first
+    /// (`observation: local`).
+    pub fn local_piles(&self) -> [Vec<Vector3<f64>>; LEGS] {
+        let pose = self.state.stance.pose;
+        std::array::from_fn(|i| {
+            let base = self.swing_base(i, &pose);
+            self.terrain
+                .nearest_n(&base, self.params.local_piles)
+                .into_iter()
+                .map(|(p, _)| self.terrain.top(p) - base)
+                .collect()
         })
     }
 

@@ -336,3 +336,56 @@ fn astar_free_plans_are_chains_of_feasible_transitions() {
         "A*-Free found only {found} of 4 plans on a dense flat field"
     );
 }
+
+#[test]
+fn local_piles_are_the_k_nearest_tops_to_each_legs_swing_reference_nearest_first() {
+    use hexgait_core::game::ObservationMode;
+    let (mut cfg, tfm, terrain) = setup(EnvKind::E3, 150, 1);
+    cfg.game.observation = ObservationMode::Local;
+    cfg.game.local_piles = 5;
+    assert_eq!(cfg.game.local_obs_len(), 15);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let start = sample_start(&tfm, &terrain, &cfg.game, &mut rng).unwrap();
+    let mut game = Game::new(
+        tfm.robot().clone(),
+        terrain.clone(),
+        cfg.game.clone(),
+        start,
+    )
+    .unwrap();
+    for _ in 0..5 {
+        let pose = game.state().stance.pose;
+        let near = game.local_piles();
+        for (i, offsets) in near.iter().enumerate() {
+            assert_eq!(offsets.len(), 5);
+            let base = game.swing_base(i, &pose);
+            // Brute force: every pile's distance from the reference, sorted.
+            let mut all: Vec<f64> = terrain
+                .piles()
+                .iter()
+                .map(|p| (p.top - base).norm())
+                .collect();
+            all.sort_by(|a, b| a.total_cmp(b));
+            for (k, d) in offsets.iter().enumerate() {
+                assert!((d.norm() - all[k]).abs() < 1e-12, "leg {i}, pile {k}");
+                let top = base + d;
+                assert!(terrain.piles().iter().any(|p| (p.top - top).norm() < 1e-12));
+            }
+        }
+        let a = random_action(&mut rng, &cfg.game.bounds, 0.7);
+        if game.step(&a, &tfm).unwrap().done {
+            break;
+        }
+    }
+    // The paper's mode adds nothing; a count outside 1..=16 is refused.
+    assert_eq!(ModelConfig::default().game.local_obs_len(), 0);
+    cfg.game.local_piles = 0;
+    assert!(cfg.game.validate().is_err());
+    assert_eq!(
+        ObservationMode::parse("local").unwrap(),
+        ObservationMode::Local
+    );
+    assert!(ObservationMode::parse("both")
+        .unwrap_err()
+        .contains("paper"));
+}

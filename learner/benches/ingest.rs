@@ -27,7 +27,11 @@ fn main() {
     let total = 40_000usize;
     let m = Method::HybridMasac;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    let (a, o, c) = (m.agents(), m.obs_dim(), m.action_dim());
+    let (a, o, c) = (
+        m.agents(),
+        m.obs_dim(&hexgait_core::game::GameParams::default()),
+        m.action_dim(),
+    );
     let rows: Vec<Experience> = (0..per_batch)
         .map(|_| Experience {
             obs: (0..a * o).map(|_| rng.random_range(-1.0..1.0)).collect(),
@@ -99,7 +103,7 @@ fn main() {
                 let start = seq;
                 let feeder = tokio::spawn(async move {
                     for s in start..start + batches as u64 {
-                        let b = batch_from("bench", s, m, 0, &rows, Vec::new());
+                        let b = batch_from("bench", s, m, hexgait_agents::buffer::ExperienceShape::of(m, &hexgait_core::game::GameParams::default()), 0, &rows, Vec::new());
                         if tx.send(b).await.is_err() {
                             return;
                         }

@@ -28,7 +28,7 @@ use rand_chacha::ChaCha8Rng;
 use tonic::metadata::MetadataValue;
 use tonic::transport::Channel;
 
-use hexgait_agents::buffer::Experience;
+use hexgait_agents::buffer::{Experience, ExperienceShape};
 use hexgait_agents::policy::{ActingPolicy, Draw};
 use hexgait_agents::rollout::{Acting, ThreadedTfm, VecEnv};
 use hexgait_agents::train::CheckpointMeta;
@@ -547,7 +547,12 @@ fn rollout(
                 .map_err(|e| ActorError::Run(format!("the TFM worker pool: {e}")))?,
         ),
     };
-    let mut policy = ActingPolicy::new(method.net_shape(), &meta.agent.sac, tch::Device::Cpu)?;
+    let shape = ExperienceShape::of(method, &meta.model.game);
+    let mut policy = ActingPolicy::new(
+        method.net_shape(&meta.model.game),
+        &meta.agent.sac,
+        tch::Device::Cpu,
+    )?;
     let mut warm_rng = ChaCha8Rng::seed_from_u64(stream ^ 0x3a2d);
     let mut act_rng = ChaCha8Rng::seed_from_u64(stream ^ 0xac75);
     let mut rows: Vec<Experience> = Vec::with_capacity(opts.batch);
@@ -584,7 +589,7 @@ fn rollout(
             if rows.len() >= opts.batch {
                 seal(
                     opts,
-                    method,
+                    (method, shape),
                     &policy,
                     &mut rows,
                     &mut episodes,
@@ -597,7 +602,7 @@ fn rollout(
     if !rows.is_empty() {
         seal(
             opts,
-            method,
+            (method, shape),
             &policy,
             &mut rows,
             &mut episodes,
@@ -610,7 +615,7 @@ fn rollout(
 
 fn seal(
     opts: &ActorOptions,
-    method: hexgait_agents::Method,
+    (method, shape): (hexgait_agents::Method, ExperienceShape),
     policy: &ActingPolicy,
     rows: &mut Vec<Experience>,
     episodes: &mut Vec<pb::EpisodeSummary>,
@@ -641,12 +646,13 @@ fn seal(
         &opts.id,
         s.next_sequence(),
         method,
+        shape,
         policy.version(),
         rows,
         std::mem::take(episodes),
     );
     // A batch the learner would refuse must not enter the spool (it would be refused forever).
-    crate::learner::validate_batch(&b, method).map_err(|message| ActorError::Refused {
+    crate::learner::validate_batch(&b, method, shape).map_err(|message| ActorError::Refused {
         sequence: b.sequence,
         message: format!("made an invalid batch: {message}"),
     })?;

@@ -35,9 +35,10 @@ use tokio_stream::Stream;
 use tonic::{Request, Response, Status, Streaming};
 
 use hexgait_agents::buffer::{Experience, ExperienceShape, ReplayBuffer, Row};
+use hexgait_agents::periodic::PeriodicEval;
 use hexgait_agents::policy::ActingPolicy;
 use hexgait_agents::rollout::EpisodeEnd;
-use hexgait_agents::sac::Learner;
+use hexgait_agents::sac::{Learner, UpdateStats};
 use hexgait_agents::train::{
     load_checkpoint, new_run, save_checkpoint, set_threads, AgentConfig, CheckpointMeta,
     EpisodeStats, RateLimiter, ScalarLog, CURVE_FILE, SCALARS_EVERY,
@@ -128,7 +129,12 @@ impl Shared {
     /// acknowledged, and the version the broadcast holds (not the trainer's last view of it).
     fn snapshot(&self, weights: &WeightsRx) -> StatusSnapshot {
         let mut s = self.status.lock().map(|s| s.clone()).unwrap_or_default();
-        s.actors_connected = self.actors.lock().map(|a| a.len() as u32).unwrap_or(0);
+        if let Ok(open) = self.actors.lock() {
+            s.actors_connected = open.len() as u32;
+            for a in &mut s.actors {
+                a.connected = open.contains_key(&a.actor_id);
+            }
+        }
         s.transitions_received = self.received.load(Ordering::SeqCst);
         s.policy_version = weights.borrow().as_ref().map_or(0, |w| w.version);
         s
@@ -219,11 +225,12 @@ pub fn batch_from(
     actor_id: &str,
     sequence: u64,
     method: Method,
+    shape: ExperienceShape,
     policy_version: u64,
     rows: &[Experience],
     episodes: Vec<pb::EpisodeSummary>,
 ) -> pb::TransitionBatch {
-    let s = ExperienceShape::of(method);
+    let s = shape;
     let (mut obs, mut next_obs, mut action, mut reward) = (
         Vec::with_capacity(rows.len() * s.agents * s.obs),
         Vec::with_capacity(rows.len() * s.agents * s.obs),
@@ -283,7 +290,11 @@ impl Decoded {
 
 /// Checks a batch against the run's method: ids, counts, lengths, values. The message says what
 /// is wrong.
-pub fn validate_batch(b: &pb::TransitionBatch, method: Method) -> Result<(), String> {
+pub fn validate_batch(
+    b: &pb::TransitionBatch,
+    method: Method,
+    shape: ExperienceShape,
+) -> Result<(), String> {
     if b.actor_id.is_empty() || b.actor_id.len() > MAX_ACTOR_ID {
         return Err(format!(
             "actor_id must have 1..={MAX_ACTOR_ID} bytes, has {}",
@@ -297,7 +308,7 @@ pub fn validate_batch(b: &pb::TransitionBatch, method: Method) -> Result<(), Str
             method.name()
         ));
     }
-    let s = ExperienceShape::of(method);
+    let s = shape;
     if (b.agents as usize, b.obs_dim as usize, b.action_dim as usize) != (s.agents, s.obs, s.action)
     {
         return Err(format!(
@@ -391,6 +402,12 @@ struct Trainer {
     out: PathBuf,
     log_records: u64,
     scalars: ScalarLog,
+    eval: Option<PeriodicEval>,
+    terrain: Arc<Terrain>,
+    /// Per actor id: transitions, the policy version of its newest batch, when that came.
+    actors: HashMap<String, (u64, u64, Instant)>,
+    /// The newest update's statistics.
+    last: UpdateStats,
 }
 
 impl Trainer {
@@ -417,6 +434,11 @@ impl Trainer {
         if !count {
             return Ok(());
         }
+        let a = self
+            .actors
+            .entry(b.actor_id.clone())
+            .or_insert((0, 0, Instant::now()));
+        *a = (a.0 + u64::from(b.count), b.policy_version, Instant::now());
         self.meta.counters.transitions += u64::from(b.count);
         self.limiter.inserted(b.count as usize, self.buffer.len());
         for e in &b.episodes {
@@ -451,6 +473,21 @@ impl Trainer {
         s.updates_per_sec = rates.0;
         s.transitions_per_sec = rates.1;
         s.owed_updates = self.limiter.owed();
+        s.alpha_discrete = self.last.alpha_discrete;
+        s.alpha_continuous = self.last.alpha_continuous;
+        let mut actors: Vec<pb::ActorStatus> = self
+            .actors
+            .iter()
+            .map(|(id, (n, v, at))| pb::ActorStatus {
+                actor_id: id.clone(),
+                transitions: *n,
+                policy_version: *v,
+                seconds_since_batch: at.elapsed().as_secs_f64(),
+                connected: false,
+            })
+            .collect();
+        actors.sort_by(|a, b| a.actor_id.cmp(&b.actor_id));
+        s.actors = actors;
     }
 
     fn save(&mut self) -> Result<(), AgentError> {
@@ -476,7 +513,7 @@ impl LearnerProcess {
         let out = &opts.out;
         std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
         let ckpt = out.join(hexgait_agents::train::CHECKPOINT_FILE);
-        let (meta, learner, curve) = match start {
+        let (meta, learner, curve, terrain) = match start {
             Start::New {
                 method,
                 model,
@@ -488,7 +525,7 @@ impl LearnerProcess {
                     return Err(LearnerError::Exists(out.display().to_string()));
                 }
                 let (meta, learner) = new_run(method, model, agent, &terrain, seed)?;
-                (meta, learner, Vec::new())
+                (meta, learner, Vec::new(), terrain)
             }
             Start::Resume => {
                 let l = load_checkpoint(out, tch::Device::cuda_if_available())?;
@@ -497,21 +534,27 @@ impl LearnerProcess {
                     .ok()
                     .and_then(|t| serde_json::from_str(&t).ok())
                     .unwrap_or_default();
-                (l.meta, l.learner, curve)
+                (l.meta, l.learner, curve, l.terrain)
             }
         };
         let method = meta.method;
         let t = meta.agent.train.clone();
         let batch = meta.agent.sac.batch_size;
-        let buffer = ReplayBuffer::new(ExperienceShape::of(method), t.buffer_size)?;
+        let shape = ExperienceShape::of(method, &meta.model.game);
+        let buffer = ReplayBuffer::new(shape, t.buffer_size)?;
         let stats = EpisodeStats::from_curve(curve, t.window);
         let fresh = meta.counters.updates == 0 && meta.replay_log_records.is_none();
         let min_size = if fresh { t.warmup.max(batch) } else { batch };
         let counted = meta.replay_log_records.unwrap_or(0);
         std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
         let scalars = ScalarLog::open(out, meta.counters.updates, SCALARS_EVERY)?;
+        let eval = PeriodicEval::open(&meta, &terrain, out)?;
         let mut trainer = Trainer {
             scalars,
+            eval,
+            terrain,
+            actors: HashMap::new(),
+            last: UpdateStats::default(),
             batch_rng: rand_chacha::ChaCha8Rng::seed_from_u64(
                 meta.seed ^ meta.counters.updates.rotate_left(17) ^ 0xba7c,
             ),
@@ -530,7 +573,7 @@ impl LearnerProcess {
             if replay_err.is_some() {
                 return;
             }
-            if let Err(e) = validate_batch(&b, method) {
+            if let Err(e) = validate_batch(&b, method, shape) {
                 replay_err = Some(e);
                 return;
             }
@@ -634,7 +677,11 @@ impl LearnerProcess {
 
     /// The planner over the newest weights.
     pub fn planner(&self) -> Result<crate::PlannerCore, AgentError> {
-        let policy = ActingPolicy::new(self.method.net_shape(), &self.agent.sac, tch::Device::Cpu)?;
+        let policy = ActingPolicy::new(
+            self.method.net_shape(&self.model.game),
+            &self.agent.sac,
+            tch::Device::Cpu,
+        )?;
         Ok(crate::PlannerCore::new(
             policy,
             self.method,
@@ -686,6 +733,7 @@ impl LearnerProcess {
             writer: Arc::new(Mutex::new(self.writer_tx.clone())),
             weights: self.weights.clone(),
             method: self.method,
+            shape: ExperienceShape::of(self.method, &self.model.game),
             meta_json: self.meta_json.clone(),
         }
     }
@@ -861,6 +909,7 @@ fn trainer_loop(
                 }
                 let b = t.buffer.sample(&mut t.batch_rng, batch, device)?;
                 let last = t.learner.update(&b)?;
+                t.last = last;
                 t.meta.counters.updates += 1;
                 t.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
                 let stats = &t.stats;
@@ -876,6 +925,16 @@ fn trainer_loop(
                 since_publish = 0;
             }
             t.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
+            if let Some(eval) = t.eval.as_mut().filter(|e| e.due(t.meta.counters.updates)) {
+                eval.run(
+                    &t.learner,
+                    t.learner.policy(),
+                    &t.meta,
+                    &t.terrain,
+                    t.stats.curve(),
+                )?;
+                t.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
+            }
             let dt = last_rate.0.elapsed().as_secs_f64();
             if dt >= 1.0 {
                 rates = (
@@ -948,6 +1007,7 @@ pub struct LearnerService {
     writer: Arc<Mutex<Option<mpsc::Sender<Incoming>>>>,
     weights: WeightsRx,
     method: Method,
+    shape: ExperienceShape,
     meta_json: String,
 }
 
@@ -974,7 +1034,7 @@ impl pb::learner_server::Learner for LearnerService {
         let (pend_tx, mut pend_rx) = tokio::sync::mpsc::channel::<
             tokio::sync::oneshot::Receiver<Result<pb::PushAck, Status>>,
         >(1024);
-        let (shared, method) = (self.shared.clone(), self.method);
+        let (shared, method, shape) = (self.shared.clone(), self.method, self.shape);
         // Acknowledgements in the order the batches came.
         let acks_out = out_tx.clone();
         tokio::spawn(async move {
@@ -1005,7 +1065,7 @@ impl pb::learner_server::Learner for LearnerService {
                         return;
                     }
                 };
-                if let Err(why) = validate_batch(&batch, method) {
+                if let Err(why) = validate_batch(&batch, method, shape) {
                     // In order: the acknowledgements of the batches before it go out first.
                     let (tx, rx) = tokio::sync::oneshot::channel();
                     let _ = tx.send(Err(Status::invalid_argument(format!(

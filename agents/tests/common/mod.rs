@@ -29,6 +29,8 @@ pub fn tiny_agent() -> AgentConfig {
             torch_threads: 1,
             tfm_threads: 1,
             window: 200,
+            eval_every_updates: 0,
+            ..TrainConfig::default()
         },
     }
 }

@@ -1,0 +1,551 @@
+//! The live view: a small web page served over HTTP (axum, the server tonic is built on) that
+//! draws a run's curves, its counters and its newest evaluation plan, and updates without a reload.
+//!
+//! The page reads everything from the run folder, so a run being trained and a finished one are
+//! shown the same way:
+//! - `scalars.jsonl`: one line every 10 updates ([`hexgait_agents::train::ScalarRecord`]);
+//! - `evals.jsonl` and `plan.json`: the periodic evaluations ([`hexgait_agents::periodic`]);
+//! - `checkpoint.json`: method, field and counters.
+//!
+//! A live run adds a status object its process refreshes about once a second ([`LiveStatus`]):
+//! rates, replay fill, policy version and lag, actors and TFM workers.
+//!
+//! The API (JSON; an error is `{"error": "..."}` with a 4xx status):
+//! - `GET /api/runs`: the runs shown;
+//! - `GET /api/scalars?run=NAME&from=K`: the lines of `scalars.jsonl` from line `K` (0-based), at
+//!   most [`MAX_LINES`] a reply, and `next`, the line to ask for next;
+//! - `GET /api/evals?run=NAME`, `GET /api/plan?run=NAME`, `GET /api/status?run=NAME`.
+//!
+//! With a token (the learner's `--token`), every `/api/` request needs `Authorization: Bearer
+//! TOKEN` or `token=TOKEN` in its query; the page passes on the `token` of its own address.
+//! The server binds 127.0.0.1 unless given another address.
+
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use anyhow::{bail, Context, Result};
+use axum::extract::{Query, State};
+use axum::http::{header, HeaderMap, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use axum::{Json, Router};
+use serde_json::{json, Value};
+
+use hexgait_agents::periodic::{EVALS_FILE, PLAN_FILE};
+use hexgait_agents::train::{CHECKPOINT_FILE, SCALARS_FILE};
+
+/// Lines of `scalars.jsonl` in one reply at most.
+pub const MAX_LINES: usize = 20_000;
+
+/// The status a live run's process refreshes; `null` until the first refresh.
+pub type LiveStatus = Arc<Mutex<Value>>;
+
+/// A new, empty live status.
+pub fn live_status() -> LiveStatus {
+    Arc::new(Mutex::new(Value::Null))
+}
+
+/// Replaces the live status.
+pub fn set_status(s: &LiveStatus, v: Value) {
+    if let Ok(mut g) = s.lock() {
+        *g = v;
+    }
+}
+
+/// Transitions per second between two calls.
+#[derive(Debug)]
+pub struct Rate {
+    last: Option<(std::time::Instant, u64)>,
+    rate: f64,
+}
+
+impl Rate {
+    /// No sample yet.
+    pub fn new() -> Self {
+        Self {
+            last: None,
+            rate: 0.0,
+        }
+    }
+
+    /// The rate of `count` over the last second or more.
+    pub fn of(&mut self, count: u64) -> f64 {
+        let now = std::time::Instant::now();
+        match self.last {
+            None => self.last = Some((now, count)),
+            Some((t, c)) => {
+                let dt = now.duration_since(t).as_secs_f64();
+                if dt >= 1.0 {
+                    self.rate = count.saturating_sub(c) as f64 / dt;
+                    self.last = Some((now, count));
+                }
+            }
+        }
+        self.rate
+    }
+}
+
+impl Default for Rate {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The live status of a single-process run (`hexgait train`): the learner's own policy acts, so
+/// the lag is 0 and there are no actor processes.
+pub fn train_status(p: &hexgait_agents::train::Progress, transitions_per_sec: f64) -> Value {
+    let c = &p.counters;
+    json!({
+        "source": "train",
+        "secs": c.train_secs,
+        "updates": c.updates,
+        "updates_per_sec": p.updates_per_sec,
+        "transitions": c.transitions,
+        "transitions_per_sec": transitions_per_sec,
+        "episodes": c.episodes,
+        "replay_size": p.replay_size,
+        "replay_capacity": p.replay_capacity,
+        "policy_version": c.updates + 1,
+        "policy_lag": 0,
+        "train_asr": p.recent.asr,
+        "alpha_discrete": p.last.alpha_discrete,
+        "alpha_continuous": p.last.alpha_continuous,
+        "actors": [],
+    })
+}
+
+/// The live status of a learner (its `Status` reply), with the TFM workers `(alive, total)`
+/// where the caller knows them (`hexgait up`).
+pub fn learner_status(
+    s: &hexgait_proto::v1::StatusReply,
+    workers: Option<(usize, usize)>,
+) -> Value {
+    let actors: Vec<Value> = s
+        .actors
+        .iter()
+        .map(|a| {
+            json!({
+                "id": a.actor_id,
+                "transitions": a.transitions,
+                "policy_version": a.policy_version,
+                "policy_lag": s.policy_version.saturating_sub(a.policy_version),
+                "seconds_since_batch": a.seconds_since_batch,
+                "connected": a.connected,
+            })
+        })
+        .collect();
+    // The lag of the data coming in: the oldest policy among the actors heard from lately.
+    let lag = s
+        .actors
+        .iter()
+        .filter(|a| a.connected)
+        .map(|a| s.policy_version.saturating_sub(a.policy_version))
+        .max()
+        .unwrap_or(0);
+    let mut v = json!({
+        "source": "learner",
+        "method": s.method,
+        "updates": s.updates,
+        "updates_per_sec": s.updates_per_sec,
+        "transitions": s.transitions_received,
+        "transitions_per_sec": s.transitions_per_sec,
+        "episodes": s.episodes,
+        "replay_size": s.replay_size,
+        "replay_capacity": s.replay_capacity,
+        "policy_version": s.policy_version,
+        "policy_lag": lag,
+        "train_asr": s.train_asr,
+        "alpha_discrete": s.alpha_discrete,
+        "alpha_continuous": s.alpha_continuous,
+        "actors_connected": s.actors_connected,
+        "actors": actors,
+    });
+    if let Some((alive, total)) = workers {
+        v["tfm_workers"] = json!({ "alive": alive, "total": total });
+    }
+    v
+}
+
+/// What the server shows.
+#[derive(Debug, Clone)]
+pub enum Runs {
+    /// One run being trained by this process.
+    Live {
+        /// Its folder.
+        dir: PathBuf,
+        /// Its status.
+        status: LiveStatus,
+    },
+    /// Every run folder under a folder (itself, its children and grandchildren), found anew on
+    /// each request.
+    Folders(PathBuf),
+}
+
+#[derive(Debug)]
+struct Shared {
+    runs: Runs,
+    token: Option<String>,
+}
+
+/// Parses `--dashboard`: `PORT` (on 127.0.0.1) or `HOST:PORT`.
+pub fn parse_listen(s: &str) -> std::result::Result<SocketAddr, String> {
+    if let Ok(port) = s.parse::<u16>() {
+        return Ok(SocketAddr::from(([127, 0, 0, 1], port)));
+    }
+    s.parse::<SocketAddr>()
+        .map_err(|_| format!("{s:?} is neither a port nor HOST:PORT (e.g. 6006 or 127.0.0.1:6006)"))
+}
+
+/// A running dashboard; dropping it stops the server.
+#[derive(Debug)]
+pub struct Dashboard {
+    addr: SocketAddr,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Dashboard {
+    /// Binds `listen` now (an address in use is an error here, not later) and serves on a thread
+    /// of its own. Prints `dashboard: http://ADDR/` on stderr.
+    pub fn start(listen: SocketAddr, runs: Runs, token: Option<String>) -> Result<Self> {
+        let std_listener = std::net::TcpListener::bind(listen)
+            .with_context(|| format!("dashboard: listening on {listen}"))?;
+        std_listener.set_nonblocking(true)?;
+        let addr = std_listener.local_addr()?;
+        let shared = Arc::new(Shared { runs, token });
+        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .context("dashboard: starting its runtime")?;
+        let thread = std::thread::Builder::new()
+            .name("dashboard".into())
+            .spawn(move || {
+                rt.block_on(async move {
+                    let listener = match tokio::net::TcpListener::from_std(std_listener) {
+                        Ok(l) => l,
+                        Err(e) => {
+                            tracing::error!("dashboard: {e}");
+                            return;
+                        }
+                    };
+                    let app = router(shared);
+                    let served = axum::serve(listener, app)
+                        .with_graceful_shutdown(async {
+                            let _ = rx.await;
+                        })
+                        .await;
+                    if let Err(e) = served {
+                        tracing::error!("dashboard: {e}");
+                    }
+                })
+            })
+            .context("dashboard: starting its thread")?;
+        eprintln!("dashboard: http://{addr}/");
+        Ok(Self {
+            addr,
+            stop: Some(tx),
+            thread: Some(thread),
+        })
+    }
+
+    /// The address it listens on.
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+}
+
+impl Drop for Dashboard {
+    fn drop(&mut self) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Serves folders of finished (or running) runs until Ctrl-C: `hexgait dashboard --runs DIR`.
+pub fn serve_folders(root: &Path, listen: SocketAddr, token: Option<String>) -> Result<()> {
+    if !root.is_dir() {
+        bail!("--runs {}: not a folder", root.display());
+    }
+    let found = find_runs(root);
+    if found.is_empty() {
+        bail!(
+            "--runs {}: no run folder in it or below it (one holds {SCALARS_FILE} or {CHECKPOINT_FILE})",
+            root.display()
+        );
+    }
+    eprintln!("{} runs under {}", found.len(), root.display());
+    let _d = Dashboard::start(listen, Runs::Folders(root.to_path_buf()), token)?;
+    let rt = crate::service::runtime()?;
+    rt.block_on(crate::service::stop_signal());
+    Ok(())
+}
+
+const INDEX: &str = include_str!("../assets/dashboard/index.html");
+const APP_JS: &str = include_str!("../assets/dashboard/app.js");
+const APP_CSS: &str = include_str!("../assets/dashboard/app.css");
+const UPLOT_JS: &str = include_str!("../assets/dashboard/vendor/uPlot.iife.min.js");
+const UPLOT_CSS: &str = include_str!("../assets/dashboard/vendor/uPlot.min.css");
+
+fn router(shared: Arc<Shared>) -> Router {
+    let asset = |body: &'static str, kind: &'static str| {
+        get(move || async move { ([(header::CONTENT_TYPE, kind)], body) })
+    };
+    Router::new()
+        .route("/", asset(INDEX, "text/html; charset=utf-8"))
+        .route("/assets/app.js", asset(APP_JS, "text/javascript"))
+        .route("/assets/app.css", asset(APP_CSS, "text/css"))
+        .route(
+            "/assets/uPlot.iife.min.js",
+            asset(UPLOT_JS, "text/javascript"),
+        )
+        .route("/assets/uPlot.min.css", asset(UPLOT_CSS, "text/css"))
+        .route("/api/runs", get(api_runs))
+        .route("/api/scalars", get(api_scalars))
+        .route("/api/evals", get(api_evals))
+        .route("/api/plan", get(api_plan))
+        .route("/api/status", get(api_status))
+        .fallback(|| async { error(StatusCode::NOT_FOUND, "no such page") })
+        .with_state(shared)
+}
+
+type Params = Result<Query<HashMap<String, String>>, axum::extract::rejection::QueryRejection>;
+
+fn error(code: StatusCode, msg: impl Into<String>) -> Response {
+    (code, Json(json!({ "error": msg.into() }))).into_response()
+}
+
+/// The query's parameters once the token is checked.
+fn admit(s: &Shared, headers: &HeaderMap, q: Params) -> Result<HashMap<String, String>, Response> {
+    let Query(q) = q.map_err(|e| error(StatusCode::BAD_REQUEST, format!("bad query: {e}")))?;
+    if let Some(want) = &s.token {
+        let bearer = headers
+            .get(header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.strip_prefix("Bearer "));
+        let given = bearer.or(q.get("token").map(String::as_str));
+        if given != Some(want.as_str()) {
+            return Err(error(
+                StatusCode::UNAUTHORIZED,
+                "this dashboard needs the learner's token: add ?token=TOKEN to the page's address",
+            ));
+        }
+    }
+    Ok(q)
+}
+
+/// Run folders under `root`: itself, children and grandchildren, by name (`.` for `root`).
+fn find_runs(root: &Path) -> Vec<(String, PathBuf)> {
+    let is_run = |d: &Path| d.join(SCALARS_FILE).is_file() || d.join(CHECKPOINT_FILE).is_file();
+    let mut out = Vec::new();
+    if is_run(root) {
+        out.push((".".to_string(), root.to_path_buf()));
+    }
+    let children = |d: &Path| -> Vec<PathBuf> {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(d)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.is_dir())
+            .collect();
+        v.sort();
+        v
+    };
+    for c in children(root) {
+        let name = |p: &Path| {
+            p.strip_prefix(root)
+                .unwrap_or(p)
+                .to_string_lossy()
+                .replace('\\', "/")
+        };
+        if is_run(&c) {
+            out.push((name(&c), c.clone()));
+        }
+        for g in children(&c) {
+            if is_run(&g) {
+                out.push((name(&g), g));
+            }
+        }
+    }
+    out
+}
+
+impl Shared {
+    fn runs(&self) -> Vec<(String, PathBuf)> {
+        match &self.runs {
+            Runs::Live { dir, .. } => vec![(run_name(dir), dir.clone())],
+            Runs::Folders(root) => find_runs(root),
+        }
+    }
+
+    /// The folder of `run` (required; unknown is a 404).
+    fn run(&self, q: &HashMap<String, String>) -> Result<PathBuf, Response> {
+        let Some(name) = q.get("run") else {
+            return Err(error(StatusCode::BAD_REQUEST, "give the run: ?run=NAME"));
+        };
+        self.runs()
+            .into_iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, d)| d)
+            .ok_or_else(|| {
+                error(
+                    StatusCode::NOT_FOUND,
+                    format!("no run named {name:?}: /api/runs lists them"),
+                )
+            })
+    }
+}
+
+fn run_name(dir: &Path) -> String {
+    dir.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| dir.display().to_string())
+}
+
+fn checkpoint(dir: &Path) -> Option<Value> {
+    let text = std::fs::read_to_string(dir.join(CHECKPOINT_FILE)).ok()?;
+    let v: Value = serde_json::from_str(&text).ok()?;
+    Some(json!({
+        "method": v["method"],
+        "field": v["field"],
+        "seed": v["seed"],
+        "counters": v["counters"],
+    }))
+}
+
+async fn api_runs(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) -> Response {
+    if let Err(r) = admit(&s, &headers, q) {
+        return r;
+    }
+    let live = matches!(s.runs, Runs::Live { .. });
+    let runs: Vec<Value> = s
+        .runs()
+        .iter()
+        .map(|(name, dir)| {
+            let c = checkpoint(dir).unwrap_or(Value::Null);
+            json!({ "name": name, "live": live, "checkpoint": c })
+        })
+        .collect();
+    Json(json!({ "live": live, "runs": runs })).into_response()
+}
+
+async fn api_scalars(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) -> Response {
+    let q = match admit(&s, &headers, q) {
+        Ok(q) => q,
+        Err(r) => return r,
+    };
+    let dir = match s.run(&q) {
+        Ok(d) => d,
+        Err(r) => return r,
+    };
+    let from = match q.get("from").map(|f| f.parse::<usize>()) {
+        None => 0,
+        Some(Ok(f)) => f,
+        Some(Err(_)) => {
+            return error(
+                StatusCode::BAD_REQUEST,
+                format!("from={:?}: give a line number (0, 1, ...)", q["from"]),
+            )
+        }
+    };
+    let text = match std::fs::read_to_string(dir.join(SCALARS_FILE)) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+        Err(e) => return error(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
+    };
+    // Only whole lines: the writer may be in the middle of one.
+    let complete = text.rfind('\n').map_or("", |i| &text[..=i]);
+    let mut next = from;
+    let records: Vec<Value> = complete
+        .lines()
+        .skip(from)
+        .take(MAX_LINES)
+        .map(|l| {
+            next += 1;
+            serde_json::from_str(l).unwrap_or(Value::Null)
+        })
+        .collect();
+    Json(json!({ "from": from, "next": next, "records": records })).into_response()
+}
+
+async fn api_evals(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) -> Response {
+    let q = match admit(&s, &headers, q) {
+        Ok(q) => q,
+        Err(r) => return r,
+    };
+    let dir = match s.run(&q) {
+        Ok(d) => d,
+        Err(r) => return r,
+    };
+    let text = std::fs::read_to_string(dir.join(EVALS_FILE)).unwrap_or_default();
+    let records: Vec<Value> = text
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    Json(json!({ "records": records })).into_response()
+}
+
+async fn api_plan(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) -> Response {
+    let q = match admit(&s, &headers, q) {
+        Ok(q) => q,
+        Err(r) => return r,
+    };
+    let dir = match s.run(&q) {
+        Ok(d) => d,
+        Err(r) => return r,
+    };
+    match std::fs::read_to_string(dir.join(PLAN_FILE)) {
+        Ok(text) => match serde_json::from_str::<Value>(&text) {
+            Ok(v) => Json(v).into_response(),
+            Err(e) => error(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                format!("{PLAN_FILE}: {e}"),
+            ),
+        },
+        Err(_) => error(
+            StatusCode::NOT_FOUND,
+            "no evaluation plan yet: the first periodic evaluation writes one",
+        ),
+    }
+}
+
+async fn api_status(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) -> Response {
+    let q = match admit(&s, &headers, q) {
+        Ok(q) => q,
+        Err(r) => return r,
+    };
+    let dir = match s.run(&q) {
+        Ok(d) => d,
+        Err(r) => return r,
+    };
+    let live = match &s.runs {
+        Runs::Live { status, .. } => status.lock().map(|v| v.clone()).unwrap_or(Value::Null),
+        Runs::Folders(_) => Value::Null,
+    };
+    Json(json!({ "live": live, "checkpoint": checkpoint(&dir) })).into_response()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_port_alone_binds_loopback_and_junk_is_refused_with_examples() {
+        assert_eq!(
+            parse_listen("6006").unwrap(),
+            "127.0.0.1:6006".parse().unwrap()
+        );
+        assert_eq!(
+            parse_listen("0.0.0.0:80").unwrap(),
+            "0.0.0.0:80".parse().unwrap()
+        );
+        assert!(parse_listen("localhost").unwrap_err().contains("6006"));
+    }
+}
