@@ -12,8 +12,10 @@
 //!
 //! The API (JSON; an error is `{"error": "..."}` with a 4xx status):
 //! - `GET /api/runs`: the runs shown;
-//! - `GET /api/scalars?run=NAME&from=K`: the lines of `scalars.jsonl` from line `K` (0-based), at
-//!   most [`MAX_LINES`] a reply, and `next`, the line to ask for next;
+//! - `GET /api/scalars?run=NAME&from=BYTE`: the whole lines of `scalars.jsonl` from byte `BYTE`
+//!   (0, or the `next` of the last reply), at most [`MAX_BYTES`] of them, with `next`, `more`
+//!   (more is there already) and `reset` (the file was rewritten by a resume: the lines are from
+//!   its start, drop what you had);
 //! - `GET /api/evals?run=NAME`, `GET /api/plan?run=NAME`, `GET /api/status?run=NAME`.
 //!
 //! With a token (the learner's `--token`), every `/api/` request needs `Authorization: Bearer
@@ -36,8 +38,8 @@ use serde_json::{json, Value};
 use hexgait_agents::periodic::{EVALS_FILE, PLAN_FILE};
 use hexgait_agents::train::{CHECKPOINT_FILE, SCALARS_FILE};
 
-/// Lines of `scalars.jsonl` in one reply at most.
-pub const MAX_LINES: usize = 20_000;
+/// Bytes of `scalars.jsonl` in one reply at most (about 10 000 lines).
+pub const MAX_BYTES: usize = 4 << 20;
 
 /// The status a live run's process refreshes; `null` until the first refresh.
 pub type LiveStatus = Arc<Mutex<Value>>;
@@ -358,15 +360,20 @@ fn find_runs(root: &Path) -> Vec<(String, PathBuf)> {
         v.sort();
         v
     };
+    // As the report does: a run folder's own subfolders (its `best/`) are not runs of their own.
+    if !out.is_empty() {
+        return out;
+    }
+    let name = |p: &Path| {
+        p.strip_prefix(root)
+            .unwrap_or(p)
+            .to_string_lossy()
+            .replace('\\', "/")
+    };
     for c in children(root) {
-        let name = |p: &Path| {
-            p.strip_prefix(root)
-                .unwrap_or(p)
-                .to_string_lossy()
-                .replace('\\', "/")
-        };
         if is_run(&c) {
-            out.push((name(&c), c.clone()));
+            out.push((name(&c), c));
+            continue;
         }
         for g in children(&c) {
             if is_run(&g) {
@@ -445,34 +452,72 @@ async fn api_scalars(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params
         Ok(d) => d,
         Err(r) => return r,
     };
-    let from = match q.get("from").map(|f| f.parse::<usize>()) {
+    let from = match q.get("from").map(|f| f.parse::<u64>()) {
         None => 0,
         Some(Ok(f)) => f,
         Some(Err(_)) => {
             return error(
                 StatusCode::BAD_REQUEST,
-                format!("from={:?}: give a line number (0, 1, ...)", q["from"]),
+                format!(
+                    "from={:?}: give a byte offset (0, or the `next` of the last reply)",
+                    q["from"]
+                ),
             )
         }
     };
-    let text = match std::fs::read_to_string(dir.join(SCALARS_FILE)) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
-        Err(e) => return error(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
+    let path = dir.join(SCALARS_FILE);
+    match tokio::task::spawn_blocking(move || read_lines(&path, from, MAX_BYTES)).await {
+        Ok(Ok(page)) => Json(page).into_response(),
+        Ok(Err(e)) => error(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
+        Err(e) => error(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()),
+    }
+}
+
+/// The whole lines of a JSONL file from byte `from`, at most `max` bytes of them. An offset past
+/// the end, or not at the start of a line (the file was rewritten: a resumed run drops the lines
+/// past its checkpoint), starts again from 0 with `reset: true`.
+fn read_lines(path: &Path, from: u64, max: usize) -> std::io::Result<Value> {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut f = match std::fs::File::open(path) {
+        Ok(f) => f,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Ok(
+                json!({ "from": 0, "next": 0, "reset": from > 0, "more": false, "records": [] }),
+            )
+        }
+        Err(e) => return Err(e),
     };
+    let len = f.metadata()?.len();
+    let mut start = from;
+    let at_line_start = start == 0 || {
+        let mut b = [0u8; 1];
+        start <= len && {
+            f.seek(SeekFrom::Start(start - 1))?;
+            f.read_exact(&mut b).is_ok() && b[0] == b'\n'
+        }
+    };
+    let reset = !at_line_start;
+    if reset {
+        start = 0;
+    }
+    f.seek(SeekFrom::Start(start))?;
+    let mut buf = Vec::new();
+    f.take(max as u64).read_to_end(&mut buf)?;
     // Only whole lines: the writer may be in the middle of one.
-    let complete = text.rfind('\n').map_or("", |i| &text[..=i]);
-    let mut next = from;
-    let records: Vec<Value> = complete
+    let whole = buf.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+    let text = String::from_utf8_lossy(&buf[..whole]);
+    let records: Vec<Value> = text
         .lines()
-        .skip(from)
-        .take(MAX_LINES)
-        .map(|l| {
-            next += 1;
-            serde_json::from_str(l).unwrap_or(Value::Null)
-        })
+        .map(|l| serde_json::from_str(l).unwrap_or(Value::Null))
         .collect();
-    Json(json!({ "from": from, "next": next, "records": records })).into_response()
+    let next = start + whole as u64;
+    Ok(json!({
+        "from": start,
+        "next": next,
+        "reset": reset,
+        "more": next < len && whole > 0,
+        "records": records,
+    }))
 }
 
 async fn api_evals(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) -> Response {
@@ -535,6 +580,40 @@ async fn api_status(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn scalar_pages_give_whole_lines_go_on_from_next_and_restart_after_a_rewrite() {
+        let dir = std::env::temp_dir().join(format!("hexgait-lines-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("s.jsonl");
+        std::fs::write(&p, "{\"updates\":10}\n{\"updates\":20}\n{\"upd").unwrap();
+        let a = read_lines(&p, 0, MAX_BYTES).unwrap();
+        assert_eq!(
+            a["records"].as_array().unwrap().len(),
+            2,
+            "the partial line waits"
+        );
+        assert_eq!(a["reset"], false);
+        let next = a["next"].as_u64().unwrap();
+        std::fs::write(&p, "{\"updates\":10}\n{\"updates\":20}\n{\"updates\":30}\n").unwrap();
+        let b = read_lines(&p, next, MAX_BYTES).unwrap();
+        assert_eq!(b["records"][0]["updates"], 30);
+        assert_eq!(b["more"], false);
+        // Small pages: `more` until the end.
+        let c = read_lines(&p, 0, 20).unwrap();
+        assert_eq!(c["records"].as_array().unwrap().len(), 1);
+        assert_eq!(c["more"], true);
+        // A resume rewrote it shorter: an old offset starts again from 0.
+        std::fs::write(&p, "{\"updates\":10}\n{\"updates\":11}\n").unwrap();
+        let d = read_lines(&p, b["next"].as_u64().unwrap(), MAX_BYTES).unwrap();
+        assert_eq!(d["reset"], true);
+        assert_eq!(d["records"][1]["updates"], 11);
+        // Or longer again, with the old offset inside a line.
+        std::fs::write(&p, "{\"updates\":10}\n{\"updates\":1100000}\n").unwrap();
+        let e = read_lines(&p, next, MAX_BYTES).unwrap();
+        assert_eq!(e["reset"], true);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 
     #[test]
     fn a_port_alone_binds_loopback_and_junk_is_refused_with_examples() {

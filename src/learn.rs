@@ -338,6 +338,20 @@ pub fn train(model: &ModelConfig, a: &TrainArgs) -> Result<Option<EvalReport>> {
         let seed = a.seed;
         match &a.init {
             Some(from) => {
+                // Fine-tuning keeps the model of the checkpoint, its observation included.
+                let had = read_checkpoint_meta(from)
+                    .with_context(|| format!("fine-tuning from {}", from.display()))?
+                    .model
+                    .game
+                    .observation;
+                if let Some(o) = a.given.obs.filter(|o| *o != had) {
+                    bail!(
+                        "--obs {}: {} observes {} and fine-tuning keeps its network; drop --obs",
+                        o.name(),
+                        from.display(),
+                        had.name()
+                    );
+                }
                 let agent = a
                     .agent
                     .as_deref()

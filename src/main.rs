@@ -510,6 +510,7 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
+    hexgait::service::watch_parent();
     let mut cfg = hexgait::load_config(cli.config.as_deref())?;
     let obs = match &cli.command {
         Command::Train { run, .. } | Command::Learner { run, .. } | Command::Up { run, .. } => {

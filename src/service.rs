@@ -27,6 +27,33 @@ pub fn runtime() -> Result<tokio::runtime::Runtime> {
         .context("starting the async runtime")
 }
 
+/// Set by `hexgait up` on the roles it starts: its pid.
+pub const PARENT_ENV: &str = "HEXGAIT_UP_PID";
+
+/// In a role started by `hexgait up` ([`PARENT_ENV`] set): a thread that sends this process
+/// SIGTERM once `up` is gone (its parent changes), so a role never outlives an `up` that was
+/// killed; the role then stops as on Ctrl-C (an actor delivers what it spooled).
+pub fn watch_parent() {
+    let Some(up) = std::env::var(PARENT_ENV)
+        .ok()
+        .and_then(|v| v.parse::<u32>().ok())
+    else {
+        return;
+    };
+    let _ = std::thread::Builder::new()
+        .name("watch-up".into())
+        .spawn(move || loop {
+            if std::os::unix::process::parent_id() != up {
+                tracing::warn!("hexgait up (pid {up}) is gone; stopping");
+                let _ = std::process::Command::new("kill")
+                    .args(["-TERM", &std::process::id().to_string()])
+                    .status();
+                return;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(500));
+        });
+}
+
 /// Resolves when the process gets Ctrl-C or SIGTERM.
 pub async fn stop_signal() {
     let ctrl_c = async {
@@ -564,6 +591,9 @@ impl Role {
             .stderr(std::process::Stdio::inherit())
             // Its own process group: Ctrl-C reaches `up`, which stops the roles in order.
             .process_group(0);
+        // If `up` dies without stopping its roles (SIGKILL), each stops as on SIGTERM
+        // ([`watch_parent`]).
+        cmd.env(PARENT_ENV, std::process::id().to_string());
         match token {
             Some(t) => cmd.env("HEXGAIT_TOKEN", t),
             None => cmd.env_remove("HEXGAIT_TOKEN"),
@@ -700,6 +730,13 @@ pub fn up(a: &UpArgs) -> Result<()> {
         .extend(["--listen".into(), addr.clone(), "--resume".into()]);
     // This run's own worker group: two `up`s on one machine do not share workers.
     let group = format!("up-{}", std::process::id());
+    // Each worker's counters, for the live view.
+    let stats_dir = r.out.join("tfm-workers");
+    if a.tfm_workers > 0 {
+        std::fs::create_dir_all(&stats_dir)
+            .with_context(|| format!("creating {}", stats_dir.display()))?;
+    }
+    let stats_file = |i: u32| stats_dir.join(format!("worker-{i}.json"));
     let mut workers: Vec<Role> = (0..a.tfm_workers)
         .map(|i| Role {
             name: format!("tfm-worker-{i}"),
@@ -709,6 +746,8 @@ pub fn up(a: &UpArgs) -> Result<()> {
                 group.clone(),
                 "--id".into(),
                 i.to_string(),
+                "--stats".into(),
+                stats_file(i).display().to_string(),
             ],
             child: None,
             restarts: 0,
@@ -764,6 +803,10 @@ pub fn up(a: &UpArgs) -> Result<()> {
     let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let mut last_line = std::time::Instant::now();
     let mut result = Ok(());
+    let mut worker_rates: Vec<crate::dashboard::Rate> = workers
+        .iter()
+        .map(|_| crate::dashboard::Rate::new())
+        .collect();
     loop {
         if stop.load(std::sync::atomic::Ordering::SeqCst) {
             break;
@@ -778,10 +821,29 @@ pub fn up(a: &UpArgs) -> Result<()> {
             .map(|x| usize::from(x.alive()))
             .sum::<usize>();
         if let Some(s) = &s {
-            crate::dashboard::set_status(
-                &live,
-                crate::dashboard::learner_status(s, Some((workers_alive, workers.len()))),
-            );
+            let mut v = crate::dashboard::learner_status(s, Some((workers_alive, workers.len())));
+            let per_worker: Vec<serde_json::Value> = workers
+                .iter_mut()
+                .zip(&mut worker_rates)
+                .enumerate()
+                .map(|(i, (w, rate))| {
+                    let c: serde_json::Value = std::fs::read_to_string(stats_file(i as u32))
+                        .ok()
+                        .and_then(|t| serde_json::from_str(&t).ok())
+                        .unwrap_or_default();
+                    let n = c["transitions"].as_u64().unwrap_or(0);
+                    serde_json::json!({
+                        "id": i,
+                        "alive": w.alive(),
+                        "restarts": w.restarts,
+                        "transitions": n,
+                        "transitions_per_sec": rate.of(n),
+                        "refused": c["refused"].as_u64().unwrap_or(0),
+                    })
+                })
+                .collect();
+            v["tfm_workers"]["workers"] = serde_json::Value::Array(per_worker);
+            crate::dashboard::set_status(&live, v);
             let done_time = r
                 .budget
                 .seconds

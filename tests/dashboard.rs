@@ -191,8 +191,8 @@ fn bad_dashboard_requests_get_a_4xx_with_a_message_the_token_is_required_and_the
     for (path, want, says) in [
         ("/api/scalars?run=nope", 404, "no run named"),
         ("/api/scalars", 400, "give the run"),
-        ("/api/scalars?run=run&from=ten", 400, "line number"),
-        ("/api/scalars?run=run&from=-1", 400, "line number"),
+        ("/api/scalars?run=run&from=ten", 400, "byte offset"),
+        ("/api/scalars?run=run&from=-1", 400, "byte offset"),
         ("/api/plan?run=run", 404, "no evaluation plan yet"),
         ("/api/nothing-here", 404, "no such page"),
     ] {
@@ -203,10 +203,11 @@ fn bad_dashboard_requests_get_a_4xx_with_a_message_the_token_is_required_and_the
             "{path}: {body}"
         );
     }
-    // A well-formed request past the end of the file is an empty page, not an error.
+    // An offset past the end (a file rewritten by a resume) starts again from the beginning.
     let (code, body) = get(&addr, "/api/scalars?run=run&from=999999", &auth);
     assert_eq!(code, 200);
-    assert_eq!(json(&body)["records"].as_array().unwrap().len(), 0);
+    assert_eq!(json(&body)["reset"], true, "{body}");
+    assert_eq!(json(&body)["from"], 0, "{body}");
     let (code, body) = get(&addr, "/api/status?run=run", &auth);
     assert_eq!(code, 200);
     assert_eq!(json(&body)["checkpoint"]["method"], "hybrid-masac");
@@ -286,7 +287,7 @@ fn a_short_up_run_shows_curves_a_drawn_plan_and_the_learners_counters_in_headles
         "--listen",
         "127.0.0.1:0",
         "--minutes",
-        "5",
+        "10",
         "--envs",
         "4",
         "--batch",
@@ -323,8 +324,23 @@ fn a_short_up_run_shows_curves_a_drawn_plan_and_the_learners_counters_in_headles
         std::thread::sleep(Duration::from_millis(500));
     }
     let before = learner_status(&learner);
-    // `up` refreshes the page's status about every half second: let it pass `before`.
-    std::thread::sleep(Duration::from_secs(2));
+    // `up` refreshes the page's status about every half second: wait until it has passed `before`.
+    let t1 = Instant::now();
+    loop {
+        let (_, st) = get(&dash, "/api/status?run=run", &[]);
+        let live = json(&st)["live"].clone();
+        let at_least = |k: &str, v: u64| live[k].as_u64().is_some_and(|x| x >= v);
+        if at_least("updates", before.updates)
+            && at_least("transitions", before.transitions_received)
+        {
+            break;
+        }
+        assert!(
+            t1.elapsed() < Duration::from_secs(60),
+            "the live status stayed behind Status: {live}"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
     let shot = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("dashboard.png");
     let run_browser = |extra: &[String]| {
         Command::new(&browser)
@@ -382,6 +398,11 @@ fn a_short_up_run_shows_curves_a_drawn_plan_and_the_learners_counters_in_headles
     assert_eq!(text(&dom, "st-workers").unwrap(), "1 / 1 alive");
     assert!(text(&dom, "st-policy").unwrap().starts_with('v'));
     assert!(dom.contains(">actor-0<"), "the actor is listed");
+    assert!(dom.contains("<td>alive</td>"), "the TFM worker is listed");
+    // The worker's own counters (`hexgait tfm-worker --stats`), which the page's table shows.
+    let w: serde_json::Value =
+        json(&std::fs::read_to_string(out.join("tfm-workers").join("worker-0.json")).unwrap());
+    assert!(w["transitions"].as_u64().unwrap() > 0, "{w}");
     assert_eq!(
         text(&dom, "message").unwrap_or_default(),
         "",
@@ -395,5 +416,18 @@ fn a_short_up_run_shows_curves_a_drawn_plan_and_the_learners_counters_in_headles
         String::from_utf8_lossy(&shot_run.stderr)
     );
     eprintln!("screenshot: {}", shot.display());
-    drop(up);
+    // Ctrl-C: `up` stops its roles in order and leaves a checkpoint.
+    Command::new("kill")
+        .args(["-INT", &up.child.id().to_string()])
+        .status()
+        .unwrap();
+    let t2 = Instant::now();
+    while up.alive() {
+        assert!(
+            t2.elapsed() < Duration::from_secs(120),
+            "up did not stop on SIGINT"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    assert!(out.join("checkpoint.json").is_file());
 }

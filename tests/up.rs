@@ -133,3 +133,78 @@ fn up_restarts_a_killed_actor_and_worker_and_stops_cleanly_on_ctrl_c_leaving_a_c
     );
     std::fs::remove_dir_all(&root).ok();
 }
+
+#[test]
+fn the_roles_of_an_up_killed_with_sigkill_stop_on_their_own() {
+    let root = std::env::temp_dir().join(format!("hexgait-up-kill-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    std::fs::create_dir_all(&root).unwrap();
+    let agent = root.join("agent.json");
+    std::fs::write(
+        &agent,
+        r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
+            "train": {"warmup": 100, "update_ratio": 0.1, "torch_threads": 1}}"#,
+    )
+    .unwrap();
+    let out = root.join("run");
+    let mut up = Command::new(env!("CARGO_BIN_EXE_hexgait"))
+        .args(["up", "--actors", "1", "--tfm-workers", "1", "--env", "e1"])
+        .args(["--listen", "127.0.0.1:0", "--minutes", "5", "--envs", "2"])
+        .args(["--out", out.to_str().unwrap()])
+        .args(["--agent-config", agent.to_str().unwrap()])
+        .env_remove("HEXGAIT_TOKEN")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let err = up.stderr.take().unwrap();
+    let (tx, rx) = mpsc::channel::<String>();
+    std::thread::spawn(move || {
+        for l in BufReader::new(err).lines().map_while(Result::ok) {
+            let _ = tx.send(l);
+        }
+    });
+    let t0 = Instant::now();
+    loop {
+        match rx.recv_timeout(Duration::from_secs(60).saturating_sub(t0.elapsed())) {
+            Ok(l) if l.contains("hexgait up: learner on") => break,
+            Ok(_) => {}
+            Err(_) => panic!("up did not start its learner"),
+        }
+    }
+    let group = format!("--group up-{} ", up.id());
+    let running = |pattern: &str| {
+        let o = Command::new("pgrep")
+            .args(["-f", "--", pattern])
+            .output()
+            .unwrap();
+        !o.stdout.is_empty()
+    };
+    let roles = |t: Duration| {
+        let t0 = Instant::now();
+        loop {
+            let any = running(out.to_str().unwrap()) || running(&group);
+            if !any || t0.elapsed() >= t {
+                return any;
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    };
+    // The actor and the worker are up (they name the run folder and the group).
+    let t1 = Instant::now();
+    while !(running(&format!("actor-0 --spool {}", out.join("spool").display())) && running(&group))
+    {
+        assert!(
+            t1.elapsed() < Duration::from_secs(30),
+            "the roles did not start"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    up.kill().unwrap();
+    up.wait().unwrap();
+    assert!(
+        !roles(Duration::from_secs(60)),
+        "roles still running a minute after up was killed"
+    );
+    std::fs::remove_dir_all(&root).ok();
+}

@@ -133,6 +133,7 @@ impl PlanView {
 #[derive(Debug)]
 pub struct PeriodicEval {
     every: u64,
+    robot: Robot,
     starts: Vec<EpisodeStart>,
     seed: u64,
     oracle: ThreadedTfm,
@@ -157,8 +158,10 @@ impl PeriodicEval {
         if t.eval_every_updates == 0 || t.eval_pairs == 0 {
             return Ok(None);
         }
+        // The pairs as `hexgait eval` draws them (with the free gait's model, for every method).
+        let free = meta.model.build_tfm(hexgait_core::tfm::GaitMode::Free)?;
+        let starts = evaluation_pairs(&free, terrain, &meta.model.game, t.eval_pairs, t.eval_seed)?;
         let tfm = meta.model.build_tfm(meta.method.gait())?;
-        let starts = evaluation_pairs(&tfm, terrain, &meta.model.game, t.eval_pairs, t.eval_seed)?;
         let updates = meta.counters.updates;
         let path = out.join(EVALS_FILE);
         let kept: Vec<EvalRecord> = match std::fs::read_to_string(&path) {
@@ -178,14 +181,28 @@ impl PeriodicEval {
             text.push('\n');
         }
         crate::train::write_atomic(&path, text.as_bytes())?;
-        let best = kept
-            .iter()
-            .filter(|r| r.best)
-            .map(|r| (r.asr, r.aer))
-            .next_back();
+        let newest_best = kept.iter().rev().find(|r| r.best);
+        let best = newest_best.map(|r| (r.asr, r.aer));
+        // `best/` must be the checkpoint of the newest best line kept: one written after the
+        // checkpoint by a run that then died (or left by another run) goes.
+        let best_dir = out.join(BEST_DIR);
+        if best_dir.exists() {
+            let matches = read_checkpoint_meta(&best_dir)
+                .is_ok_and(|b| newest_best.is_some_and(|r| r.updates == b.counters.updates));
+            if !matches {
+                std::fs::remove_dir_all(&best_dir).map_err(io_err(&best_dir))?;
+            }
+        }
+        if kept.is_empty() {
+            let plan = out.join(PLAN_FILE);
+            if plan.exists() {
+                std::fs::remove_file(&plan).map_err(io_err(&plan))?;
+            }
+        }
         let every = t.eval_every_updates;
         Ok(Some(Self {
             every,
+            robot: tfm.robot().clone(),
             starts,
             seed: t.eval_seed,
             // One solver thread: the evaluation runs beside the training's own threads.
@@ -242,8 +259,7 @@ impl PeriodicEval {
             save_best(&self.out, meta, learner, curve)?;
         }
         if let Some(first) = done.first() {
-            let robot = meta.model.build_tfm(meta.method.gait())?.robot().clone();
-            let mut view = PlanView::of(first, &robot, terrain, meta.model.game.target_radius);
+            let mut view = PlanView::of(first, &self.robot, terrain, meta.model.game.target_radius);
             view.updates = c.updates;
             view.secs = c.train_secs;
             let json =

@@ -745,13 +745,19 @@ impl Trainer {
                 .filter(|e| e.due(self.meta.counters.updates))
             {
                 let policy = self.learner.policy();
-                eval.run(
+                // A side job: its failure is reported, and training goes on.
+                if let Err(e) = eval.run(
                     &self.learner,
                     policy,
                     &self.meta,
                     &self.terrain,
                     self.stats.curve(),
-                )?;
+                ) {
+                    tracing::error!(
+                        "periodic evaluation at {} updates: {e}",
+                        self.meta.counters.updates
+                    );
+                }
                 self.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
             }
             if last_report.elapsed().as_secs_f64() >= 0.5 {
@@ -887,15 +893,14 @@ pub struct ScalarRecord {
 /// Appends a [`ScalarRecord`] every `every` updates to `DIR/scalars.jsonl`, so other tools can
 /// read a run as it goes. Opening for a resumed run drops the lines past the checkpoint's update
 /// count (a run killed after its last checkpoint wrote them; the resumed run writes them again),
-/// so each update count appears once. Lines are flushed at most a second after they are written
-/// (a live view reads the file as it grows) and when the checkpoint is written.
+/// so each update count appears once. Each line is flushed as it is written (a live view reads
+/// the file as it grows).
 #[derive(Debug)]
 pub struct ScalarLog {
     out: std::io::BufWriter<std::fs::File>,
     path: PathBuf,
     every: u64,
     last: u64,
-    flushed: Instant,
 }
 
 impl ScalarLog {
@@ -927,7 +932,6 @@ impl ScalarLog {
             path,
             every: every.max(1),
             last: updates,
-            flushed: Instant::now(),
         })
     }
 
@@ -978,11 +982,8 @@ impl ScalarLog {
         use std::io::Write;
         writeln!(self.out, "{line}")
             .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", self.path.display())))?;
-        if self.flushed.elapsed().as_secs_f64() >= 1.0 {
-            self.flushed = Instant::now();
-            self.flush()?;
-        }
-        Ok(())
+        // Every line reaches the file (one every 10 updates: cheap), so a live view sees it.
+        self.flush()
     }
 
     /// Writes what is buffered to the file.

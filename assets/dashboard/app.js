@@ -52,7 +52,7 @@ async function refreshRuns() {
     cb.addEventListener("change", () => {
       if (cb.checked) { state.selected.push(run.name); }
       else { state.selected = state.selected.filter((n) => n !== run.name); }
-      poll();
+      pollOnce();
     });
     const c = run.checkpoint || {};
     const f = c.field || {};
@@ -66,9 +66,16 @@ async function refreshData(name) {
   const d = state.data[name] || (state.data[name] = { next: 0, rows: [], evals: [] });
   for (;;) {
     const r = await api("scalars", { run: name, from: d.next });
-    for (const row of r.records) { if (row) { d.rows.push(row); } }
+    // A resume rewrote the file: start again.
+    if (r.reset) { d.rows = []; }
+    for (const row of r.records) {
+      if (!row) { continue; }
+      // Update counts only grow; a line at or below the last one replaces what followed it.
+      while (d.rows.length && d.rows[d.rows.length - 1].updates >= row.updates) { d.rows.pop(); }
+      d.rows.push(row);
+    }
     d.next = r.next;
-    if (r.records.length < 20000) { break; }
+    if (!r.more) { break; }
   }
   d.evals = (await api("evals", { run: name })).records;
 }
@@ -193,6 +200,18 @@ function showStatus(st, name) {
     });
     body.append(tr);
   });
+  const wbody = document.querySelector("#workers tbody");
+  wbody.textContent = "";
+  ((s.tfm_workers && s.tfm_workers.workers) || []).forEach((w) => {
+    const tr = document.createElement("tr");
+    [w.id, w.alive ? "alive" : "dead", w.transitions, fmt(w.transitions_per_sec, 0), w.refused,
+      w.restarts].forEach((v) => {
+      const td = document.createElement("td");
+      td.textContent = String(v);
+      tr.append(td);
+    });
+    wbody.append(tr);
+  });
 }
 
 // ---- plan (Fig. 4b: footholds, COM path, body outlines) ----------------------------------------
@@ -255,8 +274,15 @@ async function poll() {
   }
 }
 
+// One poll at a time: a click while one runs waits for it.
+let running = Promise.resolve();
+function pollOnce() {
+  running = running.then(poll);
+  return running;
+}
+
 async function loop() {
-  await poll();
+  await pollOnce();
   setTimeout(loop, POLL_MS);
 }
 

@@ -909,16 +909,22 @@ impl Game {
 
     /// Per leg, the offsets [m] from its swing reference at the current pose to the tops of the
     /// `game.local_piles` nearest piles (in 3-D, as a swing foot snaps), nearest first
-    /// (`observation: local`).
+    /// (`observation: local`). On a field with fewer piles the farthest is repeated, so there
+    /// are always `local_piles` offsets.
     pub fn local_piles(&self) -> [Vec<Vector3<f64>>; LEGS] {
         let pose = self.state.stance.pose;
+        let k = self.params.local_piles;
         std::array::from_fn(|i| {
             let base = self.swing_base(i, &pose);
-            self.terrain
-                .nearest_n(&base, self.params.local_piles)
+            let mut v: Vec<Vector3<f64>> = self
+                .terrain
+                .nearest_n(&base, k)
                 .into_iter()
                 .map(|(p, _)| self.terrain.top(p) - base)
-                .collect()
+                .collect();
+            let last = v.last().copied().unwrap_or_else(Vector3::zeros);
+            v.resize(k, last);
+            v
         })
     }
 

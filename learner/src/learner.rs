@@ -411,11 +411,13 @@ struct Trainer {
 }
 
 impl Trainer {
-    /// Inserts a batch; `count` says whether it is new to the counters.
+    /// Inserts a batch; `count` says whether it is new to the counters, `live` whether it came
+    /// from an actor now (not from the log at start).
     fn insert(
         &mut self,
         b: &pb::TransitionBatch,
         count: bool,
+        live: bool,
         secs: f64,
     ) -> Result<(), AgentError> {
         let d = Decoded::of(b);
@@ -434,11 +436,13 @@ impl Trainer {
         if !count {
             return Ok(());
         }
-        let a = self
-            .actors
-            .entry(b.actor_id.clone())
-            .or_insert((0, 0, Instant::now()));
-        *a = (a.0 + u64::from(b.count), b.policy_version, Instant::now());
+        if live {
+            let a = self
+                .actors
+                .entry(b.actor_id.clone())
+                .or_insert((0, 0, Instant::now()));
+            *a = (a.0 + u64::from(b.count), b.policy_version, Instant::now());
+        }
         self.meta.counters.transitions += u64::from(b.count);
         self.limiter.inserted(b.count as usize, self.buffer.len());
         for e in &b.episodes {
@@ -578,7 +582,7 @@ impl LearnerProcess {
                 return;
             }
             let count = trainer.log_records >= counted;
-            if let Err(e) = trainer.insert(&b, count, secs) {
+            if let Err(e) = trainer.insert(&b, count, false, secs) {
                 replay_err = Some(e.to_string());
             }
         })?;
@@ -894,7 +898,7 @@ fn trainer_loop(
             got.extend(rx.try_iter());
             let secs = secs0 + t0.elapsed().as_secs_f64();
             for b in &got {
-                t.insert(b, true, secs)?;
+                t.insert(b, true, true, secs)?;
             }
             // A few updates at a time, so new batches go in between.
             for _ in 0..4 {
@@ -926,13 +930,19 @@ fn trainer_loop(
             }
             t.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
             if let Some(eval) = t.eval.as_mut().filter(|e| e.due(t.meta.counters.updates)) {
-                eval.run(
+                // A side job: its failure is reported, and the learner goes on.
+                if let Err(e) = eval.run(
                     &t.learner,
                     t.learner.policy(),
                     &t.meta,
                     &t.terrain,
                     t.stats.curve(),
-                )?;
+                ) {
+                    tracing::error!(
+                        "periodic evaluation at {} updates: {e}",
+                        t.meta.counters.updates
+                    );
+                }
                 t.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
             }
             let dt = last_rate.0.elapsed().as_secs_f64();

@@ -22,6 +22,24 @@ pub struct WorkerArgs {
     /// After a request, look for the next one this long before sleeping [microseconds].
     #[arg(long, default_value_t = 50)]
     pub spin_us: u64,
+    /// Write the counters to this file every second, as JSON `{"requests", "transitions",
+    /// "refused"}` (through a rename, so a reader never sees half a file); `hexgait up` reads
+    /// them for its live view.
+    #[arg(long, value_name = "FILE")]
+    pub stats: Option<std::path::PathBuf>,
+}
+
+fn write_stats(path: &std::path::Path, c: &WorkerCounters) {
+    let v = serde_json::json!({
+        "requests": c.requests.load(Ordering::Relaxed),
+        "transitions": c.transitions.load(Ordering::Relaxed),
+        "refused": c.refused.load(Ordering::Relaxed),
+    });
+    let tmp = path.with_extension("json.tmp");
+    let written = std::fs::write(&tmp, v.to_string()).and_then(|()| std::fs::rename(&tmp, path));
+    if let Err(e) = written {
+        tracing::warn!("--stats {}: {e}", path.display());
+    }
 }
 
 /// Serves until SIGINT or SIGTERM; logs what it did every minute.
@@ -38,8 +56,15 @@ pub fn run(args: &WorkerArgs) -> Result<(), WorkerError> {
     std::thread::scope(|s| {
         s.spawn(|| {
             let mut last = Instant::now();
+            let mut last_stats = Instant::now();
             while !done.load(Ordering::SeqCst) {
                 std::thread::sleep(Duration::from_millis(200));
+                if let Some(p) = &args.stats {
+                    if last_stats.elapsed() >= Duration::from_secs(1) {
+                        last_stats = Instant::now();
+                        write_stats(p, &counters);
+                    }
+                }
                 if last.elapsed() >= Duration::from_secs(60) {
                     last = Instant::now();
                     tracing::info!(
