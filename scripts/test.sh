@@ -21,6 +21,10 @@ venv_py="${HEXGAIT_VENV:-$PWD/.venv}/bin/python"
 if ! "$venv_py" -c "import grpc, grpc_tools" 2>/dev/null; then
   "$venv_py" -m pip install --quiet --disable-pip-version-check grpcio grpcio-tools
 fi
+echo "== kubernetes-validate (deploy/k8s/ checked offline against the schemas)"
+if ! "$venv_py" -c "import kubernetes_validate" 2>/dev/null; then
+  "$venv_py" -m pip install --quiet --disable-pip-version-check kubernetes-validate==1.37.0
+fi
 echo "== chromium (the dashboard's browser test)"
 if ! command -v chromium >/dev/null 2>&1; then
   if [ "$(id -u)" = 0 ]; then

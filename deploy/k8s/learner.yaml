@@ -1,0 +1,105 @@
+# The learner: one pod with a persistent volume (checkpoints, the replay log, scalars), a Service
+# for actors and Plan clients. A restarted pod resumes the run it finds on the volume.
+apiVersion: v1
+kind: Service
+metadata:
+  name: hexgait-learner
+  labels:
+    app.kubernetes.io/name: hexgait
+    app.kubernetes.io/component: learner
+spec:
+  selector:
+    app.kubernetes.io/name: hexgait
+    app.kubernetes.io/component: learner
+  ports:
+    - name: grpc
+      port: 50051
+      targetPort: grpc
+      protocol: TCP
+---
+apiVersion: apps/v1
+kind: StatefulSet
+metadata:
+  name: hexgait-learner
+  labels:
+    app.kubernetes.io/name: hexgait
+    app.kubernetes.io/component: learner
+spec:
+  serviceName: hexgait-learner
+  replicas: 1
+  selector:
+    matchLabels:
+      app.kubernetes.io/name: hexgait
+      app.kubernetes.io/component: learner
+  template:
+    metadata:
+      labels:
+        app.kubernetes.io/name: hexgait
+        app.kubernetes.io/component: learner
+    spec:
+      securityContext:
+        runAsUser: 10001
+        runAsGroup: 10001
+        fsGroup: 10001
+        runAsNonRoot: true
+      # A GPU node: uncomment, and request the GPU below (the learner uses CUDA when libtorch
+      # in the image has it; see deploy/README.md).
+      # nodeSelector:
+      #   nvidia.com/gpu.present: "true"
+      terminationGracePeriodSeconds: 90
+      containers:
+        - name: learner
+          image: hexgait:latest
+          imagePullPolicy: IfNotPresent
+          command: ["/bin/sh", "-c"]
+          args:
+            - >-
+              if [ -f /data/run/checkpoint.json ]; then
+              exec hexgait learner --out /data/run --listen 0.0.0.0:50051 --resume;
+              else
+              exec hexgait learner --out /data/run --listen 0.0.0.0:50051
+              --env e3 --piles 150 --seed 1;
+              fi
+          env:
+            - name: HEXGAIT_TOKEN
+              valueFrom:
+                secretKeyRef:
+                  name: hexgait-token
+                  key: token
+          ports:
+            - name: grpc
+              containerPort: 50051
+          # gRPC health checking (grpc.health.v1, service ""): open without the token.
+          startupProbe:
+            grpc:
+              port: 50051
+            periodSeconds: 5
+            failureThreshold: 60
+          readinessProbe:
+            grpc:
+              port: 50051
+            periodSeconds: 10
+          livenessProbe:
+            grpc:
+              port: 50051
+            periodSeconds: 20
+            failureThreshold: 6
+          resources:
+            requests:
+              cpu: "2"
+              memory: 4Gi
+            limits:
+              cpu: "4"
+              memory: 16Gi
+              # nvidia.com/gpu: 1
+          volumeMounts:
+            - name: data
+              mountPath: /data
+  volumeClaimTemplates:
+    - metadata:
+        name: data
+      spec:
+        accessModes: ["ReadWriteOnce"]
+        resources:
+          requests:
+            storage: 20Gi
