@@ -45,7 +45,7 @@ pub const MAX_BYTES: usize = 4 << 20;
 pub type LiveStatus = Arc<Mutex<Value>>;
 
 /// A new, empty live status.
-pub fn live_status() -> LiveStatus {
+fn live_status() -> LiveStatus {
     Arc::new(Mutex::new(Value::Null))
 }
 
@@ -168,6 +168,29 @@ pub fn learner_status(
         v["tfm_workers"] = json!({ "alive": alive, "total": total });
     }
     v
+}
+
+/// The live view of the run in `dir`, when `listen` is given: its status (refreshed by the
+/// caller) and the server, which stops when dropped.
+pub fn start_live(
+    listen: Option<SocketAddr>,
+    dir: &Path,
+    token: Option<String>,
+) -> Result<(LiveStatus, Option<Dashboard>)> {
+    let status = live_status();
+    let server = listen
+        .map(|addr| {
+            Dashboard::start(
+                addr,
+                Runs::Live {
+                    dir: dir.to_path_buf(),
+                    status: status.clone(),
+                },
+                token,
+            )
+        })
+        .transpose()?;
+    Ok((status, server))
 }
 
 /// What the server shows.
@@ -342,6 +365,17 @@ fn admit(s: &Shared, headers: &HeaderMap, q: Params) -> Result<HashMap<String, S
     Ok(q)
 }
 
+/// [`admit`], then the folder of the run the query names.
+fn admit_run(
+    s: &Shared,
+    headers: &HeaderMap,
+    q: Params,
+) -> Result<(HashMap<String, String>, PathBuf), Response> {
+    let q = admit(s, headers, q)?;
+    let dir = s.run(&q)?;
+    Ok((q, dir))
+}
+
 /// Run folders under `root`: itself, children and grandchildren, by name (`.` for `root`).
 fn find_runs(root: &Path) -> Vec<(String, PathBuf)> {
     let is_run = |d: &Path| d.join(SCALARS_FILE).is_file() || d.join(CHECKPOINT_FILE).is_file();
@@ -444,12 +478,8 @@ async fn api_runs(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) -
 }
 
 async fn api_scalars(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) -> Response {
-    let q = match admit(&s, &headers, q) {
-        Ok(q) => q,
-        Err(r) => return r,
-    };
-    let dir = match s.run(&q) {
-        Ok(d) => d,
+    let (q, dir) = match admit_run(&s, &headers, q) {
+        Ok(v) => v,
         Err(r) => return r,
     };
     let from = match q.get("from").map(|f| f.parse::<u64>()) {
@@ -521,12 +551,8 @@ fn read_lines(path: &Path, from: u64, max: usize) -> std::io::Result<Value> {
 }
 
 async fn api_evals(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) -> Response {
-    let q = match admit(&s, &headers, q) {
-        Ok(q) => q,
-        Err(r) => return r,
-    };
-    let dir = match s.run(&q) {
-        Ok(d) => d,
+    let (_, dir) = match admit_run(&s, &headers, q) {
+        Ok(v) => v,
         Err(r) => return r,
     };
     let text = std::fs::read_to_string(dir.join(EVALS_FILE)).unwrap_or_default();
@@ -538,12 +564,8 @@ async fn api_evals(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) 
 }
 
 async fn api_plan(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) -> Response {
-    let q = match admit(&s, &headers, q) {
-        Ok(q) => q,
-        Err(r) => return r,
-    };
-    let dir = match s.run(&q) {
-        Ok(d) => d,
+    let (_, dir) = match admit_run(&s, &headers, q) {
+        Ok(v) => v,
         Err(r) => return r,
     };
     match std::fs::read_to_string(dir.join(PLAN_FILE)) {
@@ -562,12 +584,8 @@ async fn api_plan(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) -
 }
 
 async fn api_status(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) -> Response {
-    let q = match admit(&s, &headers, q) {
-        Ok(q) => q,
-        Err(r) => return r,
-    };
-    let dir = match s.run(&q) {
-        Ok(d) => d,
+    let (_, dir) = match admit_run(&s, &headers, q) {
+        Ok(v) => v,
         Err(r) => return r,
     };
     let live = match &s.runs {

@@ -7,7 +7,7 @@ use std::path::Path;
 use anyhow::{anyhow, Result};
 use hexgait_core::astar::Plan;
 use hexgait_core::game::EpisodeStart;
-use hexgait_core::robot::{LegId, Robot};
+use hexgait_core::robot::Robot;
 use hexgait_core::terrain::Terrain;
 use plotters::prelude::*;
 
@@ -98,14 +98,7 @@ pub fn plan_svg(
         )))
         .map_err(e)?;
     for st in &plan.stances {
-        let outline: Vec<(f64, f64)> = LegId::ALL
-            .iter()
-            .chain(std::iter::once(&LegId(0)))
-            .map(|&l| {
-                let p = st.pose.to_world(&robot.mount(l));
-                (p.x, p.y)
-            })
-            .collect();
+        let outline: Vec<(f64, f64)> = robot.outline(&st.pose).iter().map(|p| (p.x, p.y)).collect();
         chart
             .draw_series(std::iter::once(PathElement::new(
                 outline,

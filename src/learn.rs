@@ -380,20 +380,7 @@ pub fn train(model: &ModelConfig, a: &TrainArgs) -> Result<Option<EvalReport>> {
     // Without a terminal the bar is hidden; a line every 30 s goes to stderr instead.
     let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let mut last_line = Instant::now();
-    let live = crate::dashboard::live_status();
-    let _dashboard = a
-        .dashboard
-        .map(|addr| {
-            crate::dashboard::Dashboard::start(
-                addr,
-                crate::dashboard::Runs::Live {
-                    dir: a.out.clone(),
-                    status: live.clone(),
-                },
-                None,
-            )
-        })
-        .transpose()?;
+    let (live, _dashboard) = crate::dashboard::start_live(a.dashboard, &a.out, None)?;
     let mut rate = crate::dashboard::Rate::new();
     let mut report = |p: &Progress| {
         let tps = rate.of(p.counters.transitions);

@@ -404,20 +404,7 @@ pub fn learner(model: &ModelConfig, a: &LearnerArgs) -> Result<()> {
     // Bind first: a port in use must not leave a new run folder behind.
     let rt = runtime()?;
     let (listener, addr) = rt.block_on(server::bind(a.listen))?;
-    let live = crate::dashboard::live_status();
-    let _dashboard = r
-        .dashboard
-        .map(|addr| {
-            crate::dashboard::Dashboard::start(
-                addr,
-                crate::dashboard::Runs::Live {
-                    dir: r.out.clone(),
-                    status: live.clone(),
-                },
-                a.token.clone(),
-            )
-        })
-        .transpose()?;
+    let (live, _dashboard) = crate::dashboard::start_live(r.dashboard, &r.out, a.token.clone())?;
     let process = LearnerProcess::start(start, opts)
         .with_context(|| format!("starting the learner in {}", r.out.display()))?;
     let served = rt.block_on(async {
@@ -669,20 +656,7 @@ fn learner_address(role: &mut Role) -> Result<String> {
 pub fn up(a: &UpArgs) -> Result<()> {
     let r = &a.run;
     // Bound before any role starts: an address in use stops nothing half-started.
-    let live = crate::dashboard::live_status();
-    let _dashboard = r
-        .dashboard
-        .map(|addr| {
-            crate::dashboard::Dashboard::start(
-                addr,
-                crate::dashboard::Runs::Live {
-                    dir: r.out.clone(),
-                    status: live.clone(),
-                },
-                a.token.clone(),
-            )
-        })
-        .transpose()?;
+    let (live, _dashboard) = crate::dashboard::start_live(r.dashboard, &r.out, a.token.clone())?;
     let f = &r.field;
     let mut base = vec![
         "learner".to_string(),

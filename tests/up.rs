@@ -7,9 +7,9 @@ use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-#[test]
-fn up_restarts_a_killed_actor_and_worker_and_stops_cleanly_on_ctrl_c_leaving_a_checkpoint() {
-    let root = std::env::temp_dir().join(format!("hexgait-up-{}", std::process::id()));
+/// An empty scratch folder and, in it, a tiny learner's agent configuration.
+fn scratch_with_tiny_agent(name: &str) -> (std::path::PathBuf, std::path::PathBuf) {
+    let root = std::env::temp_dir().join(format!("hexgait-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
     std::fs::create_dir_all(&root).unwrap();
     let agent = root.join("agent.json");
@@ -20,6 +20,12 @@ fn up_restarts_a_killed_actor_and_worker_and_stops_cleanly_on_ctrl_c_leaving_a_c
                       "torch_threads": 1}}"#,
     )
     .unwrap();
+    (root, agent)
+}
+
+#[test]
+fn up_restarts_a_killed_actor_and_worker_and_stops_cleanly_on_ctrl_c_leaving_a_checkpoint() {
+    let (root, agent) = scratch_with_tiny_agent("up");
     let out = root.join("run");
     let mut up = Command::new(env!("CARGO_BIN_EXE_hexgait"))
         .args(["up", "--actors", "2", "--env", "e1", "--piles", "300"])
@@ -136,16 +142,7 @@ fn up_restarts_a_killed_actor_and_worker_and_stops_cleanly_on_ctrl_c_leaving_a_c
 
 #[test]
 fn the_roles_of_an_up_killed_with_sigkill_stop_on_their_own() {
-    let root = std::env::temp_dir().join(format!("hexgait-up-kill-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&root);
-    std::fs::create_dir_all(&root).unwrap();
-    let agent = root.join("agent.json");
-    std::fs::write(
-        &agent,
-        r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
-            "train": {"warmup": 100, "update_ratio": 0.1, "torch_threads": 1}}"#,
-    )
-    .unwrap();
+    let (root, agent) = scratch_with_tiny_agent("up-kill");
     let out = root.join("run");
     let mut up = Command::new(env!("CARGO_BIN_EXE_hexgait"))
         .args(["up", "--actors", "1", "--tfm-workers", "1", "--env", "e1"])

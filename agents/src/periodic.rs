@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 
 use hexgait_core::game::EpisodeStart;
 use hexgait_core::metrics::{evaluation_pairs, Summary};
-use hexgait_core::robot::{LegId, Robot};
+use hexgait_core::robot::Robot;
 use hexgait_core::terrain::Terrain;
 
 use crate::error::AgentError;
@@ -101,14 +101,7 @@ impl PlanView {
             .map(|(k, st)| StanceView {
                 com: [st.pose.position.x, st.pose.position.y],
                 feet: st.feet.iter().map(|f| [f.x, f.y]).collect(),
-                outline: LegId::ALL
-                    .iter()
-                    .chain(std::iter::once(&LegId(0)))
-                    .map(|&l| {
-                        let p = st.pose.to_world(&robot.mount(l));
-                        [p.x, p.y]
-                    })
-                    .collect(),
+                outline: robot.outline(&st.pose).iter().map(|p| [p.x, p.y]).collect(),
                 support: e.plan.phases.get(k).map(|p| p.to_vec()),
             })
             .collect();

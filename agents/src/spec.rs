@@ -158,20 +158,21 @@ impl Method {
         let size = game.terrain().size();
         let obs = game.observations();
         let scaled: [[f32; OBS_DIM]; LEGS] = std::array::from_fn(|i| scale(&obs[i], size));
-        let local: Option<[Vec<f32>; LEGS]> = (game.params().local_obs_len() > 0).then(|| {
-            game.local_piles().map(|near| {
-                near.iter()
-                    .flat_map(|d| d.iter().map(|v| (v / LOCAL_SCALE) as f32))
-                    .collect()
-            })
-        });
+        let local = (game.params().local_obs_len() > 0).then(|| game.local_piles());
+        let push_local = |out: &mut Vec<f32>, i: usize| {
+            if let Some(near) = &local {
+                out.extend(
+                    near[i]
+                        .iter()
+                        .flat_map(|d| d.iter().map(|v| (v / LOCAL_SCALE) as f32)),
+                );
+            }
+        };
         match self {
             Self::HybridMasac | Self::Masac => {
                 for (i, o) in scaled.iter().enumerate() {
                     out.extend_from_slice(o);
-                    if let Some(l) = &local {
-                        out.extend_from_slice(&l[i]);
-                    }
+                    push_local(out, i);
                 }
             }
             _ => {
@@ -182,8 +183,8 @@ impl Method {
                 for o in &scaled {
                     out.extend_from_slice(&o[26..29]);
                 }
-                for l in local.iter().flatten() {
-                    out.extend_from_slice(l);
+                for i in 0..LEGS {
+                    push_local(out, i);
                 }
             }
         }

@@ -389,6 +389,16 @@ impl Robot {
         self.mounts[leg.index()]
     }
 
+    /// The body's outline at `pose` in the world frame: the mounts in ring order, the first
+    /// repeated (a closed polygon to draw).
+    pub fn outline(&self, pose: &BodyPose) -> Vec<Point3<f64>> {
+        LegId::ALL
+            .iter()
+            .chain(std::iter::once(&LegId(0)))
+            .map(|&l| pose.to_world(&self.mount(l)))
+            .collect()
+    }
+
     /// The reachable rectangle the polyhedra were built from.
     pub fn workspace_box(&self) -> WorkspaceBox {
         self.workspace
