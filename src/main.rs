@@ -375,6 +375,13 @@ enum Command {
         /// The TFM workers' group (their `--group`).
         #[arg(long, default_value = "default")]
         tfm_group: String,
+        /// The TFM workers' iceoryx2 folder (their `--ipc-root`; default: iceoryx2's own).
+        #[arg(long, value_name = "DIR", env = "HEXGAIT_IPC_ROOT")]
+        ipc_root: Option<PathBuf>,
+        /// Start the --tfm-workers workers as this actor's own child processes (restarted when
+        /// one dies, stopped with the actor): one container then holds an actor and its workers.
+        #[arg(long)]
+        spawn_tfm_workers: bool,
         /// Stop after this many transitions.
         #[arg(long)]
         max_transitions: Option<u64>,
@@ -414,6 +421,40 @@ enum Command {
         /// Plans that may wait beyond those; one more gets RESOURCE_EXHAUSTED.
         #[arg(long, default_value_t = hexgait_learner::planner::MAX_WAITING_PLANS)]
         max_waiting_plans: usize,
+    },
+    /// Ask a running learner for its Status: updates, transitions, replay, every actor.
+    Status {
+        /// Learner address, HOST:PORT.
+        #[arg(long, default_value = "127.0.0.1:50051")]
+        server: String,
+        /// Bearer token, when the learner requires one (or set HEXGAIT_TOKEN).
+        #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
+        token: Option<String>,
+        /// Print one JSON object.
+        #[arg(long)]
+        json: bool,
+        /// The CA certificate (PEM) to check a TLS server with; the address then uses TLS.
+        #[arg(long, value_name = "FILE")]
+        tls_ca: Option<PathBuf>,
+        /// The name the server's certificate must carry (default: the address's host).
+        #[arg(long)]
+        tls_domain: Option<String>,
+    },
+    /// Check a learner's or `hexgait serve`'s gRPC health (`grpc.health.v1`, no token needed):
+    /// exit 0 when serving, 1 otherwise. For container health checks.
+    Health {
+        /// Server address, HOST:PORT.
+        #[arg(long, default_value = "127.0.0.1:50051")]
+        server: String,
+        /// The service to ask about ("" : the whole server), e.g. hexgait.v1.Learner.
+        #[arg(long, default_value = "")]
+        service: String,
+        /// The CA certificate (PEM) to check a TLS server with; the address then uses TLS.
+        #[arg(long, value_name = "FILE")]
+        tls_ca: Option<PathBuf>,
+        /// The name the server's certificate must carry (default: the address's host).
+        #[arg(long)]
+        tls_domain: Option<String>,
     },
     /// Ask a running learner or `hexgait serve` for a plan; print it (or --json) and draw it (--svg).
     Plan {
@@ -775,6 +816,8 @@ fn main() -> Result<()> {
             tfm_threads,
             tfm_workers,
             tfm_group,
+            ipc_root,
+            spawn_tfm_workers,
             max_transitions,
             token,
             tls_ca,
@@ -794,20 +837,25 @@ fn main() -> Result<()> {
             if id.is_empty() || id.len() > 128 {
                 anyhow::bail!("--id must have 1 to 128 bytes");
             }
-            hexgait::service::actor(hexgait_learner::actor::ActorOptions {
-                learner,
-                id,
-                envs,
-                batch,
-                max_unacked,
-                token,
-                spool,
-                tfm_threads,
-                tfm_workers: (tfm_workers > 0)
-                    .then(|| hexgait_tfm_worker::PoolOptions::new(tfm_group, tfm_workers)),
-                max_transitions,
-                tls: hexgait::service::client_tls(tls_ca.as_deref(), tls_domain)?,
-            })?
+            hexgait::service::actor(
+                hexgait_learner::actor::ActorOptions {
+                    learner,
+                    id,
+                    envs,
+                    batch,
+                    max_unacked,
+                    token,
+                    spool,
+                    tfm_threads,
+                    tfm_workers: (tfm_workers > 0).then(|| hexgait_tfm_worker::PoolOptions {
+                        ipc_root,
+                        ..hexgait_tfm_worker::PoolOptions::new(tfm_group, tfm_workers)
+                    }),
+                    max_transitions,
+                    tls: hexgait::service::client_tls(tls_ca.as_deref(), tls_domain)?,
+                },
+                spawn_tfm_workers,
+            )?
         }
         Command::Learner {
             run,
@@ -842,6 +890,28 @@ fn main() -> Result<()> {
             listen,
             token,
         } => hexgait::dashboard::serve_folders(&runs, listen, token)?,
+        Command::Status {
+            server,
+            token,
+            json,
+            tls_ca,
+            tls_domain,
+        } => hexgait::service::status(
+            &server,
+            token.as_deref(),
+            hexgait::service::client_tls(tls_ca.as_deref(), tls_domain)?.as_ref(),
+            json,
+        )?,
+        Command::Health {
+            server,
+            service,
+            tls_ca,
+            tls_domain,
+        } => hexgait::service::health(
+            &server,
+            &service,
+            hexgait::service::client_tls(tls_ca.as_deref(), tls_domain)?.as_ref(),
+        )?,
         Command::Plan {
             server,
             field,

@@ -491,7 +491,54 @@ pub fn learner(model: &ModelConfig, a: &LearnerArgs) -> Result<()> {
 
 /// `hexgait actor`: plays the learner's run and streams transitions to it until Ctrl-C, SIGTERM
 /// or `--max-transitions`; then delivers what is spooled (up to 30 s).
-pub fn actor(opts: hexgait_learner::actor::ActorOptions) -> Result<()> {
+/// `hexgait actor`. With `spawn_workers`, the actor first starts its TFM workers
+/// (`--tfm-workers`, of its `--tfm-group` and `--ipc-root`) as child processes, starts again one
+/// that dies, and stops them once it is done: one container or machine then holds an actor and
+/// only its own workers (`deploy/compose.yaml`).
+pub fn actor(opts: hexgait_learner::actor::ActorOptions, spawn_workers: bool) -> Result<()> {
+    use std::sync::atomic::AtomicBool;
+    let mut workers = match (&opts.tfm_workers, spawn_workers) {
+        (Some(p), true) => worker_roles(&p.group, p.workers, p.ipc_root.as_deref(), None),
+        (None, true) => bail!("--spawn-tfm-workers needs --tfm-workers N (N > 0)"),
+        (_, false) => Vec::new(),
+    };
+    for w in &mut workers {
+        w.spawn(None)?;
+    }
+    let done = Arc::new(AtomicBool::new(false));
+    let supervisor = (!workers.is_empty()).then(|| {
+        let done = done.clone();
+        std::thread::spawn(move || {
+            use std::sync::atomic::Ordering;
+            while !done.load(Ordering::SeqCst) {
+                for w in &mut workers {
+                    if !w.alive() {
+                        w.restarts += 1;
+                        eprintln!(
+                            "actor: {} exited; starting it again (restart {})",
+                            w.name, w.restarts
+                        );
+                        if let Err(e) = w.spawn(None) {
+                            eprintln!("actor: {}: {e:#}", w.name);
+                        }
+                    }
+                }
+                std::thread::sleep(std::time::Duration::from_millis(500));
+            }
+            for w in &mut workers {
+                w.stop(std::time::Duration::from_secs(5));
+            }
+        })
+    });
+    let r = run_actor_process(opts);
+    done.store(true, std::sync::atomic::Ordering::SeqCst);
+    if let Some(t) = supervisor {
+        let _ = t.join();
+    }
+    r
+}
+
+fn run_actor_process(opts: hexgait_learner::actor::ActorOptions) -> Result<()> {
     use hexgait_learner::actor::{run_actor, ActorCounters};
     use std::sync::atomic::{AtomicBool, Ordering};
     let stop = Arc::new(AtomicBool::new(false));
@@ -624,6 +671,42 @@ impl Role {
     }
 }
 
+/// TFM workers `0..n` of `group` as roles (`hexgait tfm-worker`), in the iceoryx2 folder
+/// `ipc_root`, each writing its counters to `stats_dir/worker-K.json` when given.
+fn worker_roles(
+    group: &str,
+    n: u32,
+    ipc_root: Option<&Path>,
+    stats_dir: Option<&Path>,
+) -> Vec<Role> {
+    (0..n)
+        .map(|i| {
+            let mut args: Vec<String> = vec![
+                "tfm-worker".into(),
+                "--group".into(),
+                group.into(),
+                "--id".into(),
+                i.to_string(),
+            ];
+            if let Some(d) = stats_dir {
+                args.extend([
+                    "--stats".into(),
+                    d.join(format!("worker-{i}.json")).display().to_string(),
+                ]);
+            }
+            if let Some(r) = ipc_root {
+                args.extend(["--ipc-root".into(), r.display().to_string()]);
+            }
+            Role {
+                name: format!("tfm-worker-{i}"),
+                args,
+                child: None,
+                restarts: 0,
+            }
+        })
+        .collect()
+}
+
 /// Reads the learner's first line (`listening on ADDR`) and returns the address.
 fn learner_address(role: &mut Role) -> Result<String> {
     use std::io::BufRead;
@@ -710,23 +793,7 @@ pub fn up(a: &UpArgs) -> Result<()> {
         std::fs::create_dir_all(&stats_dir)
             .with_context(|| format!("creating {}", stats_dir.display()))?;
     }
-    let stats_file = |i: u32| stats_dir.join(format!("worker-{i}.json"));
-    let mut workers: Vec<Role> = (0..a.tfm_workers)
-        .map(|i| Role {
-            name: format!("tfm-worker-{i}"),
-            args: vec![
-                "tfm-worker".into(),
-                "--group".into(),
-                group.clone(),
-                "--id".into(),
-                i.to_string(),
-                "--stats".into(),
-                stats_file(i).display().to_string(),
-            ],
-            child: None,
-            restarts: 0,
-        })
-        .collect();
+    let mut workers = worker_roles(&group, a.tfm_workers, None, Some(&stats_dir));
     for w in &mut workers {
         w.spawn(None)?;
     }
@@ -801,10 +868,11 @@ pub fn up(a: &UpArgs) -> Result<()> {
                 .zip(&mut worker_rates)
                 .enumerate()
                 .map(|(i, (w, rate))| {
-                    let c: serde_json::Value = std::fs::read_to_string(stats_file(i as u32))
-                        .ok()
-                        .and_then(|t| serde_json::from_str(&t).ok())
-                        .unwrap_or_default();
+                    let c: serde_json::Value =
+                        std::fs::read_to_string(stats_dir.join(format!("worker-{i}.json")))
+                            .ok()
+                            .and_then(|t| serde_json::from_str(&t).ok())
+                            .unwrap_or_default();
                     let n = c["transitions"].as_u64().unwrap_or(0);
                     serde_json::json!({
                         "id": i,
@@ -926,4 +994,124 @@ async fn learner_status(addr: &str, token: Option<&str>) -> Option<pb::StatusRep
         .await
         .ok()
         .flatten()
+}
+
+/// The learner's `Status` as JSON (`hexgait status --json`) or a few lines of text.
+pub fn status(
+    server: &str,
+    token: Option<&str>,
+    tls: Option<&ClientTls>,
+    as_json: bool,
+) -> Result<()> {
+    let s = runtime()?.block_on(async {
+        let channel = hexgait_learner::server::endpoint_for(server, tls)
+            .map_err(anyhow::Error::msg)?
+            .connect_timeout(std::time::Duration::from_secs(10))
+            .connect()
+            .await
+            .with_context(|| format!("connecting to {server}"))?;
+        let auth: Option<MetadataValue<_>> = token
+            .map(|t| format!("Bearer {t}").parse())
+            .transpose()
+            .context("the token must be printable ASCII")?;
+        let mut client = pb::learner_client::LearnerClient::with_interceptor(
+            channel,
+            move |mut r: tonic::Request<()>| {
+                if let Some(a) = &auth {
+                    r.metadata_mut().insert("authorization", a.clone());
+                }
+                Ok(r)
+            },
+        );
+        match client.status(pb::StatusRequest {}).await {
+            Ok(r) => Ok(r.into_inner()),
+            Err(s) => bail!("Status refused: {:?}: {}", s.code(), s.message()),
+        }
+    })?;
+    let actors: Vec<serde_json::Value> = s
+        .actors
+        .iter()
+        .map(|a| {
+            json!({
+                "actor_id": a.actor_id,
+                "transitions": a.transitions,
+                "policy_version": a.policy_version,
+                "seconds_since_batch": a.seconds_since_batch,
+                "connected": a.connected,
+            })
+        })
+        .collect();
+    let v = json!({
+        "method": s.method,
+        "updates": s.updates,
+        "policy_version": s.policy_version,
+        "transitions_received": s.transitions_received,
+        "episodes": s.episodes,
+        "replay_size": s.replay_size,
+        "replay_capacity": s.replay_capacity,
+        "actors_connected": s.actors_connected,
+        "updates_per_sec": s.updates_per_sec,
+        "transitions_per_sec": s.transitions_per_sec,
+        "train_asr": s.train_asr,
+        "train_aer": s.train_aer,
+        "train_aes": s.train_aes,
+        "actors": actors,
+    });
+    if as_json {
+        println!("{v}");
+    } else {
+        println!(
+            "{}: {} updates, policy {}, {} transitions received, replay {}/{}, {} actors connected",
+            s.method,
+            s.updates,
+            s.policy_version,
+            s.transitions_received,
+            s.replay_size,
+            s.replay_capacity,
+            s.actors_connected
+        );
+        for a in &s.actors {
+            println!(
+                "  {}: {} transitions, policy {}, {}",
+                a.actor_id,
+                a.transitions,
+                a.policy_version,
+                if a.connected {
+                    "connected"
+                } else {
+                    "not connected"
+                }
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Asks a server's `grpc.health.v1` service whether `service` ("" for the whole server) is
+/// serving; Ok when it is (for container health checks: `hexgait health`).
+pub fn health(server: &str, service: &str, tls: Option<&ClientTls>) -> Result<()> {
+    use tonic_health::pb::health_check_response::ServingStatus;
+    let status = runtime()?.block_on(async {
+        let channel = hexgait_learner::server::endpoint_for(server, tls)
+            .map_err(anyhow::Error::msg)?
+            .connect_timeout(std::time::Duration::from_secs(5))
+            .timeout(std::time::Duration::from_secs(5))
+            .connect()
+            .await
+            .with_context(|| format!("connecting to {server}"))?;
+        let mut client = tonic_health::pb::health_client::HealthClient::new(channel);
+        let r = client
+            .check(tonic_health::pb::HealthCheckRequest {
+                service: service.to_string(),
+            })
+            .await
+            .map_err(|s| anyhow::anyhow!("health check: {:?}: {}", s.code(), s.message()))?;
+        Ok::<_, anyhow::Error>(r.into_inner().status())
+    })?;
+    if status == ServingStatus::Serving {
+        println!("{server}: SERVING");
+        Ok(())
+    } else {
+        bail!("{server}: {}", status.as_str_name())
+    }
 }

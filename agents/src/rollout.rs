@@ -24,8 +24,10 @@ use tch::{Kind, Tensor};
 
 use hexgait_core::astar::Plan;
 use hexgait_core::error::{GameError, OracleError};
+use hexgait_core::game::GameParams;
 use hexgait_core::game::{
-    candidate_start, standing, Answers, EpisodeStart, FeasibilityOracle, Game, Proposal, Ticket,
+    candidate_start_within, standing, Answers, EpisodeStart, FeasibilityOracle, Game, Proposal,
+    Ticket,
 };
 use hexgait_core::metrics::EpisodeRecord;
 use hexgait_core::terrain::Terrain;
@@ -329,6 +331,41 @@ impl FeasibilityOracle for ThreadedTfm {
     }
 }
 
+/// A training curriculum of start-target distances (issue 9, lever 2; off by default, as in the
+/// paper). Over the run's first `episodes` episodes the distance of a training pair is drawn from a
+/// ring around the start whose bounds move linearly from `[min_distance, max_distance]` to
+/// `[game.min_distance, the field's diagonal]`; from then on pairs follow appendix D. The ring
+/// never reaches into the target circle (its inner bound stays 1 cm beyond `game.target_radius`).
+/// Evaluation pairs never use it. The count is of episodes started by this rollout plus the run's
+/// total when the rollout began, so a resumed run goes on where it was; in the service every actor
+/// walks its own schedule from the learner's total at its start (docs/decisions.md).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Curriculum {
+    /// Episodes until pairs follow appendix D (0: no curriculum).
+    pub episodes: u64,
+    /// The ring's inner bound at the first episode [m].
+    pub min_distance: f64,
+    /// The ring's outer bound at the first episode [m].
+    pub max_distance: f64,
+}
+
+impl Curriculum {
+    /// The ring of distances for a pair drawn after `episode` episodes, on a square field of side
+    /// `size`; `None` once the curriculum is over (appendix D's draw).
+    pub fn ring(&self, episode: u64, game: &GameParams, size: f64) -> Option<(f64, f64)> {
+        if episode >= self.episodes {
+            return None;
+        }
+        let f = episode as f64 / self.episodes as f64;
+        let side = (size - 2.0 * game.field_margin).max(0.0);
+        let diagonal = side * std::f64::consts::SQRT_2;
+        let lo = self.min_distance + f * (game.min_distance - self.min_distance);
+        let hi = self.max_distance + f * (diagonal - self.max_distance);
+        let lo = lo.max(game.target_radius + 0.01);
+        Some((lo, hi.max(lo)))
+    }
+}
+
 /// Where new episodes come from.
 #[derive(Debug, Clone)]
 enum Starts {
@@ -407,24 +444,36 @@ pub struct VecEnv {
     model: ModelConfig,
     terrain: Arc<Terrain>,
     pending: Option<Pending>,
+    /// The training curriculum, if any, and the episodes started under it so far (the run's
+    /// total at the start included).
+    curriculum: Option<Curriculum>,
+    started: u64,
 }
 
 impl VecEnv {
     /// `n` games on `terrain`, started (and restarted when they end) at random starts from `seed`.
-    /// The starts are checked through the oracle on the first steps.
+    /// The starts are checked through the oracle on the first steps. With a `curriculum`, pairs
+    /// are drawn from its ring; `episodes_before` is the run's episode total so far.
     pub fn training(
         method: Method,
         model: &ModelConfig,
         terrain: Arc<Terrain>,
         n: usize,
         seed: u64,
+        curriculum: Option<Curriculum>,
+        episodes_before: u64,
     ) -> Result<Self, AgentError> {
         let tfm = model.build_tfm(method.gait())?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let curriculum = curriculum.filter(|c| c.episodes > 0);
+        let mut started = episodes_before;
         let mut slots = Vec::with_capacity(n.max(1));
         for _ in 0..n.max(1) {
-            let (candidate, draws) = draw_candidate(tfm.robot(), &terrain, model, &mut rng, 0)?;
+            let ring = curriculum.and_then(|c| c.ring(started, &model.game, terrain.size()));
+            let (candidate, draws) =
+                draw_candidate(tfm.robot(), &terrain, model, ring, &mut rng, 0)?;
             slots.push(Slot::Resetting { candidate, draws });
+            started += 1;
         }
         let firsts: Vec<EpisodeStart> = slots
             .iter()
@@ -436,6 +485,8 @@ impl VecEnv {
         let random = Starts::Random(Box::new(rng));
         let mut env = Self::assemble(method, model, terrain, &tfm, &firsts, random)?;
         env.slots = slots;
+        env.curriculum = curriculum;
+        env.started = started;
         Ok(env)
     }
 
@@ -479,6 +530,8 @@ impl VecEnv {
             model: model.clone(),
             terrain,
             pending: None,
+            curriculum: None,
+            started: 0,
         })
     }
 
@@ -733,7 +786,10 @@ impl VecEnv {
     fn end_episode(&mut self, g: usize) -> Result<(), AgentError> {
         self.slots[g] = match self.starts {
             Starts::Fixed => Slot::Finished,
-            Starts::Random(_) => self.redraw(0)?,
+            Starts::Random(_) => {
+                self.started += 1;
+                self.redraw(0)?
+            }
         };
         Ok(())
     }
@@ -744,7 +800,16 @@ impl VecEnv {
             return Ok(Slot::Finished);
         };
         let robot = self.games[0].robot().clone();
-        let (candidate, draws) = draw_candidate(&robot, &self.terrain, &self.model, rng, draws)?;
+        // The episode this draw starts is number `started` (counted when the last one ended).
+        let ring = self.curriculum.and_then(|c| {
+            c.ring(
+                self.started.saturating_sub(1),
+                &self.model.game,
+                self.terrain.size(),
+            )
+        });
+        let (candidate, draws) =
+            draw_candidate(&robot, &self.terrain, &self.model, ring, rng, draws)?;
         Ok(Slot::Resetting { candidate, draws })
     }
 }
@@ -754,13 +819,14 @@ fn draw_candidate(
     robot: &hexgait_core::robot::Robot,
     terrain: &Terrain,
     model: &ModelConfig,
+    ring: Option<(f64, f64)>,
     rng: &mut ChaCha8Rng,
     mut draws: usize,
 ) -> Result<(EpisodeStart, usize), AgentError> {
     let limit = model.game.reset_attempts;
     while draws < limit {
         draws += 1;
-        if let Some(s) = candidate_start(robot, terrain, &model.game, rng) {
+        if let Some(s) = candidate_start_within(robot, terrain, &model.game, ring, rng) {
             return Ok((s, draws));
         }
     }

@@ -37,7 +37,7 @@ use crate::buffer::{ExperienceShape, ReplayBuffer};
 use crate::error::AgentError;
 use crate::periodic::PeriodicEval;
 use crate::policy::Draw;
-use crate::rollout::{Acting, EpisodeEnd, ThreadedTfm, VecEnv};
+use crate::rollout::{Acting, Curriculum, EpisodeEnd, ThreadedTfm, VecEnv};
 use crate::sac::{Learner, SacConfig, UpdateStats};
 use crate::spec::Method;
 
@@ -68,6 +68,13 @@ pub struct TrainConfig {
     pub eval_pairs: usize,
     /// Seed of those pairs (and of the evaluation's stochastic draws).
     pub eval_seed: u64,
+    /// Training episodes of the start-target distance curriculum (0: none, the paper's
+    /// appendix D draw from the first episode; [`Curriculum`]).
+    pub curriculum_episodes: u64,
+    /// The curriculum's shortest start-target distance at its first episode [m].
+    pub curriculum_min_distance: f64,
+    /// The curriculum's longest start-target distance at its first episode [m].
+    pub curriculum_max_distance: f64,
 }
 
 impl Default for TrainConfig {
@@ -84,6 +91,9 @@ impl Default for TrainConfig {
             eval_every_updates: 2000,
             eval_pairs: 10,
             eval_seed: 2,
+            curriculum_episodes: 0,
+            curriculum_min_distance: 0.2,
+            curriculum_max_distance: 0.35,
         }
     }
 }
@@ -110,7 +120,26 @@ impl TrainConfig {
         if self.eval_pairs > 1000 {
             return bad("eval_pairs", "must be at most 1000");
         }
+        let (lo, hi) = (self.curriculum_min_distance, self.curriculum_max_distance);
+        if !(lo.is_finite() && (0.0..=100.0).contains(&lo)) {
+            return bad("curriculum_min_distance", "must be in [0, 100] m");
+        }
+        if !(hi.is_finite() && hi >= lo && hi <= 100.0) {
+            return bad(
+                "curriculum_max_distance",
+                "must be at least curriculum_min_distance and at most 100 m",
+            );
+        }
         Ok(())
+    }
+
+    /// The start-target distance curriculum, when one is set.
+    pub fn curriculum(&self) -> Option<Curriculum> {
+        (self.curriculum_episodes > 0).then_some(Curriculum {
+            episodes: self.curriculum_episodes,
+            min_distance: self.curriculum_min_distance,
+            max_distance: self.curriculum_max_distance,
+        })
     }
 }
 
@@ -624,7 +653,15 @@ impl Trainer {
         let m = meta.method;
         let t = &meta.agent.train;
         let stream = meta.seed ^ meta.counters.episodes.rotate_left(32);
-        let env = VecEnv::training(m, &meta.model, terrain.clone(), t.envs, stream ^ 0x0e57)?;
+        let env = VecEnv::training(
+            m,
+            &meta.model,
+            terrain.clone(),
+            t.envs,
+            stream ^ 0x0e57,
+            t.curriculum(),
+            meta.counters.episodes,
+        )?;
         let oracle = ThreadedTfm::new(meta.model.build_tfm(m.gait())?, t.tfm_threads);
         let buffer = ReplayBuffer::new(ExperienceShape::of(m, &meta.model.game), t.buffer_size)?;
         std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;

@@ -4,7 +4,7 @@
 mod common;
 
 use hexgait_agents::policy::Draw;
-use hexgait_agents::rollout::{Acting, ThreadedTfm, VecEnv};
+use hexgait_agents::rollout::{Acting, Curriculum, ThreadedTfm, VecEnv};
 use hexgait_agents::Method;
 use hexgait_core::game::{Answers, FeasibilityOracle, Ticket};
 use hexgait_core::tfm::{GaitMode, Transition};
@@ -55,6 +55,8 @@ fn env(seed: u64) -> VecEnv {
         common::field(),
         4,
         seed,
+        None,
+        0,
     )
     .unwrap()
 }
@@ -179,4 +181,66 @@ fn polling_with_nothing_in_flight_returns_no_steps() {
     let mut oracle = counting(1);
     assert!(sut.poll(&mut oracle, false).unwrap().unwrap().is_empty());
     assert!(oracle.sent.is_empty());
+}
+
+fn distances(env: &VecEnv) -> Vec<f64> {
+    env.games().iter().map(|g| g.start().distance()).collect()
+}
+
+#[test]
+fn a_curriculum_starts_training_pairs_close_and_ends_in_appendix_d_pairs() {
+    let model = ModelConfig::default();
+    let ring = Curriculum {
+        episodes: 1000,
+        min_distance: 0.2,
+        max_distance: 0.25,
+    };
+    let make = |curriculum, before| {
+        VecEnv::training(
+            Method::HybridMasac,
+            &model,
+            common::field(),
+            6,
+            9,
+            curriculum,
+            before,
+        )
+        .unwrap()
+    };
+    // The first episodes: the ring is still about [0.2, 0.25] m.
+    for d in distances(&make(Some(ring), 0)) {
+        assert!(
+            (0.19..=0.27).contains(&d),
+            "distance {d} m at the curriculum's start"
+        );
+    }
+    // Past its episodes, the draw is appendix D's, draw for draw.
+    let over = distances(&make(Some(ring), 1000));
+    assert_eq!(over, distances(&make(None, 0)));
+    assert!(over.iter().all(|&d| d > model.game.min_distance - 0.01));
+    assert!(over.iter().any(|&d| d > 0.3), "appendix D pairs: {over:?}");
+}
+
+#[test]
+fn a_curriculum_ring_widens_to_appendix_d_bounds() {
+    let game = ModelConfig::default().game;
+    let c = Curriculum {
+        episodes: 100,
+        min_distance: 0.2,
+        max_distance: 0.35,
+    };
+    let size = 2.0;
+    let diagonal = (size - 2.0 * game.field_margin) * std::f64::consts::SQRT_2;
+    let (lo0, hi0) = c.ring(0, &game, size).unwrap();
+    assert_eq!((lo0, hi0), (0.2, 0.35));
+    let (lo, hi) = c.ring(50, &game, size).unwrap();
+    assert!((lo - (0.2 + game.min_distance) / 2.0).abs() < 1e-12);
+    assert!((hi - (0.35 + diagonal) / 2.0).abs() < 1e-12);
+    assert_eq!(c.ring(100, &game, size), None);
+    // Never inside the target circle.
+    let tight = Curriculum {
+        min_distance: 0.0,
+        ..c
+    };
+    assert!(tight.ring(0, &game, size).unwrap().0 > game.target_radius);
 }

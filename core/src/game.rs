@@ -709,14 +709,49 @@ pub fn candidate_start(
     p: &GameParams,
     rng: &mut impl Rng,
 ) -> Option<EpisodeStart> {
+    candidate_start_within(robot, terrain, p, None, rng)
+}
+
+/// Tries for a target in a training curriculum's ring before the draw counts as failed.
+const RING_TRIES: usize = 64;
+
+/// [`candidate_start`], optionally with the start-target distance in `ring = (lo, hi)` [m] (a
+/// training curriculum's; evaluation pairs never use one). In the ring the target is drawn
+/// uniformly by area around the start and redrawn while it falls off the field, so it is uniform
+/// over the part of the field in the ring: with `lo = min_distance` and `hi` at least the field's
+/// diagonal this is appendix D's distribution again. `None` keeps appendix D's draw and its random
+/// stream exactly.
+pub fn candidate_start_within(
+    robot: &Robot,
+    terrain: &Terrain,
+    p: &GameParams,
+    ring: Option<(f64, f64)>,
+    rng: &mut impl Rng,
+) -> Option<EpisodeStart> {
     let size = terrain.size();
     let lo = p.field_margin.min(size / 2.0);
     let hi = (size - p.field_margin).max(lo + 1e-9);
     let s = Point2::new(rng.random_range(lo..hi), rng.random_range(lo..hi));
-    let t = Point2::new(rng.random_range(lo..hi), rng.random_range(lo..hi));
-    if (s - t).norm() <= p.min_distance {
-        return None;
-    }
+    let t = match ring {
+        None => {
+            let t = Point2::new(rng.random_range(lo..hi), rng.random_range(lo..hi));
+            if (s - t).norm() <= p.min_distance {
+                return None;
+            }
+            t
+        }
+        Some((r_lo, r_hi)) => {
+            let (r_lo, r_hi) = (r_lo.max(0.0), r_hi.max(r_lo.max(0.0) + 1e-9));
+            let inside = |x: f64| (lo..=hi).contains(&x);
+            (0..RING_TRIES).find_map(|_| {
+                let u: f64 = rng.random_range(0.0..1.0);
+                let r = (r_lo * r_lo + u * (r_hi * r_hi - r_lo * r_lo)).sqrt();
+                let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+                let t = Point2::new(s.x + r * a.cos(), s.y + r * a.sin());
+                (inside(t.x) && inside(t.y)).then_some(t)
+            })?
+        }
+    };
     let stance = stance_at(
         robot,
         terrain,

@@ -6,8 +6,8 @@ use std::sync::Arc;
 
 use hexgait_core::astar::{AstarParams, Planner};
 use hexgait_core::game::{
-    random_action, sample_start, ActionLayout, Game, HybridAction, KinematicShare, LegAction,
-    Phase, SwingReference, OBS_DIM,
+    candidate_start_within, random_action, sample_start, ActionLayout, Game, HybridAction,
+    KinematicShare, LegAction, Phase, SwingReference, OBS_DIM,
 };
 use hexgait_core::metrics::evaluation_pairs;
 use hexgait_core::robot::{LegId, LEGS};
@@ -388,4 +388,66 @@ fn local_piles_are_the_k_nearest_tops_to_each_legs_swing_reference_nearest_first
     assert!(ObservationMode::parse("both")
         .unwrap_err()
         .contains("paper"));
+}
+
+#[test]
+fn a_curriculum_ring_keeps_the_start_target_distance_in_it_and_the_target_on_the_field() {
+    let (cfg, tfm, terrain) = setup(EnvKind::E3, 150, 1);
+    let p = &cfg.game;
+    let (lo, hi) = (0.2, 0.27);
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut got = 0;
+    for _ in 0..400 {
+        let Some(s) = candidate_start_within(tfm.robot(), &terrain, p, Some((lo, hi)), &mut rng)
+        else {
+            continue;
+        };
+        got += 1;
+        // The body is placed on the piles near the drawn start, so measure from the draw's
+        // centre as the game does: the distance the episode starts with.
+        let d = s.distance();
+        assert!(
+            d >= lo - 0.05 && d <= hi + 0.05,
+            "distance {d} outside the ring"
+        );
+        for v in [s.target.x, s.target.y] {
+            assert!(v >= p.field_margin - 1e-12 && v <= terrain.size() - p.field_margin + 1e-12);
+        }
+    }
+    assert!(got > 100, "only {got} of 400 draws found a stance");
+}
+
+#[test]
+fn a_ring_from_min_distance_to_the_diagonal_draws_pairs_as_appendix_d_does() {
+    let (cfg, tfm, terrain) = setup(EnvKind::E1, 300, 1);
+    let p = &cfg.game;
+    let diagonal = (terrain.size() - 2.0 * p.field_margin) * std::f64::consts::SQRT_2;
+    let distances = |ring: Option<(f64, f64)>, seed: u64| {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut d: Vec<f64> = (0..3000)
+            .filter_map(|_| candidate_start_within(tfm.robot(), &terrain, p, ring, &mut rng))
+            .map(|s| s.distance())
+            .collect();
+        d.sort_by(f64::total_cmp);
+        d
+    };
+    let plain = distances(None, 11);
+    let ring = distances(Some((p.min_distance, diagonal)), 12);
+    assert!(plain.len() > 500 && ring.len() > 500);
+    for q in [0.1, 0.25, 0.5, 0.75, 0.9] {
+        let a = plain[(q * plain.len() as f64) as usize];
+        let b = ring[(q * ring.len() as f64) as usize];
+        assert!(
+            (a - b).abs() < 0.03,
+            "quantile {q}: appendix D {a:.3} m, ring {b:.3} m"
+        );
+    }
+    // And the plain draw is the ring-less one, draw for draw.
+    let mut r1 = ChaCha8Rng::seed_from_u64(3);
+    let mut r2 = ChaCha8Rng::seed_from_u64(3);
+    for _ in 0..50 {
+        let a = hexgait_core::game::candidate_start(tfm.robot(), &terrain, p, &mut r1);
+        let b = candidate_start_within(tfm.robot(), &terrain, p, None, &mut r2);
+        assert_eq!(a.map(|s| s.target), b.map(|s| s.target));
+    }
 }

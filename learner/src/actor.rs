@@ -534,7 +534,15 @@ fn rollout(
         (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
     });
     let stream = meta.seed ^ salt;
-    let mut env = VecEnv::training(method, &meta.model, terrain, opts.envs.max(1), stream)?;
+    let mut env = VecEnv::training(
+        method,
+        &meta.model,
+        terrain,
+        opts.envs.max(1),
+        stream,
+        meta.agent.train.curriculum(),
+        meta.counters.episodes,
+    )?;
     let tfm = meta
         .model
         .build_tfm(method.gait())

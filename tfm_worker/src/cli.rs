@@ -22,6 +22,11 @@ pub struct WorkerArgs {
     /// After a request, look for the next one this long before sleeping [microseconds].
     #[arg(long, default_value_t = 50)]
     pub spin_us: u64,
+    /// iceoryx2's folder (default: iceoryx2's own, `/tmp/iceoryx2/`). Workers and actors that
+    /// name another root share nothing with these, as if on another machine; the actors of this
+    /// pool name the same one (`hexgait actor --ipc-root`).
+    #[arg(long, value_name = "DIR", env = "HEXGAIT_IPC_ROOT")]
+    pub ipc_root: Option<std::path::PathBuf>,
     /// Write the counters to this file every second, as JSON `{"requests", "transitions",
     /// "refused"}` (through a rename, so a reader never sees half a file); `hexgait up` reads
     /// them for its live view.
@@ -48,6 +53,7 @@ pub fn run(args: &WorkerArgs) -> Result<(), WorkerError> {
         max_models: args.max_models,
         handle_signals: true,
         spin: Duration::from_micros(args.spin_us),
+        ipc_root: args.ipc_root.clone(),
         ..WorkerOptions::new(args.group.clone(), args.id)
     };
     let stop = AtomicBool::new(false);

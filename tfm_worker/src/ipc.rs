@@ -72,14 +72,53 @@ pub fn check_group(group: &str) -> Result<(), String> {
     }
 }
 
-/// A node named `name`. With `handle_signals`, iceoryx2 catches SIGINT and SIGTERM and the
-/// program asks [`Node::wait`] whether to stop; without, signals are left to the program.
-pub fn node(name: &str, handle_signals: bool) -> Result<Node<ipc::Service>, IpcError> {
+/// iceoryx2's configuration with its folder at `root` (`None`: iceoryx2's own, `/tmp/iceoryx2/`
+/// with the prefix `iox2_`, unless an `iceoryx2.toml` says otherwise). With a root, the files
+/// under `/dev/shm` get a prefix made from the root too, so processes that name different roots
+/// share nothing, as if on different machines; a worker and its actors must name the same one.
+pub fn config(root: Option<&std::path::Path>) -> Result<Config, IpcError> {
+    let mut c = Config::global_config().clone();
+    let Some(root) = root else {
+        return Ok(c);
+    };
+    let bad = |why: String| IpcError {
+        what: format!("the iceoryx2 root {}", root.display()),
+        detail: why,
+    };
+    std::fs::create_dir_all(root).map_err(|e| bad(e.to_string()))?;
+    let abs = std::fs::canonicalize(root).map_err(|e| bad(e.to_string()))?;
+    let mut text = abs
+        .to_str()
+        .ok_or_else(|| bad("not UTF-8".into()))?
+        .to_string();
+    if !text.ends_with('/') {
+        text.push('/');
+    }
+    let path = Path::new(text.as_bytes()).map_err(|e| bad(format!("{e:?}")))?;
+    c.global.set_root_path(&path);
+    let hash = text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
+    });
+    let prefix = format!("hx{:012x}_", hash & 0xffff_ffff_ffff);
+    c.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| bad(format!("{e:?}")))?;
+    Ok(c)
+}
+
+/// A node named `name`, in the iceoryx2 folder `root` ([`config`]). With `handle_signals`,
+/// iceoryx2 catches SIGINT and SIGTERM and the program asks [`Node::wait`] whether to stop;
+/// without, signals are left to the program.
+pub fn node(
+    name: &str,
+    handle_signals: bool,
+    root: Option<&std::path::Path>,
+) -> Result<Node<ipc::Service>, IpcError> {
+    let config = config(root)?;
     let name: NodeName = name
         .try_into()
         .map_err(|e| ipc_err(format!("node name {name:?}"))(&e))?;
     NodeBuilder::new()
         .name(&name)
+        .config(&config)
         .signal_handling_mode(if handle_signals {
             SignalHandlingMode::HandleTerminationRequests
         } else {

@@ -40,6 +40,8 @@ use crate::wire::{encode_check, Reply, Request, TfmSpec, MAX_BATCH};
 pub struct PoolOptions {
     /// The workers' group.
     pub group: String,
+    /// The iceoryx2 folder the workers use (`hexgait tfm-worker --ipc-root`; `None`: the default).
+    pub ipc_root: Option<std::path::PathBuf>,
     /// Workers `0..workers` of the group.
     pub workers: u32,
     /// Parts per live worker a batch is cut into.
@@ -64,6 +66,7 @@ impl PoolOptions {
     pub fn new(group: impl Into<String>, workers: u32) -> Self {
         Self {
             group: group.into(),
+            ipc_root: None,
             workers,
             parts_per_worker: 1,
             request_timeout: Duration::from_secs(30),
@@ -194,7 +197,11 @@ impl TfmPool {
                 ),
             });
         }
-        let node = ipc::node(&format!("hexgait-tfm-client-{}", std::process::id()), false)?;
+        let node = ipc::node(
+            &format!("hexgait-tfm-client-{}", std::process::id()),
+            false,
+            opts.ipc_root.as_deref(),
+        )?;
         // A crashed process with this pid may have left a listener on this pool's wake name.
         node.try_cleanup_dead_nodes();
         static POOLS: AtomicU64 = AtomicU64::new(0);

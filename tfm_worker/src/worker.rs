@@ -24,6 +24,9 @@ use crate::wire::{fingerprint, Reply, Request, TfmSpec};
 pub struct WorkerOptions {
     /// The pool's name (part of the service names; actors name the same group).
     pub group: String,
+    /// The iceoryx2 folder ([`crate::ipc::config`]; `None`: iceoryx2's default). Actors name the
+    /// same one.
+    pub ipc_root: Option<std::path::PathBuf>,
     /// This worker's index in the pool (`0..M`).
     pub id: u32,
     /// Models kept at once (one per distinct robot/TFM configuration its clients use).
@@ -42,6 +45,7 @@ impl WorkerOptions {
     pub fn new(group: impl Into<String>, id: u32) -> Self {
         Self {
             group: group.into(),
+            ipc_root: None,
             id,
             max_models: 8,
             idle_check: Duration::from_millis(100),
@@ -220,6 +224,7 @@ pub fn serve(
     let node = ipc::node(
         &format!("hexgait-tfm-worker-{}-{}", opts.group, opts.id),
         opts.handle_signals,
+        opts.ipc_root.as_deref(),
     )?;
     // A worker killed before this one (same id) left its ports behind: remove them first.
     node.try_cleanup_dead_nodes();

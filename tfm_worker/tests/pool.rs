@@ -42,7 +42,7 @@ impl Worker {
             thread: Some(thread),
         };
         // Ready once its service has a server.
-        let node = ipc::node("hexgait-test-probe", false).unwrap();
+        let node = ipc::node("hexgait-test-probe", false, None).unwrap();
         let deadline = Instant::now() + Duration::from_secs(10);
         while Instant::now() < deadline {
             if let Ok(rr) = ipc::request_response(&node, group, id, false) {
@@ -137,7 +137,7 @@ fn many_batches_in_flight_each_get_their_own_answers() {
 
 /// Sends raw bytes to worker 0 of `group` and reads the reply.
 fn raw_request(group: &str, bytes: &[u8]) -> Reply {
-    let node = ipc::node("hexgait-test-raw", false).unwrap();
+    let node = ipc::node("hexgait-test-raw", false, None).unwrap();
     let rr = ipc::request_response(&node, group, 0, false).unwrap();
     let wake = ipc::wake(&node, group, 0, false).unwrap();
     let client = rr
