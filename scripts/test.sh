@@ -43,3 +43,11 @@ echo "== cargo clippy"
 cargo clippy --workspace --all-targets --locked -- -D warnings
 echo "== cargo test"
 cargo test --workspace --release --locked
+echo "== deploy/smoke.sh (the image and the compose cluster in real containers, about 2 minutes)"
+if [ -n "${HEXGAIT_SKIP_SMOKE:-}" ]; then
+  echo "test.sh: HEXGAIT_SKIP_SMOKE is set: the container smoke test SKIPPED"
+elif { command -v docker >/dev/null 2>&1 && docker info >/dev/null 2>&1; } || [ "$(id -u)" = 0 ]; then
+  deploy/smoke.sh
+else
+  echo "test.sh: no Docker engine and not root (podman is installed and run as root): the container smoke test SKIPPED"
+fi
