@@ -247,15 +247,19 @@ pub fn plan(cfg: &ModelConfig, a: &PlanArgs) -> Result<()> {
     Ok(())
 }
 
-/// One `Plan` call (over TLS when `tls` is given).
-pub async fn request_plan(
+/// A channel to `server` (TLS with `tls`; 10 s to connect) and the interceptor that adds
+/// `Authorization: Bearer TOKEN` to every call when a token is given.
+async fn authorized(
     server: &str,
     token: Option<&str>,
     tls: Option<&ClientTls>,
-    req: pb::PlanRequest,
-) -> Result<pb::PlanReply> {
+) -> Result<(
+    tonic::transport::Channel,
+    impl FnMut(tonic::Request<()>) -> std::result::Result<tonic::Request<()>, tonic::Status> + Clone,
+)> {
     let channel = hexgait_learner::server::endpoint_for(server, tls)
         .map_err(anyhow::Error::msg)?
+        .connect_timeout(std::time::Duration::from_secs(10))
         .connect()
         .await
         .with_context(|| format!("connecting to {server}"))?;
@@ -263,16 +267,24 @@ pub async fn request_plan(
         .map(|t| format!("Bearer {t}").parse())
         .transpose()
         .context("the token must be printable ASCII")?;
-    let mut client = pb::planner_client::PlannerClient::with_interceptor(
-        channel,
-        move |mut r: tonic::Request<()>| {
-            if let Some(a) = &auth {
-                r.metadata_mut().insert("authorization", a.clone());
-            }
-            Ok(r)
-        },
-    )
-    .max_decoding_message_size(MAX_MESSAGE_BYTES);
+    Ok((channel, move |mut r: tonic::Request<()>| {
+        if let Some(a) = &auth {
+            r.metadata_mut().insert("authorization", a.clone());
+        }
+        Ok(r)
+    }))
+}
+
+/// One `Plan` call (over TLS when `tls` is given).
+pub async fn request_plan(
+    server: &str,
+    token: Option<&str>,
+    tls: Option<&ClientTls>,
+    req: pb::PlanRequest,
+) -> Result<pb::PlanReply> {
+    let (channel, auth) = authorized(server, token, tls).await?;
+    let mut client = pb::planner_client::PlannerClient::with_interceptor(channel, auth)
+        .max_decoding_message_size(MAX_MESSAGE_BYTES);
     match client.plan(req).await {
         Ok(r) => Ok(r.into_inner()),
         Err(s) => bail!(
@@ -1004,25 +1016,8 @@ pub fn status(
     as_json: bool,
 ) -> Result<()> {
     let s = runtime()?.block_on(async {
-        let channel = hexgait_learner::server::endpoint_for(server, tls)
-            .map_err(anyhow::Error::msg)?
-            .connect_timeout(std::time::Duration::from_secs(10))
-            .connect()
-            .await
-            .with_context(|| format!("connecting to {server}"))?;
-        let auth: Option<MetadataValue<_>> = token
-            .map(|t| format!("Bearer {t}").parse())
-            .transpose()
-            .context("the token must be printable ASCII")?;
-        let mut client = pb::learner_client::LearnerClient::with_interceptor(
-            channel,
-            move |mut r: tonic::Request<()>| {
-                if let Some(a) = &auth {
-                    r.metadata_mut().insert("authorization", a.clone());
-                }
-                Ok(r)
-            },
-        );
+        let (channel, auth) = authorized(server, token, tls).await?;
+        let mut client = pb::learner_client::LearnerClient::with_interceptor(channel, auth);
         match client.status(pb::StatusRequest {}).await {
             Ok(r) => Ok(r.into_inner()),
             Err(s) => bail!("Status refused: {:?}: {}", s.code(), s.message()),

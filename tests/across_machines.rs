@@ -8,27 +8,14 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use common::{wait_until, Proc};
 
 use hexgait_proto::v1 as pb;
 
 const TOKEN: &str = "across-machines-t0ken";
-
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-impl Proc {
-    fn alive(&mut self) -> bool {
-        self.0.try_wait().unwrap().is_none()
-    }
-}
 
 /// One simulated machine: its own iceoryx2 root, two TFM workers, one actor.
 struct Machine {
@@ -138,30 +125,10 @@ fn delivered(s: &pb::StatusReply, id: &str) -> u64 {
         .map_or(0, |a| a.transitions)
 }
 
-fn wait_until<T>(what: &str, within: Duration, mut f: impl FnMut() -> Option<T>) -> T {
-    let t0 = Instant::now();
-    loop {
-        if let Some(v) = f() {
-            return v;
-        }
-        assert!(t0.elapsed() < within, "timed out waiting for {what}");
-        std::thread::sleep(Duration::from_millis(200));
-    }
-}
-
 #[test]
 fn two_actor_machines_with_their_own_shared_memory_train_one_learner_and_one_survives_the_other_dying(
 ) {
-    let dir = std::env::temp_dir().join(format!("hexgait-across-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    std::fs::write(
-        dir.join("agent.json"),
-        r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
-            "train": {"warmup": 100, "update_ratio": 0.1, "buffer_size": 100000,
-                      "torch_threads": 1, "checkpoint_secs": 2}}"#,
-    )
-    .unwrap();
+    let dir = common::tiny_run_dir("across", "machines");
     let mut child = common::learner_command(&dir, "127.0.0.1:0", false, &["--token", TOKEN])
         .stderr(Stdio::null())
         .spawn()

@@ -7,9 +7,10 @@ mod common;
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use common::Proc;
 use hexgait_learner::replay_log::{LogOptions, ReplayLog};
 use hexgait_proto::v1 as pb;
 
@@ -18,26 +19,7 @@ fn bin() -> &'static str {
 }
 
 fn root(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("hexgait-cluster-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    std::fs::write(
-        d.join("agent.json"),
-        r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
-            "train": {"warmup": 100, "update_ratio": 0.1, "buffer_size": 100000,
-                      "torch_threads": 1, "checkpoint_secs": 2}}"#,
-    )
-    .unwrap();
-    d
-}
-
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
+    common::tiny_run_dir("cluster", name)
 }
 
 /// Starts `hexgait learner` in `dir/run`, on `listen`; returns it and its address.

@@ -4,32 +4,11 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
-use std::time::{Duration, Instant};
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+use std::time::Duration;
 
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn root(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("hexgait-roles-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    std::fs::write(
-        d.join("agent.json"),
-        r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
-            "train": {"warmup": 100, "update_ratio": 0.1, "buffer_size": 100000,
-                      "torch_threads": 1, "checkpoint_secs": 2}}"#,
-    )
-    .unwrap();
-    d
-}
+use common::{wait_until, Proc};
 
 fn learner(dir: &Path, extra: &[&str]) -> (Proc, String) {
     let mut child = common::learner_command(dir, "127.0.0.1:0", false, extra)
@@ -80,20 +59,9 @@ fn workers_of(group: &str) -> Vec<u32> {
     pids
 }
 
-fn wait_until<T>(what: &str, within: Duration, mut f: impl FnMut() -> Option<T>) -> T {
-    let t0 = Instant::now();
-    loop {
-        if let Some(v) = f() {
-            return v;
-        }
-        assert!(t0.elapsed() < within, "timed out waiting for {what}");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
-
 #[test]
 fn health_and_status_answer_for_a_live_learner_and_fail_clearly_otherwise() {
-    let dir = root("health");
+    let dir = common::tiny_run_dir("roles", "health");
     let (mut l, addr) = learner(&dir, &["--token", "s3cret"]);
     // Health needs no token (probes carry none).
     let ok = hexgait(&["health", "--server", &addr]);
@@ -147,7 +115,7 @@ fn health_and_status_answer_for_a_live_learner_and_fail_clearly_otherwise() {
 
 #[test]
 fn an_actor_spawning_its_tfm_workers_restarts_one_that_dies_and_stops_them_when_done() {
-    let dir = root("spawn");
+    let dir = common::tiny_run_dir("roles", "spawn");
     let (_l, addr) = learner(&dir, &[]);
     let group = format!("roles-{}", std::process::id());
     let ipc = dir.join("iceoryx2");

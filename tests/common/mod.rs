@@ -4,6 +4,7 @@
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
 
 /// `hexgait learner` on E1/300 into `dir/run`, listening on `listen`, publishing every 5
 /// updates; a new run takes `dir/agent.json`, `resume` continues the one there. Stdout is piped
@@ -44,4 +45,49 @@ pub fn rt() -> tokio::runtime::Runtime {
         .enable_all()
         .build()
         .unwrap()
+}
+
+/// A child process killed (and reaped) when dropped.
+pub struct Proc(pub Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+impl Proc {
+    /// Not exited yet.
+    pub fn alive(&mut self) -> bool {
+        self.0.try_wait().unwrap().is_none()
+    }
+}
+
+/// A fresh folder `TMP/hexgait-PREFIX-PID-NAME` with `agent.json`: tiny networks, a short
+/// warm-up, checkpoints every 2 s (for [`learner_command`]).
+pub fn tiny_run_dir(prefix: &str, name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("hexgait-{prefix}-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::write(
+        d.join("agent.json"),
+        r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
+            "train": {"warmup": 100, "update_ratio": 0.1, "buffer_size": 100000,
+                      "torch_threads": 1, "checkpoint_secs": 2}}"#,
+    )
+    .unwrap();
+    d
+}
+
+/// Polls `f` every 100 ms until it gives a value; panics after `within`, naming `what`.
+pub fn wait_until<T>(what: &str, within: Duration, mut f: impl FnMut() -> Option<T>) -> T {
+    let t0 = Instant::now();
+    loop {
+        if let Some(v) = f() {
+            return v;
+        }
+        assert!(t0.elapsed() < within, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
 }
