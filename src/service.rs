@@ -502,8 +502,8 @@ pub fn learner(model: &ModelConfig, a: &LearnerArgs) -> Result<()> {
 }
 
 /// `hexgait actor`: plays the learner's run and streams transitions to it until Ctrl-C, SIGTERM
-/// or `--max-transitions`; then delivers what is spooled (up to 30 s).
-/// `hexgait actor`. With `spawn_workers`, the actor first starts its TFM workers
+/// or `--max-transitions`; then delivers what is spooled (up to 30 s). With `spawn_workers`, the
+/// actor first starts its TFM workers
 /// (`--tfm-workers`, of its `--tfm-group` and `--ipc-root`) as child processes, starts again one
 /// that dies, and stops them once it is done: one container or machine then holds an actor and
 /// only its own workers (`deploy/compose.yaml`).
@@ -524,15 +524,8 @@ pub fn actor(opts: hexgait_learner::actor::ActorOptions, spawn_workers: bool) ->
             use std::sync::atomic::Ordering;
             while !done.load(Ordering::SeqCst) {
                 for w in &mut workers {
-                    if !w.alive() {
-                        w.restarts += 1;
-                        eprintln!(
-                            "actor: {} exited; starting it again (restart {})",
-                            w.name, w.restarts
-                        );
-                        if let Err(e) = w.spawn(None) {
-                            eprintln!("actor: {}: {e:#}", w.name);
-                        }
+                    if let Err(e) = w.revive_worker("actor") {
+                        eprintln!("actor: {}: {e:#}", w.name);
                     }
                 }
                 std::thread::sleep(std::time::Duration::from_millis(500));
@@ -657,6 +650,26 @@ impl Role {
             .is_some_and(|c| matches!(c.try_wait(), Ok(None)))
     }
 
+    /// Starts a TFM worker role again when it died, up to [`WORKER_RESTARTS`] times; after
+    /// that it stays down (its actors go on with the other workers, or fail as unavailable).
+    /// `who` starts the log lines.
+    fn revive_worker(&mut self, who: &str) -> Result<()> {
+        if self.child.is_none() || self.alive() {
+            return Ok(());
+        }
+        if self.restarts >= WORKER_RESTARTS {
+            eprintln!(
+                "{who}: {} died {WORKER_RESTARTS} times; not starting it again",
+                self.name
+            );
+            self.child = None;
+            return Ok(());
+        }
+        self.restarts += 1;
+        eprintln!("{who}: {} died; restarting it", self.name);
+        self.spawn(None)
+    }
+
     /// Sends SIGTERM.
     fn signal_term(&mut self) {
         if let Some(c) = self.child.as_mut() {
@@ -683,6 +696,14 @@ impl Role {
     }
 }
 
+/// Restarts of one TFM worker before `up` or an actor leaves it down.
+const WORKER_RESTARTS: u32 = 10;
+
+/// Where TFM worker `i` writes its counters (`--stats`) under `dir`.
+fn worker_stats_file(dir: &Path, i: u32) -> PathBuf {
+    dir.join(format!("worker-{i}.json"))
+}
+
 /// TFM workers `0..n` of `group` as roles (`hexgait tfm-worker`), in the iceoryx2 folder
 /// `ipc_root`, each writing its counters to `stats_dir/worker-K.json` when given.
 fn worker_roles(
@@ -703,7 +724,7 @@ fn worker_roles(
             if let Some(d) = stats_dir {
                 args.extend([
                     "--stats".into(),
-                    d.join(format!("worker-{i}.json")).display().to_string(),
+                    worker_stats_file(d, i).display().to_string(),
                 ]);
             }
             if let Some(r) = ipc_root {
@@ -881,7 +902,7 @@ pub fn up(a: &UpArgs) -> Result<()> {
                 .enumerate()
                 .map(|(i, (w, rate))| {
                     let c: serde_json::Value =
-                        std::fs::read_to_string(stats_dir.join(format!("worker-{i}.json")))
+                        std::fs::read_to_string(worker_stats_file(&stats_dir, i as u32))
                             .ok()
                             .and_then(|t| serde_json::from_str(&t).ok())
                             .unwrap_or_default();
@@ -954,20 +975,7 @@ pub fn up(a: &UpArgs) -> Result<()> {
             }
         }
         for w in &mut workers {
-            if w.child.is_some() && !w.alive() {
-                if w.restarts >= 10 {
-                    // The actors go on with the other workers (or fail as unavailable).
-                    eprintln!(
-                        "hexgait up: {} died 10 times; not starting it again",
-                        w.name
-                    );
-                    w.child = None;
-                    continue;
-                }
-                w.restarts += 1;
-                eprintln!("hexgait up: {} died; restarting it", w.name);
-                w.spawn(None)?;
-            }
+            w.revive_worker("hexgait up")?;
         }
         std::thread::sleep(std::time::Duration::from_millis(500));
     }

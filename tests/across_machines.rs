@@ -176,11 +176,9 @@ fn two_actor_machines_with_their_own_shared_memory_train_one_learner_and_one_sur
         "a dead machine delivers nothing more"
     );
     assert!(s1.transitions_received >= a0 + delivered(&s1, "machine-b"));
-    let cb1 = wait_until("B's workers to go on", Duration::from_secs(30), || {
-        let c = b.checked();
-        (c.iter().sum::<u64>() > cb.iter().sum::<u64>()).then_some(c)
+    wait_until("B's workers to go on", Duration::from_secs(30), || {
+        (b.checked().iter().sum::<u64>() > cb.iter().sum::<u64>()).then_some(())
     });
-    assert!(cb1.iter().sum::<u64>() > cb.iter().sum::<u64>());
     // The learner sees A's stream closed and B's open.
     let s2 = wait_until("A's stream to close", Duration::from_secs(60), || {
         let s = status(&addr);

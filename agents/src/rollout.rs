@@ -465,7 +465,6 @@ impl VecEnv {
     ) -> Result<Self, AgentError> {
         let tfm = model.build_tfm(method.gait())?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let curriculum = curriculum.filter(|c| c.episodes > 0);
         let mut started = episodes_before;
         let mut slots = Vec::with_capacity(n.max(1));
         for _ in 0..n.max(1) {

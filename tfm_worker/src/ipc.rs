@@ -96,9 +96,7 @@ pub fn config(root: Option<&std::path::Path>) -> Result<Config, IpcError> {
     }
     let path = Path::new(text.as_bytes()).map_err(|e| bad(format!("{e:?}")))?;
     c.global.set_root_path(&path);
-    let hash = text.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-        (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
-    });
+    let hash = crate::wire::fingerprint(text.as_bytes());
     let prefix = format!("hx{:012x}_", hash & 0xffff_ffff_ffff);
     c.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| bad(format!("{e:?}")))?;
     Ok(c)
