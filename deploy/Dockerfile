@@ -36,6 +36,8 @@ RUN groupadd --gid 10001 hexgait \
 COPY --from=binary /out/bin/hexgait /usr/local/bin/hexgait
 COPY --from=binary /out/lib/ /usr/local/lib/hexgait/
 ENV LD_LIBRARY_PATH=/usr/local/lib/hexgait
+# glibc's allocator keeps freed tensor memory (fewer page faults per update; docs/decisions.md).
+ENV MALLOC_MMAP_THRESHOLD_=33554432 MALLOC_TRIM_THRESHOLD_=268435456
 USER 10001:10001
 WORKDIR /data
 EXPOSE 50051

@@ -12,5 +12,10 @@ if ! command -v cargo >/dev/null 2>&1; then
   exit 1
 fi
 ./scripts/libtorch.sh >/dev/null
+# glibc's allocator: keep freed tensor memory in the heap instead of returning it to the kernel
+# after every update (a batch-1024 update then takes 17x fewer page faults and about 6% less
+# time; docs/decisions.md). Inherited by the roles `hexgait run` starts. Set them to override.
+export MALLOC_MMAP_THRESHOLD_="${MALLOC_MMAP_THRESHOLD_:-33554432}"
+export MALLOC_TRIM_THRESHOLD_="${MALLOC_TRIM_THRESHOLD_:-268435456}"
 cargo build --release --locked --bin hexgait
 exec ./target/release/hexgait run "$@"

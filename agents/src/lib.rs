@@ -8,6 +8,7 @@
 //! - [`sac`]: the [`sac::Learner`], its losses (eq. 4, 8-11) and target networks;
 //! - [`buffer`]: the replay buffer, plain data in and tensor batches out;
 //! - [`spec`]: each [`spec::Method`]'s observations and how its outputs drive the game;
+//! - [`returns`]: n-step returns folded from one game's transitions;
 //! - [`rollout`]: games stepped in lockstep against any [`hexgait_core::game::FeasibilityOracle`];
 //! - [`train`]: the single-process trainer, checkpoints, resume and fine-tuning.
 //!
@@ -22,6 +23,7 @@ pub mod error;
 pub mod nets;
 pub mod periodic;
 pub mod policy;
+pub mod returns;
 pub mod rollout;
 pub mod sac;
 pub mod spec;

@@ -54,9 +54,15 @@ impl MultiLinear {
         }
     }
 
-    /// `x`: `[N, B, in]` to `[N, B, out]`.
+    /// `x`: `[N, B, in]` to `[N, B, out]`, the bias added inside the batched product
+    /// (`baddbmm`: one kernel, no separate add and its temporary). Other ranks broadcast as
+    /// `matmul` does.
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        x.matmul(&self.w) + &self.b
+        if x.dim() == 3 {
+            self.b.baddbmm(x, &self.w, 1.0, 1.0)
+        } else {
+            x.matmul(&self.w) + &self.b
+        }
     }
 }
 
@@ -318,6 +324,28 @@ impl Critic {
 mod tests {
     use super::*;
     use approx::assert_relative_eq;
+
+    #[test]
+    fn multi_linear_applies_each_agents_layer_and_its_bias_gradient_sums_over_the_batch() {
+        tch::manual_seed(3);
+        let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+        let sut = MultiLinear::new(&(vs.root() / "l"), 2, 3, 4);
+        let x = Tensor::randn([2, 5, 3], (Kind::Float, tch::Device::Cpu));
+        let y = sut.forward(&x);
+        for agent in 0..2 {
+            let want = x.get(agent).mm(&sut.w.get(agent)) + sut.b.get(agent);
+            assert!(y.get(agent).allclose(&want, 1e-5, 1e-6, false));
+        }
+        y.sum(Kind::Float).backward();
+        let db = sut.b.grad();
+        assert_eq!(db.size(), vec![2, 1, 4]);
+        assert!(db.allclose(
+            &Tensor::full([2, 1, 4], 5.0, (Kind::Float, tch::Device::Cpu)),
+            0.0,
+            0.0,
+            false
+        ));
+    }
 
     fn shape(n: i64) -> NetShape {
         NetShape {

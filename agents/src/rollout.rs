@@ -37,6 +37,7 @@ use hexgait_core::ModelConfig;
 use crate::buffer::Experience;
 use crate::error::AgentError;
 use crate::policy::{Draw, PolicyRef};
+use crate::returns::NStepReturns;
 use crate::spec::Method;
 
 /// How the games' actions are chosen in one [`VecEnv::submit`].
@@ -395,8 +396,10 @@ enum Slot {
 pub struct EnvStep {
     /// Index of the game.
     pub game: usize,
-    /// The transition, for the replay buffer.
-    pub experience: Experience,
+    /// The transitions this step completed, for the replay buffer: with one-step returns the
+    /// step's own; with n-step returns ([`VecEnv::with_returns`]) the one from `n - 1` steps
+    /// back, none yet, or at the target the rest of the episode's.
+    pub experiences: Vec<Experience>,
     /// Set when the episode ended with this step.
     pub finished: Option<EpisodeRecord>,
     /// Whether the feasibility model accepted the transition.
@@ -448,6 +451,8 @@ pub struct VecEnv {
     /// total at the start included).
     curriculum: Option<Curriculum>,
     started: u64,
+    /// Each game's window of n-step returns.
+    returns: Vec<NStepReturns>,
 }
 
 impl VecEnv {
@@ -531,7 +536,16 @@ impl VecEnv {
             pending: None,
             curriculum: None,
             started: 0,
+            returns: vec![NStepReturns::new(1, 1.0)?; starts.len()],
         })
+    }
+
+    /// Gives every game's transitions as `n`-step returns with discount `gamma`
+    /// ([`crate::returns`]); `n = 1`, the default, gives each step's own transition.
+    pub fn with_returns(mut self, n: usize, gamma: f64) -> Result<Self, AgentError> {
+        let r = NStepReturns::new(n, gamma)?;
+        self.returns = vec![r; self.games.len()];
+        Ok(self)
     }
 
     /// The games.
@@ -729,16 +743,19 @@ impl VecEnv {
                 total_reward: Some(self.games[g].total_reward()),
                 success: outcome.success,
             });
+            let experience = Experience {
+                obs: p.obs[row * per_obs..(row + 1) * per_obs].to_vec(),
+                option: p.options[row * n..(row + 1) * n].to_vec(),
+                action: p.actions[row * n * c..(row + 1) * n * c].to_vec(),
+                reward: m.rewards(&outcome.rewards),
+                next_obs,
+                terminal: outcome.success,
+            };
+            let mut experiences = Vec::with_capacity(1);
+            self.returns[g].push(experience, outcome.done, &mut experiences);
             out.push(EnvStep {
                 game: g,
-                experience: Experience {
-                    obs: p.obs[row * per_obs..(row + 1) * per_obs].to_vec(),
-                    option: p.options[row * n..(row + 1) * n].to_vec(),
-                    action: p.actions[row * n * c..(row + 1) * n * c].to_vec(),
-                    reward: m.rewards(&outcome.rewards),
-                    next_obs,
-                    terminal: outcome.success,
-                },
+                experiences,
                 finished,
                 feasible: verdict.feasible,
                 end,

@@ -60,6 +60,10 @@ pub struct SacConfig {
     /// takes (true), or every option's (false; the other option's numbers are then noise that
     /// the game never uses).
     pub critic_mask: bool,
+    /// Steps of the critic's return (1: Algorithm 1's one-step target). With `n > 1` the rollout
+    /// folds each game's transitions into n-step ones ([`crate::returns`]) and the target
+    /// bootstraps with `gamma^n`. Our addition, not the paper's.
+    pub n_step: usize,
 }
 
 impl Default for SacConfig {
@@ -79,6 +83,7 @@ impl Default for SacConfig {
             grad_clip: 10.0,
             target_policy: true,
             critic_mask: true,
+            n_step: 1,
         }
     }
 }
@@ -98,6 +103,9 @@ impl SacConfig {
         }
         if self.batch_size == 0 {
             return bad("batch_size", "must be positive");
+        }
+        if !(1..=crate::returns::MAX_N_STEP).contains(&self.n_step) {
+            return bad("n_step", "must be in 1..=32");
         }
         if !(self.init_alpha > 0.0 && self.init_alpha.is_finite()) {
             return bad("init_alpha", "must be positive");
@@ -337,9 +345,9 @@ impl Learner {
     /// `theta-bar <- tau theta + (1 - tau) theta-bar` for the critics and the policy (line 23).
     pub fn soft_update(&mut self, tau: f64) {
         tch::no_grad(|| {
+            // One in-place op per tensor: theta-bar + tau (theta - theta-bar).
             for (a, b) in &mut self.target_pairs {
-                let mixed = &*a * tau + &*b * (1.0 - tau);
-                b.copy_(&mixed);
+                let _ = b.lerp_(a, tau);
             }
         });
     }
@@ -408,7 +416,9 @@ impl Learner {
         let (ad, ac) = self.alphas();
         let (ad_c, ac_c) = (ad.detach(), ac.detach());
 
-        // Target y = r + gamma (1 - done) V-bar(o') (eq. 8 with eq. 4).
+        // Target y = r + gamma (1 - done) V-bar(o') (eq. 8 with eq. 4); with n-step returns r is
+        // the n rewards' discounted sum, o' is n steps on and the discount gamma^n.
+        let discount = self.cfg.gamma.powi(self.cfg.n_step as i32);
         let y = tch::no_grad(|| {
             let pol = if self.cfg.target_policy {
                 &self.target_policy
@@ -425,7 +435,7 @@ impl Learner {
             );
             let v = Self::soft_value(&s, &q, &ad_c, &ac_c);
             let not_done = (b.terminal.ones_like() - &b.terminal).view([1, bs]);
-            &b.reward + v * not_done * self.cfg.gamma
+            &b.reward + v * not_done * discount
         });
 
         // Critic: J_Q = 1/2 (Q(o, a^d, a^c) - y)^2, summed over agents and twins.

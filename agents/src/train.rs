@@ -661,7 +661,8 @@ impl Trainer {
             stream ^ 0x0e57,
             t.curriculum(),
             meta.counters.episodes,
-        )?;
+        )?
+        .with_returns(meta.agent.sac.n_step, meta.agent.sac.gamma)?;
         let oracle = ThreadedTfm::new(meta.model.build_tfm(m.gait())?, t.tfm_threads);
         let buffer = ReplayBuffer::new(ExperienceShape::of(m, &meta.model.game), t.buffer_size)?;
         std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
@@ -753,7 +754,9 @@ impl Trainer {
             };
             let steps = self.env.step(acting, &mut self.oracle)?;
             for s in &steps {
-                self.buffer.push(&s.experience)?;
+                for e in &s.experiences {
+                    self.buffer.push(e)?;
+                }
                 self.meta.counters.transitions += 1;
                 if let Some(r) = s.finished {
                     self.finish_episode(r, s.end, secs0 + t0.elapsed().as_secs_f64());

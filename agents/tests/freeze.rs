@@ -2,34 +2,18 @@
 //! compares two runs that draw from libtorch's global generator, which a test running beside it
 //! in the same process would also draw from.
 
-use hexgait_agents::sac::{Batch, Learner, SacConfig};
-use hexgait_agents::Method;
-use tch::{Device, Kind, Tensor};
+mod common;
 
-fn batch(n: i64, b: i64, obs: i64, c: i64) -> Batch {
-    let f = (Kind::Float, Device::Cpu);
-    Batch {
-        obs: Tensor::randn([n, b, obs], f),
-        option: Tensor::zeros([n, b], (Kind::Int64, Device::Cpu)),
-        action: Tensor::rand([n, b, c], f) * 2.0 - 1.0,
-        reward: Tensor::randn([n, b], f),
-        next_obs: Tensor::randn([n, b, obs], f),
-        terminal: Tensor::zeros([b], f),
-    }
-}
+use hexgait_agents::sac::Learner;
+use hexgait_agents::Method;
+use tch::Device;
 
 #[test]
 fn freezing_the_critics_in_the_policy_step_changes_no_weight_and_leaves_them_trainable() {
     let m = Method::HybridMasac;
     let run = |freeze: bool| {
         tch::manual_seed(0);
-        let cfg = SacConfig {
-            hidden: 16,
-            features: 8,
-            attention: 4,
-            batch_size: 8,
-            ..SacConfig::default()
-        };
+        let cfg = common::tiny_sac();
         let mut sut = Learner::new(
             m.net_shape(&hexgait_core::game::GameParams::default()),
             cfg,
@@ -44,7 +28,7 @@ fn freezing_the_critics_in_the_policy_step_changes_no_weight_and_leaves_them_tra
             m.action_dim() as i64,
         );
         for _ in 0..3 {
-            sut.update(&batch(n, 8, obs, c)).unwrap();
+            sut.update(&common::random_batch(n, 8, obs, c)).unwrap();
         }
         let (mut v, _) = sut.state();
         v.sort_by(|a, b| a.0.cmp(&b.0));

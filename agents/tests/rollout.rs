@@ -244,3 +244,104 @@ fn a_curriculum_ring_widens_to_appendix_d_bounds() {
     };
     assert!(tight.ring(0, &game, size).unwrap().0 > game.target_radius);
 }
+
+/// Each game's one-step transitions, split into episodes (with whether each ended at the target).
+type Episodes = Vec<Vec<(Vec<hexgait_agents::buffer::Experience>, bool)>>;
+
+#[test]
+fn n_step_returns_fold_each_games_own_steps_and_flush_only_at_the_target() {
+    let mut model = ModelConfig::default();
+    model.game.max_steps = 12;
+    // Pairs 1-2 cm outside the target circle, so some random episodes end there.
+    let near = Curriculum {
+        episodes: 1_000_000,
+        min_distance: 0.16,
+        max_distance: 0.17,
+    };
+    let (n, gamma) = (3, 0.5f32);
+    let play = |steps: usize| {
+        let mut sut = VecEnv::training(
+            Method::HybridMasac,
+            &model,
+            common::field(),
+            4,
+            11,
+            Some(near),
+            0,
+        )
+        .unwrap()
+        .with_returns(steps, f64::from(gamma))
+        .unwrap();
+        let mut oracle = ThreadedTfm::new(model.build_tfm(Method::HybridMasac.gait()).unwrap(), 2);
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let mut out = Vec::new();
+        for _ in 0..120 {
+            out.extend(sut.step(Acting::Random(&mut rng), &mut oracle).unwrap());
+        }
+        out
+    };
+    let one = play(1);
+    let folded = play(n);
+    // The one-step run, by game and episode.
+    let mut episodes: Episodes = vec![vec![(Vec::new(), false)]; 4];
+    for s in &one {
+        assert_eq!(
+            s.experiences.len(),
+            1,
+            "one-step returns give each step's own"
+        );
+        let current = episodes[s.game].last_mut().unwrap();
+        current.0.push(s.experiences[0].clone());
+        if let Some(r) = s.finished {
+            current.1 = r.success;
+            episodes[s.game].push((Vec::new(), false));
+        }
+    }
+    let successes = episodes.iter().flatten().filter(|e| e.1).count();
+    let cuts = one.iter().filter(|s| s.finished.is_some()).count() - successes;
+    assert!(
+        successes > 0 && cuts > 0,
+        "{successes} at the target, {cuts} cut"
+    );
+    for (g, eps) in episodes.iter().enumerate() {
+        let mut want = Vec::new();
+        for (steps, at_target) in eps {
+            for t in 0..steps.len() {
+                let end = (t + n).min(steps.len());
+                if end - t < n && !at_target {
+                    continue;
+                }
+                let mut reward = vec![0.0f32; steps[t].reward.len()];
+                let mut d = 1.0f32;
+                for e in &steps[t..end] {
+                    for (r, x) in reward.iter_mut().zip(&e.reward) {
+                        *r += d * x;
+                    }
+                    d *= gamma;
+                }
+                want.push((
+                    steps[t].obs.clone(),
+                    steps[t].action.clone(),
+                    reward,
+                    steps[end - 1].next_obs.clone(),
+                    steps[end - 1].terminal,
+                ));
+            }
+        }
+        let got: Vec<_> = folded
+            .iter()
+            .filter(|s| s.game == g)
+            .flat_map(|s| s.experiences.iter())
+            .map(|e| {
+                (
+                    e.obs.clone(),
+                    e.action.clone(),
+                    e.reward.clone(),
+                    e.next_obs.clone(),
+                    e.terminal,
+                )
+            })
+            .collect();
+        assert_eq!(got, want, "game {g}");
+    }
+}

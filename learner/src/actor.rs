@@ -542,7 +542,8 @@ fn rollout(
         stream,
         meta.agent.train.curriculum(),
         meta.counters.episodes,
-    )?;
+    )?
+    .with_returns(meta.agent.sac.n_step, meta.agent.sac.gamma)?;
     let tfm = meta
         .model
         .build_tfm(method.gait())
@@ -591,7 +592,7 @@ fn rollout(
                     feasible_share: end.feasible_share,
                 });
             }
-            rows.push(s.experience);
+            rows.extend(s.experiences);
             made += 1;
             counters.transitions.fetch_add(1, Ordering::Relaxed);
             if rows.len() >= opts.batch {

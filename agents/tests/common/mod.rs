@@ -4,11 +4,12 @@
 use std::path::Path;
 use std::sync::Arc;
 
-use hexgait_agents::sac::SacConfig;
+use hexgait_agents::sac::{Batch, SacConfig};
 use hexgait_agents::train::{AgentConfig, TrainConfig, Trainer};
 use hexgait_agents::Method;
 use hexgait_core::terrain::{EnvKind, Terrain};
 use hexgait_core::ModelConfig;
+use tch::{Device, Kind, Tensor};
 
 /// Small networks and a short schedule.
 pub fn tiny_agent() -> AgentConfig {
@@ -60,4 +61,29 @@ pub fn scratch(name: &str) -> std::path::PathBuf {
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
+}
+
+/// A random minibatch of `n` agents by `b` transitions (`obs` and `c` values per agent), from
+/// libtorch's global generator; nothing terminal.
+pub fn random_batch(n: i64, b: i64, obs: i64, c: i64) -> Batch {
+    let f = (Kind::Float, Device::Cpu);
+    Batch {
+        obs: Tensor::randn([n, b, obs], f),
+        option: Tensor::zeros([n, b], (Kind::Int64, Device::Cpu)),
+        action: Tensor::rand([n, b, c], f) * 2.0 - 1.0,
+        reward: Tensor::randn([n, b], f),
+        next_obs: Tensor::randn([n, b, obs], f),
+        terminal: Tensor::zeros([b], f),
+    }
+}
+
+/// Small learner widths (16, 8, 4) at batch 8, the rest `SacConfig`'s defaults.
+pub fn tiny_sac() -> SacConfig {
+    SacConfig {
+        hidden: 16,
+        features: 8,
+        attention: 4,
+        batch_size: 8,
+        ..SacConfig::default()
+    }
 }
