@@ -52,11 +52,6 @@ impl NStepReturns {
         })
     }
 
-    /// The number of steps `n`.
-    pub fn n(&self) -> usize {
-        self.n
-    }
-
     /// Takes the game's next one-step transition; `ended` says its episode ended with it. Appends
     /// to `out` the n-step transitions now complete (none, one, or, at the target, the rest of
     /// the window).
@@ -64,39 +59,43 @@ impl NStepReturns {
         let terminal = e.terminal;
         self.window.push_back(e);
         if terminal {
-            while !self.window.is_empty() {
-                out.push(self.fold());
-                self.window.pop_front();
+            while let Some(first) = self.window.pop_front() {
+                out.push(self.fold(first));
             }
         } else if self.window.len() == self.n {
-            out.push(self.fold());
-            self.window.pop_front();
+            if let Some(first) = self.window.pop_front() {
+                out.push(self.fold(first));
+            }
         }
         if ended {
             self.window.clear();
         }
     }
 
-    /// The window's transitions folded into one: the first's observation and actions, the
-    /// discounted sum of the rewards, the last's next observation and end.
-    fn fold(&self) -> Experience {
-        let first = &self.window[0];
-        let last = &self.window[self.window.len() - 1];
-        let mut reward = vec![0.0f32; first.reward.len()];
-        let mut discount = 1.0f32;
+    /// `first`, just taken from the window, folded with the transitions still in it: its
+    /// observation and actions, the discounted sum of the rewards, the last's next observation
+    /// and end. `first` is moved, so with nothing left in the window (always, for `n = 1`)
+    /// nothing is copied.
+    fn fold(&self, first: Experience) -> Experience {
+        let mut reward = first.reward;
+        let mut discount = self.gamma;
         for e in &self.window {
             for (r, x) in reward.iter_mut().zip(&e.reward) {
                 *r += discount * x;
             }
             discount *= self.gamma;
         }
+        let (next_obs, terminal) = match self.window.back() {
+            Some(last) => (last.next_obs.clone(), last.terminal),
+            None => (first.next_obs, first.terminal),
+        };
         Experience {
-            obs: first.obs.clone(),
-            option: first.option.clone(),
-            action: first.action.clone(),
+            obs: first.obs,
+            option: first.option,
+            action: first.action,
             reward,
-            next_obs: last.next_obs.clone(),
-            terminal: last.terminal,
+            next_obs,
+            terminal,
         }
     }
 }

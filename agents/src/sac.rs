@@ -105,7 +105,10 @@ impl SacConfig {
             return bad("batch_size", "must be positive");
         }
         if !(1..=crate::returns::MAX_N_STEP).contains(&self.n_step) {
-            return bad("n_step", "must be in 1..=32");
+            return bad(
+                "n_step",
+                &format!("must be in 1..={}", crate::returns::MAX_N_STEP),
+            );
         }
         if !(self.init_alpha > 0.0 && self.init_alpha.is_finite()) {
             return bad("init_alpha", "must be positive");
