@@ -125,6 +125,9 @@ pub struct RewardParams {
     /// `r_hi`: leg `i` in the same phase for more than three consecutive steps.
     pub same_phase: f64,
     /// `r_di`, part 1: per metre the centre of mass gets closer to the target centre (x-y).
+    /// Default 100 (+1 per centimetre, so that a 5 cm body step outweighs a failed step's -1):
+    /// with 20 the agents learned to stay feasible and not to travel (docs/results/learning.md,
+    /// the reward-scale A/B).
     pub progress_body: f64,
     /// `r_di`, part 2: per metre foot `i` gets closer to its target foot position `p^g_i`.
     pub progress_foot: f64,
@@ -141,8 +144,8 @@ impl Default for RewardParams {
             infeasible: -1.0,
             step: -0.1,
             same_phase: -0.2,
-            progress_body: 20.0,
-            progress_foot: 5.0,
+            progress_body: 100.0,
+            progress_foot: 25.0,
             goal: 10.0,
         }
     }
