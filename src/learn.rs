@@ -8,7 +8,7 @@ use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
-use hexgait_agents::rollout::{evaluate, EvalPolicy, Evaluated, ThreadedTfm};
+use hexgait_agents::rollout::{evaluate, EvalPolicy, EvalWeights, Evaluated, ThreadedTfm};
 use hexgait_agents::train::{
     load_checkpoint, read_checkpoint_meta, AgentConfig, Budget, CheckpointMeta, Progress, Trainer,
     CHECKPOINT_FILE,
@@ -88,6 +88,10 @@ pub struct EvalReport {
     /// The policy played (files from before it was recorded were deterministic).
     #[serde(default = "deterministic")]
     pub policy: EvalPolicy,
+    /// The weights played: the policy's own, or their Polyak average (files from before it was
+    /// recorded played the policy's own).
+    #[serde(default)]
+    pub weights: EvalWeights,
     /// AER, AES, ASR.
     #[serde(flatten)]
     pub summary: Summary,
@@ -115,6 +119,7 @@ pub fn eval_checkpoint(
     pairs: usize,
     pair_seed: u64,
     policy: EvalPolicy,
+    weights: EvalWeights,
 ) -> Result<EvalReport> {
     let l = load_checkpoint(dir, tch::Device::cuda_if_available())
         .with_context(|| format!("loading checkpoint {}", dir.display()))?;
@@ -127,7 +132,7 @@ pub fn eval_checkpoint(
     let mut oracle = ThreadedTfm::new(model.build_tfm(m.gait())?, l.meta.agent.train.tfm_threads);
     let t0 = Instant::now();
     let done = evaluate(
-        l.learner.policy(),
+        l.learner.policy_of(weights),
         m,
         model,
         terrain.clone(),
@@ -148,6 +153,7 @@ pub fn eval_checkpoint(
         same_field,
         pair_seed,
         policy,
+        weights,
         summary: Summary::of(&records),
         gaits: GaitStats::of(done.iter().map(|e| &e.plan)),
         trained_episodes: l.meta.counters.episodes,
@@ -424,7 +430,14 @@ pub fn train(model: &ModelConfig, a: &TrainArgs) -> Result<Option<EvalReport>> {
     if a.pairs == 0 {
         return Ok(None);
     }
-    let r = eval_checkpoint(&a.out, None, a.pairs, a.pair_seed, a.policy)?;
+    let r = eval_checkpoint(
+        &a.out,
+        None,
+        a.pairs,
+        a.pair_seed,
+        a.policy,
+        EvalWeights::Current,
+    )?;
     write_atomic(
         &a.out.join(EVAL_FILE),
         serde_json::to_string(&r)?.as_bytes(),

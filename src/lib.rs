@@ -401,7 +401,14 @@ pub fn run_main_job(
                     tfm_workers: sv.tfm_workers,
                     token: None,
                 })?;
-                let r = learn::eval_checkpoint(&run, None, pairs, pair_seed, policy)?;
+                let r = learn::eval_checkpoint(
+                    &run,
+                    None,
+                    pairs,
+                    pair_seed,
+                    policy,
+                    hexgait_agents::rollout::EvalWeights::Current,
+                )?;
                 write_atomic(
                     &run.join(learn::EVAL_FILE),
                     serde_json::to_string(&r)?.as_bytes(),

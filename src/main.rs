@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use hexgait::{positive, FieldSpec};
-use hexgait_agents::rollout::EvalPolicy;
+use hexgait_agents::rollout::{EvalPolicy, EvalWeights};
 use hexgait_core::terrain::EnvKind;
 use hexgait_core::tfm::GaitMode;
 
@@ -151,6 +151,10 @@ fn parse_policy(s: &str) -> std::result::Result<EvalPolicy, String> {
     EvalPolicy::parse(s).map_err(|e| e.to_string())
 }
 
+fn parse_weights(s: &str) -> std::result::Result<EvalWeights, String> {
+    EvalWeights::parse(s).map_err(|e| e.to_string())
+}
+
 #[derive(Args, Clone)]
 struct OtherField {
     /// Evaluate on another field (transfer): e1, e2 or e3. Default: the checkpoint's own field.
@@ -206,6 +210,10 @@ enum Command {
         /// Also write the full JSON to this file.
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
+        /// Weights to play: current (the policy as trained) or averaged (its Polyak average, the
+        /// target policy; docs/decisions.md).
+        #[arg(long, default_value = "current", value_parser = parse_weights)]
+        weights: EvalWeights,
     },
     /// Write Tables 1, 2 and 5 and the figures for recorded runs, beside the paper's numbers.
     Report {
@@ -607,6 +615,7 @@ fn main() -> Result<()> {
             json,
             full,
             out,
+            weights,
         } => {
             positive("pairs", pairs)?;
             let terrain = if other.env.is_some()
@@ -630,8 +639,14 @@ fn main() -> Result<()> {
             } else {
                 None
             };
-            let mut r =
-                hexgait::learn::eval_checkpoint(&checkpoint, terrain, pairs, pair_seed, policy)?;
+            let mut r = hexgait::learn::eval_checkpoint(
+                &checkpoint,
+                terrain,
+                pairs,
+                pair_seed,
+                policy,
+                weights,
+            )?;
             if let Some(p) = out {
                 hexgait::write_atomic(&p, serde_json::to_string(&r)?.as_bytes())?;
             }

@@ -267,6 +267,12 @@ fn train_eval_resume_and_report_work_end_to_end() {
     let d = stdout(&hexgait(&det));
     assert_eq!(timeless(&d), timeless(&stdout(&hexgait(&det))));
     assert_eq!(timeless(&d)["policy"], "deterministic");
+    assert_eq!(v["weights"], "current");
+    // The averaged weights (the target policy) are a flag away, repeatable and recorded.
+    let avg = [&eval[..], &["--weights", "averaged"]].concat();
+    let w = stdout(&hexgait(&avg));
+    assert_eq!(timeless(&w), timeless(&stdout(&hexgait(&avg))));
+    assert_eq!(timeless(&w)["weights"], "averaged");
     // Transfer to another field, written where the report finds it.
     let transfer = run.join("transfer-e1.json");
     stdout(&hexgait(&[
@@ -421,6 +427,9 @@ fn bad_training_input_is_a_clear_error() {
     );
     assert!(err(&["eval", "--checkpoint", out_s, "--policy", "greedy"])
         .contains("stochastic or deterministic"));
+    assert!(
+        err(&["eval", "--checkpoint", out_s, "--weights", "best"]).contains("current or averaged")
+    );
     let bad_agent = root.join("bad.json");
     for (text, message) in [
         (r#"{"sac": {"lr": -1}}"#, "lr"),

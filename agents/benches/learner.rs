@@ -1,6 +1,7 @@
 //! Learner updates at Table 4's batch of 1024 and policy inference for one step of six legs.
 //! `HEXGAIT_TORCH_THREADS` (default 2) and `HEXGAIT_BENCH_METHODS` (comma list) narrow it;
-//! `HEXGAIT_BENCH_WIDTHS=hidden,features,attention` (default `SacConfig`'s 64,32,16) sets the widths.
+//! `HEXGAIT_BENCH_WIDTHS=hidden,features,attention` (default `SacConfig`'s 64,32,16) sets the widths;
+//! `HEXGAIT_BENCH_BATCHES` (comma list, default none) adds `update_batch_<n>` at other batch sizes.
 //!
 //! - `update_batch_1024` times [`Learner::update`] alone: the minibatch is drawn in criterion's
 //!   untimed setup (`iter_batched`); `update_batch_1024_unfrozen` the same with the critics'
@@ -99,6 +100,17 @@ fn bench(c: &mut Criterion) {
             });
         }
         learner.set_freeze_critics(true);
+        let batches = std::env::var("HEXGAIT_BENCH_BATCHES").unwrap_or_default();
+        for n in batches.split(',').filter(|x| !x.trim().is_empty()) {
+            let n: usize = n.trim().parse().expect("HEXGAIT_BENCH_BATCHES=n,n,...");
+            c.bench_function(&format!("{}/update_batch_{n}", m.name()), |b| {
+                b.iter_batched(
+                    || buffer.sample(&mut rng, n, Device::Cpu).unwrap(),
+                    |batch| learner.update(&batch).unwrap(),
+                    BatchSize::PerIteration,
+                )
+            });
+        }
         c.bench_function(&format!("{}/sample_batch_1024", m.name()), |b| {
             b.iter(|| buffer.sample(&mut rng, 1024, Device::Cpu).unwrap())
         });

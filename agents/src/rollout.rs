@@ -87,6 +87,41 @@ impl EvalPolicy {
     }
 }
 
+/// Which weights an evaluation plays: the policy as trained, or its Polyak average `phi-bar`
+/// (the target policy, an exponential moving average with the learner's `tau` per update).
+/// Our addition: the paper evaluates the trained policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EvalWeights {
+    /// The policy's own weights, as the rollout acts with them.
+    #[default]
+    Current,
+    /// The target policy's weights.
+    Averaged,
+}
+
+impl EvalWeights {
+    /// Name on the command line and in files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Current => "current",
+            Self::Averaged => "averaged",
+        }
+    }
+
+    /// Parses [`EvalWeights::name`].
+    pub fn parse(s: &str) -> Result<Self, AgentError> {
+        match s {
+            "current" => Ok(Self::Current),
+            "averaged" => Ok(Self::Averaged),
+            _ => Err(AgentError::config(
+                "weights",
+                format!("unknown evaluation weights {s:?}: current or averaged"),
+            )),
+        }
+    }
+}
+
 /// What the learner acts, option `[N, B]` and continuous action `[N, B, C]`, as flat game-major
 /// rows (`[B, N]`, `[B, N, C]`) for [`Method::decode`](crate::spec::Method::decode).
 pub fn game_major(option: &Tensor, action: &Tensor) -> Result<(Vec<i64>, Vec<f32>), AgentError> {

@@ -335,6 +335,20 @@ impl Learner {
         PolicyRef::new(&self.policy, &self.shape, self.vs.device())
     }
 
+    /// The target policy `phi-bar`: the Polyak average of the policy's weights (`tau` per
+    /// update), which the critic's target uses (eq. 8) and which `--weights averaged` evaluates.
+    pub fn averaged_policy(&self) -> PolicyRef<'_> {
+        PolicyRef::new(&self.target_policy, &self.shape, self.vs.device())
+    }
+
+    /// The policy whose weights `weights` names.
+    pub fn policy_of(&self, weights: crate::rollout::EvalWeights) -> PolicyRef<'_> {
+        match weights {
+            crate::rollout::EvalWeights::Current => self.policy(),
+            crate::rollout::EvalWeights::Averaged => self.averaged_policy(),
+        }
+    }
+
     /// The current policy's variables as bytes for [`crate::policy::ActingPolicy::load_weights`]
     /// (what the learner broadcasts to actors).
     pub fn policy_weights(&self) -> Result<Vec<u8>, AgentError> {
