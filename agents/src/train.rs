@@ -49,7 +49,11 @@ pub struct TrainConfig {
     pub envs: usize,
     /// Transitions with uniform random actions before learning starts.
     pub warmup: usize,
-    /// Updates per transition collected, after the warm-up.
+    /// Updates per transition collected, after the warm-up. 0.05 by default: on two cores the
+    /// game and the TFM collect about 7 000 transitions a second while the learner does about 9
+    /// batch-1024 updates, so fresh data is almost free and 0.05 (each transition in about 51
+    /// minibatches) learnt E3/150 to ASR 45% in 30 minutes where 0.25 learnt 11%
+    /// (docs/results/learning.md).
     pub update_ratio: f64,
     /// Replay buffer capacity (Table 4: 1e6).
     pub buffer_size: usize,
@@ -82,7 +86,7 @@ impl Default for TrainConfig {
         Self {
             envs: 16,
             warmup: 5000,
-            update_ratio: 0.25,
+            update_ratio: 0.05,
             buffer_size: 1_000_000,
             checkpoint_secs: 120.0,
             torch_threads: 2,
