@@ -112,17 +112,19 @@ fn deterministic() -> EvalPolicy {
 }
 
 /// Evaluates the checkpoint in `dir` on `pairs` pairs of `terrain` (its own field when `None`),
-/// playing `policy` (a stochastic one draws from a generator seeded with `pair_seed`).
+/// playing `policy` (a stochastic one draws from a generator seeded with `pair_seed`) with
+/// `weights` (`None`: the checkpoint's `train.eval_weights`).
 pub fn eval_checkpoint(
     dir: &Path,
     terrain: Option<Terrain>,
     pairs: usize,
     pair_seed: u64,
     policy: EvalPolicy,
-    weights: EvalWeights,
+    weights: Option<EvalWeights>,
 ) -> Result<EvalReport> {
     let l = load_checkpoint(dir, tch::Device::cuda_if_available())
         .with_context(|| format!("loading checkpoint {}", dir.display()))?;
+    let weights = weights.unwrap_or(l.meta.agent.train.eval_weights);
     let same_field = terrain.is_none();
     let terrain = Arc::new(terrain.unwrap_or_else(|| (*l.terrain).clone()));
     let m = l.meta.method;
@@ -430,14 +432,7 @@ pub fn train(model: &ModelConfig, a: &TrainArgs) -> Result<Option<EvalReport>> {
     if a.pairs == 0 {
         return Ok(None);
     }
-    let r = eval_checkpoint(
-        &a.out,
-        None,
-        a.pairs,
-        a.pair_seed,
-        a.policy,
-        EvalWeights::Current,
-    )?;
+    let r = eval_checkpoint(&a.out, None, a.pairs, a.pair_seed, a.policy, None)?;
     write_atomic(
         &a.out.join(EVAL_FILE),
         serde_json::to_string(&r)?.as_bytes(),
@@ -460,5 +455,8 @@ pub fn eval_line(r: &EvalReport) -> String {
         100.0 * r.gaits.tripod,
         100.0 * r.gaits.quadruped,
         100.0 * r.gaits.wave,
-    )
+    ) + match r.weights {
+        EvalWeights::Current => "",
+        EvalWeights::Averaged => " (averaged weights)",
+    }
 }

@@ -401,14 +401,7 @@ pub fn run_main_job(
                     tfm_workers: sv.tfm_workers,
                     token: None,
                 })?;
-                let r = learn::eval_checkpoint(
-                    &run,
-                    None,
-                    pairs,
-                    pair_seed,
-                    policy,
-                    hexgait_agents::rollout::EvalWeights::Current,
-                )?;
+                let r = learn::eval_checkpoint(&run, None, pairs, pair_seed, policy, None)?;
                 write_atomic(
                     &run.join(learn::EVAL_FILE),
                     serde_json::to_string(&r)?.as_bytes(),

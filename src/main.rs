@@ -211,9 +211,10 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
         /// Weights to play: current (the policy as trained) or averaged (its Polyak average, the
-        /// target policy; docs/decisions.md).
-        #[arg(long, default_value = "current", value_parser = parse_weights)]
-        weights: EvalWeights,
+        /// target policy; docs/decisions.md). Default: the run's `train.eval_weights` (current
+        /// unless its agent config says otherwise).
+        #[arg(long, value_parser = parse_weights)]
+        weights: Option<EvalWeights>,
     },
     /// Write Tables 1, 2 and 5 and the figures for recorded runs, beside the paper's numbers.
     Report {

@@ -4,8 +4,10 @@
 //! Inputs: run folders written by `hexgait train` (each with `checkpoint.json`, `curve.json`,
 //! `eval.json`, and optionally `transfer-*.json` written by `hexgait eval --out`), found up to two
 //! levels below each `--runs` folder; and A* results (`hexgait astar --json` output or the
-//! `astar.json` of `hexgait run`). Runs are grouped by method, field kind and pile count; a
-//! group's cell is the mean ± standard deviation (n - 1) over its runs (seeds), with `n` shown.
+//! `astar.json` of `hexgait run`). Runs are grouped by method, field kind, pile count and
+//! variant (the observation mode, and the evaluation's weights when they are the averaged ones:
+//! [`variant`]); a group's cell is the mean ± standard deviation (n - 1) over its runs (seeds),
+//! with `n` shown. Each variant gets its own Table 1 and Table 5 and its own rows of Table 2.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -13,6 +15,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use serde_json::Value;
 
+use hexgait_agents::rollout::EvalWeights;
 use hexgait_agents::train::{CheckpointMeta, CurvePoint, CHECKPOINT_FILE, CURVE_FILE};
 use hexgait_agents::Method;
 use hexgait_core::robot::{LegId, Robot, LEGS};
@@ -137,6 +140,20 @@ pub fn collect_runs(roots: &[PathBuf]) -> Result<Vec<Run>> {
     dirs.iter()
         .map(|d| load_run(d).with_context(|| format!("run {}", d.display())))
         .collect()
+}
+
+/// The variant of the paper's protocol: its observation (eq. 12) and the trained weights.
+const PAPER_VARIANT: &str = "paper";
+
+/// What, beyond the method and the field, made an evaluation's figures: the run's observation
+/// mode, and `averaged` when the evaluation played the policy's Polyak average. Figures of
+/// different variants are never pooled into one cell.
+fn variant(meta: &CheckpointMeta, e: &EvalReport) -> String {
+    let obs = meta.model.game.observation.name();
+    match e.weights {
+        EvalWeights::Current => obs.to_string(),
+        EvalWeights::Averaged => format!("{obs}, averaged"),
+    }
 }
 
 fn mean_std(v: &[f64]) -> (f64, f64) {
@@ -272,9 +289,9 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
     let mut s =
         String::from("# hexgait: Hybrid-MASAC and baselines, our numbers beside the paper's\n\n");
     s.push_str("Each cell: ours, mean ± standard deviation over runs (n = runs, one seed each), evaluated on 100 seeded start/target pairs of the run's own field; the paper's number beside it. Runs listed at the end.\n\n");
-    // Group own-field evaluations of runs trained from scratch.
+    // Group own-field evaluations of runs trained from scratch, by method, field and variant.
     let scratch: Vec<&Run> = runs.iter().filter(|r| r.meta.init_from.is_none()).collect();
-    let mut groups: BTreeMap<(String, String, usize), Vec<&EvalReport>> = BTreeMap::new();
+    let mut groups: BTreeMap<(String, String, usize, String), Vec<&EvalReport>> = BTreeMap::new();
     for r in &scratch {
         if let Some(e) = &r.eval {
             groups
@@ -282,11 +299,22 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
                     r.meta.method.name().to_string(),
                     r.meta.field.env.clone(),
                     r.meta.field.piles,
+                    variant(&r.meta, e),
                 ))
                 .or_default()
                 .push(e);
         }
     }
+    // The variants a method has runs in, the paper's first (always there, empty or not).
+    let variants_of = |m: &str| -> Vec<String> {
+        let mut v = vec![PAPER_VARIANT.to_string()];
+        for k in groups.keys().filter(|k| k.0 == m) {
+            if !v.contains(&k.3) {
+                v.push(k.3.clone());
+            }
+        }
+        v
+    };
     let metric = |v: &[&EvalReport], k: usize| -> Vec<f64> {
         v.iter()
             .filter_map(|e| match k {
@@ -296,38 +324,42 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
             })
             .collect()
     };
-    // Table 1.
-    s.push_str("## Table 1: Hybrid-MASAC in 9 environments\n\n| N_p | metric | E1 ours | E1 paper | E2 ours | E2 paper | E3 ours | E3 paper |\n|---|---|---|---|---|---|---|---|\n");
+    s.push_str(&format!("Variant: the observation mode (`{PAPER_VARIANT}` is eq. 12, `local` adds the piles near each foot) and, where it is not the trained policy, the weights the evaluation played (`averaged`: their Polyak average); docs/decisions.md. Runs of different variants are never pooled.\n\n"));
+    // Table 1, one per variant.
     let mut missing = Vec::new();
-    for piles in [300, 200, 150] {
-        for (k, name) in ["AER", "AES", "ASR"].iter().enumerate() {
-            s.push_str(&format!("| {piles} | {name} |"));
-            for env in ["e1", "e2", "e3"] {
-                let g = groups
-                    .get(&("hybrid-masac".into(), env.into(), piles))
-                    .cloned()
-                    .unwrap_or_default();
-                if g.is_empty() && k == 0 {
-                    missing.push(format!("{}/{piles}", env.to_uppercase()));
+    for var in variants_of("hybrid-masac") {
+        s.push_str(&format!("## Table 1: Hybrid-MASAC in 9 environments (variant: {var})\n\n| N_p | metric | E1 ours | E1 paper | E2 ours | E2 paper | E3 ours | E3 paper |\n|---|---|---|---|---|---|---|---|\n"));
+        for piles in [300, 200, 150] {
+            for (k, name) in ["AER", "AES", "ASR"].iter().enumerate() {
+                s.push_str(&format!("| {piles} | {name} |"));
+                for env in ["e1", "e2", "e3"] {
+                    let g = groups
+                        .get(&("hybrid-masac".into(), env.into(), piles, var.clone()))
+                        .cloned()
+                        .unwrap_or_default();
+                    if g.is_empty() && k == 0 && var == PAPER_VARIANT {
+                        missing.push(format!("{}/{piles}", env.to_uppercase()));
+                    }
+                    s.push_str(&format!(
+                        " {} | {} |",
+                        cell(&metric(&g, k), k == 2),
+                        paper_table1(piles, env)[k]
+                    ));
                 }
-                s.push_str(&format!(
-                    " {} | {} |",
-                    cell(&metric(&g, k), k == 2),
-                    paper_table1(piles, env)[k]
-                ));
+                s.push('\n');
             }
-            s.push('\n');
         }
+        s.push('\n');
     }
     if !missing.is_empty() {
         s.push_str(&format!(
-            "\nNo recorded run yet for: {}.\n",
+            "No recorded run of variant {PAPER_VARIANT} yet for: {}.\n\n",
             missing.join(", ")
         ));
     }
-    s.push_str("\nOur AER is not on the paper's scale: the paper does not give its reward constants (ours: docs/decisions.md).\n\n");
+    s.push_str("Our AER is not on the paper's scale: the paper does not give its reward constants (ours: docs/decisions.md).\n\n");
     // Table 2.
-    s.push_str("## Table 2: all methods in E3 with 150 piles\n\n| method | AER ours | AER paper | AES ours | AES paper | ASR ours | ASR paper |\n|---|---|---|---|---|---|---|\n");
+    s.push_str("## Table 2: all methods in E3 with 150 piles\n\n| method | variant | AER ours | AER paper | AES ours | AES paper | ASR ours | ASR paper |\n|---|---|---|---|---|---|---|---|\n");
     let mut astar_rows: BTreeMap<String, (Vec<f64>, Vec<f64>)> = BTreeMap::new();
     for p in astar {
         let v: Value = read_json(p)?;
@@ -351,7 +383,7 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
         }
     }
     for (label, aer_p, aes_p, asr_p) in PAPER_TABLE2 {
-        let (aer, aes, asr) = match label {
+        let rows: Vec<(String, String, String, String)> = match label {
             "A*-Tripod" | "A*-Free" => {
                 let key = if label == "A*-Tripod" {
                     "a*-tripod"
@@ -359,30 +391,42 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
                     "a*-free"
                 };
                 let (a, b) = astar_rows.get(key).cloned().unwrap_or_default();
-                ("-".to_string(), cell(&a, false), cell(&b, true))
+                vec![(
+                    "-".to_string(),
+                    "-".to_string(),
+                    cell(&a, false),
+                    cell(&b, true),
+                )]
             }
             _ => {
                 let m = Method::ALL
                     .into_iter()
                     .find(|m| m.label() == label)
                     .unwrap_or(Method::HybridMasac);
-                let g = groups
-                    .get(&(m.name().into(), "e3".into(), 150))
-                    .cloned()
-                    .unwrap_or_default();
-                (
-                    cell(&metric(&g, 0), false),
-                    cell(&metric(&g, 1), false),
-                    cell(&metric(&g, 2), true),
-                )
+                variants_of(m.name())
+                    .into_iter()
+                    .map(|var| {
+                        let g = groups
+                            .get(&(m.name().into(), "e3".into(), 150, var.clone()))
+                            .cloned()
+                            .unwrap_or_default();
+                        (
+                            var,
+                            cell(&metric(&g, 0), false),
+                            cell(&metric(&g, 1), false),
+                            cell(&metric(&g, 2), true),
+                        )
+                    })
+                    .collect()
             }
         };
-        s.push_str(&format!(
-            "| {label} | {aer} | {aer_p} | {aes} | {aes_p} | {asr} | {asr_p} |\n"
-        ));
+        for (var, aer, aes, asr) in rows {
+            s.push_str(&format!(
+                "| {label} | {var} | {aer} | {aer_p} | {aes} | {aes_p} | {asr} | {asr_p} |\n"
+            ));
+        }
     }
-    // Table 5.
-    s.push_str("\n## Table 5: Hybrid-MASAC trained in E3 (150 piles), transferred\n\n| to | direct ours | direct paper | fine-tune 100 ep. ours | paper | fine-tune 500 ep. ours | paper |\n|---|---|---|---|---|---|---|\n");
+    // Table 5, one per variant: the source's observation mode and the transfer's weights.
     let sources: Vec<&Run> = scratch
         .iter()
         .copied()
@@ -392,55 +436,74 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
                 && r.meta.field.piles == 150
         })
         .collect();
-    for env in ["e1", "e2", "e3"] {
-        let direct: Vec<f64> = sources
-            .iter()
-            .flat_map(|r| r.transfers.iter())
-            .filter(|t| t.env == env && !t.same_field)
-            .map(|t| t.summary.asr)
-            .collect();
-        let ft = |eps: u64| -> Vec<f64> {
-            runs.iter()
-                .filter(|r| {
-                    r.meta.init_from.is_some()
-                        && r.meta.method == Method::HybridMasac
-                        && r.meta.field.env == env
-                })
-                .filter(|r| {
-                    let e = r.meta.counters.episodes;
-                    if eps == 100 {
-                        e < 300
-                    } else {
-                        e >= 300
-                    }
-                })
-                .filter_map(|r| r.eval.as_ref().map(|e| e.summary.asr))
-                .collect()
-        };
-        let p = paper_table5(env);
-        s.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} |\n",
-            env.to_uppercase(),
-            cell(&direct, true),
-            p[0],
-            cell(&ft(100), true),
-            p[1],
-            cell(&ft(500), true),
-            p[2]
-        ));
+    let mut t5_variants = vec![PAPER_VARIANT.to_string()];
+    let mut seen = |v: String| {
+        if !t5_variants.contains(&v) {
+            t5_variants.push(v);
+        }
+    };
+    for r in &sources {
+        for t in &r.transfers {
+            seen(variant(&r.meta, t));
+        }
+    }
+    for r in runs.iter().filter(|r| r.meta.init_from.is_some()) {
+        if let Some(e) = &r.eval {
+            seen(variant(&r.meta, e));
+        }
+    }
+    for var in &t5_variants {
+        s.push_str(&format!("\n## Table 5: Hybrid-MASAC trained in E3 (150 piles), transferred (variant: {var})\n\n| to | direct ours | direct paper | fine-tune 100 ep. ours | paper | fine-tune 500 ep. ours | paper |\n|---|---|---|---|---|---|---|\n"));
+        for env in ["e1", "e2", "e3"] {
+            let direct: Vec<f64> = sources
+                .iter()
+                .flat_map(|r| r.transfers.iter().map(move |t| (r, t)))
+                .filter(|(r, t)| t.env == env && !t.same_field && variant(&r.meta, t) == *var)
+                .map(|(_, t)| t.summary.asr)
+                .collect();
+            let ft = |eps: u64| -> Vec<f64> {
+                runs.iter()
+                    .filter(|r| {
+                        r.meta.init_from.is_some()
+                            && r.meta.method == Method::HybridMasac
+                            && r.meta.field.env == env
+                    })
+                    .filter(|r| {
+                        let e = r.meta.counters.episodes;
+                        if eps == 100 {
+                            e < 300
+                        } else {
+                            e >= 300
+                        }
+                    })
+                    .filter_map(|r| r.eval.as_ref().map(|e| (r, e)))
+                    .filter(|(r, e)| variant(&r.meta, e) == *var)
+                    .map(|(_, e)| e.summary.asr)
+                    .collect()
+            };
+            let p = paper_table5(env);
+            s.push_str(&format!(
+                "| {} | {} | {} | {} | {} | {} | {} |\n",
+                env.to_uppercase(),
+                cell(&direct, true),
+                p[0],
+                cell(&ft(100), true),
+                p[1],
+                cell(&ft(500), true),
+                p[2]
+            ));
+        }
     }
     s.push_str("\n\"E3\" in Table 5 is another random E3 field (another seed).\n\n## Figures\n\n");
     // Fig. 5: learning curves in E3/150.
     let e3: Vec<&Run> = sources.clone();
     if !e3.is_empty() {
-        for (k, (name, file, fixed)) in [
-            ("AER", "fig5-aer.svg", None),
-            ("AES", "fig5-aes.svg", None),
-            ("ASR", "fig5-asr.svg", Some((0.0, 1.0))),
-        ]
-        .iter()
-        .enumerate()
-        {
+        for (name, file, fixed, minutes) in [
+            ("AER", "fig5-aer.svg", None, false),
+            ("AES", "fig5-aes.svg", None, false),
+            ("ASR", "fig5-asr.svg", Some((0.0, 1.0)), false),
+            ("ASR", "fig5-asr-minutes.svg", Some((0.0, 1.0)), true),
+        ] {
             let lines: Vec<Line> = e3
                 .iter()
                 .enumerate()
@@ -450,10 +513,14 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
                         .iter()
                         .map(|p| {
                             (
-                                p.episode as f64,
-                                match k {
-                                    0 => p.reward_per_step,
-                                    1 => p.steps_per_mm,
+                                if minutes {
+                                    p.secs / 60.0
+                                } else {
+                                    p.episode as f64
+                                },
+                                match name {
+                                    "AER" => p.reward_per_step,
+                                    "AES" => p.steps_per_mm,
                                     _ => f64::from(u8::from(p.success)),
                                 },
                             )
@@ -462,7 +529,11 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
                     Line {
                         points: moving(&raw, 200),
                         colour: palette(i),
-                        label: format!("seed {}", r.meta.seed),
+                        label: format!(
+                            "seed {} ({})",
+                            r.meta.seed,
+                            r.meta.model.game.observation.name()
+                        ),
                     }
                 })
                 .collect();
@@ -471,12 +542,41 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
                 &format!(
                     "Fig. 5: {name} while training, E3, 150 piles (mean of last 200 episodes)"
                 ),
-                "episode",
+                if minutes {
+                    "training minutes"
+                } else {
+                    "episode"
+                },
                 name,
                 &lines,
-                *fixed,
+                fixed,
             )?;
             s.push_str(&format!("![Fig. 5 {name}]({file})\n"));
+        }
+        s.push_str("\nTraining ASR (last 200 episodes) against training minutes:\n\n| run | observation | 5 min | 10 min | 15 min | 20 min | 25 min | 30 min | end |\n|---|---|---|---|---|---|---|---|---|\n");
+        for r in &e3 {
+            let asr = running_asr(&r.curve, r.meta.agent.train.window);
+            let at = |mins: f64| -> String {
+                let n = r.curve.iter().take_while(|p| p.secs <= 60.0 * mins).count();
+                match (n, r.curve.last()) {
+                    (0, _) => "—".into(),
+                    (_, Some(last)) if last.secs < 60.0 * mins - 30.0 => "—".into(),
+                    _ => format!("{:.0}%", 100.0 * asr[n - 1]),
+                }
+            };
+            s.push_str(&format!(
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+                r.dir.display(),
+                r.meta.model.game.observation.name(),
+                at(5.0),
+                at(10.0),
+                at(15.0),
+                at(20.0),
+                at(25.0),
+                at(30.0),
+                asr.last()
+                    .map_or("—".into(), |a| format!("{:.0}%", 100.0 * a)),
+            ));
         }
         s.push('\n');
     }
@@ -524,7 +624,12 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
     let mut bars = Vec::new();
     for piles in [300, 200, 150] {
         for env in ["e1", "e2", "e3"] {
-            if let Some(g) = groups.get(&("hybrid-masac".into(), env.into(), piles)) {
+            if let Some(g) = groups.get(&(
+                "hybrid-masac".into(),
+                env.into(),
+                piles,
+                PAPER_VARIANT.to_string(),
+            )) {
                 let n = g.len() as f64;
                 let avg = |f: fn(&EvalReport) -> f64| g.iter().map(|e| f(e)).sum::<f64>() / n;
                 bars.push((
@@ -542,7 +647,7 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
     if !bars.is_empty() {
         stacked_bars(
             &dir.join("fig7-gaits.svg"),
-            "Fig. 7: gait types of Hybrid-MASAC plans (share of steps)",
+            "Fig. 7: gait types of Hybrid-MASAC plans (share of steps; variant paper)",
             &bars,
             &["tripod", "quadruped", "wave", "other"],
         )?;
@@ -590,15 +695,16 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
             s.push_str(&format!("![{title}]({file})\n"));
         }
     }
-    s.push_str("\n## Runs\n\n| folder | method | observation | field (field seed) | run seed | episodes | updates | train time | training ASR (last window) | time to reach it | eval policy | eval AER | AES | ASR |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    s.push_str("\n## Runs\n\n| folder | method | observation | field (field seed) | run seed | episodes | updates | train time | training ASR (last window) | time to reach it | eval policy | eval weights | eval AER | AES | ASR |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for r in runs {
         let c = r.meta.counters;
-        let (policy, aer, aes, asr) = r
+        let (policy, weights, aer, aes, asr) = r
             .eval
             .as_ref()
             .map(|e| {
                 (
                     e.policy.name().to_string(),
+                    e.weights.name().to_string(),
                     e.summary.aer.map(|v| format!("{v:.3}")).unwrap_or_default(),
                     format!("{:.3}", e.summary.aes),
                     format!("{:.0}%", 100.0 * e.summary.asr),
@@ -606,7 +712,7 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
             })
             .unwrap_or_default();
         s.push_str(&format!(
-            "| {} | {} | {} | {}/{} ({}) | {} | {} | {} | {:.1} min | {} | {} | {policy} | {aer} | {aes} | {asr} |\n",
+            "| {} | {} | {} | {}/{} ({}) | {} | {} | {} | {:.1} min | {} | {} | {policy} | {weights} | {aer} | {aes} | {asr} |\n",
             r.dir.display(),
             r.meta.method,
             r.meta.model.game.observation.name(),

@@ -337,6 +337,21 @@ fn train_eval_resume_and_report_work_end_to_end() {
         serde_json::from_str(&std::fs::read_to_string(run.join("checkpoint.json")).unwrap())
             .unwrap();
     assert!(meta["counters"]["episodes"].as_u64().unwrap() >= 3);
+    // A transfer played with the averaged weights goes to a Table 5 of its own.
+    let averaged = run.join("transfer-e2-averaged.json");
+    stdout(&hexgait(&[
+        "eval",
+        "--checkpoint",
+        run_s,
+        "--pairs",
+        "3",
+        "--env",
+        "e2",
+        "--weights",
+        "averaged",
+        "--out",
+        averaged.to_str().unwrap(),
+    ]));
     // The report finds the run two levels down.
     let report = root.join("report").join("report.md");
     let text = stdout(&hexgait(&[
@@ -352,6 +367,25 @@ fn train_eval_resume_and_report_work_end_to_end() {
         md.contains("## Table 1") && md.contains("## Table 5"),
         "{md}"
     );
+    // Each variant's Table 5 holds its own transfers only: E1 (trained weights) in `paper`,
+    // E2 (averaged weights) in `paper, averaged`.
+    let table5 = |var: &str| -> String {
+        let head = format!("transferred (variant: {var})");
+        let at = md.find(&head).unwrap_or_else(|| panic!("no {head}: {md}"));
+        md[at..].split("\n\n").nth(1).unwrap().to_string()
+    };
+    let direct = |t: &str, env: &str| -> String {
+        let row = t
+            .lines()
+            .find(|l| l.starts_with(&format!("| {env} |")))
+            .unwrap();
+        row.split('|').nth(2).unwrap().trim().to_string()
+    };
+    let (plain, avg) = (table5("paper"), table5("paper, averaged"));
+    assert!(direct(&plain, "E1").ends_with("(n=1)"), "{plain}");
+    assert_eq!(direct(&plain, "E2"), "—", "{plain}");
+    assert!(direct(&avg, "E2").ends_with("(n=1)"), "{avg}");
+    assert_eq!(direct(&avg, "E1"), "—", "{avg}");
     assert!(root.join("report").join("fig5-asr.svg").exists());
     assert!(root.join("report").join("fig8-coxa.svg").exists());
     std::fs::remove_dir_all(&root).ok();
@@ -396,6 +430,60 @@ fn field_seed_fixes_the_field_while_seed_varies_the_run() {
         curves.push(std::fs::read_to_string(run.join("curve.json")).unwrap());
     }
     assert_ne!(curves[0], curves[1], "two run seeds gave the same run");
+    std::fs::remove_dir_all(&root).ok();
+}
+
+#[test]
+fn train_eval_weights_in_the_agent_config_pick_the_weights_of_every_evaluation() {
+    let root = std::env::temp_dir().join(format!("hexgait-eval-weights-{}", std::process::id()));
+    std::fs::create_dir_all(&root).unwrap();
+    let agent = root.join("agent.json");
+    std::fs::write(
+        &agent,
+        r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
+            "train": {"envs": 2, "warmup": 64, "update_ratio": 0.5, "buffer_size": 10000,
+                      "torch_threads": 1, "tfm_threads": 1, "eval_weights": "averaged"}}"#,
+    )
+    .unwrap();
+    let run = root.join("r");
+    let run_s = run.to_str().unwrap();
+    let train = [
+        "train",
+        "--env",
+        "e3",
+        "--piles",
+        "150",
+        "--episodes",
+        "2",
+        "--pairs",
+        "2",
+        "--out",
+        run_s,
+        "--agent-config",
+        agent.to_str().unwrap(),
+    ];
+    let text = stdout(&hexgait(&train));
+    assert!(text.contains("(averaged weights)"), "{text}");
+    let e: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("eval.json")).unwrap()).unwrap();
+    assert_eq!(e["weights"], "averaged");
+    // `hexgait eval` plays the run's choice unless told otherwise.
+    let eval = ["eval", "--checkpoint", run_s, "--pairs", "2", "--json"];
+    let v: serde_json::Value = serde_json::from_str(&stdout(&hexgait(&eval))).unwrap();
+    assert_eq!(v["weights"], "averaged");
+    let cur = [&eval[..], &["--weights", "current"]].concat();
+    let v: serde_json::Value = serde_json::from_str(&stdout(&hexgait(&cur))).unwrap();
+    assert_eq!(v["weights"], "current");
+    // A name that is not a weight choice is refused, naming the choices.
+    std::fs::write(&agent, r#"{"train": {"eval_weights": "best"}}"#).unwrap();
+    let bad = root.join("bad");
+    let mut flags = train;
+    flags[10] = bad.to_str().unwrap();
+    let o = hexgait(&flags);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("best") && err.contains("averaged"), "{err}");
+    assert!(!bad.join("checkpoint.json").exists());
     std::fs::remove_dir_all(&root).ok();
 }
 

@@ -1,8 +1,9 @@
 //! Evaluation on fixed pairs while a run trains, and the best checkpoint.
 //!
-//! Every `train.eval_every_updates` updates (default 2000; 0: never) the current policy plays
-//! `train.eval_pairs` start/target pairs (appendix D's rules, drawn once from `train.eval_seed`)
-//! with the same [`evaluate`] as `hexgait eval`, stochastic as there. Each evaluation appends an
+//! Every `train.eval_every_updates` updates (default 2000; 0: never) the policy (its own weights
+//! or their Polyak average, `train.eval_weights`) plays `train.eval_pairs` start/target pairs
+//! (appendix D's rules, drawn once from `train.eval_seed`) with the same [`evaluate`] as
+//! `hexgait eval`, stochastic as there. Each evaluation appends an
 //! [`EvalRecord`] to `DIR/evals.jsonl`, writes the first pair's plan to `DIR/plan.json` (a
 //! [`PlanView`], the live view's top view) and, when it is the best so far (higher ASR, then higher
 //! AER), saves the run's checkpoint into `DIR/best/` beside the newest one in `DIR`.
@@ -22,8 +23,7 @@ use hexgait_core::robot::Robot;
 use hexgait_core::terrain::Terrain;
 
 use crate::error::AgentError;
-use crate::policy::PolicyRef;
-use crate::rollout::{evaluate, EvalPolicy, Evaluated, ThreadedTfm};
+use crate::rollout::{evaluate, EvalPolicy, EvalWeights, Evaluated, ThreadedTfm};
 use crate::sac::Learner;
 use crate::train::{read_checkpoint_meta, save_checkpoint, CheckpointMeta, CurvePoint};
 
@@ -53,6 +53,10 @@ pub struct EvalRecord {
     pub aes: f64,
     /// Whether it is the best so far (its checkpoint is in `best/`).
     pub best: bool,
+    /// The weights played (`train.eval_weights`; lines from before it was recorded played the
+    /// policy's own).
+    #[serde(default)]
+    pub weights: EvalWeights,
 }
 
 /// A plan drawn from above (Fig. 4b): the field, the target, and every stance's centre of mass,
@@ -211,20 +215,21 @@ impl PeriodicEval {
         updates >= self.next_at
     }
 
-    /// Evaluates `policy`, writes the record and the plan, and saves the best checkpoint (of
-    /// `learner`, described by `meta`) when it is one. Returns the record.
+    /// Evaluates the weights of `learner` that `meta`'s `train.eval_weights` names, writes the
+    /// record and the plan, and saves the best checkpoint (of `learner`, described by `meta`)
+    /// when it is one. Returns the record.
     pub fn run(
         &mut self,
         learner: &Learner,
-        policy: PolicyRef<'_>,
         meta: &CheckpointMeta,
         terrain: &Arc<Terrain>,
         curve: &[CurvePoint],
     ) -> Result<EvalRecord, AgentError> {
         let c = meta.counters;
         self.next_at = (c.updates / self.every + 1) * self.every;
+        let weights = meta.agent.train.eval_weights;
         let done = evaluate(
-            policy,
+            learner.policy_of(weights),
             meta.method,
             &meta.model,
             terrain.clone(),
@@ -246,6 +251,7 @@ impl PeriodicEval {
             aer,
             aes: s.aes,
             best,
+            weights,
         };
         if best {
             self.best = Some((s.asr, aer));

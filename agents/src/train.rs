@@ -37,7 +37,7 @@ use crate::buffer::{ExperienceShape, ReplayBuffer};
 use crate::error::AgentError;
 use crate::periodic::PeriodicEval;
 use crate::policy::Draw;
-use crate::rollout::{Acting, Curriculum, EpisodeEnd, ThreadedTfm, VecEnv};
+use crate::rollout::{Acting, Curriculum, EpisodeEnd, EvalWeights, ThreadedTfm, VecEnv};
 use crate::sac::{Learner, SacConfig, UpdateStats};
 use crate::spec::Method;
 
@@ -72,6 +72,11 @@ pub struct TrainConfig {
     pub eval_pairs: usize,
     /// Seed of those pairs (and of the evaluation's stochastic draws).
     pub eval_seed: u64,
+    /// Weights the periodic evaluations, `best/`, and the evaluation after `hexgait train` and
+    /// `hexgait run` play, and `hexgait eval`'s default: `current` (the policy as trained, the
+    /// paper's protocol) or `averaged` (its Polyak average, the target policy; our addition,
+    /// docs/decisions.md).
+    pub eval_weights: EvalWeights,
     /// Training episodes of the start-target distance curriculum (0: none, the paper's
     /// appendix D draw from the first episode; [`Curriculum`]).
     pub curriculum_episodes: u64,
@@ -95,6 +100,7 @@ impl Default for TrainConfig {
             eval_every_updates: 2000,
             eval_pairs: 10,
             eval_seed: 2,
+            eval_weights: EvalWeights::Current,
             curriculum_episodes: 0,
             curriculum_min_distance: 0.2,
             curriculum_max_distance: 0.35,
@@ -788,15 +794,10 @@ impl Trainer {
                 .as_mut()
                 .filter(|e| e.due(self.meta.counters.updates))
             {
-                let policy = self.learner.policy();
                 // A side job: its failure is reported, and training goes on.
-                if let Err(e) = eval.run(
-                    &self.learner,
-                    policy,
-                    &self.meta,
-                    &self.terrain,
-                    self.stats.curve(),
-                ) {
+                if let Err(e) =
+                    eval.run(&self.learner, &self.meta, &self.terrain, self.stats.curve())
+                {
                     tracing::error!(
                         "periodic evaluation at {} updates: {e}",
                         self.meta.counters.updates

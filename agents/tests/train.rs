@@ -2,7 +2,7 @@
 
 mod common;
 
-use hexgait_agents::rollout::{evaluate, EvalPolicy, ThreadedTfm};
+use hexgait_agents::rollout::{evaluate, EvalPolicy, EvalWeights, ThreadedTfm};
 use hexgait_agents::train::{
     load_checkpoint, Budget, ScalarRecord, Trainer, CHECKPOINT_FILE, CURVE_FILE, SCALARS_EVERY,
     SCALARS_FILE,
@@ -300,6 +300,68 @@ fn periodic_evaluations_write_records_a_plan_and_a_loadable_best_checkpoint() {
         "one weights file in best/"
     );
     ActingPolicy::from_checkpoint(&best, Device::Cpu).unwrap();
+}
+
+#[test]
+fn periodic_evaluations_play_the_weights_that_train_eval_weights_names() {
+    use hexgait_agents::periodic::{EvalRecord, BEST_DIR, EVALS_FILE};
+    let dir = common::scratch("periodic-averaged");
+    let mut agent = common::tiny_agent();
+    agent.train.eval_every_updates = 10;
+    agent.train.eval_pairs = 3;
+    agent.train.eval_weights = EvalWeights::Averaged;
+    let mut sut = Trainer::new(
+        Method::HybridMasac,
+        ModelConfig::default(),
+        agent,
+        common::field(),
+        4,
+        &dir,
+    )
+    .unwrap();
+    sut.run(episodes(3), &mut |_| {}).unwrap();
+    let evals: Vec<EvalRecord> = std::fs::read_to_string(dir.join(EVALS_FILE))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert!(!evals.is_empty());
+    assert!(evals.iter().all(|e| e.weights == EvalWeights::Averaged));
+    // Replaying the best evaluation from `best/` gives its record with the averaged weights,
+    // and not with the policy's own.
+    let rec = *evals.iter().rev().find(|e| e.best).unwrap();
+    let l = load_checkpoint(&dir.join(BEST_DIR), Device::Cpu).unwrap();
+    assert_eq!(l.meta.counters.updates, rec.updates);
+    let m = &l.meta.model;
+    let t = &l.meta.agent.train;
+    let free = m.build_tfm(GaitMode::Free).unwrap();
+    let starts = evaluation_pairs(&free, &l.terrain, &m.game, t.eval_pairs, t.eval_seed).unwrap();
+    let replay = |w: EvalWeights| {
+        let mut oracle = ThreadedTfm::new(m.build_tfm(l.meta.method.gait()).unwrap(), 1);
+        let done = evaluate(
+            l.learner.policy_of(w),
+            l.meta.method,
+            m,
+            l.terrain.clone(),
+            &starts,
+            EvalPolicy::Stochastic,
+            t.eval_seed,
+            &mut oracle,
+        )
+        .unwrap();
+        let records: Vec<_> = done.iter().map(|e| e.record).collect();
+        let s = hexgait_core::metrics::Summary::of(&records);
+        (s.asr, s.aer.unwrap_or(0.0), s.aes, done)
+    };
+    let (asr, aer, aes, avg) = replay(EvalWeights::Averaged);
+    assert_eq!((asr, aer, aes), (rec.asr, rec.aer, rec.aes));
+    let (_, _, _, cur) = replay(EvalWeights::Current);
+    let plans = |d: &[hexgait_agents::rollout::Evaluated]| {
+        d.iter()
+            .map(|e| format!("{:?}", e.plan))
+            .collect::<Vec<_>>()
+    };
+    assert_ne!(plans(&avg), plans(&cur), "the two weights must play apart");
 }
 
 #[test]

@@ -931,13 +931,7 @@ fn trainer_loop(
             t.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
             if let Some(eval) = t.eval.as_mut().filter(|e| e.due(t.meta.counters.updates)) {
                 // A side job: its failure is reported, and the learner goes on.
-                if let Err(e) = eval.run(
-                    &t.learner,
-                    t.learner.policy(),
-                    &t.meta,
-                    &t.terrain,
-                    t.stats.curve(),
-                ) {
+                if let Err(e) = eval.run(&t.learner, &t.meta, &t.terrain, t.stats.curve()) {
                     tracing::error!(
                         "periodic evaluation at {} updates: {e}",
                         t.meta.counters.updates
