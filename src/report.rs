@@ -313,6 +313,7 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
                 v.push(k.3.clone());
             }
         }
+        v[1..].sort();
         v
     };
     let metric = |v: &[&EvalReport], k: usize| -> Vec<f64> {
@@ -452,6 +453,7 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
             seen(variant(&r.meta, e));
         }
     }
+    t5_variants[1..].sort();
     for var in &t5_variants {
         s.push_str(&format!("\n## Table 5: Hybrid-MASAC trained in E3 (150 piles), transferred (variant: {var})\n\n| to | direct ours | direct paper | fine-tune 100 ep. ours | paper | fine-tune 500 ep. ours | paper |\n|---|---|---|---|---|---|---|\n"));
         for env in ["e1", "e2", "e3"] {
