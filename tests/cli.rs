@@ -207,15 +207,33 @@ fn the_main_job_trains_evaluates_and_writes_a_report() {
 }
 
 fn tiny_agent_config(dir: &std::path::Path) -> std::path::PathBuf {
+    tiny_agent_config_with(dir, "")
+}
+
+/// The tiny agent config with `extra` (`, "key": value` pairs) added to its `train` section.
+fn tiny_agent_config_with(dir: &std::path::Path, extra: &str) -> std::path::PathBuf {
     let p = dir.join("agent.json");
     std::fs::write(
         &p,
-        r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
-            "train": {"envs": 2, "warmup": 64, "update_ratio": 0.5, "buffer_size": 10000,
-                      "torch_threads": 1, "tfm_threads": 1}}"#,
+        format!(
+            r#"{{"sac": {{"hidden": 16, "features": 8, "attention": 4, "batch_size": 32}},
+                "train": {{"envs": 2, "warmup": 64, "update_ratio": 0.5, "buffer_size": 10000,
+                          "torch_threads": 1, "tfm_threads": 1{extra}}}}}"#
+        ),
     )
     .unwrap();
     p
+}
+
+/// `hexgait eval` of `run` on another field, `extra` flags added, written to `out`.
+fn eval_transfer(run: &str, env: &str, extra: &[&str], out: &std::path::Path) {
+    let flags = [
+        &["eval", "--checkpoint", run, "--pairs", "3", "--env", env][..],
+        extra,
+        &["--out", out.to_str().unwrap()],
+    ]
+    .concat();
+    stdout(&hexgait(&flags));
 }
 
 #[test]
@@ -275,19 +293,7 @@ fn train_eval_resume_and_report_work_end_to_end() {
     assert_eq!(timeless(&w)["weights"], "averaged");
     // Transfer to another field, written where the report finds it.
     let transfer = run.join("transfer-e1.json");
-    stdout(&hexgait(&[
-        "eval",
-        "--checkpoint",
-        run_s,
-        "--pairs",
-        "3",
-        "--env",
-        "e1",
-        "--piles",
-        "300",
-        "--out",
-        transfer.to_str().unwrap(),
-    ]));
+    eval_transfer(run_s, "e1", &["--piles", "300"], &transfer);
     let t: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&transfer).unwrap()).unwrap();
     assert_eq!(t["env"], "e1");
@@ -339,19 +345,7 @@ fn train_eval_resume_and_report_work_end_to_end() {
     assert!(meta["counters"]["episodes"].as_u64().unwrap() >= 3);
     // A transfer played with the averaged weights goes to a Table 5 of its own.
     let averaged = run.join("transfer-e2-averaged.json");
-    stdout(&hexgait(&[
-        "eval",
-        "--checkpoint",
-        run_s,
-        "--pairs",
-        "3",
-        "--env",
-        "e2",
-        "--weights",
-        "averaged",
-        "--out",
-        averaged.to_str().unwrap(),
-    ]));
+    eval_transfer(run_s, "e2", &["--weights", "averaged"], &averaged);
     // The report finds the run two levels down.
     let report = root.join("report").join("report.md");
     let text = stdout(&hexgait(&[
@@ -437,14 +431,7 @@ fn field_seed_fixes_the_field_while_seed_varies_the_run() {
 fn train_eval_weights_in_the_agent_config_pick_the_weights_of_every_evaluation() {
     let root = std::env::temp_dir().join(format!("hexgait-eval-weights-{}", std::process::id()));
     std::fs::create_dir_all(&root).unwrap();
-    let agent = root.join("agent.json");
-    std::fs::write(
-        &agent,
-        r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
-            "train": {"envs": 2, "warmup": 64, "update_ratio": 0.5, "buffer_size": 10000,
-                      "torch_threads": 1, "tfm_threads": 1, "eval_weights": "averaged"}}"#,
-    )
-    .unwrap();
+    let agent = tiny_agent_config_with(&root, r#", "eval_weights": "averaged""#);
     let run = root.join("r");
     let run_s = run.to_str().unwrap();
     let train = [
@@ -478,7 +465,8 @@ fn train_eval_weights_in_the_agent_config_pick_the_weights_of_every_evaluation()
     std::fs::write(&agent, r#"{"train": {"eval_weights": "best"}}"#).unwrap();
     let bad = root.join("bad");
     let mut flags = train;
-    flags[10] = bad.to_str().unwrap();
+    let out_at = flags.iter().position(|f| *f == "--out").unwrap() + 1;
+    flags[out_at] = bad.to_str().unwrap();
     let o = hexgait(&flags);
     assert!(!o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);

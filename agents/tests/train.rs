@@ -228,34 +228,46 @@ fn fine_tuning_starts_from_the_saved_policy_on_another_field() {
     assert_eq!(l.meta.field.piles, 200);
 }
 
+/// Three episodes of a tiny Hybrid-MASAC run in scratch folder `name`, evaluating `pairs` pairs
+/// with `weights` every 10 updates: its folder, its updates and its `evals.jsonl` records.
+fn train_with_periodic_evals(
+    name: &str,
+    pairs: usize,
+    weights: EvalWeights,
+) -> (
+    std::path::PathBuf,
+    u64,
+    Vec<hexgait_agents::periodic::EvalRecord>,
+) {
+    let dir = common::scratch(name);
+    let mut agent = common::tiny_agent();
+    agent.train.eval_every_updates = 10;
+    agent.train.eval_pairs = pairs;
+    agent.train.eval_weights = weights;
+    let mut sut = Trainer::new(
+        Method::HybridMasac,
+        ModelConfig::default(),
+        agent,
+        common::field(),
+        4,
+        &dir,
+    )
+    .unwrap();
+    sut.run(episodes(3), &mut |_| {}).unwrap();
+    let updates = sut.meta().counters.updates;
+    let evals = std::fs::read_to_string(dir.join(hexgait_agents::periodic::EVALS_FILE))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    (dir, updates, evals)
+}
+
 #[test]
 fn periodic_evaluations_write_records_a_plan_and_a_loadable_best_checkpoint() {
-    use hexgait_agents::periodic::{EvalRecord, PlanView, BEST_DIR, EVALS_FILE, PLAN_FILE};
+    use hexgait_agents::periodic::{PlanView, BEST_DIR, PLAN_FILE};
     use hexgait_agents::policy::ActingPolicy;
-    let run = |name: &str| {
-        let dir = common::scratch(name);
-        let mut agent = common::tiny_agent();
-        agent.train.eval_every_updates = 10;
-        agent.train.eval_pairs = 2;
-        let mut sut = Trainer::new(
-            Method::HybridMasac,
-            ModelConfig::default(),
-            agent,
-            common::field(),
-            4,
-            &dir,
-        )
-        .unwrap();
-        sut.run(episodes(3), &mut |_| {}).unwrap();
-        let updates = sut.meta().counters.updates;
-        let evals: Vec<EvalRecord> = std::fs::read_to_string(dir.join(EVALS_FILE))
-            .unwrap()
-            .lines()
-            .map(|l| serde_json::from_str(l).unwrap())
-            .collect();
-        (dir, updates, evals)
-    };
-    let (dir, updates, evals) = run("periodic-a");
+    let (dir, updates, evals) = train_with_periodic_evals("periodic-a", 2, EvalWeights::Current);
     assert!(updates >= 20, "the budget gives two evaluations: {updates}");
     assert_eq!(evals.len() as u64, updates / 10, "one every 10 updates");
     for (k, e) in evals.iter().enumerate() {
@@ -304,27 +316,8 @@ fn periodic_evaluations_write_records_a_plan_and_a_loadable_best_checkpoint() {
 
 #[test]
 fn periodic_evaluations_play_the_weights_that_train_eval_weights_names() {
-    use hexgait_agents::periodic::{EvalRecord, BEST_DIR, EVALS_FILE};
-    let dir = common::scratch("periodic-averaged");
-    let mut agent = common::tiny_agent();
-    agent.train.eval_every_updates = 10;
-    agent.train.eval_pairs = 3;
-    agent.train.eval_weights = EvalWeights::Averaged;
-    let mut sut = Trainer::new(
-        Method::HybridMasac,
-        ModelConfig::default(),
-        agent,
-        common::field(),
-        4,
-        &dir,
-    )
-    .unwrap();
-    sut.run(episodes(3), &mut |_| {}).unwrap();
-    let evals: Vec<EvalRecord> = std::fs::read_to_string(dir.join(EVALS_FILE))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect();
+    use hexgait_agents::periodic::BEST_DIR;
+    let (dir, _, evals) = train_with_periodic_evals("periodic-averaged", 3, EvalWeights::Averaged);
     assert!(!evals.is_empty());
     assert!(evals.iter().all(|e| e.weights == EvalWeights::Averaged));
     // Replaying the best evaluation from `best/` gives its record with the averaged weights,
