@@ -511,6 +511,7 @@ fn bad_training_input_is_a_clear_error() {
         (r#"{"sac": {"lr": -1}}"#, "lr"),
         (r#"{"sac": {"learning_rate": 0.1}}"#, "unknown field"),
         (r#"{"train": {"envs": 0}}"#, "envs"),
+        (r#"{"train": {"fine_tune_lr": 0}}"#, "fine_tune_lr"),
     ] {
         std::fs::write(&bad_agent, text).unwrap();
         let agent = bad_agent.to_str().unwrap();

@@ -25,12 +25,16 @@ use crate::error::AgentError;
 use crate::nets::{sample, Critic, NetShape, Policy, PolicySample};
 use crate::policy::PolicyRef;
 
-/// Hyperparameters of the learner. Defaults: Table 4 where it speaks (learning rate 1e-2, discount
-/// 0.95, batch 1024, tau 1e-2, entropy targets 0.25 / -0.25); our choices elsewhere.
+/// Hyperparameters of the learner. Defaults: Table 4 where it speaks (discount 0.95, batch 1024,
+/// tau 1e-2, entropy targets 0.25 / -0.25), except the learning rate (Table 4: 1e-2; 3e-3 here,
+/// measured, docs/decisions.md); our choices elsewhere.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SacConfig {
-    /// Adam learning rate of the policy, the critics and the temperatures (Table 4: 1e-2).
+    /// Adam learning rate of the policy, the critics and the temperatures. Table 4 has 1e-2; 3e-3
+    /// by default: with `train.update_ratio` 0.02 it took E3/150 from ASR 40% to 70% in 30
+    /// minutes on two cores, and the trained weights close to their Polyak average
+    /// (docs/results/learning.md).
     pub lr: f64,
     /// Discount `gamma` (Table 4: 0.95).
     pub gamma: f64,
@@ -69,7 +73,7 @@ pub struct SacConfig {
 impl Default for SacConfig {
     fn default() -> Self {
         Self {
-            lr: 1e-2,
+            lr: 3e-3,
             gamma: 0.95,
             tau: 1e-2,
             batch_size: 1024,
@@ -315,6 +319,43 @@ impl Learner {
     /// The hyperparameters.
     pub fn config(&self) -> &SacConfig {
         &self.cfg
+    }
+
+    /// Takes the hyperparameters of `cfg` for the updates to come (a fine-tune's agent config):
+    /// the learning rate and gradient clip of every optimiser, the discount, `tau`, the entropy
+    /// targets, the target policy and `n_step`. The networks' shape (`hidden`, `features`,
+    /// `attention`, `twin_critics`, `critic_mask`) cannot change under trained weights, so a
+    /// `cfg` that differs there is refused and nothing changes; `init_alpha` has no effect on
+    /// trained temperatures.
+    pub fn retune(&mut self, cfg: &SacConfig) -> Result<(), AgentError> {
+        cfg.validate()?;
+        let c = &self.cfg;
+        let fixed = [
+            ("hidden", c.hidden == cfg.hidden),
+            ("features", c.features == cfg.features),
+            ("attention", c.attention == cfg.attention),
+            ("twin_critics", c.twin_critics == cfg.twin_critics),
+            ("critic_mask", c.critic_mask == cfg.critic_mask),
+        ];
+        if let Some((name, _)) = fixed.iter().find(|(_, same)| !same) {
+            return Err(AgentError::config(
+                format!("sac.{name}"),
+                "is part of the trained networks' shape and must equal the checkpoint's",
+            ));
+        }
+        let clip = (cfg.grad_clip > 0.0).then_some(cfg.grad_clip);
+        for opt in [&mut self.opt_policy, &mut self.opt_critic] {
+            opt.lr = cfg.lr;
+            opt.clip = clip;
+        }
+        self.opt_alpha.lr = cfg.lr;
+        self.cfg = cfg.clone();
+        Ok(())
+    }
+
+    /// The learning rates the policy, critic and temperature optimisers step with.
+    pub fn learning_rates(&self) -> [f64; 3] {
+        [self.opt_policy.lr, self.opt_critic.lr, self.opt_alpha.lr]
     }
 
     /// The device the networks live on.

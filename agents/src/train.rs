@@ -49,11 +49,19 @@ pub struct TrainConfig {
     pub envs: usize,
     /// Transitions with uniform random actions before learning starts.
     pub warmup: usize,
-    /// Updates per transition collected, after the warm-up. 0.05 by default: on two cores the
+    /// Transitions a fine-tune (`hexgait train --init`) collects with the loaded policy on its
+    /// new field before its first update (at least a minibatch). The paper is silent; our choice
+    /// (docs/decisions.md): the first updates of a fine-tune with a nearly empty buffer fit a few
+    /// hundred steps of the new field.
+    pub fine_tune_warmup: usize,
+    /// The learning rate of a fine-tune's optimisers (`null`: the source's `sac.lr`). 1e-3 by
+    /// default: at Table 4's 1e-2 a fine-tune of 100 episodes fell below the direct transfer it
+    /// started from, at 1e-3 it did not (docs/results/learning.md).
+    pub fine_tune_lr: Option<f64>,
+    /// Updates per transition collected, after the warm-up. 0.02 by default: on two cores the
     /// game and the TFM collect about 7 000 transitions a second while the learner does about 9
-    /// batch-1024 updates, so fresh data is almost free and 0.05 (each transition in about 51
-    /// minibatches) learnt E3/150 to ASR 45% in 30 minutes where 0.25 learnt 11%
-    /// (docs/results/learning.md).
+    /// batch-1024 updates, so fresh data is almost free; 0.05 learnt E3/150 to ASR 45% in 30
+    /// minutes where 0.25 learnt 11%, and 0.02 with `sac.lr` 3e-3 to 70% (docs/results/learning.md).
     pub update_ratio: f64,
     /// Replay buffer capacity (Table 4: 1e6).
     pub buffer_size: usize,
@@ -91,7 +99,9 @@ impl Default for TrainConfig {
         Self {
             envs: 16,
             warmup: 5000,
-            update_ratio: 0.05,
+            fine_tune_warmup: 5000,
+            fine_tune_lr: Some(1e-3),
+            update_ratio: 0.02,
             buffer_size: 1_000_000,
             checkpoint_secs: 120.0,
             torch_threads: 2,
@@ -126,6 +136,15 @@ impl TrainConfig {
         }
         if self.window == 0 {
             return bad("window", "must be positive");
+        }
+        if self
+            .fine_tune_lr
+            .is_some_and(|lr| !(lr > 0.0 && lr.is_finite()))
+        {
+            return bad(
+                "fine_tune_lr",
+                "must be positive (or null: the source's sac.lr)",
+            );
         }
         if self.eval_pairs > 1000 {
             return bad("eval_pairs", "must be at most 1000");
@@ -572,6 +591,17 @@ pub fn save_checkpoint(
     Ok(())
 }
 
+/// How a [`Trainer`] begins: what it waits for before its first update.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Start {
+    /// New networks: `warmup` transitions with random actions first.
+    Fresh,
+    /// A checkpoint continued on its field: a minibatch first.
+    Resumed,
+    /// A checkpoint on another field: `fine_tune_warmup` transitions of its policy first.
+    FineTune,
+}
+
 /// A training run on one field.
 #[derive(Debug)]
 pub struct Trainer {
@@ -610,7 +640,7 @@ impl Trainer {
         out: &Path,
     ) -> Result<Self, AgentError> {
         let (meta, learner) = new_run(method, model, agent, &terrain, seed)?;
-        Self::assemble(meta, terrain, learner, out, Vec::new(), true)
+        Self::assemble(meta, terrain, learner, out, Vec::new(), Start::Fresh)
     }
 
     /// Continues the run saved in `dir` (written back to `dir`).
@@ -622,11 +652,15 @@ impl Trainer {
             .ok()
             .and_then(|t| serde_json::from_str(&t).ok())
             .unwrap_or_default();
-        Self::assemble(l.meta, l.terrain, l.learner, dir, curve, false)
+        Self::assemble(l.meta, l.terrain, l.learner, dir, curve, Start::Resumed)
     }
 
     /// Fine-tunes the policy saved in `from` on another field (Table 5): weights and optimiser
-    /// state are kept, counters start at zero, the buffer starts empty.
+    /// state are kept, counters start at zero, the buffer starts empty and the first update waits
+    /// for `train.fine_tune_warmup` transitions of the loaded policy. `agent`, when given,
+    /// replaces the checkpoint's agent config, its learner hyperparameters included
+    /// ([`Learner::retune`]); one that changes the networks' shape is refused. The optimisers step
+    /// with `train.fine_tune_lr` (when set), which the new run's `sac.lr` records.
     pub fn fine_tune(
         from: &Path,
         terrain: Arc<Terrain>,
@@ -640,6 +674,9 @@ impl Trainer {
             a.validate()?;
             meta.agent = a;
         }
+        if let Some(lr) = meta.agent.train.fine_tune_lr {
+            meta.agent.sac.lr = lr;
+        }
         threads(&meta.agent.train);
         tch::manual_seed(seed as i64);
         meta.seed = seed;
@@ -648,8 +685,9 @@ impl Trainer {
         meta.counters = Counters::default();
         meta.init_from = Some(from.display().to_string());
         let mut learner = l.learner;
+        learner.retune(&meta.agent.sac)?;
         learner.updates = 0;
-        Self::assemble(meta, terrain, learner, out, Vec::new(), false)
+        Self::assemble(meta, terrain, learner, out, Vec::new(), Start::FineTune)
     }
 
     fn assemble(
@@ -658,7 +696,7 @@ impl Trainer {
         learner: Learner,
         out: &Path,
         curve: Vec<CurvePoint>,
-        fresh: bool,
+        start: Start,
     ) -> Result<Self, AgentError> {
         let m = meta.method;
         let t = &meta.agent.train;
@@ -678,8 +716,14 @@ impl Trainer {
         std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
         let stats = EpisodeStats::from_curve(curve, t.window);
         let batch = meta.agent.sac.batch_size;
-        // A fresh run learns once the warm-up is in; a resumed one once a batch is.
-        let min_size = if fresh { t.warmup.max(batch) } else { batch };
+        // A fresh run learns once the random warm-up is in, a fine-tune once its policy's
+        // warm-up is, a resumed run once a batch is.
+        let min_size = match start {
+            Start::Fresh => t.warmup.max(batch),
+            Start::FineTune => t.fine_tune_warmup.max(batch),
+            Start::Resumed => batch,
+        };
+        let fresh = start == Start::Fresh;
         let limiter = RateLimiter::new(t.update_ratio, min_size);
         let scalars = ScalarLog::open(out, meta.counters.updates, SCALARS_EVERY)?;
         let eval = PeriodicEval::open(&meta, &terrain, out)?;

@@ -4,11 +4,12 @@ mod common;
 
 use hexgait_agents::rollout::{evaluate, EvalPolicy, EvalWeights, ThreadedTfm};
 use hexgait_agents::train::{
-    load_checkpoint, Budget, ScalarRecord, Trainer, CHECKPOINT_FILE, CURVE_FILE, SCALARS_EVERY,
-    SCALARS_FILE,
+    load_checkpoint, AgentConfig, Budget, ScalarRecord, Trainer, CHECKPOINT_FILE, CURVE_FILE,
+    SCALARS_EVERY, SCALARS_FILE,
 };
 use hexgait_agents::{AgentError, Method};
 use hexgait_core::metrics::evaluation_pairs;
+use hexgait_core::terrain::{EnvKind, Terrain};
 use hexgait_core::tfm::GaitMode;
 use hexgait_core::ModelConfig;
 use tch::Device;
@@ -182,20 +183,8 @@ fn evaluation_of_a_checkpoint_is_repeatable() {
 
 #[test]
 fn fine_tuning_starts_from_the_saved_policy_on_another_field() {
-    let src = common::scratch("ft-src");
+    let (src, other) = fine_tune_source("ft-src");
     let dst = common::scratch("ft-dst");
-    let mut t = common::trainer(Method::HybridMasac, &src, 5);
-    t.run(episodes(1), &mut |_| {}).unwrap();
-    drop(t);
-    let other = std::sync::Arc::new(
-        hexgait_core::terrain::Terrain::generate(
-            hexgait_core::terrain::EnvKind::E1,
-            200,
-            9,
-            &ModelConfig::default().terrain,
-        )
-        .unwrap(),
-    );
     let mut sut = Trainer::fine_tune(&src, other, 9, &dst, None).unwrap();
     // Every network variable starts equal to the saved one.
     let saved = load_checkpoint(&src, Device::Cpu).unwrap();
@@ -226,6 +215,67 @@ fn fine_tuning_starts_from_the_saved_policy_on_another_field() {
     let l = load_checkpoint(&dst, Device::Cpu).unwrap();
     assert!(l.meta.init_from.is_some());
     assert_eq!(l.meta.field.piles, 200);
+}
+
+/// A tiny Hybrid-MASAC checkpoint in scratch folder `name` (one episode), and an E1 field to
+/// fine-tune it on.
+fn fine_tune_source(name: &str) -> (std::path::PathBuf, std::sync::Arc<Terrain>) {
+    let src = common::scratch(name);
+    let mut t = common::trainer(Method::HybridMasac, &src, 5);
+    t.run(episodes(1), &mut |_| {}).unwrap();
+    let other = Terrain::generate(EnvKind::E1, 200, 9, &ModelConfig::default().terrain).unwrap();
+    (src, std::sync::Arc::new(other))
+}
+
+#[test]
+fn a_fine_tune_waits_for_its_warm_up_of_policy_transitions_before_its_first_update() {
+    let (src, other) = fine_tune_source("ftw-src");
+    let with_warmup = |w: usize, name: &str| {
+        let mut agent = common::tiny_agent();
+        agent.train.fine_tune_warmup = w;
+        let dst = common::scratch(name);
+        let mut sut = Trainer::fine_tune(&src, other.clone(), 9, &dst, Some(agent)).unwrap();
+        sut.run(episodes(2), &mut |_| {}).unwrap();
+        (sut.meta().counters.transitions, sut.meta().counters.updates)
+    };
+    let (transitions, updates) = with_warmup(1_000_000, "ftw-long");
+    assert!(transitions > 64, "{transitions} transitions");
+    assert_eq!(updates, 0, "updated before the warm-up was in");
+    // Without a warm-up the same episodes update once a minibatch (32) is in.
+    let (_, updates) = with_warmup(0, "ftw-none");
+    assert!(updates > 0);
+}
+
+#[test]
+fn a_fine_tune_steps_with_train_fine_tune_lr_or_else_sac_lr_and_refuses_another_network_shape() {
+    let (src, other) = fine_tune_source("ftl-src");
+    let saved = load_checkpoint(&src, Device::Cpu).unwrap();
+    let source_lr = saved.meta.agent.sac.lr;
+    assert_ne!(
+        source_lr, 1e-3,
+        "the source must differ from the fine-tune's default"
+    );
+    assert_eq!(saved.learner.learning_rates(), [source_lr; 3]);
+    let rates = |agent: Option<AgentConfig>, name: &str| {
+        let sut =
+            Trainer::fine_tune(&src, other.clone(), 9, &common::scratch(name), agent).unwrap();
+        assert_eq!(sut.learner().config().lr, sut.meta().agent.sac.lr);
+        sut.learner().learning_rates()
+    };
+    // The source's own train.fine_tune_lr (the default, 1e-3) applies without an agent config.
+    assert_eq!(rates(None, "ftl-default"), [1e-3; 3]);
+    let mut agent = common::tiny_agent();
+    agent.train.fine_tune_lr = Some(1e-4);
+    assert_eq!(rates(Some(agent.clone()), "ftl-set"), [1e-4; 3]);
+    // Without one the agent config's sac.lr applies.
+    agent.train.fine_tune_lr = None;
+    agent.sac.lr = 2e-4;
+    assert_eq!(rates(Some(agent.clone()), "ftl-sac"), [2e-4; 3]);
+    agent.sac.hidden = 32;
+    let dst = common::scratch("ftl-wider");
+    let err = Trainer::fine_tune(&src, other, 9, &dst, Some(agent)).unwrap_err();
+    assert!(err.to_string().contains("sac.hidden"), "{err}");
+    assert!(!dst.join(CHECKPOINT_FILE).exists());
 }
 
 /// Three episodes of a tiny Hybrid-MASAC run in scratch folder `name`, evaluating `pairs` pairs
