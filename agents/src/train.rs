@@ -50,9 +50,9 @@ pub struct TrainConfig {
     /// Transitions with uniform random actions before learning starts.
     pub warmup: usize,
     /// Transitions a fine-tune (`hexgait train --init`) collects with the loaded policy on its
-    /// new field before its first update (at least a minibatch). The paper is silent; our choice
-    /// (docs/decisions.md): the first updates of a fine-tune with a nearly empty buffer fit a few
-    /// hundred steps of the new field.
+    /// new field before its first update (at least a minibatch; 0 by default). The paper is
+    /// silent; a warm-up of 5000 made no difference at `fine_tune_lr` 1e-3
+    /// (docs/results/learning.md).
     pub fine_tune_warmup: usize,
     /// The learning rate of a fine-tune's optimisers (`null`: the source's `sac.lr`). 1e-3 by
     /// default: at Table 4's 1e-2 a fine-tune of 100 episodes fell below the direct transfer it
@@ -99,7 +99,7 @@ impl Default for TrainConfig {
         Self {
             envs: 16,
             warmup: 5000,
-            fine_tune_warmup: 5000,
+            fine_tune_warmup: 0,
             fine_tune_lr: Some(1e-3),
             update_ratio: 0.02,
             buffer_size: 1_000_000,
