@@ -617,7 +617,7 @@ pub struct Trainer {
     stats: EpisodeStats,
     limiter: RateLimiter,
     out: PathBuf,
-    fresh: bool,
+    start: Start,
     last: UpdateStats,
     scalars: ScalarLog,
     eval: Option<PeriodicEval>,
@@ -723,7 +723,6 @@ impl Trainer {
             Start::FineTune => t.fine_tune_warmup.max(batch),
             Start::Resumed => batch,
         };
-        let fresh = start == Start::Fresh;
         let limiter = RateLimiter::new(t.update_ratio, min_size);
         let scalars = ScalarLog::open(out, meta.counters.updates, SCALARS_EVERY)?;
         let eval = PeriodicEval::open(&meta, &terrain, out)?;
@@ -742,7 +741,7 @@ impl Trainer {
             stats,
             limiter,
             out: out.to_path_buf(),
-            fresh,
+            start,
             last: UpdateStats::default(),
         })
     }
@@ -801,7 +800,9 @@ impl Trainer {
             if done_time || done_eps {
                 break;
             }
-            let acting = if self.fresh && (self.meta.counters.transitions as usize) < cfg.warmup {
+            let acting = if self.start == Start::Fresh
+                && (self.meta.counters.transitions as usize) < cfg.warmup
+            {
                 Acting::Random(&mut self.warmup_rng)
             } else {
                 Acting::Policy(self.learner.policy(), Draw::Sample(&mut self.act_rng))
