@@ -342,6 +342,7 @@ pub fn run_main_job(
     let obs = match cfg.game.observation {
         hexgait_core::game::ObservationMode::Paper => "",
         hexgait_core::game::ObservationMode::Local => "-local",
+        hexgait_core::game::ObservationMode::Sectors => "-sectors",
     };
     let run = out_dir.join(format!(
         "hybrid-masac-{}-{}-{seeds}{obs}",

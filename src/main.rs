@@ -87,8 +87,10 @@ struct RunFlags {
     /// Learner and schedule parameters (JSON, any subset of `hexgait agent-config`).
     #[arg(long, value_name = "FILE")]
     agent_config: Option<PathBuf>,
-    /// What each leg agent observes: paper (eq. 12, the default) or local (eq. 12 and the piles
-    /// nearest each foot; docs/decisions.md). Sets `game.observation` of the model configuration.
+    /// What each leg agent observes: paper (eq. 12, the default), local (eq. 12 and the piles
+    /// nearest each foot, nearest first) or sectors (eq. 12 and the nearest pile in each
+    /// direction from each foot; docs/decisions.md). Sets `game.observation` of the model
+    /// configuration.
     #[arg(long, value_name = "MODE", value_parser = hexgait_core::game::ObservationMode::parse)]
     obs: Option<hexgait_core::game::ObservationMode>,
     /// Serve the live view (web page: curves, counters, the newest evaluation plan) on PORT of
@@ -253,8 +255,9 @@ enum Command {
         /// Output folder for report.md, metrics.json, astar.json, the run folder and the pictures.
         #[arg(long, default_value = "out")]
         out: PathBuf,
-        /// What each leg agent observes: paper (eq. 12, the default) or local (with the piles
-        /// near each foot); a local run's folder ends in `-local`.
+        /// What each leg agent observes: paper (eq. 12, the default), local (with the piles
+        /// nearest each foot) or sectors (the nearest pile per direction); such a run's folder
+        /// ends in `-local` or `-sectors`.
         #[arg(long, value_name = "MODE", value_parser = hexgait_core::game::ObservationMode::parse)]
         obs: Option<hexgait_core::game::ObservationMode>,
         /// Serve the live view of the training on PORT of 127.0.0.1 (or HOST:PORT).

@@ -325,7 +325,7 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
             })
             .collect()
     };
-    s.push_str(&format!("Variant: the observation mode (`{PAPER_VARIANT}` is eq. 12, `local` adds the piles near each foot) and, where it is not the trained policy, the weights the evaluation played (`averaged`: their Polyak average); docs/decisions.md. Runs of different variants are never pooled.\n\n"));
+    s.push_str(&format!("Variant: the observation mode (`{PAPER_VARIANT}` is eq. 12, `local` adds the piles nearest each foot, `sectors` the nearest pile in each direction from it) and, where it is not the trained policy, the weights the evaluation played (`averaged`: their Polyak average); docs/decisions.md. Runs of different variants are never pooled.\n\n"));
     // Table 1, one per variant.
     let mut missing = Vec::new();
     for var in variants_of("hybrid-masac") {

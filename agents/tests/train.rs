@@ -408,11 +408,17 @@ fn periodic_evaluations_play_the_weights_that_train_eval_weights_names() {
 }
 
 #[test]
-fn every_method_trains_with_local_observations_and_its_checkpoint_loads_with_the_wider_input() {
+fn every_method_trains_with_local_observations_hybrid_masac_with_sectors_and_their_checkpoints_load(
+) {
     use hexgait_core::game::ObservationMode;
-    let mut model = ModelConfig::default();
-    model.game.observation = ObservationMode::Local;
-    for m in Method::ALL {
+    // Every method with `local`; Hybrid-MASAC also with `sectors` (the same width, another order).
+    let runs = Method::ALL
+        .iter()
+        .map(|&m| (ObservationMode::Local, m))
+        .chain([(ObservationMode::Sectors, Method::HybridMasac)]);
+    for (mode, m) in runs {
+        let mut model = ModelConfig::default();
+        model.game.observation = mode;
         let paper = m.obs_dim(&ModelConfig::default().game);
         let local = m.obs_dim(&model.game);
         let per_leg = 3 * model.game.local_piles;
@@ -424,7 +430,7 @@ fn every_method_trains_with_local_observations_and_its_checkpoint_loads_with_the
                 6 * per_leg
             }
         );
-        let dir = common::scratch(&format!("local-{m}"));
+        let dir = common::scratch(&format!("{}-{m}", mode.name()));
         let mut sut = Trainer::new(
             m,
             model.clone(),
@@ -442,7 +448,7 @@ fn every_method_trains_with_local_observations_and_its_checkpoint_loads_with_the
             "{m}: the replay holds the wider rows"
         );
         let l = load_checkpoint(&dir, Device::Cpu).unwrap();
-        assert_eq!(l.meta.model.game.observation, ObservationMode::Local);
+        assert_eq!(l.meta.model.game.observation, mode);
         assert_eq!(l.learner.shape().obs, local as i64, "{m}");
     }
 }

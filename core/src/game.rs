@@ -163,23 +163,38 @@ pub enum ObservationMode {
     /// piles, nearest first: what a leg needs to pick a foothold, and the same on any field.
     /// Beyond the paper (docs/decisions.md).
     Local,
+    /// Like `local`, but in a fixed order: slot `j` of the `game.local_piles` holds the offset to
+    /// the nearest pile whose planar direction from the swing reference lies in the `j`-th of
+    /// `local_piles` equal sectors of the body frame, sector 0 centred on the body's forward
+    /// axis and the rest counter-clockwise (for 4: ahead, left, behind, right). A sector with no
+    /// pile among the `4 * local_piles` nearest gets a pile-less marker: its centre direction at
+    /// the farthest of those distances, at the reference's height. The nearest-first order of
+    /// `local` swaps two slots whenever two piles pass each other in distance; this order
+    /// changes a slot only when the nearest pile in its direction changes. Beyond the paper
+    /// (docs/decisions.md).
+    Sectors,
 }
 
 impl ObservationMode {
-    /// `paper` or `local`.
+    /// `paper`, `local` or `sectors`.
     pub fn name(self) -> &'static str {
         match self {
             Self::Paper => "paper",
             Self::Local => "local",
+            Self::Sectors => "sectors",
         }
     }
 
-    /// Parses `paper` or `local`.
+    /// Parses `paper`, `local` or `sectors`.
     pub fn parse(s: &str) -> Result<Self, String> {
         match s {
             "paper" => Ok(Self::Paper),
             "local" => Ok(Self::Local),
-            _ => Err(format!("observation {s:?}: use paper (eq. 12) or local")),
+            "sectors" => Ok(Self::Sectors),
+            _ => Err(format!(
+                "observation {s:?}: use paper (eq. 12), local (nearest piles, nearest first) or \
+                 sectors (nearest pile per direction)"
+            )),
         }
     }
 }
@@ -225,7 +240,7 @@ pub struct GameParams {
     pub reward: RewardParams,
     /// What each leg agent observes.
     pub observation: ObservationMode,
-    /// Piles each leg sees with `observation: local` (1..=16).
+    /// Piles each leg sees with `observation: local` or `sectors` (1..=16).
     pub local_piles: usize,
 }
 
@@ -250,11 +265,12 @@ impl Default for GameParams {
 }
 
 impl GameParams {
-    /// Values each leg observes beyond eq. 12: three per local pile with `observation: local`.
+    /// Values each leg observes beyond eq. 12: three per local pile with `observation: local`
+    /// or `sectors`.
     pub fn local_obs_len(&self) -> usize {
         match self.observation {
             ObservationMode::Paper => 0,
-            ObservationMode::Local => 3 * self.local_piles,
+            ObservationMode::Local | ObservationMode::Sectors => 3 * self.local_piles,
         }
     }
 
@@ -830,6 +846,43 @@ pub struct Game {
     total_reward: f64,
 }
 
+/// The direction sector (`0..k`) of a planar offset in the body frame of a body at `yaw`: `k`
+/// equal sectors, sector 0 centred on the body's forward axis, the rest counter-clockwise
+/// (`observation: sectors`).
+pub fn sector_of(offset: &Vector3<f64>, k: usize, yaw: f64) -> usize {
+    let width = std::f64::consts::TAU / k as f64;
+    let angle = (offset.y.atan2(offset.x) - yaw + width / 2.0).rem_euclid(std::f64::consts::TAU);
+    ((angle / width) as usize).min(k - 1)
+}
+
+/// `observation: sectors`: from offsets nearest first, the nearest in each of `k` sectors, in
+/// sector order; an empty sector gets its centre direction at the farthest offset's planar
+/// distance, at height 0 (no pile there within that distance).
+fn sector_offsets(nearest_first: Vec<Vector3<f64>>, k: usize, yaw: f64) -> Vec<Vector3<f64>> {
+    let mut slots: Vec<Option<Vector3<f64>>> = vec![None; k];
+    for d in &nearest_first {
+        let slot = &mut slots[sector_of(d, k, yaw)];
+        if slot.is_none() {
+            *slot = Some(*d);
+        }
+    }
+    let reach = nearest_first
+        .iter()
+        .map(|d| d.xy().norm())
+        .fold(0.0, f64::max);
+    let width = std::f64::consts::TAU / k as f64;
+    slots
+        .into_iter()
+        .enumerate()
+        .map(|(j, d)| {
+            d.unwrap_or_else(|| {
+                let a = yaw + j as f64 * width;
+                Vector3::new(reach * a.cos(), reach * a.sin(), 0.0)
+            })
+        })
+        .collect()
+}
+
 impl Game {
     /// A game at a given start (see [`sample_start`]).
     pub fn new(
@@ -945,24 +998,29 @@ impl Game {
         })
     }
 
-    /// Per leg, the offsets [m] from its swing reference at the current pose to the tops of the
-    /// `game.local_piles` nearest piles (in 3-D, as a swing foot snaps), nearest first
-    /// (`observation: local`). On a field with fewer piles the farthest is repeated, so there
-    /// are always `local_piles` offsets.
+    /// Per leg, the offsets [m] from its swing reference at the current pose to the tops of
+    /// `game.local_piles` piles: the nearest (in 3-D, as a swing foot snaps), nearest first
+    /// (`observation: local`; on a field with fewer piles the farthest is repeated), or the
+    /// nearest per direction sector (`observation: sectors`, [`ObservationMode::Sectors`]).
+    /// Always `local_piles` offsets.
     pub fn local_piles(&self) -> [Vec<Vector3<f64>>; LEGS] {
         let pose = self.state.stance.pose;
         let k = self.params.local_piles;
+        let sectors = self.params.observation == ObservationMode::Sectors;
         std::array::from_fn(|i| {
             let base = self.swing_base(i, &pose);
-            let mut v: Vec<Vector3<f64>> = self
+            let found = self
                 .terrain
-                .nearest_n(&base, k)
-                .into_iter()
-                .map(|(p, _)| self.terrain.top(p) - base)
-                .collect();
-            let last = v.last().copied().unwrap_or_else(Vector3::zeros);
-            v.resize(k, last);
-            v
+                .nearest_n(&base, if sectors { 4 * k } else { k });
+            let offsets = found.into_iter().map(|(p, _)| self.terrain.top(p) - base);
+            if sectors {
+                sector_offsets(offsets.collect(), k, pose.yaw)
+            } else {
+                let mut v: Vec<Vector3<f64>> = offsets.collect();
+                let last = v.last().copied().unwrap_or_else(Vector3::zeros);
+                v.resize(k, last);
+                v
+            }
         })
     }
 

@@ -337,15 +337,17 @@ fn astar_free_plans_are_chains_of_feasible_transitions() {
     );
 }
 
-#[test]
-fn local_piles_are_the_k_nearest_tops_to_each_legs_swing_reference_nearest_first() {
-    use hexgait_core::game::ObservationMode;
-    let (mut cfg, tfm, terrain) = setup(EnvKind::E3, 150, 1);
-    cfg.game.observation = ObservationMode::Local;
-    cfg.game.local_piles = 5;
-    assert_eq!(cfg.game.local_obs_len(), 15);
-    let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let start = sample_start(&tfm, &terrain, &cfg.game, &mut rng).unwrap();
+/// Plays up to five random steps from a seeded start and, before each, calls `check` with every
+/// leg's index, swing reference, the body yaw and the leg's `local_piles()` view.
+fn walk_with_local_views(
+    cfg: &ModelConfig,
+    tfm: &hexgait_core::tfm::Tfm,
+    terrain: &Arc<Terrain>,
+    seed: u64,
+    mut check: impl FnMut(usize, nalgebra::Point3<f64>, f64, &[Vector3<f64>]),
+) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let start = sample_start(tfm, terrain, &cfg.game, &mut rng).unwrap();
     let mut game = Game::new(
         tfm.robot().clone(),
         terrain.clone(),
@@ -355,28 +357,38 @@ fn local_piles_are_the_k_nearest_tops_to_each_legs_swing_reference_nearest_first
     .unwrap();
     for _ in 0..5 {
         let pose = game.state().stance.pose;
-        let near = game.local_piles();
-        for (i, offsets) in near.iter().enumerate() {
-            assert_eq!(offsets.len(), 5);
-            let base = game.swing_base(i, &pose);
-            // Brute force: every pile's distance from the reference, sorted.
-            let mut all: Vec<f64> = terrain
-                .piles()
-                .iter()
-                .map(|p| (p.top - base).norm())
-                .collect();
-            all.sort_by(|a, b| a.total_cmp(b));
-            for (k, d) in offsets.iter().enumerate() {
-                assert!((d.norm() - all[k]).abs() < 1e-12, "leg {i}, pile {k}");
-                let top = base + d;
-                assert!(terrain.piles().iter().any(|p| (p.top - top).norm() < 1e-12));
-            }
+        for (i, offsets) in game.local_piles().iter().enumerate() {
+            check(i, game.swing_base(i, &pose), pose.yaw, offsets);
         }
         let a = random_action(&mut rng, &cfg.game.bounds, 0.7);
-        if game.step(&a, &tfm).unwrap().done {
+        if game.step(&a, tfm).unwrap().done {
             break;
         }
     }
+}
+
+#[test]
+fn local_piles_are_the_k_nearest_tops_to_each_legs_swing_reference_nearest_first() {
+    use hexgait_core::game::ObservationMode;
+    let (mut cfg, tfm, terrain) = setup(EnvKind::E3, 150, 1);
+    cfg.game.observation = ObservationMode::Local;
+    cfg.game.local_piles = 5;
+    assert_eq!(cfg.game.local_obs_len(), 15);
+    walk_with_local_views(&cfg, &tfm, &terrain, 3, |i, base, _, offsets| {
+        assert_eq!(offsets.len(), 5);
+        // Brute force: every pile's distance from the reference, sorted.
+        let mut all: Vec<f64> = terrain
+            .piles()
+            .iter()
+            .map(|p| (p.top - base).norm())
+            .collect();
+        all.sort_by(|a, b| a.total_cmp(b));
+        for (k, d) in offsets.iter().enumerate() {
+            assert!((d.norm() - all[k]).abs() < 1e-12, "leg {i}, pile {k}");
+            let top = base + d;
+            assert!(terrain.piles().iter().any(|p| (p.top - top).norm() < 1e-12));
+        }
+    });
     // The paper's mode adds nothing; a count outside 1..=16 is refused.
     assert_eq!(ModelConfig::default().game.local_obs_len(), 0);
     cfg.game.local_piles = 0;
@@ -388,6 +400,61 @@ fn local_piles_are_the_k_nearest_tops_to_each_legs_swing_reference_nearest_first
     assert!(ObservationMode::parse("both")
         .unwrap_err()
         .contains("paper"));
+}
+
+#[test]
+fn sector_piles_hold_the_nearest_pile_of_each_direction_sector_in_sector_order() {
+    use hexgait_core::game::{sector_of, ObservationMode};
+    use std::f64::consts::{FRAC_PI_2, PI, TAU};
+    // Sector 0 is ahead of the body, the rest counter-clockwise, in the body frame.
+    let v = |x: f64, y: f64| Vector3::new(x, y, 0.3);
+    assert_eq!(
+        [v(1.0, 0.1), v(0.1, 1.0), v(-1.0, -0.1), v(0.1, -1.0)].map(|d| sector_of(&d, 4, 0.0)),
+        [0, 1, 2, 3]
+    );
+    assert_eq!(sector_of(&v(0.0, 1.0), 4, FRAC_PI_2), 0);
+    assert_eq!(sector_of(&v(1.0, -0.01), 3, 0.0), 0);
+
+    let (mut cfg, tfm, terrain) = setup(EnvKind::E3, 150, 1);
+    cfg.game.observation = ObservationMode::Sectors;
+    cfg.game.local_piles = 6;
+    assert_eq!(cfg.game.local_obs_len(), 18);
+    assert_eq!(
+        ObservationMode::parse("sectors").unwrap(),
+        ObservationMode::Sectors
+    );
+    let k = cfg.game.local_piles;
+    let width = TAU / k as f64;
+    let mut markers = 0;
+    walk_with_local_views(&cfg, &tfm, &terrain, 4, |i, base, yaw, offsets| {
+        assert_eq!(offsets.len(), k);
+        // Brute force: the 4k piles nearest in 3-D, then the first of them in each sector,
+        // the sector found from the angle against the body's forward axis.
+        let mut all: Vec<_> = terrain.piles().iter().map(|p| p.top - base).collect();
+        all.sort_by(|a, b| a.norm().total_cmp(&b.norm()));
+        all.truncate(4 * k);
+        let reach = all.iter().map(|d| d.xy().norm()).fold(0.0, f64::max);
+        for (j, got) in offsets.iter().enumerate() {
+            let in_sector = |d: &&Vector3<f64>| {
+                let off = (d.y.atan2(d.x) - yaw - j as f64 * width + PI).rem_euclid(TAU) - PI;
+                off.abs() < width / 2.0
+            };
+            match all.iter().find(in_sector) {
+                Some(want) => assert!((got - want).norm() < 1e-12, "leg {i}, sector {j}"),
+                None => {
+                    markers += 1;
+                    let a = yaw + j as f64 * width;
+                    let want = Vector3::new(reach * a.cos(), reach * a.sin(), 0.0);
+                    assert!((got - want).norm() < 1e-12, "leg {i}, empty sector {j}");
+                }
+            }
+        }
+    });
+    // Six sectors of 24 piles on these sparse stairs: the empty-sector marker was checked too.
+    assert!(
+        markers > 0,
+        "no empty sector met; the marker went unchecked"
+    );
 }
 
 #[test]
