@@ -36,6 +36,16 @@ pub struct SacConfig {
     /// minutes on two cores, and the trained weights close to their Polyak average
     /// (docs/results/learning.md).
     pub lr: f64,
+    /// Updates over which the learning rate falls linearly from `lr` to `lr * lr_final`, after
+    /// which it stays there (0: a constant `lr`, the paper's and the default). The schedule
+    /// counts the learner's updates, so a resumed run goes on where it stopped and a fine-tune
+    /// (whose count starts at 0) starts again from its own `lr`. Every optimiser (policy,
+    /// critics, temperatures) follows it. Our addition: linear decay as in PPO's reference
+    /// implementation (Schulman et al. 2017, OpenAI baselines); the paper's Table 4 has one
+    /// constant rate.
+    pub lr_decay_updates: u64,
+    /// The learning rate at the end of the decay, as a fraction of `lr` (in (0, 1]; 0.1).
+    pub lr_final: f64,
     /// Discount `gamma` (Table 4: 0.95).
     pub gamma: f64,
     /// Target smoothing `tau` (Table 4: 1e-2).
@@ -74,6 +84,8 @@ impl Default for SacConfig {
     fn default() -> Self {
         Self {
             lr: 3e-3,
+            lr_decay_updates: 0,
+            lr_final: 0.1,
             gamma: 0.95,
             tau: 1e-2,
             batch_size: 1024,
@@ -98,6 +110,9 @@ impl SacConfig {
         let bad = |f: &str, why: &str| Err(AgentError::config(format!("sac.{f}"), why));
         if !(self.lr > 0.0 && self.lr.is_finite()) {
             return bad("lr", "must be positive");
+        }
+        if !(self.lr_final > 0.0 && self.lr_final <= 1.0) {
+            return bad("lr_final", "must be in (0, 1] (a fraction of sac.lr)");
         }
         if !(0.0..=1.0).contains(&self.gamma) {
             return bad("gamma", "must be in [0, 1]");
@@ -353,6 +368,16 @@ impl Learner {
         Ok(())
     }
 
+    /// The learning rate of the update after `updates` updates: `lr`, falling linearly to
+    /// `lr * lr_final` over `lr_decay_updates` when that is set.
+    pub fn scheduled_lr(cfg: &SacConfig, updates: u64) -> f64 {
+        if cfg.lr_decay_updates == 0 {
+            return cfg.lr;
+        }
+        let done = (updates as f64 / cfg.lr_decay_updates as f64).min(1.0);
+        cfg.lr * (1.0 - (1.0 - cfg.lr_final) * done)
+    }
+
     /// The learning rates the policy, critic and temperature optimisers step with.
     pub fn learning_rates(&self) -> [f64; 3] {
         [self.opt_policy.lr, self.opt_critic.lr, self.opt_alpha.lr]
@@ -471,6 +496,14 @@ impl Learner {
             ));
         }
         let k = self.shape.options();
+        let lr = Self::scheduled_lr(&self.cfg, self.updates);
+        for opt in [
+            &mut self.opt_policy,
+            &mut self.opt_critic,
+            &mut self.opt_alpha,
+        ] {
+            opt.lr = lr;
+        }
         let (ad, ac) = self.alphas();
         let (ad_c, ac_c) = (ad.detach(), ac.detach());
 
@@ -717,6 +750,76 @@ mod tests {
             let want = a * tau + old * (1.0 - tau);
             assert!(b.allclose(&want, 1e-6, 1e-7, false));
         }
+    }
+
+    #[test]
+    fn the_scheduled_learning_rate_falls_linearly_to_its_final_fraction_and_stays_there() {
+        let constant = SacConfig::default();
+        assert_eq!(Learner::scheduled_lr(&constant, 0), constant.lr);
+        assert_eq!(Learner::scheduled_lr(&constant, 1_000_000), constant.lr);
+        let cfg = SacConfig {
+            lr: 1e-2,
+            lr_decay_updates: 100,
+            lr_final: 0.1,
+            ..SacConfig::default()
+        };
+        let at = |u| Learner::scheduled_lr(&cfg, u);
+        assert!((at(0) - 1e-2).abs() < 1e-15);
+        assert!((at(50) - 5.5e-3).abs() < 1e-15);
+        assert!((at(100) - 1e-3).abs() < 1e-15);
+        assert!((at(10_000) - 1e-3).abs() < 1e-15);
+        assert!((1..100).all(|u| at(u) < at(u - 1)), "falls at every update");
+    }
+
+    #[test]
+    fn updates_step_every_optimiser_with_the_scheduled_learning_rate() {
+        let mut sut = tiny(2, vec![1, 2]);
+        sut.cfg.lr_decay_updates = 4;
+        sut.cfg.lr_final = 0.25;
+        let lr = sut.cfg.lr;
+        let mut seen = Vec::new();
+        for _ in 0..6 {
+            sut.update(&batch(2, 8, 3)).unwrap();
+            seen.push(sut.learning_rates());
+        }
+        let want = [1.0, 0.8125, 0.625, 0.4375, 0.25, 0.25].map(|f| f * lr);
+        for (got, want) in seen.iter().zip(want) {
+            for g in got {
+                assert!((g - want).abs() < 1e-12, "{got:?} against {want}");
+            }
+        }
+
+        // And the step itself has that size: Adam's first step moves each temperature by its
+        // learning rate, here the final one.
+        let mut late = tiny(2, vec![1, 2]);
+        late.cfg.lr_decay_updates = 4;
+        late.cfg.lr_final = 0.25;
+        late.updates = 10;
+        let before = late.log_alpha_c.detach().copy();
+        late.update(&batch(2, 8, 3)).unwrap();
+        let moved = (late.log_alpha_c.detach() - before).abs();
+        let moved = Vec::<f64>::try_from(moved.to_kind(Kind::Double)).unwrap();
+        for m in moved {
+            assert!((m - 0.25 * lr).abs() < 1e-3 * lr, "moved {m}, lr {lr}");
+        }
+    }
+
+    #[test]
+    fn a_final_learning_rate_fraction_outside_0_1_is_refused() {
+        for bad in [0.0, -0.5, 1.5, f64::NAN] {
+            let cfg = SacConfig {
+                lr_final: bad,
+                ..SacConfig::default()
+            };
+            let err = cfg.validate().unwrap_err().to_string();
+            assert!(err.contains("sac.lr_final"), "{err}");
+        }
+        let ok = SacConfig {
+            lr_final: 1.0,
+            lr_decay_updates: 10,
+            ..SacConfig::default()
+        };
+        assert!(ok.validate().is_ok());
     }
 
     #[test]
