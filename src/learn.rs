@@ -458,5 +458,6 @@ pub fn eval_line(r: &EvalReport) -> String {
     ) + match r.weights {
         EvalWeights::Current => "",
         EvalWeights::Averaged => " (averaged weights)",
+        EvalWeights::SlowAveraged => " (slow-averaged weights)",
     }
 }

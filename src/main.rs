@@ -212,8 +212,9 @@ enum Command {
         /// Also write the full JSON to this file.
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
-        /// Weights to play: current (the policy as trained) or averaged (its Polyak average, the
-        /// target policy; docs/decisions.md). Default: the run's `train.eval_weights` (current
+        /// Weights to play: current (the policy as trained), averaged (its Polyak average, the
+        /// target policy) or slow-averaged (a slower average, `sac.slow_average_tau`;
+        /// docs/decisions.md). Default: the run's `train.eval_weights` (current
         /// unless its agent config says otherwise).
         #[arg(long, value_parser = parse_weights)]
         weights: Option<EvalWeights>,

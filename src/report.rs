@@ -153,6 +153,7 @@ fn variant(meta: &CheckpointMeta, e: &EvalReport) -> String {
     match e.weights {
         EvalWeights::Current => obs.to_string(),
         EvalWeights::Averaged => format!("{obs}, averaged"),
+        EvalWeights::SlowAveraged => format!("{obs}, slow-averaged"),
     }
 }
 

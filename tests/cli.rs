@@ -503,9 +503,8 @@ fn bad_training_input_is_a_clear_error() {
     );
     assert!(err(&["eval", "--checkpoint", out_s, "--policy", "greedy"])
         .contains("stochastic or deterministic"));
-    assert!(
-        err(&["eval", "--checkpoint", out_s, "--weights", "best"]).contains("current or averaged")
-    );
+    assert!(err(&["eval", "--checkpoint", out_s, "--weights", "best"])
+        .contains("current, averaged or slow-averaged"));
     let bad_agent = root.join("bad.json");
     for (text, message) in [
         (r#"{"sac": {"lr": -1}}"#, "lr"),

@@ -48,6 +48,16 @@ impl MultiLinear {
             lo: -bound,
             up: bound,
         };
+        Self::with_init(p, n, inputs, outputs, init)
+    }
+
+    /// The same shapes with every weight and bias zero: draws nothing from libtorch's
+    /// generator, for copies that are filled from another network.
+    pub fn zeroed(p: &nn::Path, n: i64, inputs: i64, outputs: i64) -> Self {
+        Self::with_init(p, n, inputs, outputs, Init::Const(0.0))
+    }
+
+    fn with_init(p: &nn::Path, n: i64, inputs: i64, outputs: i64, init: Init) -> Self {
         Self {
             w: p.var("w", &[n, inputs, outputs], init),
             b: p.var("b", &[n, 1, outputs], init),
@@ -134,13 +144,27 @@ pub struct Policy {
 impl Policy {
     /// Variables under `p`.
     pub fn new(p: &nn::Path, s: &NetShape) -> Self {
+        Self::build(p, s, MultiLinear::new)
+    }
+
+    /// Variables under `p`, all zero ([`MultiLinear::zeroed`]: no draw from libtorch's
+    /// generator, so adding such a copy changes no other network's initialisation).
+    pub fn zeroed(p: &nn::Path, s: &NetShape) -> Self {
+        Self::build(p, s, MultiLinear::zeroed)
+    }
+
+    fn build(
+        p: &nn::Path,
+        s: &NetShape,
+        layer: fn(&nn::Path, i64, i64, i64) -> MultiLinear,
+    ) -> Self {
         let (n, h, c) = (s.agents, s.hidden, s.continuous());
         Self {
-            l1: MultiLinear::new(&(p / "l1"), n, s.obs, h),
-            l2: MultiLinear::new(&(p / "l2"), n, h, h),
-            logits: MultiLinear::new(&(p / "logits"), n, h, s.options()),
-            mean: MultiLinear::new(&(p / "mean"), n, h, c),
-            log_std: MultiLinear::new(&(p / "log_std"), n, h, c),
+            l1: layer(&(p / "l1"), n, s.obs, h),
+            l2: layer(&(p / "l2"), n, h, h),
+            logits: layer(&(p / "logits"), n, h, s.options()),
+            mean: layer(&(p / "mean"), n, h, c),
+            log_std: layer(&(p / "log_std"), n, h, c),
         }
     }
 

@@ -87,9 +87,10 @@ impl EvalPolicy {
     }
 }
 
-/// Which weights an evaluation plays: the policy as trained, or its Polyak average `phi-bar`
-/// (the target policy, an exponential moving average with the learner's `tau` per update).
-/// Our addition: the paper evaluates the trained policy.
+/// Which weights an evaluation plays: the policy as trained, its Polyak average `phi-bar`
+/// (the target policy, an exponential moving average with the learner's `tau` per update), or
+/// a slower average of it (`sac.slow_average_tau`, kept for evaluation only). Our addition: the
+/// paper evaluates the trained policy.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum EvalWeights {
@@ -98,6 +99,8 @@ pub enum EvalWeights {
     Current,
     /// The target policy's weights.
     Averaged,
+    /// The slow average's weights.
+    SlowAveraged,
 }
 
 impl EvalWeights {
@@ -106,6 +109,7 @@ impl EvalWeights {
         match self {
             Self::Current => "current",
             Self::Averaged => "averaged",
+            Self::SlowAveraged => "slow-averaged",
         }
     }
 
@@ -114,9 +118,10 @@ impl EvalWeights {
         match s {
             "current" => Ok(Self::Current),
             "averaged" => Ok(Self::Averaged),
+            "slow-averaged" => Ok(Self::SlowAveraged),
             _ => Err(AgentError::config(
                 "weights",
-                format!("unknown evaluation weights {s:?}: current or averaged"),
+                format!("unknown evaluation weights {s:?}: current, averaged or slow-averaged"),
             )),
         }
     }

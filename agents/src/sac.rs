@@ -50,6 +50,12 @@ pub struct SacConfig {
     pub gamma: f64,
     /// Target smoothing `tau` (Table 4: 1e-2).
     pub tau: f64,
+    /// Polyak rate of a second, slower average of the policy's weights (1e-3: about the last
+    /// thousand updates), kept for evaluation only (`--weights slow-averaged`): no loss reads
+    /// it, so it changes nothing the run learns. Our addition (Polyak and Juditsky 1992; the
+    /// weight averages of SWA, Izmailov et al. 2018): in our runs the target policy (`tau`)
+    /// played better than the trained weights (docs/results/learning.md).
+    pub slow_average_tau: f64,
     /// Minibatch size (Table 4: 1024).
     pub batch_size: usize,
     /// Target entropy of the discrete policies `H^d` (eq. 10; 0.25).
@@ -88,6 +94,7 @@ impl Default for SacConfig {
             lr_final: 0.1,
             gamma: 0.95,
             tau: 1e-2,
+            slow_average_tau: 1e-3,
             batch_size: 1024,
             target_entropy_discrete: 0.25,
             target_entropy_continuous: -0.25,
@@ -119,6 +126,9 @@ impl SacConfig {
         }
         if !(self.tau > 0.0 && self.tau <= 1.0) {
             return bad("tau", "must be in (0, 1]");
+        }
+        if !(self.slow_average_tau > 0.0 && self.slow_average_tau <= 1.0) {
+            return bad("slow_average_tau", "must be in (0, 1]");
         }
         if self.batch_size == 0 {
             return bad("batch_size", "must be positive");
@@ -182,6 +192,19 @@ pub struct UpdateStats {
     pub q_mean: f64,
 }
 
+/// `average <- average + rate (source - average)` for each `(source, average)` pair: one
+/// in-place op per tensor.
+fn polyak(pairs: &mut [(Tensor, Tensor)], rate: f64) {
+    tch::no_grad(|| {
+        for (a, b) in pairs {
+            let _ = b.lerp_(a, rate);
+        }
+    });
+}
+
+/// Name of the slow average's variables in the store and in checkpoints.
+const SLOW_POLICY: &str = "slow_policy";
+
 /// Policy, critics, targets, temperatures and their optimisers.
 #[derive(Debug)]
 pub struct Learner {
@@ -192,6 +215,8 @@ pub struct Learner {
     critics: Vec<Critic>,
     target_policy: Policy,
     target_critics: Vec<Critic>,
+    /// The policy's slow average (`slow_average_tau`), for evaluation only.
+    slow_policy: Policy,
     log_alpha_d: Tensor,
     log_alpha_c: Tensor,
     opt_policy: Adam,
@@ -200,6 +225,8 @@ pub struct Learner {
     mask: Tensor,
     /// `(network, target)` variable pairs, matched by name once, for [`Learner::soft_update`].
     target_pairs: Vec<(Tensor, Tensor)>,
+    /// `(policy, slow average)` variable pairs, matched by name once.
+    slow_pairs: Vec<(Tensor, Tensor)>,
     /// The critics' variables, frozen during the policy step.
     critic_params: Vec<Tensor>,
     /// Freeze the critics during the policy step (their weight gradients there were computed and
@@ -269,6 +296,9 @@ impl Learner {
         let a0 = cfg.init_alpha.ln();
         let log_alpha_d = (&root / "alpha").var("log_d", &[shape.agents], nn::Init::Const(a0));
         let log_alpha_c = (&root / "alpha").var("log_c", &[shape.agents], nn::Init::Const(a0));
+        // Zeroed, then copied from the policy: it draws nothing from libtorch's generator, so
+        // every other network starts, and every run goes on, as without it.
+        let slow_policy = Policy::zeroed(&(&root / SLOW_POLICY), &shape);
         let clip = (cfg.grad_clip > 0.0).then_some(cfg.grad_clip);
         let params = |prefixes: &[&str]| -> Vec<Tensor> {
             prefixes
@@ -298,6 +328,11 @@ impl Learner {
             let d = group(&vs, &format!("target_{src}"));
             target_pairs.extend(s.into_iter().zip(d).map(|((_, a), (_, b))| (a, b)));
         }
+        let slow_pairs: Vec<(Tensor, Tensor)> = group(&vs, "policy")
+            .into_iter()
+            .zip(group(&vs, SLOW_POLICY))
+            .map(|((_, a), (_, b))| (a, b))
+            .collect();
         let mut sut = Self {
             vs,
             shape,
@@ -306,6 +341,7 @@ impl Learner {
             critics,
             target_policy,
             target_critics,
+            slow_policy,
             log_alpha_d,
             log_alpha_c,
             opt_policy,
@@ -313,16 +349,18 @@ impl Learner {
             opt_alpha,
             mask,
             target_pairs,
+            slow_pairs,
             critic_params,
             freeze_critics: true,
             updates: 0,
         };
         for (name, t) in sut.vs.variables() {
-            if name.starts_with("target_") {
+            if name.starts_with("target_") || name.starts_with(&format!("{SLOW_POLICY}.")) {
                 let _ = t.set_requires_grad(false);
             }
         }
         sut.soft_update(1.0);
+        sut.slow_update(1.0);
         Ok(sut)
     }
 
@@ -407,11 +445,18 @@ impl Learner {
         PolicyRef::new(&self.target_policy, &self.shape, self.vs.device())
     }
 
+    /// The slow average of the policy's weights (`slow_average_tau` per update), which only
+    /// `--weights slow-averaged` plays.
+    pub fn slow_averaged_policy(&self) -> PolicyRef<'_> {
+        PolicyRef::new(&self.slow_policy, &self.shape, self.vs.device())
+    }
+
     /// The policy whose weights `weights` names.
     pub fn policy_of(&self, weights: crate::rollout::EvalWeights) -> PolicyRef<'_> {
         match weights {
             crate::rollout::EvalWeights::Current => self.policy(),
             crate::rollout::EvalWeights::Averaged => self.averaged_policy(),
+            crate::rollout::EvalWeights::SlowAveraged => self.slow_averaged_policy(),
         }
     }
 
@@ -427,12 +472,12 @@ impl Learner {
 
     /// `theta-bar <- tau theta + (1 - tau) theta-bar` for the critics and the policy (line 23).
     pub fn soft_update(&mut self, tau: f64) {
-        tch::no_grad(|| {
-            // One in-place op per tensor: theta-bar + tau (theta - theta-bar).
-            for (a, b) in &mut self.target_pairs {
-                let _ = b.lerp_(a, tau);
-            }
-        });
+        polyak(&mut self.target_pairs, tau);
+    }
+
+    /// `phi-slow <- rate phi + (1 - rate) phi-slow`.
+    fn slow_update(&mut self, rate: f64) {
+        polyak(&mut self.slow_pairs, rate);
     }
 
     fn alphas(&self) -> (Tensor, Tensor) {
@@ -584,6 +629,7 @@ impl Learner {
         alpha_loss.backward();
         self.opt_alpha.step();
         self.soft_update(self.cfg.tau);
+        self.slow_update(self.cfg.slow_average_tau);
         self.updates += 1;
 
         let ent_d = -(&probs * &logp_d)
@@ -647,7 +693,9 @@ impl Learner {
         )
     }
 
-    /// Restores what [`Learner::state`] gave; shapes must match this learner's.
+    /// Restores what [`Learner::state`] gave; shapes must match this learner's. A state without
+    /// the slow average (a checkpoint from before `slow_average_tau`) starts it from the target
+    /// policy, the nearest average it holds.
     pub fn load_state(
         &mut self,
         tensors: Vec<(String, Tensor)>,
@@ -656,6 +704,17 @@ impl Learner {
     ) -> Result<(), AgentError> {
         let mut map: std::collections::HashMap<String, Tensor> = tensors.into_iter().collect();
         let bad = |m: String| AgentError::Checkpoint(m);
+        let slow_prefix = format!("var.{SLOW_POLICY}.");
+        if !map.keys().any(|k| k.starts_with(&slow_prefix)) {
+            let from_target: Vec<(String, Tensor)> = map
+                .iter()
+                .filter_map(|(k, t)| {
+                    k.strip_prefix("var.target_policy.")
+                        .map(|rest| (format!("{slow_prefix}{rest}"), t.shallow_clone()))
+                })
+                .collect();
+            map.extend(from_target);
+        }
         tch::no_grad(|| -> Result<(), AgentError> {
             for (name, mut t) in self.vs.variables() {
                 let key = format!("var.{name}");

@@ -82,8 +82,9 @@ pub struct TrainConfig {
     pub eval_seed: u64,
     /// Weights the periodic evaluations, `best/`, and the evaluation after `hexgait train` and
     /// `hexgait run` play, and `hexgait eval`'s default: `current` (the policy as trained, the
-    /// paper's protocol) or `averaged` (its Polyak average, the target policy; our addition,
-    /// docs/decisions.md).
+    /// paper's protocol), `averaged` (its Polyak average, the target policy) or `slow-averaged`
+    /// (a slower average, `sac.slow_average_tau`); the averages are our addition,
+    /// docs/decisions.md.
     pub eval_weights: EvalWeights,
     /// Training episodes of the start-target distance curriculum (0: none, the paper's
     /// appendix D draw from the first episode; [`Curriculum`]).

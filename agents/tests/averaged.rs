@@ -72,5 +72,5 @@ fn unknown_evaluation_weights_are_refused_with_the_choices() {
     );
     assert_eq!(EvalWeights::parse("current").unwrap(), EvalWeights::Current);
     let e = EvalWeights::parse("best").unwrap_err().to_string();
-    assert!(e.contains("current or averaged"), "{e}");
+    assert!(e.contains("current, averaged or slow-averaged"), "{e}");
 }
