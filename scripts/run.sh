@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # The main job on one machine: installs libtorch (PyPI torch, once), builds hexgait and runs
 # `hexgait run`: Hybrid-MASAC trained for 30 minutes on E3 with 150 piles (seed 1) through the
-# service (learner + 1 actor as processes; `--actors 0`: in one process), evaluated on
+# service (learner + 1 actor as processes; `--actors 0`: in one process), with `--obs local` (the
+# legs also see the piles nearest each foot: the mode with the best recorded figures at home and
+# on unseen fields, docs/results/learning.md; `--obs paper` for eq. 12 alone), evaluated on
 # 100 seeded pairs beside A*-Tripod and A*-Free, and out/report.md with the figures. Extra flags
 # go to `hexgait run` (see `hexgait run --help`, e.g. --minutes 5 --out other). Rerunning resumes
 # an unfinished run and reuses a finished one.
@@ -18,4 +20,8 @@ fi
 export MALLOC_MMAP_THRESHOLD_="${MALLOC_MMAP_THRESHOLD_:-33554432}"
 export MALLOC_TRIM_THRESHOLD_="${MALLOC_TRIM_THRESHOLD_:-268435456}"
 cargo build --release --locked --bin hexgait
-exec ./target/release/hexgait run "$@"
+obs=(--obs local)
+for a in "$@"; do
+  case "$a" in --obs|--obs=*) obs=() ;; esac
+done
+exec ./target/release/hexgait run "${obs[@]}" "$@"

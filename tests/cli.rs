@@ -159,12 +159,15 @@ fn bad_flags_and_bad_config_are_clear_errors() {
 }
 
 #[test]
-fn the_main_job_trains_evaluates_and_writes_a_report() {
+fn the_main_job_trains_local_observations_through_the_service_evaluates_and_reports() {
     let dir = std::env::temp_dir().join(format!("hexgait-run-{}", std::process::id()));
     let dir_s = dir.to_str().unwrap();
+    // What `scripts/run.sh` runs, on a small budget: `--obs local` through the service.
     let main_job = || {
         hexgait(&[
             "run",
+            "--obs",
+            "local",
             "--env",
             "e1",
             "--piles",
@@ -192,9 +195,20 @@ fn the_main_job_trains_evaluates_and_writes_a_report() {
         report.contains("## Table 2") && report.contains("| A*-Free |"),
         "{report}"
     );
-    assert!(report.contains("hybrid-masac-e1-300-s1"), "{report}");
+    let run = dir.join("hybrid-masac-e1-300-s1-local");
+    assert!(report.contains("hybrid-masac-e1-300-s1-local"), "{report}");
     // By default the main job trains through the service: the learner's replay log is there.
-    assert!(dir.join("hybrid-masac-e1-300-s1").join("replay").is_dir());
+    assert!(run.join("replay").is_dir());
+    // The run is of the local observation, and the learner took the actor's transitions of it
+    // (it refuses rows of another observation length).
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("checkpoint.json")).unwrap())
+            .unwrap();
+    assert_eq!(meta["model"]["game"]["observation"], "local", "{meta}");
+    assert!(
+        meta["counters"]["transitions"].as_u64().unwrap() > 0,
+        "{meta}"
+    );
     assert!(dir.join("terrain.svg").exists());
     let metrics: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
