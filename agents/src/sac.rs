@@ -257,6 +257,15 @@ impl Drop for Frozen<'_> {
     }
 }
 
+/// `(source, copy)` variable pairs of the groups `src` and `dst`, matched by name.
+fn pairs(vs: &VarStore, src: &str, dst: &str) -> Vec<(Tensor, Tensor)> {
+    group(vs, src)
+        .into_iter()
+        .zip(group(vs, dst))
+        .map(|((_, a), (_, b))| (a, b))
+        .collect()
+}
+
 /// Variables of `vs` whose name starts with `prefix.`, sorted by name (a fixed order).
 fn group(vs: &VarStore, prefix: &str) -> Vec<(String, Tensor)> {
     let mut v: Vec<(String, Tensor)> = vs
@@ -324,15 +333,9 @@ impl Learner {
         let mask = shape.option_mask().to_device(device);
         let mut target_pairs = Vec::new();
         for src in std::iter::once("policy".to_string()).chain(critic_prefixes.iter().cloned()) {
-            let s = group(&vs, &src);
-            let d = group(&vs, &format!("target_{src}"));
-            target_pairs.extend(s.into_iter().zip(d).map(|((_, a), (_, b))| (a, b)));
+            target_pairs.extend(pairs(&vs, &src, &format!("target_{src}")));
         }
-        let slow_pairs: Vec<(Tensor, Tensor)> = group(&vs, "policy")
-            .into_iter()
-            .zip(group(&vs, SLOW_POLICY))
-            .map(|((_, a), (_, b))| (a, b))
-            .collect();
+        let slow_pairs = pairs(&vs, "policy", SLOW_POLICY);
         let mut sut = Self {
             vs,
             shape,
@@ -360,7 +363,7 @@ impl Learner {
             }
         }
         sut.soft_update(1.0);
-        sut.slow_update(1.0);
+        polyak(&mut sut.slow_pairs, 1.0);
         Ok(sut)
     }
 
@@ -473,11 +476,6 @@ impl Learner {
     /// `theta-bar <- tau theta + (1 - tau) theta-bar` for the critics and the policy (line 23).
     pub fn soft_update(&mut self, tau: f64) {
         polyak(&mut self.target_pairs, tau);
-    }
-
-    /// `phi-slow <- rate phi + (1 - rate) phi-slow`.
-    fn slow_update(&mut self, rate: f64) {
-        polyak(&mut self.slow_pairs, rate);
     }
 
     fn alphas(&self) -> (Tensor, Tensor) {
@@ -629,7 +627,7 @@ impl Learner {
         alpha_loss.backward();
         self.opt_alpha.step();
         self.soft_update(self.cfg.tau);
-        self.slow_update(self.cfg.slow_average_tau);
+        polyak(&mut self.slow_pairs, self.cfg.slow_average_tau);
         self.updates += 1;
 
         let ent_d = -(&probs * &logp_d)
