@@ -4,7 +4,9 @@
 # service (learner + 1 actor as processes; `--actors 0`: in one process), with `--obs local` (the
 # legs also see the piles nearest each foot: the mode with the best recorded figures at home and
 # on unseen fields, docs/results/learning.md; `--obs paper` for eq. 12 alone), evaluated on
-# 100 seeded pairs beside A*-Tripod and A*-Free, and out/report.md with the figures. Extra flags
+# 100 seeded pairs beside A*-Tripod and A*-Free with the slow average of the trained weights
+# (`--weights slow-averaged`, the best recorded at home; `--weights current` for the policy as
+# trained, the paper's protocol), and out/report.md with the figures. Extra flags
 # go to `hexgait run` (see `hexgait run --help`, e.g. --minutes 5 --out other). Rerunning resumes
 # an unfinished run and reuses a finished one.
 set -euo pipefail
@@ -21,7 +23,11 @@ export MALLOC_MMAP_THRESHOLD_="${MALLOC_MMAP_THRESHOLD_:-33554432}"
 export MALLOC_TRIM_THRESHOLD_="${MALLOC_TRIM_THRESHOLD_:-268435456}"
 cargo build --release --locked --bin hexgait
 obs=(--obs local)
+weights=(--weights slow-averaged)
 for a in "$@"; do
-  case "$a" in --obs|--obs=*) obs=() ;; esac
+  case "$a" in
+    --obs|--obs=*) obs=() ;;
+    --weights|--weights=*) weights=() ;;
+  esac
 done
-exec ./target/release/hexgait run "${obs[@]}" "$@"
+exec ./target/release/hexgait run "${obs[@]}" "${weights[@]}" "$@"

@@ -309,9 +309,11 @@ pub struct MainJobService {
 /// default) into `DIR/astar.json`; Hybrid-MASAC trained for `minutes` into
 /// `DIR/hybrid-masac-<env>-<piles>-s<seed>` (`-f<field seed>-s<seed>` when the field seed differs
 /// from the run's) and evaluated; `DIR/report.md` with the figures; `DIR/metrics.json` with the
-/// headline numbers for other tools (see `docs/cli.md`).
+/// headline numbers for other tools (see `docs/cli.md`). The evaluation plays `weights`
+/// (`None`: the run's `train.eval_weights`, the trained policy by default).
 /// Rerunning is safe: A* results and a finished run are reused, an unfinished run is resumed for
-/// the minutes it still has.
+/// the minutes it still has, and a finished run whose evaluation was of other pairs, another
+/// policy or other weights is evaluated again (not trained again).
 #[allow(clippy::too_many_arguments)]
 pub fn run_main_job(
     cfg: &ModelConfig,
@@ -320,6 +322,7 @@ pub fn run_main_job(
     pairs: usize,
     pair_seed: u64,
     policy: hexgait_agents::rollout::EvalPolicy,
+    weights: Option<hexgait_agents::rollout::EvalWeights>,
     minutes: f64,
     out_dir: &Path,
     service: Option<&MainJobService>,
@@ -349,8 +352,9 @@ pub fn run_main_job(
         terrain.kind(),
         terrain.piles().len(),
     ));
-    let done = run.join(learn::EVAL_FILE).exists();
-    if !done {
+    let eval_path = run.join(learn::EVAL_FILE);
+    // Training is finished once the evaluation is written.
+    if !eval_path.exists() {
         let resume = run.join(hexgait_agents::train::CHECKPOINT_FILE).exists();
         let left = if resume {
             let meta = hexgait_agents::train::read_checkpoint_meta(&run)?;
@@ -374,7 +378,8 @@ pub fn run_main_job(
             resume,
             init: None,
             agent: None,
-            pairs,
+            // Evaluated below, the same way for both paths.
+            pairs: 0,
             pair_seed,
             policy,
             progress: true,
@@ -382,9 +387,7 @@ pub fn run_main_job(
         };
         match service {
             None => {
-                if let Some(r) = learn::train(cfg, &args)? {
-                    println!("{}", learn::eval_line(&r));
-                }
+                learn::train(cfg, &args)?;
             }
             Some(sv) => {
                 // The same run through the service: the learner and actors as processes.
@@ -402,20 +405,40 @@ pub fn run_main_job(
                     tfm_workers: sv.tfm_workers,
                     token: None,
                 })?;
-                let r = learn::eval_checkpoint(&run, None, pairs, pair_seed, policy, None)?;
-                write_atomic(
-                    &run.join(learn::EVAL_FILE),
-                    serde_json::to_string(&r)?.as_bytes(),
-                )?;
-                println!("{}", learn::eval_line(&r));
             }
         }
+    }
+    let want = match weights {
+        Some(w) => w,
+        None => {
+            hexgait_agents::train::read_checkpoint_meta(&run)?
+                .agent
+                .train
+                .eval_weights
+        }
+    };
+    let current = match std::fs::read_to_string(&eval_path) {
+        Ok(text) => {
+            let r: learn::EvalReport = serde_json::from_str(&text)
+                .with_context(|| format!("in {}", eval_path.display()))?;
+            r.summary.episodes == pairs
+                && r.pair_seed == pair_seed
+                && r.policy == policy
+                && r.weights == want
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => false,
+        Err(e) => return Err(e).with_context(|| format!("reading {}", eval_path.display())),
+    };
+    if !current {
+        let r = learn::eval_checkpoint(&run, None, pairs, pair_seed, policy, Some(want))?;
+        write_atomic(&eval_path, serde_json::to_string(&r)?.as_bytes())?;
+        println!("{}", learn::eval_line(&r));
     }
     let runs = report::collect_runs(std::slice::from_ref(&run))?;
     let actors = service.map_or(String::new(), |s| format!(" --actors {}", s.actors));
     let commands = format!(
-        "hexgait run --env {} --piles {} --seed {seed} --field-seed {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --minutes {minutes}{actors} --obs {} --out {}",
-        spec.env, spec.piles, spec.seed, policy.name(), cfg.game.observation.name(), out_dir.display()
+        "hexgait run --env {} --piles {} --seed {seed} --field-seed {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --weights {} --minutes {minutes}{actors} --obs {} --out {}",
+        spec.env, spec.piles, spec.seed, policy.name(), want.name(), cfg.game.observation.name(), out_dir.display()
     );
     report::write_report(
         &runs,

@@ -243,6 +243,13 @@ enum Command {
         field: FieldArgs,
         #[command(flatten)]
         pairs: PairArgs,
+        /// Weights the evaluation after training plays, and the report shows: current (the policy
+        /// as trained), averaged (its Polyak average) or slow-averaged (`sac.slow_average_tau`;
+        /// docs/decisions.md). Default: the run's `train.eval_weights` (current);
+        /// `scripts/run.sh` passes slow-averaged. Another choice on a finished run evaluates it
+        /// again without training.
+        #[arg(long, value_parser = parse_weights)]
+        weights: Option<EvalWeights>,
         /// Training budget [minutes].
         #[arg(long, default_value_t = 30.0)]
         minutes: f64,
@@ -969,6 +976,7 @@ fn main() -> Result<()> {
                     pair_seed,
                     policy,
                 },
+            weights,
             minutes,
             actors,
             tfm_workers,
@@ -991,6 +999,7 @@ fn main() -> Result<()> {
                 pairs,
                 pair_seed,
                 policy,
+                weights,
                 minutes,
                 &out,
                 service.as_ref(),

@@ -5,7 +5,7 @@
 //! `eval.json`, and optionally `transfer-*.json` written by `hexgait eval --out`), found up to two
 //! levels below each `--runs` folder; and A* results (`hexgait astar --json` output or the
 //! `astar.json` of `hexgait run`). Runs are grouped by method, field kind, pile count and
-//! variant (the observation mode, and the evaluation's weights when they are the averaged ones:
+//! variant (the observation mode, and the evaluation's weights when they are one of the averages:
 //! [`variant`]); a group's cell is the mean ± standard deviation (n - 1) over its runs (seeds),
 //! with `n` shown. Each variant gets its own Table 1 and Table 5 and its own rows of Table 2.
 
@@ -146,7 +146,8 @@ pub fn collect_runs(roots: &[PathBuf]) -> Result<Vec<Run>> {
 const PAPER_VARIANT: &str = "paper";
 
 /// What, beyond the method and the field, made an evaluation's figures: the run's observation
-/// mode, and `averaged` when the evaluation played the policy's Polyak average. Figures of
+/// mode, and `averaged` or `slow-averaged` when the evaluation played one of the Polyak averages
+/// of the policy. Figures of
 /// different variants are never pooled into one cell.
 fn variant(meta: &CheckpointMeta, e: &EvalReport) -> String {
     let obs = meta.model.game.observation.name();
@@ -326,7 +327,7 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
             })
             .collect()
     };
-    s.push_str(&format!("Variant: the observation mode (`{PAPER_VARIANT}` is eq. 12, `local` adds the piles nearest each foot, `sectors` the nearest pile in each direction from it) and, where it is not the trained policy, the weights the evaluation played (`averaged`: their Polyak average); docs/decisions.md. Runs of different variants are never pooled.\n\n"));
+    s.push_str(&format!("Variant: the observation mode (`{PAPER_VARIANT}` is eq. 12, `local` adds the piles nearest each foot, `sectors` the nearest pile in each direction from it) and, where it is not the trained policy, the weights the evaluation played (`averaged`: their Polyak average, `slow-averaged`: a slower one); docs/decisions.md. Runs of different variants are never pooled.\n\n"));
     // Table 1, one per variant.
     let mut missing = Vec::new();
     for var in variants_of("hybrid-masac") {

@@ -162,12 +162,15 @@ fn bad_flags_and_bad_config_are_clear_errors() {
 fn the_main_job_trains_local_observations_through_the_service_evaluates_and_reports() {
     let dir = std::env::temp_dir().join(format!("hexgait-run-{}", std::process::id()));
     let dir_s = dir.to_str().unwrap();
-    // What `scripts/run.sh` runs, on a small budget: `--obs local` through the service.
-    let main_job = || {
+    // What `scripts/run.sh` runs, on a small budget: `--obs local` through the service, the
+    // slow-averaged weights evaluated.
+    let main_job = |weights: &str| {
         hexgait(&[
             "run",
             "--obs",
             "local",
+            "--weights",
+            weights,
             "--env",
             "e1",
             "--piles",
@@ -180,13 +183,16 @@ fn the_main_job_trains_local_observations_through_the_service_evaluates_and_repo
             dir_s,
         ])
     };
-    let o = main_job();
+    let o = main_job("slow-averaged");
     let text = stdout(&o);
     assert!(
         text.contains("a*-tripod") && text.contains("a*-free"),
         "{text}"
     );
-    assert!(text.contains("hybrid-masac on e1"), "{text}");
+    assert!(
+        text.contains("hybrid-masac on e1") && text.contains("(slow-averaged weights)"),
+        "{text}"
+    );
     let astar: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("astar.json")).unwrap()).unwrap();
     assert_eq!(astar.as_array().unwrap().len(), 2);
@@ -213,10 +219,24 @@ fn the_main_job_trains_local_observations_through_the_service_evaluates_and_repo
     let metrics: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
     assert!(metrics["hybrid_masac"]["asr"].is_number(), "{metrics}");
+    assert_eq!(metrics["hybrid_masac"]["weights"], "slow-averaged");
     assert_eq!(metrics["astar"].as_array().unwrap().len(), 2);
-    // A second run reuses the finished training run.
-    let again = stdout(&main_job());
+    // A second run reuses the finished training run and its evaluation.
+    let again = stdout(&main_job("slow-averaged"));
     assert!(!again.contains("hybrid-masac on e1"), "{again}");
+    // Other weights evaluate the finished run again, without training it again.
+    let current = stdout(&main_job("current"));
+    assert!(
+        current.contains("hybrid-masac on e1") && !current.contains("weights)"),
+        "{current}"
+    );
+    let after: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("checkpoint.json")).unwrap())
+            .unwrap();
+    assert_eq!(after["counters"], meta["counters"]);
+    let metrics: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(metrics["hybrid_masac"]["weights"], "current");
     std::fs::remove_dir_all(&dir).ok();
 }
 
