@@ -308,7 +308,7 @@ pub struct MainJobService {
 /// `hexgait run`: the main job on one machine. Both A* baselines on the field (E3, 150 piles by
 /// default) into `DIR/astar.json`; Hybrid-MASAC trained for `minutes` into
 /// `DIR/hybrid-masac-<env>-<piles>-s<seed>` (`-f<field seed>-s<seed>` when the field seed differs
-/// from the run's) and evaluated; `DIR/report.md` with the figures; `DIR/metrics.json` with the
+/// from the run's; `-local` or `-sectors` added for those observations) and evaluated; `DIR/report.md` with the figures; `DIR/metrics.json` with the
 /// headline numbers for other tools (see `docs/cli.md`). The evaluation plays `weights`
 /// (`None`: the run's `train.eval_weights`, the trained policy by default).
 /// Rerunning is safe: A* results and a finished run are reused, an unfinished run is resumed for
@@ -435,7 +435,10 @@ pub fn run_main_job(
         println!("{}", learn::eval_line(&r));
     }
     let runs = report::collect_runs(std::slice::from_ref(&run))?;
-    let actors = service.map_or(String::new(), |s| format!(" --actors {}", s.actors));
+    let actors = match service {
+        Some(s) => format!(" --actors {} --tfm-workers {}", s.actors, s.tfm_workers),
+        None => " --actors 0".to_string(),
+    };
     let commands = format!(
         "hexgait run --env {} --piles {} --seed {seed} --field-seed {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --weights {} --minutes {minutes}{actors} --obs {} --out {}",
         spec.env, spec.piles, spec.seed, policy.name(), want.name(), cfg.game.observation.name(), out_dir.display()

@@ -203,6 +203,11 @@ fn the_main_job_trains_local_observations_through_the_service_evaluates_and_repo
     );
     let run = dir.join("hybrid-masac-e1-300-s1-local");
     assert!(report.contains("hybrid-masac-e1-300-s1-local"), "{report}");
+    // The command the report quotes gives the same run again: the weights and the service.
+    assert!(
+        report.contains("--weights slow-averaged") && report.contains("--actors 1 --tfm-workers 2"),
+        "{report}"
+    );
     // By default the main job trains through the service: the learner's replay log is there.
     assert!(run.join("replay").is_dir());
     // The run is of the local observation, and the learner took the actor's transitions of it
