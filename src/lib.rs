@@ -308,8 +308,9 @@ pub struct MainJobService {
 /// `hexgait run`: the main job on one machine. Both A* baselines on the field (E3, 150 piles by
 /// default) into `DIR/astar.json`; Hybrid-MASAC trained for `minutes` into
 /// `DIR/hybrid-masac-<env>-<piles>-s<seed>` (`-f<field seed>-s<seed>` when the field seed differs
-/// from the run's; `-local` or `-sectors` added for those observations) and evaluated; `DIR/report.md` with the figures; `DIR/metrics.json` with the
-/// headline numbers for other tools (see `docs/cli.md`). The evaluation plays `weights`
+/// from the run's; `-local` or `-sectors` added for those observations) and evaluated;
+/// `DIR/report.md` with the figures; `DIR/metrics.json` with the headline numbers for other tools
+/// (see `docs/cli.md`). The evaluation plays `weights`
 /// (`None`: the run's `train.eval_weights`, the trained policy by default).
 /// Rerunning is safe: A* results and a finished run are reused, an unfinished run is resumed for
 /// the minutes it still has, and a finished run whose evaluation was of other pairs, another
@@ -417,17 +418,12 @@ pub fn run_main_job(
                 .eval_weights
         }
     };
-    let current = match std::fs::read_to_string(&eval_path) {
-        Ok(text) => {
-            let r: learn::EvalReport = serde_json::from_str(&text)
-                .with_context(|| format!("in {}", eval_path.display()))?;
-            r.summary.episodes == pairs
-                && r.pair_seed == pair_seed
-                && r.policy == policy
-                && r.weights == want
-        }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => false,
-        Err(e) => return Err(e).with_context(|| format!("reading {}", eval_path.display())),
+    let current = eval_path.exists() && {
+        let r: learn::EvalReport = report::read_json(&eval_path)?;
+        r.summary.episodes == pairs
+            && r.pair_seed == pair_seed
+            && r.policy == policy
+            && r.weights == want
     };
     if !current {
         let r = learn::eval_checkpoint(&run, None, pairs, pair_seed, policy, Some(want))?;
@@ -456,11 +452,7 @@ pub fn run_main_job(
 /// The main job's headline numbers, `DIR/metrics.json`: the run folder, Hybrid-MASAC's evaluation
 /// summary (`eval.json` without its plans) and the A* summaries.
 fn write_metrics(out_dir: &Path, run: &Path, astar: &[AstarReport]) -> Result<()> {
-    let eval_path = run.join(learn::EVAL_FILE);
-    let text = std::fs::read_to_string(&eval_path)
-        .with_context(|| format!("reading {}", eval_path.display()))?;
-    let mut eval: learn::EvalReport =
-        serde_json::from_str(&text).with_context(|| format!("in {}", eval_path.display()))?;
+    let mut eval: learn::EvalReport = report::read_json(&run.join(learn::EVAL_FILE))?;
     eval.pairs.clear();
     let metrics = serde_json::json!({
         "run": run.display().to_string(),

@@ -69,7 +69,8 @@ pub fn secs_to_final_asr(curve: &[CurvePoint], window: usize) -> Option<f64> {
         .map(|i| curve[i].secs)
 }
 
-fn read_json<T: serde::de::DeserializeOwned>(p: &Path) -> Result<T> {
+/// Reads and parses a JSON file, naming it in the error.
+pub(crate) fn read_json<T: serde::de::DeserializeOwned>(p: &Path) -> Result<T> {
     let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
     serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))
 }
@@ -147,8 +148,7 @@ const PAPER_VARIANT: &str = "paper";
 
 /// What, beyond the method and the field, made an evaluation's figures: the run's observation
 /// mode, and `averaged` or `slow-averaged` when the evaluation played one of the Polyak averages
-/// of the policy. Figures of
-/// different variants are never pooled into one cell.
+/// of the policy. Figures of different variants are never pooled into one cell.
 fn variant(meta: &CheckpointMeta, e: &EvalReport) -> String {
     let obs = meta.model.game.observation.name();
     match e.weights {
