@@ -316,31 +316,67 @@ impl Critic {
         .reshape([n, k * b, -1]);
         let g_own = self.g.forward(&own_in).relu().view([n, k, b, e]);
         let (v, attention) = if n > 1 {
-            let onehot = others_option.one_hot(k).to_kind(Kind::Float);
-            let others = match &self.option_rows {
-                Some(rows) => others * onehot.matmul(rows),
-                None => others.shallow_clone(),
-            };
-            let other_in = Tensor::cat(&[obs, &onehot, &others], -1);
-            let g_other = self.g.forward(&other_in).relu(); // [N, B, E]
-            let query = g_own.matmul(&self.w_k); // [N, K, B, A]
-            let key = g_other.matmul(&self.w_q); // [N, B, A]
-            let beta = Tensor::einsum("ikba,jba->ikbj", &[&query, &key], None::<i64>)
-                / (s.attention as f64).sqrt();
-            let self_mask = Tensor::eye(n, (Kind::Float, obs.device())).view([n, 1, 1, n]) * -1e9;
-            let alpha = (beta + self_mask).softmax(-1, Kind::Float);
-            let v = Tensor::einsum("ikbj,jbe->ikbe", &[&alpha, &g_other], None::<i64>);
+            let g_other = self.encode_taken(obs, others, others_option);
+            let (v, alpha) = self.attend(&g_own, &g_other);
             (v, Some(alpha))
         } else {
             (g_own.zeros_like(), None)
         };
-        let h = Tensor::cat(&[&g_own, &v], -1).view([n, k * b, 2 * e]);
-        let q = self
-            .f2
-            .forward(&self.f1.forward(&h).relu())
-            .view([n, k, b])
-            .permute([0, 2, 1]);
+        let q = self.head(&g_own, &v).view([n, k, b]).permute([0, 2, 1]);
         CriticOut { q, attention }
+    }
+
+    /// `Q_i(o, a^d_i, a^c)` for the option each agent took only, `[N, B]`: what the critic
+    /// loss (eq. 5) needs. Equal to `forward(obs, action, action, option).q` gathered at
+    /// `option`, at about half the cost: an agent's own encoding of the option it took is the
+    /// encoding the others see of it, so `g` runs once over `B` rows (not `K B + B`) and `f`
+    /// over `B` rows (not `K B`).
+    pub fn forward_taken(&self, obs: &Tensor, action: &Tensor, option: &Tensor) -> Tensor {
+        let s = &self.shape;
+        let (n, e) = (s.agents, s.features);
+        let b = obs.size()[1];
+        let g = self.encode_taken(obs, action, option); // [N, B, E]
+        let g_own = g.view([n, 1, b, e]);
+        let v = if n > 1 {
+            self.attend(&g_own, &g).0
+        } else {
+            g_own.zeros_like()
+        };
+        self.head(&g_own, &v).view([n, b])
+    }
+
+    /// `g_i(o_i, a^d_i, a^c_i)` with the option each agent took, `[N, B, E]`.
+    fn encode_taken(&self, obs: &Tensor, action: &Tensor, option: &Tensor) -> Tensor {
+        let onehot = option.one_hot(self.shape.options()).to_kind(Kind::Float);
+        let action = match &self.option_rows {
+            Some(rows) => action * onehot.matmul(rows),
+            None => action.shallow_clone(),
+        };
+        self.g
+            .forward(&Tensor::cat(&[obs, &onehot, &action], -1))
+            .relu()
+    }
+
+    /// `v_i` for each own encoding `g_own` `[N, K, B, E]` (`K` own options, or 1) over the
+    /// others' encodings `g_other` `[N, B, E]`; also `alpha` `[N, K, B, N]`.
+    fn attend(&self, g_own: &Tensor, g_other: &Tensor) -> (Tensor, Tensor) {
+        let n = self.shape.agents;
+        let query = g_own.matmul(&self.w_k); // [N, K, B, A]
+        let key = g_other.matmul(&self.w_q); // [N, B, A]
+        let beta = Tensor::einsum("ikba,jba->ikbj", &[&query, &key], None::<i64>)
+            / (self.shape.attention as f64).sqrt();
+        let self_mask = Tensor::eye(n, (Kind::Float, g_own.device())).view([n, 1, 1, n]) * -1e9;
+        let alpha = (beta + self_mask).softmax(-1, Kind::Float);
+        let v = Tensor::einsum("ikbj,jbe->ikbe", &[&alpha, g_other], None::<i64>);
+        (v, alpha)
+    }
+
+    /// `f_i(g_i, v_i)`: `[N, K, B, E]` twice to `[N, K B, 1]`.
+    fn head(&self, g_own: &Tensor, v: &Tensor) -> Tensor {
+        let s = &self.shape;
+        let size = g_own.size();
+        let h = Tensor::cat(&[g_own, v], -1).view([s.agents, size[1] * size[2], 2 * s.features]);
+        self.f2.forward(&self.f1.forward(&h).relu())
     }
 }
 
@@ -501,6 +537,59 @@ mod tests {
             moved(&plain) > 1e-4,
             "without the mask the unused numbers count"
         );
+    }
+
+    #[test]
+    fn forward_taken_equals_the_full_forward_at_the_option_taken() {
+        tch::manual_seed(5);
+        let f = (Kind::Float, tch::Device::Cpu);
+        for (agents, masked) in [(6, true), (6, false), (1, true)] {
+            let vs = nn::VarStore::new(tch::Device::Cpu);
+            let s = shape(agents);
+            let sut = Critic::new(&vs.root(), &s, masked);
+            let obs = Tensor::randn([agents, 7, 4], f);
+            let a = Tensor::rand([agents, 7, 8], f) * 2.0 - 1.0;
+            let took = Tensor::randint(2, [agents, 7], (Kind::Int64, tch::Device::Cpu));
+            let full = sut
+                .forward(&obs, &a, &a, &took)
+                .q
+                .gather(-1, &took.unsqueeze(-1), false)
+                .squeeze_dim(-1);
+            let got = sut.forward_taken(&obs, &a, &took);
+            assert_eq!(got.size(), vec![agents, 7]);
+            let err = (&got - &full).abs().max().double_value(&[]);
+            assert!(err < 1e-5, "{agents} agents, masked {masked}: {err}");
+            // And the gradients of the weights agree.
+            let grads = |q: Tensor| {
+                vs.variables().values().for_each(|v| {
+                    let mut v = v.shallow_clone();
+                    v.zero_grad()
+                });
+                q.sum(Kind::Float).backward();
+                let mut g: Vec<(String, Tensor)> = vs
+                    .variables()
+                    .into_iter()
+                    .map(|(k, v)| {
+                        let g = v.grad();
+                        (
+                            k,
+                            if g.defined() {
+                                g.copy()
+                            } else {
+                                v.zeros_like()
+                            },
+                        )
+                    })
+                    .collect();
+                g.sort_by(|x, y| x.0.cmp(&y.0));
+                g
+            };
+            let (gf, gt) = (grads(full), grads(got));
+            for ((name, x), (_, y)) in gf.iter().zip(&gt) {
+                let err = (x - y).abs().max().double_value(&[]);
+                assert!(err < 1e-4, "{agents} agents, gradient of {name}: {err}");
+            }
+        }
     }
 
     #[test]

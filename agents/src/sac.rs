@@ -573,15 +573,10 @@ impl Learner {
         });
 
         // Critic: J_Q = 1/2 (Q(o, a^d, a^c) - y)^2, summed over agents and twins.
-        let idx = b.option.unsqueeze(-1);
         let mut critic_loss = Tensor::from(0f32).to_device(self.device());
         let mut q_taken_mean = 0.0;
         for c in &self.critics {
-            let q = c
-                .forward(&b.obs, &b.action, &b.action, &b.option)
-                .q
-                .gather(-1, &idx, false)
-                .squeeze_dim(-1);
+            let q = c.forward_taken(&b.obs, &b.action, &b.option);
             q_taken_mean = q.mean(Kind::Float).double_value(&[]);
             critic_loss += ((q - &y).square() * 0.5)
                 .mean_dim(1, false, Kind::Float)
