@@ -92,6 +92,10 @@ pub struct EvalReport {
     /// recorded played the policy's own).
     #[serde(default)]
     pub weights: EvalWeights,
+    /// Candidate steps drawn per step, the first feasible played (`hexgait eval --candidates`;
+    /// 1, the paper's game, in files from before it was recorded).
+    #[serde(default = "one")]
+    pub candidates: usize,
     /// AER, AES, ASR.
     #[serde(flatten)]
     pub summary: Summary,
@@ -111,15 +115,21 @@ fn deterministic() -> EvalPolicy {
     EvalPolicy::Deterministic
 }
 
+fn one() -> usize {
+    1
+}
+
 /// Evaluates the checkpoint in `dir` on `pairs` pairs of `terrain` (its own field when `None`),
 /// playing `policy` (a stochastic one draws from a generator seeded with `pair_seed`) with
-/// `weights` (`None`: the checkpoint's `train.eval_weights`).
+/// `weights` (`None`: the checkpoint's `train.eval_weights`), trying `candidates` draws per step
+/// (1: the paper's game; [`hexgait_agents::rollout::VecEnv::with_candidates`]).
 pub fn eval_checkpoint(
     dir: &Path,
     terrain: Option<Terrain>,
     pairs: usize,
     pair_seed: u64,
     policy: EvalPolicy,
+    candidates: usize,
     weights: Option<EvalWeights>,
 ) -> Result<EvalReport> {
     let l = load_checkpoint(dir, tch::Device::cuda_if_available())
@@ -140,6 +150,7 @@ pub fn eval_checkpoint(
         terrain.clone(),
         &starts,
         policy,
+        candidates,
         pair_seed,
         &mut oracle,
     )?;
@@ -156,6 +167,7 @@ pub fn eval_checkpoint(
         pair_seed,
         policy,
         weights,
+        candidates,
         summary: Summary::of(&records),
         gaits: GaitStats::of(done.iter().map(|e| &e.plan)),
         trained_episodes: l.meta.counters.episodes,
@@ -432,7 +444,7 @@ pub fn train(model: &ModelConfig, a: &TrainArgs) -> Result<Option<EvalReport>> {
     if a.pairs == 0 {
         return Ok(None);
     }
-    let r = eval_checkpoint(&a.out, None, a.pairs, a.pair_seed, a.policy, None)?;
+    let r = eval_checkpoint(&a.out, None, a.pairs, a.pair_seed, a.policy, 1, None)?;
     write_atomic(
         &a.out.join(EVAL_FILE),
         serde_json::to_string(&r)?.as_bytes(),
@@ -459,5 +471,9 @@ pub fn eval_line(r: &EvalReport) -> String {
         EvalWeights::Current => "",
         EvalWeights::Averaged => " (averaged weights)",
         EvalWeights::SlowAveraged => " (slow-averaged weights)",
+    } + &if r.candidates > 1 {
+        format!(" ({} candidates a step)", r.candidates)
+    } else {
+        String::new()
     }
 }

@@ -312,6 +312,9 @@ pub struct MainJobService {
 /// `DIR/report.md` with the figures; `DIR/metrics.json` with the headline numbers for other tools
 /// (see `docs/cli.md`). The evaluation plays `weights`
 /// (`None`: the run's `train.eval_weights`, the trained policy by default).
+/// With `candidates` above 1 the run is also evaluated trying that many candidate steps a step
+/// (beyond the paper; docs/decisions.md) into `RUN/eval-candidates-M.json`, a variant of its own
+/// in the report; `eval.json` is always the paper's game.
 /// Rerunning is safe: A* results and a finished run are reused, an unfinished run is resumed for
 /// the minutes it still has, and a finished run whose evaluation was of other pairs, another
 /// policy or other weights is evaluated again (not trained again).
@@ -324,11 +327,13 @@ pub fn run_main_job(
     pair_seed: u64,
     policy: hexgait_agents::rollout::EvalPolicy,
     weights: Option<hexgait_agents::rollout::EvalWeights>,
+    candidates: usize,
     minutes: f64,
     out_dir: &Path,
     service: Option<&MainJobService>,
     dashboard: Option<std::net::SocketAddr>,
 ) -> Result<Vec<AstarReport>> {
+    check_candidates(candidates, policy)?;
     std::fs::create_dir_all(out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
     let terrain = field(cfg, spec)?;
     let mut reports = Vec::new();
@@ -418,17 +423,41 @@ pub fn run_main_job(
                 .eval_weights
         }
     };
-    let current = eval_path.exists() && {
-        let r: learn::EvalReport = report::read_json(&eval_path)?;
-        r.summary.episodes == pairs
-            && r.pair_seed == pair_seed
-            && r.policy == policy
-            && r.weights == want
-    };
-    if !current {
-        let r = learn::eval_checkpoint(&run, None, pairs, pair_seed, policy, Some(want))?;
-        write_atomic(&eval_path, serde_json::to_string(&r)?.as_bytes())?;
-        println!("{}", learn::eval_line(&r));
+    // The paper's game always; with candidates, that evaluation too.
+    let mut evals = vec![(eval_path, 1)];
+    if candidates > 1 {
+        let name = format!("{}{candidates}.json", report::CANDIDATES_PREFIX);
+        evals.push((run.join(name), candidates));
+    }
+    for (path, m) in &evals {
+        let (path, m) = (path.as_path(), *m);
+        let current = path.exists() && {
+            let r: learn::EvalReport = report::read_json(path)?;
+            r.summary.episodes == pairs
+                && r.pair_seed == pair_seed
+                && r.policy == policy
+                && r.weights == want
+                && r.candidates == m
+        };
+        if !current {
+            let r = learn::eval_checkpoint(&run, None, pairs, pair_seed, policy, m, Some(want))?;
+            write_atomic(path, serde_json::to_string(&r)?.as_bytes())?;
+            println!("{}", learn::eval_line(&r));
+        }
+    }
+    // One file of candidate steps in the run folder, this job's: older ones (another M, or
+    // from before `--candidates 1`) would stand in the report beside it.
+    let with_candidates: Vec<PathBuf> = evals.into_iter().skip(1).map(|e| e.0).collect();
+    for e in std::fs::read_dir(&run).with_context(|| format!("listing {}", run.display()))? {
+        let p = e?.path();
+        let stale = p
+            .file_name()
+            .and_then(|n| n.to_str())
+            .is_some_and(|n| n.starts_with(report::CANDIDATES_PREFIX) && n.ends_with(".json"))
+            && !with_candidates.contains(&p);
+        if stale {
+            std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
+        }
     }
     let runs = report::collect_runs(std::slice::from_ref(&run))?;
     let actors = match service {
@@ -436,7 +465,7 @@ pub fn run_main_job(
         None => " --actors 0".to_string(),
     };
     let commands = format!(
-        "hexgait run --env {} --piles {} --seed {seed} --field-seed {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --weights {} --minutes {minutes}{actors} --obs {} --out {}",
+        "hexgait run --env {} --piles {} --seed {seed} --field-seed {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --weights {} --candidates {candidates} --minutes {minutes}{actors} --obs {} --out {}",
         spec.env, spec.piles, spec.seed, policy.name(), want.name(), cfg.game.observation.name(), out_dir.display()
     );
     report::write_report(
@@ -445,18 +474,32 @@ pub fn run_main_job(
         &out_dir.join("report.md"),
         &commands,
     )?;
-    write_metrics(out_dir, &run, &reports)?;
+    write_metrics(out_dir, &run, &with_candidates, &reports)?;
     Ok(reports)
 }
 
 /// The main job's headline numbers, `DIR/metrics.json`: the run folder, Hybrid-MASAC's evaluation
-/// summary (`eval.json` without its plans) and the A* summaries.
-fn write_metrics(out_dir: &Path, run: &Path, astar: &[AstarReport]) -> Result<()> {
-    let mut eval: learn::EvalReport = report::read_json(&run.join(learn::EVAL_FILE))?;
-    eval.pairs.clear();
+/// summary (`eval.json` without its plans), those with candidate steps, and the A* summaries.
+fn write_metrics(
+    out_dir: &Path,
+    run: &Path,
+    with_candidates: &[PathBuf],
+    astar: &[AstarReport],
+) -> Result<()> {
+    let summary = |p: &Path| -> Result<learn::EvalReport> {
+        let mut e: learn::EvalReport = report::read_json(p)?;
+        e.pairs.clear();
+        Ok(e)
+    };
+    let eval = summary(&run.join(learn::EVAL_FILE))?;
+    let candidates = with_candidates
+        .iter()
+        .map(|p| summary(p))
+        .collect::<Result<Vec<_>>>()?;
     let metrics = serde_json::json!({
         "run": run.display().to_string(),
         "hybrid_masac": eval,
+        "hybrid_masac_with_candidates": candidates,
         "astar": astar,
     });
     write_atomic(
@@ -478,6 +521,19 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
     Ok(())
+}
+
+/// Fails with a clear message unless `--candidates` is in `1..=MAX_CANDIDATES` and, above 1,
+/// goes with the stochastic policy.
+pub fn check_candidates(m: usize, policy: hexgait_agents::rollout::EvalPolicy) -> Result<usize> {
+    use hexgait_agents::rollout::{EvalPolicy, MAX_CANDIDATES};
+    if !(1..=MAX_CANDIDATES).contains(&m) {
+        bail!("--candidates must be 1 to {MAX_CANDIDATES}, got {m}");
+    }
+    if m > 1 && policy == EvalPolicy::Deterministic {
+        bail!("--candidates {m} needs --policy stochastic: the deterministic policy proposes the same step every time");
+    }
+    Ok(m)
 }
 
 /// Fails with a clear message unless `--minutes` is a positive finite number.

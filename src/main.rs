@@ -218,6 +218,13 @@ enum Command {
         /// unless its agent config says otherwise).
         #[arg(long, value_parser = parse_weights)]
         weights: Option<EvalWeights>,
+        /// Candidate steps drawn per step (1 to 64, with the stochastic policy): all are checked
+        /// by the feasibility model at once and the first it accepts is played, a step counting
+        /// once. 1, the default, is the paper's game (one try a step, an infeasible one
+        /// reverted); more plans with the TFM in the loop, beyond the paper
+        /// (docs/decisions.md).
+        #[arg(long, default_value_t = 1)]
+        candidates: usize,
     },
     /// Write Tables 1, 2 and 5 and the figures for recorded runs, beside the paper's numbers.
     Report {
@@ -250,6 +257,12 @@ enum Command {
         /// again without training.
         #[arg(long, value_parser = parse_weights)]
         weights: Option<EvalWeights>,
+        /// Also evaluate trying this many candidate steps a step, the first the TFM accepts
+        /// played (beyond the paper; docs/decisions.md), into `RUN/eval-candidates-M.json` and a
+        /// variant of its own in the report. 1: the paper's game only. `eval.json` is always the
+        /// paper's game. Default 4 (1 with `--policy deterministic`, whose draws do not differ).
+        #[arg(long)]
+        candidates: Option<usize>,
         /// Training budget [minutes].
         #[arg(long, default_value_t = 30.0)]
         minutes: f64,
@@ -498,6 +511,10 @@ enum Command {
         /// Seed of a stochastic policy's draws.
         #[arg(long, default_value_t = 0)]
         policy_seed: u64,
+        /// Candidate steps drawn per step, the first the TFM accepts played (1 to 64, with the
+        /// stochastic policy). Default 1, the paper's game (docs/decisions.md).
+        #[arg(long)]
+        candidates: Option<u32>,
         /// Bearer token, when the server requires one (or set HEXGAIT_TOKEN).
         #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
         token: Option<String>,
@@ -628,8 +645,10 @@ fn main() -> Result<()> {
             full,
             out,
             weights,
+            candidates,
         } => {
             positive("pairs", pairs)?;
+            hexgait::check_candidates(candidates, policy)?;
             let terrain = if other.env.is_some()
                 || other.terrain.is_some()
                 || other.piles.is_some()
@@ -657,6 +676,7 @@ fn main() -> Result<()> {
                 pairs,
                 pair_seed,
                 policy,
+                candidates,
                 weights,
             )?;
             if let Some(p) = out {
@@ -947,6 +967,7 @@ fn main() -> Result<()> {
             max_steps,
             policy,
             policy_seed,
+            candidates,
             token,
             json,
             svg,
@@ -962,6 +983,7 @@ fn main() -> Result<()> {
                 max_steps,
                 policy,
                 policy_seed,
+                candidates,
                 token,
                 json,
                 svg,
@@ -977,6 +999,7 @@ fn main() -> Result<()> {
                     policy,
                 },
             weights,
+            candidates,
             minutes,
             actors,
             tfm_workers,
@@ -985,6 +1008,12 @@ fn main() -> Result<()> {
             obs: _,
         } => {
             positive("pairs", pairs)?;
+            let candidates = match (candidates, policy) {
+                (Some(m), _) => m,
+                (None, EvalPolicy::Stochastic) => 4,
+                (None, EvalPolicy::Deterministic) => 1,
+            };
+            hexgait::check_candidates(candidates, policy)?;
             hexgait::positive_minutes(minutes)?;
             tfm_worker_count(tfm_workers)?;
             let service = (actors > 0).then(|| hexgait::MainJobService {
@@ -1000,6 +1029,7 @@ fn main() -> Result<()> {
                 pair_seed,
                 policy,
                 weights,
+                candidates,
                 minutes,
                 &out,
                 service.as_ref(),

@@ -24,6 +24,10 @@ use hexgait_core::terrain::Terrain;
 use crate::charts::{heat_map, line_chart, palette, stacked_bars, Line};
 use crate::learn::{EvalReport, EVAL_FILE};
 
+/// File-name prefix of a run's own-field evaluations with candidate steps:
+/// `eval-candidates-M.json`.
+pub const CANDIDATES_PREFIX: &str = "eval-candidates-";
+
 /// One recorded run.
 #[derive(Debug)]
 pub struct Run {
@@ -33,6 +37,9 @@ pub struct Run {
     pub meta: CheckpointMeta,
     /// Its evaluation on its own field.
     pub eval: Option<EvalReport>,
+    /// Evaluations on its own field with candidate steps (`eval-candidates-M.json`, written by
+    /// `hexgait run --candidates M`), a variant of their own in Table 1.
+    pub with_candidates: Vec<EvalReport>,
     /// Evaluations on other fields.
     pub transfers: Vec<EvalReport>,
     /// Learning curve.
@@ -89,25 +96,25 @@ fn load_run(dir: &Path) -> Result<Run> {
     } else {
         Vec::new()
     };
-    let mut transfers = Vec::new();
-    let mut names: Vec<PathBuf> = std::fs::read_dir(dir)
-        .with_context(|| format!("listing {}", dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.file_name()
-                .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with("transfer-") && n.ends_with(".json"))
-        })
-        .collect();
-    names.sort();
-    for p in names {
-        transfers.push(read_json(&p)?);
-    }
+    let files = |prefix: &str| -> Result<Vec<EvalReport>> {
+        let mut names: Vec<PathBuf> = std::fs::read_dir(dir)
+            .with_context(|| format!("listing {}", dir.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with(prefix) && n.ends_with(".json"))
+            })
+            .collect();
+        names.sort();
+        names.iter().map(|p| read_json(p)).collect()
+    };
     Ok(Run {
         dir: dir.to_path_buf(),
         meta,
         eval,
-        transfers,
+        with_candidates: files(CANDIDATES_PREFIX)?,
+        transfers: files("transfer-")?,
         curve,
     })
 }
@@ -148,13 +155,19 @@ const PAPER_VARIANT: &str = "paper";
 
 /// What, beyond the method and the field, made an evaluation's figures: the run's observation
 /// mode, and `averaged` or `slow-averaged` when the evaluation played one of the Polyak averages
-/// of the policy. Figures of different variants are never pooled into one cell.
+/// of the policy, and the candidate steps tried per step when more than the paper's one.
+/// Figures of different variants are never pooled into one cell.
 fn variant(meta: &CheckpointMeta, e: &EvalReport) -> String {
     let obs = meta.model.game.observation.name();
-    match e.weights {
+    let v = match e.weights {
         EvalWeights::Current => obs.to_string(),
         EvalWeights::Averaged => format!("{obs}, averaged"),
         EvalWeights::SlowAveraged => format!("{obs}, slow-averaged"),
+    };
+    if e.candidates > 1 {
+        format!("{v}, {} candidates", e.candidates)
+    } else {
+        v
     }
 }
 
@@ -295,7 +308,7 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
     let scratch: Vec<&Run> = runs.iter().filter(|r| r.meta.init_from.is_none()).collect();
     let mut groups: BTreeMap<(String, String, usize, String), Vec<&EvalReport>> = BTreeMap::new();
     for r in &scratch {
-        if let Some(e) = &r.eval {
+        for e in r.eval.iter().chain(&r.with_candidates) {
             groups
                 .entry((
                     r.meta.method.name().to_string(),
@@ -327,7 +340,7 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
             })
             .collect()
     };
-    s.push_str(&format!("Variant: the observation mode (`{PAPER_VARIANT}` is eq. 12, `local` adds the piles nearest each foot, `sectors` the nearest pile in each direction from it) and, where it is not the trained policy, the weights the evaluation played (`averaged`: their Polyak average, `slow-averaged`: a slower one); docs/decisions.md. Runs of different variants are never pooled.\n\n"));
+    s.push_str(&format!("Variant: the observation mode (`{PAPER_VARIANT}` is eq. 12, `local` adds the piles nearest each foot, `sectors` the nearest pile in each direction from it) and, where it is not the trained policy, the weights the evaluation played (`averaged`: their Polyak average, `slow-averaged`: a slower one), and `M candidates` where each step tried M draws of the policy and played the first the TFM accepted (beyond the paper; the paper's game tries one); docs/decisions.md. Runs of different variants are never pooled.\n\n"));
     // Table 1, one per variant.
     let mut missing = Vec::new();
     for var in variants_of("hybrid-masac") {

@@ -134,6 +134,8 @@ pub struct PlanArgs {
     pub policy: String,
     /// Seed of the draws.
     pub policy_seed: u64,
+    /// Candidate steps per step (`None`: the server's default, 1).
+    pub candidates: Option<u32>,
     /// Bearer token.
     pub token: Option<String>,
     /// Print JSON.
@@ -198,6 +200,7 @@ pub fn plan(cfg: &ModelConfig, a: &PlanArgs) -> Result<()> {
         max_steps: a.max_steps,
         policy: a.policy.clone(),
         policy_seed: a.policy_seed,
+        candidates: a.candidates,
         ..Default::default()
     };
     let terrain = field(cfg, &a.field)?;

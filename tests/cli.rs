@@ -164,25 +164,31 @@ fn the_main_job_trains_local_observations_through_the_service_evaluates_and_repo
     let dir_s = dir.to_str().unwrap();
     // What `scripts/run.sh` runs, on a small budget: `--obs local` through the service, the
     // slow-averaged weights evaluated.
-    let main_job = |weights: &str| {
-        hexgait(&[
-            "run",
-            "--obs",
-            "local",
-            "--weights",
-            weights,
-            "--env",
-            "e1",
-            "--piles",
-            "300",
-            "--pairs",
-            "3",
-            "--minutes",
-            "0.05",
-            "--out",
-            dir_s,
-        ])
+    let main_job_with = |weights: &str, extra: &[&str]| {
+        let args = [
+            &[
+                "run",
+                "--obs",
+                "local",
+                "--weights",
+                weights,
+                "--env",
+                "e1",
+                "--piles",
+                "300",
+                "--pairs",
+                "3",
+                "--minutes",
+                "0.05",
+                "--out",
+                dir_s,
+            ][..],
+            extra,
+        ]
+        .concat();
+        hexgait(&args)
     };
+    let main_job = |weights: &str| main_job_with(weights, &[]);
     let o = main_job("slow-averaged");
     let text = stdout(&o);
     assert!(
@@ -225,7 +231,20 @@ fn the_main_job_trains_local_observations_through_the_service_evaluates_and_repo
         serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
     assert!(metrics["hybrid_masac"]["asr"].is_number(), "{metrics}");
     assert_eq!(metrics["hybrid_masac"]["weights"], "slow-averaged");
+    assert_eq!(metrics["hybrid_masac"]["candidates"], 1);
     assert_eq!(metrics["astar"].as_array().unwrap().len(), 2);
+    // By default the run is also evaluated with 4 candidate steps a step, kept apart: its own
+    // file, its own entry in metrics.json, its own variant in the report, in the quoted command.
+    assert!(run.join("eval-candidates-4.json").exists());
+    let with = &metrics["hybrid_masac_with_candidates"];
+    assert_eq!(with.as_array().map(Vec::len), Some(1), "{metrics}");
+    assert_eq!(with[0]["candidates"], 4);
+    assert!(with[0]["asr"].is_number(), "{metrics}");
+    assert!(text.contains("(4 candidates a step)"), "{text}");
+    assert!(
+        report.contains("local, slow-averaged, 4 candidates") && report.contains("--candidates 4"),
+        "{report}"
+    );
     // A second run reuses the finished training run and its evaluation.
     let again = stdout(&main_job("slow-averaged"));
     assert!(!again.contains("hybrid-masac on e1"), "{again}");
@@ -242,6 +261,17 @@ fn the_main_job_trains_local_observations_through_the_service_evaluates_and_repo
     let metrics: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
     assert_eq!(metrics["hybrid_masac"]["weights"], "current");
+    // `--candidates 1` keeps the paper's game only: the file of candidate steps goes with it.
+    stdout(&main_job_with("current", &["--candidates", "1"]));
+    assert!(!run.join("eval-candidates-4.json").exists());
+    let metrics: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(
+        metrics["hybrid_masac_with_candidates"],
+        serde_json::json!([])
+    );
+    let report = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert!(!report.contains("4 candidates"), "{report}");
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -330,6 +360,25 @@ fn train_eval_resume_and_report_work_end_to_end() {
     let w = stdout(&hexgait(&avg));
     assert_eq!(timeless(&w), timeless(&stdout(&hexgait(&avg))));
     assert_eq!(timeless(&w)["weights"], "averaged");
+    // Candidate steps are a flag away, repeatable and recorded; the paper's game records 1.
+    assert_eq!(v["candidates"], 1);
+    let cand = [&eval[..], &["--candidates", "4"]].concat();
+    let c = stdout(&hexgait(&cand));
+    assert_eq!(timeless(&c), timeless(&stdout(&hexgait(&cand))));
+    assert_eq!(timeless(&c)["candidates"], 4);
+    for (flags, says) in [
+        (&["--candidates", "0"][..], "--candidates must be 1 to 64"),
+        (&["--candidates", "65"][..], "--candidates must be 1 to 64"),
+        (
+            &["--candidates", "4", "--policy", "deterministic"][..],
+            "needs --policy stochastic",
+        ),
+    ] {
+        let o = hexgait(&[&eval[..], flags].concat());
+        assert!(!o.status.success(), "{flags:?} was accepted");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains(says), "{flags:?}: {e}");
+    }
     // Transfer to another field, written where the report finds it.
     let transfer = run.join("transfer-e1.json");
     eval_transfer(run_s, "e1", &["--piles", "300"], &transfer);

@@ -119,12 +119,28 @@ fn a_plan_on_a_generated_field_is_accepted_step_by_step_by_the_tfm_checked_from_
     assert!(reply.policy_version > 0);
     assert!(reply.steps_tried >= 1 && reply.steps_tried <= 40);
     assert!(!reply.steps.is_empty(), "the policy took no feasible step");
-    let (start, plan) = hexgait::service::domain_plan(&reply, (0.8, 0.8)).unwrap();
+    let (start, _) = hexgait::service::domain_plan(&reply, (0.8, 0.8)).unwrap();
     let s = start.stance.pose.position;
     assert!(
         (s.x - 0.3).abs() < 0.05 && (s.y - 0.3).abs() < 0.05,
         "{s:?}"
     );
+    every_step_passes_the_tfm_from_outside(&reply);
+    // The same request with the same seed gives the same plan.
+    let again = rt().block_on(async {
+        client(&server.addr)
+            .await
+            .plan(good_request())
+            .await
+            .unwrap()
+            .into_inner()
+    });
+    assert_eq!(again, reply);
+}
+
+/// Checks every step of `reply`'s plan with a TFM of this process.
+fn every_step_passes_the_tfm_from_outside(reply: &pb::PlanReply) {
+    let (_, plan) = hexgait::service::domain_plan(reply, (0.8, 0.8)).unwrap();
     let tfm = ModelConfig::default().build_tfm(GaitMode::Free).unwrap();
     for (k, support) in plan.phases.iter().enumerate() {
         let t = Transition {
@@ -137,16 +153,43 @@ fn a_plan_on_a_generated_field_is_accepted_step_by_step_by_the_tfm_checked_from_
         assert!(v.feasible, "step {k} is not feasible: {v:?}");
         assert!(reply.steps[k].feasible);
     }
-    // The same request with the same seed gives the same plan.
-    let again = rt().block_on(async {
-        client(&server.addr)
-            .await
-            .plan(good_request())
-            .await
-            .unwrap()
-            .into_inner()
-    });
-    assert_eq!(again, reply);
+}
+
+#[test]
+fn a_plan_with_candidate_steps_passes_the_tfm_from_outside_and_accepts_a_larger_share_of_its_steps()
+{
+    let server = Server::start(None);
+    let ask = |candidates: Option<u32>| {
+        rt().block_on(async {
+            client(&server.addr)
+                .await
+                .plan(pb::PlanRequest {
+                    candidates,
+                    ..good_request()
+                })
+                .await
+                .unwrap()
+                .into_inner()
+        })
+    };
+    let one = ask(None);
+    let eight = ask(Some(8));
+    every_step_passes_the_tfm_from_outside(&eight);
+    assert_eq!(eight, ask(Some(8)), "the same seed must give the same plan");
+    // Eight tries a step refuse fewer steps than one: a larger share of the steps tried moves.
+    let share = |r: &pb::PlanReply| r.steps.len() as f64 / f64::from(r.steps_tried.max(1));
+    assert!(
+        share(&one) < 1.0,
+        "the plan with one try a step must have a refused step to compare: {one:?}"
+    );
+    assert!(
+        share(&eight) > share(&one),
+        "accepted {}/{} with 8 candidates, {}/{} with 1",
+        eight.steps.len(),
+        eight.steps_tried,
+        one.steps.len(),
+        one.steps_tried
+    );
 }
 
 #[test]
@@ -260,6 +303,31 @@ fn each_kind_of_bad_plan_request_gets_its_status_and_the_server_stays_up() {
                 ..good_request()
             },
             "policy",
+        ),
+        (
+            "zero candidates",
+            pb::PlanRequest {
+                candidates: Some(0),
+                ..good_request()
+            },
+            "candidates",
+        ),
+        (
+            "too many candidates",
+            pb::PlanRequest {
+                candidates: Some(65),
+                ..good_request()
+            },
+            "candidates",
+        ),
+        (
+            "candidates with the deterministic policy",
+            pb::PlanRequest {
+                candidates: Some(4),
+                policy: "deterministic".into(),
+                ..good_request()
+            },
+            "stochastic",
         ),
         (
             "a start where no stance stands",

@@ -235,6 +235,7 @@ impl PeriodicEval {
             terrain.clone(),
             &self.starts,
             EvalPolicy::Stochastic,
+            1,
             self.seed,
             &mut self.oracle,
         )?;

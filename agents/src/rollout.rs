@@ -474,6 +474,9 @@ struct Pending {
     obs: Vec<f32>,
     /// Games whose candidate start was sent, in batch order.
     resets: Vec<usize>,
+    /// Candidate steps per game (see [`VecEnv::with_candidates`]): the proposals, options and
+    /// actions hold `candidates` rows per game in `rows`, game-major.
+    candidates: usize,
 }
 
 /// Games stepped together.
@@ -493,7 +496,12 @@ pub struct VecEnv {
     started: u64,
     /// Each game's window of n-step returns.
     returns: Vec<NStepReturns>,
+    /// Candidate steps drawn per game and step ([`VecEnv::with_candidates`]).
+    candidates: usize,
 }
+
+/// The most candidate steps [`VecEnv::with_candidates`] takes per game and step.
+pub const MAX_CANDIDATES: usize = 64;
 
 impl VecEnv {
     /// `n` games on `terrain`, started (and restarted when they end) at random starts from `seed`.
@@ -577,7 +585,26 @@ impl VecEnv {
             curriculum: None,
             started: 0,
             returns: vec![NStepReturns::new(1, 1.0)?; starts.len()],
+            candidates: 1,
         })
+    }
+
+    /// Draws `m` candidate steps per game and step instead of one, all sent in the step's one
+    /// batch, and plays the first the feasibility model accepts (the first drawn if it accepts
+    /// none, refused as usual). With a stochastic policy this plays the policy conditioned on
+    /// feasibility, by rejection sampling, at up to `m` times the solves; a step still counts
+    /// once. Beyond the paper, whose robot tries one transition per step and reverts when it is
+    /// infeasible (docs/decisions.md); `m = 1`, the default, is the paper's game. `m` is in
+    /// `1..=MAX_CANDIDATES`.
+    pub fn with_candidates(mut self, m: usize) -> Result<Self, AgentError> {
+        if !(1..=MAX_CANDIDATES).contains(&m) {
+            return Err(AgentError::config(
+                "candidates",
+                format!("{m} candidate steps: must be 1 to {MAX_CANDIDATES}"),
+            ));
+        }
+        self.candidates = m;
+        Ok(self)
     }
 
     /// Gives every game's transitions as `n`-step returns with discount `gamma`
@@ -655,18 +682,27 @@ impl VecEnv {
             return Ok(false);
         }
         let b = rows.len();
+        let cand = self.candidates;
+        // `cand` rows per game, game-major: row `r` proposes for game `rows[r / cand]`.
         let (options, actions): (Vec<i64>, Vec<f32>) = if b == 0 {
             (Vec::new(), Vec::new())
         } else {
             match acting {
                 Acting::Random(rng) => (
-                    (0..b * n).map(|_| rng.random_range(0..k as i64)).collect(),
-                    (0..b * n * c)
+                    (0..b * cand * n)
+                        .map(|_| rng.random_range(0..k as i64))
+                        .collect(),
+                    (0..b * cand * n * c)
                         .map(|_| rng.random_range(-1.0f32..1.0))
                         .collect(),
                 ),
                 Acting::Policy(policy, draw) => {
-                    let (o, a) = policy.act(&obs, draw)?;
+                    let (o, a) = if cand > 1 {
+                        let each = obs.repeat_interleave_self_int(cand as i64, 1, None);
+                        policy.act(&each, draw)?
+                    } else {
+                        policy.act(&obs, draw)?
+                    };
                     game_major(&o, &a)?
                 }
             }
@@ -676,9 +712,9 @@ impl VecEnv {
         } else {
             Vec::<f32>::try_from(obs.permute([1, 0, 2]).contiguous().view([-1]))?
         };
-        let mut proposals: Vec<Proposal> = Vec::with_capacity(b);
-        for (row, &g) in rows.iter().enumerate() {
-            let game = &self.games[g];
+        let mut proposals: Vec<Proposal> = Vec::with_capacity(b * cand);
+        for row in 0..b * cand {
+            let game = &self.games[rows[row / cand]];
             let act = m.decode(
                 game,
                 &options[row * n..(row + 1) * n],
@@ -713,6 +749,7 @@ impl VecEnv {
             actions,
             obs: obs_flat,
             resets,
+            candidates: cand,
         });
         Ok(true)
     }
@@ -746,8 +783,9 @@ impl VecEnv {
         }
         let step_answers = p.steps.take().and_then(|t| t.1).unwrap_or_default();
         let start_answers = p.starts.take().and_then(|t| t.1).unwrap_or_default();
+        let cand = p.candidates;
         for (want, got) in [
-            (p.rows.len(), step_answers.len()),
+            (p.rows.len() * cand, step_answers.len()),
             (p.resets.len(), start_answers.len()),
         ] {
             if want != got {
@@ -758,9 +796,21 @@ impl VecEnv {
         let (n, c) = (m.agents(), m.action_dim());
         let per_obs = n * m.obs_dim(&self.model.game);
         let mut out = Vec::with_capacity(p.rows.len());
-        for ((row, &g), verdict) in p.rows.iter().enumerate().zip(step_answers) {
-            let verdict = verdict.map_err(GameError::from)?;
-            let outcome = self.games[g].apply(&p.proposals[row], &verdict);
+        // Every verdict first: a failed solve anywhere in the batch moves no game.
+        let verdicts = step_answers
+            .into_iter()
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(GameError::from)?;
+        let start_verdicts = start_answers
+            .into_iter()
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(GameError::from)?;
+        for (i, &g) in p.rows.iter().enumerate() {
+            // The first accepted of the game's candidates, else its first.
+            let tried = &verdicts[i * cand..(i + 1) * cand];
+            let row = i * cand + tried.iter().position(|v| v.feasible).unwrap_or(0);
+            let verdict = &verdicts[row];
+            let outcome = self.games[g].apply(&p.proposals[row], verdict);
             if verdict.feasible {
                 let plan = &mut self.plans[g];
                 plan.stances.push(self.games[g].state().stance);
@@ -784,7 +834,7 @@ impl VecEnv {
                 success: outcome.success,
             });
             let experience = Experience {
-                obs: p.obs[row * per_obs..(row + 1) * per_obs].to_vec(),
+                obs: p.obs[i * per_obs..(i + 1) * per_obs].to_vec(),
                 option: p.options[row * n..(row + 1) * n].to_vec(),
                 action: p.actions[row * n * c..(row + 1) * n * c].to_vec(),
                 reward: m.rewards(&outcome.rewards),
@@ -804,8 +854,7 @@ impl VecEnv {
                 self.end_episode(g)?;
             }
         }
-        for (&g, verdict) in p.resets.iter().zip(start_answers) {
-            let verdict = verdict.map_err(GameError::from)?;
+        for (&g, verdict) in p.resets.iter().zip(start_verdicts) {
             let Slot::Resetting { candidate, draws } = self.slots[g] else {
                 continue;
             };
@@ -901,7 +950,9 @@ pub struct Evaluated {
 }
 
 /// Plays every start once with `policy`; a stochastic policy draws from a generator seeded with
-/// `seed`.
+/// `seed`. `candidates`: draws tried per step, the first feasible played
+/// ([`VecEnv::with_candidates`]; 1 is the paper's game); more than one needs the stochastic
+/// policy, whose draws differ.
 #[allow(clippy::too_many_arguments)]
 pub fn evaluate(
     policy: PolicyRef<'_>,
@@ -910,10 +961,20 @@ pub fn evaluate(
     terrain: Arc<Terrain>,
     starts: &[EpisodeStart],
     eval_policy: EvalPolicy,
+    candidates: usize,
     seed: u64,
     oracle: &mut dyn FeasibilityOracle,
 ) -> Result<Vec<Evaluated>, AgentError> {
-    let mut env = VecEnv::fixed(method, model, terrain, starts)?;
+    if candidates > 1 && eval_policy == EvalPolicy::Deterministic {
+        return Err(AgentError::config(
+            "candidates",
+            format!(
+                "{candidates} candidate steps need the stochastic policy: the deterministic one \
+                 proposes the same step every time"
+            ),
+        ));
+    }
+    let mut env = VecEnv::fixed(method, model, terrain, starts)?.with_candidates(candidates)?;
     let mut records: Vec<Option<EpisodeRecord>> = vec![None; starts.len()];
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6576_616c);
     while env.any_active() {

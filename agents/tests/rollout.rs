@@ -1,15 +1,18 @@
 //! The rollout against its feasibility oracle: failures are errors, resets go through the oracle,
-//! and several environments can be in flight at once.
+//! several environments can be in flight at once, and candidate steps play the first feasible.
 
 mod common;
 
 use hexgait_agents::policy::Draw;
-use hexgait_agents::rollout::{Acting, Curriculum, ThreadedTfm, VecEnv};
+use hexgait_agents::rollout::{
+    evaluate, Acting, Curriculum, EvalPolicy, ThreadedTfm, VecEnv, MAX_CANDIDATES,
+};
 use hexgait_agents::Method;
 use hexgait_core::game::{Answers, FeasibilityOracle, Ticket};
+use hexgait_core::metrics::evaluation_pairs;
 use hexgait_core::tfm::{GaitMode, Transition};
 use hexgait_core::{ModelConfig, OracleError};
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// The in-process pool, counting what it is asked, and failing every batch once `fail` is set.
@@ -344,4 +347,258 @@ fn n_step_returns_fold_each_games_own_steps_and_flush_only_at_the_target() {
             .collect();
         assert_eq!(got, want, "game {g}");
     }
+}
+
+/// The in-process pool, keeping every batch it was sent and the verdicts it gave back.
+struct Recording {
+    inner: ThreadedTfm,
+    sent: Vec<Vec<Transition>>,
+    feasible: Vec<Vec<bool>>,
+}
+
+impl FeasibilityOracle for Recording {
+    fn submit(
+        &mut self,
+        mode: GaitMode,
+        transitions: Vec<Transition>,
+    ) -> Result<Ticket, OracleError> {
+        self.sent.push(transitions.clone());
+        self.inner.submit(mode, transitions)
+    }
+
+    fn poll(&mut self, ticket: Ticket, wait: bool) -> Result<Option<Answers>, OracleError> {
+        let got = self.inner.poll(ticket, wait)?;
+        if let Some(a) = &got {
+            self.feasible.push(
+                a.iter()
+                    .map(|v| v.as_ref().is_ok_and(|v| v.feasible))
+                    .collect(),
+            );
+        }
+        Ok(got)
+    }
+}
+
+/// Four evaluation games on the default field, each played once.
+fn fixed_env(candidates: usize) -> VecEnv {
+    let model = ModelConfig::default();
+    let tfm = model.build_tfm(GaitMode::Free).unwrap();
+    let starts = evaluation_pairs(&tfm, &common::field(), &model.game, 4, 3).unwrap();
+    VecEnv::fixed(Method::HybridMasac, &model, common::field(), &starts)
+        .unwrap()
+        .with_candidates(candidates)
+        .unwrap()
+}
+
+#[test]
+fn with_candidates_each_game_plays_the_first_of_its_draws_the_tfm_accepts() {
+    const M: usize = 4;
+    let mut sut = fixed_env(M);
+    let tfm = ModelConfig::default()
+        .build_tfm(Method::HybridMasac.gait())
+        .unwrap();
+    let mut oracle = Recording {
+        inner: ThreadedTfm::new(tfm, 1),
+        sent: Vec::new(),
+        feasible: Vec::new(),
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let (mut accepted, mut rescued) = (0, 0);
+    let (n, c) = (
+        Method::HybridMasac.agents(),
+        Method::HybridMasac.action_dim(),
+    );
+    for step in 0..15 {
+        let before: Vec<_> = sut.games().iter().map(|g| g.state().stance).collect();
+        // The draws the step will make, game-major, `M` rows a game: options, then actions.
+        let mut twin = rng.clone();
+        let rows = M * sut.games().iter().filter(|g| !g.finished().0).count();
+        let options: Vec<i64> = (0..rows * n).map(|_| twin.random_range(0..2)).collect();
+        let actions: Vec<f32> = (0..rows * n * c)
+            .map(|_| twin.random_range(-1.0f32..1.0))
+            .collect();
+        let out = sut.step(Acting::Random(&mut rng), &mut oracle).unwrap();
+        // One batch a step, `M` candidates for every game still playing, game after game.
+        let (sent, feasible) = (&oracle.sent[step], &oracle.feasible[step]);
+        assert_eq!(sent.len(), M * out.len(), "step {step}");
+        assert_eq!(rows, sent.len(), "step {step}");
+        for (i, s) in out.iter().enumerate() {
+            let tried = &feasible[i * M..(i + 1) * M];
+            let first = tried.iter().position(|&f| f);
+            assert_eq!(s.feasible, first.is_some(), "step {step}, game {}", s.game);
+            // The replay buffer gets the draw that was played.
+            let row = i * M + first.unwrap_or(0);
+            let e = &s.experiences[0];
+            assert_eq!(e.option, options[row * n..(row + 1) * n], "step {step}");
+            assert_eq!(
+                e.action,
+                actions[row * n * c..(row + 1) * n * c],
+                "step {step}"
+            );
+            let stance = sut.games()[s.game].state().stance;
+            for t in &sent[i * M..(i + 1) * M] {
+                assert_eq!(
+                    t.from, before[s.game],
+                    "every candidate starts from the state"
+                );
+            }
+            match first {
+                Some(j) => {
+                    assert_eq!(stance, sent[i * M + j].to, "step {step}, game {}", s.game);
+                    accepted += 1;
+                    rescued += usize::from(j > 0);
+                }
+                None => assert_eq!(stance, before[s.game], "a refused step stays put"),
+            }
+        }
+    }
+    // Random steps are refused often enough that later candidates must have been played.
+    assert!(
+        accepted > 0 && rescued > 0,
+        "{accepted} accepted, {rescued} by a later draw"
+    );
+}
+
+#[test]
+fn each_games_candidates_are_drawn_from_its_own_observation() {
+    // At the policy's mean every draw of a game is the same step: the `M` candidates of each
+    // game must all be the one step that game proposes with one candidate.
+    const M: usize = 3;
+    tch::manual_seed(0);
+    let learner = hexgait_agents::sac::Learner::new(
+        Method::HybridMasac.net_shape(&hexgait_core::game::GameParams::default()),
+        common::tiny_agent().sac,
+        tch::Device::Cpu,
+    )
+    .unwrap();
+    let tfm = ModelConfig::default()
+        .build_tfm(Method::HybridMasac.gait())
+        .unwrap();
+    let first_batch = |candidates: usize| {
+        let mut sut = fixed_env(candidates);
+        let mut oracle = Recording {
+            inner: ThreadedTfm::new(tfm.clone(), 1),
+            sent: Vec::new(),
+            feasible: Vec::new(),
+        };
+        sut.step(Acting::Policy(learner.policy(), Draw::Mean), &mut oracle)
+            .unwrap();
+        oracle.sent.remove(0)
+    };
+    // The same step up to the rounding of a larger batch's products.
+    let same = |a: &Transition, b: &Transition| {
+        let (p, q) = (&a.to.pose, &b.to.pose);
+        a.support == b.support
+            && a.from == b.from
+            && (p.position - q.position).norm() < 1e-5
+            && (p.roll - q.roll).abs() < 1e-5
+            && (p.pitch - q.pitch).abs() < 1e-5
+            && a.to
+                .feet
+                .iter()
+                .zip(&b.to.feet)
+                .all(|(x, y)| (x - y).norm() < 1e-5)
+    };
+    let one = first_batch(1);
+    let many = first_batch(M);
+    assert_eq!(many.len(), M * one.len());
+    assert!(
+        one.windows(2).any(|w| !same(&w[0], &w[1])),
+        "the games must propose different steps for the check to mean anything"
+    );
+    for (g, t) in one.iter().enumerate() {
+        for j in 0..M {
+            assert!(same(&many[g * M + j], t), "game {g}, candidate {j}");
+        }
+    }
+}
+
+#[test]
+fn candidates_outside_one_to_the_maximum_are_refused_with_a_clear_error() {
+    let model = ModelConfig::default();
+    let tfm = model.build_tfm(GaitMode::Free).unwrap();
+    let starts = evaluation_pairs(&tfm, &common::field(), &model.game, 1, 3).unwrap();
+    for m in [0, MAX_CANDIDATES + 1] {
+        let err = VecEnv::fixed(Method::HybridMasac, &model, common::field(), &starts)
+            .unwrap()
+            .with_candidates(m)
+            .unwrap_err();
+        assert!(err.to_string().contains("candidate steps"), "{err}");
+    }
+}
+
+#[test]
+fn several_candidates_with_the_deterministic_policy_are_refused() {
+    let model = ModelConfig::default();
+    let tfm = model.build_tfm(GaitMode::Free).unwrap();
+    let starts = evaluation_pairs(&tfm, &common::field(), &model.game, 2, 3).unwrap();
+    tch::manual_seed(0);
+    let learner = hexgait_agents::sac::Learner::new(
+        Method::HybridMasac.net_shape(&model.game),
+        common::tiny_agent().sac,
+        tch::Device::Cpu,
+    )
+    .unwrap();
+    let mut oracle = ThreadedTfm::new(model.build_tfm(GaitMode::Free).unwrap(), 1);
+    let err = evaluate(
+        learner.policy(),
+        Method::HybridMasac,
+        &model,
+        common::field(),
+        &starts,
+        EvalPolicy::Deterministic,
+        4,
+        2,
+        &mut oracle,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("stochastic"), "{err}");
+}
+
+#[test]
+fn an_evaluation_with_candidates_repeats_with_its_seed_and_accepts_more_steps() {
+    let model = ModelConfig::default();
+    let tfm = model.build_tfm(GaitMode::Free).unwrap();
+    let starts = evaluation_pairs(&tfm, &common::field(), &model.game, 4, 3).unwrap();
+    tch::manual_seed(0);
+    let learner = hexgait_agents::sac::Learner::new(
+        Method::HybridMasac.net_shape(&model.game),
+        common::tiny_agent().sac,
+        tch::Device::Cpu,
+    )
+    .unwrap();
+    let mut model = model;
+    model.game.max_steps = 12;
+    let play = |candidates: usize| {
+        let mut oracle = ThreadedTfm::new(model.build_tfm(GaitMode::Free).unwrap(), 2);
+        let done = evaluate(
+            learner.policy(),
+            Method::HybridMasac,
+            &model,
+            common::field(),
+            &starts,
+            EvalPolicy::Stochastic,
+            candidates,
+            5,
+            &mut oracle,
+        )
+        .unwrap();
+        let accepted: usize = done.iter().map(|e| e.plan.phases.len()).sum();
+        let steps: usize = done.iter().map(|e| e.record.steps).sum();
+        (
+            done.iter().map(|e| e.plan.clone()).collect::<Vec<_>>(),
+            accepted,
+            steps,
+        )
+    };
+    let (once, accepted_once, steps_once) = play(1);
+    let (a, accepted, steps) = play(8);
+    let (b, ..) = play(8);
+    assert_eq!(a, b, "the same seed must give the same plans");
+    // An untrained policy's draws are mostly refused; trying eight a step must accept several
+    // times as many (playing the first draw of eight would accept about as few).
+    assert!(
+        accepted * steps_once >= 3 * accepted_once.max(1) * steps,
+        "accepted {accepted}/{steps} with 8 candidates, {accepted_once}/{steps_once} with 1; {once:?}"
+    );
 }

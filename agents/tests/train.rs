@@ -164,6 +164,7 @@ fn evaluation_of_a_checkpoint_is_repeatable() {
             l.terrain.clone(),
             &pairs,
             policy,
+            1,
             9,
             &mut oracle,
         )
@@ -388,6 +389,7 @@ fn periodic_evaluations_play_the_weights_that_train_eval_weights_names() {
             l.terrain.clone(),
             &starts,
             EvalPolicy::Stochastic,
+            1,
             t.eval_seed,
             &mut oracle,
         )

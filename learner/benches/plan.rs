@@ -2,6 +2,8 @@
 //! server (`hexgait serve`'s planner) in the same process on 127.0.0.1. The policy is a fresh
 //! (untrained) Hybrid-MASAC network, so most plans run to the step limit (`max_steps`, default
 //! `HEXGAIT_BENCH_STEPS` = 100): the figure is the cost of a full episode.
+//! `HEXGAIT_BENCH_CANDIDATES` (default 1, the paper's game) sets `PlanRequest.candidates`: draws
+//! tried a step, the first feasible played.
 //!
 //! `cargo bench -p hexgait-learner --bench plan`
 #![allow(missing_docs)]
@@ -27,6 +29,11 @@ fn main() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(100);
+    let candidates: u32 = std::env::var("HEXGAIT_BENCH_CANDIDATES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1);
+    println!("plan: max_steps {steps}, candidates {candidates}");
     tch::set_num_threads(1);
     let dir = std::env::temp_dir().join(format!("hexgait-plan-bench-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -66,6 +73,7 @@ fn main() {
             target: Some(pb::Point2 { x: 0.9, y: 0.6 }),
             max_steps: Some(steps),
             policy_seed: i,
+            candidates: Some(candidates),
             ..Default::default()
         };
         let connect = || async {

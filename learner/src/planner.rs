@@ -17,7 +17,7 @@ use nalgebra::Point2;
 use tonic::{Request, Response, Status};
 
 use hexgait_agents::policy::ActingPolicy;
-use hexgait_agents::rollout::{evaluate, EvalPolicy, ThreadedTfm};
+use hexgait_agents::rollout::{evaluate, EvalPolicy, ThreadedTfm, MAX_CANDIDATES};
 use hexgait_agents::Method;
 use hexgait_core::game::{stance_at, stance_is_valid, EpisodeStart};
 use hexgait_core::metrics::{EpisodeRecord, Summary};
@@ -145,6 +145,7 @@ impl PlannerCore {
             terrain,
             std::slice::from_ref(&start),
             valid.policy,
+            valid.candidates,
             valid.policy_seed,
             &mut oracle,
         )
@@ -199,6 +200,7 @@ struct Valid {
     max_steps: Option<u32>,
     policy: EvalPolicy,
     policy_seed: u64,
+    candidates: usize,
 }
 
 fn bad(msg: impl Into<String>) -> Status {
@@ -288,6 +290,18 @@ fn validate(req: &pb::PlanRequest, model: &ModelConfig) -> Result<Valid, Status>
         "" => EvalPolicy::Stochastic,
         s => EvalPolicy::parse(s).map_err(|e| bad(e.to_string()))?,
     };
+    let candidates = req.candidates.unwrap_or(1) as usize;
+    if !(1..=MAX_CANDIDATES).contains(&candidates) {
+        return Err(bad(format!(
+            "candidates must be in 1..={MAX_CANDIDATES}, got {candidates}"
+        )));
+    }
+    if candidates > 1 && policy == EvalPolicy::Deterministic {
+        return Err(bad(format!(
+            "candidates {candidates} needs the stochastic policy: the deterministic one proposes \
+             the same step every time"
+        )));
+    }
     Ok(Valid {
         field,
         start,
@@ -295,6 +309,7 @@ fn validate(req: &pb::PlanRequest, model: &ModelConfig) -> Result<Valid, Status>
         max_steps: req.max_steps,
         policy,
         policy_seed: req.policy_seed,
+        candidates,
     })
 }
 
