@@ -104,17 +104,15 @@ fn good_request() -> pb::PlanRequest {
     }
 }
 
+/// One plan from the server at `addr`; panics on an error status.
+fn plan(addr: &str, req: pb::PlanRequest) -> pb::PlanReply {
+    rt().block_on(async { client(addr).await.plan(req).await.unwrap().into_inner() })
+}
+
 #[test]
 fn a_plan_on_a_generated_field_is_accepted_step_by_step_by_the_tfm_checked_from_outside() {
     let server = Server::start(None);
-    let reply = rt().block_on(async {
-        client(&server.addr)
-            .await
-            .plan(good_request())
-            .await
-            .unwrap()
-            .into_inner()
-    });
+    let reply = plan(&server.addr, good_request());
     assert_eq!(reply.method, "hybrid-masac");
     assert!(reply.policy_version > 0);
     assert!(reply.steps_tried >= 1 && reply.steps_tried <= 40);
@@ -127,15 +125,7 @@ fn a_plan_on_a_generated_field_is_accepted_step_by_step_by_the_tfm_checked_from_
     );
     every_step_passes_the_tfm_from_outside(&reply);
     // The same request with the same seed gives the same plan.
-    let again = rt().block_on(async {
-        client(&server.addr)
-            .await
-            .plan(good_request())
-            .await
-            .unwrap()
-            .into_inner()
-    });
-    assert_eq!(again, reply);
+    assert_eq!(plan(&server.addr, good_request()), reply);
 }
 
 /// Checks every step of `reply`'s plan with a TFM of this process.
@@ -160,17 +150,13 @@ fn a_plan_with_candidate_steps_passes_the_tfm_from_outside_and_accepts_a_larger_
 {
     let server = Server::start(None);
     let ask = |candidates: Option<u32>| {
-        rt().block_on(async {
-            client(&server.addr)
-                .await
-                .plan(pb::PlanRequest {
-                    candidates,
-                    ..good_request()
-                })
-                .await
-                .unwrap()
-                .into_inner()
-        })
+        plan(
+            &server.addr,
+            pb::PlanRequest {
+                candidates,
+                ..good_request()
+            },
+        )
     };
     let one = ask(None);
     let eight = ask(Some(8));

@@ -8,7 +8,7 @@ use hexgait_agents::rollout::{
     evaluate, Acting, Curriculum, EvalPolicy, ThreadedTfm, VecEnv, MAX_CANDIDATES,
 };
 use hexgait_agents::Method;
-use hexgait_core::game::{Answers, FeasibilityOracle, Ticket};
+use hexgait_core::game::{Answers, EpisodeStart, FeasibilityOracle, Ticket};
 use hexgait_core::metrics::evaluation_pairs;
 use hexgait_core::tfm::{GaitMode, Transition};
 use hexgait_core::{ModelConfig, OracleError};
@@ -464,13 +464,7 @@ fn each_games_candidates_are_drawn_from_its_own_observation() {
     // At the policy's mean every draw of a game is the same step: the `M` candidates of each
     // game must all be the one step that game proposes with one candidate.
     const M: usize = 3;
-    tch::manual_seed(0);
-    let learner = hexgait_agents::sac::Learner::new(
-        Method::HybridMasac.net_shape(&hexgait_core::game::GameParams::default()),
-        common::tiny_agent().sac,
-        tch::Device::Cpu,
-    )
-    .unwrap();
+    let (_, _, learner) = evaluation_setup(1);
     let tfm = ModelConfig::default()
         .build_tfm(Method::HybridMasac.gait())
         .unwrap();
@@ -513,11 +507,27 @@ fn each_games_candidates_are_drawn_from_its_own_observation() {
     }
 }
 
-#[test]
-fn candidates_outside_one_to_the_maximum_are_refused_with_a_clear_error() {
+/// The default model, `pairs` evaluation starts on the default field, and an untrained tiny
+/// Hybrid-MASAC learner.
+fn evaluation_setup(
+    pairs: usize,
+) -> (ModelConfig, Vec<EpisodeStart>, hexgait_agents::sac::Learner) {
     let model = ModelConfig::default();
     let tfm = model.build_tfm(GaitMode::Free).unwrap();
-    let starts = evaluation_pairs(&tfm, &common::field(), &model.game, 1, 3).unwrap();
+    let starts = evaluation_pairs(&tfm, &common::field(), &model.game, pairs, 3).unwrap();
+    tch::manual_seed(0);
+    let learner = hexgait_agents::sac::Learner::new(
+        Method::HybridMasac.net_shape(&model.game),
+        common::tiny_agent().sac,
+        tch::Device::Cpu,
+    )
+    .unwrap();
+    (model, starts, learner)
+}
+
+#[test]
+fn candidates_outside_one_to_the_maximum_are_refused_with_a_clear_error() {
+    let (model, starts, _) = evaluation_setup(1);
     for m in [0, MAX_CANDIDATES + 1] {
         let err = VecEnv::fixed(Method::HybridMasac, &model, common::field(), &starts)
             .unwrap()
@@ -529,16 +539,7 @@ fn candidates_outside_one_to_the_maximum_are_refused_with_a_clear_error() {
 
 #[test]
 fn several_candidates_with_the_deterministic_policy_are_refused() {
-    let model = ModelConfig::default();
-    let tfm = model.build_tfm(GaitMode::Free).unwrap();
-    let starts = evaluation_pairs(&tfm, &common::field(), &model.game, 2, 3).unwrap();
-    tch::manual_seed(0);
-    let learner = hexgait_agents::sac::Learner::new(
-        Method::HybridMasac.net_shape(&model.game),
-        common::tiny_agent().sac,
-        tch::Device::Cpu,
-    )
-    .unwrap();
+    let (model, starts, learner) = evaluation_setup(2);
     let mut oracle = ThreadedTfm::new(model.build_tfm(GaitMode::Free).unwrap(), 1);
     let err = evaluate(
         learner.policy(),
@@ -557,17 +558,7 @@ fn several_candidates_with_the_deterministic_policy_are_refused() {
 
 #[test]
 fn an_evaluation_with_candidates_repeats_with_its_seed_and_accepts_more_steps() {
-    let model = ModelConfig::default();
-    let tfm = model.build_tfm(GaitMode::Free).unwrap();
-    let starts = evaluation_pairs(&tfm, &common::field(), &model.game, 4, 3).unwrap();
-    tch::manual_seed(0);
-    let learner = hexgait_agents::sac::Learner::new(
-        Method::HybridMasac.net_shape(&model.game),
-        common::tiny_agent().sac,
-        tch::Device::Cpu,
-    )
-    .unwrap();
-    let mut model = model;
+    let (mut model, starts, learner) = evaluation_setup(4);
     model.game.max_steps = 12;
     let play = |candidates: usize| {
         let mut oracle = ThreadedTfm::new(model.build_tfm(GaitMode::Free).unwrap(), 2);
