@@ -503,6 +503,28 @@ pub struct VecEnv {
 /// The most candidate steps [`VecEnv::with_candidates`] takes per game and step.
 pub const MAX_CANDIDATES: usize = 64;
 
+/// Checks `m` candidate steps a step (see [`VecEnv::with_candidates`]) for an evaluation or a
+/// plan that plays `policy`: `m` in `1..=MAX_CANDIDATES`, and above 1 only with the stochastic
+/// policy, whose draws differ.
+pub fn check_candidates(m: usize, policy: EvalPolicy) -> Result<(), AgentError> {
+    if !(1..=MAX_CANDIDATES).contains(&m) {
+        return Err(AgentError::config(
+            "candidates",
+            format!("{m} candidate steps: must be 1 to {MAX_CANDIDATES}"),
+        ));
+    }
+    if m > 1 && policy == EvalPolicy::Deterministic {
+        return Err(AgentError::config(
+            "candidates",
+            format!(
+                "{m} candidate steps need the stochastic policy: the deterministic one proposes \
+                 the same step every time"
+            ),
+        ));
+    }
+    Ok(())
+}
+
 impl VecEnv {
     /// `n` games on `terrain`, started (and restarted when they end) at random starts from `seed`.
     /// The starts are checked through the oracle on the first steps. With a `curriculum`, pairs
@@ -597,12 +619,8 @@ impl VecEnv {
     /// infeasible (docs/decisions.md); `m = 1`, the default, is the paper's game. `m` is in
     /// `1..=MAX_CANDIDATES`.
     pub fn with_candidates(mut self, m: usize) -> Result<Self, AgentError> {
-        if !(1..=MAX_CANDIDATES).contains(&m) {
-            return Err(AgentError::config(
-                "candidates",
-                format!("{m} candidate steps: must be 1 to {MAX_CANDIDATES}"),
-            ));
-        }
+        // The range only: which policy draws them is the caller's.
+        check_candidates(m, EvalPolicy::Stochastic)?;
         self.candidates = m;
         Ok(self)
     }
@@ -965,15 +983,7 @@ pub fn evaluate(
     seed: u64,
     oracle: &mut dyn FeasibilityOracle,
 ) -> Result<Vec<Evaluated>, AgentError> {
-    if candidates > 1 && eval_policy == EvalPolicy::Deterministic {
-        return Err(AgentError::config(
-            "candidates",
-            format!(
-                "{candidates} candidate steps need the stochastic policy: the deterministic one \
-                 proposes the same step every time"
-            ),
-        ));
-    }
+    check_candidates(candidates, eval_policy)?;
     let mut env = VecEnv::fixed(method, model, terrain, starts)?.with_candidates(candidates)?;
     let mut records: Vec<Option<EpisodeRecord>> = vec![None; starts.len()];
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6576_616c);

@@ -17,7 +17,7 @@ use nalgebra::Point2;
 use tonic::{Request, Response, Status};
 
 use hexgait_agents::policy::ActingPolicy;
-use hexgait_agents::rollout::{evaluate, EvalPolicy, ThreadedTfm, MAX_CANDIDATES};
+use hexgait_agents::rollout::{check_candidates, evaluate, EvalPolicy, ThreadedTfm};
 use hexgait_agents::Method;
 use hexgait_core::game::{stance_at, stance_is_valid, EpisodeStart};
 use hexgait_core::metrics::{EpisodeRecord, Summary};
@@ -291,17 +291,7 @@ fn validate(req: &pb::PlanRequest, model: &ModelConfig) -> Result<Valid, Status>
         s => EvalPolicy::parse(s).map_err(|e| bad(e.to_string()))?,
     };
     let candidates = req.candidates.unwrap_or(1) as usize;
-    if !(1..=MAX_CANDIDATES).contains(&candidates) {
-        return Err(bad(format!(
-            "candidates must be in 1..={MAX_CANDIDATES}, got {candidates}"
-        )));
-    }
-    if candidates > 1 && policy == EvalPolicy::Deterministic {
-        return Err(bad(format!(
-            "candidates {candidates} needs the stochastic policy: the deterministic one proposes \
-             the same step every time"
-        )));
-    }
+    check_candidates(candidates, policy).map_err(|e| bad(e.to_string()))?;
     Ok(Valid {
         field,
         start,
