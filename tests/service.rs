@@ -307,6 +307,15 @@ fn each_kind_of_bad_plan_request_gets_its_status_and_the_server_stays_up() {
             "candidates",
         ),
         (
+            "more solves than a plan may ask for",
+            pb::PlanRequest {
+                max_steps: Some(1000),
+                candidates: Some(17),
+                ..good_request()
+            },
+            "TFM solves",
+        ),
+        (
             "candidates with the deterministic policy",
             pb::PlanRequest {
                 candidates: Some(4),

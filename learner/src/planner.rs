@@ -33,6 +33,10 @@ use crate::weights::WeightsRx;
 pub const MAX_PILES: usize = 5000;
 /// Largest `max_steps` a request may ask for.
 pub const MAX_STEPS: u32 = 1000;
+/// Most TFM solves one plan may ask for: its step limit times its candidates a step. 16 000 is
+/// 1000 steps of 16 candidates or 250 of 64, a few seconds of one planner thread; the model's 100
+/// steps take any number of candidates up to 64.
+pub const MAX_PLAN_SOLVES: u64 = 16_000;
 
 /// Where the planner's policy comes from.
 #[derive(Debug)]
@@ -292,6 +296,14 @@ fn validate(req: &pb::PlanRequest, model: &ModelConfig) -> Result<Valid, Status>
     };
     let candidates = req.candidates.unwrap_or(1) as usize;
     check_candidates(candidates, policy).map_err(|e| bad(e.to_string()))?;
+    let steps = req.max_steps.unwrap_or(model.game.max_steps);
+    let solves = u64::from(steps) * candidates as u64;
+    if solves > MAX_PLAN_SOLVES {
+        return Err(bad(format!(
+            "max_steps {steps} times candidates {candidates} is up to {solves} TFM solves, more \
+             than the {MAX_PLAN_SOLVES} a plan may ask for: lower max_steps or candidates"
+        )));
+    }
     Ok(Valid {
         field,
         start,
