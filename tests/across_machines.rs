@@ -193,5 +193,4 @@ fn two_actor_machines_with_their_own_shared_memory_train_one_learner_and_one_sur
     assert!(delivered(&s2, "machine-b") > b0);
     assert!(learner.alive() && b.actor.alive());
     assert!(b.workers.iter_mut().all(Proc::alive));
-    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -6,7 +6,7 @@
 mod common;
 
 use std::io::Read;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -18,7 +18,7 @@ fn bin() -> &'static str {
     env!("CARGO_BIN_EXE_hexgait")
 }
 
-fn root(name: &str) -> PathBuf {
+fn root(name: &str) -> common::Scratch {
     common::tiny_run_dir("cluster", name)
 }
 

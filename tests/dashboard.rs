@@ -12,11 +12,10 @@ use std::time::{Duration, Instant};
 
 use hexgait_proto::v1 as pb;
 
-fn root(name: &str) -> PathBuf {
-    let r = std::env::temp_dir().join(format!("hexgait-dash-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&r);
-    std::fs::create_dir_all(&r).unwrap();
-    r
+mod common;
+
+fn root(name: &str) -> common::Scratch {
+    common::Scratch::new(&format!("dash-{name}"))
 }
 
 /// A tiny learner whose periodic evaluation comes every 20 updates on 2 pairs.

@@ -4,7 +4,7 @@
 
 mod common;
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Stdio};
 
 use hexgait_agents::buffer::Experience;
@@ -16,10 +16,8 @@ use rand::{Rng, SeedableRng};
 use tonic::transport::Channel;
 use tonic::Code;
 
-fn root(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("hexgait-learner-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
+fn root(name: &str) -> common::Scratch {
+    let d = common::Scratch::new(&format!("learner-{name}"));
     std::fs::write(
         d.join("agent.json"),
         r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
@@ -380,4 +378,23 @@ fn without_the_token_the_learner_answers_unauthenticated() {
         });
         ok.status(pb::StatusRequest {}).await.unwrap();
     });
+}
+
+#[test]
+fn a_scratch_folder_is_removed_after_a_passing_test_and_kept_after_a_failing_one() {
+    let passed = common::Scratch::new("scratch-pass");
+    let path = passed.to_path_buf();
+    std::fs::write(path.join("f"), b"x").unwrap();
+    drop(passed);
+    assert!(!path.exists(), "{} is left behind", path.display());
+    let kept = std::panic::catch_unwind(|| {
+        let failing = common::Scratch::new("scratch-fail");
+        let path = failing.to_path_buf();
+        std::panic::panic_any(path);
+    })
+    .unwrap_err()
+    .downcast::<std::path::PathBuf>()
+    .unwrap();
+    assert!(kept.exists(), "{} was removed", kept.display());
+    std::fs::remove_dir_all(*kept).unwrap();
 }

@@ -204,7 +204,8 @@ fn fine_tuning_starts_from_the_saved_policy_on_another_field() {
         assert!(tw.equal(tg), "{kw} differs from the saved policy");
     }
     // A fresh learner with another seed is not equal: the comparison can fail.
-    let fresh = common::trainer(Method::HybridMasac, &common::scratch("ft-fresh"), 77);
+    let fresh_dir = common::scratch("ft-fresh");
+    let fresh = common::trainer(Method::HybridMasac, &fresh_dir, 77);
     let (other_vars, _) = fresh.learner().state();
     assert!(vars(other_vars)
         .iter()
@@ -220,7 +221,7 @@ fn fine_tuning_starts_from_the_saved_policy_on_another_field() {
 
 /// A tiny Hybrid-MASAC checkpoint in scratch folder `name` (one episode), and an E1 field to
 /// fine-tune it on.
-fn fine_tune_source(name: &str) -> (std::path::PathBuf, std::sync::Arc<Terrain>) {
+fn fine_tune_source(name: &str) -> (common::Scratch, std::sync::Arc<Terrain>) {
     let src = common::scratch(name);
     let mut t = common::trainer(Method::HybridMasac, &src, 5);
     t.run(episodes(1), &mut |_| {}).unwrap();
@@ -258,8 +259,8 @@ fn a_fine_tune_steps_with_train_fine_tune_lr_or_else_sac_lr_and_refuses_another_
     );
     assert_eq!(saved.learner.learning_rates(), [source_lr; 3]);
     let rates = |agent: Option<AgentConfig>, name: &str| {
-        let sut =
-            Trainer::fine_tune(&src, other.clone(), 9, &common::scratch(name), agent).unwrap();
+        let dst = common::scratch(name);
+        let sut = Trainer::fine_tune(&src, other.clone(), 9, &dst, agent).unwrap();
         assert_eq!(sut.learner().config().lr, sut.meta().agent.sac.lr);
         sut.learner().learning_rates()
     };
@@ -286,7 +287,7 @@ fn train_with_periodic_evals(
     pairs: usize,
     weights: EvalWeights,
 ) -> (
-    std::path::PathBuf,
+    common::Scratch,
     u64,
     Vec<hexgait_agents::periodic::EvalRecord>,
 ) {

@@ -6,6 +6,9 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+mod scratch;
+pub use scratch::Scratch;
+
 /// `hexgait learner` on E1/300 into `dir/run`, listening on `listen`, publishing every 5
 /// updates; a new run takes `dir/agent.json`, `resume` continues the one there. Stdout is piped
 /// for [`listening_address`].
@@ -64,12 +67,10 @@ impl Proc {
     }
 }
 
-/// A fresh folder `TMP/hexgait-PREFIX-PID-NAME` with `agent.json`: tiny networks, a short
+/// A [`Scratch`] folder `TMP/hexgait-PREFIX-NAME-PID` with `agent.json`: tiny networks, a short
 /// warm-up, checkpoints every 2 s (for [`learner_command`]).
-pub fn tiny_run_dir(prefix: &str, name: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("hexgait-{prefix}-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
+pub fn tiny_run_dir(prefix: &str, name: &str) -> Scratch {
+    let d = Scratch::new(&format!("{prefix}-{name}"));
     std::fs::write(
         d.join("agent.json"),
         r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},

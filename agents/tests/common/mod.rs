@@ -4,6 +4,10 @@
 use std::path::Path;
 use std::sync::Arc;
 
+#[path = "../../../tests/common/scratch.rs"]
+mod scratch;
+pub use scratch::Scratch;
+
 use hexgait_agents::sac::{Batch, SacConfig};
 use hexgait_agents::train::{AgentConfig, TrainConfig, Trainer};
 use hexgait_agents::Method;
@@ -55,12 +59,9 @@ pub fn trainer(method: Method, dir: &Path, seed: u64) -> Trainer {
     .unwrap()
 }
 
-/// A scratch folder under the target directory, emptied.
-pub fn scratch(name: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("hexgait-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// An empty [`Scratch`] folder `TMP/hexgait-test-NAME-PID`, removed when a passing test drops it.
+pub fn scratch(name: &str) -> Scratch {
+    Scratch::new(&format!("test-{name}"))
 }
 
 /// A random minibatch of `n` agents by `b` transitions (`obs` and `c` values per agent), from
