@@ -37,11 +37,7 @@ fn main() -> anyhow::Result<()> {
             let mut flat = Vec::new();
             m.observe(&g, &mut flat);
             let obs = Tensor::from_slice(&flat)
-                .view([
-                    1,
-                    m.agents() as i64,
-                    m.obs_dim(&hexgait_core::game::GameParams::default()) as i64,
-                ])
+                .view([1, m.agents() as i64, m.obs_dim(&model.game) as i64])
                 .permute([1, 0, 2])
                 .contiguous();
             let (o, a) = l.learner.policy().act(&obs, Draw::Sample(&mut rng))?;
