@@ -448,14 +448,8 @@ pub fn run_main_job(
     // One file of candidate steps in the run folder, this job's: older ones (another M, or
     // from before `--candidates 1`) would stand in the report beside it.
     let with_candidates: Vec<PathBuf> = evals.into_iter().skip(1).map(|e| e.0).collect();
-    for e in std::fs::read_dir(&run).with_context(|| format!("listing {}", run.display()))? {
-        let p = e?.path();
-        let stale = p
-            .file_name()
-            .and_then(|n| n.to_str())
-            .is_some_and(|n| n.starts_with(report::CANDIDATES_PREFIX) && n.ends_with(".json"))
-            && !with_candidates.contains(&p);
-        if stale {
+    for p in report::prefixed_json(&run, report::CANDIDATES_PREFIX)? {
+        if !with_candidates.contains(&p) {
             std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
         }
     }

@@ -28,6 +28,21 @@ use crate::learn::{EvalReport, EVAL_FILE};
 /// `eval-candidates-M.json`.
 pub const CANDIDATES_PREFIX: &str = "eval-candidates-";
 
+/// The `PREFIX*.json` files in `dir`, sorted by name.
+pub fn prefixed_json(dir: &Path, prefix: &str) -> Result<Vec<PathBuf>> {
+    let mut names: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("listing {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with(prefix) && n.ends_with(".json"))
+        })
+        .collect();
+    names.sort();
+    Ok(names)
+}
+
 /// One recorded run.
 #[derive(Debug)]
 pub struct Run {
@@ -97,17 +112,10 @@ fn load_run(dir: &Path) -> Result<Run> {
         Vec::new()
     };
     let files = |prefix: &str| -> Result<Vec<EvalReport>> {
-        let mut names: Vec<PathBuf> = std::fs::read_dir(dir)
-            .with_context(|| format!("listing {}", dir.display()))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| {
-                p.file_name()
-                    .and_then(|n| n.to_str())
-                    .is_some_and(|n| n.starts_with(prefix) && n.ends_with(".json"))
-            })
-            .collect();
-        names.sort();
-        names.iter().map(|p| read_json(p)).collect()
+        prefixed_json(dir, prefix)?
+            .iter()
+            .map(|p| read_json(p))
+            .collect()
     };
     Ok(Run {
         dir: dir.to_path_buf(),

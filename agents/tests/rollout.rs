@@ -15,20 +15,22 @@ use hexgait_core::{ModelConfig, OracleError};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-/// The in-process pool, counting what it is asked, and failing every batch once `fail` is set.
-struct Counting {
+/// The in-process pool, keeping every batch it was sent and the verdicts it gave back, and
+/// failing every batch once `fail` is set.
+struct Recording {
     inner: ThreadedTfm,
-    sent: Vec<usize>,
+    sent: Vec<Vec<Transition>>,
+    feasible: Vec<Vec<bool>>,
     fail: bool,
 }
 
-impl FeasibilityOracle for Counting {
+impl FeasibilityOracle for Recording {
     fn submit(
         &mut self,
         mode: GaitMode,
         transitions: Vec<Transition>,
     ) -> Result<Ticket, OracleError> {
-        self.sent.push(transitions.len());
+        self.sent.push(transitions.clone());
         if self.fail {
             return Err(OracleError::Transport("the link is down".into()));
         }
@@ -36,17 +38,27 @@ impl FeasibilityOracle for Counting {
     }
 
     fn poll(&mut self, ticket: Ticket, wait: bool) -> Result<Option<Answers>, OracleError> {
-        self.inner.poll(ticket, wait)
+        let got = self.inner.poll(ticket, wait)?;
+        if let Some(a) = &got {
+            self.feasible.push(
+                a.iter()
+                    .map(|v| v.as_ref().is_ok_and(|v| v.feasible))
+                    .collect(),
+            );
+        }
+        Ok(got)
     }
 }
 
-fn counting(threads: usize) -> Counting {
+/// A [`Recording`] over Hybrid-MASAC's TFM on `threads` threads.
+fn recording(threads: usize) -> Recording {
     let tfm = ModelConfig::default()
         .build_tfm(Method::HybridMasac.gait())
         .unwrap();
-    Counting {
+    Recording {
         inner: ThreadedTfm::new(tfm, threads),
         sent: Vec::new(),
+        feasible: Vec::new(),
         fail: false,
     }
 }
@@ -67,13 +79,16 @@ fn env(seed: u64) -> VecEnv {
 #[test]
 fn new_games_are_started_through_the_oracle_not_in_the_callers_thread() {
     let mut sut = env(3);
-    let mut oracle = counting(1);
+    let mut oracle = recording(1);
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     // Nothing is playing before the oracle has accepted the starts: the first batch holds only
     // the four standing checks, and no transition comes out of it.
     let first = sut.step(Acting::Random(&mut rng), &mut oracle).unwrap();
     assert!(first.is_empty());
-    assert_eq!(oracle.sent, vec![4]);
+    assert_eq!(
+        oracle.sent.iter().map(Vec::len).collect::<Vec<_>>(),
+        vec![4]
+    );
     // Within a few batches the games are playing and stepping.
     let mut stepped = 0;
     for _ in 0..10 {
@@ -88,7 +103,7 @@ fn new_games_are_started_through_the_oracle_not_in_the_callers_thread() {
 #[test]
 fn an_oracle_failure_is_an_error_and_no_game_moves() {
     let mut sut = env(4);
-    let mut oracle = counting(1);
+    let mut oracle = recording(1);
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     for _ in 0..5 {
         sut.step(Acting::Random(&mut rng), &mut oracle).unwrap();
@@ -181,7 +196,7 @@ fn two_environments_in_flight_give_what_stepping_them_in_turn_gives() {
 #[test]
 fn polling_with_nothing_in_flight_returns_no_steps() {
     let mut sut = env(9);
-    let mut oracle = counting(1);
+    let mut oracle = recording(1);
     assert!(sut.poll(&mut oracle, false).unwrap().unwrap().is_empty());
     assert!(oracle.sent.is_empty());
 }
@@ -349,36 +364,6 @@ fn n_step_returns_fold_each_games_own_steps_and_flush_only_at_the_target() {
     }
 }
 
-/// The in-process pool, keeping every batch it was sent and the verdicts it gave back.
-struct Recording {
-    inner: ThreadedTfm,
-    sent: Vec<Vec<Transition>>,
-    feasible: Vec<Vec<bool>>,
-}
-
-impl FeasibilityOracle for Recording {
-    fn submit(
-        &mut self,
-        mode: GaitMode,
-        transitions: Vec<Transition>,
-    ) -> Result<Ticket, OracleError> {
-        self.sent.push(transitions.clone());
-        self.inner.submit(mode, transitions)
-    }
-
-    fn poll(&mut self, ticket: Ticket, wait: bool) -> Result<Option<Answers>, OracleError> {
-        let got = self.inner.poll(ticket, wait)?;
-        if let Some(a) = &got {
-            self.feasible.push(
-                a.iter()
-                    .map(|v| v.as_ref().is_ok_and(|v| v.feasible))
-                    .collect(),
-            );
-        }
-        Ok(got)
-    }
-}
-
 /// Four evaluation games on the default field, each played once.
 fn fixed_env(candidates: usize) -> VecEnv {
     let model = ModelConfig::default();
@@ -394,14 +379,7 @@ fn fixed_env(candidates: usize) -> VecEnv {
 fn with_candidates_each_game_plays_the_first_of_its_draws_the_tfm_accepts() {
     const M: usize = 4;
     let mut sut = fixed_env(M);
-    let tfm = ModelConfig::default()
-        .build_tfm(Method::HybridMasac.gait())
-        .unwrap();
-    let mut oracle = Recording {
-        inner: ThreadedTfm::new(tfm, 1),
-        sent: Vec::new(),
-        feasible: Vec::new(),
-    };
+    let mut oracle = recording(1);
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let (mut accepted, mut rescued) = (0, 0);
     let (n, c) = (
@@ -465,16 +443,9 @@ fn each_games_candidates_are_drawn_from_its_own_observation() {
     // game must all be the one step that game proposes with one candidate.
     const M: usize = 3;
     let (_, _, learner) = evaluation_setup(1);
-    let tfm = ModelConfig::default()
-        .build_tfm(Method::HybridMasac.gait())
-        .unwrap();
     let first_batch = |candidates: usize| {
         let mut sut = fixed_env(candidates);
-        let mut oracle = Recording {
-            inner: ThreadedTfm::new(tfm.clone(), 1),
-            sent: Vec::new(),
-            feasible: Vec::new(),
-        };
+        let mut oracle = recording(1);
         sut.step(Acting::Policy(learner.policy(), Draw::Mean), &mut oracle)
             .unwrap();
         oracle.sent.remove(0)
