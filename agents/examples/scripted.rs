@@ -1,6 +1,8 @@
 //! A scripted walker for sanity checks of the game: the body heads straight for the target at
 //! full step and HFG-DRL's rule-based lower layer picks the gait and footholds.
-//! `cargo run --release -p hexgait-agents --example scripted -- [env] [piles] [pairs]`
+//! `cargo run --release -p hexgait-agents --example scripted -- [env] [piles] [pairs]`; with
+//! `SCRIPTED_TRIPOD=k` the walker alternates tripods at `k` times the full body step instead, and
+//! `SCRIPTED_FOOTHOLD=reachable` sets `game.foothold`.
 
 use hexgait_agents::spec::hfg_lower_layer;
 use hexgait_core::game::{Game, HybridAction, LegAction, Phase};
@@ -21,7 +23,11 @@ fn main() -> anyhow::Result<()> {
         .map_err(anyhow::Error::msg)?;
     let piles = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(150);
     let pairs = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(50);
-    let model = ModelConfig::default();
+    let mut model = ModelConfig::default();
+    // `SCRIPTED_FOOTHOLD=reachable`: the `game.foothold` rule (default: the paper's nearest pile).
+    if let Ok(rule) = std::env::var("SCRIPTED_FOOTHOLD") {
+        model.game.foothold = serde_json::from_value(serde_json::Value::String(rule))?;
+    }
     let terrain = Arc::new(Terrain::generate(env, piles, 1, &model.terrain)?);
     let tfm = model.build_tfm(GaitMode::Free)?;
     let starts = evaluation_pairs(&tfm, &terrain, &model.game, pairs, 2)?;

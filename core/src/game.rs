@@ -199,6 +199,33 @@ impl ObservationMode {
     }
 }
 
+/// Which pile a swing foot lands on (`game.foothold`). The paper: the pile nearest to where the
+/// swing action aims (section 3.1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FootholdRule {
+    /// The pile top nearest in 3-D to the aimed point, reachable or not: the paper's rule and the
+    /// default.
+    #[default]
+    Nearest,
+    /// The nearest of the `game.foothold_candidates` pile tops nearest to the aimed point that
+    /// lies inside the leg's workspace polyhedron at the pending body pose; the nearest pile when
+    /// none does (the feasibility model then refuses the step as before). What A*-Tripod's stances
+    /// do with `game.stance_candidates`. Beyond the paper (docs/decisions.md): a fixed gait cannot
+    /// keep a leg in support when the nearest pile is out of reach.
+    Reachable,
+}
+
+impl FootholdRule {
+    /// `nearest` or `reachable`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Nearest => "nearest",
+            Self::Reachable => "reachable",
+        }
+    }
+}
+
 /// Who pays the kinematic penalty `r_k`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -242,6 +269,10 @@ pub struct GameParams {
     pub observation: ObservationMode,
     /// Piles each leg sees with `observation: local` or `sectors` (1..=16).
     pub local_piles: usize,
+    /// Which pile a swing foot lands on.
+    pub foothold: FootholdRule,
+    /// Piles, nearest first, that `foothold: reachable` looks through (1..=16).
+    pub foothold_candidates: usize,
 }
 
 impl Default for GameParams {
@@ -260,6 +291,8 @@ impl Default for GameParams {
             reward: RewardParams::default(),
             observation: ObservationMode::default(),
             local_piles: 4,
+            foothold: FootholdRule::default(),
+            foothold_candidates: 4,
         }
     }
 }
@@ -306,6 +339,12 @@ impl GameParams {
         if !(1..=16).contains(&self.local_piles) {
             return Err(ConfigError::invalid(
                 "game.local_piles",
+                "must be in 1..=16",
+            ));
+        }
+        if !(1..=16).contains(&self.foothold_candidates) {
+            return Err(ConfigError::invalid(
+                "game.foothold_candidates",
                 "must be in 1..=16",
             ));
         }
@@ -1033,6 +1072,22 @@ impl Game {
         }
     }
 
+    /// The pile leg `i`'s swing foot lands on when it aims at `aim` with the body about to be at
+    /// `pending` ([`FootholdRule`]).
+    pub fn foothold(&self, i: usize, pending: &BodyPose, aim: &Point3<f64>) -> usize {
+        match self.params.foothold {
+            FootholdRule::Nearest => self.terrain.nearest(aim).0,
+            FootholdRule::Reachable => {
+                let near = self.terrain.nearest_n(aim, self.params.foothold_candidates);
+                let leg = LegId(i as u8);
+                near.iter()
+                    .map(|(p, _)| *p)
+                    .find(|p| self.robot.foot_margin(leg, pending, &self.terrain.top(*p)) > 0.0)
+                    .unwrap_or(near[0].0)
+            }
+        }
+    }
+
     /// Builds the pending stance for an action (no feasibility check yet).
     pub fn propose(&self, action: &HybridAction) -> Result<Proposal, GameError> {
         if self.done {
@@ -1085,7 +1140,7 @@ impl Game {
                     a.swing.y.clamp(-b.swing_xy, b.swing_xy),
                     a.swing.z.clamp(-b.swing_z, b.swing_z),
                 );
-                let (pile, _) = self.terrain.nearest(&(self.swing_base(i, &pose) + d));
+                let pile = self.foothold(i, &pose, &(self.swing_base(i, &pose) + d));
                 feet[i] = self.terrain.top(pile);
                 normals[i] = self.terrain.normal(pile);
             } else {

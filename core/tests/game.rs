@@ -6,8 +6,8 @@ use std::sync::Arc;
 
 use hexgait_core::astar::{AstarParams, Planner};
 use hexgait_core::game::{
-    candidate_start_within, random_action, sample_start, ActionLayout, Game, HybridAction,
-    KinematicShare, LegAction, Phase, SwingReference, OBS_DIM,
+    candidate_start_within, random_action, sample_start, ActionLayout, FootholdRule, Game,
+    HybridAction, KinematicShare, LegAction, Phase, SwingReference, OBS_DIM,
 };
 use hexgait_core::metrics::evaluation_pairs;
 use hexgait_core::robot::{LegId, LEGS};
@@ -190,6 +190,64 @@ fn moving_the_body_towards_the_target_is_rewarded_per_leg() {
         (moved.xy() - dir).norm() < 1e-12,
         "the body moves by the mean of the support actions"
     );
+}
+
+#[test]
+fn a_reachable_foothold_is_the_nearest_candidate_inside_the_workspace_and_nearest_is_the_paper() {
+    let (mut cfg, tfm, terrain) = setup(EnvKind::E3, 150, 1);
+    let robot = tfm.robot().clone();
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let (mut moved, mut out_of_reach_kept) = (0, 0);
+    for _ in 0..40 {
+        let start = sample_start(&tfm, &terrain, &cfg.game, &mut rng).unwrap();
+        let a = random_action(&mut rng, &cfg.game.bounds, 0.5);
+        cfg.game.foothold = FootholdRule::Nearest;
+        let nearest = Game::new(robot.clone(), terrain.clone(), cfg.game.clone(), start).unwrap();
+        cfg.game.foothold = FootholdRule::Reachable;
+        let reachable = Game::new(robot.clone(), terrain.clone(), cfg.game.clone(), start).unwrap();
+        let (pn, pr) = (nearest.propose(&a).unwrap(), reachable.propose(&a).unwrap());
+        // The rule changes where a swing foot lands, nothing else.
+        assert_eq!(pn.transition.to.pose, pr.transition.to.pose);
+        let pose = pr.transition.to.pose;
+        for i in 0..LEGS {
+            let leg = LegId(i as u8);
+            if a.legs[i].phase == Phase::Support {
+                assert_eq!(pn.transition.to.feet[i], pr.transition.to.feet[i]);
+                continue;
+            }
+            let aim = pr.transition.to.feet[i];
+            let near = terrain.nearest_n(&(reachable.swing_base(i, &pose) + a.legs[i].swing), 4);
+            assert_eq!(pn.transition.to.feet[i], terrain.top(near[0].0), "leg {i}");
+            let inside = near
+                .iter()
+                .find(|(p, _)| robot.foot_margin(leg, &pose, &terrain.top(*p)) > 0.0);
+            match inside {
+                Some((p, _)) => assert_eq!(aim, terrain.top(*p), "leg {i}"),
+                None => {
+                    assert_eq!(aim, terrain.top(near[0].0), "leg {i}");
+                    out_of_reach_kept += 1;
+                }
+            }
+            if aim != pn.transition.to.feet[i] {
+                moved += 1;
+                assert!(robot.foot_margin(leg, &pose, &aim) > 0.0);
+                assert!(robot.foot_margin(leg, &pose, &pn.transition.to.feet[i]) <= 0.0);
+                assert!(!pr.kinematic_legs[i] && pn.kinematic_legs[i]);
+            }
+        }
+    }
+    assert!(moved > 0, "no swing foot was moved to a reachable pile");
+    assert!(
+        out_of_reach_kept > 0,
+        "every aimed foot had a reachable candidate"
+    );
+    // The paper's rule is the default; a candidate count outside 1..=16 is refused.
+    assert_eq!(ModelConfig::default().game.foothold, FootholdRule::Nearest);
+    for bad in [0, 17] {
+        cfg.game.foothold_candidates = bad;
+        let e = cfg.game.validate().unwrap_err().to_string();
+        assert!(e.contains("game.foothold_candidates"), "{e}");
+    }
 }
 
 #[test]
