@@ -18,6 +18,7 @@ use serde_json::Value;
 use hexgait_agents::rollout::EvalWeights;
 use hexgait_agents::train::{CheckpointMeta, CurvePoint, CHECKPOINT_FILE, CURVE_FILE};
 use hexgait_agents::Method;
+use hexgait_core::game::{FootholdRule, GameParams};
 use hexgait_core::robot::{LegId, Robot, LEGS};
 use hexgait_core::terrain::Terrain;
 
@@ -161,19 +162,28 @@ pub fn collect_runs(roots: &[PathBuf]) -> Result<Vec<Run>> {
 /// The variant of the paper's protocol: its observation (eq. 12) and the trained weights.
 const PAPER_VARIANT: &str = "paper";
 
-/// What, beyond the method and the field, made an evaluation's figures: the run's observation
-/// mode, and `averaged` or `slow-averaged` when the evaluation played one of the Polyak averages
-/// of the policy, and the candidate steps tried per step when more than the paper's one.
+/// What, beyond the method and the field, made an evaluation's figures ([`variant_label`]).
 /// Figures of different variants are never pooled into one cell.
 fn variant(meta: &CheckpointMeta, e: &EvalReport) -> String {
-    let obs = meta.model.game.observation.name();
-    let v = match e.weights {
-        EvalWeights::Current => obs.to_string(),
-        EvalWeights::Averaged => format!("{obs}, averaged"),
-        EvalWeights::SlowAveraged => format!("{obs}, slow-averaged"),
-    };
-    if e.candidates > 1 {
-        format!("{v}, {} candidates", e.candidates)
+    variant_label(&meta.model.game, e.weights, e.candidates)
+}
+
+/// The run's observation mode; `reachable footholds` when its game lands swing feet by
+/// `game.foothold: reachable`; `averaged` or `slow-averaged` when the evaluation played one of the
+/// Polyak averages of the policy; and the candidate steps tried per step when more than the
+/// paper's one.
+fn variant_label(game: &GameParams, weights: EvalWeights, candidates: usize) -> String {
+    let mut v = game.observation.name().to_string();
+    if game.foothold != FootholdRule::Nearest {
+        v.push_str(&format!(", {} footholds", game.foothold.name()));
+    }
+    match weights {
+        EvalWeights::Current => {}
+        EvalWeights::Averaged => v.push_str(", averaged"),
+        EvalWeights::SlowAveraged => v.push_str(", slow-averaged"),
+    }
+    if candidates > 1 {
+        format!("{v}, {candidates} candidates")
     } else {
         v
     }
@@ -348,7 +358,7 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
             })
             .collect()
     };
-    s.push_str(&format!("Variant: the observation mode (`{PAPER_VARIANT}` is eq. 12, `local` adds the piles nearest each foot, `sectors` the nearest pile in each direction from it) and, where it is not the trained policy, the weights the evaluation played (`averaged`: their Polyak average, `slow-averaged`: a slower one), and `M candidates` where each step tried M draws of the policy and played the first the TFM accepted (beyond the paper; the paper's game tries one); docs/decisions.md. Runs of different variants are never pooled.\n\n"));
+    s.push_str(&format!("Variant: the observation mode (`{PAPER_VARIANT}` is eq. 12, `local` adds the piles nearest each foot, `sectors` the nearest pile in each direction from it), `reachable footholds` where a swing foot lands on the nearest pile inside its workspace (`game.foothold`; the paper: the nearest pile) and, where it is not the trained policy, the weights the evaluation played (`averaged`: their Polyak average, `slow-averaged`: a slower one), and `M candidates` where each step tried M draws of the policy and played the first the TFM accepted (beyond the paper; the paper's game tries one); docs/decisions.md. Runs of different variants are never pooled.\n\n"));
     // Table 1, one per variant.
     let mut missing = Vec::new();
     for var in variants_of("hybrid-masac") {
@@ -769,6 +779,7 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
 #[cfg(test)]
 mod tests {
     use super::*;
+    use hexgait_core::game::ObservationMode;
 
     fn curve(successes: &[bool]) -> Vec<CurvePoint> {
         successes
@@ -787,6 +798,27 @@ mod tests {
                 feasible_share: 1.0,
             })
             .collect()
+    }
+
+    #[test]
+    fn a_variant_names_the_observation_a_foothold_rule_other_than_the_papers_the_weights_and_candidates(
+    ) {
+        let mut game = GameParams::default();
+        assert_eq!(variant_label(&game, EvalWeights::Current, 1), PAPER_VARIANT);
+        game.observation = ObservationMode::Local;
+        assert_eq!(
+            variant_label(&game, EvalWeights::SlowAveraged, 4),
+            "local, slow-averaged, 4 candidates"
+        );
+        game.foothold = FootholdRule::Reachable;
+        assert_eq!(
+            variant_label(&game, EvalWeights::Current, 1),
+            "local, reachable footholds"
+        );
+        assert_eq!(
+            variant_label(&game, EvalWeights::Averaged, 2),
+            "local, reachable footholds, averaged, 2 candidates"
+        );
     }
 
     #[test]
