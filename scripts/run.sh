@@ -3,7 +3,10 @@
 # `hexgait run`: Hybrid-MASAC trained for 30 minutes on E3 with 150 piles (seed 1) through the
 # service (learner + 1 actor as processes; `--actors 0`: in one process), with `--obs local` (the
 # legs also see the piles nearest each foot: the mode with the best recorded figures at home and
-# on unseen fields, docs/results/learning.md; `--obs paper` for eq. 12 alone), evaluated on
+# on unseen fields, docs/results/learning.md; `--obs paper` for eq. 12 alone) and
+# `--foothold reachable` (a swing foot lands on the nearest pile inside its workspace, beyond the
+# paper: the rule that reaches the E3/150 headline with one try a step; `--foothold nearest` for
+# the paper's rule), evaluated on
 # 100 seeded pairs beside A*-Tripod and A*-Free with the slow average of the trained weights
 # (`--weights slow-averaged`, the best recorded at home; `--weights current` for the policy as
 # trained, the paper's protocol), and out/report.md with the figures. Extra flags
@@ -23,11 +26,13 @@ export MALLOC_MMAP_THRESHOLD_="${MALLOC_MMAP_THRESHOLD_:-33554432}"
 export MALLOC_TRIM_THRESHOLD_="${MALLOC_TRIM_THRESHOLD_:-268435456}"
 cargo build --release --locked --bin hexgait
 obs=(--obs local)
+foothold=(--foothold reachable)
 weights=(--weights slow-averaged)
 for a in "$@"; do
   case "$a" in
     --obs|--obs=*) obs=() ;;
+    --foothold|--foothold=*) foothold=() ;;
     --weights|--weights=*) weights=() ;;
   esac
 done
-exec ./target/release/hexgait run "${obs[@]}" "${weights[@]}" "$@"
+exec ./target/release/hexgait run "${obs[@]}" "${foothold[@]}" "${weights[@]}" "$@"

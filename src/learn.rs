@@ -203,6 +203,8 @@ pub struct Given {
     pub model_config: bool,
     /// `--obs` (already applied to the model configuration).
     pub obs: Option<hexgait_core::game::ObservationMode>,
+    /// `--foothold` (already applied to the model configuration).
+    pub foothold: Option<hexgait_core::game::FootholdRule>,
 }
 
 /// Options of `hexgait train`.
@@ -312,6 +314,16 @@ pub fn check_resume_flags(meta: &CheckpointMeta, model: &ModelConfig, a: &TrainA
             ));
         }
     }
+    if let Some(f) = g.foothold {
+        let had = meta.model.game.foothold;
+        if f != had {
+            diffs.push(format!(
+                "--foothold {} (the run's foothold rule is {})",
+                f.name(),
+                had.name()
+            ));
+        }
+    }
     if g.model_config && *model != meta.model {
         diffs.push("--config (differs from the run's model parameters)".into());
     }
@@ -358,18 +370,27 @@ pub fn train(model: &ModelConfig, a: &TrainArgs) -> Result<Option<EvalReport>> {
         let seed = a.seed;
         match &a.init {
             Some(from) => {
-                // Fine-tuning keeps the model of the checkpoint, its observation included.
-                let had = read_checkpoint_meta(from)
+                // Fine-tuning keeps the model of the checkpoint, its observation and foothold
+                // rule included.
+                let game = read_checkpoint_meta(from)
                     .with_context(|| format!("fine-tuning from {}", from.display()))?
                     .model
-                    .game
-                    .observation;
+                    .game;
+                let had = game.observation;
                 if let Some(o) = a.given.obs.filter(|o| *o != had) {
                     bail!(
                         "--obs {}: {} observes {} and fine-tuning keeps its network; drop --obs",
                         o.name(),
                         from.display(),
                         had.name()
+                    );
+                }
+                if let Some(f) = a.given.foothold.filter(|f| *f != game.foothold) {
+                    bail!(
+                        "--foothold {}: {} lands its feet by the {} rule and fine-tuning keeps its model; drop --foothold",
+                        f.name(),
+                        from.display(),
+                        game.foothold.name()
                     );
                 }
                 let agent = a

@@ -308,7 +308,8 @@ pub struct MainJobService {
 /// `hexgait run`: the main job on one machine. Both A* baselines on the field (E3, 150 piles by
 /// default) into `DIR/astar.json`; Hybrid-MASAC trained for `minutes` into
 /// `DIR/hybrid-masac-<env>-<piles>-s<seed>` (`-f<field seed>-s<seed>` when the field seed differs
-/// from the run's; `-local` or `-sectors` added for those observations) and evaluated;
+/// from the run's; `-local` or `-sectors` added for those observations, `-reachable` for that
+/// foothold rule) and evaluated;
 /// `DIR/report.md` with the figures; `DIR/metrics.json` with the headline numbers for other tools
 /// (see `docs/cli.md`). The evaluation plays `weights`
 /// (`None`: the run's `train.eval_weights`, the trained policy by default).
@@ -353,8 +354,12 @@ pub fn run_main_job(
         hexgait_core::game::ObservationMode::Local => "-local",
         hexgait_core::game::ObservationMode::Sectors => "-sectors",
     };
+    let foothold = match cfg.game.foothold {
+        hexgait_core::game::FootholdRule::Nearest => "",
+        hexgait_core::game::FootholdRule::Reachable => "-reachable",
+    };
     let run = out_dir.join(format!(
-        "hybrid-masac-{}-{}-{seeds}{obs}",
+        "hybrid-masac-{}-{}-{seeds}{obs}{foothold}",
         terrain.kind(),
         terrain.piles().len(),
     ));
@@ -374,6 +379,7 @@ pub fn run_main_job(
             seed,
             given: learn::Given {
                 obs: Some(cfg.game.observation),
+                foothold: Some(cfg.game.foothold),
                 ..learn::Given::default()
             },
             budget: hexgait_agents::train::Budget {
@@ -459,8 +465,8 @@ pub fn run_main_job(
         None => " --actors 0".to_string(),
     };
     let commands = format!(
-        "hexgait run --env {} --piles {} --seed {seed} --field-seed {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --weights {} --candidates {candidates} --minutes {minutes}{actors} --obs {} --out {}",
-        spec.env, spec.piles, spec.seed, policy.name(), want.name(), cfg.game.observation.name(), out_dir.display()
+        "hexgait run --env {} --piles {} --seed {seed} --field-seed {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --weights {} --candidates {candidates} --minutes {minutes}{actors} --obs {} --foothold {} --out {}",
+        spec.env, spec.piles, spec.seed, policy.name(), want.name(), cfg.game.observation.name(), cfg.game.foothold.name(), out_dir.display()
     );
     report::write_report(
         &runs,

@@ -93,6 +93,12 @@ struct RunFlags {
     /// configuration.
     #[arg(long, value_name = "MODE", value_parser = hexgait_core::game::ObservationMode::parse)]
     obs: Option<hexgait_core::game::ObservationMode>,
+    /// Which pile a swing foot lands on: nearest (the paper, the default: the pile nearest the
+    /// aimed point) or reachable (the nearest of `game.foothold_candidates` piles inside the
+    /// leg's workspace; beyond the paper, docs/decisions.md). Sets `game.foothold` of the model
+    /// configuration.
+    #[arg(long, value_name = "RULE", value_parser = hexgait_core::game::FootholdRule::parse)]
+    foothold: Option<hexgait_core::game::FootholdRule>,
     /// Serve the live view (web page: curves, counters, the newest evaluation plan) on PORT of
     /// 127.0.0.1, or on HOST:PORT; port 0 picks a free one. Off unless given.
     #[arg(long, value_name = "PORT", value_parser = hexgait::dashboard::parse_listen)]
@@ -120,6 +126,7 @@ impl RunFlags {
                 field: self.field.given(),
                 model_config,
                 obs: self.obs,
+                foothold: self.foothold,
             },
             budget,
             out: self.out,
@@ -281,6 +288,11 @@ enum Command {
         /// ends in `-local` or `-sectors`.
         #[arg(long, value_name = "MODE", value_parser = hexgait_core::game::ObservationMode::parse)]
         obs: Option<hexgait_core::game::ObservationMode>,
+        /// Which pile a swing foot lands on: nearest (the paper, the default) or reachable (the
+        /// nearest pile inside the leg's workspace, beyond the paper); a reachable run's folder
+        /// ends in `-reachable`.
+        #[arg(long, value_name = "RULE", value_parser = hexgait_core::game::FootholdRule::parse)]
+        foothold: Option<hexgait_core::game::FootholdRule>,
         /// Serve the live view of the training on PORT of 127.0.0.1 (or HOST:PORT).
         #[arg(long, value_name = "PORT", value_parser = hexgait::dashboard::parse_listen)]
         dashboard: Option<std::net::SocketAddr>,
@@ -590,15 +602,18 @@ fn main() -> Result<()> {
     let cli = Cli::parse();
     hexgait::service::watch_parent();
     let mut cfg = hexgait::load_config(cli.config.as_deref())?;
-    let obs = match &cli.command {
+    let (obs, foothold) = match &cli.command {
         Command::Train { run, .. } | Command::Learner { run, .. } | Command::Up { run, .. } => {
-            run.obs
+            (run.obs, run.foothold)
         }
-        Command::Run { obs, .. } => *obs,
-        _ => None,
+        Command::Run { obs, foothold, .. } => (*obs, *foothold),
+        _ => (None, None),
     };
     if let Some(o) = obs {
         cfg.game.observation = o;
+    }
+    if let Some(f) = foothold {
+        cfg.game.foothold = f;
     }
     let stdout = std::io::stdout();
     match cli.command {
@@ -1006,6 +1021,7 @@ fn main() -> Result<()> {
             out,
             dashboard,
             obs: _,
+            foothold: _,
         } => {
             positive("pairs", pairs)?;
             let candidates = match (candidates, policy) {

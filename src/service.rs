@@ -801,6 +801,9 @@ pub fn up(a: &UpArgs) -> Result<()> {
     if let Some(o) = r.given.obs {
         base.extend(["--obs".into(), o.name().into()]);
     }
+    if let Some(f) = r.given.foothold {
+        base.extend(["--foothold".into(), f.name().into()]);
+    }
     let mut first = base.clone();
     first.extend(["--listen".into(), a.listen.to_string()]);
     if r.resume {

@@ -159,17 +159,20 @@ fn bad_flags_and_bad_config_are_clear_errors() {
 }
 
 #[test]
-fn the_main_job_trains_local_observations_through_the_service_evaluates_and_reports() {
+fn the_main_job_trains_local_observations_and_reachable_footholds_through_the_service_evaluates_and_reports(
+) {
     let dir = std::env::temp_dir().join(format!("hexgait-run-{}", std::process::id()));
     let dir_s = dir.to_str().unwrap();
-    // What `scripts/run.sh` runs, on a small budget: `--obs local` through the service, the
-    // slow-averaged weights evaluated.
+    // What `scripts/run.sh` runs, on a small budget: `--obs local` and `--foothold reachable`
+    // through the service, the slow-averaged weights evaluated.
     let main_job_with = |weights: &str, extra: &[&str]| {
         let args = [
             &[
                 "run",
                 "--obs",
                 "local",
+                "--foothold",
+                "reachable",
                 "--weights",
                 weights,
                 "--env",
@@ -207,11 +210,17 @@ fn the_main_job_trains_local_observations_through_the_service_evaluates_and_repo
         report.contains("## Table 2") && report.contains("| A*-Free |"),
         "{report}"
     );
-    let run = dir.join("hybrid-masac-e1-300-s1-local");
-    assert!(report.contains("hybrid-masac-e1-300-s1-local"), "{report}");
-    // The command the report quotes gives the same run again: the weights and the service.
+    let run = dir.join("hybrid-masac-e1-300-s1-local-reachable");
     assert!(
-        report.contains("--weights slow-averaged") && report.contains("--actors 1 --tfm-workers 2"),
+        report.contains("hybrid-masac-e1-300-s1-local-reachable"),
+        "{report}"
+    );
+    // The command the report quotes gives the same run again: the weights, the foothold rule
+    // and the service.
+    assert!(
+        report.contains("--weights slow-averaged")
+            && report.contains("--foothold reachable")
+            && report.contains("--actors 1 --tfm-workers 2"),
         "{report}"
     );
     // By default the main job trains through the service: the learner's replay log is there.
@@ -222,6 +231,8 @@ fn the_main_job_trains_local_observations_through_the_service_evaluates_and_repo
         serde_json::from_str(&std::fs::read_to_string(run.join("checkpoint.json")).unwrap())
             .unwrap();
     assert_eq!(meta["model"]["game"]["observation"], "local", "{meta}");
+    // The learner, which the service started with the flag passed on, plays the foothold rule.
+    assert_eq!(meta["model"]["game"]["foothold"], "reachable", "{meta}");
     assert!(
         meta["counters"]["transitions"].as_u64().unwrap() > 0,
         "{meta}"
@@ -242,7 +253,8 @@ fn the_main_job_trains_local_observations_through_the_service_evaluates_and_repo
     assert!(with[0]["asr"].is_number(), "{metrics}");
     assert!(text.contains("(4 candidates a step)"), "{text}");
     assert!(
-        report.contains("local, slow-averaged, 4 candidates") && report.contains("--candidates 4"),
+        report.contains("local, reachable footholds, slow-averaged, 4 candidates")
+            && report.contains("--candidates 4"),
         "{report}"
     );
     // A second run reuses the finished training run and its evaluation.
@@ -394,6 +406,7 @@ fn train_eval_resume_and_report_work_end_to_end() {
         (&["--piles", "200"][..], "--piles 200"),
         (&["--seed", "2"][..], "--seed 2"),
         (&["--field-seed", "4"][..], "--field-seed 4"),
+        (&["--foothold", "reachable"][..], "--foothold reachable"),
     ] {
         let args = [
             &["train", "--resume", "--episodes", "3", "--out", run_s][..],
@@ -404,6 +417,25 @@ fn train_eval_resume_and_report_work_end_to_end() {
         assert!(!o.status.success(), "{flags:?} was accepted");
         let e = String::from_utf8_lossy(&o.stderr);
         assert!(e.contains(named) && e.contains("--resume"), "{e}");
+    }
+    // Fine-tuning keeps the checkpoint's model: an observation or a foothold rule other than the
+    // run's is refused, and nothing is written.
+    let tuned = root.join("runs").join("ft");
+    for (flags, named) in [
+        (&["--obs", "local"][..], "--obs local"),
+        (&["--foothold", "reachable"][..], "--foothold reachable"),
+    ] {
+        let args = [
+            &["train", "--init", run_s, "--env", "e1", "--episodes", "1"][..],
+            &["--out", tuned.to_str().unwrap()],
+            flags,
+        ]
+        .concat();
+        let o = hexgait(&args);
+        assert!(!o.status.success(), "{flags:?} was accepted");
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(e.contains(named) && e.contains("fine-tuning"), "{e}");
+        assert!(!tuned.join("checkpoint.json").exists());
     }
     assert_eq!(
         before,

@@ -224,6 +224,18 @@ impl FootholdRule {
             Self::Reachable => "reachable",
         }
     }
+
+    /// Parses `nearest` or `reachable`.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s {
+            "nearest" => Ok(Self::Nearest),
+            "reachable" => Ok(Self::Reachable),
+            _ => Err(format!(
+                "foothold rule {s:?}: use nearest (the paper: the pile nearest the aimed point) or \
+                 reachable (the nearest of game.foothold_candidates piles inside the workspace)"
+            )),
+        }
+    }
 }
 
 /// Who pays the kinematic penalty `r_k`.
