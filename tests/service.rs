@@ -22,7 +22,10 @@ fn bin() -> &'static str {
 fn checkpoint() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
-        let root = std::env::temp_dir().join(format!("hexgait-service-{}", std::process::id()));
+        // Under cargo's own scratch folder of this target, not /tmp: the static is never
+        // dropped, so the folder stays for the next run, which starts it afresh.
+        let root = Path::new(env!("CARGO_TARGET_TMPDIR")).join("hexgait-service");
+        let _ = std::fs::remove_dir_all(&root);
         std::fs::create_dir_all(&root).unwrap();
         let agent = root.join("agent.json");
         std::fs::write(

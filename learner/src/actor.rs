@@ -703,5 +703,6 @@ mod tests {
         sut.acknowledged(2).unwrap();
         drop(sut);
         assert_eq!(Spool::open(&d).unwrap().next_sequence(), 3);
+        std::fs::remove_dir_all(&d).unwrap();
     }
 }

@@ -318,10 +318,26 @@ mod tests {
         }
     }
 
-    fn dir(name: &str) -> PathBuf {
+    /// A fresh folder of this test, removed when the test ends (passed or failed).
+    struct TestDir(PathBuf);
+
+    impl std::ops::Deref for TestDir {
+        type Target = Path;
+        fn deref(&self) -> &Path {
+            &self.0
+        }
+    }
+
+    impl Drop for TestDir {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    fn dir(name: &str) -> TestDir {
         let d = std::env::temp_dir().join(format!("hexgait-log-{}-{name}", std::process::id()));
         let _ = std::fs::remove_dir_all(&d);
-        d
+        TestDir(d)
     }
 
     fn reopen(d: &Path, opts: LogOptions) -> (ReplayLog, Vec<(String, u64)>) {
