@@ -304,24 +304,24 @@ pub fn check_resume_flags(meta: &CheckpointMeta, model: &ModelConfig, a: &TrainA
             diffs.push(format!("--terrain {} (not the run's field)", p.display()));
         }
     }
-    if let Some(o) = g.obs {
-        let had = meta.model.game.observation;
-        if o != had {
-            diffs.push(format!(
-                "--obs {} (the run observes {})",
-                o.name(),
-                had.name()
-            ));
-        }
-    }
-    if let Some(f) = g.foothold {
-        let had = meta.model.game.foothold;
-        if f != had {
-            diffs.push(format!(
-                "--foothold {} (the run's foothold rule is {})",
-                f.name(),
-                had.name()
-            ));
+    // The game flags, by name (each name is one value).
+    let game = &meta.model.game;
+    for (flag, given, had, says) in [
+        (
+            "--obs",
+            g.obs.map(|o| o.name()),
+            game.observation.name(),
+            "the run observes",
+        ),
+        (
+            "--foothold",
+            g.foothold.map(|f| f.name()),
+            game.foothold.name(),
+            "the run's foothold rule is",
+        ),
+    ] {
+        if let Some(v) = given.filter(|v| *v != had) {
+            diffs.push(format!("{flag} {v} ({says} {had})"));
         }
     }
     if g.model_config && *model != meta.model {

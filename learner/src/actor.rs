@@ -676,10 +676,11 @@ fn seal(
 mod tests {
     use super::*;
 
+    use crate::scratch;
+
     #[test]
     fn a_spool_keeps_unacknowledged_batches_and_the_next_sequence_across_reopening() {
-        let d = std::env::temp_dir().join(format!("hexgait-spool-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
+        let d = scratch::Scratch::new("spool");
         let mut sut = Spool::open(&d).unwrap();
         assert_eq!(sut.next_sequence(), 0);
         for seq in 0..3 {
@@ -703,6 +704,5 @@ mod tests {
         sut.acknowledged(2).unwrap();
         drop(sut);
         assert_eq!(Spool::open(&d).unwrap().next_sequence(), 3);
-        std::fs::remove_dir_all(&d).unwrap();
     }
 }

@@ -22,4 +22,9 @@ pub mod replay_log;
 pub mod server;
 pub mod weights;
 
+// The tests' scratch folders, one copy for every crate (the root crate's `tests/common`).
+#[cfg(test)]
+#[path = "../../tests/common/scratch.rs"]
+mod scratch;
+
 pub use planner::{PlannerCore, PlannerService, PolicySource};

@@ -318,26 +318,10 @@ mod tests {
         }
     }
 
-    /// A fresh folder of this test, removed when the test ends (passed or failed).
-    struct TestDir(PathBuf);
+    use crate::scratch;
 
-    impl std::ops::Deref for TestDir {
-        type Target = Path;
-        fn deref(&self) -> &Path {
-            &self.0
-        }
-    }
-
-    impl Drop for TestDir {
-        fn drop(&mut self) {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
-    }
-
-    fn dir(name: &str) -> TestDir {
-        let d = std::env::temp_dir().join(format!("hexgait-log-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        TestDir(d)
+    fn dir(name: &str) -> scratch::Scratch {
+        scratch::Scratch::new(&format!("log-{name}"))
     }
 
     fn reopen(d: &Path, opts: LogOptions) -> (ReplayLog, Vec<(String, u64)>) {

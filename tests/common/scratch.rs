@@ -1,5 +1,6 @@
-//! Scratch folders of the tests, shared by the root crate's tests (`tests/common`) and the
-//! agents crate's (`agents/tests/common`, which includes this file by path): one copy.
+//! Scratch folders of the tests, shared by the root crate's tests (`tests/common`), the agents
+//! crate's (`agents/tests/common`) and the learner crate's unit tests (which include this file by
+//! path): one copy.
 
 use std::path::{Path, PathBuf};
 
