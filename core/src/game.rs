@@ -283,7 +283,8 @@ pub struct GameParams {
     pub local_piles: usize,
     /// Which pile a swing foot lands on.
     pub foothold: FootholdRule,
-    /// Piles, nearest first, that `foothold: reachable` looks through (1..=16).
+    /// Piles, nearest first, that `foothold: reachable` looks through (1..=16; default 8, which
+    /// learned faster and transferred better than 4 in docs/results/learning.md).
     pub foothold_candidates: usize,
 }
 
@@ -304,7 +305,7 @@ impl Default for GameParams {
             observation: ObservationMode::default(),
             local_piles: 4,
             foothold: FootholdRule::default(),
-            foothold_candidates: 4,
+            foothold_candidates: 8,
         }
     }
 }

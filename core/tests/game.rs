@@ -216,7 +216,10 @@ fn a_reachable_foothold_is_the_nearest_candidate_inside_the_workspace_and_neares
                 continue;
             }
             let aim = pr.transition.to.feet[i];
-            let near = terrain.nearest_n(&(reachable.swing_base(i, &pose) + a.legs[i].swing), 4);
+            let near = terrain.nearest_n(
+                &(reachable.swing_base(i, &pose) + a.legs[i].swing),
+                cfg.game.foothold_candidates,
+            );
             assert_eq!(pn.transition.to.feet[i], terrain.top(near[0].0), "leg {i}");
             let inside = near
                 .iter()
