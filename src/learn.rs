@@ -254,6 +254,32 @@ pub fn load_agent_config(path: Option<&Path>) -> Result<AgentConfig> {
     Ok(c)
 }
 
+/// The game flags given (`--obs`, `--foothold`) that differ from a checkpoint's game, each as
+/// `--flag value (the run's value)`, compared by name (each name is one value).
+fn game_flag_diffs(g: &Given, game: &hexgait_core::game::GameParams) -> Vec<String> {
+    [
+        (
+            "--obs",
+            g.obs.map(|o| o.name()),
+            game.observation.name(),
+            "the run observes",
+        ),
+        (
+            "--foothold",
+            g.foothold.map(|f| f.name()),
+            game.foothold.name(),
+            "the run's foothold rule is",
+        ),
+    ]
+    .into_iter()
+    .filter_map(|(flag, given, had, says)| {
+        given
+            .filter(|v| *v != had)
+            .map(|v| format!("{flag} {v} ({says} {had})"))
+    })
+    .collect()
+}
+
 /// With `--resume` a run goes on exactly as saved: every flag that would change it (method, field,
 /// seeds, model or agent configuration) must be absent or equal to the checkpoint's. A differing
 /// one is an error naming each difference, so nothing is dropped silently.
@@ -304,26 +330,7 @@ pub fn check_resume_flags(meta: &CheckpointMeta, model: &ModelConfig, a: &TrainA
             diffs.push(format!("--terrain {} (not the run's field)", p.display()));
         }
     }
-    // The game flags, by name (each name is one value).
-    let game = &meta.model.game;
-    for (flag, given, had, says) in [
-        (
-            "--obs",
-            g.obs.map(|o| o.name()),
-            game.observation.name(),
-            "the run observes",
-        ),
-        (
-            "--foothold",
-            g.foothold.map(|f| f.name()),
-            game.foothold.name(),
-            "the run's foothold rule is",
-        ),
-    ] {
-        if let Some(v) = given.filter(|v| *v != had) {
-            diffs.push(format!("{flag} {v} ({says} {had})"));
-        }
-    }
+    diffs.extend(game_flag_diffs(g, &meta.model.game));
     if g.model_config && *model != meta.model {
         diffs.push("--config (differs from the run's model parameters)".into());
     }
@@ -376,21 +383,12 @@ pub fn train(model: &ModelConfig, a: &TrainArgs) -> Result<Option<EvalReport>> {
                     .with_context(|| format!("fine-tuning from {}", from.display()))?
                     .model
                     .game;
-                let had = game.observation;
-                if let Some(o) = a.given.obs.filter(|o| *o != had) {
+                let diffs = game_flag_diffs(&a.given, &game);
+                if !diffs.is_empty() {
                     bail!(
-                        "--obs {}: {} observes {} and fine-tuning keeps its network; drop --obs",
-                        o.name(),
+                        "fine-tuning keeps the model of {}, so drop: {}",
                         from.display(),
-                        had.name()
-                    );
-                }
-                if let Some(f) = a.given.foothold.filter(|f| *f != game.foothold) {
-                    bail!(
-                        "--foothold {}: {} lands its feet by the {} rule and fine-tuning keeps its model; drop --foothold",
-                        f.name(),
-                        from.display(),
-                        game.foothold.name()
+                        diffs.join(", ")
                     );
                 }
                 let agent = a
