@@ -19,6 +19,15 @@ fn stdout(o: &std::process::Output) -> String {
     String::from_utf8(o.stdout.clone()).unwrap()
 }
 
+/// Runs `hexgait` with `base` and then `flags`, and checks that it fails with an error that names
+/// `named` (the refused flag) and `why` (what refuses it).
+fn assert_refused(base: &[&str], flags: &[&str], named: &str, why: &str) {
+    let o = hexgait(&[base, flags].concat());
+    assert!(!o.status.success(), "{flags:?} was accepted");
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains(named) && e.contains(why), "{e}");
+}
+
 #[test]
 fn terrain_json_is_reproducible_and_loads_back() {
     let args = [
@@ -408,15 +417,8 @@ fn train_eval_resume_and_report_work_end_to_end() {
         (&["--field-seed", "4"][..], "--field-seed 4"),
         (&["--foothold", "reachable"][..], "--foothold reachable"),
     ] {
-        let args = [
-            &["train", "--resume", "--episodes", "3", "--out", run_s][..],
-            flags,
-        ]
-        .concat();
-        let o = hexgait(&args);
-        assert!(!o.status.success(), "{flags:?} was accepted");
-        let e = String::from_utf8_lossy(&o.stderr);
-        assert!(e.contains(named) && e.contains("--resume"), "{e}");
+        let resume = ["train", "--resume", "--episodes", "3", "--out", run_s];
+        assert_refused(&resume, flags, named, "--resume");
     }
     // Fine-tuning keeps the checkpoint's model: an observation or a foothold rule other than the
     // run's is refused, and nothing is written.
@@ -425,16 +427,19 @@ fn train_eval_resume_and_report_work_end_to_end() {
         (&["--obs", "local"][..], "--obs local"),
         (&["--foothold", "reachable"][..], "--foothold reachable"),
     ] {
-        let args = [
-            &["train", "--init", run_s, "--env", "e1", "--episodes", "1"][..],
-            &["--out", tuned.to_str().unwrap()],
-            flags,
-        ]
-        .concat();
-        let o = hexgait(&args);
-        assert!(!o.status.success(), "{flags:?} was accepted");
-        let e = String::from_utf8_lossy(&o.stderr);
-        assert!(e.contains(named) && e.contains("fine-tuning"), "{e}");
+        let ft = tuned.to_str().unwrap();
+        let init = [
+            "train",
+            "--init",
+            run_s,
+            "--env",
+            "e1",
+            "--episodes",
+            "1",
+            "--out",
+            ft,
+        ];
+        assert_refused(&init, flags, named, "fine-tuning");
         assert!(!tuned.join("checkpoint.json").exists());
     }
     assert_eq!(
