@@ -409,6 +409,7 @@ fn train_eval_resume_and_report_work_end_to_end() {
     assert_eq!(t["same_field"], false);
     // --resume refuses flags that would change the run, and leaves the checkpoint as it was.
     let before = std::fs::read_to_string(run.join("checkpoint.json")).unwrap();
+    let resume = ["train", "--resume", "--episodes", "3", "--out", run_s];
     for (flags, named) in [
         (&["--method", "masac"][..], "--method masac"),
         (&["--env", "e1"][..], "--env e1"),
@@ -417,28 +418,27 @@ fn train_eval_resume_and_report_work_end_to_end() {
         (&["--field-seed", "4"][..], "--field-seed 4"),
         (&["--foothold", "reachable"][..], "--foothold reachable"),
     ] {
-        let resume = ["train", "--resume", "--episodes", "3", "--out", run_s];
         assert_refused(&resume, flags, named, "--resume");
     }
     // Fine-tuning keeps the checkpoint's model: an observation or a foothold rule other than the
     // run's is refused, and nothing is written.
     let tuned = root.join("runs").join("ft");
+    let ft = tuned.to_str().unwrap();
+    let init = [
+        "train",
+        "--init",
+        run_s,
+        "--env",
+        "e1",
+        "--episodes",
+        "1",
+        "--out",
+        ft,
+    ];
     for (flags, named) in [
         (&["--obs", "local"][..], "--obs local"),
         (&["--foothold", "reachable"][..], "--foothold reachable"),
     ] {
-        let ft = tuned.to_str().unwrap();
-        let init = [
-            "train",
-            "--init",
-            run_s,
-            "--env",
-            "e1",
-            "--episodes",
-            "1",
-            "--out",
-            ft,
-        ];
         assert_refused(&init, flags, named, "fine-tuning");
         assert!(!tuned.join("checkpoint.json").exists());
     }
