@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # The main job on one machine: installs libtorch (PyPI torch, once), builds hexgait and runs
-# `hexgait run`: Hybrid-MASAC trained for 30 minutes on E3 with 150 piles (seed 1) through the
+# `hexgait run`: Hybrid-MASAC trained for 30 minutes over 1000 E3 fields with 150 piles (field
+# seeds 1-1000, each episode on a field drawn from them), then evaluated on 20 held-out fields
+# (seeds 30001-30020, pair seed 21, docs/results/protocol.md) beside A*-Free and A*-Tripod, through the
 # service (learner + 1 actor as processes; `--actors 0`: in one process), with `--obs local` (the
 # legs also see the piles nearest each foot: the mode with the best recorded figures at home and
 # on unseen fields, docs/results/learning.md; `--obs paper` for eq. 12 alone) and
@@ -28,11 +30,15 @@ cargo build --release --locked --bin hexgait
 obs=(--obs local)
 foothold=(--foothold reachable)
 weights=(--weights slow-averaged)
+# One policy for every field: each episode on a field drawn from E3/150 seeds 1-1000 (the
+# training range of docs/results/protocol.md); `--fields 1` trains on field 1 alone.
+fields=(--fields 1000)
 for a in "$@"; do
   case "$a" in
+    --fields|--fields=*|--terrain|--terrain=*) fields=() ;;
     --obs|--obs=*) obs=() ;;
     --foothold|--foothold=*) foothold=() ;;
     --weights|--weights=*) weights=() ;;
   esac
 done
-exec ./target/release/hexgait run "${obs[@]}" "${foothold[@]}" "${weights[@]}" "$@"
+exec ./target/release/hexgait run "${obs[@]}" "${foothold[@]}" "${weights[@]}" "${fields[@]}" "$@"

@@ -190,6 +190,10 @@ pub struct GivenField {
     pub field_seed: Option<u64>,
     /// `--terrain`.
     pub terrain: Option<PathBuf>,
+    /// `--fields`.
+    pub fields: Option<usize>,
+    /// `--env mixed`.
+    pub mixed: bool,
 }
 
 /// What the command line set explicitly, so that `--resume` can refuse what it would not apply.
@@ -330,6 +334,18 @@ pub fn check_resume_flags(meta: &CheckpointMeta, model: &ModelConfig, a: &TrainA
             diffs.push(format!("--terrain {} (not the run's field)", p.display()));
         }
     }
+    if g.field.fields.is_some() || g.field.mixed {
+        let had = meta.family.as_ref().map(|f| f.label());
+        let want = a.field.family().map(|f| f.label());
+        if want != had {
+            diffs.push(format!(
+                "--fields {}{} (the run trains on {})",
+                a.field.fields,
+                if g.field.mixed { " --env mixed" } else { "" },
+                had.unwrap_or_else(|| "one field".into())
+            ));
+        }
+    }
     diffs.extend(game_flag_diffs(g, &meta.model.game));
     if g.model_config && *model != meta.model {
         diffs.push("--config (differs from the run's model parameters)".into());
@@ -377,6 +393,9 @@ pub fn train(model: &ModelConfig, a: &TrainArgs) -> Result<Option<EvalReport>> {
         let seed = a.seed;
         match &a.init {
             Some(from) => {
+                if a.field.family().is_some() {
+                    bail!("fine-tuning (--init) takes one field: drop --fields and --env mixed");
+                }
                 // Fine-tuning keeps the model of the checkpoint, its observation and foothold
                 // rule included.
                 let game = read_checkpoint_meta(from)
@@ -401,7 +420,20 @@ pub fn train(model: &ModelConfig, a: &TrainArgs) -> Result<Option<EvalReport>> {
             }
             None => {
                 let agent = load_agent_config(a.agent.as_deref())?;
-                Trainer::new(a.method, model.clone(), agent, terrain, seed, &a.out)?
+                match a.field.family() {
+                    Some(family) => {
+                        check_family_observes(model, &family)?;
+                        Trainer::new_on_family(
+                            a.method,
+                            model.clone(),
+                            agent,
+                            family,
+                            seed,
+                            &a.out,
+                        )?
+                    }
+                    None => Trainer::new(a.method, model.clone(), agent, terrain, seed, &a.out)?,
+                }
             }
         }
     };
@@ -469,6 +501,21 @@ pub fn train(model: &ModelConfig, a: &TrainArgs) -> Result<Option<EvalReport>> {
         serde_json::to_string(&r)?.as_bytes(),
     )?;
     Ok(Some(r))
+}
+
+/// A policy trained over many fields must see the piles: `--obs paper` (eq. 12, blind to the
+/// field) is refused with `--fields`.
+pub fn check_family_observes(
+    model: &ModelConfig,
+    family: &hexgait_core::terrain::FieldFamily,
+) -> Result<()> {
+    if model.game.observation == hexgait_core::game::ObservationMode::Paper {
+        bail!(
+            "training over {} needs an observation that sees the piles: add --obs local (or sectors); the paper's observation is blind to the field",
+            family.label()
+        );
+    }
+    Ok(())
 }
 
 /// The one-line summary of an evaluation.

@@ -8,6 +8,8 @@
 pub mod charts;
 pub mod dashboard;
 pub mod draw;
+pub mod fields_eval;
+pub mod figures;
 pub mod learn;
 pub mod report;
 pub mod service;
@@ -23,7 +25,7 @@ use hexgait_core::config::Derived;
 use hexgait_core::game::{self, sample_start, EpisodeStart, Game, HybridAction, Phase};
 use hexgait_core::metrics::{evaluation_pairs, EpisodeRecord, Summary};
 use hexgait_core::robot::Robot;
-use hexgait_core::terrain::{EnvKind, Terrain};
+use hexgait_core::terrain::{EnvKind, FieldFamily, Terrain};
 use hexgait_core::tfm::{GaitMode, Transition};
 use hexgait_core::ModelConfig;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -42,6 +44,59 @@ pub struct FieldSpec {
     pub seed: u64,
     /// A JSON terrain file that replaces the generated field.
     pub file: Option<PathBuf>,
+    /// Fields of the family (`--fields`): 1 is the one field `seed`; more train over the
+    /// family of `fields` fields from `seed` ([`FieldFamily`]).
+    pub fields: usize,
+    /// `--env mixed`: the family's fields are E1, E2 and E3 in turn (`env` is then E1, the kind
+    /// of field 0).
+    pub mixed: bool,
+}
+
+impl FieldSpec {
+    /// One generated field of `env` with `piles` piles from `seed`.
+    pub fn one(env: EnvKind, piles: usize, seed: u64) -> Self {
+        Self {
+            env,
+            piles,
+            seed,
+            file: None,
+            fields: 1,
+            mixed: false,
+        }
+    }
+
+    /// The family to train or evaluate over, when `--fields` is above 1 or `--env mixed`.
+    pub fn family(&self) -> Option<FieldFamily> {
+        if self.fields <= 1 && !self.mixed {
+            return None;
+        }
+        Some(if self.mixed {
+            FieldFamily::mixed(self.piles, self.seed, self.fields)
+        } else {
+            FieldFamily::of_kind(self.env, self.piles, self.seed, self.fields)
+        })
+    }
+}
+
+/// `--env`: one kind of field, or `mixed` (a family of all three kinds in turn, with `--fields`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EnvChoice {
+    /// `e1`, `e2` or `e3`.
+    One(EnvKind),
+    /// `mixed`.
+    Mixed,
+}
+
+impl EnvChoice {
+    /// Parses `e1`, `e2`, `e3` or `mixed`.
+    pub fn parse(s: &str) -> std::result::Result<Self, String> {
+        if s.eq_ignore_ascii_case("mixed") {
+            return Ok(Self::Mixed);
+        }
+        s.parse::<EnvKind>()
+            .map(Self::One)
+            .map_err(|e| format!("{e} (or mixed, with --fields)"))
+    }
 }
 
 /// Reads and validates a model configuration file, or the defaults.
@@ -57,7 +112,17 @@ pub fn load_config(path: Option<&Path>) -> Result<ModelConfig> {
 }
 
 /// Builds or loads the field.
+/// With a family ([`FieldSpec::family`]), its field 0.
 pub fn field(cfg: &ModelConfig, spec: &FieldSpec) -> Result<Terrain> {
+    if let Some(family) = spec.family() {
+        if spec.file.is_some() {
+            bail!("--terrain names one field: it excludes --fields and --env mixed");
+        }
+        family.validate()?;
+        return family
+            .generate(0, &cfg.terrain)
+            .with_context(|| format!("generating field 0 of {}", family.label()));
+    }
     if let Some(p) = &spec.file {
         let text = std::fs::read_to_string(p)
             .with_context(|| format!("reading terrain {}", p.display()))?;
@@ -294,6 +359,38 @@ pub fn run_astar(
     })
 }
 
+/// The reporting set's first E3 field seed and pair seed (docs/results/protocol.md): fields
+/// `REPORT_FIELD_SEED..REPORT_FIELD_SEED + 100` and pair seed [`REPORT_PAIR_SEED`] are for
+/// reported figures only; no setting is chosen on them and no training family reaches them.
+pub const REPORT_FIELD_SEED: u64 = 30_001;
+/// The reporting set's pair seed.
+pub const REPORT_PAIR_SEED: u64 = 21;
+/// The tuning set's first field seed (A/B choices of settings; docs/results/protocol.md).
+pub const TUNE_FIELD_SEED: u64 = 20_001;
+/// The tuning set's pair seed.
+pub const TUNE_PAIR_SEED: u64 = 11;
+/// Training families stay below this seed, so that neither set shares a layout with them.
+pub const TRAIN_SEEDS_BELOW: u64 = 20_001;
+
+/// The main job's evaluation on fields the policy never saw (`hexgait run --eval-fields`).
+#[derive(Debug, Clone, Copy)]
+pub struct HeldOut {
+    /// Fields (0: none).
+    pub fields: usize,
+    /// Seed of the first.
+    pub first_seed: u64,
+    /// Pairs per field.
+    pub pairs: usize,
+    /// Their seed.
+    pub pair_seed: u64,
+}
+
+/// Name of the main job's held-out evaluation in the run folder (and with candidates,
+/// `eval-fields-candidates-M.json`).
+pub const FIELDS_EVAL_FILE: &str = "eval-fields.json";
+/// Prefix of the main job's held-out evaluation with candidate steps.
+pub const FIELDS_CANDIDATES_PREFIX: &str = "eval-fields-candidates-";
+
 /// How `hexgait run --actors N` trains: through the service (`hexgait up`).
 #[derive(Debug, Clone)]
 pub struct MainJobService {
@@ -333,8 +430,18 @@ pub fn run_main_job(
     out_dir: &Path,
     service: Option<&MainJobService>,
     dashboard: Option<std::net::SocketAddr>,
+    held_out: HeldOut,
 ) -> Result<Vec<AstarReport>> {
     check_candidates(candidates, policy)?;
+    if let Some(f) = spec.family() {
+        f.validate()?;
+        if f.seeds().end > TRAIN_SEEDS_BELOW {
+            bail!(
+                "the training family {} reaches seed {TRAIN_SEEDS_BELOW} or above, the tuning and reporting fields (docs/results/protocol.md): lower --field-seed or --fields",
+                f.label()
+            );
+        }
+    }
     std::fs::create_dir_all(out_dir).with_context(|| format!("creating {}", out_dir.display()))?;
     let terrain = field(cfg, spec)?;
     let mut reports = Vec::new();
@@ -358,11 +465,23 @@ pub fn run_main_job(
         hexgait_core::game::FootholdRule::Nearest => "",
         hexgait_core::game::FootholdRule::Reachable => "-reachable",
     };
-    let run = out_dir.join(format!(
-        "hybrid-masac-{}-{}-{seeds}{obs}{foothold}",
-        terrain.kind(),
-        terrain.piles().len(),
-    ));
+    let run = match spec.family() {
+        Some(f) => out_dir.join(format!(
+            "hybrid-masac-{}-{}-fields{}-{seeds}{obs}{foothold}",
+            if f.is_mixed() {
+                "mixed".to_string()
+            } else {
+                spec.env.to_string()
+            },
+            spec.piles,
+            f.count,
+        )),
+        None => out_dir.join(format!(
+            "hybrid-masac-{}-{}-{seeds}{obs}{foothold}",
+            terrain.kind(),
+            terrain.piles().len(),
+        )),
+    };
     let eval_path = run.join(learn::EVAL_FILE);
     // Training is finished once the evaluation is written.
     if !eval_path.exists() {
@@ -459,14 +578,89 @@ pub fn run_main_job(
             std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
         }
     }
+    // The held-out fields, with A* on the same pairs: the one-try figure, and with candidates.
+    let mut fields_evals = Vec::new();
+    if held_out.fields > 0 {
+        let family = hexgait_core::terrain::FieldFamily::of_kind(
+            spec.env,
+            spec.piles,
+            held_out.first_seed,
+            held_out.fields,
+        );
+        let mut tries = vec![(run.join(FIELDS_EVAL_FILE), 1)];
+        if candidates > 1 {
+            tries.push((
+                run.join(format!("{FIELDS_CANDIDATES_PREFIX}{candidates}.json")),
+                candidates,
+            ));
+        }
+        for (path, m) in tries {
+            let current = path.exists() && {
+                let e: fields_eval::FieldsEval = report::read_json(&path)?;
+                e.family == family
+                    && e.pairs == held_out.pairs
+                    && e.pair_seed == held_out.pair_seed
+                    && e.policy == policy
+                    && e.weights == want
+                    && e.candidates == m
+                    && e.trained_updates
+                        == hexgait_agents::train::read_checkpoint_meta(&run)?
+                            .counters
+                            .updates
+            };
+            if !current {
+                eprintln!(
+                    "evaluating on {} held-out fields ({}), {} pairs each{}",
+                    held_out.fields,
+                    family.label(),
+                    held_out.pairs,
+                    if m > 1 {
+                        format!(", {m} candidates a step")
+                    } else {
+                        String::new()
+                    }
+                );
+                let e = fields_eval::eval_fields(
+                    &run,
+                    &fields_eval::FieldsEvalArgs {
+                        family: family.clone(),
+                        pairs: held_out.pairs,
+                        pair_seed: held_out.pair_seed,
+                        policy,
+                        candidates: m,
+                        weights: Some(want),
+                        astar: true,
+                        progress: true,
+                    },
+                )?;
+                write_atomic(&path, serde_json::to_string_pretty(&e)?.as_bytes())?;
+                println!("{}", fields_eval::fields_eval_line(&e));
+            }
+            fields_evals.push(path);
+        }
+    }
+    // As with `eval-candidates-*`: only this job's file of candidate steps stays.
+    for p in report::prefixed_json(&run, FIELDS_CANDIDATES_PREFIX)? {
+        if !fields_evals.contains(&p) {
+            std::fs::remove_file(&p).with_context(|| format!("removing {}", p.display()))?;
+        }
+    }
     let runs = report::collect_runs(std::slice::from_ref(&run))?;
     let actors = match service {
         Some(s) => format!(" --actors {} --tfm-workers {}", s.actors, s.tfm_workers),
         None => " --actors 0".to_string(),
     };
+    let family_flags = match spec.family() {
+        Some(f) => format!(
+            " --fields {}{}",
+            f.count,
+            if f.is_mixed() { " (--env mixed)" } else { "" }
+        ),
+        None => String::new(),
+    };
     let commands = format!(
-        "hexgait run --env {} --piles {} --seed {seed} --field-seed {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --weights {} --candidates {candidates} --minutes {minutes}{actors} --obs {} --foothold {} --out {}",
-        spec.env, spec.piles, spec.seed, policy.name(), want.name(), cfg.game.observation.name(), cfg.game.foothold.name(), out_dir.display()
+        "hexgait run --env {} --piles {} --seed {seed} --field-seed {}{family_flags} --eval-fields {} --eval-field-seed {} --eval-pairs {} --eval-pair-seed {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --weights {} --candidates {candidates} --minutes {minutes}{actors} --obs {} --foothold {} --out {}",
+        spec.env, spec.piles, spec.seed, held_out.fields, held_out.first_seed, held_out.pairs, held_out.pair_seed, policy.name(), want.name(), cfg.game.observation.name(), cfg.game.foothold.name(), out_dir.display()
     );
     report::write_report(
         &runs,
@@ -474,7 +668,7 @@ pub fn run_main_job(
         &out_dir.join("report.md"),
         &commands,
     )?;
-    write_metrics(out_dir, &run, &with_candidates, &reports)?;
+    write_metrics(out_dir, &run, &with_candidates, &reports, &fields_evals)?;
     Ok(reports)
 }
 
@@ -485,6 +679,7 @@ fn write_metrics(
     run: &Path,
     with_candidates: &[PathBuf],
     astar: &[AstarReport],
+    fields_evals: &[PathBuf],
 ) -> Result<()> {
     let summary = |p: &Path| -> Result<learn::EvalReport> {
         let mut e: learn::EvalReport = report::read_json(p)?;
@@ -501,6 +696,10 @@ fn write_metrics(
         "hybrid_masac": eval,
         "hybrid_masac_with_candidates": candidates,
         "astar": astar,
+        "held_out": fields_evals
+            .iter()
+            .map(|p| report::read_json::<fields_eval::FieldsEval>(p))
+            .collect::<Result<Vec<_>>>()?,
     });
     write_atomic(
         &out_dir.join("metrics.json"),

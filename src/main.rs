@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
-use hexgait::{positive, FieldSpec};
+use hexgait::{positive, EnvChoice, FieldSpec};
 use hexgait_agents::rollout::{EvalPolicy, EvalWeights};
 use hexgait_core::terrain::EnvKind;
 use hexgait_core::tfm::GaitMode;
@@ -23,9 +23,15 @@ struct Cli {
 
 #[derive(Args, Clone)]
 struct FieldArgs {
-    /// Environment: e1 (flat), e2 (random heights), e3 (stairs) [default: e3].
+    /// Environment: e1 (flat), e2 (random heights), e3 (stairs) [default: e3]; with --fields
+    /// also mixed (E1, E2 and E3 in turn).
+    #[arg(long, value_parser = EnvChoice::parse)]
+    env: Option<EnvChoice>,
+    /// Train over a family of this many fields (train, learner, up, run): field i has seed
+    /// --field-seed + i (kinds in turn with --env mixed), and each episode plays a field drawn
+    /// from the family (docs/results/protocol.md gives the seed ranges) [default: 1, one field].
     #[arg(long)]
-    env: Option<EnvKind>,
+    fields: Option<usize>,
     /// Number of piles [default: 150].
     #[arg(long)]
     piles: Option<usize>,
@@ -42,14 +48,39 @@ struct FieldArgs {
 }
 
 impl FieldArgs {
+    /// The field or family given (train, learner, up, run).
     fn spec(&self) -> Result<FieldSpec> {
         let piles = positive("piles", self.piles.unwrap_or(150))?;
+        let fields = positive("fields", self.fields.unwrap_or(1))?;
+        let mixed = self.env == Some(EnvChoice::Mixed);
+        if mixed && self.fields.is_none() {
+            anyhow::bail!("--env mixed is a family of fields: give --fields N (3 or more)");
+        }
+        if (fields > 1 || mixed) && self.terrain.is_some() {
+            anyhow::bail!("--terrain names one field: it excludes --fields and --env mixed");
+        }
         Ok(FieldSpec {
-            env: self.env.unwrap_or(EnvKind::E3),
+            env: match self.env {
+                Some(EnvChoice::One(k)) => k,
+                Some(EnvChoice::Mixed) => EnvKind::E1,
+                None => EnvKind::E3,
+            },
             piles,
             seed: self.field_seed.unwrap_or(self.run_seed()),
             file: self.terrain.clone(),
+            fields,
+            mixed,
         })
+    }
+
+    /// One field (terrain, tfm sample, astar, serve, plan): --fields and --env mixed refused.
+    fn one_field(&self) -> Result<FieldSpec> {
+        if self.fields.is_some() || self.env == Some(EnvChoice::Mixed) {
+            anyhow::bail!(
+                "this command takes one field: drop --fields and --env mixed (they are for train, learner, up and run)"
+            );
+        }
+        self.spec()
     }
 
     /// The run's seed (`--seed`, default 1).
@@ -60,7 +91,12 @@ impl FieldArgs {
     /// What was given on the command line, for `--resume` to hold against the checkpoint.
     fn given(&self) -> hexgait::learn::GivenField {
         hexgait::learn::GivenField {
-            env: self.env,
+            env: match self.env {
+                Some(EnvChoice::One(k)) => Some(k),
+                _ => None,
+            },
+            fields: self.fields,
+            mixed: self.env == Some(EnvChoice::Mixed),
             piles: self.piles,
             seed: self.seed,
             field_seed: self.field_seed,
@@ -178,6 +214,18 @@ struct OtherField {
     /// A terrain JSON file to evaluate on.
     #[arg(long, value_name = "FILE")]
     terrain: Option<PathBuf>,
+    /// Evaluate on this many fields of the kind (--env, default the checkpoint's), seeds
+    /// --field-seed, --field-seed + 1, ..., with A*-Free and A*-Tripod on the same pairs, and
+    /// write one JSON with every field and the mean ± standard deviation over them
+    /// (docs/cli.md; the seed ranges for tuning and reporting: docs/results/protocol.md).
+    #[arg(long, requires = "field_seed", conflicts_with_all = ["terrain", "seed"])]
+    fields: Option<usize>,
+    /// With --fields: the seed of the first field.
+    #[arg(long, requires = "fields")]
+    field_seed: Option<u64>,
+    /// With --fields: the learned policy only, no A* beside it.
+    #[arg(long, requires = "fields")]
+    no_astar: bool,
 }
 
 #[derive(Subcommand)]
@@ -236,8 +284,19 @@ enum Command {
     /// Write Tables 1, 2 and 5 and the figures for recorded runs, beside the paper's numbers.
     Report {
         /// Run folders, or folders holding run folders (two levels deep).
-        #[arg(long, required = true, value_name = "DIR")]
+        #[arg(long, required_unless_present = "docs", value_name = "DIR")]
         runs: Vec<PathBuf>,
+        /// Instead of a report: rewrite the generated figure blocks of these Markdown files
+        /// (`<!-- figures: JSON view=V -->`, docs/cli.md) from the JSON each names.
+        #[arg(long, value_name = "FILE", conflicts_with = "runs")]
+        docs: Vec<PathBuf>,
+        /// With --docs: change nothing, list the blocks that differ from their JSON, and fail
+        /// if any does.
+        #[arg(long, requires = "docs")]
+        check: bool,
+        /// With --docs: the folder the blocks' JSON paths are relative to.
+        #[arg(long, default_value = ".", requires = "docs")]
+        root: PathBuf,
         /// A* results (`hexgait astar --json` output or `hexgait run`'s astar.json).
         #[arg(long, value_name = "FILE")]
         astar: Vec<PathBuf>,
@@ -296,6 +355,20 @@ enum Command {
         /// Serve the live view of the training on PORT of 127.0.0.1 (or HOST:PORT).
         #[arg(long, value_name = "PORT", value_parser = hexgait::dashboard::parse_listen)]
         dashboard: Option<std::net::SocketAddr>,
+        /// Also evaluate on this many held-out fields of the kind (the reporting set,
+        /// docs/results/protocol.md), A*-Free and A*-Tripod on the same pairs, into
+        /// `RUN/eval-fields.json` (and with candidates `eval-fields-candidates-M.json`). 0: none.
+        #[arg(long, default_value_t = 20)]
+        eval_fields: usize,
+        /// Seed of the first held-out field.
+        #[arg(long, default_value_t = hexgait::REPORT_FIELD_SEED)]
+        eval_field_seed: u64,
+        /// Pairs on each held-out field.
+        #[arg(long, default_value_t = 100)]
+        eval_pairs: usize,
+        /// Seed of the held-out pairs.
+        #[arg(long, default_value_t = hexgait::REPORT_PAIR_SEED)]
+        eval_pair_seed: u64,
     },
     /// Generate a field: a summary, `--json` for the piles, `--svg FILE` for a top view.
     Terrain {
@@ -664,6 +737,42 @@ fn main() -> Result<()> {
         } => {
             positive("pairs", pairs)?;
             hexgait::check_candidates(candidates, policy)?;
+            if let (Some(count), Some(first)) = (other.fields, other.field_seed) {
+                let meta = hexgait_agents::train::read_checkpoint_meta(&checkpoint)
+                    .with_context(|| format!("loading checkpoint {}", checkpoint.display()))?;
+                let env = match other.env {
+                    Some(e) => e,
+                    None => meta.field.env.parse().map_err(anyhow::Error::msg)?,
+                };
+                let family = hexgait_core::terrain::FieldFamily::of_kind(
+                    env,
+                    positive("piles", other.piles.unwrap_or(meta.field.piles))?,
+                    first,
+                    positive("fields", count)?,
+                );
+                let e = hexgait::fields_eval::eval_fields(
+                    &checkpoint,
+                    &hexgait::fields_eval::FieldsEvalArgs {
+                        family,
+                        pairs,
+                        pair_seed,
+                        policy,
+                        candidates,
+                        weights,
+                        astar: !other.no_astar,
+                        progress: true,
+                    },
+                )?;
+                if let Some(p) = out {
+                    hexgait::write_atomic(&p, serde_json::to_string_pretty(&e)?.as_bytes())?;
+                }
+                if json {
+                    println!("{}", serde_json::to_string(&e)?);
+                } else {
+                    println!("{}", hexgait::fields_eval::fields_eval_line(&e));
+                }
+                return Ok(());
+            }
             let terrain = if other.env.is_some()
                 || other.terrain.is_some()
                 || other.piles.is_some()
@@ -676,10 +785,12 @@ fn main() -> Result<()> {
                     None => meta.field.env.parse().map_err(anyhow::Error::msg)?,
                 };
                 let spec = FieldSpec {
-                    env,
-                    piles: positive("piles", other.piles.unwrap_or(meta.field.piles))?,
-                    seed: other.seed.or(meta.field.seed).unwrap_or(1),
                     file: other.terrain,
+                    ..FieldSpec::one(
+                        env,
+                        positive("piles", other.piles.unwrap_or(meta.field.piles))?,
+                        other.seed.or(meta.field.seed).unwrap_or(1),
+                    )
                 };
                 Some(hexgait::field(&cfg, &spec)?)
             } else {
@@ -707,10 +818,30 @@ fn main() -> Result<()> {
             }
         }
         Command::Report {
+            docs, check, root, ..
+        } if !docs.is_empty() => {
+            let mut stale = Vec::new();
+            for f in &docs {
+                if check {
+                    stale.extend(hexgait::figures::check(&root, f)?);
+                } else {
+                    let n = hexgait::figures::update(&root, f)?;
+                    println!("{}: {n} figure blocks from their JSON", f.display());
+                }
+            }
+            if !stale.is_empty() {
+                anyhow::bail!(
+                    "figures differ from their JSON (run `hexgait report --docs FILE` to regenerate):\n{}",
+                    stale.join("\n")
+                );
+            }
+        }
+        Command::Report {
             runs,
             astar,
             out,
             commands,
+            ..
         } => {
             let found = hexgait::report::collect_runs(&runs)?;
             if found.is_empty() {
@@ -730,7 +861,7 @@ fn main() -> Result<()> {
         ),
         Command::Config => println!("{}", hexgait::config_json(&cfg)?),
         Command::Terrain { field, json, svg } => {
-            let t = hexgait::field(&cfg, &field.spec()?)?;
+            let t = hexgait::field(&cfg, &field.one_field()?)?;
             if let Some(p) = svg {
                 hexgait::draw::terrain_svg(&t, &p)?;
             }
@@ -757,7 +888,7 @@ fn main() -> Result<()> {
                     policy_seed,
                 },
         } => {
-            let t = hexgait::field(&cfg, &field.spec()?)?;
+            let t = hexgait::field(&cfg, &field.one_field()?)?;
             let mut out = BufWriter::new(stdout.lock());
             hexgait::tfm_sample(&cfg, t, gait, count, policy_seed, &mut out)?;
             out.flush()?;
@@ -786,7 +917,7 @@ fn main() -> Result<()> {
             svg,
         } => {
             positive("pairs", pairs)?;
-            let t = hexgait::field(&cfg, &field.spec()?)?;
+            let t = hexgait::field(&cfg, &field.one_field()?)?;
             let r = hexgait::run_astar(&cfg, &t, gait, pairs, pair_seed, !json)?;
             if let Some(p) = svg {
                 let robot = hexgait_core::robot::Robot::new(cfg.robot.clone())?;
@@ -992,7 +1123,7 @@ fn main() -> Result<()> {
             &cfg,
             &hexgait::service::PlanArgs {
                 server,
-                field: field.spec()?,
+                field: field.one_field()?,
                 start,
                 target,
                 max_steps,
@@ -1022,7 +1153,12 @@ fn main() -> Result<()> {
             dashboard,
             obs: _,
             foothold: _,
+            eval_fields,
+            eval_field_seed,
+            eval_pairs,
+            eval_pair_seed,
         } => {
+            positive("eval-pairs", eval_pairs)?;
             positive("pairs", pairs)?;
             let candidates = match (candidates, policy) {
                 (Some(m), _) => m,
@@ -1050,6 +1186,12 @@ fn main() -> Result<()> {
                 &out,
                 service.as_ref(),
                 dashboard,
+                hexgait::HeldOut {
+                    fields: eval_fields,
+                    first_seed: eval_field_seed,
+                    pairs: eval_pairs,
+                    pair_seed: eval_pair_seed,
+                },
             )
             .with_context(|| format!("main job into {}", out.display()))?;
             println!(

@@ -405,11 +405,16 @@ pub fn learner(model: &ModelConfig, a: &LearnerArgs) -> Result<()> {
         Start::Resume
     } else {
         let terrain = Arc::new(field(model, &r.field)?);
+        let family = r.field.family();
+        if let Some(f) = &family {
+            crate::learn::check_family_observes(model, f)?;
+        }
         Start::New {
             method: r.method,
             model: model.clone(),
             agent: crate::learn::load_agent_config(r.agent.as_deref())?,
             terrain,
+            family,
             seed: r.seed,
         }
     };
@@ -782,7 +787,11 @@ pub fn up(a: &UpArgs) -> Result<()> {
         "--method".into(),
         r.method.name().into(),
         "--env".into(),
-        f.env.to_string(),
+        if f.mixed {
+            "mixed".to_string()
+        } else {
+            f.env.to_string()
+        },
         "--piles".into(),
         f.piles.to_string(),
         "--seed".into(),
@@ -794,6 +803,9 @@ pub fn up(a: &UpArgs) -> Result<()> {
     ];
     if let Some(t) = &f.file {
         base.extend(["--terrain".into(), t.display().to_string()]);
+    }
+    if f.family().is_some() {
+        base.extend(["--fields".into(), f.fields.to_string()]);
     }
     if let Some(c) = &a.config {
         base.extend(["--config".into(), c.display().to_string()]);

@@ -168,12 +168,13 @@ fn bad_flags_and_bad_config_are_clear_errors() {
 }
 
 #[test]
-fn the_main_job_trains_local_observations_and_reachable_footholds_through_the_service_evaluates_and_reports(
-) {
+fn the_main_job_trains_over_a_family_through_the_service_evaluates_on_held_out_fields_and_reports()
+{
     let dir = std::env::temp_dir().join(format!("hexgait-run-{}", std::process::id()));
     let dir_s = dir.to_str().unwrap();
     // What `scripts/run.sh` runs, on a small budget: `--obs local` and `--foothold reachable`
-    // through the service, the slow-averaged weights evaluated.
+    // over a family of fields through the service, the slow-averaged weights evaluated on
+    // held-out fields beside A*.
     let main_job_with = |weights: &str, extra: &[&str]| {
         let args = [
             &[
@@ -188,7 +189,13 @@ fn the_main_job_trains_local_observations_and_reachable_footholds_through_the_se
                 "e1",
                 "--piles",
                 "300",
+                "--fields",
+                "3",
                 "--pairs",
+                "3",
+                "--eval-fields",
+                "2",
+                "--eval-pairs",
                 "3",
                 "--minutes",
                 "0.05",
@@ -219,9 +226,9 @@ fn the_main_job_trains_local_observations_and_reachable_footholds_through_the_se
         report.contains("## Table 2") && report.contains("| A*-Free |"),
         "{report}"
     );
-    let run = dir.join("hybrid-masac-e1-300-s1-local-reachable");
+    let run = dir.join("hybrid-masac-e1-300-fields3-s1-local-reachable");
     assert!(
-        report.contains("hybrid-masac-e1-300-s1-local-reachable"),
+        report.contains("hybrid-masac-e1-300-fields3-s1-local-reachable"),
         "{report}"
     );
     // The command the report quotes gives the same run again: the weights, the foothold rule
@@ -242,6 +249,28 @@ fn the_main_job_trains_local_observations_and_reachable_footholds_through_the_se
     assert_eq!(meta["model"]["game"]["observation"], "local", "{meta}");
     // The learner, which the service started with the flag passed on, plays the foothold rule.
     assert_eq!(meta["model"]["game"]["foothold"], "reachable", "{meta}");
+    // The checkpoint records the family the service trained on.
+    assert_eq!(
+        meta["family"],
+        serde_json::json!({"kinds": ["e1"], "piles": 300, "first_seed": 1, "count": 3}),
+        "{meta}"
+    );
+    // The held-out evaluation: the reporting set's first fields, A* beside on the same pairs.
+    let held: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("eval-fields.json")).unwrap())
+            .unwrap();
+    assert_eq!(held["held_out"], true, "{held}");
+    assert_eq!(held["fields"].as_array().unwrap().len(), 2);
+    assert_eq!(held["fields"][0]["seed"], 30001);
+    assert_eq!(held["pair_seed"], 21);
+    assert_eq!(held["trained_on"], "e1/300 seeds 1-3");
+    for f in held["fields"].as_array().unwrap() {
+        assert_eq!(f["learned"]["episodes"], 3, "{f}");
+        assert_eq!(f["astar_free"]["episodes"], 3, "{f}");
+        assert_eq!(f["astar_tripod"]["episodes"], 3, "{f}");
+    }
+    assert!(held["learned"]["asr"]["mean"].is_number(), "{held}");
+    assert!(run.join("eval-fields-candidates-4.json").exists());
     assert!(
         meta["counters"]["transitions"].as_u64().unwrap() > 0,
         "{meta}"
@@ -253,6 +282,12 @@ fn the_main_job_trains_local_observations_and_reachable_footholds_through_the_se
     assert_eq!(metrics["hybrid_masac"]["weights"], "slow-averaged");
     assert_eq!(metrics["hybrid_masac"]["candidates"], 1);
     assert_eq!(metrics["astar"].as_array().unwrap().len(), 2);
+    assert_eq!(
+        metrics["held_out"].as_array().unwrap().len(),
+        2,
+        "{metrics}"
+    );
+    assert_eq!(metrics["held_out"][1]["candidates"], 4, "{metrics}");
     // By default the run is also evaluated with 4 candidate steps a step, kept apart: its own
     // file, its own entry in metrics.json, its own variant in the report, in the quoted command.
     assert!(run.join("eval-candidates-4.json").exists());
@@ -285,6 +320,7 @@ fn the_main_job_trains_local_observations_and_reachable_footholds_through_the_se
     // `--candidates 1` keeps the paper's game only: the file of candidate steps goes with it.
     stdout(&main_job_with("current", &["--candidates", "1"]));
     assert!(!run.join("eval-candidates-4.json").exists());
+    assert!(!run.join("eval-fields-candidates-4.json").exists());
     let metrics: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("metrics.json")).unwrap()).unwrap();
     assert_eq!(

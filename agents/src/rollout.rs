@@ -422,10 +422,12 @@ enum Starts {
 enum Slot {
     /// Playing an episode.
     Playing,
-    /// Waiting for the oracle to accept `candidate` as its next start (`draws` so far).
+    /// Waiting for the oracle to accept `candidate` on field `field` as its next start (`draws`
+    /// so far).
     Resetting {
         candidate: EpisodeStart,
         draws: usize,
+        field: usize,
     },
     /// Done for good (evaluation).
     Finished,
@@ -488,7 +490,9 @@ pub struct VecEnv {
     plans: Vec<Plan>,
     starts: Starts,
     model: ModelConfig,
-    terrain: Arc<Terrain>,
+    /// The fields games play on: one, or a family ([`VecEnv::training`]); evaluation plays the
+    /// first.
+    fields: Vec<Arc<Terrain>>,
     pending: Option<Pending>,
     /// The training curriculum, if any, and the episodes started under it so far (the run's
     /// total at the start included).
@@ -526,27 +530,47 @@ pub fn check_candidates(m: usize, policy: EvalPolicy) -> Result<(), AgentError> 
 }
 
 impl VecEnv {
-    /// `n` games on `terrain`, started (and restarted when they end) at random starts from `seed`.
-    /// The starts are checked through the oracle on the first steps. With a `curriculum`, pairs
-    /// are drawn from its ring; `episodes_before` is the run's episode total so far.
+    /// `n` games on `fields`, started (and restarted when they end) at random starts from `seed`.
+    /// With more than one field, each episode's field is drawn uniformly from `fields` (from the
+    /// same stream, before its start); with one, no draw is made, so a one-field run is what it
+    /// was before families existed. The starts are checked through the oracle on the first
+    /// steps. With a `curriculum`, pairs are drawn from its ring; `episodes_before` is the run's
+    /// episode total so far. The fields must share one size.
     pub fn training(
         method: Method,
         model: &ModelConfig,
-        terrain: Arc<Terrain>,
+        fields: Vec<Arc<Terrain>>,
         n: usize,
         seed: u64,
         curriculum: Option<Curriculum>,
         episodes_before: u64,
     ) -> Result<Self, AgentError> {
+        let Some(first) = fields.first().cloned() else {
+            return Err(AgentError::config(
+                "fields",
+                "training needs at least one field",
+            ));
+        };
+        if fields.iter().any(|t| t.size() != first.size()) {
+            return Err(AgentError::config(
+                "fields",
+                "the fields of one run must share one size",
+            ));
+        }
         let tfm = model.build_tfm(method.gait())?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut started = episodes_before;
         let mut slots = Vec::with_capacity(n.max(1));
         for _ in 0..n.max(1) {
-            let ring = curriculum.and_then(|c| c.ring(started, &model.game, terrain.size()));
+            let ring = curriculum.and_then(|c| c.ring(started, &model.game, first.size()));
+            let field = draw_field(fields.len(), &mut rng);
             let (candidate, draws) =
-                draw_candidate(tfm.robot(), &terrain, model, ring, &mut rng, 0)?;
-            slots.push(Slot::Resetting { candidate, draws });
+                draw_candidate(tfm.robot(), &fields[field], model, ring, &mut rng, 0)?;
+            slots.push(Slot::Resetting {
+                candidate,
+                draws,
+                field,
+            });
             started += 1;
         }
         let firsts: Vec<EpisodeStart> = slots
@@ -557,7 +581,7 @@ impl VecEnv {
             })
             .collect();
         let random = Starts::Random(Box::new(rng));
-        let mut env = Self::assemble(method, model, terrain, &tfm, &firsts, random)?;
+        let mut env = Self::assemble(method, model, fields, &tfm, &firsts, random)?;
         env.slots = slots;
         env.curriculum = curriculum;
         env.started = started;
@@ -573,20 +597,29 @@ impl VecEnv {
         starts: &[EpisodeStart],
     ) -> Result<Self, AgentError> {
         let tfm = model.build_tfm(method.gait())?;
-        Self::assemble(method, model, terrain, &tfm, starts, Starts::Fixed)
+        Self::assemble(method, model, vec![terrain], &tfm, starts, Starts::Fixed)
     }
 
+    /// Games start on `fields[0]`; a training slot moves to its drawn field when its first start
+    /// is accepted.
     fn assemble(
         method: Method,
         model: &ModelConfig,
-        terrain: Arc<Terrain>,
+        fields: Vec<Arc<Terrain>>,
         tfm: &Tfm,
         starts: &[EpisodeStart],
         source: Starts,
     ) -> Result<Self, AgentError> {
         let games = starts
             .iter()
-            .map(|s| Game::new(tfm.robot().clone(), terrain.clone(), model.game.clone(), *s))
+            .map(|s| {
+                Game::new(
+                    tfm.robot().clone(),
+                    fields[0].clone(),
+                    model.game.clone(),
+                    *s,
+                )
+            })
             .collect::<Result<Vec<_>, _>>()?;
         let plans = games
             .iter()
@@ -602,7 +635,7 @@ impl VecEnv {
             plans,
             starts: source,
             model: model.clone(),
-            terrain,
+            fields,
             pending: None,
             curriculum: None,
             started: 0,
@@ -873,18 +906,27 @@ impl VecEnv {
             }
         }
         for (&g, verdict) in p.resets.iter().zip(start_verdicts) {
-            let Slot::Resetting { candidate, draws } = self.slots[g] else {
+            let Slot::Resetting {
+                candidate,
+                draws,
+                field,
+            } = self.slots[g]
+            else {
                 continue;
             };
             if verdict.feasible {
-                self.games[g].reset_to(candidate);
+                if Arc::ptr_eq(self.games[g].terrain(), &self.fields[field]) {
+                    self.games[g].reset_to(candidate);
+                } else {
+                    self.games[g].reset_on(self.fields[field].clone(), candidate);
+                }
                 self.plans[g] = Plan {
                     stances: vec![candidate.stance],
                     phases: Vec::new(),
                 };
                 self.slots[g] = Slot::Playing;
             } else {
-                self.slots[g] = self.redraw(draws)?;
+                self.slots[g] = self.redraw(draws, Some(field))?;
             }
         }
         Ok(Some(out))
@@ -911,14 +953,15 @@ impl VecEnv {
             Starts::Fixed => Slot::Finished,
             Starts::Random(_) => {
                 self.started += 1;
-                self.redraw(0)?
+                self.redraw(0, None)?
             }
         };
         Ok(())
     }
 
-    /// A new candidate start after `draws` draws.
-    fn redraw(&mut self, draws: usize) -> Result<Slot, AgentError> {
+    /// A new candidate start after `draws` draws, on `field` (a start of the same episode drawn
+    /// again), or on a newly drawn field (`None`: a new episode).
+    fn redraw(&mut self, draws: usize, field: Option<usize>) -> Result<Slot, AgentError> {
         let Starts::Random(rng) = &mut self.starts else {
             return Ok(Slot::Finished);
         };
@@ -928,12 +971,27 @@ impl VecEnv {
             c.ring(
                 self.started.saturating_sub(1),
                 &self.model.game,
-                self.terrain.size(),
+                self.fields[0].size(),
             )
         });
+        let field = field.unwrap_or_else(|| draw_field(self.fields.len(), rng));
         let (candidate, draws) =
-            draw_candidate(&robot, &self.terrain, &self.model, ring, rng, draws)?;
-        Ok(Slot::Resetting { candidate, draws })
+            draw_candidate(&robot, &self.fields[field], &self.model, ring, rng, draws)?;
+        Ok(Slot::Resetting {
+            candidate,
+            draws,
+            field,
+        })
+    }
+}
+
+/// The field of a new episode among `n`: uniform, from `rng`; with one field no number is drawn
+/// (so a one-field run keeps its stream).
+fn draw_field(n: usize, rng: &mut ChaCha8Rng) -> usize {
+    if n > 1 {
+        rng.random_range(0..n)
+    } else {
+        0
     }
 }
 

@@ -30,7 +30,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Device, Tensor};
 
 use hexgait_core::metrics::{EpisodeRecord, Summary};
-use hexgait_core::terrain::{Terrain, TerrainData};
+use hexgait_core::terrain::{FieldFamily, Terrain, TerrainData};
 use hexgait_core::ModelConfig;
 
 use crate::buffer::{ExperienceShape, ReplayBuffer};
@@ -278,8 +278,13 @@ pub struct CheckpointMeta {
     pub agent: AgentConfig,
     /// The field's description.
     pub field: FieldInfo,
-    /// The field itself.
+    /// The field itself: with a `family`, its field 0 (the field of the periodic evaluations and
+    /// the default of `hexgait eval`).
     pub terrain: TerrainData,
+    /// The family of fields the run trains on (`--fields N`), each episode on a field drawn from
+    /// it; `None`: the one field `terrain`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub family: Option<FieldFamily>,
     /// Counters.
     pub counters: Counters,
     /// Adam steps of the policy, critic and temperature optimisers.
@@ -393,6 +398,7 @@ pub fn new_run(
         agent,
         field: FieldInfo::of(terrain),
         terrain: terrain.data().clone(),
+        family: None,
         counters: Counters::default(),
         optimiser_steps: [0; 3],
         weights: String::new(),
@@ -400,6 +406,29 @@ pub fn new_run(
         replay_log_records: None,
     };
     Ok((meta, learner))
+}
+
+/// The fields a run's episodes are played on: its family's, generated (field 0 must be the
+/// recorded `terrain`), or the one field `terrain`. The single-process trainer and the actors
+/// both take their fields from here.
+pub fn training_fields(
+    meta: &CheckpointMeta,
+    terrain: &Arc<Terrain>,
+) -> Result<Vec<Arc<Terrain>>, AgentError> {
+    let Some(family) = &meta.family else {
+        return Ok(vec![terrain.clone()]);
+    };
+    family.validate()?;
+    let fields = family.generate_all(&meta.model.terrain)?;
+    if fields[0].data() != terrain.data() {
+        return Err(AgentError::Checkpoint(format!(
+            "the run's field is not field 0 of its family {}",
+            family.label()
+        )));
+    }
+    Ok(std::iter::once(terrain.clone())
+        .chain(fields.into_iter().skip(1).map(Arc::new))
+        .collect())
 }
 
 /// Sets libtorch's intra-op threads from the schedule (0: libtorch's default).
@@ -644,6 +673,23 @@ impl Trainer {
         Self::assemble(meta, terrain, learner, out, Vec::new(), Start::Fresh)
     }
 
+    /// A new run of `method` over the fields of `family` (each episode on a field drawn from it),
+    /// writing to `out`; the checkpoint records the family.
+    pub fn new_on_family(
+        method: Method,
+        model: ModelConfig,
+        agent: AgentConfig,
+        family: FieldFamily,
+        seed: u64,
+        out: &Path,
+    ) -> Result<Self, AgentError> {
+        family.validate()?;
+        let terrain = Arc::new(family.generate(0, &model.terrain)?);
+        let (mut meta, learner) = new_run(method, model, agent, &terrain, seed)?;
+        meta.family = Some(family);
+        Self::assemble(meta, terrain, learner, out, Vec::new(), Start::Fresh)
+    }
+
     /// Continues the run saved in `dir` (written back to `dir`).
     pub fn resume(dir: &Path) -> Result<Self, AgentError> {
         let l = load_checkpoint(dir, Device::cuda_if_available())?;
@@ -683,6 +729,7 @@ impl Trainer {
         meta.seed = seed;
         meta.field = FieldInfo::of(&terrain);
         meta.terrain = terrain.data().clone();
+        meta.family = None;
         meta.counters = Counters::default();
         meta.init_from = Some(from.display().to_string());
         let mut learner = l.learner;
@@ -705,7 +752,7 @@ impl Trainer {
         let env = VecEnv::training(
             m,
             &meta.model,
-            terrain.clone(),
+            training_fields(&meta, &terrain)?,
             t.envs,
             stream ^ 0x0e57,
             t.curriculum(),

@@ -67,7 +67,7 @@ fn env(seed: u64) -> VecEnv {
     VecEnv::training(
         Method::HybridMasac,
         &ModelConfig::default(),
-        common::field(),
+        vec![common::field()],
         4,
         seed,
         None,
@@ -217,7 +217,7 @@ fn a_curriculum_starts_training_pairs_close_and_ends_in_appendix_d_pairs() {
         VecEnv::training(
             Method::HybridMasac,
             &model,
-            common::field(),
+            vec![common::field()],
             6,
             9,
             curriculum,
@@ -281,7 +281,7 @@ fn n_step_returns_fold_each_games_own_steps_and_flush_only_at_the_target() {
         let mut sut = VecEnv::training(
             Method::HybridMasac,
             &model,
-            common::field(),
+            vec![common::field()],
             4,
             11,
             Some(near),
@@ -563,4 +563,56 @@ fn an_evaluation_with_candidates_repeats_with_its_seed_and_accepts_more_steps() 
         accepted * steps_once >= 3 * accepted_once.max(1) * steps,
         "accepted {accepted}/{steps} with 8 candidates, {accepted_once}/{steps_once} with 1; {once:?}"
     );
+}
+
+#[test]
+fn training_over_a_family_plays_each_episode_on_a_field_drawn_from_it() {
+    let mut model = ModelConfig::default();
+    model.game.max_steps = 3;
+    let family = hexgait_core::terrain::FieldFamily::mixed(150, 40, 6);
+    let fields: Vec<std::sync::Arc<hexgait_core::terrain::Terrain>> = family
+        .generate_all(&model.terrain)
+        .unwrap()
+        .into_iter()
+        .map(std::sync::Arc::new)
+        .collect();
+    let mut sut =
+        VecEnv::training(Method::HybridMasac, &model, fields.clone(), 4, 5, None, 0).unwrap();
+    let mut oracle = recording(2);
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let mut seen = std::collections::BTreeSet::new();
+    for _ in 0..150 {
+        for s in sut.step(Acting::Random(&mut rng), &mut oracle).unwrap() {
+            let t = sut.games()[s.game].terrain();
+            // A game plays on one of the family's fields, and its start is on that field.
+            let i = fields.iter().position(|f| std::sync::Arc::ptr_eq(f, t));
+            assert!(i.is_some(), "a game left the family");
+            seen.insert(t.data().seed.unwrap());
+        }
+    }
+    assert!(
+        seen.len() >= 4,
+        "episodes must be spread over the family: fields {seen:?}"
+    );
+    assert!(seen.iter().all(|s| family.holds_layout(*s)));
+}
+
+#[test]
+fn training_refuses_no_fields_and_fields_of_different_sizes() {
+    let model = ModelConfig::default();
+    let make = |fields| VecEnv::training(Method::HybridMasac, &model, fields, 2, 1, None, 0);
+    assert!(make(Vec::new()).is_err());
+    let mut small = model.terrain.clone();
+    small.size = 1.0;
+    let other = std::sync::Arc::new(
+        hexgait_core::terrain::Terrain::generate(
+            hexgait_core::terrain::EnvKind::E1,
+            100,
+            2,
+            &small,
+        )
+        .unwrap(),
+    );
+    let err = make(vec![common::field(), other]).unwrap_err();
+    assert!(err.to_string().contains("size"), "{err}");
 }

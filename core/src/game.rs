@@ -963,6 +963,13 @@ impl Game {
         Ok(g)
     }
 
+    /// Restarts on another field at a given start and target (a start drawn on `terrain`):
+    /// training over a field family moves each game to the field its episode drew.
+    pub fn reset_on(&mut self, terrain: Arc<Terrain>, start: EpisodeStart) {
+        self.terrain = terrain;
+        self.reset_to(start);
+    }
+
     /// Restarts at a given start and target.
     pub fn reset_to(&mut self, start: EpisodeStart) {
         let (near, _) = self.terrain.nearest_planar(&start.target);

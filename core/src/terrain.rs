@@ -321,6 +321,133 @@ impl Terrain {
     }
 }
 
+/// A seeded family of generated fields: what `--fields N --field-seed S` trains or evaluates on.
+///
+/// Field `i` (0-based) has kind `kinds[i % kinds.len()]` and `piles` piles, generated from seed
+/// `first_seed + i` ([`Terrain::generate`]). A field's pile *layout* (x-y) depends on its seed only,
+/// not on its kind, so two families hold no common layout exactly when their seed ranges are
+/// disjoint (docs/results/protocol.md gives the ranges for training, tuning and reporting).
+/// `--env mixed` is `kinds = [e1, e2, e3]`: every third field of each kind, each a new layout.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FieldFamily {
+    /// Kinds, in turn (one kind, or `[e1, e2, e3]` for `mixed`).
+    pub kinds: Vec<EnvKind>,
+    /// Piles of every field.
+    pub piles: usize,
+    /// Seed of field 0.
+    pub first_seed: u64,
+    /// Fields in the family.
+    pub count: usize,
+}
+
+/// The most fields a [`FieldFamily`] holds (each is generated and kept in memory).
+pub const MAX_FAMILY_FIELDS: usize = 100_000;
+
+impl FieldFamily {
+    /// `count` fields of one kind from `first_seed`.
+    pub fn of_kind(kind: EnvKind, piles: usize, first_seed: u64, count: usize) -> Self {
+        Self {
+            kinds: vec![kind],
+            piles,
+            first_seed,
+            count,
+        }
+    }
+
+    /// `count` fields of E1, E2 and E3 in turn from `first_seed` (`--env mixed`).
+    pub fn mixed(piles: usize, first_seed: u64, count: usize) -> Self {
+        Self {
+            kinds: vec![EnvKind::E1, EnvKind::E2, EnvKind::E3],
+            piles,
+            first_seed,
+            count,
+        }
+    }
+
+    /// Checks the family: at least one field and one kind, no `custom` kind, piles, seeds that do
+    /// not overflow.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.count == 0 || self.count > MAX_FAMILY_FIELDS {
+            return Err(ConfigError::invalid(
+                "fields",
+                format!("{} fields: must be 1 to {MAX_FAMILY_FIELDS}", self.count),
+            ));
+        }
+        if self.kinds.is_empty() || self.kinds.contains(&EnvKind::Custom) {
+            return Err(ConfigError::invalid(
+                "fields.kinds",
+                "must name e1, e2 or e3 at least once (custom fields are loaded, not generated)",
+            ));
+        }
+        if self.piles == 0 {
+            return Err(ConfigError::invalid("fields.piles", "must be at least 1"));
+        }
+        if self.first_seed.checked_add(self.count as u64).is_none() {
+            return Err(ConfigError::invalid(
+                "field_seed",
+                format!(
+                    "{} + {} fields overflows the seeds",
+                    self.first_seed, self.count
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Kind and seed of field `i`.
+    pub fn member(&self, i: usize) -> (EnvKind, u64) {
+        (self.kinds[i % self.kinds.len()], self.first_seed + i as u64)
+    }
+
+    /// The seeds of the family, field 0 first.
+    pub fn seeds(&self) -> std::ops::Range<u64> {
+        self.first_seed..self.first_seed + self.count as u64
+    }
+
+    /// Whether `seed` (of any kind) is one of the family's: a field of that seed shares a layout
+    /// with one of the family's.
+    pub fn holds_layout(&self, seed: u64) -> bool {
+        self.seeds().contains(&seed)
+    }
+
+    /// Whether the kind is `mixed` (`e1, e2, e3` in turn).
+    pub fn is_mixed(&self) -> bool {
+        self.kinds == [EnvKind::E1, EnvKind::E2, EnvKind::E3]
+    }
+
+    /// `e3/150 seeds 1-64` (or `mixed/150 ...`), for logs and reports.
+    pub fn label(&self) -> String {
+        let kind = if self.is_mixed() {
+            "mixed".to_string()
+        } else {
+            self.kinds
+                .iter()
+                .map(|k| k.to_string())
+                .collect::<Vec<_>>()
+                .join("+")
+        };
+        let last = self.first_seed + self.count as u64 - 1;
+        if self.count == 1 {
+            format!("{kind}/{} seed {}", self.piles, self.first_seed)
+        } else {
+            format!("{kind}/{} seeds {}-{last}", self.piles, self.first_seed)
+        }
+    }
+
+    /// Generates field `i`.
+    pub fn generate(&self, i: usize, params: &TerrainParams) -> Result<Terrain, TerrainError> {
+        let (kind, seed) = self.member(i);
+        Terrain::generate(kind, self.piles, seed, params)
+    }
+
+    /// Generates every field, field 0 first.
+    pub fn generate_all(&self, params: &TerrainParams) -> Result<Vec<Terrain>, TerrainError> {
+        self.validate()?;
+        (0..self.count).map(|i| self.generate(i, params)).collect()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -424,5 +551,50 @@ mod tests {
             serde_json::from_str::<Terrain>(ok).unwrap().piles().len(),
             1
         );
+    }
+
+    #[test]
+    fn a_family_gives_each_field_its_own_seed_and_kinds_in_turn() {
+        let p = TerrainParams::default();
+        let sut = FieldFamily::mixed(60, 10, 5);
+        sut.validate().unwrap();
+        let fields = sut.generate_all(&p).unwrap();
+        let kinds: Vec<EnvKind> = fields.iter().map(|t| t.kind()).collect();
+        assert_eq!(
+            kinds,
+            [
+                EnvKind::E1,
+                EnvKind::E2,
+                EnvKind::E3,
+                EnvKind::E1,
+                EnvKind::E2
+            ]
+        );
+        let seeds: Vec<Option<u64>> = fields.iter().map(|t| t.data().seed).collect();
+        assert_eq!(seeds, [Some(10), Some(11), Some(12), Some(13), Some(14)]);
+        assert_eq!(
+            fields[3],
+            Terrain::generate(EnvKind::E1, 60, 13, &p).unwrap()
+        );
+        // Every field a new layout: no two share their first pile's x-y.
+        for (i, a) in fields.iter().enumerate() {
+            for b in &fields[i + 1..] {
+                assert_ne!(a.piles()[0].top.xy(), b.piles()[0].top.xy());
+            }
+        }
+        assert!(sut.holds_layout(14) && !sut.holds_layout(15) && !sut.holds_layout(9));
+        assert_eq!(sut.label(), "mixed/60 seeds 10-14");
+    }
+
+    #[test]
+    fn a_family_without_fields_or_with_a_custom_kind_is_refused() {
+        let mut f = FieldFamily::of_kind(EnvKind::E3, 150, 1, 0);
+        assert!(f.validate().is_err());
+        f.count = 2;
+        f.validate().unwrap();
+        f.kinds = vec![EnvKind::Custom];
+        assert!(f.validate().is_err());
+        let overflow = FieldFamily::of_kind(EnvKind::E1, 10, u64::MAX, 2);
+        assert!(overflow.validate().is_err());
     }
 }

@@ -62,6 +62,7 @@ fn main() {
             model,
             agent,
             terrain,
+            family: None,
             seed: 1,
         },
         {

@@ -529,6 +529,7 @@ fn rollout(
 ) -> Result<(), ActorError> {
     let method = meta.method;
     let terrain = Arc::new(Terrain::from_data(meta.terrain.clone()).map_err(AgentError::from)?);
+    let fields = hexgait_agents::train::training_fields(meta, &terrain)?;
     // The actor's own streams: the run seed mixed with a hash of its id.
     let salt = opts.id.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
         (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
@@ -537,7 +538,7 @@ fn rollout(
     let mut env = VecEnv::training(
         method,
         &meta.model,
-        terrain,
+        fields,
         opts.envs.max(1),
         stream,
         meta.agent.train.curriculum(),

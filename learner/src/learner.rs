@@ -97,8 +97,10 @@ pub enum Start {
         model: ModelConfig,
         /// Learner and schedule.
         agent: AgentConfig,
-        /// The field.
+        /// The field (with a `family`, its field 0).
         terrain: Arc<Terrain>,
+        /// The family of fields to train over, if any (`--fields N`).
+        family: Option<hexgait_core::terrain::FieldFamily>,
         /// The run seed.
         seed: u64,
     },
@@ -523,12 +525,14 @@ impl LearnerProcess {
                 model,
                 agent,
                 terrain,
+                family,
                 seed,
             } => {
                 if ckpt.exists() {
                     return Err(LearnerError::Exists(out.display().to_string()));
                 }
-                let (meta, learner) = new_run(method, model, agent, &terrain, seed)?;
+                let (mut meta, learner) = new_run(method, model, agent, &terrain, seed)?;
+                meta.family = family;
                 (meta, learner, Vec::new(), terrain)
             }
             Start::Resume => {

@@ -1,0 +1,420 @@
+//! `hexgait eval --fields K --field-seed S`: a checkpoint on many fields, beside A*.
+//!
+//! Each field of the family ([`FieldFamily`]) gets the same `P` seeded start/target pairs for
+//! every planner ([`evaluation_pairs`] with one pair seed): the learned policy (as
+//! [`crate::learn::eval_checkpoint`] plays it), A*-Free and A*-Tripod. The JSON
+//! ([`FieldsEval`]) holds each field's AER, AES and ASR for each planner and their mean and
+//! standard deviation over the fields, and says whether every field is held out: no field shares
+//! a layout (a seed, [`FieldFamily::holds_layout`]) with the fields the policy trained on.
+//! A* runs on a second thread beside the learned policy (the machine has two cores).
+
+use std::path::Path;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+
+use hexgait_agents::rollout::{evaluate, EvalPolicy, EvalWeights, ThreadedTfm};
+use hexgait_agents::train::{load_checkpoint, CheckpointMeta};
+use hexgait_core::metrics::{evaluation_pairs, EpisodeRecord, Summary};
+use hexgait_core::terrain::{FieldFamily, Terrain};
+use hexgait_core::tfm::GaitMode;
+
+/// Format version of [`FieldsEval`].
+pub const FIELDS_EVAL_VERSION: u32 = 1;
+
+/// Mean, sample standard deviation (n - 1; 0 for one field), least and greatest of one metric
+/// over fields.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Spread {
+    /// Mean over fields.
+    pub mean: f64,
+    /// Sample standard deviation over fields.
+    pub std: f64,
+    /// Least field.
+    pub min: f64,
+    /// Greatest field.
+    pub max: f64,
+}
+
+impl Spread {
+    /// Over `xs`; `None` when empty.
+    pub fn of(xs: &[f64]) -> Option<Self> {
+        if xs.is_empty() {
+            return None;
+        }
+        let n = xs.len() as f64;
+        let mean = xs.iter().sum::<f64>() / n;
+        let var = if xs.len() > 1 {
+            xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)
+        } else {
+            0.0
+        };
+        Some(Self {
+            mean,
+            std: var.sqrt(),
+            min: xs.iter().copied().fold(f64::INFINITY, f64::min),
+            max: xs.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        })
+    }
+}
+
+/// One planner's metrics over the fields.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PlannerSpread {
+    /// ASR over fields.
+    pub asr: Spread,
+    /// AES over fields.
+    pub aes: Spread,
+    /// AER over fields (`None` for A*, which has no reward).
+    pub aer: Option<Spread>,
+}
+
+impl PlannerSpread {
+    fn of<'a>(summaries: impl Iterator<Item = &'a Summary> + Clone) -> Option<Self> {
+        let asr: Vec<f64> = summaries.clone().map(|s| s.asr).collect();
+        let aes: Vec<f64> = summaries.clone().map(|s| s.aes).collect();
+        let aer: Vec<f64> = summaries.filter_map(|s| s.aer).collect();
+        Some(Self {
+            asr: Spread::of(&asr)?,
+            aes: Spread::of(&aes)?,
+            aer: Spread::of(&aer),
+        })
+    }
+}
+
+/// One field of the evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FieldResult {
+    /// Index in the family.
+    pub index: usize,
+    /// Kind.
+    pub env: String,
+    /// Field seed.
+    pub seed: u64,
+    /// The learned policy on the pairs.
+    pub learned: Summary,
+    /// A*-Free on the same pairs.
+    pub astar_free: Option<Summary>,
+    /// A*-Tripod on the same pairs.
+    pub astar_tripod: Option<Summary>,
+}
+
+/// The fields where A*-Free reaches a threshold: how the learned policy does there.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WhereAstarSolves {
+    /// A*-Free's ASR at least this.
+    pub threshold: f64,
+    /// Fields that reach it.
+    pub fields: usize,
+    /// The learned policy's mean ASR over them.
+    pub learned_asr: f64,
+    /// A*-Free's mean ASR over them.
+    pub astar_free_asr: f64,
+}
+
+/// What `hexgait eval --fields` writes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FieldsEval {
+    /// [`FIELDS_EVAL_VERSION`].
+    pub version: u32,
+    /// Method of the checkpoint.
+    pub method: String,
+    /// Checkpoint folder as given.
+    pub checkpoint: String,
+    /// The fields the policy trained on (`e3/150 seeds 1-64`, or one field).
+    pub trained_on: String,
+    /// Observation of the policy (`paper`, `local`, `sectors`).
+    pub observation: String,
+    /// Foothold rule of the game (`nearest`, `reachable`).
+    pub foothold: String,
+    /// Training episodes, updates and seconds behind the policy.
+    pub trained_episodes: u64,
+    /// Updates behind the policy.
+    pub trained_updates: u64,
+    /// Seconds behind the policy.
+    pub trained_secs: f64,
+    /// The fields evaluated on.
+    pub family: FieldFamily,
+    /// Pairs per field.
+    pub pairs: usize,
+    /// Seed of the pairs (the same on every field) and of the policy's draws.
+    pub pair_seed: u64,
+    /// The policy played.
+    pub policy: EvalPolicy,
+    /// The weights played.
+    pub weights: EvalWeights,
+    /// Candidate steps a step (1: the paper's game; more: refused draws cost no step, so AES and
+    /// AER are not comparable with the paper's).
+    pub candidates: usize,
+    /// No evaluated field shares a layout with a training field.
+    pub held_out: bool,
+    /// Every field.
+    pub fields: Vec<FieldResult>,
+    /// The learned policy over the fields.
+    pub learned: PlannerSpread,
+    /// A*-Free over the fields.
+    pub astar_free: Option<PlannerSpread>,
+    /// A*-Tripod over the fields.
+    pub astar_tripod: Option<PlannerSpread>,
+    /// The fields where A*-Free solves at least 95% of the pairs.
+    pub where_astar_free_95: Option<WhereAstarSolves>,
+    /// Wall time of the whole evaluation [s].
+    pub seconds: f64,
+}
+
+/// Options of a many-field evaluation.
+#[derive(Debug, Clone)]
+pub struct FieldsEvalArgs {
+    /// The fields.
+    pub family: FieldFamily,
+    /// Pairs per field.
+    pub pairs: usize,
+    /// Their seed.
+    pub pair_seed: u64,
+    /// The policy played.
+    pub policy: EvalPolicy,
+    /// Candidate steps a step.
+    pub candidates: usize,
+    /// Weights (`None`: the run's `train.eval_weights`).
+    pub weights: Option<EvalWeights>,
+    /// Run A*-Free and A*-Tripod on the same pairs.
+    pub astar: bool,
+    /// A line per field on stderr.
+    pub progress: bool,
+}
+
+/// What the policy of `meta` trained on, and whether `seed` is one of its layouts.
+fn trained_layouts(meta: &CheckpointMeta) -> (String, Box<dyn Fn(u64) -> bool + '_>) {
+    match &meta.family {
+        Some(f) => (f.label(), Box::new(move |s| f.holds_layout(s))),
+        None => {
+            let label = match meta.field.seed {
+                Some(s) => format!("{}/{} seed {s}", meta.field.env, meta.field.piles),
+                None => format!(
+                    "{}/{} (a field of its own)",
+                    meta.field.env, meta.field.piles
+                ),
+            };
+            (label, Box::new(move |s| meta.field.seed == Some(s)))
+        }
+    }
+}
+
+/// Evaluates the checkpoint in `dir` on every field of `a.family`, with A* beside it.
+pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
+    a.family.validate()?;
+    if a.pairs == 0 {
+        bail!("--pairs must be at least 1");
+    }
+    hexgait_agents::rollout::check_candidates(a.candidates, a.policy)?;
+    let t_all = Instant::now();
+    let l = load_checkpoint(dir, tch::Device::cuda_if_available())
+        .with_context(|| format!("loading checkpoint {}", dir.display()))?;
+    let weights = a.weights.unwrap_or(l.meta.agent.train.eval_weights);
+    let m = l.meta.method;
+    let model = &l.meta.model;
+    let (trained_on, trained) = trained_layouts(&l.meta);
+    let held_out = !a.family.seeds().any(&trained);
+    let free = model.build_tfm(GaitMode::Free)?;
+    let mut oracle = ThreadedTfm::new(model.build_tfm(m.gait())?, l.meta.agent.train.tfm_threads);
+    let mut fields = Vec::with_capacity(a.family.count);
+    for i in 0..a.family.count {
+        let (kind, seed) = a.family.member(i);
+        let t0 = Instant::now();
+        let terrain = Arc::new(
+            a.family
+                .generate(i, &model.terrain)
+                .with_context(|| format!("generating field {i} of {}", a.family.label()))?,
+        );
+        let starts = evaluation_pairs(&free, &terrain, &model.game, a.pairs, a.pair_seed)?;
+        let (learned, astar) = std::thread::scope(|s| -> Result<_> {
+            let astar = a.astar.then(|| {
+                let terrain: &Terrain = &terrain;
+                s.spawn(move || -> Result<(Summary, Summary)> {
+                    let f = crate::run_astar(
+                        model,
+                        terrain,
+                        GaitMode::Free,
+                        a.pairs,
+                        a.pair_seed,
+                        false,
+                    )?;
+                    let t = crate::run_astar(
+                        model,
+                        terrain,
+                        GaitMode::Tripod,
+                        a.pairs,
+                        a.pair_seed,
+                        false,
+                    )?;
+                    Ok((f.summary, t.summary))
+                })
+            });
+            let done = evaluate(
+                l.learner.policy_of(weights),
+                m,
+                model,
+                terrain.clone(),
+                &starts,
+                a.policy,
+                a.candidates,
+                a.pair_seed,
+                &mut oracle,
+            )?;
+            let records: Vec<EpisodeRecord> = done.iter().map(|e| e.record).collect();
+            let astar = match astar {
+                Some(h) => Some(
+                    h.join()
+                        .map_err(|_| anyhow::anyhow!("the A* thread panicked"))??,
+                ),
+                None => None,
+            };
+            Ok((Summary::of(&records), astar))
+        })?;
+        let r = FieldResult {
+            index: i,
+            env: kind.to_string(),
+            seed,
+            learned,
+            astar_free: astar.map(|x| x.0),
+            astar_tripod: astar.map(|x| x.1),
+        };
+        if a.progress {
+            let pct = |s: Option<Summary>| {
+                s.map_or("-".to_string(), |s| format!("{:.0}%", 100.0 * s.asr))
+            };
+            eprintln!(
+                "field {}/{} ({kind}, seed {seed}): {} {:.0}% | A*-Free {} | A*-Tripod {} ({:.0} s)",
+                i + 1,
+                a.family.count,
+                m.name(),
+                100.0 * r.learned.asr,
+                pct(r.astar_free),
+                pct(r.astar_tripod),
+                t0.elapsed().as_secs_f64()
+            );
+        }
+        fields.push(r);
+    }
+    Ok(summarise(
+        FieldsEval {
+            version: FIELDS_EVAL_VERSION,
+            method: m.name().into(),
+            checkpoint: dir.display().to_string(),
+            trained_on,
+            observation: model.game.observation.name().into(),
+            foothold: model.game.foothold.name().into(),
+            trained_episodes: l.meta.counters.episodes,
+            trained_updates: l.meta.counters.updates,
+            trained_secs: l.meta.counters.train_secs,
+            family: a.family.clone(),
+            pairs: a.pairs,
+            pair_seed: a.pair_seed,
+            policy: a.policy,
+            weights,
+            candidates: a.candidates,
+            held_out,
+            learned: EMPTY,
+            astar_free: None,
+            astar_tripod: None,
+            where_astar_free_95: None,
+            fields: Vec::new(),
+            seconds: 0.0,
+        },
+        fields,
+        t_all.elapsed().as_secs_f64(),
+    ))
+}
+
+const ZERO: Spread = Spread {
+    mean: 0.0,
+    std: 0.0,
+    min: 0.0,
+    max: 0.0,
+};
+
+const EMPTY: PlannerSpread = PlannerSpread {
+    asr: ZERO,
+    aes: ZERO,
+    aer: None,
+};
+
+/// Fills the spreads of `e` from `fields` (what the JSON's summaries derive from).
+pub fn summarise(mut e: FieldsEval, fields: Vec<FieldResult>, seconds: f64) -> FieldsEval {
+    e.learned = PlannerSpread::of(fields.iter().map(|f| &f.learned)).unwrap_or(EMPTY);
+    let frees: Vec<Summary> = fields.iter().filter_map(|f| f.astar_free).collect();
+    let tripods: Vec<Summary> = fields.iter().filter_map(|f| f.astar_tripod).collect();
+    e.astar_free = PlannerSpread::of(frees.iter());
+    e.astar_tripod = PlannerSpread::of(tripods.iter());
+    let solved: Vec<&FieldResult> = fields
+        .iter()
+        .filter(|f| f.astar_free.is_some_and(|s| s.asr >= 0.95))
+        .collect();
+    e.where_astar_free_95 = (frees.len() == fields.len() && !fields.is_empty()).then(|| {
+        let n = solved.len().max(1) as f64;
+        WhereAstarSolves {
+            threshold: 0.95,
+            fields: solved.len(),
+            learned_asr: solved.iter().map(|f| f.learned.asr).sum::<f64>() / n,
+            astar_free_asr: solved
+                .iter()
+                .filter_map(|f| f.astar_free.map(|s| s.asr))
+                .sum::<f64>()
+                / n,
+        }
+    });
+    e.fields = fields;
+    e.seconds = seconds;
+    e
+}
+
+/// The one-line summary of a many-field evaluation.
+pub fn fields_eval_line(e: &FieldsEval) -> String {
+    let pm = |s: &Spread| format!("{:.1}% ± {:.1}%", 100.0 * s.mean, 100.0 * s.std);
+    let mut line = format!(
+        "{} on {} ({} pairs each, pair seed {}{}): ASR {} (worst {:.0}%), AES {:.3}",
+        e.method,
+        e.family.label(),
+        e.pairs,
+        e.pair_seed,
+        if e.held_out {
+            ", held out"
+        } else {
+            ", NOT held out"
+        },
+        pm(&e.learned.asr),
+        100.0 * e.learned.asr.min,
+        e.learned.aes.mean,
+    );
+    if let Some(f) = &e.astar_free {
+        line += &format!("; A*-Free {}", pm(&f.asr));
+    }
+    if let Some(t) = &e.astar_tripod {
+        line += &format!("; A*-Tripod {}", pm(&t.asr));
+    }
+    if let Some(w) = &e.where_astar_free_95 {
+        line += &format!(
+            "; on the {} fields where A*-Free >= 95%: {:.1}%",
+            w.fields,
+            100.0 * w.learned_asr
+        );
+    }
+    line
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn spread_is_mean_and_sample_deviation() {
+        let s = Spread::of(&[0.9, 1.0, 0.8]).unwrap();
+        assert!((s.mean - 0.9).abs() < 1e-12);
+        assert!((s.std - 0.1).abs() < 1e-12);
+        assert_eq!((s.min, s.max), (0.8, 1.0));
+        assert_eq!(Spread::of(&[0.5]).unwrap().std, 0.0);
+        assert!(Spread::of(&[]).is_none());
+    }
+}

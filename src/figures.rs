@@ -1,0 +1,344 @@
+//! Figures in the docs come from committed JSON: generated blocks in Markdown files.
+//!
+//! A block names the JSON it shows and how:
+//!
+//! ```text
+//! <!-- figures: docs/results/general/eval-fields.json view=summary -->
+//! ...Markdown made from that file...
+//! <!-- /figures -->
+//! ```
+//!
+//! Paths are relative to the repository root. `hexgait report --docs FILE...` rewrites every
+//! block from its JSON ([`update`]); [`check`] says which blocks differ from what their JSON
+//! gives, so a test fails when a number in the README's Status or a results table no longer
+//! matches the artifact it cites. Views of a [`FieldsEval`] (`hexgait eval --fields`):
+//! - `summary`: each planner's ASR (mean ± standard deviation over the fields, the worst field)
+//!   and AES, and the learned policy where A*-Free solves at least 95%;
+//! - `fields`: one row a field.
+
+use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+
+use crate::fields_eval::{FieldsEval, PlannerSpread};
+
+const OPEN: &str = "<!-- figures:";
+const CLOSE: &str = "<!-- /figures -->";
+
+/// One generated block of a Markdown file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Block {
+    /// The JSON file, relative to the repository root.
+    pub source: String,
+    /// The view.
+    pub view: String,
+    /// Byte range of the block's body (between its two comment lines).
+    pub body: std::ops::Range<usize>,
+}
+
+/// The blocks of `text`, in order. An opening comment without its close, or a malformed one, is
+/// an error naming its line.
+pub fn blocks(text: &str) -> Result<Vec<Block>> {
+    let mut out = Vec::new();
+    let mut at = 0;
+    while let Some(i) = text[at..].find(OPEN) {
+        let start = at + i;
+        let line = text[..start].lines().count() + 1;
+        let end_of_open = text[start..]
+            .find("-->")
+            .map(|j| start + j + 3)
+            .with_context(|| format!("line {line}: an unclosed figures comment"))?;
+        let words: Vec<&str> = text[start + OPEN.len()..end_of_open - 3]
+            .split_whitespace()
+            .collect();
+        let (source, view) = match words.as_slice() {
+            [source] => (*source, "summary"),
+            [source, view] => match view.strip_prefix("view=") {
+                Some(v) => (*source, v),
+                None => bail!("line {line}: expected `view=NAME`, got {view:?}"),
+            },
+            _ => bail!("line {line}: a figures comment names one JSON file and an optional view"),
+        };
+        let body_start = end_of_open + text[end_of_open..].find('\n').map_or(0, |j| j + 1);
+        let close = text[body_start..]
+            .find(CLOSE)
+            .map(|j| body_start + j)
+            .with_context(|| format!("line {line}: the figures block has no {CLOSE}"))?;
+        out.push(Block {
+            source: source.to_string(),
+            view: view.to_string(),
+            body: body_start..close,
+        });
+        at = close + CLOSE.len();
+    }
+    Ok(out)
+}
+
+fn pct(x: f64) -> String {
+    format!("{:.1}%", 100.0 * x)
+}
+
+fn pm(s: &crate::fields_eval::Spread) -> String {
+    format!("{:.1}% ± {:.1}%", 100.0 * s.mean, 100.0 * s.std)
+}
+
+fn planner_row(name: &str, p: &PlannerSpread) -> String {
+    format!(
+        "| {name} | {} | {} | {:.3} ± {:.3} |\n",
+        pm(&p.asr),
+        pct(p.asr.min),
+        p.aes.mean,
+        p.aes.std
+    )
+}
+
+/// The Markdown a view of `e` gives.
+pub fn render_fields_eval(e: &FieldsEval, view: &str) -> Result<String> {
+    let tries = if e.candidates > 1 {
+        format!(
+            "{} candidate steps a step (refused draws cost no step: AES is not comparable with the paper's)",
+            e.candidates
+        )
+    } else {
+        "one try a step (the paper's game)".to_string()
+    };
+    let head = format!(
+        "{} trained on {} ({} updates, {:.0} min; observation `{}`, foothold `{}`), {} weights, {tries}; \
+         on {} {}, {} pairs each, pair seed {}:\n\n",
+        e.method,
+        e.trained_on,
+        e.trained_updates,
+        e.trained_secs / 60.0,
+        e.observation,
+        e.foothold,
+        e.weights.name(),
+        e.family.label(),
+        if e.held_out {
+            "(held out: layouts the policy never saw)"
+        } else {
+            "(NOT held out: the policy trained on some of these layouts)"
+        },
+        e.pairs,
+        e.pair_seed,
+    );
+    match view {
+        "summary" => {
+            let mut s = head;
+            s += "| planner | ASR (mean ± sd over fields) | worst field | AES |\n|---|---|---|---|\n";
+            s += &planner_row(&e.method, &e.learned);
+            if let Some(f) = &e.astar_free {
+                s += &planner_row("A*-Free", f);
+            }
+            if let Some(t) = &e.astar_tripod {
+                s += &planner_row("A*-Tripod", t);
+            }
+            if let Some(w) = &e.where_astar_free_95 {
+                s += &format!(
+                    "\nOn the {} of {} fields where A*-Free solves at least 95% of the pairs: {} {}, A*-Free {}.\n",
+                    w.fields,
+                    e.fields.len(),
+                    e.method,
+                    pct(w.learned_asr),
+                    pct(w.astar_free_asr)
+                );
+            }
+            Ok(s)
+        }
+        "fields" => {
+            let mut s = head;
+            s += "| field | seed | learned ASR | AES | A*-Free ASR | A*-Tripod ASR |\n|---|---|---|---|---|---|\n";
+            let opt =
+                |x: Option<hexgait_core::metrics::Summary>| x.map_or("-".into(), |x| pct(x.asr));
+            for f in &e.fields {
+                s += &format!(
+                    "| {} {} | {} | {} | {:.3} | {} | {} |\n",
+                    f.env,
+                    f.index,
+                    f.seed,
+                    pct(f.learned.asr),
+                    f.learned.aes,
+                    opt(f.astar_free),
+                    opt(f.astar_tripod)
+                );
+            }
+            Ok(s)
+        }
+        other => bail!("unknown view {other:?} of a many-field evaluation: summary or fields"),
+    }
+}
+
+/// The body a block gives from its JSON under `root`.
+pub fn render(root: &Path, b: &Block) -> Result<String> {
+    let path = root.join(&b.source);
+    let e: FieldsEval = crate::report::read_json(&path)?;
+    render_fields_eval(&e, &b.view).with_context(|| format!("rendering {}", b.source))
+}
+
+/// `text` with every block's body made anew from its JSON under `root`.
+pub fn regenerate(root: &Path, text: &str) -> Result<String> {
+    let mut out = String::with_capacity(text.len());
+    let mut at = 0;
+    for b in blocks(text)? {
+        out.push_str(&text[at..b.body.start]);
+        out.push_str(&render(root, &b)?);
+        at = b.body.end;
+    }
+    out.push_str(&text[at..]);
+    Ok(out)
+}
+
+/// The blocks of `file` whose body differs from what their JSON gives, as `FILE: SOURCE (view)`;
+/// empty when every figure matches.
+pub fn check(root: &Path, file: &Path) -> Result<Vec<String>> {
+    let text =
+        std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+    let mut stale = Vec::new();
+    for b in blocks(&text)? {
+        if text[b.body.clone()] != render(root, &b)? {
+            stale.push(format!(
+                "{}: {} (view {})",
+                file.display(),
+                b.source,
+                b.view
+            ));
+        }
+    }
+    Ok(stale)
+}
+
+/// Rewrites every block of `file` from its JSON under `root`; returns how many blocks it holds.
+pub fn update(root: &Path, file: &Path) -> Result<usize> {
+    let text =
+        std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+    let n = blocks(&text)?.len();
+    let new = regenerate(root, &text)?;
+    if new != text {
+        crate::write_atomic(file, new.as_bytes())?;
+    }
+    Ok(n)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn blocks_are_found_with_their_source_view_and_body() {
+        let text = "a\n<!-- figures: x.json view=fields -->\nold\n<!-- /figures -->\nb\n<!-- figures: y.json -->\n<!-- /figures -->\n";
+        let bs = blocks(text).unwrap();
+        assert_eq!(bs.len(), 2);
+        assert_eq!(
+            (bs[0].source.as_str(), bs[0].view.as_str()),
+            ("x.json", "fields")
+        );
+        assert_eq!(&text[bs[0].body.clone()], "old\n");
+        assert_eq!(
+            (bs[1].source.as_str(), bs[1].view.as_str()),
+            ("y.json", "summary")
+        );
+        assert_eq!(&text[bs[1].body.clone()], "");
+        assert!(blocks("<!-- figures: x.json -->\nno end\n").is_err());
+        assert!(blocks("<!-- figures: x.json fields -->\n<!-- /figures -->").is_err());
+    }
+
+    fn sample() -> FieldsEval {
+        use crate::fields_eval::{summarise, FieldResult, FIELDS_EVAL_VERSION};
+        use hexgait_core::metrics::Summary;
+        let s = |asr: f64| Summary {
+            aer: None,
+            aes: 0.05,
+            asr,
+            episodes: 10,
+        };
+        let fields = (0..3)
+            .map(|i| FieldResult {
+                index: i,
+                env: "e3".into(),
+                seed: 30_001 + i as u64,
+                learned: Summary {
+                    aer: Some(1.0),
+                    ..s(0.8 + 0.1 * i as f64)
+                },
+                astar_free: Some(s(0.9 + 0.05 * i as f64)),
+                astar_tripod: Some(s(0.5)),
+            })
+            .collect();
+        let blank = FieldsEval {
+            version: FIELDS_EVAL_VERSION,
+            method: "hybrid-masac".into(),
+            checkpoint: "run".into(),
+            trained_on: "e3/150 seeds 1-1000".into(),
+            observation: "local".into(),
+            foothold: "reachable".into(),
+            trained_episodes: 1,
+            trained_updates: 2,
+            trained_secs: 60.0,
+            family: hexgait_core::terrain::FieldFamily::of_kind(
+                hexgait_core::terrain::EnvKind::E3,
+                150,
+                30_001,
+                3,
+            ),
+            pairs: 10,
+            pair_seed: 21,
+            policy: hexgait_agents::rollout::EvalPolicy::Stochastic,
+            weights: hexgait_agents::rollout::EvalWeights::SlowAveraged,
+            candidates: 1,
+            held_out: true,
+            fields: Vec::new(),
+            learned: crate::fields_eval::PlannerSpread {
+                asr: crate::fields_eval::Spread::of(&[0.0]).unwrap(),
+                aes: crate::fields_eval::Spread::of(&[0.0]).unwrap(),
+                aer: None,
+            },
+            astar_free: None,
+            astar_tripod: None,
+            where_astar_free_95: None,
+            seconds: 0.0,
+        };
+        summarise(blank, fields, 1.0)
+    }
+
+    #[test]
+    fn a_number_changed_by_hand_is_caught_and_regenerating_restores_it() {
+        let dir = std::env::temp_dir().join(format!("hexgait-figures-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(
+            dir.join("e.json"),
+            serde_json::to_string(&sample()).unwrap(),
+        )
+        .unwrap();
+        let doc = dir.join("doc.md");
+        std::fs::write(
+            &doc,
+            "# x\n<!-- figures: e.json -->\n<!-- /figures -->\nafter\n<!-- figures: e.json view=fields -->\n<!-- /figures -->\n",
+        )
+        .unwrap();
+        assert_eq!(
+            check(&dir, &doc).unwrap().len(),
+            2,
+            "empty blocks are stale"
+        );
+        assert_eq!(update(&dir, &doc).unwrap(), 2);
+        assert!(check(&dir, &doc).unwrap().is_empty());
+        let text = std::fs::read_to_string(&doc).unwrap();
+        // The learned mean over the three fields, 80/90/100%: 90.0% ± 10.0%.
+        assert!(
+            text.contains("| hybrid-masac | 90.0% ± 10.0% | 80.0% |"),
+            "{text}"
+        );
+        assert!(
+            text.contains("On the 2 of 3 fields where A*-Free solves at least 95%"),
+            "{text}"
+        );
+        assert!(
+            text.contains("| e3 2 | 30003 | 100.0% | 0.050 | 100.0% | 50.0% |"),
+            "{text}"
+        );
+        std::fs::write(&doc, text.replace("90.0% ± 10.0%", "91.0% ± 10.0%")).unwrap();
+        let stale = check(&dir, &doc).unwrap();
+        assert_eq!(stale.len(), 1, "{stale:?}");
+        assert!(stale[0].contains("e.json (view summary)"), "{stale:?}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
