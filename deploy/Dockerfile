@@ -9,8 +9,9 @@
 #       registry can be pulled from (BASE_IMAGE is then a locally made Debian bookworm)
 #
 # The last stage holds the stripped binary, the libtorch libraries it links (libtorch_cpu,
-# libc10, libgomp and the two small CUDA runtime libraries the PyPI build names) and nothing
-# else; it runs as the non-root user hexgait (10001). Size: deploy/README.md.
+# libc10, libgomp and the two small CUDA runtime libraries the PyPI build names), the default
+# policy (policies/default) and nothing else; it runs as the non-root user hexgait (10001).
+# Size: deploy/README.md.
 ARG RUST_IMAGE=docker.io/library/rust:1.95-bookworm
 ARG BASE_IMAGE=docker.io/library/debian:bookworm-slim
 ARG BINARY=compiled
@@ -36,6 +37,10 @@ RUN groupadd --gid 10001 hexgait \
 COPY --from=binary /out/bin/hexgait /usr/local/bin/hexgait
 COPY --from=binary /out/lib/ /usr/local/lib/hexgait/
 ENV LD_LIBRARY_PATH=/usr/local/lib/hexgait
+# The committed general policy (policies/default: `hexgait export`), what `hexgait serve` and
+# `hexgait plan` use when no --checkpoint is given.
+COPY policies/default/ /usr/local/share/hexgait/policy/
+ENV HEXGAIT_POLICY=/usr/local/share/hexgait/policy
 # glibc's allocator keeps freed tensor memory (fewer page faults per update; docs/decisions.md).
 ENV MALLOC_MMAP_THRESHOLD_=33554432 MALLOC_TRIM_THRESHOLD_=268435456
 USER 10001:10001

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Interleaved A/B of learner bench binaries: runs each binary's `METHOD/update_batch_1024` in
 # turn, ROUNDS times, and prints one criterion median per run. This host's speed moves by
-# 10-25% between sittings (docs/results/benchmarks.md), so only the binaries of one round
+# 10-25% between sittings (docs/history/benchmarks.md), so only the binaries of one round
 # compare. Build each side with `cargo bench -p hexgait-agents --bench learner --no-run` and copy
 # the binary it names (target/release/deps/learner-*) somewhere before building the other.
 #

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The recorded runs behind docs/results/learning.md, after `./scripts/run.sh` has written out/
+# The recorded runs behind docs/history/learning.md, after `./scripts/run.sh` has written out/
 # (Hybrid-MASAC, E3, 150 piles, seed 1, 30 minutes, and the A* baselines). Each command is one
 # line of docs/results/commands.txt. Budgets are minutes of this 2-core machine.
 # Usage: ./scripts/recorded-runs.sh [RUNS_DIR]   (default: results/, which git ignores)
@@ -30,4 +30,4 @@ done
 # 300 piles (15 minutes).
 log $h train --method hybrid-masac --env e1 --piles 300 --seed 1 --minutes 20 --out "$runs/hybrid-masac-e1-300-s1"
 log $h train --method hybrid-masac --env e3 --piles 300 --seed 1 --minutes 15 --out "$runs/hybrid-masac-e3-300-s1"
-log $h report --runs out --runs "$runs" --astar out/astar.json --out docs/results/learning/report.md --commands "$runs/commands.txt"
+log $h report --runs out --runs "$runs" --astar out/astar.json --out docs/history/learning/report.md --commands "$runs/commands.txt"

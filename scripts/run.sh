@@ -5,7 +5,7 @@
 # (seeds 30001-30020, pair seed 21, docs/results/protocol.md) beside A*-Free and A*-Tripod, through the
 # service (learner + 1 actor as processes; `--actors 0`: in one process), with `--obs local` (the
 # legs also see the piles nearest each foot: the mode with the best recorded figures at home and
-# on unseen fields, docs/results/learning.md; `--obs paper` for eq. 12 alone) and
+# on unseen fields, docs/history/learning.md; `--obs paper` for eq. 12 alone) and
 # `--foothold reachable` (a swing foot lands on the nearest pile inside its workspace, beyond the
 # paper: the rule that reaches the E3/150 headline with one try a step; `--foothold nearest` for
 # the paper's rule), evaluated on

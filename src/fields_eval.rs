@@ -99,6 +99,11 @@ pub struct FieldResult {
     pub astar_free: Option<Summary>,
     /// A*-Tripod on the same pairs.
     pub astar_tripod: Option<Summary>,
+    /// With candidate steps and A*: what `Plan`'s `method: auto` gives on the pairs, the
+    /// learned plan where it reaches the target, else A*-Free's where that does, else the
+    /// learned one.
+    #[serde(default)]
+    pub auto: Option<Summary>,
 }
 
 /// The fields where A*-Free reaches a threshold: how the learned policy does there.
@@ -158,6 +163,9 @@ pub struct FieldsEval {
     pub astar_free: Option<PlannerSpread>,
     /// A*-Tripod over the fields.
     pub astar_tripod: Option<PlannerSpread>,
+    /// `auto` over the fields (with candidate steps and A* only).
+    #[serde(default)]
+    pub auto: Option<PlannerSpread>,
     /// The fields where A*-Free solves at least 95% of the pairs.
     pub where_astar_free_95: Option<WhereAstarSolves>,
     /// Wall time of the whole evaluation [s].
@@ -232,7 +240,7 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
         let (learned, astar) = std::thread::scope(|s| -> Result<_> {
             let astar = a.astar.then(|| {
                 let terrain: &Terrain = &terrain;
-                s.spawn(move || -> Result<(Summary, Summary)> {
+                s.spawn(move || -> Result<(crate::AstarReport, Summary)> {
                     let f = crate::run_astar(
                         model,
                         terrain,
@@ -249,7 +257,7 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
                         a.pair_seed,
                         false,
                     )?;
-                    Ok((f.summary, t.summary))
+                    Ok((f, t.summary))
                 })
             });
             let done = evaluate(
@@ -271,15 +279,22 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
                 ),
                 None => None,
             };
-            Ok((Summary::of(&records), astar))
+            Ok((records, astar))
         })?;
+        let auto = match &astar {
+            Some((free, _)) if a.candidates > 1 => {
+                Some(Summary::of(&auto_records(&learned, &free.results)?))
+            }
+            _ => None,
+        };
         let r = FieldResult {
             index: i,
             env: kind.to_string(),
             seed,
-            learned,
-            astar_free: astar.map(|x| x.0),
-            astar_tripod: astar.map(|x| x.1),
+            learned: Summary::of(&learned),
+            astar_free: astar.as_ref().map(|x| x.0.summary),
+            astar_tripod: astar.as_ref().map(|x| x.1),
+            auto,
         };
         if a.progress {
             let pct = |s: Option<Summary>| {
@@ -319,6 +334,7 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
             learned: EMPTY,
             astar_free: None,
             astar_tripod: None,
+            auto: None,
             where_astar_free_95: None,
             fields: Vec::new(),
             seconds: 0.0,
@@ -326,6 +342,37 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
         fields,
         t_all.elapsed().as_secs_f64(),
     ))
+}
+
+/// `auto` on each pair: the learned record where it reached the target, else A*-Free's where
+/// that did, else the learned one (the planner's `method: auto`, pair for pair).
+pub fn auto_records(
+    learned: &[EpisodeRecord],
+    free: &[hexgait_core::astar::PairResult],
+) -> Result<Vec<EpisodeRecord>> {
+    if learned.len() != free.len() {
+        bail!(
+            "{} learned pairs against {} of A*-Free",
+            learned.len(),
+            free.len()
+        );
+    }
+    Ok(learned
+        .iter()
+        .zip(free)
+        .map(|(l, f)| {
+            if l.success || !f.success {
+                *l
+            } else {
+                EpisodeRecord {
+                    steps: f.steps,
+                    distance_mm: f.distance_mm,
+                    total_reward: None,
+                    success: true,
+                }
+            }
+        })
+        .collect())
 }
 
 const ZERO: Spread = Spread {
@@ -348,6 +395,8 @@ pub fn summarise(mut e: FieldsEval, fields: Vec<FieldResult>, seconds: f64) -> F
     let tripods: Vec<Summary> = fields.iter().filter_map(|f| f.astar_tripod).collect();
     e.astar_free = PlannerSpread::of(frees.iter());
     e.astar_tripod = PlannerSpread::of(tripods.iter());
+    let autos: Vec<Summary> = fields.iter().filter_map(|f| f.auto).collect();
+    e.auto = PlannerSpread::of(autos.iter());
     let solved: Vec<&FieldResult> = fields
         .iter()
         .filter(|f| f.astar_free.is_some_and(|s| s.asr >= 0.95))
@@ -393,6 +442,9 @@ pub fn fields_eval_line(e: &FieldsEval) -> String {
     }
     if let Some(t) = &e.astar_tripod {
         line += &format!("; A*-Tripod {}", pm(&t.asr));
+    }
+    if let Some(t) = &e.auto {
+        line += &format!("; auto {}", pm(&t.asr));
     }
     if let Some(w) = &e.where_astar_free_95 {
         line += &format!(

@@ -36,13 +36,38 @@ pub struct Block {
     pub body: std::ops::Range<usize>,
 }
 
-/// The blocks of `text`, in order. An opening comment without its close, or a malformed one, is
-/// an error naming its line.
+/// The byte ranges of `text` inside fenced code blocks (between two lines opening with three
+/// backticks): a figures comment there is an example, not a block.
+fn fenced(text: &str) -> Vec<std::ops::Range<usize>> {
+    let mut out = Vec::new();
+    let (mut at, mut open) = (0, None);
+    for line in text.split_inclusive('\n') {
+        if line.trim_start().starts_with("```") {
+            match open.take() {
+                Some(from) => out.push(from..at),
+                None => open = Some(at + line.len()),
+            }
+        }
+        at += line.len();
+    }
+    if let Some(from) = open {
+        out.push(from..text.len());
+    }
+    out
+}
+
+/// The blocks of `text`, in order (none inside fenced code). An opening comment without its
+/// close, or a malformed one, is an error naming its line.
 pub fn blocks(text: &str) -> Result<Vec<Block>> {
     let mut out = Vec::new();
     let mut at = 0;
+    let code = fenced(text);
     while let Some(i) = text[at..].find(OPEN) {
         let start = at + i;
+        if code.iter().any(|r| r.contains(&start)) {
+            at = start + OPEN.len();
+            continue;
+        }
         let line = text[..start].lines().count() + 1;
         let end_of_open = text[start..]
             .find("-->")
@@ -92,6 +117,74 @@ fn planner_row(name: &str, p: &PlannerSpread) -> String {
     )
 }
 
+/// Of the fields with an `auto` figure, how many it solves at least as many pairs of as both the
+/// policy and A*-Free (issue 31's target for `auto`), and how many there are.
+pub fn auto_at_least_both(e: &FieldsEval) -> (usize, usize) {
+    let with: Vec<_> = e.fields.iter().filter(|f| f.auto.is_some()).collect();
+    let at_least = with
+        .iter()
+        .filter(|f| {
+            let auto = f.auto.map_or(0.0, |a| a.asr);
+            let free = f.astar_free.map_or(0.0, |a| a.asr);
+            auto + 1e-12 >= f.learned.asr.max(free)
+        })
+        .count();
+    (at_least, with.len())
+}
+
+fn verdict(reached: bool) -> &'static str {
+    if reached {
+        "**reached**"
+    } else {
+        "**missed**"
+    }
+}
+
+/// Issue 31's targets for a general E3/150 policy on held-out fields, against what `e` measured:
+/// with one try a step, the mean ASR at least A*-Free's and at least 96% over the fields where
+/// A*-Free solves 95%; with candidate steps, 99% there; `auto` at or above both the policy and
+/// A*-Free on every field.
+fn render_targets(e: &FieldsEval) -> String {
+    let mut s = format!(
+        "Targets for {} {} ({}):\n\n| target | measured | |\n|---|---|---|\n",
+        e.method,
+        if e.candidates > 1 {
+            format!("with {} candidate steps", e.candidates)
+        } else {
+            "with one try a step".to_string()
+        },
+        e.family.label()
+    );
+    if e.candidates <= 1 {
+        if let Some(f) = &e.astar_free {
+            s += &format!(
+                "| mean ASR over the fields at least A*-Free's | {} against {} | {} |\n",
+                pct(e.learned.asr.mean),
+                pct(f.asr.mean),
+                verdict(e.learned.asr.mean + 1e-12 >= f.asr.mean)
+            );
+        }
+    }
+    let want = if e.candidates > 1 { 0.99 } else { 0.96 };
+    if let Some(w) = &e.where_astar_free_95 {
+        s += &format!(
+            "| at least {} mean over the {} fields where A*-Free solves 95% | {} | {} |\n",
+            pct(want),
+            w.fields,
+            pct(w.learned_asr),
+            verdict(w.learned_asr + 1e-12 >= want)
+        );
+    }
+    if e.auto.is_some() {
+        let (at_least, of) = auto_at_least_both(e);
+        s += &format!(
+            "| `auto` at or above both the policy and A*-Free on every field | {at_least} of {of} fields | {} |\n",
+            verdict(at_least == of)
+        );
+    }
+    s
+}
+
 /// The Markdown a view of `e` gives.
 pub fn render_fields_eval(e: &FieldsEval, view: &str) -> Result<String> {
     let tries = if e.candidates > 1 {
@@ -132,6 +225,15 @@ pub fn render_fields_eval(e: &FieldsEval, view: &str) -> Result<String> {
             if let Some(t) = &e.astar_tripod {
                 s += &planner_row("A*-Tripod", t);
             }
+            if let Some(t) = &e.auto {
+                s += &planner_row("auto (the policy, then A*-Free)", t);
+            }
+            if e.auto.is_some() {
+                let (at_least, of) = auto_at_least_both(e);
+                s += &format!(
+                    "\n`auto` solves at least as many pairs as both the policy and A*-Free on {at_least} of {of} fields.\n"
+                );
+            }
             if let Some(w) = &e.where_astar_free_95 {
                 s += &format!(
                     "\nOn the {} of {} fields where A*-Free solves at least 95% of the pairs: {} {}, A*-Free {}.\n",
@@ -146,24 +248,28 @@ pub fn render_fields_eval(e: &FieldsEval, view: &str) -> Result<String> {
         }
         "fields" => {
             let mut s = head;
-            s += "| field | seed | learned ASR | AES | A*-Free ASR | A*-Tripod ASR |\n|---|---|---|---|---|---|\n";
+            s += "| field | seed | learned ASR | AES | A*-Free ASR | A*-Tripod ASR | auto ASR |\n|---|---|---|---|---|---|---|\n";
             let opt =
                 |x: Option<hexgait_core::metrics::Summary>| x.map_or("-".into(), |x| pct(x.asr));
             for f in &e.fields {
                 s += &format!(
-                    "| {} {} | {} | {} | {:.3} | {} | {} |\n",
+                    "| {} {} | {} | {} | {:.3} | {} | {} | {} |\n",
                     f.env,
                     f.index,
                     f.seed,
                     pct(f.learned.asr),
                     f.learned.aes,
                     opt(f.astar_free),
-                    opt(f.astar_tripod)
+                    opt(f.astar_tripod),
+                    opt(f.auto)
                 );
             }
             Ok(s)
         }
-        other => bail!("unknown view {other:?} of a many-field evaluation: summary or fields"),
+        "targets" => Ok(render_targets(e)),
+        other => {
+            bail!("unknown view {other:?} of a many-field evaluation: summary, fields or targets")
+        }
     }
 }
 
@@ -238,6 +344,11 @@ mod tests {
         );
         assert_eq!(&text[bs[1].body.clone()], "");
         assert!(blocks("<!-- figures: x.json -->\nno end\n").is_err());
+        // An example in fenced code is not a block.
+        let fence = "```text\n<!-- figures: x.json -->\n<!-- /figures -->\n```\n<!-- figures: y.json -->\n<!-- /figures -->\n";
+        let bs = blocks(fence).unwrap();
+        assert_eq!(bs.len(), 1);
+        assert_eq!(bs[0].source, "y.json");
         assert!(blocks("<!-- figures: x.json fields -->\n<!-- /figures -->").is_err());
     }
 
@@ -261,6 +372,7 @@ mod tests {
                 },
                 astar_free: Some(s(0.9 + 0.05 * i as f64)),
                 astar_tripod: Some(s(0.5)),
+                auto: None,
             })
             .collect();
         let blank = FieldsEval {
@@ -293,6 +405,7 @@ mod tests {
             },
             astar_free: None,
             astar_tripod: None,
+            auto: None,
             where_astar_free_95: None,
             seconds: 0.0,
         };
@@ -332,7 +445,7 @@ mod tests {
             "{text}"
         );
         assert!(
-            text.contains("| e3 2 | 30003 | 100.0% | 0.050 | 100.0% | 50.0% |"),
+            text.contains("| e3 2 | 30003 | 100.0% | 0.050 | 100.0% | 50.0% | - |"),
             "{text}"
         );
         std::fs::write(&doc, text.replace("90.0% ± 10.0%", "91.0% ± 10.0%")).unwrap();
@@ -340,5 +453,42 @@ mod tests {
         assert_eq!(stale.len(), 1, "{stale:?}");
         assert!(stale[0].contains("e.json (view summary)"), "{stale:?}");
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn auto_counts_only_the_fields_where_it_matches_both_the_policy_and_a_star_free() {
+        use hexgait_core::metrics::Summary;
+        let mut e = sample();
+        // Learned 80/90/100%, A*-Free 90/95/100%: auto 90% ties the best, 94% falls short of
+        // A*-Free's 95%, 100% ties both.
+        for (f, a) in e.fields.iter_mut().zip([0.9, 0.94, 1.0]) {
+            f.auto = Some(Summary {
+                asr: a,
+                ..f.learned
+            });
+        }
+        assert_eq!(auto_at_least_both(&e), (2, 3));
+        e.fields[2].auto = None;
+        assert_eq!(auto_at_least_both(&e), (1, 2));
+    }
+
+    #[test]
+    fn the_targets_view_says_reached_or_missed_from_the_figures() {
+        // Learned 90% mean against A*-Free's 95%: missed; on the two fields where A*-Free
+        // reaches 95% the policy has 95%: short of 96%, missed.
+        let e = sample();
+        let t = render_fields_eval(&e, "targets").unwrap();
+        assert!(
+            t.contains("| mean ASR over the fields at least A*-Free's | 90.0% against 95.0% | **missed** |"),
+            "{t}"
+        );
+        assert!(
+            t.contains("| at least 96.0% mean over the 2 fields where A*-Free solves 95% | 95.0% | **missed** |"),
+            "{t}"
+        );
+        let mut better = sample();
+        better.learned.asr.mean = 0.95;
+        let t = render_fields_eval(&better, "targets").unwrap();
+        assert!(t.contains("95.0% against 95.0% | **reached** |"), "{t}");
     }
 }

@@ -391,6 +391,24 @@ pub const FIELDS_EVAL_FILE: &str = "eval-fields.json";
 /// Prefix of the main job's held-out evaluation with candidate steps.
 pub const FIELDS_CANDIDATES_PREFIX: &str = "eval-fields-candidates-";
 
+/// The policy `hexgait serve` plans with when no `--checkpoint` is given: `$HEXGAIT_POLICY`,
+/// else `policies/default/` of the source tree this binary was built from (a policy export,
+/// committed: the best general policy trained so far, `policies/README.md`). A missing folder is
+/// an error that says what to pass instead.
+pub fn default_policy_dir() -> Result<PathBuf> {
+    let dir = match std::env::var_os("HEXGAIT_POLICY") {
+        Some(p) => PathBuf::from(p),
+        None => Path::new(env!("CARGO_MANIFEST_DIR")).join("policies/default"),
+    };
+    if !hexgait_agents::export::is_export(&dir) {
+        bail!(
+            "no --checkpoint given, and the default policy {} holds no policy.json: pass --checkpoint DIR (a run folder or a `hexgait export` folder), or set HEXGAIT_POLICY",
+            dir.display()
+        );
+    }
+    Ok(dir)
+}
+
 /// How `hexgait run --actors N` trains: through the service (`hexgait up`).
 #[derive(Debug, Clone)]
 pub struct MainJobService {

@@ -288,7 +288,7 @@ enum Command {
         runs: Vec<PathBuf>,
         /// Instead of a report: rewrite the generated figure blocks of these Markdown files
         /// (`<!-- figures: JSON view=V -->`, docs/cli.md) from the JSON each names.
-        #[arg(long, value_name = "FILE", conflicts_with = "runs")]
+        #[arg(long, value_name = "FILE", num_args = 1.., conflicts_with = "runs")]
         docs: Vec<PathBuf>,
         /// With --docs: change nothing, list the blocks that differ from their JSON, and fail
         /// if any does.
@@ -309,6 +309,20 @@ enum Command {
     },
     /// Print every learner and schedule parameter (Table 4 and our choices) as JSON.
     AgentConfig,
+    /// Write a checkpoint's policy alone (no critics, temperatures or optimiser state), with the
+    /// game it plays, into a folder `hexgait serve --checkpoint` takes (docs/cli.md).
+    Export {
+        /// Run folder written by `hexgait train` (or the service).
+        #[arg(long, value_name = "DIR")]
+        checkpoint: PathBuf,
+        /// Weights to keep: current, averaged or slow-averaged. Default: the run's
+        /// `train.eval_weights`.
+        #[arg(long, value_parser = parse_weights)]
+        weights: Option<EvalWeights>,
+        /// The folder to write (`policy.json`, `policy.ot`).
+        #[arg(long, value_name = "DIR")]
+        out: PathBuf,
+    },
     /// The main job on one machine: train Hybrid-MASAC on the default field (E3, 150 piles), evaluate
     /// it and both A* baselines, write the report. Rerunning continues or reuses what is there.
     Run {
@@ -518,9 +532,11 @@ enum Command {
     TfmWorker(hexgait_tfm_worker::cli::WorkerArgs),
     /// Serve a checkpoint's policy over gRPC: the Planner service, health checking, reflection.
     Serve {
-        /// Run folder written by `hexgait train`.
+        /// Run folder written by `hexgait train`, or a policy export (`hexgait export`).
+        /// Default: the committed general policy, `policies/default/` of the source tree this
+        /// binary was built from (or $HEXGAIT_POLICY).
         #[arg(long, value_name = "DIR")]
-        checkpoint: PathBuf,
+        checkpoint: Option<PathBuf>,
         /// Address to listen on (port 0: a free port, printed on the first line).
         #[arg(long, default_value = "127.0.0.1:50051")]
         listen: std::net::SocketAddr,
@@ -597,9 +613,15 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         policy_seed: u64,
         /// Candidate steps drawn per step, the first the TFM accepts played (1 to 64, with the
-        /// stochastic policy). Default 1, the paper's game (docs/decisions.md).
+        /// stochastic policy). Default 1, the paper's game (docs/decisions.md); 4 with
+        /// `--method auto`.
         #[arg(long)]
         candidates: Option<u32>,
+        /// Planner: learned (the served policy, the default), astar-free, astar-tripod, or auto
+        /// (the policy with candidate steps, then A*-Free where it does not reach the target).
+        /// The reply names the planner that produced the plan.
+        #[arg(long, default_value = "learned", value_parser = ["learned", "astar-free", "astar-tripod", "auto"])]
+        method: String,
         /// Bearer token, when the server requires one (or set HEXGAIT_TOKEN).
         #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
         token: Option<String>,
@@ -855,6 +877,36 @@ fn main() -> Result<()> {
             hexgait::report::write_report(&found, &astar, &out, &cmds)?;
             println!("{} runs; report: {}", found.len(), out.display());
         }
+        Command::Export {
+            checkpoint,
+            weights,
+            out,
+        } => {
+            let weights = match weights {
+                Some(w) => w,
+                None => {
+                    hexgait_agents::train::read_checkpoint_meta(&checkpoint)
+                        .with_context(|| format!("loading checkpoint {}", checkpoint.display()))?
+                        .agent
+                        .train
+                        .eval_weights
+                }
+            };
+            let e = hexgait_agents::export::export_policy(&checkpoint, weights, &out)
+                .with_context(|| format!("exporting {}", checkpoint.display()))?;
+            let bytes = std::fs::metadata(out.join(&e.tensors))
+                .map(|m| m.len())
+                .unwrap_or(0);
+            println!(
+                "{}: {} policy ({} weights, trained on {}, {} updates), {:.0} KiB",
+                out.display(),
+                e.method,
+                e.weights.name(),
+                e.trained_on,
+                e.counters.updates,
+                bytes as f64 / 1024.0
+            );
+        }
         Command::AgentConfig => println!(
             "{}",
             serde_json::to_string_pretty(&hexgait_agents::train::AgentConfig::default())?
@@ -953,6 +1005,10 @@ fn main() -> Result<()> {
             }
             let running =
                 max_running_plans.unwrap_or_else(hexgait_learner::planner::default_running_plans);
+            let checkpoint = match checkpoint {
+                Some(c) => c,
+                None => hexgait::default_policy_dir()?,
+            };
             hexgait::service::serve(
                 &checkpoint,
                 listen,
@@ -1114,6 +1170,7 @@ fn main() -> Result<()> {
             policy,
             policy_seed,
             candidates,
+            method,
             token,
             json,
             svg,
@@ -1130,6 +1187,7 @@ fn main() -> Result<()> {
                 policy,
                 policy_seed,
                 candidates,
+                method,
                 token,
                 json,
                 svg,

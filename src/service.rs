@@ -134,8 +134,10 @@ pub struct PlanArgs {
     pub policy: String,
     /// Seed of the draws.
     pub policy_seed: u64,
-    /// Candidate steps per step (`None`: the server's default, 1).
+    /// Candidate steps per step (`None`: the server's default, 1; 4 for `auto`).
     pub candidates: Option<u32>,
+    /// `learned`, `astar-free`, `astar-tripod` or `auto`.
+    pub method: String,
     /// Bearer token.
     pub token: Option<String>,
     /// Print JSON.
@@ -201,6 +203,7 @@ pub fn plan(cfg: &ModelConfig, a: &PlanArgs) -> Result<()> {
         policy: a.policy.clone(),
         policy_seed: a.policy_seed,
         candidates: a.candidates,
+        method: a.method.clone(),
         ..Default::default()
     };
     let terrain = field(cfg, &a.field)?;

@@ -182,6 +182,144 @@ fn a_plan_with_candidate_steps_passes_the_tfm_from_outside_and_accepts_a_larger_
 }
 
 #[test]
+fn a_star_plans_pass_the_tfm_from_outside_and_name_their_planner() {
+    let server = Server::start(None);
+    let ask = |method: &str| {
+        plan(
+            &server.addr,
+            pb::PlanRequest {
+                method: method.into(),
+                ..good_request()
+            },
+        )
+    };
+    let free = ask("astar-free");
+    assert_eq!(free.method, "astar-free");
+    assert!(
+        free.success,
+        "A*-Free crosses E1/300 from (0.3, 0.3) to (0.8, 0.8)"
+    );
+    assert_eq!(free.steps.len() as u32, free.steps_tried);
+    every_step_passes_the_tfm_from_outside(&free);
+    let tripod = ask("astar-tripod");
+    assert_eq!(tripod.method, "astar-tripod");
+    // A tripod plan alternates the two tripods: three legs swing in every step.
+    for s in &tripod.steps {
+        let swing = s
+            .phases
+            .iter()
+            .filter(|p| **p == pb::Phase::Swing as i32)
+            .count();
+        assert_eq!(swing, 3, "{s:?}");
+    }
+    assert_eq!(ask("astar-free"), free, "A* is deterministic");
+}
+
+#[test]
+fn an_auto_plan_is_the_policys_when_it_arrives_and_a_star_frees_when_it_does_not() {
+    let server = Server::start(None);
+    // The tiny test policy rarely arrives within 40 steps; over a few seeds both cases occur
+    // or, at least, the fallback does.
+    let mut fell_back = 0;
+    for seed in 0..4 {
+        let req = pb::PlanRequest {
+            policy_seed: seed,
+            ..good_request()
+        };
+        let learned = plan(
+            &server.addr,
+            pb::PlanRequest {
+                candidates: Some(4),
+                ..req.clone()
+            },
+        );
+        let auto = plan(
+            &server.addr,
+            pb::PlanRequest {
+                method: "auto".into(),
+                ..req.clone()
+            },
+        );
+        if learned.success {
+            assert_eq!(auto, learned, "seed {seed}: the policy's plan arrived");
+        } else {
+            let free = plan(
+                &server.addr,
+                pb::PlanRequest {
+                    method: "astar-free".into(),
+                    ..req
+                },
+            );
+            assert!(free.success);
+            assert_eq!(
+                auto, free,
+                "seed {seed}: A*-Free's plan, from the same start"
+            );
+            fell_back += 1;
+        }
+    }
+    assert!(
+        fell_back > 0,
+        "the tiny policy must fail once for the test to check the fallback"
+    );
+}
+
+#[test]
+fn a_policy_export_is_served_as_its_checkpoint_is_and_is_far_smaller() {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("hexgait-export");
+    let _ = std::fs::remove_dir_all(&dir);
+    let o = Command::new(bin())
+        .args(["export", "--checkpoint", checkpoint().to_str().unwrap()])
+        .args(["--weights", "current", "--out", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("policy.json")).unwrap()).unwrap();
+    assert_eq!(meta["method"], "hybrid-masac");
+    assert_eq!(meta["weights"], "current");
+    let exported = std::fs::metadata(dir.join("policy.ot")).unwrap().len();
+    let ckpt: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(checkpoint().join("checkpoint.json")).unwrap(),
+    )
+    .unwrap();
+    let full = std::fs::metadata(checkpoint().join(ckpt["weights"].as_str().unwrap()))
+        .unwrap()
+        .len();
+    assert!(
+        exported * 4 < full,
+        "the export ({exported} B) holds the policy alone, the checkpoint {full} B"
+    );
+    // The current weights of the checkpoint, served from either folder: the same plans.
+    let from_checkpoint = plan(&Server::start(None).addr, good_request());
+    let mut cmd = Command::new(bin());
+    cmd.args(["serve", "--checkpoint", dir.to_str().unwrap()])
+        .args(["--listen", "127.0.0.1:0"])
+        .env_remove("HEXGAIT_TOKEN")
+        .stdout(Stdio::piped());
+    let mut child = cmd.spawn().unwrap();
+    let addr = common::listening_address(&mut child);
+    let from_export = plan(&addr, good_request());
+    let _ = child.kill();
+    let _ = child.wait();
+    assert_eq!(from_export, from_checkpoint);
+    // A damaged export is an error at start, not a server that plans with other weights.
+    std::fs::write(dir.join("policy.ot"), b"not tensors").unwrap();
+    let o = Command::new(bin())
+        .args(["serve", "--checkpoint", dir.to_str().unwrap()])
+        .args(["--listen", "127.0.0.1:0"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("policy.ot"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn each_kind_of_bad_plan_request_gets_its_status_and_the_server_stays_up() {
     let mut server = Server::start(None);
     let pile = |x, y| pb::Pile { x, y, z: 0.0 };
@@ -326,6 +464,14 @@ fn each_kind_of_bad_plan_request_gets_its_status_and_the_server_stays_up() {
                 ..good_request()
             },
             "stochastic",
+        ),
+        (
+            "an unknown planner",
+            pb::PlanRequest {
+                method: "dijkstra".into(),
+                ..good_request()
+            },
+            "unknown method",
         ),
         (
             "a start where no stance stands",

@@ -10,7 +10,8 @@
 //! - [`spec`]: each [`spec::Method`]'s observations and how its outputs drive the game;
 //! - [`returns`]: n-step returns folded from one game's transitions;
 //! - [`rollout`]: games stepped in lockstep against any [`hexgait_core::game::FeasibilityOracle`];
-//! - [`train`]: the single-process trainer, checkpoints, resume and fine-tuning.
+//! - [`train`]: the single-process trainer, checkpoints, resume and fine-tuning;
+//! - [`export`]: policy-only exports (the policy and its game, no critics or optimiser state).
 //!
 //! The learner's update takes a batch from a buffer it does not own, and the rollout reaches the
 //! feasibility model only through the batched oracle trait, so the distributed service (actor
@@ -20,6 +21,7 @@ pub mod adam;
 pub mod bandit;
 pub mod buffer;
 pub mod error;
+pub mod export;
 pub mod nets;
 pub mod periodic;
 pub mod policy;

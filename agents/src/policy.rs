@@ -185,6 +185,33 @@ impl ActingPolicy {
         Ok(sut)
     }
 
+    /// The policy of an export folder ([`crate::export`]); its version is 1 + the updates behind
+    /// it, as for a checkpoint.
+    pub fn from_export(dir: &std::path::Path, device: Device) -> Result<Self, AgentError> {
+        let e = crate::export::read_export(dir)?;
+        let mut sut = Self::new(e.method.net_shape(&e.model.game), &e.sac, device)?;
+        let path = dir.join(&e.tensors);
+        let bytes = std::fs::read(&path).map_err(|err| AgentError::io(&path, err))?;
+        sut.load_weights(e.counters.updates + 1, &bytes)
+            .map_err(|err| AgentError::Checkpoint(format!("{}: {err}", path.display())))?;
+        Ok(sut)
+    }
+
+    /// The policy of a folder that holds an export or a checkpoint, with the method and model it
+    /// plays.
+    pub fn from_dir(
+        dir: &std::path::Path,
+        device: Device,
+    ) -> Result<(Self, crate::Method, hexgait_core::ModelConfig), AgentError> {
+        if crate::export::is_export(dir) {
+            let e = crate::export::read_export(dir)?;
+            Ok((Self::from_export(dir, device)?, e.method, e.model))
+        } else {
+            let meta = crate::train::read_checkpoint_meta(dir)?;
+            Ok((Self::from_checkpoint(dir, device)?, meta.method, meta.model))
+        }
+    }
+
     fn load_named(
         &mut self,
         version: u64,

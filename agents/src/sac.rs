@@ -34,7 +34,7 @@ pub struct SacConfig {
     /// Adam learning rate of the policy, the critics and the temperatures. Table 4 has 1e-2; 3e-3
     /// by default: with `train.update_ratio` 0.02 it took E3/150 from ASR 40% to 70% in 30
     /// minutes on two cores, and the trained weights close to their Polyak average
-    /// (docs/results/learning.md).
+    /// (docs/history/learning.md).
     pub lr: f64,
     /// Updates over which the learning rate falls linearly from `lr` to `lr * lr_final`, after
     /// which it stays there (0: a constant `lr`, the paper's and the default). The schedule
@@ -54,7 +54,7 @@ pub struct SacConfig {
     /// thousand updates), kept for evaluation only (`--weights slow-averaged`): no loss reads
     /// it, so it changes nothing the run learns. Our addition (Polyak and Juditsky 1992; the
     /// weight averages of SWA, Izmailov et al. 2018): in our runs the target policy (`tau`)
-    /// played better than the trained weights (docs/results/learning.md).
+    /// played better than the trained weights (docs/history/learning.md).
     pub slow_average_tau: f64,
     /// Minibatch size (Table 4: 1024).
     pub batch_size: usize,
@@ -466,9 +466,24 @@ impl Learner {
     /// The current policy's variables as bytes for [`crate::policy::ActingPolicy::load_weights`]
     /// (what the learner broadcasts to actors).
     pub fn policy_weights(&self) -> Result<Vec<u8>, AgentError> {
-        let named: Vec<(String, Tensor)> = group(&self.vs, "policy")
+        self.policy_weights_of(crate::rollout::EvalWeights::Current)
+    }
+
+    /// The variables of the policy whose weights `weights` names (the current policy, its
+    /// Polyak average or its slow average), as bytes for
+    /// [`crate::policy::ActingPolicy::load_weights`]: all three share the policy's names.
+    pub fn policy_weights_of(
+        &self,
+        weights: crate::rollout::EvalWeights,
+    ) -> Result<Vec<u8>, AgentError> {
+        let prefix = match weights {
+            crate::rollout::EvalWeights::Current => "policy",
+            crate::rollout::EvalWeights::Averaged => "target_policy",
+            crate::rollout::EvalWeights::SlowAveraged => SLOW_POLICY,
+        };
+        let named: Vec<(String, Tensor)> = group(&self.vs, prefix)
             .into_iter()
-            .map(|(k, t)| (k["policy.".len()..].to_string(), t))
+            .map(|(k, t)| (k[prefix.len() + 1..].to_string(), t))
             .collect();
         crate::policy::weights_bytes(&named)
     }

@@ -52,16 +52,16 @@ pub struct TrainConfig {
     /// Transitions a fine-tune (`hexgait train --init`) collects with the loaded policy on its
     /// new field before its first update (at least a minibatch; 0 by default). The paper is
     /// silent; a warm-up of 5000 made no difference at `fine_tune_lr` 1e-3
-    /// (docs/results/learning.md).
+    /// (docs/history/learning.md).
     pub fine_tune_warmup: usize,
     /// The learning rate of a fine-tune's optimisers (`null`: the source's `sac.lr`). 1e-3 by
     /// default: at Table 4's 1e-2 a fine-tune of 100 episodes fell below the direct transfer it
-    /// started from, at 1e-3 it did not (docs/results/learning.md).
+    /// started from, at 1e-3 it did not (docs/history/learning.md).
     pub fine_tune_lr: Option<f64>,
     /// Updates per transition collected, after the warm-up. 0.02 by default: on two cores the
     /// game and the TFM collect about 7 000 transitions a second while the learner does about 9
     /// batch-1024 updates, so fresh data is almost free; 0.05 learnt E3/150 to ASR 45% in 30
-    /// minutes where 0.25 learnt 11%, and 0.02 with `sac.lr` 3e-3 to 70% (docs/results/learning.md).
+    /// minutes where 0.25 learnt 11%, and 0.02 with `sac.lr` 3e-3 to 70% (docs/history/learning.md).
     pub update_ratio: f64,
     /// Replay buffer capacity (Table 4: 1e6).
     pub buffer_size: usize,

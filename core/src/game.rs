@@ -126,7 +126,7 @@ pub struct RewardParams {
     pub same_phase: f64,
     /// `r_di`, part 1: per metre the centre of mass gets closer to the target centre (x-y).
     /// Default 100 (+1 per centimetre, so that a 5 cm body step outweighs a failed step's -1):
-    /// with 20 the agents learned to stay feasible and not to travel (docs/results/learning.md,
+    /// with 20 the agents learned to stay feasible and not to travel (docs/history/learning.md,
     /// the reward-scale A/B).
     pub progress_body: f64,
     /// `r_di`, part 2: per metre foot `i` gets closer to its target foot position `p^g_i`.
@@ -284,7 +284,7 @@ pub struct GameParams {
     /// Which pile a swing foot lands on.
     pub foothold: FootholdRule,
     /// Piles, nearest first, that `foothold: reachable` looks through (1..=16; default 8, which
-    /// learned faster and transferred better than 4 in docs/results/learning.md).
+    /// learned faster and transferred better than 4 in docs/history/learning.md).
     pub foothold_candidates: usize,
 }
 

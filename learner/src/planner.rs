@@ -75,16 +75,10 @@ impl PlannerCore {
         })
     }
 
-    /// The policy saved in a checkpoint folder, fixed.
+    /// The policy saved in a checkpoint folder or a policy export (`hexgait export`), fixed.
     pub fn from_checkpoint(dir: &std::path::Path) -> Result<Self, hexgait_agents::AgentError> {
-        let meta = hexgait_agents::train::read_checkpoint_meta(dir)?;
-        let policy = ActingPolicy::from_checkpoint(dir, tch::Device::Cpu)?;
-        Ok(Self::new(
-            policy,
-            meta.method,
-            meta.model,
-            PolicySource::Fixed,
-        )?)
+        let (policy, method, model) = ActingPolicy::from_dir(dir, tch::Device::Cpu)?;
+        Ok(Self::new(policy, method, model, PolicySource::Fixed)?)
     }
 
     /// The version of the policy planning now.
@@ -134,6 +128,31 @@ impl PlannerCore {
         if let Some(n) = valid.max_steps {
             model.game.max_steps = n;
         }
+        let astar = |mode: GaitMode| -> Result<pb::PlanReply, Status> {
+            let mut planner = hexgait_core::astar::Planner::new(
+                tfm.with_mode(mode),
+                &terrain,
+                model.game.clone(),
+                &model.astar,
+            )
+            .map_err(|e| Status::internal(format!("model: {e}")))?;
+            let r = planner.plan(&start);
+            let record = EpisodeRecord {
+                steps: r.steps,
+                distance_mm: r.distance_mm,
+                total_reward: None,
+                success: r.success,
+            };
+            let plan = r.plan.unwrap_or_else(|| hexgait_core::astar::Plan {
+                stances: vec![start.stance],
+                phases: Vec::new(),
+            });
+            Ok(reply(&plan, &record, &start, 0, mode_name(mode)))
+        };
+        match valid.method {
+            PlanMethod::Astar(mode) => return astar(mode),
+            PlanMethod::Learned | PlanMethod::Auto => {}
+        }
         self.refresh()?;
         let mut oracle = ThreadedTfm::new(tfm.with_mode(self.method.gait()), 1);
         let policy = self
@@ -146,7 +165,7 @@ impl PlannerCore {
             policy.as_ref(),
             self.method,
             &model,
-            terrain,
+            terrain.clone(),
             std::slice::from_ref(&start),
             valid.policy,
             valid.candidates,
@@ -159,7 +178,14 @@ impl PlannerCore {
             .into_iter()
             .next()
             .ok_or_else(|| Status::internal("no episode"))?;
-        Ok(reply(&e.plan, &e.record, &start, version, self.method))
+        let learned = reply(&e.plan, &e.record, &start, version, self.method.name());
+        if valid.method == PlanMethod::Auto && !learned.success {
+            let fallback = astar(GaitMode::Free)?;
+            if fallback.success {
+                return Ok(fallback);
+            }
+        }
+        Ok(learned)
     }
 
     /// Loads the newest broadcast weights, if the planner follows a learner.
@@ -195,6 +221,42 @@ enum FieldChoice {
     Given(TerrainData),
 }
 
+/// Which planner a request asks for (`PlanRequest.method`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PlanMethod {
+    /// The served policy (`learned`, the default).
+    Learned,
+    /// A* of appendix D with this gait (`astar-free`, `astar-tripod`).
+    Astar(GaitMode),
+    /// The policy with candidate steps, then A*-Free where it fails (`auto`).
+    Auto,
+}
+
+impl PlanMethod {
+    /// Parses `learned` (or empty), `astar-free`, `astar-tripod` or `auto`.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s {
+            "" | "learned" => Ok(Self::Learned),
+            "astar-free" => Ok(Self::Astar(GaitMode::Free)),
+            "astar-tripod" => Ok(Self::Astar(GaitMode::Tripod)),
+            "auto" => Ok(Self::Auto),
+            other => Err(format!(
+                "unknown method {other:?}: learned, astar-free, astar-tripod or auto"
+            )),
+        }
+    }
+}
+
+/// Candidate steps of an `auto` plan that names none.
+pub const AUTO_CANDIDATES: usize = 4;
+
+fn mode_name(mode: GaitMode) -> &'static str {
+    match mode {
+        GaitMode::Free => "astar-free",
+        GaitMode::Tripod => "astar-tripod",
+    }
+}
+
 /// A validated request.
 #[derive(Debug)]
 struct Valid {
@@ -205,6 +267,7 @@ struct Valid {
     policy: EvalPolicy,
     policy_seed: u64,
     candidates: usize,
+    method: PlanMethod,
 }
 
 fn bad(msg: impl Into<String>) -> Status {
@@ -294,7 +357,12 @@ fn validate(req: &pb::PlanRequest, model: &ModelConfig) -> Result<Valid, Status>
         "" => EvalPolicy::Stochastic,
         s => EvalPolicy::parse(s).map_err(|e| bad(e.to_string()))?,
     };
-    let candidates = req.candidates.unwrap_or(1) as usize;
+    let method = PlanMethod::parse(&req.method).map_err(bad)?;
+    let candidates = match (req.candidates, method) {
+        (Some(m), _) => m as usize,
+        (None, PlanMethod::Auto) => AUTO_CANDIDATES,
+        (None, _) => 1,
+    };
     check_candidates(candidates, policy).map_err(|e| bad(e.to_string()))?;
     let steps = req.max_steps.unwrap_or(model.game.max_steps);
     let solves = u64::from(steps) * candidates as u64;
@@ -312,6 +380,7 @@ fn validate(req: &pb::PlanRequest, model: &ModelConfig) -> Result<Valid, Status>
         policy,
         policy_seed: req.policy_seed,
         candidates,
+        method,
     })
 }
 
@@ -359,7 +428,7 @@ fn reply(
     record: &EpisodeRecord,
     start: &EpisodeStart,
     version: u64,
-    method: Method,
+    method: &str,
 ) -> pb::PlanReply {
     let steps = plan
         .phases
@@ -390,7 +459,7 @@ fn reply(
         aes: Summary::of(std::slice::from_ref(record)).aes,
         policy_version: version,
         start: Some(stance(&start.stance)),
-        method: method.name().into(),
+        method: method.into(),
         steps_tried: record.steps as u32,
     }
 }

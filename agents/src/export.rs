@@ -1,0 +1,122 @@
+//! Policy-only exports: a trained policy and the game it plays, without critics, target critics,
+//! temperatures or optimiser state, small enough to commit (`hexgait export`).
+//!
+//! An export is a folder of two files: [`EXPORT_FILE`] (`policy.json`: [`PolicyExport`], the
+//! method, the model configuration, the networks' widths, which weights were kept, what the
+//! policy trained on) and its tensors (`policy.ot`, the policy network's variables in libtorch's
+//! format, named as [`crate::policy::ActingPolicy::load_weights`] takes them). `hexgait serve`
+//! loads an export or a checkpoint folder alike ([`crate::policy::ActingPolicy::from_dir`]).
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use hexgait_core::terrain::FieldFamily;
+use hexgait_core::ModelConfig;
+
+use crate::rollout::EvalWeights;
+use crate::sac::SacConfig;
+use crate::train::{load_checkpoint, write_atomic, Counters};
+use crate::{AgentError, Method};
+
+/// Name of an export's description.
+pub const EXPORT_FILE: &str = "policy.json";
+/// Name of an export's tensors.
+pub const EXPORT_TENSORS: &str = "policy.ot";
+/// Format version of [`PolicyExport`].
+pub const EXPORT_VERSION: u32 = 1;
+
+/// `policy.json` of an export.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyExport {
+    /// [`EXPORT_VERSION`].
+    pub version: u32,
+    /// The method.
+    pub method: Method,
+    /// The model the policy plays (robot, terrain parameters, game: observation, foothold rule).
+    pub model: ModelConfig,
+    /// The learner's settings; only the networks' widths matter to the policy.
+    pub sac: SacConfig,
+    /// Which of the run's weights were kept.
+    pub weights: EvalWeights,
+    /// What the policy trained on (`e3/150 seeds 1-1000`, or one field).
+    pub trained_on: String,
+    /// The training family, when it had one.
+    #[serde(default)]
+    pub family: Option<FieldFamily>,
+    /// The run's counters when exported.
+    pub counters: Counters,
+    /// The checkpoint folder it came from, as given.
+    pub source: String,
+    /// The tensor file, relative to the folder.
+    pub tensors: String,
+}
+
+/// Whether `dir` holds an export (its `policy.json`) rather than a checkpoint.
+pub fn is_export(dir: &Path) -> bool {
+    dir.join(EXPORT_FILE).is_file()
+}
+
+/// Reads and checks an export's `policy.json` (no tensors).
+pub fn read_export(dir: &Path) -> Result<PolicyExport, AgentError> {
+    let path = dir.join(EXPORT_FILE);
+    let text = std::fs::read_to_string(&path).map_err(|e| AgentError::io(&path, e))?;
+    let e: PolicyExport = serde_json::from_str(&text)
+        .map_err(|err| AgentError::Checkpoint(format!("{}: {err}", path.display())))?;
+    if e.version != EXPORT_VERSION {
+        return Err(AgentError::Checkpoint(format!(
+            "{}: export version {} is not supported ({EXPORT_VERSION} is)",
+            path.display(),
+            e.version
+        )));
+    }
+    e.model.validate()?;
+    e.sac.validate()?;
+    if e.tensors.contains('/') || e.tensors.contains("..") {
+        return Err(AgentError::Checkpoint(format!(
+            "tensor file {:?} is not a plain name",
+            e.tensors
+        )));
+    }
+    Ok(e)
+}
+
+/// Writes the policy of the checkpoint in `from` (the `weights` it names) into the folder `out`
+/// as an export; the tensors first, then `policy.json` by rename.
+pub fn export_policy(
+    from: &Path,
+    weights: EvalWeights,
+    out: &Path,
+) -> Result<PolicyExport, AgentError> {
+    let l = load_checkpoint(from, tch::Device::Cpu)?;
+    std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
+    let bytes = l.learner.policy_weights_of(weights)?;
+    write_atomic(&out.join(EXPORT_TENSORS), &bytes)?;
+    let trained_on = match &l.meta.family {
+        Some(f) => f.label(),
+        None => match l.meta.field.seed {
+            Some(s) => format!("{}/{} seed {s}", l.meta.field.env, l.meta.field.piles),
+            None => format!(
+                "{}/{} (a field of its own)",
+                l.meta.field.env, l.meta.field.piles
+            ),
+        },
+    };
+    let e = PolicyExport {
+        version: EXPORT_VERSION,
+        method: l.meta.method,
+        model: l.meta.model.clone(),
+        sac: l.meta.agent.sac.clone(),
+        weights,
+        trained_on,
+        family: l.meta.family.clone(),
+        counters: l.meta.counters,
+        source: from.display().to_string(),
+        tensors: EXPORT_TENSORS.into(),
+    };
+    let json = serde_json::to_string_pretty(&e)
+        .map_err(|err| AgentError::Checkpoint(format!("serialising the export: {err}")))?;
+    write_atomic(&out.join(EXPORT_FILE), json.as_bytes())?;
+    Ok(e)
+}
