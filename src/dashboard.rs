@@ -307,8 +307,8 @@ pub fn serve_folders(root: &Path, listen: SocketAddr, token: Option<String>) -> 
     }
     eprintln!("{} runs under {}", found.len(), root.display());
     let _d = Dashboard::start(listen, Runs::Folders(root.to_path_buf()), token)?;
-    let rt = crate::service::runtime()?;
-    rt.block_on(crate::service::stop_signal());
+    let rt = crate::process::runtime()?;
+    rt.block_on(crate::process::stop_signal());
     Ok(())
 }
 

@@ -11,6 +11,7 @@ pub mod draw;
 pub mod fields_eval;
 pub mod figures;
 pub mod learn;
+pub mod process;
 pub mod report;
 pub mod service;
 

@@ -517,6 +517,10 @@ enum Command {
         /// Stop after this many transitions.
         #[arg(long)]
         max_transitions: Option<u64>,
+        /// Mixed into the run seed for this actor's random streams (default: a hash of --id);
+        /// 0 plays the single-process trainer's streams (`hexgait up` gives actor i salt i).
+        #[arg(long)]
+        stream_salt: Option<u64>,
         /// Bearer token the learner requires (or set HEXGAIT_TOKEN).
         #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
         token: Option<String>,
@@ -1068,6 +1072,7 @@ fn main() -> Result<()> {
             ipc_root,
             spawn_tfm_workers,
             max_transitions,
+            stream_salt,
             token,
             tls_ca,
             tls_domain,
@@ -1101,6 +1106,7 @@ fn main() -> Result<()> {
                         ..hexgait_tfm_worker::PoolOptions::new(tfm_group, tfm_workers)
                     }),
                     max_transitions,
+                    stream_salt,
                     tls: hexgait::service::client_tls(tls_ca.as_deref(), tls_domain)?,
                 },
                 spawn_tfm_workers,

@@ -19,62 +19,7 @@ use hexgait_proto::v1 as pb;
 
 use crate::{field, FieldSpec};
 
-/// A multi-threaded tokio runtime for a command.
-pub fn runtime() -> Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
-        .enable_all()
-        .build()
-        .context("starting the async runtime")
-}
-
-/// Set by `hexgait up` on the roles it starts: its pid.
-pub const PARENT_ENV: &str = "HEXGAIT_UP_PID";
-
-/// In a role started by `hexgait up` ([`PARENT_ENV`] set): a thread that sends this process
-/// SIGTERM once `up` is gone (its parent changes), so a role never outlives an `up` that was
-/// killed; the role then stops as on Ctrl-C (an actor delivers what it spooled).
-pub fn watch_parent() {
-    let Some(up) = std::env::var(PARENT_ENV)
-        .ok()
-        .and_then(|v| v.parse::<u32>().ok())
-    else {
-        return;
-    };
-    let _ = std::thread::Builder::new()
-        .name("watch-up".into())
-        .spawn(move || loop {
-            if std::os::unix::process::parent_id() != up {
-                tracing::warn!("hexgait up (pid {up}) is gone; stopping");
-                let _ = std::process::Command::new("kill")
-                    .args(["-TERM", &std::process::id().to_string()])
-                    .status();
-                return;
-            }
-            std::thread::sleep(std::time::Duration::from_millis(500));
-        });
-}
-
-/// Resolves when the process gets Ctrl-C or SIGTERM.
-pub async fn stop_signal() {
-    let ctrl_c = async {
-        let _ = tokio::signal::ctrl_c().await;
-    };
-    #[cfg(unix)]
-    let term = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut s) => {
-                s.recv().await;
-            }
-            Err(_) => std::future::pending::<()>().await,
-        }
-    };
-    #[cfg(not(unix))]
-    let term = std::future::pending::<()>();
-    tokio::select! {
-        _ = ctrl_c => {},
-        _ = term => {},
-    }
-}
+pub use crate::process::{runtime, stop_signal, watch_parent, PARENT_ENV};
 
 /// `hexgait serve`: the checkpoint's policy behind the `Planner` service until Ctrl-C or SIGTERM.
 /// Prints `listening on ADDR` (the real port when `listen` has port 0) once it accepts calls.
@@ -872,6 +817,9 @@ pub fn up(a: &UpArgs) -> Result<()> {
                 a.tfm_workers.to_string(),
                 "--tfm-group".into(),
                 group.clone(),
+                // Actor 0 plays the single-process trainer's streams, the others their own.
+                "--stream-salt".into(),
+                i.to_string(),
             ],
             child: None,
             restarts: 0,

@@ -10,7 +10,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::Proc;
+use common::{stop, Proc};
 use hexgait_learner::replay_log::{LogOptions, ReplayLog};
 use hexgait_proto::v1 as pb;
 
@@ -127,20 +127,6 @@ fn wait_for(
         }
         assert!(t0.elapsed() < within, "{what}: {s:?}");
         std::thread::sleep(Duration::from_millis(100));
-    }
-}
-
-fn stop(mut p: Proc) {
-    let _ = Command::new("kill")
-        .args(["-TERM", &p.0.id().to_string()])
-        .status();
-    let t0 = Instant::now();
-    while p.0.try_wait().unwrap().is_none() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(30),
-            "the learner did not stop"
-        );
-        std::thread::sleep(Duration::from_millis(50));
     }
 }
 

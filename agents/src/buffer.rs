@@ -9,7 +9,6 @@ use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use crate::error::AgentError;
-use crate::sac::Batch;
 
 /// One transition borrowed from wherever it lies (a decoded batch of the learner, an
 /// [`Experience`]), for [`ReplayBuffer::push_row`].
@@ -27,6 +26,23 @@ pub struct Row<'a> {
     pub next_obs: &'a [f32],
     /// The episode ended at the target.
     pub terminal: bool,
+}
+
+/// A minibatch, `N` agents by `B` transitions.
+#[derive(Debug)]
+pub struct Batch {
+    /// `[N, B, obs]`.
+    pub obs: Tensor,
+    /// `[N, B]` int64, the option each agent took.
+    pub option: Tensor,
+    /// `[N, B, C]` squashed continuous actions of every option.
+    pub action: Tensor,
+    /// `[N, B]` `r_i`.
+    pub reward: Tensor,
+    /// `[N, B, obs]`.
+    pub next_obs: Tensor,
+    /// `[B]` 1 where the episode ended at the target (no bootstrap), else 0.
+    pub terminal: Tensor,
 }
 
 /// One transition of all agents, agent-major (`obs[i * obs_dim + ..]` is agent `i`'s).

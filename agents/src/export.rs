@@ -5,18 +5,24 @@
 //! method, the model configuration, the networks' widths, which weights were kept, what the
 //! policy trained on) and its tensors (`policy.ot`, the policy network's variables in libtorch's
 //! format, named as [`crate::policy::ActingPolicy::load_weights`] takes them). `hexgait serve`
-//! loads an export or a checkpoint folder alike ([`crate::policy::ActingPolicy::from_dir`]).
+//! loads an export or a checkpoint folder alike ([`ActingPolicy::from_dir`], defined here with
+//! [`ActingPolicy::from_checkpoint`] and [`ActingPolicy::from_export`]: `policy` knows nothing of
+//! files).
 
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
+use tch::{Device, Tensor};
 
 use hexgait_core::terrain::FieldFamily;
 use hexgait_core::ModelConfig;
 
+use crate::checkpoint::{
+    load_checkpoint, plain_file_name, read_checkpoint_meta, write_atomic, Counters,
+};
+use crate::policy::ActingPolicy;
 use crate::rollout::EvalWeights;
 use crate::sac::SacConfig;
-use crate::train::{load_checkpoint, write_atomic, Counters};
 use crate::{AgentError, Method};
 
 /// Name of an export's description.
@@ -73,12 +79,7 @@ pub fn read_export(dir: &Path) -> Result<PolicyExport, AgentError> {
     }
     e.model.validate()?;
     e.sac.validate()?;
-    if e.tensors.contains('/') || e.tensors.contains("..") {
-        return Err(AgentError::Checkpoint(format!(
-            "tensor file {:?} is not a plain name",
-            e.tensors
-        )));
-    }
+    plain_file_name("tensor file", &e.tensors)?;
     Ok(e)
 }
 
@@ -119,4 +120,52 @@ pub fn export_policy(
         .map_err(|err| AgentError::Checkpoint(format!("serialising the export: {err}")))?;
     write_atomic(&out.join(EXPORT_FILE), json.as_bytes())?;
     Ok(e)
+}
+
+/// Loading an acting policy from a folder on disk (a checkpoint or an export): here rather than
+/// in `policy`, which knows nothing of checkpoints.
+impl ActingPolicy {
+    /// The policy of a checkpoint's tensor file (`var.policy.*`), without loading critics.
+    pub fn from_checkpoint(dir: &Path, device: Device) -> Result<Self, AgentError> {
+        let meta = read_checkpoint_meta(dir)?;
+        let mut sut = Self::new(
+            meta.method.net_shape(&meta.model.game),
+            &meta.agent.sac,
+            device,
+        )?;
+        let wpath = dir.join(&meta.weights);
+        let tensors = Tensor::load_multi(&wpath)
+            .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", wpath.display())))?;
+        // Versions count as the learner's broadcast does: 1 + the updates behind the weights.
+        sut.load_named(meta.counters.updates + 1, tensors, "var.policy.")
+            .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", wpath.display())))?;
+        Ok(sut)
+    }
+
+    /// The policy of an export folder ([`crate::export`]); its version is 1 + the updates behind
+    /// it, as for a checkpoint.
+    pub fn from_export(dir: &Path, device: Device) -> Result<Self, AgentError> {
+        let e = read_export(dir)?;
+        let mut sut = Self::new(e.method.net_shape(&e.model.game), &e.sac, device)?;
+        let path = dir.join(&e.tensors);
+        let bytes = std::fs::read(&path).map_err(|err| AgentError::io(&path, err))?;
+        sut.load_weights(e.counters.updates + 1, &bytes)
+            .map_err(|err| AgentError::Checkpoint(format!("{}: {err}", path.display())))?;
+        Ok(sut)
+    }
+
+    /// The policy of a folder that holds an export or a checkpoint, with the method and model it
+    /// plays.
+    pub fn from_dir(
+        dir: &Path,
+        device: Device,
+    ) -> Result<(Self, Method, hexgait_core::ModelConfig), AgentError> {
+        if is_export(dir) {
+            let e = read_export(dir)?;
+            Ok((Self::from_export(dir, device)?, e.method, e.model))
+        } else {
+            let meta = read_checkpoint_meta(dir)?;
+            Ok((Self::from_checkpoint(dir, device)?, meta.method, meta.model))
+        }
+    }
 }

@@ -6,6 +6,8 @@
 //! - [`policy`]: the acting policy on its own (an actor's, the planner's) and the one seeded way
 //!   of drawing actions;
 //! - [`sac`]: the [`sac::Learner`], its losses (eq. 4, 8-11) and target networks;
+//! - [`config`]: an agent's configuration (learner, schedule, evaluation weights);
+//! - [`checkpoint`]: runs on disk: checkpoints, the curve, new runs and resumes;
 //! - [`buffer`]: the replay buffer, plain data in and tensor batches out;
 //! - [`spec`]: each [`spec::Method`]'s observations and how its outputs drive the game;
 //! - [`returns`]: n-step returns folded from one game's transitions;
@@ -20,6 +22,8 @@
 pub mod adam;
 pub mod bandit;
 pub mod buffer;
+pub mod checkpoint;
+pub mod config;
 pub mod error;
 pub mod export;
 pub mod nets;

@@ -22,10 +22,12 @@ use hexgait_core::metrics::{evaluation_pairs, Summary};
 use hexgait_core::robot::Robot;
 use hexgait_core::terrain::Terrain;
 
+use crate::checkpoint::{
+    read_checkpoint_meta, save_checkpoint, write_atomic, CheckpointMeta, CurvePoint,
+};
 use crate::error::AgentError;
 use crate::rollout::{evaluate, EvalPolicy, EvalWeights, Evaluated, ThreadedTfm};
 use crate::sac::Learner;
-use crate::train::{read_checkpoint_meta, save_checkpoint, CheckpointMeta, CurvePoint};
 
 /// One line per periodic evaluation.
 pub const EVALS_FILE: &str = "evals.jsonl";
@@ -177,7 +179,7 @@ impl PeriodicEval {
             );
             text.push('\n');
         }
-        crate::train::write_atomic(&path, text.as_bytes())?;
+        write_atomic(&path, text.as_bytes())?;
         let newest_best = kept.iter().rev().find(|r| r.best);
         let best = newest_best.map(|r| (r.asr, r.aer));
         // `best/` must be the checkpoint of the newest best line kept: one written after the
@@ -264,7 +266,7 @@ impl PeriodicEval {
             view.secs = c.train_secs;
             let json =
                 serde_json::to_vec(&view).map_err(|e| AgentError::Checkpoint(e.to_string()))?;
-            crate::train::write_atomic(&self.out.join(PLAN_FILE), &json)?;
+            write_atomic(&self.out.join(PLAN_FILE), &json)?;
         }
         let path = self.out.join(EVALS_FILE);
         let line =

@@ -5,7 +5,7 @@
 //!   targets, no temperatures, no optimiser moments) and a version. It is filled from the bytes a
 //!   learner broadcasts ([`ActingPolicy::load_weights`], made by
 //!   [`crate::sac::Learner::policy_weights`]) or from a checkpoint's tensor file
-//!   ([`ActingPolicy::from_checkpoint`]).
+//!   ([`ActingPolicy::from_checkpoint`], with the other loaders from disk in [`crate::export`]).
 //! - [`PolicyRef`] is a borrowed view of a policy network, held by both the learner (its current
 //!   policy) and [`ActingPolicy`]: the rollout ([`crate::rollout::VecEnv::step`]) and
 //!   [`crate::rollout::evaluate`] take a `PolicyRef`, never the learner.
@@ -24,9 +24,9 @@ use rand_distr::StandardNormal;
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
+use crate::config::SacConfig;
 use crate::error::AgentError;
 use crate::nets::{NetShape, Policy};
-use crate::sac::SacConfig;
 
 /// How a policy chooses actions.
 #[derive(Debug)]
@@ -168,51 +168,9 @@ impl ActingPolicy {
         self.load_named(version, tensors, "")
     }
 
-    /// The policy of a checkpoint's tensor file (`var.policy.*`), without loading critics.
-    pub fn from_checkpoint(dir: &std::path::Path, device: Device) -> Result<Self, AgentError> {
-        let meta = crate::train::read_checkpoint_meta(dir)?;
-        let mut sut = Self::new(
-            meta.method.net_shape(&meta.model.game),
-            &meta.agent.sac,
-            device,
-        )?;
-        let wpath = dir.join(&meta.weights);
-        let tensors = Tensor::load_multi(&wpath)
-            .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", wpath.display())))?;
-        // Versions count as the learner's broadcast does: 1 + the updates behind the weights.
-        sut.load_named(meta.counters.updates + 1, tensors, "var.policy.")
-            .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", wpath.display())))?;
-        Ok(sut)
-    }
-
-    /// The policy of an export folder ([`crate::export`]); its version is 1 + the updates behind
-    /// it, as for a checkpoint.
-    pub fn from_export(dir: &std::path::Path, device: Device) -> Result<Self, AgentError> {
-        let e = crate::export::read_export(dir)?;
-        let mut sut = Self::new(e.method.net_shape(&e.model.game), &e.sac, device)?;
-        let path = dir.join(&e.tensors);
-        let bytes = std::fs::read(&path).map_err(|err| AgentError::io(&path, err))?;
-        sut.load_weights(e.counters.updates + 1, &bytes)
-            .map_err(|err| AgentError::Checkpoint(format!("{}: {err}", path.display())))?;
-        Ok(sut)
-    }
-
-    /// The policy of a folder that holds an export or a checkpoint, with the method and model it
-    /// plays.
-    pub fn from_dir(
-        dir: &std::path::Path,
-        device: Device,
-    ) -> Result<(Self, crate::Method, hexgait_core::ModelConfig), AgentError> {
-        if crate::export::is_export(dir) {
-            let e = crate::export::read_export(dir)?;
-            Ok((Self::from_export(dir, device)?, e.method, e.model))
-        } else {
-            let meta = crate::train::read_checkpoint_meta(dir)?;
-            Ok((Self::from_checkpoint(dir, device)?, meta.method, meta.model))
-        }
-    }
-
-    fn load_named(
+    /// Loads the variables of `tensors` named `prefix` + a variable name (every variable, its
+    /// shape, finite) and sets the version; on any error nothing changes.
+    pub(crate) fn load_named(
         &mut self,
         version: u64,
         tensors: Vec<(String, Tensor)>,

@@ -87,43 +87,18 @@ impl EvalPolicy {
     }
 }
 
-/// Which weights an evaluation plays: the policy as trained, its Polyak average `phi-bar`
-/// (the target policy, an exponential moving average with the learner's `tau` per update), or
-/// a slower average of it (`sac.slow_average_tau`, kept for evaluation only). Our addition: the
-/// paper evaluates the trained policy.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum EvalWeights {
-    /// The policy's own weights, as the rollout acts with them.
-    #[default]
-    Current,
-    /// The target policy's weights.
-    Averaged,
-    /// The slow average's weights.
-    SlowAveraged,
-}
+pub use crate::config::EvalWeights;
 
-impl EvalWeights {
-    /// Name on the command line and in files.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Current => "current",
-            Self::Averaged => "averaged",
-            Self::SlowAveraged => "slow-averaged",
-        }
-    }
-
-    /// Parses [`EvalWeights::name`].
-    pub fn parse(s: &str) -> Result<Self, AgentError> {
-        match s {
-            "current" => Ok(Self::Current),
-            "averaged" => Ok(Self::Averaged),
-            "slow-averaged" => Ok(Self::SlowAveraged),
-            _ => Err(AgentError::config(
-                "weights",
-                format!("unknown evaluation weights {s:?}: current, averaged or slow-averaged"),
-            )),
-        }
+/// The curriculum of a schedule (here, beside [`Curriculum`], so that the schedule's own module
+/// does not depend on the rollout).
+impl crate::config::TrainConfig {
+    /// The start-target distance curriculum, when one is set.
+    pub fn curriculum(&self) -> Option<Curriculum> {
+        (self.curriculum_episodes > 0).then_some(Curriculum {
+            episodes: self.curriculum_episodes,
+            min_distance: self.curriculum_min_distance,
+            max_distance: self.curriculum_max_distance,
+        })
     }
 }
 

@@ -13,11 +13,8 @@
 //! that never stopped: the replay buffer is not saved (it would be up to 1.6 GB) and the streams
 //! are reseeded from `(seed, episodes done)`.
 //!
-//! **Checkpoint** (a folder): `checkpoint.json` (method, every parameter, the field, counters, the
-//! name of the tensor file) and `weights-<updates>.ot` (networks, targets, temperatures, Adam
-//! moments). The tensor file is written under a new name first, then `checkpoint.json` is replaced
-//! by rename, then older tensor files are removed: a crash at any point leaves a loadable
-//! checkpoint. `curve.json` holds one point per finished episode (Fig. 5).
+//! **Checkpoints** and the configuration live in [`crate::checkpoint`] and [`crate::config`]; their
+//! names are re-exported here, where the callers have always found them.
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
@@ -27,169 +24,27 @@ use std::time::Instant;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use tch::{Device, Tensor};
+use tch::Device;
 
 use hexgait_core::metrics::{EpisodeRecord, Summary};
-use hexgait_core::terrain::{FieldFamily, Terrain, TerrainData};
+use hexgait_core::terrain::{FieldFamily, Terrain};
 use hexgait_core::ModelConfig;
 
 use crate::buffer::{ExperienceShape, ReplayBuffer};
+use crate::checkpoint::threads;
 use crate::error::AgentError;
 use crate::periodic::PeriodicEval;
 use crate::policy::Draw;
-use crate::rollout::{Acting, Curriculum, EpisodeEnd, EvalWeights, ThreadedTfm, VecEnv};
-use crate::sac::{Learner, SacConfig, UpdateStats};
+use crate::rollout::{Acting, EpisodeEnd, ThreadedTfm, VecEnv};
+use crate::sac::{Learner, UpdateStats};
 use crate::spec::Method;
 
-/// Schedule and bookkeeping of a training run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct TrainConfig {
-    /// Games stepped together.
-    pub envs: usize,
-    /// Transitions with uniform random actions before learning starts.
-    pub warmup: usize,
-    /// Transitions a fine-tune (`hexgait train --init`) collects with the loaded policy on its
-    /// new field before its first update (at least a minibatch; 0 by default). The paper is
-    /// silent; a warm-up of 5000 made no difference at `fine_tune_lr` 1e-3
-    /// (docs/history/learning.md).
-    pub fine_tune_warmup: usize,
-    /// The learning rate of a fine-tune's optimisers (`null`: the source's `sac.lr`). 1e-3 by
-    /// default: at Table 4's 1e-2 a fine-tune of 100 episodes fell below the direct transfer it
-    /// started from, at 1e-3 it did not (docs/history/learning.md).
-    pub fine_tune_lr: Option<f64>,
-    /// Updates per transition collected, after the warm-up. 0.02 by default: on two cores the
-    /// game and the TFM collect about 7 000 transitions a second while the learner does about 9
-    /// batch-1024 updates, so fresh data is almost free; 0.05 learnt E3/150 to ASR 45% in 30
-    /// minutes where 0.25 learnt 11%, and 0.02 with `sac.lr` 3e-3 to 70% (docs/history/learning.md).
-    pub update_ratio: f64,
-    /// Replay buffer capacity (Table 4: 1e6).
-    pub buffer_size: usize,
-    /// Seconds between checkpoints.
-    pub checkpoint_secs: f64,
-    /// libtorch intra-op threads (0: libtorch's default).
-    pub torch_threads: usize,
-    /// Threads that solve feasibility batches.
-    pub tfm_threads: usize,
-    /// Episodes in the moving success rate (section 4.1: 200).
-    pub window: usize,
-    /// Updates between two evaluations on fixed pairs during training (0: none). Counted in
-    /// updates, not seconds, so a seeded run evaluates at the same points every time.
-    pub eval_every_updates: u64,
-    /// Start/target pairs of each periodic evaluation (appendix D's rules, drawn once).
-    pub eval_pairs: usize,
-    /// Seed of those pairs (and of the evaluation's stochastic draws).
-    pub eval_seed: u64,
-    /// Weights the periodic evaluations, `best/`, and the evaluation after `hexgait train` and
-    /// `hexgait run` play, and `hexgait eval`'s default: `current` (the policy as trained, the
-    /// paper's protocol), `averaged` (its Polyak average, the target policy) or `slow-averaged`
-    /// (a slower average, `sac.slow_average_tau`); the averages are our addition,
-    /// docs/decisions.md.
-    pub eval_weights: EvalWeights,
-    /// Training episodes of the start-target distance curriculum (0: none, the paper's
-    /// appendix D draw from the first episode; [`Curriculum`]).
-    pub curriculum_episodes: u64,
-    /// The curriculum's shortest start-target distance at its first episode [m].
-    pub curriculum_min_distance: f64,
-    /// The curriculum's longest start-target distance at its first episode [m].
-    pub curriculum_max_distance: f64,
-}
-
-impl Default for TrainConfig {
-    fn default() -> Self {
-        Self {
-            envs: 16,
-            warmup: 5000,
-            fine_tune_warmup: 0,
-            fine_tune_lr: Some(1e-3),
-            update_ratio: 0.02,
-            buffer_size: 1_000_000,
-            checkpoint_secs: 120.0,
-            torch_threads: 2,
-            tfm_threads: 2,
-            window: 200,
-            eval_every_updates: 2000,
-            eval_pairs: 10,
-            eval_seed: 2,
-            eval_weights: EvalWeights::Current,
-            curriculum_episodes: 0,
-            curriculum_min_distance: 0.2,
-            curriculum_max_distance: 0.35,
-        }
-    }
-}
-
-impl TrainConfig {
-    /// Checks ranges.
-    pub fn validate(&self) -> Result<(), AgentError> {
-        let bad = |f: &str, why: &str| Err(AgentError::config(format!("train.{f}"), why));
-        if self.envs == 0 || self.envs > 4096 {
-            return bad("envs", "must be in 1..=4096");
-        }
-        if !(0.0..=64.0).contains(&self.update_ratio) {
-            return bad("update_ratio", "must be in [0, 64]");
-        }
-        if self.buffer_size == 0 {
-            return bad("buffer_size", "must be positive");
-        }
-        if self.checkpoint_secs.is_nan() || self.checkpoint_secs <= 0.0 {
-            return bad("checkpoint_secs", "must be positive");
-        }
-        if self.window == 0 {
-            return bad("window", "must be positive");
-        }
-        if self
-            .fine_tune_lr
-            .is_some_and(|lr| !(lr > 0.0 && lr.is_finite()))
-        {
-            return bad(
-                "fine_tune_lr",
-                "must be positive (or null: the source's sac.lr)",
-            );
-        }
-        if self.eval_pairs > 1000 {
-            return bad("eval_pairs", "must be at most 1000");
-        }
-        let (lo, hi) = (self.curriculum_min_distance, self.curriculum_max_distance);
-        if !(lo.is_finite() && (0.0..=100.0).contains(&lo)) {
-            return bad("curriculum_min_distance", "must be in [0, 100] m");
-        }
-        if !(hi.is_finite() && hi >= lo && hi <= 100.0) {
-            return bad(
-                "curriculum_max_distance",
-                "must be at least curriculum_min_distance and at most 100 m",
-            );
-        }
-        Ok(())
-    }
-
-    /// The start-target distance curriculum, when one is set.
-    pub fn curriculum(&self) -> Option<Curriculum> {
-        (self.curriculum_episodes > 0).then_some(Curriculum {
-            episodes: self.curriculum_episodes,
-            min_distance: self.curriculum_min_distance,
-            max_distance: self.curriculum_max_distance,
-        })
-    }
-}
-
-/// Everything a learned method needs besides the model: learner and schedule.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct AgentConfig {
-    /// Learner hyperparameters.
-    pub sac: SacConfig,
-    /// Schedule.
-    pub train: TrainConfig,
-}
-
-impl AgentConfig {
-    /// Checks both parts.
-    pub fn validate(&self) -> Result<(), AgentError> {
-        self.sac.validate()?;
-        self.train.validate()
-    }
-}
+pub use crate::checkpoint::{
+    load_checkpoint, new_run, read_checkpoint_meta, resume_run, save_checkpoint,
+    seed_torch_on_resume, training_fields, write_atomic, CheckpointMeta, Counters, CurvePoint,
+    FieldInfo, Loaded, CHECKPOINT_FILE, CURVE_FILE,
+};
+pub use crate::config::{AgentConfig, TrainConfig};
 
 /// How long to train; the first limit reached stops the run. Counts are totals over resumes.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
@@ -198,242 +53,6 @@ pub struct Budget {
     pub seconds: Option<f64>,
     /// Total episodes.
     pub episodes: Option<u64>,
-}
-
-/// Counters kept across resumes.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
-pub struct Counters {
-    /// Finished episodes.
-    pub episodes: u64,
-    /// Transitions collected.
-    pub transitions: u64,
-    /// Learner updates.
-    pub updates: u64,
-    /// Seconds spent training, over all invocations.
-    pub train_secs: f64,
-}
-
-/// One point of the learning curve: a finished episode.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct CurvePoint {
-    /// Episode number (1-based).
-    pub episode: u64,
-    /// Transitions collected so far.
-    pub transitions: u64,
-    /// Updates so far.
-    pub updates: u64,
-    /// Training seconds so far.
-    pub secs: f64,
-    /// Steps of the episode.
-    pub steps: usize,
-    /// Reward per step of the episode (AER of one episode).
-    pub reward_per_step: f64,
-    /// Steps per millimetre of the episode (AES of one episode).
-    pub steps_per_mm: f64,
-    /// Reached the target.
-    pub success: bool,
-    /// Distance left to the target centre at the end [mm].
-    #[serde(default)]
-    pub remaining_mm: f64,
-    /// Share of the episode's steps the feasibility model accepted.
-    #[serde(default)]
-    pub feasible_share: f64,
-}
-
-/// Where a run's field came from.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct FieldInfo {
-    /// `e1`, `e2`, `e3` or `custom`.
-    pub env: String,
-    /// Piles.
-    pub piles: usize,
-    /// Field seed, when generated.
-    pub seed: Option<u64>,
-}
-
-impl FieldInfo {
-    /// Describes a terrain.
-    pub fn of(t: &Terrain) -> Self {
-        Self {
-            env: t.kind().to_string(),
-            piles: t.piles().len(),
-            seed: t.data().seed,
-        }
-    }
-}
-
-/// The JSON part of a checkpoint.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CheckpointMeta {
-    /// Format version (1).
-    pub version: u32,
-    /// The method.
-    pub method: Method,
-    /// Run seed.
-    pub seed: u64,
-    /// Model parameters.
-    pub model: ModelConfig,
-    /// Learner and schedule.
-    pub agent: AgentConfig,
-    /// The field's description.
-    pub field: FieldInfo,
-    /// The field itself: with a `family`, its field 0 (the field of the periodic evaluations and
-    /// the default of `hexgait eval`).
-    pub terrain: TerrainData,
-    /// The family of fields the run trains on (`--fields N`), each episode on a field drawn from
-    /// it; `None`: the one field `terrain`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub family: Option<FieldFamily>,
-    /// Counters.
-    pub counters: Counters,
-    /// Adam steps of the policy, critic and temperature optimisers.
-    pub optimiser_steps: [i64; 3],
-    /// Tensor file, relative to the folder.
-    pub weights: String,
-    /// The checkpoint this run started from, if it was fine-tuned.
-    #[serde(default)]
-    pub init_from: Option<String>,
-    /// The learner process: records of its replay log that the counters and the curve include
-    /// (later records are counted again on resume). `None` for `hexgait train`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub replay_log_records: Option<u64>,
-}
-
-/// Name of the JSON file of a checkpoint folder.
-pub const CHECKPOINT_FILE: &str = "checkpoint.json";
-/// Name of the learning curve file.
-pub const CURVE_FILE: &str = "curve.json";
-
-/// Writes `bytes` to `path` through a temporary file and a rename.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), AgentError> {
-    use std::io::Write;
-    let tmp = path.with_extension("tmp");
-    let mut f = std::fs::File::create(&tmp).map_err(|e| AgentError::io(&tmp, e))?;
-    f.write_all(bytes).map_err(|e| AgentError::io(&tmp, e))?;
-    f.sync_all().map_err(|e| AgentError::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| AgentError::io(path, e))
-}
-
-/// A loaded checkpoint: its description and a learner with its weights.
-#[derive(Debug)]
-pub struct Loaded {
-    /// The JSON part.
-    pub meta: CheckpointMeta,
-    /// The learner, weights and optimiser state restored.
-    pub learner: Learner,
-    /// The field.
-    pub terrain: Arc<Terrain>,
-}
-
-/// Reads and checks a checkpoint's `checkpoint.json` only (no tensors). Every failure is an error
-/// naming what is wrong; nothing is changed.
-pub fn read_checkpoint_meta(dir: &Path) -> Result<CheckpointMeta, AgentError> {
-    let path = dir.join(CHECKPOINT_FILE);
-    let text = std::fs::read_to_string(&path).map_err(|e| AgentError::io(&path, e))?;
-    let meta: CheckpointMeta = serde_json::from_str(&text)
-        .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", path.display())))?;
-    if meta.version != 1 {
-        return Err(AgentError::Checkpoint(format!(
-            "version {} is not supported (1 is)",
-            meta.version
-        )));
-    }
-    meta.model.validate()?;
-    meta.agent.validate()?;
-    if meta.weights.contains('/') || meta.weights.contains("..") {
-        return Err(AgentError::Checkpoint(format!(
-            "weights file {:?} is not a plain name",
-            meta.weights
-        )));
-    }
-    Ok(meta)
-}
-
-/// Reads a checkpoint folder: its description and the learner with its weights. Every failure is
-/// an error naming what is wrong; nothing is changed.
-pub fn load_checkpoint(dir: &Path, device: Device) -> Result<Loaded, AgentError> {
-    let meta = read_checkpoint_meta(dir)?;
-    let terrain = Arc::new(Terrain::from_data(meta.terrain.clone())?);
-    let mut learner = Learner::new(
-        meta.method.net_shape(&meta.model.game),
-        meta.agent.sac.clone(),
-        device,
-    )?;
-    let wpath = dir.join(&meta.weights);
-    let tensors = Tensor::load_multi(&wpath)
-        .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", wpath.display())))?;
-    learner.load_state(tensors, meta.optimiser_steps, true)?;
-    learner.updates = meta.counters.updates;
-    Ok(Loaded {
-        meta,
-        learner,
-        terrain,
-    })
-}
-
-/// The description and fresh learner of a new run of `method` on `terrain` (networks initialised
-/// from `seed`, libtorch threads set): shared by `hexgait train` and the learner process.
-pub fn new_run(
-    method: Method,
-    model: ModelConfig,
-    agent: AgentConfig,
-    terrain: &Terrain,
-    seed: u64,
-) -> Result<(CheckpointMeta, Learner), AgentError> {
-    model.validate()?;
-    agent.validate()?;
-    threads(&agent.train);
-    tch::manual_seed(seed as i64);
-    let learner = Learner::new(
-        method.net_shape(&model.game),
-        agent.sac.clone(),
-        Device::cuda_if_available(),
-    )?;
-    let meta = CheckpointMeta {
-        version: 1,
-        method,
-        seed,
-        model,
-        agent,
-        field: FieldInfo::of(terrain),
-        terrain: terrain.data().clone(),
-        family: None,
-        counters: Counters::default(),
-        optimiser_steps: [0; 3],
-        weights: String::new(),
-        init_from: None,
-        replay_log_records: None,
-    };
-    Ok((meta, learner))
-}
-
-/// The fields a run's episodes are played on: its family's, generated (field 0 must be the
-/// recorded `terrain`), or the one field `terrain`. The single-process trainer and the actors
-/// both take their fields from here.
-pub fn training_fields(
-    meta: &CheckpointMeta,
-    terrain: &Arc<Terrain>,
-) -> Result<Vec<Arc<Terrain>>, AgentError> {
-    let Some(family) = &meta.family else {
-        return Ok(vec![terrain.clone()]);
-    };
-    family.validate()?;
-    let fields = family.generate_all(&meta.model.terrain)?;
-    if fields[0].data() != terrain.data() {
-        return Err(AgentError::Checkpoint(format!(
-            "the run's field is not field 0 of its family {}",
-            family.label()
-        )));
-    }
-    Ok(std::iter::once(terrain.clone())
-        .chain(fields.into_iter().skip(1).map(Arc::new))
-        .collect())
-}
-
-/// Sets libtorch's intra-op threads from the schedule (0: libtorch's default).
-pub fn set_threads(cfg: &TrainConfig) {
-    threads(cfg);
 }
 
 /// What the trainer reports while it runs.
@@ -593,43 +212,77 @@ impl EpisodeStats {
     }
 }
 
-/// Writes a checkpoint into `dir` (atomically, see the module docs): the learner's tensors under a
-/// new name, then `checkpoint.json` (with `meta`'s counters) by rename, then the learning curve,
-/// then the older tensor file is removed. `meta.weights` and `meta.optimiser_steps` are updated.
-pub fn save_checkpoint(
-    dir: &Path,
-    meta: &mut CheckpointMeta,
-    learner: &Learner,
-    curve: &[CurvePoint],
-) -> Result<(), AgentError> {
-    let (tensors, steps) = learner.state();
-    let name = format!("weights-{:08}.ot", meta.counters.updates);
-    let wpath = dir.join(&name);
-    let tmp = dir.join(format!("{name}.tmp"));
-    Tensor::save_multi(&tensors, &tmp)?;
-    std::fs::rename(&tmp, &wpath).map_err(|e| AgentError::io(&wpath, e))?;
-    let old = std::mem::replace(&mut meta.weights, name.clone());
-    meta.optimiser_steps = steps;
-    let json =
-        serde_json::to_vec_pretty(&*meta).map_err(|e| AgentError::Checkpoint(e.to_string()))?;
-    write_atomic(&dir.join(CHECKPOINT_FILE), &json)?;
-    let curve = serde_json::to_vec(curve).map_err(|e| AgentError::Checkpoint(e.to_string()))?;
-    write_atomic(&dir.join(CURVE_FILE), &curve)?;
-    if !old.is_empty() && old != name {
-        let _ = std::fs::remove_file(dir.join(old));
-    }
-    Ok(())
-}
-
-/// How a [`Trainer`] begins: what it waits for before its first update.
+/// How a run begins: what it waits for before its first update, and whether it acts at random
+/// first. One rule for the single-process [`Trainer`], the learner process (its first update) and
+/// the actor (its warm-up actions).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Start {
+pub enum RunStart {
     /// New networks: `warmup` transitions with random actions first.
     Fresh,
     /// A checkpoint continued on its field: a minibatch first.
     Resumed,
     /// A checkpoint on another field: `fine_tune_warmup` transitions of its policy first.
     FineTune,
+}
+
+impl RunStart {
+    /// The replay size at which the first update is earned ([`RateLimiter::min_size`]): a
+    /// fresh run's random warm-up, a fine-tune's warm-up of its policy, a resumed run's batch.
+    pub fn first_update_at(self, t: &TrainConfig, batch: usize) -> usize {
+        match self {
+            Self::Fresh => t.warmup.max(batch),
+            Self::FineTune => t.fine_tune_warmup.max(batch),
+            Self::Resumed => batch,
+        }
+    }
+
+    /// Whether the step after `transitions` transitions acts at random: only a fresh run, for
+    /// its first `warmup` transitions (the step that crosses `warmup` is still random for every
+    /// game it steps).
+    pub fn acts_randomly(self, transitions: u64, t: &TrainConfig) -> bool {
+        self == Self::Fresh && (transitions as usize) < t.warmup
+    }
+
+    /// The rate limiter of a run that starts this way.
+    pub fn rate_limiter(self, t: &TrainConfig, batch: usize) -> RateLimiter {
+        RateLimiter::new(t.update_ratio, self.first_update_at(t, batch))
+    }
+}
+
+/// The seeds of a run's random streams after `episodes` episodes: the games' starts and targets
+/// (`env`), the warm-up's random actions, the policy's draws (`act`) and the minibatches
+/// (`batch`). The single-process trainer takes salt 0; an actor takes its `--stream-salt`
+/// (default: a hash of its id, [`actor_salt`]), so actor salt 0 plays the trainer's streams.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct StreamSeeds {
+    /// The games (`VecEnv`).
+    pub env: u64,
+    /// Random warm-up actions.
+    pub warmup: u64,
+    /// The policy's draws.
+    pub act: u64,
+    /// Minibatch draws.
+    pub batch: u64,
+}
+
+impl StreamSeeds {
+    /// The streams of run seed `seed` after `episodes` episodes, mixed with `salt`.
+    pub fn of(seed: u64, episodes: u64, salt: u64) -> Self {
+        let base = seed ^ episodes.rotate_left(32) ^ salt;
+        Self {
+            env: base ^ 0x0e57,
+            warmup: base ^ 0x3a2d,
+            act: base ^ 0xac75,
+            batch: base ^ 0xba7c,
+        }
+    }
+}
+
+/// An actor's default stream salt: FNV-1a of its id (distinct ids, distinct streams).
+pub fn actor_salt(id: &str) -> u64 {
+    id.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+        (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
+    })
 }
 
 /// A training run on one field.
@@ -647,16 +300,10 @@ pub struct Trainer {
     stats: EpisodeStats,
     limiter: RateLimiter,
     out: PathBuf,
-    start: Start,
+    start: RunStart,
     last: UpdateStats,
     scalars: ScalarLog,
     eval: Option<PeriodicEval>,
-}
-
-fn threads(cfg: &TrainConfig) {
-    if cfg.torch_threads > 0 {
-        tch::set_num_threads(cfg.torch_threads as i32);
-    }
 }
 
 impl Trainer {
@@ -670,7 +317,7 @@ impl Trainer {
         out: &Path,
     ) -> Result<Self, AgentError> {
         let (meta, learner) = new_run(method, model, agent, &terrain, seed)?;
-        Self::assemble(meta, terrain, learner, out, Vec::new(), Start::Fresh)
+        Self::assemble(meta, terrain, learner, out, Vec::new(), RunStart::Fresh)
     }
 
     /// A new run of `method` over the fields of `family` (each episode on a field drawn from it),
@@ -687,19 +334,13 @@ impl Trainer {
         let terrain = Arc::new(family.generate(0, &model.terrain)?);
         let (mut meta, learner) = new_run(method, model, agent, &terrain, seed)?;
         meta.family = Some(family);
-        Self::assemble(meta, terrain, learner, out, Vec::new(), Start::Fresh)
+        Self::assemble(meta, terrain, learner, out, Vec::new(), RunStart::Fresh)
     }
 
     /// Continues the run saved in `dir` (written back to `dir`).
     pub fn resume(dir: &Path) -> Result<Self, AgentError> {
-        let l = load_checkpoint(dir, Device::cuda_if_available())?;
-        threads(&l.meta.agent.train);
-        tch::manual_seed((l.meta.seed ^ l.meta.counters.episodes.rotate_left(20)) as i64);
-        let curve = std::fs::read_to_string(dir.join(CURVE_FILE))
-            .ok()
-            .and_then(|t| serde_json::from_str(&t).ok())
-            .unwrap_or_default();
-        Self::assemble(l.meta, l.terrain, l.learner, dir, curve, Start::Resumed)
+        let (l, curve) = resume_run(dir)?;
+        Self::assemble(l.meta, l.terrain, l.learner, dir, curve, RunStart::Resumed)
     }
 
     /// Fine-tunes the policy saved in `from` on another field (Table 5): weights and optimiser
@@ -735,7 +376,7 @@ impl Trainer {
         let mut learner = l.learner;
         learner.retune(&meta.agent.sac)?;
         learner.updates = 0;
-        Self::assemble(meta, terrain, learner, out, Vec::new(), Start::FineTune)
+        Self::assemble(meta, terrain, learner, out, Vec::new(), RunStart::FineTune)
     }
 
     fn assemble(
@@ -744,17 +385,17 @@ impl Trainer {
         learner: Learner,
         out: &Path,
         curve: Vec<CurvePoint>,
-        start: Start,
+        start: RunStart,
     ) -> Result<Self, AgentError> {
         let m = meta.method;
         let t = &meta.agent.train;
-        let stream = meta.seed ^ meta.counters.episodes.rotate_left(32);
+        let seeds = StreamSeeds::of(meta.seed, meta.counters.episodes, 0);
         let env = VecEnv::training(
             m,
             &meta.model,
             training_fields(&meta, &terrain)?,
             t.envs,
-            stream ^ 0x0e57,
+            seeds.env,
             t.curriculum(),
             meta.counters.episodes,
         )?
@@ -764,22 +405,15 @@ impl Trainer {
         std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
         let stats = EpisodeStats::from_curve(curve, t.window);
         let batch = meta.agent.sac.batch_size;
-        // A fresh run learns once the random warm-up is in, a fine-tune once its policy's
-        // warm-up is, a resumed run once a batch is.
-        let min_size = match start {
-            Start::Fresh => t.warmup.max(batch),
-            Start::FineTune => t.fine_tune_warmup.max(batch),
-            Start::Resumed => batch,
-        };
-        let limiter = RateLimiter::new(t.update_ratio, min_size);
+        let limiter = start.rate_limiter(t, batch);
         let scalars = ScalarLog::open(out, meta.counters.updates, SCALARS_EVERY)?;
         let eval = PeriodicEval::open(&meta, &terrain, out)?;
         Ok(Self {
             scalars,
             eval,
-            warmup_rng: ChaCha8Rng::seed_from_u64(stream ^ 0x3a2d),
-            act_rng: ChaCha8Rng::seed_from_u64(stream ^ 0xac75),
-            batch_rng: ChaCha8Rng::seed_from_u64(stream ^ 0xba7c),
+            warmup_rng: ChaCha8Rng::seed_from_u64(seeds.warmup),
+            act_rng: ChaCha8Rng::seed_from_u64(seeds.act),
+            batch_rng: ChaCha8Rng::seed_from_u64(seeds.batch),
             meta,
             terrain,
             learner,
@@ -848,8 +482,9 @@ impl Trainer {
             if done_time || done_eps {
                 break;
             }
-            let acting = if self.start == Start::Fresh
-                && (self.meta.counters.transitions as usize) < cfg.warmup
+            let acting = if self
+                .start
+                .acts_randomly(self.meta.counters.transitions, &cfg)
             {
                 Acting::Random(&mut self.warmup_rng)
             } else {

@@ -2,10 +2,13 @@
 //! the newest weights, transitions streamed to the learner, nothing lost and nothing counted twice.
 //!
 //! - **The run**: the actor asks the learner what it trains (`Describe`: method, model, field), so
-//!   both play the same game; its own streams are seeded from the run seed and its id.
-//! - **Acting**: uniform random actions while the learner's policy is at version 1 (no update yet:
-//!   the warm-up), then draws of the newest policy (`SubscribeWeights`; a version is loaded
-//!   between two steps). All randomness is ChaCha8, seeded.
+//!   both play the same game; its own streams are the trainer's ([`StreamSeeds`]) mixed with
+//!   its stream salt (a hash of its id by default; salt 0 plays the single-process trainer's).
+//! - **Acting**: the trainer's warm-up rule ([`RunStart::acts_randomly`]): on a run the learner
+//!   has not updated yet, uniform random actions for the actor's first `train.warmup`
+//!   transitions, then draws of the newest policy (`SubscribeWeights`; a version is loaded
+//!   between two steps; version 1 is the initial networks, as the trainer plays them). All
+//!   randomness is ChaCha8, seeded.
 //! - **Feasibility**: the in-process [`ThreadedTfm`] pool, or TFM worker processes over iceoryx2
 //!   ([`hexgait_tfm_worker::TfmPool`], `tfm_workers`); the rollout never solves in its own thread.
 //! - **Delivery**: transitions are sealed into batches of `batch` with the next sequence number,
@@ -31,7 +34,7 @@ use tonic::transport::Channel;
 use hexgait_agents::buffer::{Experience, ExperienceShape};
 use hexgait_agents::policy::{ActingPolicy, Draw};
 use hexgait_agents::rollout::{Acting, ThreadedTfm, VecEnv};
-use hexgait_agents::train::CheckpointMeta;
+use hexgait_agents::train::{actor_salt, CheckpointMeta, RunStart, StreamSeeds};
 use hexgait_agents::AgentError;
 use hexgait_core::game::FeasibilityOracle;
 use hexgait_core::terrain::Terrain;
@@ -64,6 +67,10 @@ pub struct ActorOptions {
     pub tfm_workers: Option<hexgait_tfm_worker::PoolOptions>,
     /// Stop after this many transitions (`None`: until stopped).
     pub max_transitions: Option<u64>,
+    /// Mixed into the run seed for this actor's streams
+    /// ([`hexgait_agents::train::StreamSeeds`]); `None`: a hash of the id
+    /// ([`hexgait_agents::train::actor_salt`]). Salt 0 plays the single-process trainer's streams.
+    pub stream_salt: Option<u64>,
     /// TLS to the learner (`None`: plain text).
     pub tls: Option<crate::server::ClientTls>,
 }
@@ -530,17 +537,29 @@ fn rollout(
     let method = meta.method;
     let terrain = Arc::new(Terrain::from_data(meta.terrain.clone()).map_err(AgentError::from)?);
     let fields = hexgait_agents::train::training_fields(meta, &terrain)?;
-    // The actor's own streams: the run seed mixed with a hash of its id.
-    let salt = opts.id.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-        (h ^ u64::from(b)).wrapping_mul(0x100_0000_01b3)
-    });
-    let stream = meta.seed ^ salt;
+    // The actor's own streams: the trainer's, mixed with its salt (a hash of its id by default).
+    // A restarted actor (its spool already past batch 0) must not replay its previous life's
+    // episodes: the batches it has sealed are mixed in (nothing on a first start).
+    let salt = opts.stream_salt.unwrap_or_else(|| actor_salt(&opts.id));
+    let life = outbox.spool.lock().map_or(0, |s| s.next_sequence());
+    let seeds = StreamSeeds::of(
+        meta.seed,
+        meta.counters.episodes,
+        salt ^ life.wrapping_mul(0x9e37_79b9_7f4a_7c15),
+    );
+    // The trainer's warm-up rule: a run the learner has not updated yet plays its first
+    // `warmup` transitions (this actor's) at random, then the policy the learner published.
+    let start = if meta.counters.updates == 0 {
+        RunStart::Fresh
+    } else {
+        RunStart::Resumed
+    };
     let mut env = VecEnv::training(
         method,
         &meta.model,
         fields,
         opts.envs.max(1),
-        stream,
+        seeds.env,
         meta.agent.train.curriculum(),
         meta.counters.episodes,
     )?
@@ -563,8 +582,8 @@ fn rollout(
         &meta.agent.sac,
         tch::Device::Cpu,
     )?;
-    let mut warm_rng = ChaCha8Rng::seed_from_u64(stream ^ 0x3a2d);
-    let mut act_rng = ChaCha8Rng::seed_from_u64(stream ^ 0xac75);
+    let mut warm_rng = ChaCha8Rng::seed_from_u64(seeds.warmup);
+    let mut act_rng = ChaCha8Rng::seed_from_u64(seeds.act);
     let mut rows: Vec<Experience> = Vec::with_capacity(opts.batch);
     let mut episodes = Vec::new();
     let mut made = 0u64;
@@ -577,8 +596,13 @@ fn rollout(
             policy.load_weights(w.version, &w.bytes)?;
             counters.policy_version.store(w.version, Ordering::Relaxed);
         }
-        let acting = if policy.version() <= 1 {
+        let acting = if start.acts_randomly(meta.counters.transitions + made, &meta.agent.train) {
             Acting::Random(&mut warm_rng)
+        } else if policy.version() == 0 {
+            // The warm-up is over and no weights have come yet (the learner publishes its
+            // first version as soon as it starts).
+            std::thread::sleep(Duration::from_millis(20));
+            continue;
         } else {
             Acting::Policy(policy.as_ref(), Draw::Sample(&mut act_rng))
         };

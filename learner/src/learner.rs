@@ -7,9 +7,9 @@
 //! - **Writer thread**: takes every batch waiting (a group), appends the new ones to the
 //!   [`ReplayLog`] with one `fsync`, acknowledges the group, then passes the new batches on. An
 //!   acknowledgement therefore always means durable, and a batch sent twice is stored once.
-//!   While the learner owes more than `max_owed_updates` updates the writer waits before taking
-//!   the next group: actors then wait for acknowledgements, so the update-to-data ratio holds
-//!   whatever the number of actors (Reverb's rate limiter blocks inserts the same way).
+//!   While the learner owes more than `train.max_owed_updates` updates the writer waits before
+//!   taking the next group: actors then wait for acknowledgements, so the update-to-data ratio
+//!   holds whatever the number of actors (Reverb's rate limiter blocks inserts the same way).
 //! - **Trainer thread** (libtorch): inserts batches into the [`ReplayBuffer`], asks the
 //!   [`RateLimiter`] for updates, runs [`hexgait_agents::sac::Learner::update`], publishes the
 //!   policy every `publish_every` updates (newest wins, `tokio::sync::watch`) and writes a
@@ -40,8 +40,8 @@ use hexgait_agents::policy::ActingPolicy;
 use hexgait_agents::rollout::EpisodeEnd;
 use hexgait_agents::sac::{Learner, UpdateStats};
 use hexgait_agents::train::{
-    load_checkpoint, new_run, save_checkpoint, set_threads, AgentConfig, CheckpointMeta,
-    EpisodeStats, RateLimiter, ScalarLog, CURVE_FILE, SCALARS_EVERY,
+    new_run, resume_run, save_checkpoint, AgentConfig, CheckpointMeta, EpisodeStats, RateLimiter,
+    RunStart, ScalarLog, StreamSeeds, SCALARS_EVERY,
 };
 use hexgait_agents::{AgentError, Method};
 use hexgait_core::metrics::EpisodeRecord;
@@ -64,8 +64,6 @@ pub struct LearnerOptions {
     pub out: PathBuf,
     /// Updates between two published policy versions.
     pub publish_every: u64,
-    /// Updates owed above which inserts wait (the rate limiter's back-pressure).
-    pub max_owed_updates: f64,
     /// The replay log's settings.
     pub log: LogOptions,
     /// Updates after which the learner stops by itself (`None`: until told).
@@ -78,7 +76,6 @@ impl LearnerOptions {
         Self {
             out: out.to_path_buf(),
             publish_every: 25,
-            max_owed_updates: 200.0,
             log: LogOptions::default(),
             max_updates: None,
         }
@@ -536,12 +533,8 @@ impl LearnerProcess {
                 (meta, learner, Vec::new(), terrain)
             }
             Start::Resume => {
-                let l = load_checkpoint(out, tch::Device::cuda_if_available())?;
-                set_threads(&l.meta.agent.train);
-                let curve = std::fs::read_to_string(out.join(CURVE_FILE))
-                    .ok()
-                    .and_then(|t| serde_json::from_str(&t).ok())
-                    .unwrap_or_default();
+                // The trainer's resume: libtorch re-seeded from (seed, episodes) as well.
+                let (l, curve) = resume_run(out)?;
                 (l.meta, l.learner, curve, l.terrain)
             }
         };
@@ -551,8 +544,15 @@ impl LearnerProcess {
         let shape = ExperienceShape::of(method, &meta.model.game);
         let buffer = ReplayBuffer::new(shape, t.buffer_size)?;
         let stats = EpisodeStats::from_curve(curve, t.window);
-        let fresh = meta.counters.updates == 0 && meta.replay_log_records.is_none();
-        let min_size = if fresh { t.warmup.max(batch) } else { batch };
+        // A new run waits for the random warm-up; anything continued (even from before its
+        // first update: its log is replayed) for a batch, as the trainer does.
+        let run_start = if meta.counters.updates == 0 && meta.replay_log_records.is_none() {
+            RunStart::Fresh
+        } else {
+            RunStart::Resumed
+        };
+        let min_size = run_start.first_update_at(&t, batch);
+        let seeds = StreamSeeds::of(meta.seed, meta.counters.episodes, 0);
         let counted = meta.replay_log_records.unwrap_or(0);
         std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
         let scalars = ScalarLog::open(out, meta.counters.updates, SCALARS_EVERY)?;
@@ -563,12 +563,10 @@ impl LearnerProcess {
             terrain,
             actors: HashMap::new(),
             last: UpdateStats::default(),
-            batch_rng: rand_chacha::ChaCha8Rng::seed_from_u64(
-                meta.seed ^ meta.counters.updates.rotate_left(17) ^ 0xba7c,
-            ),
+            batch_rng: rand_chacha::ChaCha8Rng::seed_from_u64(seeds.batch),
             learner,
             buffer,
-            limiter: RateLimiter::new(t.update_ratio, min_size),
+            limiter: run_start.rate_limiter(&t, batch),
             stats,
             out: out.clone(),
             log_records: 0,
@@ -609,7 +607,7 @@ impl LearnerProcess {
             // The limiter earns from the transition that fills the buffer to its minimum.
             start: received + min_size.saturating_sub(trainer.buffer.len()) as u64,
             updates0,
-            max_owed: opts.max_owed_updates,
+            max_owed: t.max_owed_updates,
         };
         let mut first = StatusSnapshot {
             method: method.name().into(),

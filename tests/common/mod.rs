@@ -92,3 +92,18 @@ pub fn wait_until<T>(what: &str, within: Duration, mut f: impl FnMut() -> Option
         std::thread::sleep(Duration::from_millis(100));
     }
 }
+
+/// Stops a server with SIGTERM and waits (at most 30 s) for it to exit, as Ctrl-C would.
+pub fn stop(mut p: Proc) {
+    let _ = Command::new("kill")
+        .args(["-TERM", &p.0.id().to_string()])
+        .status();
+    let t0 = Instant::now();
+    while p.0.try_wait().unwrap().is_none() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the process did not stop"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}

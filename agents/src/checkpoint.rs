@@ -1,0 +1,318 @@
+//! Checkpoints and runs on disk: what a run is (`checkpoint.json`, [`CheckpointMeta`]), its
+//! learning curve, how a new run begins ([`new_run`]), how one is continued ([`resume_run`]), saved
+//! ([`save_checkpoint`]) and read back ([`load_checkpoint`], [`read_checkpoint_meta`]). Shared by
+//! the single-process trainer, the learner process, the periodic evaluation and exports.
+//!
+//! **Checkpoint** (a folder): `checkpoint.json` (method, every parameter, the field, counters, the
+//! name of the tensor file) and `weights-<updates>.ot` (networks, targets, temperatures, Adam
+//! moments). The tensor file is written under a new name first, then `checkpoint.json` is replaced
+//! by rename, then older tensor files are removed: a crash at any point leaves a loadable
+//! checkpoint. `curve.json` holds one point per finished episode (Fig. 5).
+
+use std::path::Path;
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+use tch::{Device, Tensor};
+
+use hexgait_core::terrain::{FieldFamily, Terrain, TerrainData};
+use hexgait_core::ModelConfig;
+
+use crate::config::{AgentConfig, TrainConfig};
+use crate::error::AgentError;
+use crate::sac::Learner;
+use crate::spec::Method;
+
+/// Counters kept across resumes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Counters {
+    /// Finished episodes.
+    pub episodes: u64,
+    /// Transitions collected.
+    pub transitions: u64,
+    /// Learner updates.
+    pub updates: u64,
+    /// Seconds spent training, over all invocations.
+    pub train_secs: f64,
+}
+
+/// One point of the learning curve: a finished episode.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CurvePoint {
+    /// Episode number (1-based).
+    pub episode: u64,
+    /// Transitions collected so far.
+    pub transitions: u64,
+    /// Updates so far.
+    pub updates: u64,
+    /// Training seconds so far.
+    pub secs: f64,
+    /// Steps of the episode.
+    pub steps: usize,
+    /// Reward per step of the episode (AER of one episode).
+    pub reward_per_step: f64,
+    /// Steps per millimetre of the episode (AES of one episode).
+    pub steps_per_mm: f64,
+    /// Reached the target.
+    pub success: bool,
+    /// Distance left to the target centre at the end [mm].
+    #[serde(default)]
+    pub remaining_mm: f64,
+    /// Share of the episode's steps the feasibility model accepted.
+    #[serde(default)]
+    pub feasible_share: f64,
+}
+
+/// Where a run's field came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FieldInfo {
+    /// `e1`, `e2`, `e3` or `custom`.
+    pub env: String,
+    /// Piles.
+    pub piles: usize,
+    /// Field seed, when generated.
+    pub seed: Option<u64>,
+}
+
+impl FieldInfo {
+    /// Describes a terrain.
+    pub fn of(t: &Terrain) -> Self {
+        Self {
+            env: t.kind().to_string(),
+            piles: t.piles().len(),
+            seed: t.data().seed,
+        }
+    }
+}
+
+/// The JSON part of a checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointMeta {
+    /// Format version (1).
+    pub version: u32,
+    /// The method.
+    pub method: Method,
+    /// Run seed.
+    pub seed: u64,
+    /// Model parameters.
+    pub model: ModelConfig,
+    /// Learner and schedule.
+    pub agent: AgentConfig,
+    /// The field's description.
+    pub field: FieldInfo,
+    /// The field itself: with a `family`, its field 0 (the field of the periodic evaluations and
+    /// the default of `hexgait eval`).
+    pub terrain: TerrainData,
+    /// The family of fields the run trains on (`--fields N`), each episode on a field drawn from
+    /// it; `None`: the one field `terrain`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub family: Option<FieldFamily>,
+    /// Counters.
+    pub counters: Counters,
+    /// Adam steps of the policy, critic and temperature optimisers.
+    pub optimiser_steps: [i64; 3],
+    /// Tensor file, relative to the folder.
+    pub weights: String,
+    /// The checkpoint this run started from, if it was fine-tuned.
+    #[serde(default)]
+    pub init_from: Option<String>,
+    /// The learner process: records of its replay log that the counters and the curve include
+    /// (later records are counted again on resume). `None` for `hexgait train`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub replay_log_records: Option<u64>,
+}
+
+/// Name of the JSON file of a checkpoint folder.
+pub const CHECKPOINT_FILE: &str = "checkpoint.json";
+/// Name of the learning curve file.
+pub const CURVE_FILE: &str = "curve.json";
+
+/// Writes `bytes` to `path` through a temporary file and a rename.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), AgentError> {
+    use std::io::Write;
+    let tmp = path.with_extension("tmp");
+    let mut f = std::fs::File::create(&tmp).map_err(|e| AgentError::io(&tmp, e))?;
+    f.write_all(bytes).map_err(|e| AgentError::io(&tmp, e))?;
+    f.sync_all().map_err(|e| AgentError::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| AgentError::io(path, e))
+}
+
+/// A loaded checkpoint: its description and a learner with its weights.
+#[derive(Debug)]
+pub struct Loaded {
+    /// The JSON part.
+    pub meta: CheckpointMeta,
+    /// The learner, weights and optimiser state restored.
+    pub learner: Learner,
+    /// The field.
+    pub terrain: Arc<Terrain>,
+}
+
+/// Reads and checks a checkpoint's `checkpoint.json` only (no tensors). Every failure is an error
+/// naming what is wrong; nothing is changed.
+pub fn read_checkpoint_meta(dir: &Path) -> Result<CheckpointMeta, AgentError> {
+    let path = dir.join(CHECKPOINT_FILE);
+    let text = std::fs::read_to_string(&path).map_err(|e| AgentError::io(&path, e))?;
+    let meta: CheckpointMeta = serde_json::from_str(&text)
+        .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", path.display())))?;
+    if meta.version != 1 {
+        return Err(AgentError::Checkpoint(format!(
+            "version {} is not supported (1 is)",
+            meta.version
+        )));
+    }
+    meta.model.validate()?;
+    meta.agent.validate()?;
+    plain_file_name("weights file", &meta.weights)?;
+    Ok(meta)
+}
+
+/// A file a description names beside itself (`what`: how to call it in the error) must be a
+/// plain name in its folder: no `/`, no `..`.
+pub(crate) fn plain_file_name(what: &str, name: &str) -> Result<(), AgentError> {
+    if name.contains('/') || name.contains("..") {
+        return Err(AgentError::Checkpoint(format!(
+            "{what} {name:?} is not a plain name"
+        )));
+    }
+    Ok(())
+}
+
+/// Reads a checkpoint folder: its description and the learner with its weights. Every failure is
+/// an error naming what is wrong; nothing is changed.
+pub fn load_checkpoint(dir: &Path, device: Device) -> Result<Loaded, AgentError> {
+    let meta = read_checkpoint_meta(dir)?;
+    let terrain = Arc::new(Terrain::from_data(meta.terrain.clone())?);
+    let mut learner = Learner::new(
+        meta.method.net_shape(&meta.model.game),
+        meta.agent.sac.clone(),
+        device,
+    )?;
+    let wpath = dir.join(&meta.weights);
+    let tensors = Tensor::load_multi(&wpath)
+        .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", wpath.display())))?;
+    learner.load_state(tensors, meta.optimiser_steps, true)?;
+    learner.updates = meta.counters.updates;
+    Ok(Loaded {
+        meta,
+        learner,
+        terrain,
+    })
+}
+
+/// The description and fresh learner of a new run of `method` on `terrain` (networks initialised
+/// from `seed`, libtorch threads set): shared by `hexgait train` and the learner process.
+pub fn new_run(
+    method: Method,
+    model: ModelConfig,
+    agent: AgentConfig,
+    terrain: &Terrain,
+    seed: u64,
+) -> Result<(CheckpointMeta, Learner), AgentError> {
+    model.validate()?;
+    agent.validate()?;
+    threads(&agent.train);
+    tch::manual_seed(seed as i64);
+    let learner = Learner::new(
+        method.net_shape(&model.game),
+        agent.sac.clone(),
+        Device::cuda_if_available(),
+    )?;
+    let meta = CheckpointMeta {
+        version: 1,
+        method,
+        seed,
+        model,
+        agent,
+        field: FieldInfo::of(terrain),
+        terrain: terrain.data().clone(),
+        family: None,
+        counters: Counters::default(),
+        optimiser_steps: [0; 3],
+        weights: String::new(),
+        init_from: None,
+        replay_log_records: None,
+    };
+    Ok((meta, learner))
+}
+
+/// The fields a run's episodes are played on: its family's, generated (field 0 must be the
+/// recorded `terrain`), or the one field `terrain`. The single-process trainer and the actors
+/// both take their fields from here.
+pub fn training_fields(
+    meta: &CheckpointMeta,
+    terrain: &Arc<Terrain>,
+) -> Result<Vec<Arc<Terrain>>, AgentError> {
+    let Some(family) = &meta.family else {
+        return Ok(vec![terrain.clone()]);
+    };
+    family.validate()?;
+    let fields = family.generate_all(&meta.model.terrain)?;
+    if fields[0].data() != terrain.data() {
+        return Err(AgentError::Checkpoint(format!(
+            "the run's field is not field 0 of its family {}",
+            family.label()
+        )));
+    }
+    Ok(std::iter::once(terrain.clone())
+        .chain(fields.into_iter().skip(1).map(Arc::new))
+        .collect())
+}
+
+/// Writes a checkpoint into `dir` (atomically, see the module docs): the learner's tensors under a
+/// new name, then `checkpoint.json` (with `meta`'s counters) by rename, then the learning curve,
+/// then the older tensor file is removed. `meta.weights` and `meta.optimiser_steps` are updated.
+pub fn save_checkpoint(
+    dir: &Path,
+    meta: &mut CheckpointMeta,
+    learner: &Learner,
+    curve: &[CurvePoint],
+) -> Result<(), AgentError> {
+    let (tensors, steps) = learner.state();
+    let name = format!("weights-{:08}.ot", meta.counters.updates);
+    let wpath = dir.join(&name);
+    let tmp = dir.join(format!("{name}.tmp"));
+    Tensor::save_multi(&tensors, &tmp)?;
+    std::fs::rename(&tmp, &wpath).map_err(|e| AgentError::io(&wpath, e))?;
+    let old = std::mem::replace(&mut meta.weights, name.clone());
+    meta.optimiser_steps = steps;
+    let json =
+        serde_json::to_vec_pretty(&*meta).map_err(|e| AgentError::Checkpoint(e.to_string()))?;
+    write_atomic(&dir.join(CHECKPOINT_FILE), &json)?;
+    let curve = serde_json::to_vec(curve).map_err(|e| AgentError::Checkpoint(e.to_string()))?;
+    write_atomic(&dir.join(CURVE_FILE), &curve)?;
+    if !old.is_empty() && old != name {
+        let _ = std::fs::remove_file(dir.join(old));
+    }
+    Ok(())
+}
+
+/// libtorch's generator for a run continued after `meta.counters.episodes` episodes: the updates'
+/// reparameterised draws of a resumed run come from `(seed, episodes)`, whichever process
+/// resumes it.
+pub fn seed_torch_on_resume(meta: &CheckpointMeta) {
+    tch::manual_seed((meta.seed ^ meta.counters.episodes.rotate_left(20)) as i64);
+}
+
+/// Opens the run saved in `dir` to continue it: the checkpoint (weights and optimiser state),
+/// libtorch's threads, libtorch's generator re-seeded ([`seed_torch_on_resume`], the last draw
+/// of libtorch's generator here) and the learning curve so far. The one resume path of
+/// `Trainer::resume` and the learner process.
+pub fn resume_run(dir: &Path) -> Result<(Loaded, Vec<CurvePoint>), AgentError> {
+    let l = load_checkpoint(dir, Device::cuda_if_available())?;
+    threads(&l.meta.agent.train);
+    seed_torch_on_resume(&l.meta);
+    let curve = std::fs::read_to_string(dir.join(CURVE_FILE))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default();
+    Ok((l, curve))
+}
+
+/// Sets libtorch's intra-op threads from the schedule (0: libtorch's default).
+pub(crate) fn threads(cfg: &TrainConfig) {
+    if cfg.torch_threads > 0 {
+        tch::set_num_threads(cfg.torch_threads as i32);
+    }
+}
