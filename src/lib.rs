@@ -726,19 +726,10 @@ fn write_metrics(
     )
 }
 
-/// Writes a file through a temporary file and a rename, so a reader never sees half of it.
+/// Writes a file through a temporary file and a rename, so a reader never sees half of it
+/// ([`hexgait_agents::train::write_atomic`]).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let tmp = dir.join(format!(
-        ".{}.tmp",
-        path.file_name().and_then(|n| n.to_str()).unwrap_or("out")
-    ));
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
-    Ok(())
+    Ok(hexgait_agents::train::write_atomic(path, bytes)?)
 }
 
 /// Fails with a clear message unless `--candidates` is in `1..=MAX_CANDIDATES` and, above 1,

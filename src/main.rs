@@ -1088,8 +1088,9 @@ fn main() -> Result<()> {
                     hexgait_learner::learner::MAX_BATCH
                 );
             }
-            if id.is_empty() || id.len() > 128 {
-                anyhow::bail!("--id must have 1 to 128 bytes");
+            let max_id = hexgait_learner::learner::MAX_ACTOR_ID;
+            if id.is_empty() || id.len() > max_id {
+                anyhow::bail!("--id must have 1 to {max_id} bytes");
             }
             hexgait::service::actor(
                 hexgait_learner::actor::ActorOptions {

@@ -128,10 +128,19 @@ pub const CHECKPOINT_FILE: &str = "checkpoint.json";
 /// Name of the learning curve file.
 pub const CURVE_FILE: &str = "curve.json";
 
-/// Writes `bytes` to `path` through a temporary file and a rename.
+/// Writes `bytes` to `path` through a temporary file beside it (`.NAME.tmp`, one per target
+/// name), `fsync` and a rename, so a reader never sees half of it. The one atomic write of the
+/// workspace's files (the CLI's too).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), AgentError> {
     use std::io::Write;
-    let tmp = path.with_extension("tmp");
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let tmp = dir.join(format!(
+        ".{}.tmp",
+        path.file_name().and_then(|n| n.to_str()).unwrap_or("out")
+    ));
     let mut f = std::fs::File::create(&tmp).map_err(|e| AgentError::io(&tmp, e))?;
     f.write_all(bytes).map_err(|e| AgentError::io(&tmp, e))?;
     f.sync_all().map_err(|e| AgentError::io(&tmp, e))?;

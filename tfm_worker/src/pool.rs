@@ -33,7 +33,7 @@ use iceoryx2::prelude::{AllocationStrategy, Node};
 use iceoryx2::service::ipc::Service as Ipc;
 
 use crate::ipc::{self, IpcError};
-use crate::wire::{encode_check, Reply, Request, TfmSpec, MAX_BATCH};
+use crate::wire::{encode_check, Reply, Request, TfmSpec, MAX_REQUEST_TRANSITIONS};
 
 /// How the pool reaches its workers.
 #[derive(Debug, Clone)]
@@ -580,7 +580,7 @@ impl FeasibilityOracle for TfmPool {
             .count()
             .max(1);
         let parts = (live * self.opts.parts_per_worker.max(1)).max(1);
-        let chunk = len.div_ceil(parts).clamp(1, MAX_BATCH);
+        let chunk = len.div_ceil(parts).clamp(1, MAX_REQUEST_TRANSITIONS);
         for (k, c) in transitions.chunks(chunk).enumerate() {
             self.queue.push_back(Part {
                 ticket,

@@ -27,7 +27,7 @@ pub const MAGIC: u32 = u32::from_le_bytes(*b"HGT1");
 /// Bytes of one encoded transition: 66 numbers and one byte of support bits.
 pub const TRANSITION_BYTES: usize = 66 * 8 + 1;
 /// The most transitions one request may carry (a documented bound; larger batches are split).
-pub const MAX_BATCH: usize = 4096;
+pub const MAX_REQUEST_TRANSITIONS: usize = 4096;
 /// The longest configuration document a worker accepts [bytes].
 pub const MAX_SPEC_BYTES: usize = 1 << 20;
 
@@ -321,9 +321,9 @@ impl Request {
                     m => return Err(bad(format!("unknown gait mode {m}"))),
                 };
                 let n = r.u32()? as usize;
-                if n > MAX_BATCH {
+                if n > MAX_REQUEST_TRANSITIONS {
                     return Err(bad(format!(
-                        "a batch of {n} transitions is over the limit of {MAX_BATCH}"
+                        "a batch of {n} transitions is over the limit of {MAX_REQUEST_TRANSITIONS}"
                     )));
                 }
                 if r.bytes.len() - r.at != n * TRANSITION_BYTES {
@@ -571,9 +571,9 @@ impl Reply {
             REP_ERROR => Self::Error(r.text()?),
             REP_ANSWERS => {
                 let n = r.u32()? as usize;
-                if n > MAX_BATCH {
+                if n > MAX_REQUEST_TRANSITIONS {
                     return Err(bad(format!(
-                        "{n} answers are over the limit of {MAX_BATCH}"
+                        "{n} answers are over the limit of {MAX_REQUEST_TRANSITIONS}"
                     )));
                 }
                 let mut a = Vec::with_capacity(n);

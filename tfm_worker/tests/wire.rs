@@ -59,7 +59,7 @@ fn a_batch_over_the_limit_is_refused_before_it_is_read() {
         transitions: vec![],
     }
     .encode();
-    let n = (hexgait_tfm_worker::wire::MAX_BATCH as u32 + 1).to_le_bytes();
+    let n = (hexgait_tfm_worker::wire::MAX_REQUEST_TRANSITIONS as u32 + 1).to_le_bytes();
     let at = bytes.len() - 4;
     bytes[at..].copy_from_slice(&n);
     let e = Request::decode(&bytes).unwrap_err();
