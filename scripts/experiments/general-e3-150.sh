@@ -8,8 +8,8 @@
 # exports the policy (slow-averaged weights) into policies/default/ (what `hexgait serve` plans
 # with by default) and regenerates the figure blocks of README.md and docs/results/*.md.
 #
-# How long: about 45 minutes on the 2-vCPU machine (30 minutes of training, about 10 of
-# held-out evaluations, a minute of A* on field 1). Run it alone: a build beside it takes the
+# How long: about 35 minutes on the 2-vCPU machine (measured 2026-12-20: 30 minutes of
+# training, then about 4 of evaluations: field 1 and A* there, the 20 held-out fields twice). Run it alone: a build beside it takes the
 # training's cores. OUT defaults to out/general-e3-150; rerunning reuses a finished run.
 set -euo pipefail
 cd "$(dirname "$0")/../.."

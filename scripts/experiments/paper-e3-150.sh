@@ -7,8 +7,8 @@
 # from pair seed 21) beside A*-Free and A*-Tripod. Copies what the docs cite into
 # docs/results/paper-e3-150/ and regenerates the figure blocks.
 #
-# How long: about 40 minutes on the 2-vCPU machine (30 of training, about 8 of held-out
-# evaluation). Run it alone: a build beside it takes the training's cores. OUT defaults to
+# How long: about 35 minutes on the 2-vCPU machine (measured 2026-12-20: 30 of training, then
+# about 3 of evaluations). Run it alone: a build beside it takes the training's cores. OUT defaults to
 # out/paper-e3-150; rerunning reuses a finished run.
 set -euo pipefail
 cd "$(dirname "$0")/../.."

@@ -7,7 +7,7 @@
 # Writes docs/results/{general,paper}-e3-150/transfer-{e1,e2}.json and regenerates the figure
 # blocks.
 #
-# How long: about 5 minutes on the 2-vCPU machine (evaluations only; the two runs must exist:
+# How long: about 2 minutes on the 2-vCPU machine (evaluations only; the two runs must exist:
 # GENERAL defaults to out/general-e3-150, PAPER to out/paper-e3-150).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
