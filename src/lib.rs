@@ -681,14 +681,34 @@ pub fn run_main_job(
         "hexgait run --env {} --piles {} --seed {seed} --field-seed {}{family_flags} --eval-fields {} --eval-field-seed {} --eval-pairs {} --eval-pair-seed {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --weights {} --candidates {candidates} --minutes {minutes}{actors} --obs {} --foothold {} --out {}",
         spec.env, spec.piles, spec.seed, held_out.fields, held_out.first_seed, held_out.pairs, held_out.pair_seed, policy.name(), want.name(), cfg.game.observation.name(), cfg.game.foothold.name(), out_dir.display()
     );
-    report::write_report(
-        &runs,
-        std::slice::from_ref(&astar),
-        &out_dir.join("report.md"),
-        &commands,
-    )?;
+    let report_md = out_dir.join("report.md");
+    report::write_report(&runs, std::slice::from_ref(&astar), &report_md, &commands)?;
+    if !fields_evals.is_empty() {
+        held_out_first(&report_md, &fields_evals)?;
+    }
     write_metrics(out_dir, &run, &with_candidates, &reports, &fields_evals)?;
     Ok(reports)
+}
+
+/// Puts the held-out evaluations (the figures to quote, docs/results/protocol.md) at the top of
+/// the main job's report, before its tables of the run's own field, which for a family is one of
+/// the fields it trained on.
+fn held_out_first(report_md: &Path, fields_evals: &[PathBuf]) -> Result<()> {
+    let mut head = String::from(
+        "# Held-out fields: the figures to quote\n\nFields and pairs that chose nothing and that the policy never trained on (docs/results/protocol.md). The tables after this section are on the run's own field (with a family, field 0 of it: a training field), not held out.\n\n",
+    );
+    for p in fields_evals {
+        let e: fields_eval::FieldsEval = report::read_json(p)?;
+        head += &format!(
+            "## `{}`\n\n",
+            p.file_name().and_then(|n| n.to_str()).unwrap_or("")
+        );
+        head += &figures::render_fields_eval(&e, "summary")?;
+        head += "\n";
+    }
+    let body = std::fs::read_to_string(report_md)
+        .with_context(|| format!("reading {}", report_md.display()))?;
+    write_atomic(report_md, (head + &body).as_bytes())
 }
 
 /// The main job's headline numbers, `DIR/metrics.json`: the run folder, Hybrid-MASAC's evaluation

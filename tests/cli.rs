@@ -226,6 +226,21 @@ fn the_main_job_trains_over_a_family_through_the_service_evaluates_on_held_out_f
         report.contains("## Table 2") && report.contains("| A*-Free |"),
         "{report}"
     );
+    // The held-out figures open the report, both files of them, before the own-field tables.
+    assert!(
+        report.starts_with("# Held-out fields: the figures to quote"),
+        "{report}"
+    );
+    let (held_at, table2_at) = (
+        report
+            .find("## `eval-fields-candidates-4.json`")
+            .expect("both held-out files"),
+        report.find("## Table 2").unwrap(),
+    );
+    assert!(
+        report.contains("## `eval-fields.json`") && held_at < table2_at,
+        "{report}"
+    );
     let run = dir.join("hybrid-masac-e1-300-fields3-s1-local-reachable");
     assert!(
         report.contains("hybrid-masac-e1-300-fields3-s1-local-reachable"),
