@@ -16,7 +16,7 @@ use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
 use hexgait_agents::rollout::{evaluate, EvalPolicy, EvalWeights, ThreadedTfm};
-use hexgait_agents::train::{load_checkpoint, CheckpointMeta};
+use hexgait_agents::train::load_checkpoint;
 use hexgait_core::metrics::{evaluation_pairs, EpisodeRecord, Summary};
 use hexgait_core::terrain::{FieldFamily, Terrain};
 use hexgait_core::tfm::GaitMode;
@@ -193,23 +193,6 @@ pub struct FieldsEvalArgs {
     pub progress: bool,
 }
 
-/// What the policy of `meta` trained on, and whether `seed` is one of its layouts.
-fn trained_layouts(meta: &CheckpointMeta) -> (String, Box<dyn Fn(u64) -> bool + '_>) {
-    match &meta.family {
-        Some(f) => (f.label(), Box::new(move |s| f.holds_layout(s))),
-        None => {
-            let label = match meta.field.seed {
-                Some(s) => format!("{}/{} seed {s}", meta.field.env, meta.field.piles),
-                None => format!(
-                    "{}/{} (a field of its own)",
-                    meta.field.env, meta.field.piles
-                ),
-            };
-            (label, Box::new(move |s| meta.field.seed == Some(s)))
-        }
-    }
-}
-
 /// Evaluates the checkpoint in `dir` on every field of `a.family`, with A* beside it.
 pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
     a.family.validate()?;
@@ -223,8 +206,7 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
     let weights = a.weights.unwrap_or(l.meta.agent.train.eval_weights);
     let m = l.meta.method;
     let model = &l.meta.model;
-    let (trained_on, trained) = trained_layouts(&l.meta);
-    let held_out = !a.family.seeds().any(&trained);
+    let held_out = !a.family.seeds().any(|s| l.meta.trains_on_layout(s));
     let free = model.build_tfm(GaitMode::Free)?;
     let mut oracle = ThreadedTfm::new(model.build_tfm(m.gait())?, l.meta.agent.train.tfm_threads);
     let mut fields = Vec::with_capacity(a.family.count);
@@ -318,7 +300,7 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
             version: FIELDS_EVAL_VERSION,
             method: m.name().into(),
             checkpoint: dir.display().to_string(),
-            trained_on,
+            trained_on: l.meta.trained_on(),
             observation: model.game.observation.name().into(),
             foothold: model.game.foothold.name().into(),
             trained_episodes: l.meta.counters.episodes,
@@ -364,12 +346,7 @@ pub fn auto_records(
             if l.success || !f.success {
                 *l
             } else {
-                EpisodeRecord {
-                    steps: f.steps,
-                    distance_mm: f.distance_mm,
-                    total_reward: None,
-                    success: true,
-                }
+                f.record()
             }
         })
         .collect())

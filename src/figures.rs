@@ -178,7 +178,7 @@ fn render_targets(e: &FieldsEval) -> String {
     if e.auto.is_some() {
         let (at_least, of) = auto_at_least_both(e);
         s += &format!(
-            "| `auto` at or above both the policy and A*-Free on every field | {at_least} of {of} fields | {} |\n",
+            "| `auto` at or above both the policy and A*-Free on every field (by construction here: pair for pair the policy's plan, else A*-Free's) | {at_least} of {of} fields | {} |\n",
             verdict(at_least == of)
         );
     }
@@ -231,7 +231,7 @@ pub fn render_fields_eval(e: &FieldsEval, view: &str) -> Result<String> {
             if e.auto.is_some() {
                 let (at_least, of) = auto_at_least_both(e);
                 s += &format!(
-                    "\n`auto` solves at least as many pairs as both the policy and A*-Free on {at_least} of {of} fields.\n"
+                    "\n`auto` solves at least as many pairs as both the policy and A*-Free on {at_least} of {of} fields (pair for pair it is the policy's plan, else A*-Free's, so it cannot do worse; what it measures is the level it reaches).\n"
                 );
             }
             if let Some(w) = &e.where_astar_free_95 {

@@ -335,15 +335,7 @@ pub fn run_astar(
         ));
     }
     bar.finish_and_clear();
-    let records: Vec<EpisodeRecord> = results
-        .iter()
-        .map(|r| EpisodeRecord {
-            steps: r.steps,
-            distance_mm: r.distance_mm,
-            total_reward: None,
-            success: r.success,
-        })
-        .collect();
+    let records: Vec<EpisodeRecord> = results.iter().map(PairResult::record).collect();
     let mut sorted = times.clone();
     sorted.sort_by(f64::total_cmp);
     Ok(AstarReport {
@@ -606,6 +598,9 @@ pub fn run_main_job(
             held_out.first_seed,
             held_out.fields,
         );
+        let updates = hexgait_agents::train::read_checkpoint_meta(&run)?
+            .counters
+            .updates;
         let mut tries = vec![(run.join(FIELDS_EVAL_FILE), 1)];
         if candidates > 1 {
             tries.push((
@@ -622,10 +617,7 @@ pub fn run_main_job(
                     && e.policy == policy
                     && e.weights == want
                     && e.candidates == m
-                    && e.trained_updates
-                        == hexgait_agents::train::read_checkpoint_meta(&run)?
-                            .counters
-                            .updates
+                    && e.trained_updates == updates
             };
             if !current {
                 eprintln!(

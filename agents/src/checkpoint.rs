@@ -123,6 +123,30 @@ pub struct CheckpointMeta {
     pub replay_log_records: Option<u64>,
 }
 
+impl CheckpointMeta {
+    /// What the run trains on: its family's label (`e3/150 seeds 1-1000`), or its one field
+    /// (`e3/150 seed 1`).
+    pub fn trained_on(&self) -> String {
+        match (&self.family, self.field.seed) {
+            (Some(f), _) => f.label(),
+            (None, Some(s)) => format!("{}/{} seed {s}", self.field.env, self.field.piles),
+            (None, None) => format!(
+                "{}/{} (a field of its own)",
+                self.field.env, self.field.piles
+            ),
+        }
+    }
+
+    /// Whether the field of `seed` has a layout the run trains on (layouts depend on the seed
+    /// alone: docs/results/protocol.md).
+    pub fn trains_on_layout(&self, seed: u64) -> bool {
+        match &self.family {
+            Some(f) => f.holds_layout(seed),
+            None => self.field.seed == Some(seed),
+        }
+    }
+}
+
 /// Name of the JSON file of a checkpoint folder.
 pub const CHECKPOINT_FILE: &str = "checkpoint.json";
 /// Name of the learning curve file.

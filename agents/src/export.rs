@@ -94,23 +94,13 @@ pub fn export_policy(
     std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
     let bytes = l.learner.policy_weights_of(weights)?;
     write_atomic(&out.join(EXPORT_TENSORS), &bytes)?;
-    let trained_on = match &l.meta.family {
-        Some(f) => f.label(),
-        None => match l.meta.field.seed {
-            Some(s) => format!("{}/{} seed {s}", l.meta.field.env, l.meta.field.piles),
-            None => format!(
-                "{}/{} (a field of its own)",
-                l.meta.field.env, l.meta.field.piles
-            ),
-        },
-    };
     let e = PolicyExport {
         version: EXPORT_VERSION,
         method: l.meta.method,
         model: l.meta.model.clone(),
         sac: l.meta.agent.sac.clone(),
         weights,
-        trained_on,
+        trained_on: l.meta.trained_on(),
         family: l.meta.family.clone(),
         counters: l.meta.counters,
         source: from.display().to_string(),

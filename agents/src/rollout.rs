@@ -890,11 +890,7 @@ impl VecEnv {
                 continue;
             };
             if verdict.feasible {
-                if Arc::ptr_eq(self.games[g].terrain(), &self.fields[field]) {
-                    self.games[g].reset_to(candidate);
-                } else {
-                    self.games[g].reset_on(self.fields[field].clone(), candidate);
-                }
+                self.games[g].reset_on(self.fields[field].clone(), candidate);
                 self.plans[g] = Plan {
                     stances: vec![candidate.stance],
                     phases: Vec::new(),

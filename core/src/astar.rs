@@ -30,6 +30,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::ConfigError;
 use crate::game::{stance_at, stance_is_valid, EpisodeStart, GameParams};
+use crate::metrics::EpisodeRecord;
 use crate::robot::{BodyPose, LEGS};
 use crate::terrain::Terrain;
 use crate::tfm::{GaitMode, Stance, Tfm, Transition, TRIPODS};
@@ -87,6 +88,18 @@ pub struct PairResult {
     pub plan: Option<Plan>,
     /// A* nodes expanded.
     pub expanded: usize,
+}
+
+impl PairResult {
+    /// The pair as an episode record for the metrics (A* has no reward).
+    pub fn record(&self) -> EpisodeRecord {
+        EpisodeRecord {
+            steps: self.steps,
+            distance_mm: self.distance_mm,
+            total_reward: None,
+            success: self.success,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

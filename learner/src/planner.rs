@@ -137,12 +137,7 @@ impl PlannerCore {
             )
             .map_err(|e| Status::internal(format!("model: {e}")))?;
             let r = planner.plan(&start);
-            let record = EpisodeRecord {
-                steps: r.steps,
-                distance_mm: r.distance_mm,
-                total_reward: None,
-                success: r.success,
-            };
+            let record = r.record();
             let plan = r.plan.unwrap_or_else(|| hexgait_core::astar::Plan {
                 stances: vec![start.stance],
                 phases: Vec::new(),
