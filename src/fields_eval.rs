@@ -15,10 +15,12 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
+use hexgait_agents::export::{is_export, read_export};
+use hexgait_agents::policy::ActingPolicy;
 use hexgait_agents::rollout::{evaluate, EvalPolicy, EvalWeights, ThreadedTfm};
 use hexgait_agents::train::load_checkpoint;
 use hexgait_core::metrics::{evaluation_pairs, EpisodeRecord, Summary};
-use hexgait_core::terrain::{FieldFamily, Terrain};
+use hexgait_core::terrain::{EnvKind, FieldFamily, Terrain};
 use hexgait_core::tfm::GaitMode;
 
 /// Format version of [`FieldsEval`].
@@ -193,7 +195,109 @@ pub struct FieldsEvalArgs {
     pub progress: bool,
 }
 
-/// Evaluates the checkpoint in `dir` on every field of `a.family`, with A* beside it.
+/// What a many-field evaluation plays: a checkpoint's weights (any of its three) or an export's
+/// (the one set it holds).
+struct Evaluee {
+    policy: Playing,
+    method: hexgait_agents::Method,
+    model: hexgait_core::ModelConfig,
+    weights: EvalWeights,
+    trained_on: String,
+    counters: hexgait_agents::train::Counters,
+    family: Option<FieldFamily>,
+    field_seed: Option<u64>,
+    tfm_threads: usize,
+}
+
+enum Playing {
+    Checkpoint(Box<hexgait_agents::train::Loaded>),
+    Export(ActingPolicy),
+}
+
+impl Evaluee {
+    /// The checkpoint or export in `dir`; `weights` (`None`: the checkpoint's
+    /// `train.eval_weights`, or the export's own) must be the export's when `dir` is one.
+    fn load(dir: &Path, weights: Option<EvalWeights>) -> Result<Self> {
+        let device = tch::Device::cuda_if_available();
+        if is_export(dir) {
+            let e =
+                read_export(dir).with_context(|| format!("reading export {}", dir.display()))?;
+            if let Some(w) = weights.filter(|w| *w != e.weights) {
+                bail!(
+                    "{} is an export of the {} weights alone; --weights {} needs the run's checkpoint",
+                    dir.display(),
+                    e.weights.name(),
+                    w.name()
+                );
+            }
+            let field_seed = e
+                .field
+                .as_ref()
+                .and_then(|f| f.seed)
+                .filter(|_| e.family.is_none());
+            let policy = ActingPolicy::from_export(dir, device)
+                .with_context(|| format!("loading export {}", dir.display()))?;
+            return Ok(Self {
+                policy: Playing::Export(policy),
+                method: e.method,
+                model: e.model,
+                weights: e.weights,
+                trained_on: e.trained_on,
+                counters: e.counters,
+                family: e.family,
+                field_seed,
+                tfm_threads: hexgait_agents::train::TrainConfig::default().tfm_threads,
+            });
+        }
+        let l = load_checkpoint(dir, device)
+            .with_context(|| format!("loading checkpoint {}", dir.display()))?;
+        Ok(Self {
+            method: l.meta.method,
+            model: l.meta.model.clone(),
+            weights: weights.unwrap_or(l.meta.agent.train.eval_weights),
+            trained_on: l.meta.trained_on(),
+            counters: l.meta.counters,
+            family: l.meta.family.clone(),
+            field_seed: l.meta.field.seed,
+            tfm_threads: l.meta.agent.train.tfm_threads,
+            policy: Playing::Checkpoint(Box::new(l)),
+        })
+    }
+
+    fn policy(&self) -> hexgait_agents::policy::PolicyRef<'_> {
+        match &self.policy {
+            Playing::Checkpoint(l) => l.learner.policy_of(self.weights),
+            Playing::Export(p) => p.as_ref(),
+        }
+    }
+
+    /// As [`hexgait_agents::train::CheckpointMeta::trains_on_layout`].
+    fn trains_on_layout(&self, seed: u64) -> bool {
+        hexgait_agents::checkpoint::trains_on_layout(self.family.as_ref(), self.field_seed, seed)
+    }
+}
+
+/// The kind and pile count a checkpoint or export in `dir` trained on (its family's first kind,
+/// or its one field's): the default fields of `hexgait eval --fields`.
+pub fn trained_kind(dir: &Path) -> Result<(EnvKind, usize)> {
+    if is_export(dir) {
+        let e = read_export(dir).with_context(|| format!("reading export {}", dir.display()))?;
+        return match (e.family, e.field) {
+            (Some(f), _) if f.kinds.len() == 1 => Ok((f.kinds[0], f.piles)),
+            (None, Some(f)) => Ok((f.env.parse().map_err(anyhow::Error::msg)?, f.piles)),
+            _ => bail!(
+                "{}: the export trained on more than one kind of field, or does not say which; give --env and --piles",
+                dir.display()
+            ),
+        };
+    }
+    let meta = hexgait_agents::train::read_checkpoint_meta(dir)
+        .with_context(|| format!("loading checkpoint {}", dir.display()))?;
+    let env = meta.field.env.parse().map_err(anyhow::Error::msg)?;
+    Ok((env, meta.field.piles))
+}
+
+/// Evaluates the checkpoint or policy export in `dir` on every field of `a.family`, with A* beside it.
 pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
     a.family.validate()?;
     if a.pairs == 0 {
@@ -201,14 +305,13 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
     }
     hexgait_agents::rollout::check_candidates(a.candidates, a.policy)?;
     let t_all = Instant::now();
-    let l = load_checkpoint(dir, tch::Device::cuda_if_available())
-        .with_context(|| format!("loading checkpoint {}", dir.display()))?;
-    let weights = a.weights.unwrap_or(l.meta.agent.train.eval_weights);
-    let m = l.meta.method;
-    let model = &l.meta.model;
-    let held_out = !a.family.seeds().any(|s| l.meta.trains_on_layout(s));
+    let l = Evaluee::load(dir, a.weights)?;
+    let weights = l.weights;
+    let m = l.method;
+    let model = &l.model;
+    let held_out = !a.family.seeds().any(|s| l.trains_on_layout(s));
     let free = model.build_tfm(GaitMode::Free)?;
-    let mut oracle = ThreadedTfm::new(model.build_tfm(m.gait())?, l.meta.agent.train.tfm_threads);
+    let mut oracle = ThreadedTfm::new(model.build_tfm(m.gait())?, l.tfm_threads);
     let mut fields = Vec::with_capacity(a.family.count);
     for i in 0..a.family.count {
         let (kind, seed) = a.family.member(i);
@@ -243,7 +346,7 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
                 })
             });
             let done = evaluate(
-                l.learner.policy_of(weights),
+                l.policy(),
                 m,
                 model,
                 terrain.clone(),
@@ -300,12 +403,12 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
             version: FIELDS_EVAL_VERSION,
             method: m.name().into(),
             checkpoint: dir.display().to_string(),
-            trained_on: l.meta.trained_on(),
+            trained_on: l.trained_on.clone(),
             observation: model.game.observation.name().into(),
             foothold: model.game.foothold.name().into(),
-            trained_episodes: l.meta.counters.episodes,
-            trained_updates: l.meta.counters.updates,
-            trained_secs: l.meta.counters.train_secs,
+            trained_episodes: l.counters.episodes,
+            trained_updates: l.counters.updates,
+            trained_secs: l.counters.train_secs,
             family: a.family.clone(),
             pairs: a.pairs,
             pair_seed: a.pair_seed,

@@ -14,7 +14,9 @@
 //! matches the artifact it cites. Views of a [`FieldsEval`] (`hexgait eval --fields`):
 //! - `summary`: each planner's ASR (mean ± standard deviation over the fields, the worst field)
 //!   and AES, and the learned policy where A*-Free solves at least 95%;
-//! - `fields`: one row a field.
+//! - `fields`: one row a field;
+//! - `table1`: the block names a folder of them, one per environment of one policy, shown as
+//!   Table 1 on held-out fields ([`render_table1`]).
 
 use std::path::Path;
 
@@ -268,14 +270,82 @@ pub fn render_fields_eval(e: &FieldsEval, view: &str) -> Result<String> {
         }
         "targets" => Ok(render_targets(e)),
         other => {
-            bail!("unknown view {other:?} of a many-field evaluation: summary, fields or targets")
+            bail!("unknown view {other:?} of a many-field evaluation: summary, fields, targets (or table1, of a folder)")
         }
     }
 }
 
-/// The body a block gives from its JSON under `root`.
+/// The `table1` view: the many-field evaluations of one policy in `dir` (one an environment),
+/// as Table 1 on held-out fields ([`crate::report::held_out_table1`]).
+pub fn render_table1(dir: &Path) -> Result<String> {
+    let evals: Vec<FieldsEval> = crate::report::prefixed_json(dir, "")?
+        .iter()
+        .map(|p| crate::report::read_json(p))
+        .collect::<Result<_>>()?;
+    let Some(first) = evals.first() else {
+        bail!(
+            "{}: no evaluation (`hexgait eval --fields`) in the folder",
+            dir.display()
+        );
+    };
+    for e in &evals[1..] {
+        if (&e.checkpoint, e.weights, e.candidates, e.trained_updates)
+            != (
+                &first.checkpoint,
+                first.weights,
+                first.candidates,
+                first.trained_updates,
+            )
+        {
+            bail!(
+                "{}: the evaluations are of more than one policy ({} and {})",
+                dir.display(),
+                first.checkpoint,
+                e.checkpoint
+            );
+        }
+    }
+    let counts: std::collections::BTreeSet<usize> = evals.iter().map(|e| e.fields.len()).collect();
+    let seeds: std::collections::BTreeSet<(u64, usize, u64)> = evals
+        .iter()
+        .map(|e| (e.family.first_seed, e.pairs, e.pair_seed))
+        .collect();
+    let mut s = format!(
+        "{} trained on {} ({} updates, {:.0} min; observation `{}`, foothold `{}`), {} weights, one try a step{}; each cell the mean ± sd over {} fields of its environment ({}), A*-Free on the same pairs beside it; the paper's figure is of a policy trained in that environment:\n\n",
+        first.method,
+        first.trained_on,
+        first.trained_updates,
+        first.trained_secs / 60.0,
+        first.observation,
+        first.foothold,
+        first.weights.name(),
+        if first.candidates > 1 {
+            format!(" ({} candidate steps)", first.candidates)
+        } else {
+            String::new()
+        },
+        counts
+            .iter()
+            .map(|c| c.to_string())
+            .collect::<Vec<_>>()
+            .join(" or "),
+        seeds
+            .iter()
+            .map(|(f, p, ps)| format!("field seeds from {f}, {p} pairs each, pair seed {ps}"))
+            .collect::<Vec<_>>()
+            .join("; "),
+    );
+    let refs: Vec<&FieldsEval> = evals.iter().collect();
+    s += &crate::report::held_out_table1(&refs);
+    Ok(s)
+}
+
+/// The body a block gives from its JSON under `root` (for `view=table1`, a folder of them).
 pub fn render(root: &Path, b: &Block) -> Result<String> {
     let path = root.join(&b.source);
+    if b.view == "table1" {
+        return render_table1(&path).with_context(|| format!("rendering {}", b.source));
+    }
     let e: FieldsEval = crate::report::read_json(&path)?;
     render_fields_eval(&e, &b.view).with_context(|| format!("rendering {}", b.source))
 }
@@ -452,6 +522,50 @@ mod tests {
         let stale = check(&dir, &doc).unwrap();
         assert_eq!(stale.len(), 1, "{stale:?}");
         assert!(stale[0].contains("e.json (view summary)"), "{stale:?}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn the_table1_view_pools_each_environments_fields_beside_a_star_free_and_marks_trained_layouts()
+    {
+        let dir = std::env::temp_dir().join(format!("hexgait-table1-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        // E3/150: learned 80/90/100% (mean 90.0%, sd 10.0%), A*-Free 90/95/100% (95.0%);
+        // E1/300: the same numbers on fields of a layout the policy trained on.
+        let e3 = sample();
+        let mut e1 = sample();
+        e1.family = hexgait_core::terrain::FieldFamily::of_kind(
+            hexgait_core::terrain::EnvKind::E1,
+            300,
+            1,
+            3,
+        );
+        e1.held_out = false;
+        for (name, e) in [("e3-150.json", &e3), ("e1-300.json", &e1)] {
+            std::fs::write(dir.join(name), serde_json::to_string(e).unwrap()).unwrap();
+        }
+        let t = render_table1(&dir).unwrap();
+        assert!(
+            t.contains("| 150 | ASR | — | — | 83% ± 9% | — | — | 92% ± 5% | 90.0% ± 10.0% (3 fields) | 95.0% | 96% ± 2% |"),
+            "{t}"
+        );
+        assert!(
+            t.contains("| 300 | ASR | 90.0% ± 10.0% (3 fields) † | 95.0% |"),
+            "{t}"
+        );
+        assert!(t.contains("| 150 | AER | — | — | 0.504 ± 0.358 |"), "{t}");
+        assert!(t.contains("† Some of these fields share a layout"), "{t}");
+        // 90% is below the paper's 98% (E1/300) and 96% (E3/150), and below A*-Free's 95%.
+        assert!(
+            t.contains("at or above the paper's in 0 of 2 environments, at or above A*-Free's on the same pairs in 0 of 2"),
+            "{t}"
+        );
+        // Evaluations of two policies in one folder are refused.
+        e1.checkpoint = "another".into();
+        std::fs::write(dir.join("e1-300.json"), serde_json::to_string(&e1).unwrap()).unwrap();
+        let err = render_table1(&dir).unwrap_err().to_string();
+        assert!(err.contains("more than one policy"), "{err}");
         std::fs::remove_dir_all(&dir).ok();
     }
 

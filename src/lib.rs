@@ -376,6 +376,9 @@ pub struct HeldOut {
     pub pairs: usize,
     /// Their seed.
     pub pair_seed: u64,
+    /// Fields (from `first_seed`) of each of Table 1's nine environments to evaluate on, into
+    /// `RUN/table1/` (0: none).
+    pub table1_fields: usize,
 }
 
 /// Name of the main job's held-out evaluation in the run folder (and with candidates,
@@ -591,6 +594,9 @@ pub fn run_main_job(
     }
     // The held-out fields, with A* on the same pairs: the one-try figure, and with candidates.
     let mut fields_evals = Vec::new();
+    let updates = hexgait_agents::train::read_checkpoint_meta(&run)?
+        .counters
+        .updates;
     if held_out.fields > 0 {
         let family = hexgait_core::terrain::FieldFamily::of_kind(
             spec.env,
@@ -598,9 +604,6 @@ pub fn run_main_job(
             held_out.first_seed,
             held_out.fields,
         );
-        let updates = hexgait_agents::train::read_checkpoint_meta(&run)?
-            .counters
-            .updates;
         let mut tries = vec![(run.join(FIELDS_EVAL_FILE), 1)];
         if candidates > 1 {
             tries.push((
@@ -609,45 +612,53 @@ pub fn run_main_job(
             ));
         }
         for (path, m) in tries {
-            let current = path.exists() && {
-                let e: fields_eval::FieldsEval = report::read_json(&path)?;
-                e.family == family
-                    && e.pairs == held_out.pairs
-                    && e.pair_seed == held_out.pair_seed
-                    && e.policy == policy
-                    && e.weights == want
-                    && e.candidates == m
-                    && e.trained_updates == updates
+            let args = fields_eval::FieldsEvalArgs {
+                family: family.clone(),
+                pairs: held_out.pairs,
+                pair_seed: held_out.pair_seed,
+                policy,
+                candidates: m,
+                weights: Some(want),
+                astar: true,
+                progress: true,
             };
-            if !current {
-                eprintln!(
-                    "evaluating on {} held-out fields ({}), {} pairs each{}",
-                    held_out.fields,
-                    family.label(),
-                    held_out.pairs,
-                    if m > 1 {
-                        format!(", {m} candidates a step")
-                    } else {
-                        String::new()
-                    }
-                );
-                let e = fields_eval::eval_fields(
-                    &run,
-                    &fields_eval::FieldsEvalArgs {
-                        family: family.clone(),
-                        pairs: held_out.pairs,
-                        pair_seed: held_out.pair_seed,
-                        policy,
-                        candidates: m,
-                        weights: Some(want),
-                        astar: true,
-                        progress: true,
-                    },
-                )?;
-                write_atomic(&path, serde_json::to_string_pretty(&e)?.as_bytes())?;
-                println!("{}", fields_eval::fields_eval_line(&e));
-            }
+            eval_fields_unless_current(&run, &path, &args, updates)?;
             fields_evals.push(path);
+        }
+    }
+    {
+        // Table 1 on held-out fields: the first `table1_fields` of the reporting set in each of
+        // the paper's nine environments, one try a step. None: an earlier job's go too, as
+        // with `eval-candidates-*`, so that the report shows this job's alone.
+        let dir = run.join(report::TABLE1_DIR);
+        if held_out.table1_fields == 0 && dir.is_dir() {
+            std::fs::remove_dir_all(&dir).with_context(|| format!("removing {}", dir.display()))?;
+        }
+        if held_out.table1_fields > 0 {
+            std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+            for (kind, piles) in report::TABLE1_ENVS {
+                let args = fields_eval::FieldsEvalArgs {
+                    family: hexgait_core::terrain::FieldFamily::of_kind(
+                        kind,
+                        piles,
+                        held_out.first_seed,
+                        held_out.table1_fields,
+                    ),
+                    pairs: held_out.pairs,
+                    pair_seed: held_out.pair_seed,
+                    policy,
+                    candidates: 1,
+                    weights: Some(want),
+                    astar: true,
+                    progress: false,
+                };
+                eval_fields_unless_current(
+                    &run,
+                    &dir.join(format!("{kind}-{piles}.json")),
+                    &args,
+                    updates,
+                )?;
+            }
         }
     }
     // As with `eval-candidates-*`: only this job's file of candidate steps stays.
@@ -670,8 +681,8 @@ pub fn run_main_job(
         None => String::new(),
     };
     let commands = format!(
-        "hexgait run --env {} --piles {} --seed {seed} --field-seed {}{family_flags} --eval-fields {} --eval-field-seed {} --eval-pairs {} --eval-pair-seed {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --weights {} --candidates {candidates} --minutes {minutes}{actors} --obs {} --foothold {} --out {}",
-        spec.env, spec.piles, spec.seed, held_out.fields, held_out.first_seed, held_out.pairs, held_out.pair_seed, policy.name(), want.name(), cfg.game.observation.name(), cfg.game.foothold.name(), out_dir.display()
+        "hexgait run --env {} --piles {} --seed {seed} --field-seed {}{family_flags} --eval-fields {} --eval-field-seed {} --eval-pairs {} --eval-pair-seed {} --table1-fields {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --weights {} --candidates {candidates} --minutes {minutes}{actors} --obs {} --foothold {} --out {}",
+        spec.env, spec.piles, spec.seed, held_out.fields, held_out.first_seed, held_out.pairs, held_out.pair_seed, held_out.table1_fields, policy.name(), want.name(), cfg.game.observation.name(), cfg.game.foothold.name(), out_dir.display()
     );
     let report_md = out_dir.join("report.md");
     report::write_report(&runs, std::slice::from_ref(&astar), &report_md, &commands)?;
@@ -682,12 +693,50 @@ pub fn run_main_job(
     Ok(reports)
 }
 
+/// Evaluates the run in `run` on many fields into `path` ([`fields_eval::eval_fields`]), unless
+/// `path` already holds that evaluation of these weights after `updates` updates.
+fn eval_fields_unless_current(
+    run: &Path,
+    path: &Path,
+    a: &fields_eval::FieldsEvalArgs,
+    updates: u64,
+) -> Result<()> {
+    if path.exists() {
+        let e: fields_eval::FieldsEval = report::read_json(path)?;
+        if e.family == a.family
+            && e.pairs == a.pairs
+            && e.pair_seed == a.pair_seed
+            && e.policy == a.policy
+            && Some(e.weights) == a.weights
+            && e.candidates == a.candidates
+            && e.trained_updates == updates
+        {
+            return Ok(());
+        }
+    }
+    eprintln!(
+        "evaluating on {} held-out fields ({}), {} pairs each{}",
+        a.family.count,
+        a.family.label(),
+        a.pairs,
+        if a.candidates > 1 {
+            format!(", {} candidates a step", a.candidates)
+        } else {
+            String::new()
+        }
+    );
+    let e = fields_eval::eval_fields(run, a)?;
+    write_atomic(path, serde_json::to_string_pretty(&e)?.as_bytes())?;
+    println!("{}", fields_eval::fields_eval_line(&e));
+    Ok(())
+}
+
 /// Puts the held-out evaluations (the figures to quote, docs/results/protocol.md) at the top of
 /// the main job's report, before its tables of the run's own field, which for a family is one of
 /// the fields it trained on.
 fn held_out_first(report_md: &Path, fields_evals: &[PathBuf]) -> Result<()> {
     let mut head = String::from(
-        "# Held-out fields: the figures to quote\n\nFields and pairs that chose nothing and that the policy never trained on (docs/results/protocol.md). The tables after this section are on the run's own field (with a family, field 0 of it: a training field), not held out.\n\n",
+        "# Held-out fields: the figures to quote\n\nFields and pairs that chose nothing and that the policy never trained on (docs/results/protocol.md). Table 1 below is on held-out fields too (the first fields of the same set in each environment); Tables 2 and 5 are on the run's own field (with a family, field 0 of it: a training field), not held out.\n\n",
     );
     for p in fields_evals {
         let e: fields_eval::FieldsEval = report::read_json(p)?;

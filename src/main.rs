@@ -383,6 +383,11 @@ enum Command {
         /// Seed of the held-out pairs.
         #[arg(long, default_value_t = hexgait::REPORT_PAIR_SEED)]
         eval_pair_seed: u64,
+        /// Table 1 on held-out fields: evaluate on this many fields (from --eval-field-seed,
+        /// --eval-pairs pairs each) of each of the paper's nine environments (E1-E3 with 300,
+        /// 200, 150 piles), one try a step, A*-Free beside, into `RUN/table1/`. 0: none.
+        #[arg(long, default_value_t = 10)]
+        table1_fields: usize,
     },
     /// Generate a field: a summary, `--json` for the piles, `--svg FILE` for a top view.
     Terrain {
@@ -764,15 +769,16 @@ fn main() -> Result<()> {
             positive("pairs", pairs)?;
             hexgait::check_candidates(candidates, policy)?;
             if let (Some(count), Some(first)) = (other.fields, other.field_seed) {
-                let meta = hexgait_agents::train::read_checkpoint_meta(&checkpoint)
-                    .with_context(|| format!("loading checkpoint {}", checkpoint.display()))?;
-                let env = match other.env {
-                    Some(e) => e,
-                    None => meta.field.env.parse().map_err(anyhow::Error::msg)?,
+                let (env, piles) = match (other.env, other.piles) {
+                    (Some(e), Some(p)) => (e, p),
+                    (e, p) => {
+                        let (te, tp) = hexgait::fields_eval::trained_kind(&checkpoint)?;
+                        (e.unwrap_or(te), p.unwrap_or(tp))
+                    }
                 };
                 let family = hexgait_core::terrain::FieldFamily::of_kind(
                     env,
-                    positive("piles", other.piles.unwrap_or(meta.field.piles))?,
+                    positive("piles", piles)?,
                     first,
                     positive("fields", count)?,
                 );
@@ -1222,6 +1228,7 @@ fn main() -> Result<()> {
             eval_field_seed,
             eval_pairs,
             eval_pair_seed,
+            table1_fields,
         } => {
             positive("eval-pairs", eval_pairs)?;
             positive("pairs", pairs)?;
@@ -1256,6 +1263,7 @@ fn main() -> Result<()> {
                     first_seed: eval_field_seed,
                     pairs: eval_pairs,
                     pair_seed: eval_pair_seed,
+                    table1_fields,
                 },
             )
             .with_context(|| format!("main job into {}", out.display()))?;

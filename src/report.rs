@@ -23,11 +23,31 @@ use hexgait_core::robot::{LegId, Robot, LEGS};
 use hexgait_core::terrain::Terrain;
 
 use crate::charts::{heat_map, line_chart, palette, stacked_bars, Line};
+use crate::fields_eval::FieldsEval;
 use crate::learn::{EvalReport, EVAL_FILE};
 
 /// File-name prefix of a run's own-field evaluations with candidate steps:
 /// `eval-candidates-M.json`.
 pub const CANDIDATES_PREFIX: &str = "eval-candidates-";
+
+/// Folder of a run's held-out evaluations for Table 1, one `ENV-PILES.json` an environment.
+pub const TABLE1_DIR: &str = "table1";
+
+/// The environments of the paper's Table 1, as `(kind, piles)`.
+pub const TABLE1_ENVS: [(hexgait_core::terrain::EnvKind, usize); 9] = {
+    use hexgait_core::terrain::EnvKind::{E1, E2, E3};
+    [
+        (E1, 300),
+        (E2, 300),
+        (E3, 300),
+        (E1, 200),
+        (E2, 200),
+        (E3, 200),
+        (E1, 150),
+        (E2, 150),
+        (E3, 150),
+    ]
+};
 
 /// The `PREFIX*.json` files in `dir`, sorted by name.
 pub fn prefixed_json(dir: &Path, prefix: &str) -> Result<Vec<PathBuf>> {
@@ -58,6 +78,9 @@ pub struct Run {
     pub with_candidates: Vec<EvalReport>,
     /// Evaluations on other fields.
     pub transfers: Vec<EvalReport>,
+    /// Its held-out evaluations for Table 1 (`RUN/table1/*.json`, written by `hexgait run
+    /// --table1-fields K`): K reporting fields of each of the nine environments.
+    pub table1: Vec<FieldsEval>,
     /// Learning curve.
     pub curve: Vec<CurvePoint>,
 }
@@ -118,12 +141,22 @@ fn load_run(dir: &Path) -> Result<Run> {
             .map(|p| read_json(p))
             .collect()
     };
+    let t1 = dir.join(TABLE1_DIR);
+    let table1 = if t1.is_dir() {
+        prefixed_json(&t1, "")?
+            .iter()
+            .map(|p| read_json(p))
+            .collect::<Result<_>>()?
+    } else {
+        Vec::new()
+    };
     Ok(Run {
         dir: dir.to_path_buf(),
         meta,
         eval,
         with_candidates: files(CANDIDATES_PREFIX)?,
         transfers: files("transfer-")?,
+        table1,
         curve,
     })
 }
@@ -227,6 +260,103 @@ fn paper_table1(piles: usize, env: &str) -> [&'static str; 3] {
     }
 }
 
+/// Table 1 on held-out fields: for each environment (kind and pile count) the policy's metric as
+/// the mean ± standard deviation over the fields of `evals` of that environment (pooled when
+/// several evaluations hold one), A*-Free's mean on the same pairs beside it, and the paper's
+/// figure. A cell whose fields include a layout the policy trained on is marked `†` with a line
+/// below saying so; an environment without fields is `—`.
+pub fn held_out_table1(evals: &[&FieldsEval]) -> String {
+    let mut s = String::from(
+        "| N_p | metric | E1 ours | E1 A*-Free | E1 paper | E2 ours | E2 A*-Free | E2 paper | E3 ours | E3 A*-Free | E3 paper |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    let mut not_held_out = false;
+    // Environments with fields; of them, where our mean ASR is at or above the paper's, and
+    // at or above A*-Free's.
+    let (mut measured, mut above_paper, mut with_free, mut above_free) = (0, 0, 0, 0);
+    for piles in [300, 200, 150] {
+        for (k, name) in ["AER", "AES", "ASR"].iter().enumerate() {
+            s.push_str(&format!("| {piles} | {name} |"));
+            for env in ["e1", "e2", "e3"] {
+                let of_cell: Vec<&&FieldsEval> = evals
+                    .iter()
+                    .filter(|e| {
+                        e.family.piles == piles
+                            && e.family.kinds.len() == 1
+                            && e.family.kinds[0].to_string() == env
+                    })
+                    .collect();
+                let fields: Vec<&crate::fields_eval::FieldResult> =
+                    of_cell.iter().flat_map(|e| &e.fields).collect();
+                let pick = |m: &hexgait_core::metrics::Summary| match k {
+                    0 => m.aer,
+                    1 => Some(m.aes),
+                    _ => Some(m.asr),
+                };
+                let ours: Vec<f64> = fields.iter().filter_map(|f| pick(&f.learned)).collect();
+                let free: Vec<f64> = fields
+                    .iter()
+                    .filter_map(|f| f.astar_free.as_ref().and_then(pick))
+                    .collect();
+                let mark = if of_cell.iter().any(|e| !e.held_out) {
+                    not_held_out = true;
+                    " †"
+                } else {
+                    ""
+                };
+                if k == 2 && !ours.is_empty() {
+                    let m = mean_std(&ours).0;
+                    measured += 1;
+                    let paper: f64 = paper_table1(piles, env)[2]
+                        .split('%')
+                        .next()
+                        .and_then(|p| p.trim().parse().ok())
+                        .unwrap_or(f64::INFINITY);
+                    above_paper += usize::from(100.0 * m + 1e-9 >= paper);
+                    if !free.is_empty() {
+                        with_free += 1;
+                        above_free += usize::from(m + 1e-12 >= mean_std(&free).0);
+                    }
+                }
+                let (ours, free) = if ours.is_empty() {
+                    ("—".to_string(), "—".to_string())
+                } else {
+                    let (m, sd) = mean_std(&ours);
+                    let free_mean = (!free.is_empty()).then(|| mean_std(&free).0);
+                    match k {
+                        2 => (
+                            format!(
+                                "{:.1}% ± {:.1}% ({} field{}){mark}",
+                                100.0 * m,
+                                100.0 * sd,
+                                ours.len(),
+                                if ours.len() == 1 { "" } else { "s" }
+                            ),
+                            free_mean.map_or("—".into(), |f| format!("{:.1}%", 100.0 * f)),
+                        ),
+                        _ => (
+                            format!("{m:.3} ± {sd:.3}{mark}"),
+                            free_mean.map_or("—".into(), |f| format!("{f:.3}")),
+                        ),
+                    }
+                };
+                s.push_str(&format!(
+                    " {ours} | {free} | {} |",
+                    paper_table1(piles, env)[k]
+                ));
+            }
+            s.push('\n');
+        }
+    }
+    if measured > 0 {
+        s.push_str(&format!("\nMean ASR at or above the paper's in {above_paper} of {measured} environments, at or above A*-Free's on the same pairs in {above_free} of {with_free}.\n"));
+    }
+    if not_held_out {
+        s.push_str("\n† Some of these fields share a layout with the fields the policy trained on: not held out.\n");
+    }
+    s.push_str("\nA*-Free has no reward (AER —). Our AER is not on the paper's scale: the paper does not give its reward constants (ours: docs/decisions.md).\n");
+    s
+}
+
 /// Paper Table 2 rows: `(label, AER, AES, ASR)`.
 const PAPER_TABLE2: [(&str, &str, &str, &str); 7] = [
     ("A*-Tripod", "-", "0.257 ± 0.021", "21% ± 5%"),
@@ -321,7 +451,7 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let mut s =
         String::from("# hexgait: Hybrid-MASAC and baselines, our numbers beside the paper's\n\n");
-    s.push_str("Each cell: ours, mean ± standard deviation over runs (n = runs, one seed each), evaluated on 100 seeded start/target pairs of the run's own field; the paper's number beside it. Runs listed at the end.\n\n");
+    s.push_str("Table 1: each cell ours as the mean ± standard deviation over held-out fields of its environment (fields and pairs that chose nothing, docs/results/protocol.md), A*-Free on the same pairs and the paper's number beside it. Tables 2 and 5: ours as the mean ± standard deviation over runs (n = runs, one seed each), evaluated on 100 seeded start/target pairs of the run's own field (with a family, field 0 of it: a training field) or the transfer's; the paper's number beside it. Runs listed at the end.\n\n");
     // Group own-field evaluations of runs trained from scratch, by method, field and variant.
     let scratch: Vec<&Run> = runs.iter().filter(|r| r.meta.init_from.is_none()).collect();
     let mut groups: BTreeMap<(String, String, usize, String), Vec<&EvalReport>> = BTreeMap::new();
@@ -359,39 +489,44 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
             .collect()
     };
     s.push_str(&format!("Variant: the observation mode (`{PAPER_VARIANT}` is eq. 12, `local` adds the piles nearest each foot, `sectors` the nearest pile in each direction from it), `reachable footholds` where a swing foot lands on the nearest pile inside its workspace (`game.foothold`; the paper: the nearest pile) and, where it is not the trained policy, the weights the evaluation played (`averaged`: their Polyak average, `slow-averaged`: a slower one), and `M candidates` where each step tried M draws of the policy and played the first the TFM accepted (beyond the paper; the paper's game tries one); docs/decisions.md. Runs of different variants are never pooled.\n\n"));
-    // Table 1, one per variant.
-    let mut missing = Vec::new();
-    for var in variants_of("hybrid-masac") {
-        s.push_str(&format!("## Table 1: Hybrid-MASAC in 9 environments (variant: {var})\n\n| N_p | metric | E1 ours | E1 paper | E2 ours | E2 paper | E3 ours | E3 paper |\n|---|---|---|---|---|---|---|---|\n"));
-        for piles in [300, 200, 150] {
-            for (k, name) in ["AER", "AES", "ASR"].iter().enumerate() {
-                s.push_str(&format!("| {piles} | {name} |"));
-                for env in ["e1", "e2", "e3"] {
-                    let g = groups
-                        .get(&("hybrid-masac".into(), env.into(), piles, var.clone()))
-                        .cloned()
-                        .unwrap_or_default();
-                    if g.is_empty() && k == 0 && var == PAPER_VARIANT {
-                        missing.push(format!("{}/{piles}", env.to_uppercase()));
-                    }
-                    s.push_str(&format!(
-                        " {} | {} |",
-                        cell(&metric(&g, k), k == 2),
-                        paper_table1(piles, env)[k]
-                    ));
-                }
-                s.push('\n');
-            }
+    // Table 1, one per variant: held-out fields of each environment (docs/results/protocol.md).
+    let mut t1: BTreeMap<String, Vec<&FieldsEval>> = BTreeMap::new();
+    for r in &scratch {
+        for e in &r.table1 {
+            t1.entry(variant_label(&r.meta.model.game, e.weights, e.candidates))
+                .or_default()
+                .push(e);
         }
+    }
+    let mut t1_variants = vec![PAPER_VARIANT.to_string()];
+    for v in t1.keys() {
+        if !t1_variants.contains(v) {
+            t1_variants.push(v.clone());
+        }
+    }
+    t1_variants[1..].sort();
+    let mut missing = Vec::new();
+    for var in t1_variants {
+        let evals = t1.get(&var).cloned().unwrap_or_default();
+        s.push_str(&format!(
+            "## Table 1: Hybrid-MASAC in 9 environments (variant: {var})\n\n"
+        ));
+        if evals.is_empty() {
+            missing.push(var);
+            continue;
+        }
+        s.push_str(&format!("Held-out fields (the reporting set, docs/results/protocol.md): each cell the mean ± standard deviation over the fields of its environment, with A*-Free's mean on the same pairs beside it; runs: {}. The paper trains a policy in each environment; ours are the runs' policies, trained on {}.\n\n",
+            evals.iter().map(|e| e.checkpoint.as_str()).collect::<std::collections::BTreeSet<_>>().into_iter().collect::<Vec<_>>().join(", "),
+            evals.iter().map(|e| e.trained_on.as_str()).collect::<std::collections::BTreeSet<_>>().into_iter().collect::<Vec<_>>().join("; ")));
+        s.push_str(&held_out_table1(&evals));
         s.push('\n');
     }
     if !missing.is_empty() {
         s.push_str(&format!(
-            "No recorded run of variant {PAPER_VARIANT} yet for: {}.\n\n",
-            missing.join(", ")
+            "No held-out Table 1 evaluation (`hexgait run --table1-fields K`, `RUN/{TABLE1_DIR}/`) yet for the variants: {}.\n\n",
+            missing.join("; ")
         ));
     }
-    s.push_str("Our AER is not on the paper's scale: the paper does not give its reward constants (ours: docs/decisions.md).\n\n");
     // Table 2.
     s.push_str("## Table 2: all methods in E3 with 150 piles\n\n| method | variant | AER ours | AER paper | AES ours | AES paper | ASR ours | ASR paper |\n|---|---|---|---|---|---|---|---|\n");
     let mut astar_rows: BTreeMap<String, (Vec<f64>, Vec<f64>)> = BTreeMap::new();

@@ -197,6 +197,8 @@ fn the_main_job_trains_over_a_family_through_the_service_evaluates_on_held_out_f
                 "2",
                 "--eval-pairs",
                 "3",
+                "--table1-fields",
+                "1",
                 "--minutes",
                 "0.05",
                 "--out",
@@ -286,6 +288,43 @@ fn the_main_job_trains_over_a_family_through_the_service_evaluates_on_held_out_f
     }
     assert!(held["learned"]["asr"]["mean"].is_number(), "{held}");
     assert!(run.join("eval-fields-candidates-4.json").exists());
+    // Table 1 on held-out fields: one file for each of the paper's nine environments, the
+    // reporting set's first field of each, and the report's Table 1 made from them with A*-Free
+    // beside each cell.
+    let mut table1: Vec<String> = std::fs::read_dir(run.join("table1"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    table1.sort();
+    assert_eq!(
+        table1,
+        [
+            "e1-150.json",
+            "e1-200.json",
+            "e1-300.json",
+            "e2-150.json",
+            "e2-200.json",
+            "e2-300.json",
+            "e3-150.json",
+            "e3-200.json",
+            "e3-300.json"
+        ]
+    );
+    let e2_200: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(run.join("table1").join("e2-200.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(e2_200["family"]["kinds"], serde_json::json!(["e2"]));
+    assert_eq!(e2_200["family"]["piles"], 200);
+    assert_eq!(e2_200["fields"][0]["seed"], 30001);
+    assert_eq!(e2_200["candidates"], 1);
+    assert_eq!(e2_200["fields"][0]["astar_free"]["episodes"], 3);
+    let t1 = &report[report.find("## Table 1").expect("a Table 1")..];
+    assert!(
+        t1.contains("| E1 ours | E1 A*-Free | E1 paper |") && t1.contains("(1 field)"),
+        "{t1}"
+    );
+    assert!(report.contains("--table1-fields 1"), "{report}");
     assert!(
         meta["counters"]["transitions"].as_u64().unwrap() > 0,
         "{meta}"

@@ -303,6 +303,41 @@ fn a_policy_export_is_served_as_its_checkpoint_is_and_is_far_smaller() {
     let _ = child.kill();
     let _ = child.wait();
     assert_eq!(from_export, from_checkpoint);
+    // `hexgait eval --fields` plays an export as it plays the checkpoint's same weights, and
+    // refuses weights the export does not hold.
+    let eval_fields = |from: &Path, weights: &str| {
+        Command::new(bin())
+            .args(["eval", "--checkpoint", from.to_str().unwrap()])
+            .args([
+                "--weights",
+                weights,
+                "--fields",
+                "1",
+                "--field-seed",
+                "30001",
+            ])
+            .args(["--pairs", "2", "--no-astar", "--json"])
+            .output()
+            .unwrap()
+    };
+    let of = |o: &std::process::Output| -> serde_json::Value {
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let mut v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        v.as_object_mut().unwrap().remove("seconds");
+        v.as_object_mut().unwrap().remove("checkpoint");
+        v
+    };
+    assert_eq!(
+        of(&eval_fields(&dir, "current")),
+        of(&eval_fields(checkpoint(), "current"))
+    );
+    let refused = eval_fields(&dir, "slow-averaged");
+    assert!(!refused.status.success());
+    assert!(
+        String::from_utf8_lossy(&refused.stderr).contains("an export of the current weights alone"),
+        "{}",
+        String::from_utf8_lossy(&refused.stderr)
+    );
     // A damaged export is an error at start, not a server that plans with other weights.
     std::fs::write(dir.join("policy.ot"), b"not tensors").unwrap();
     let o = Command::new(bin())

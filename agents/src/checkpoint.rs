@@ -140,10 +140,17 @@ impl CheckpointMeta {
     /// Whether the field of `seed` has a layout the run trains on (layouts depend on the seed
     /// alone: docs/results/protocol.md).
     pub fn trains_on_layout(&self, seed: u64) -> bool {
-        match &self.family {
-            Some(f) => f.holds_layout(seed),
-            None => self.field.seed == Some(seed),
-        }
+        trains_on_layout(self.family.as_ref(), self.field.seed, seed)
+    }
+}
+
+/// Whether a policy trained on `family` (or, without one, on the one field of `field_seed`)
+/// trained on the layout of the field of `seed`: the one rule for checkpoints, exports and
+/// many-field evaluations.
+pub fn trains_on_layout(family: Option<&FieldFamily>, field_seed: Option<u64>, seed: u64) -> bool {
+    match family {
+        Some(f) => f.holds_layout(seed),
+        None => field_seed == Some(seed),
     }
 }
 

@@ -18,7 +18,7 @@ use hexgait_core::terrain::FieldFamily;
 use hexgait_core::ModelConfig;
 
 use crate::checkpoint::{
-    load_checkpoint, plain_file_name, read_checkpoint_meta, write_atomic, Counters,
+    load_checkpoint, plain_file_name, read_checkpoint_meta, write_atomic, Counters, FieldInfo,
 };
 use crate::policy::ActingPolicy;
 use crate::rollout::EvalWeights;
@@ -51,6 +51,10 @@ pub struct PolicyExport {
     /// The training family, when it had one.
     #[serde(default)]
     pub family: Option<FieldFamily>,
+    /// The checkpoint's field (with a family, its field 0; without, the one field it trained
+    /// on). `None` in exports written before this was recorded.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field: Option<FieldInfo>,
     /// The run's counters when exported.
     pub counters: Counters,
     /// The checkpoint folder it came from, as given.
@@ -102,6 +106,7 @@ pub fn export_policy(
         weights,
         trained_on: l.meta.trained_on(),
         family: l.meta.family.clone(),
+        field: Some(l.meta.field.clone()),
         counters: l.meta.counters,
         source: from.display().to_string(),
         tensors: EXPORT_TENSORS.into(),

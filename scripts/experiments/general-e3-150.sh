@@ -8,8 +8,9 @@
 # exports the policy (slow-averaged weights) into policies/default/ (what `hexgait serve` plans
 # with by default) and regenerates the figure blocks of README.md and docs/results/*.md.
 #
-# How long: about 35 minutes on the 2-vCPU machine (measured 2026-12-20: 30 minutes of
-# training, then about 4 of evaluations: field 1 and A* there, the 20 held-out fields twice). Run it alone: a build beside it takes the
+# How long: about 39 minutes on the 2-vCPU machine (measured 2026-12-20: 30 minutes of
+# training, then about 4 of evaluations: field 1 and A* there, the 20 held-out fields twice; and
+# about 4 for Table 1, the first 10 of them in each of the nine environments, into table1/). Run it alone: a build beside it takes the
 # training's cores. OUT defaults to out/general-e3-150; rerunning reuses a finished run.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -22,6 +23,7 @@ cp "$run/eval-fields.json" "$dest/eval-fields.json"
 cp "$run/eval-fields-candidates-4.json" "$dest/eval-fields-candidates-4.json"
 cp "$out/metrics.json" "$dest/metrics.json"
 cp "$out/report.md" "$dest/report.md"
+rm -rf "$dest/table1" && cp -r "$run/table1" "$dest/table1"
 # The training curve, thinned to every 50th episode (the full one is megabytes).
 python3 - "$run/curve.json" "$dest/curve-every-50th.json" <<'PY'
 import json, sys
