@@ -1088,18 +1088,15 @@ fn main() -> Result<()> {
             positive("envs", envs)?;
             positive("batch", batch)?;
             positive("max-unacked", max_unacked)?;
-            if batch > hexgait_learner::learner::MAX_BATCH as usize {
-                anyhow::bail!(
-                    "--batch must be at most {}",
-                    hexgait_learner::learner::MAX_BATCH
-                );
+            if batch > hexgait_proto::wire::MAX_BATCH as usize {
+                anyhow::bail!("--batch must be at most {}", hexgait_proto::wire::MAX_BATCH);
             }
-            let max_id = hexgait_learner::learner::MAX_ACTOR_ID;
+            let max_id = hexgait_proto::wire::MAX_ACTOR_ID;
             if id.is_empty() || id.len() > max_id {
                 anyhow::bail!("--id must have 1 to {max_id} bytes");
             }
             hexgait::service::actor(
-                hexgait_learner::actor::ActorOptions {
+                hexgait_actor::ActorOptions {
                     learner,
                     id,
                     envs,

@@ -6,16 +6,17 @@ use std::sync::Arc;
 
 use anyhow::{bail, Context, Result};
 use serde_json::json;
-use tonic::metadata::MetadataValue;
 
 use hexgait_core::astar::Plan;
 use hexgait_core::game::EpisodeStart;
 use hexgait_core::robot::{BodyPose, LEGS};
 use hexgait_core::tfm::Stance;
 use hexgait_core::ModelConfig;
-use hexgait_learner::server::{self, ClientTls, ServerOptions, TlsIdentity, MAX_MESSAGE_BYTES};
+use hexgait_learner::server::{self, ServerOptions, TlsIdentity};
 use hexgait_learner::PlannerCore;
+use hexgait_proto::client::{endpoint_for, ClientTls, TokenHeader};
 use hexgait_proto::v1 as pb;
+use hexgait_proto::wire::MAX_MESSAGE_BYTES;
 
 use crate::{field, FieldSpec};
 
@@ -59,8 +60,6 @@ pub fn serve(
         anyhow::Ok(())
     })
 }
-
-pub use hexgait_learner::server::endpoint;
 
 /// Options of `hexgait plan`.
 #[derive(Debug, Clone)]
@@ -204,26 +203,13 @@ async fn authorized(
     server: &str,
     token: Option<&str>,
     tls: Option<&ClientTls>,
-) -> Result<(
-    tonic::transport::Channel,
-    impl FnMut(tonic::Request<()>) -> std::result::Result<tonic::Request<()>, tonic::Status> + Clone,
-)> {
-    let channel = hexgait_learner::server::endpoint_for(server, tls)
-        .map_err(anyhow::Error::msg)?
+) -> Result<(tonic::transport::Channel, TokenHeader)> {
+    let channel = endpoint_for(server, tls)?
         .connect_timeout(std::time::Duration::from_secs(10))
         .connect()
         .await
         .with_context(|| format!("connecting to {server}"))?;
-    let auth: Option<MetadataValue<_>> = token
-        .map(|t| format!("Bearer {t}").parse())
-        .transpose()
-        .context("the token must be printable ASCII")?;
-    Ok((channel, move |mut r: tonic::Request<()>| {
-        if let Some(a) = &auth {
-            r.metadata_mut().insert("authorization", a.clone());
-        }
-        Ok(r)
-    }))
+    Ok((channel, TokenHeader::new(token)?))
 }
 
 /// One `Plan` call (over TLS when `tls` is given).
@@ -463,7 +449,7 @@ pub fn learner(model: &ModelConfig, a: &LearnerArgs) -> Result<()> {
 /// (`--tfm-workers`, of its `--tfm-group` and `--ipc-root`) as child processes, starts again one
 /// that dies, and stops them once it is done: one container or machine then holds an actor and
 /// only its own workers (`deploy/compose.yaml`).
-pub fn actor(opts: hexgait_learner::actor::ActorOptions, spawn_workers: bool) -> Result<()> {
+pub fn actor(opts: hexgait_actor::ActorOptions, spawn_workers: bool) -> Result<()> {
     use std::sync::atomic::AtomicBool;
     let mut workers = match (&opts.tfm_workers, spawn_workers) {
         (Some(p), true) => worker_roles(&p.group, p.workers, p.ipc_root.as_deref(), None),
@@ -499,8 +485,8 @@ pub fn actor(opts: hexgait_learner::actor::ActorOptions, spawn_workers: bool) ->
     r
 }
 
-fn run_actor_process(opts: hexgait_learner::actor::ActorOptions) -> Result<()> {
-    use hexgait_learner::actor::{run_actor, ActorCounters};
+fn run_actor_process(opts: hexgait_actor::ActorOptions) -> Result<()> {
+    use hexgait_actor::{run_actor, ActorCounters};
     use std::sync::atomic::{AtomicBool, Ordering};
     let stop = Arc::new(AtomicBool::new(false));
     let counters = Arc::new(ActorCounters::default());
@@ -971,7 +957,7 @@ pub fn up(a: &UpArgs) -> Result<()> {
 async fn learner_status(addr: &str, token: Option<&str>) -> Option<pb::StatusReply> {
     let never = std::sync::atomic::AtomicBool::new(true);
     let fut = async {
-        let mut c = hexgait_learner::actor::connect(addr, token, None, &never)
+        let mut c = hexgait_actor::connect(addr, token, None, &never)
             .await
             .ok()?;
         c.status(pb::StatusRequest {})
@@ -1064,8 +1050,7 @@ pub fn status(
 pub fn health(server: &str, service: &str, tls: Option<&ClientTls>) -> Result<()> {
     use tonic_health::pb::health_check_response::ServingStatus;
     let status = runtime()?.block_on(async {
-        let channel = hexgait_learner::server::endpoint_for(server, tls)
-            .map_err(anyhow::Error::msg)?
+        let channel = endpoint_for(server, tls)?
             .connect_timeout(std::time::Duration::from_secs(5))
             .timeout(std::time::Duration::from_secs(5))
             .connect()

@@ -7,9 +7,9 @@ mod common;
 use std::path::Path;
 use std::process::{Child, Stdio};
 
+use hexgait_actor::batch_of;
 use hexgait_agents::buffer::Experience;
 use hexgait_agents::Method;
-use hexgait_learner::learner::batch_from;
 use hexgait_proto::v1 as pb;
 use pb::learner_client::LearnerClient;
 use rand::{Rng, SeedableRng};
@@ -101,13 +101,15 @@ fn batch(actor: &str, seq: u64, n: usize) -> pb::TransitionBatch {
         remaining_mm: 300.0,
         feasible_share: 0.5,
     }];
-    batch_from(
+    batch_of(
         actor,
         seq,
-        Method::HybridMasac,
-        hexgait_agents::buffer::ExperienceShape::of(
+        (
             Method::HybridMasac,
-            &hexgait_core::game::GameParams::default(),
+            hexgait_agents::buffer::ExperienceShape::of(
+                Method::HybridMasac,
+                &hexgait_core::game::GameParams::default(),
+            ),
         ),
         0,
         &rows(seq, n),
@@ -216,7 +218,7 @@ fn weights_reach_a_subscriber_with_increasing_versions_that_load_into_a_policy()
             .await
             .unwrap()
             .into_inner();
-        let mut re = hexgait_learner::weights::Reassembler::default();
+        let mut re = hexgait_proto::weights::Reassembler::default();
         let mut versions = Vec::new();
         let mut pusher = client(&learner.addr).await;
         let mut seq = 0;
@@ -314,10 +316,23 @@ fn a_bad_batch_gets_invalid_argument_and_the_learner_loses_nothing() {
         short.obs = short.obs.slice(..short.obs.len() - 4);
         cases.push(("a short obs", short, "obs has"));
         let mut nan = good.clone();
-        let mut r = hexgait_learner::learner::f32s(&nan.reward);
+        let mut r = hexgait_proto::wire::f32s(&nan.reward);
         r[3] = f32::NAN;
-        nan.reward = hexgait_learner::learner::f32_bytes(&r).into();
+        nan.reward = hexgait_proto::wire::f32_bytes(&r).into();
         cases.push(("a NaN reward", nan, "not finite"));
+        // Finite, but beyond anything the game gives: every reward 3e38, one observation 1e30.
+        let mut huge = good.clone();
+        let r = vec![3e38_f32; hexgait_proto::wire::f32s(&huge.reward).len()];
+        huge.reward = hexgait_proto::wire::f32_bytes(&r).into();
+        cases.push(("rewards of 3e38", huge, "reward[0] = 3e38 is outside the game's bound"));
+        let mut far = good.clone();
+        let mut o = hexgait_proto::wire::f32s(&far.obs);
+        o[5] = 1e30;
+        far.obs = hexgait_proto::wire::f32_bytes(&o).into();
+        cases.push(("an observation of 1e30", far, "obs[5]"));
+        let mut long = good.clone();
+        long.episodes[0].steps = 101;
+        cases.push(("an episode longer than the game's", long, "episodes[0].steps = 101"));
         let mut opt = good.clone();
         let mut o = opt.option.to_vec();
         o[0] = 7;
@@ -353,6 +368,34 @@ fn a_bad_batch_gets_invalid_argument_and_the_learner_loses_nothing() {
         assert_eq!(acks[0].accepted, 10);
     });
     assert!(learner.alive());
+}
+
+#[test]
+fn a_second_learner_on_the_same_out_is_refused_and_the_first_goes_on() {
+    let d = root("two-on-one-out");
+    let mut first = Learner::start(&d, false, &[]);
+    // The second, on the same folder (with --resume, so it is not refused for a run that is
+    // there already): told the folder is in use, and it changes nothing.
+    let o = common::learner_command(&d, "127.0.0.1:0", true, &[])
+        .stderr(Stdio::piped())
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("is in use by another learner") && err.contains(".learner.lock"),
+        "{err}"
+    );
+    assert!(first.alive(), "the first learner is untouched");
+    rt().block_on(async {
+        let mut c = client(&first.addr).await;
+        let (acks, err) = push(&mut c, vec![batch("a", 0, 10)]).await;
+        assert!(err.is_none() && acks.len() == 1, "{err:?}");
+    });
+    // Once the first is gone (however it ends), the folder is free again.
+    first.kill9();
+    let mut again = Learner::start(&d, true, &[]);
+    assert!(again.alive());
 }
 
 #[test]

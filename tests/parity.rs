@@ -10,8 +10,8 @@ use std::sync::Arc;
 
 use hexgait_agents::train::{read_checkpoint_meta, Budget, Trainer};
 use hexgait_core::terrain::Terrain;
-use hexgait_learner::learner::f32s;
 use hexgait_learner::replay_log::{LogOptions, ReplayLog};
+use hexgait_proto::wire::f32s;
 
 /// The warm-up rows the learner logged from the one actor: (obs, option, action) per row, in
 /// the actor's order.

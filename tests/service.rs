@@ -649,45 +649,57 @@ fn plans_beyond_the_running_and_waiting_bounds_get_resource_exhausted_and_the_se
     );
 }
 
-#[test]
-fn reflection_lists_the_planner_and_health_services() {
-    use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
-    use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
-    use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
-    use tonic_reflection::pb::v1::ServerReflectionRequest;
-    let server = Server::start(None);
-    let names = rt().block_on(async {
-        let channel = tonic::transport::Channel::from_shared(format!("http://{}", server.addr))
-            .unwrap()
-            .connect()
-            .await
-            .unwrap();
-        let mut c = ServerReflectionClient::new(channel);
-        let req = ServerReflectionRequest {
-            host: String::new(),
-            message_request: Some(MessageRequest::ListServices(String::new())),
-        };
-        let mut stream = c
-            .server_reflection_info(tokio_stream::iter(vec![req]))
-            .await
-            .unwrap()
-            .into_inner();
-        let resp = stream.message().await.unwrap().unwrap();
-        match resp.message_response.unwrap() {
-            MessageResponse::ListServicesResponse(l) => {
-                l.service.into_iter().map(|s| s.name).collect::<Vec<_>>()
+/// The services a reflection client of protocol version `$v` (`v1`, `v1alpha`) lists.
+macro_rules! reflected_services {
+    ($v:ident, $addr:expr) => {{
+        use tonic_reflection::pb::$v::server_reflection_client::ServerReflectionClient;
+        use tonic_reflection::pb::$v::server_reflection_request::MessageRequest;
+        use tonic_reflection::pb::$v::server_reflection_response::MessageResponse;
+        use tonic_reflection::pb::$v::ServerReflectionRequest;
+        rt().block_on(async {
+            let channel = tonic::transport::Channel::from_shared(format!("http://{}", $addr))
+                .unwrap()
+                .connect()
+                .await
+                .unwrap();
+            let mut c = ServerReflectionClient::new(channel);
+            let req = ServerReflectionRequest {
+                host: String::new(),
+                message_request: Some(MessageRequest::ListServices(String::new())),
+            };
+            let mut stream = c
+                .server_reflection_info(tokio_stream::iter(vec![req]))
+                .await
+                .unwrap()
+                .into_inner();
+            let resp = stream.message().await.unwrap().unwrap();
+            match resp.message_response.unwrap() {
+                MessageResponse::ListServicesResponse(l) => {
+                    l.service.into_iter().map(|s| s.name).collect::<Vec<_>>()
+                }
+                other => panic!("{other:?}"),
             }
-            other => panic!("{other:?}"),
-        }
-    });
-    assert!(
-        names.contains(&"hexgait.v1.Planner".to_string()),
-        "{names:?}"
-    );
-    assert!(
-        names.contains(&"grpc.health.v1.Health".to_string()),
-        "{names:?}"
-    );
+        })
+    }};
+}
+
+#[test]
+fn reflection_v1_and_v1alpha_list_the_planner_and_health_services() {
+    let server = Server::start(None);
+    // v1alpha is what Python's grpcio-reflection client speaks.
+    for names in [
+        reflected_services!(v1, server.addr),
+        reflected_services!(v1alpha, server.addr),
+    ] {
+        assert!(
+            names.contains(&"hexgait.v1.Planner".to_string()),
+            "{names:?}"
+        );
+        assert!(
+            names.contains(&"grpc.health.v1.Health".to_string()),
+            "{names:?}"
+        );
+    }
 }
 
 #[test]
@@ -708,7 +720,7 @@ fn over_tls_a_client_with_the_ca_is_served_and_a_plain_text_client_is_not() {
             key_path.to_str().unwrap(),
         ],
     );
-    let tls = hexgait_learner::server::ClientTls {
+    let tls = hexgait_proto::client::ClientTls {
         ca_pem: cert_pem.into_bytes(),
         domain: Some("localhost".into()),
     };
@@ -730,7 +742,7 @@ fn over_tls_a_client_with_the_ca_is_served_and_a_plain_text_client_is_not() {
             hexgait::service::request_plan(&server.addr, Some("t0k"), None, good_request()).await;
         assert!(plain.is_err());
         // Nor does a client that expects another name.
-        let other = hexgait_learner::server::ClientTls {
+        let other = hexgait_proto::client::ClientTls {
             domain: Some("example.invalid".into()),
             ..tls.clone()
         };

@@ -76,6 +76,43 @@ impl Experience {
     }
 }
 
+/// How large an experience's values may be in a run: the game's bounds
+/// ([`hexgait_core::game::GameParams::value_bounds`]) on its field, the reward summed over
+/// `n_step` steps (an n-step return, `gamma` at most 1). What the actor checks its batches
+/// against before they enter its spool, and the learner every batch it is sent.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExperienceBounds {
+    /// Largest observation magnitude.
+    pub obs: f32,
+    /// Largest reward magnitude of one experience.
+    pub reward: f32,
+    /// Most steps of an episode.
+    pub max_steps: u32,
+}
+
+impl ExperienceBounds {
+    /// The bounds of a run of `game` on `terrain` (with a family, any of its fields: they share
+    /// the terrain parameters) with `n_step` returns. The field's extent is twice the largest
+    /// coordinate of a pile or its nominal size, whichever is larger.
+    pub fn of(
+        game: &hexgait_core::game::GameParams,
+        terrain: &hexgait_core::terrain::Terrain,
+        n_step: usize,
+    ) -> Self {
+        let far = terrain
+            .piles()
+            .iter()
+            .map(|p| p.top.coords.amax())
+            .fold(terrain.size(), f64::max);
+        let b = game.value_bounds(2.0 * far);
+        Self {
+            obs: b.observation as f32,
+            reward: (b.reward * n_step.max(1) as f64) as f32,
+            max_steps: b.max_steps,
+        }
+    }
+}
+
 /// Sizes of one [`Experience`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ExperienceShape {

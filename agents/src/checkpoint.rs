@@ -175,7 +175,16 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), AgentError> {
     let mut f = std::fs::File::create(&tmp).map_err(|e| AgentError::io(&tmp, e))?;
     f.write_all(bytes).map_err(|e| AgentError::io(&tmp, e))?;
     f.sync_all().map_err(|e| AgentError::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| AgentError::io(path, e))
+    std::fs::rename(&tmp, path).map_err(|e| AgentError::io(path, e))?;
+    sync_dir(dir)
+}
+
+/// Makes the names in `dir` durable (a rename or a removal survives a power cut once this
+/// returns).
+pub fn sync_dir(dir: &Path) -> Result<(), AgentError> {
+    std::fs::File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(|e| AgentError::io(dir, e))
 }
 
 /// A loaded checkpoint: its description and a learner with its weights.
@@ -310,11 +319,28 @@ pub fn save_checkpoint(
     curve: &[CurvePoint],
 ) -> Result<(), AgentError> {
     let (tensors, steps) = learner.state();
+    // Weights that are not finite are never saved over a good checkpoint.
+    if let Some((name, _)) = tensors
+        .iter()
+        .find(|(_, t)| t.isfinite().logical_not().any().int64_value(&[]) != 0)
+    {
+        return Err(AgentError::Diverged(format!(
+            "update {}: {name} is not finite; the checkpoint in {} is kept as it was",
+            meta.counters.updates,
+            dir.display()
+        )));
+    }
     let name = format!("weights-{:08}.ot", meta.counters.updates);
     let wpath = dir.join(&name);
     let tmp = dir.join(format!("{name}.tmp"));
     Tensor::save_multi(&tensors, &tmp)?;
+    // The tensors durable under their name before the JSON names them, and both before the old
+    // tensors go.
+    std::fs::File::open(&tmp)
+        .and_then(|f| f.sync_all())
+        .map_err(|e| AgentError::io(&tmp, e))?;
     std::fs::rename(&tmp, &wpath).map_err(|e| AgentError::io(&wpath, e))?;
+    sync_dir(dir)?;
     let old = std::mem::replace(&mut meta.weights, name.clone());
     meta.optimiser_steps = steps;
     let json =
@@ -324,6 +350,7 @@ pub fn save_checkpoint(
     write_atomic(&dir.join(CURVE_FILE), &curve)?;
     if !old.is_empty() && old != name {
         let _ = std::fs::remove_file(dir.join(old));
+        sync_dir(dir)?;
     }
     Ok(())
 }

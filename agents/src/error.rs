@@ -38,6 +38,10 @@ pub enum AgentError {
     /// Losses became NaN or infinite.
     #[error("training diverged: {0}")]
     Diverged(String),
+    /// One update's critic loss was not finite: it was not applied (no optimiser stepped, no
+    /// weight changed), and training may go on with the next minibatch.
+    #[error("update not applied: {0}")]
+    UpdateRefused(String),
     /// libtorch failed.
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),

@@ -340,6 +340,16 @@ impl Learner {
             .into_iter()
             .map(|(k, t)| (k[prefix.len() + 1..].to_string(), t))
             .collect();
+        // Weights that are not finite are never sent (to actors, planners or an export).
+        if let Some((name, _)) = named
+            .iter()
+            .find(|(_, t)| t.isfinite().logical_not().any().int64_value(&[]) != 0)
+        {
+            return Err(AgentError::Diverged(format!(
+                "after {} updates {prefix}.{name} is not finite",
+                self.updates
+            )));
+        }
         crate::policy::weights_bytes(&named)
     }
 
@@ -452,6 +462,15 @@ impl Learner {
                 .mean_dim(1, false, Kind::Float)
                 .sum(Kind::Float);
         }
+        // Checked before any optimiser steps: an update on a minibatch that makes the loss not
+        // finite changes nothing.
+        let critic_value = critic_loss.double_value(&[]);
+        if !critic_value.is_finite() {
+            return Err(AgentError::UpdateRefused(format!(
+                "update {}: critic loss {critic_value}",
+                self.updates + 1
+            )));
+        }
         self.opt_critic.zero_grad();
         critic_loss.backward();
         self.opt_critic.step();
@@ -506,7 +525,7 @@ impl Learner {
         let (td, tc) = self.temperatures();
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
         let stats = UpdateStats {
-            critic_loss: critic_loss.double_value(&[]),
+            critic_loss: critic_value,
             policy_loss: policy_loss.double_value(&[]),
             alpha_discrete: mean(&td),
             alpha_continuous: mean(&tc),
@@ -742,6 +761,24 @@ mod tests {
             ..SacConfig::default()
         };
         assert!(ok.validate().is_ok());
+    }
+
+    #[test]
+    fn an_update_whose_critic_loss_is_not_finite_changes_nothing_and_the_next_is_applied() {
+        let mut sut = tiny(2, vec![1, 2]);
+        let (before, steps) = sut.state();
+        let mut bad = batch(2, 8, 3);
+        bad.reward = Tensor::full([2, 8], f64::INFINITY, (Kind::Float, Device::Cpu));
+        let err = sut.update(&bad).unwrap_err();
+        assert!(matches!(err, AgentError::UpdateRefused(_)), "{err}");
+        let (after, steps_after) = sut.state();
+        assert_eq!(steps, steps_after, "no optimiser stepped");
+        for ((name, a), (_, b)) in before.iter().zip(&after) {
+            assert!(a.equal(b), "{name} changed");
+        }
+        assert_eq!(sut.updates, 0);
+        sut.update(&batch(2, 8, 3)).unwrap();
+        assert_eq!(sut.updates, 1);
     }
 
     #[test]

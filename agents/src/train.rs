@@ -81,24 +81,51 @@ pub struct Progress {
 /// The update-to-data ratio, as in DeepMind's Reverb rate limiter (`SampleToInsertRatio`): once the
 /// replay holds `min_size` transitions, every inserted transition earns `ratio` updates, and an
 /// update spends one. The single-process trainer and the learner process both ask it, so the ratio
-/// is the same whatever the number of actors. It never blocks an insert: an actor that outruns
-/// the learner only lowers the replay's average age, and [`RateLimiter::owed`] says by how much
-/// the learner is behind.
+/// is the same whatever the number of actors. It governs both sides, as Reverb's does: the
+/// updating side spends what is earned ([`RateLimiter::try_update`]), and the inserting side asks
+/// [`RateLimiter::insert_allowed`] before it takes more, so that no more than `max_owed` updates
+/// are ever owed (the learner's writer: its actors then wait for acknowledgements). In one thread
+/// (the single-process trainer) inserts and updates alternate and nothing is held back;
+/// [`RateLimiter::owed`] says how far the updates are behind.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RateLimiter {
     ratio: f64,
     min_size: usize,
     credit: f64,
+    /// Most updates owed before [`RateLimiter::insert_allowed`] says no (`f64::INFINITY`: never).
+    #[serde(default = "unbounded")]
+    max_owed: f64,
+    /// Transitions acknowledged to their senders and not inserted yet (the learner's writer).
+    #[serde(default)]
+    pending: u64,
+    /// The replay's size at the last insert.
+    #[serde(default)]
+    size: usize,
+}
+
+fn unbounded() -> f64 {
+    f64::INFINITY
 }
 
 impl RateLimiter {
-    /// `ratio` updates per inserted transition once the replay holds `min_size`.
+    /// `ratio` updates per inserted transition once the replay holds `min_size`; inserts are
+    /// never held back ([`RateLimiter::with_max_owed`] bounds them).
     pub fn new(ratio: f64, min_size: usize) -> Self {
         Self {
             ratio,
             min_size,
             credit: 0.0,
+            max_owed: f64::INFINITY,
+            pending: 0,
+            size: 0,
         }
+    }
+
+    /// Holds inserts back while more than `max_owed` updates would be owed
+    /// ([`RateLimiter::insert_allowed`]).
+    pub fn with_max_owed(mut self, max_owed: f64) -> Self {
+        self.max_owed = max_owed;
+        self
     }
 
     /// `n` transitions were inserted; the replay now holds `size`.
@@ -106,6 +133,26 @@ impl RateLimiter {
         if size >= self.min_size {
             self.credit += n as f64 * self.ratio;
         }
+        self.size = size;
+        self.pending = self.pending.saturating_sub(n as u64);
+    }
+
+    /// `n` transitions were taken from a sender (acknowledged) and will be inserted later: the
+    /// inserting side's half of the limiter, which the learner's writer asks before it takes
+    /// more ([`RateLimiter::insert_allowed`]).
+    pub fn acknowledged(&mut self, n: u64) {
+        self.pending += n;
+    }
+
+    /// Whether `extra` more transitions may be taken: the updates owed once they and those
+    /// taken before ([`RateLimiter::acknowledged`]) are inserted stay at most `max_owed`.
+    /// Counted from what was taken, not from what has been inserted, so a burst is held back
+    /// before it is taken.
+    pub fn insert_allowed(&self, extra: u64) -> bool {
+        let coming = self.pending + extra;
+        let before_min = self.min_size.saturating_sub(self.size) as u64;
+        let earning = coming.saturating_sub(before_min);
+        self.credit + earning as f64 * self.ratio <= self.max_owed
     }
 
     /// Takes one update if one is earned.
@@ -246,6 +293,7 @@ impl RunStart {
     /// The rate limiter of a run that starts this way.
     pub fn rate_limiter(self, t: &TrainConfig, batch: usize) -> RateLimiter {
         RateLimiter::new(t.update_ratio, self.first_update_at(t, batch))
+            .with_max_owed(t.max_owed_updates)
     }
 }
 
@@ -509,7 +557,15 @@ impl Trainer {
             self.limiter.inserted(steps.len(), self.buffer.len());
             while self.limiter.try_update() {
                 let b = self.buffer.sample(&mut self.batch_rng, batch, device)?;
-                self.last = self.learner.update(&b)?;
+                self.last = match self.learner.update(&b) {
+                    Ok(s) => s,
+                    // Nothing changed: go on with the next minibatch.
+                    Err(AgentError::UpdateRefused(why)) => {
+                        tracing::warn!("{why}: not applied");
+                        continue;
+                    }
+                    Err(e) => return Err(e),
+                };
                 self.meta.counters.updates += 1;
                 self.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
                 let stats = &self.stats;
@@ -610,6 +666,31 @@ mod tests {
         }
         assert_eq!(m, 10);
         assert!(sut.owed() < 1.0);
+    }
+
+    #[test]
+    fn the_inserting_side_is_held_back_once_what_it_took_would_owe_more_than_max_owed() {
+        // 0.5 updates a transition from 100 transitions on, at most 10 owed.
+        let mut sut = RateLimiter::new(0.5, 100).with_max_owed(10.0);
+        // Below the minimum size nothing is earned: 100 transitions may come at once, and 20
+        // more (10 updates) on top of them.
+        assert!(sut.insert_allowed(120));
+        assert!(!sut.insert_allowed(121));
+        sut.acknowledged(110);
+        // Taken, not inserted yet: 10 earning transitions are on their way, 5 updates.
+        assert!(sut.insert_allowed(10));
+        assert!(!sut.insert_allowed(11));
+        // The batch that reaches the minimum size earns for all its transitions, as the
+        // trainer's limiter always has: more than 10 owed, nothing more may come.
+        sut.inserted(110, 110);
+        assert_eq!(sut.owed(), 55.0);
+        assert!(!sut.insert_allowed(0));
+        while sut.try_update() {}
+        // Updates done free room again.
+        assert!(sut.insert_allowed(20) && !sut.insert_allowed(21));
+        // The single-process trainer's limiter never holds an insert back.
+        let free = RateLimiter::new(0.5, 0);
+        assert!(free.insert_allowed(u64::MAX / 4));
     }
 
     #[test]

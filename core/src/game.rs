@@ -151,6 +151,43 @@ impl Default for RewardParams {
     }
 }
 
+/// How large the values the game produces can be on a field whose points are all within
+/// `extent` [m] of one another (and of the origin): what a receiver of transitions checks them
+/// against ([`GameParams::value_bounds`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ValueBounds {
+    /// Every observation value (positions, angles, offsets [m, rad], phase history) at most
+    /// this in magnitude.
+    pub observation: f64,
+    /// One leg's reward of one step at most this in magnitude.
+    pub reward: f64,
+    /// Steps of an episode at most this.
+    pub max_steps: u32,
+}
+
+impl GameParams {
+    /// The bounds of eq. 12's observations and eq. 14's rewards on a field of `extent`: a
+    /// position or an offset is within the field (`extent`, plus a metre for the body's height
+    /// and angles); a reward is at most every penalty at once (the kinematic one for every
+    /// leg), the goal, and the progress terms for the body and a foot each crossing the whole
+    /// field in one step.
+    pub fn value_bounds(&self, extent: f64) -> ValueBounds {
+        let r = &self.reward;
+        let penalties = r.phase.abs()
+            + r.kinematic.abs() * LEGS as f64
+            + r.infeasible.abs()
+            + r.step.abs()
+            + r.same_phase.abs();
+        ValueBounds {
+            observation: extent + 1.0,
+            reward: penalties
+                + (r.progress_body.abs() + r.progress_foot.abs()) * extent
+                + r.goal.abs(),
+            max_steps: self.max_steps,
+        }
+    }
+}
+
 /// What each leg agent observes (`--obs`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]

@@ -14,9 +14,10 @@ use hexgait_agents::train::{AgentConfig, TrainConfig};
 use hexgait_agents::Method;
 use hexgait_core::terrain::{EnvKind, Terrain};
 use hexgait_core::ModelConfig;
-use hexgait_learner::learner::{batch_from, LearnerOptions, LearnerProcess, Start};
+use hexgait_learner::learner::{LearnerOptions, LearnerProcess, Start};
 use hexgait_learner::server::{self, ServerOptions};
 use hexgait_proto::v1 as pb;
+use hexgait_proto::wire::{encode_batch, BatchShape, Row};
 use rand::{Rng, SeedableRng};
 
 fn main() {
@@ -104,7 +105,10 @@ fn main() {
                 let start = seq;
                 let feeder = tokio::spawn(async move {
                     for s in start..start + batches as u64 {
-                        let b = batch_from("bench", s, m, hexgait_agents::buffer::ExperienceShape::of(m, &hexgait_core::game::GameParams::default()), 0, &rows, Vec::new());
+                        let shape = hexgait_agents::buffer::ExperienceShape::of(m, &hexgait_core::game::GameParams::default());
+                        let rows = rows.iter().map(|e| Row { obs: &e.obs, next_obs: &e.next_obs, action: &e.action, reward: &e.reward, option: &e.option, terminal: e.terminal });
+                        let wire = BatchShape::new(m.name(), shape.agents, shape.obs, shape.action, shape.options);
+                        let b = encode_batch("bench", s, wire, 0, rows, Vec::new());
                         if tx.send(b).await.is_err() {
                             return;
                         }

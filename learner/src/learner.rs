@@ -7,9 +7,10 @@
 //! - **Writer thread**: takes every batch waiting (a group), appends the new ones to the
 //!   [`ReplayLog`] with one `fsync`, acknowledges the group, then passes the new batches on. An
 //!   acknowledgement therefore always means durable, and a batch sent twice is stored once.
-//!   While the learner owes more than `train.max_owed_updates` updates the writer waits before
-//!   taking the next group: actors then wait for acknowledgements, so the update-to-data ratio
-//!   holds whatever the number of actors (Reverb's rate limiter blocks inserts the same way).
+//!   While the learner would owe more than `train.max_owed_updates` updates the writer waits
+//!   before taking the next group: actors then wait for acknowledgements, so the update-to-data
+//!   ratio holds whatever the number of actors. It asks the trainer's own [`RateLimiter`]
+//!   (shared, [`RateLimiter::insert_allowed`]), which governs both sides as Reverb's does.
 //! - **Trainer thread** (libtorch): inserts batches into the [`ReplayBuffer`], asks the
 //!   [`RateLimiter`] for updates, runs [`hexgait_agents::sac::Learner::update`], publishes the
 //!   policy every `publish_every` updates (newest wins, `tokio::sync::watch`) and writes a
@@ -34,7 +35,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tokio_stream::Stream;
 use tonic::{Request, Response, Status, Streaming};
 
-use hexgait_agents::buffer::{Experience, ExperienceShape, ReplayBuffer, Row};
+use hexgait_agents::buffer::{ExperienceBounds, ExperienceShape, ReplayBuffer, Row};
 use hexgait_agents::periodic::PeriodicEval;
 use hexgait_agents::policy::ActingPolicy;
 use hexgait_agents::rollout::EpisodeEnd;
@@ -48,14 +49,11 @@ use hexgait_core::metrics::EpisodeRecord;
 use hexgait_core::terrain::Terrain;
 use hexgait_core::ModelConfig;
 use hexgait_proto::v1 as pb;
+use hexgait_proto::weights::{chunks, Weights};
+use hexgait_proto::wire::{validate_batch, BatchShape, DecodedBatch, MAX_ACTOR_ID};
 
 use crate::replay_log::{Appended, LogError, LogOptions, ReplayLog};
-use crate::weights::{self, Weights, WeightsRx, WeightsTx};
-
-/// Largest transitions per batch.
-pub const MAX_BATCH: u32 = 65_536;
-/// Longest actor id [bytes].
-pub const MAX_ACTOR_ID: usize = 128;
+use crate::weights::{self, WeightsRx, WeightsTx};
 
 /// How the learner runs (besides the run's own configuration).
 #[derive(Debug, Clone)]
@@ -171,7 +169,10 @@ pub struct LearnerProcess {
     meta_json: String,
     model: ModelConfig,
     agent: AgentConfig,
+    bounds: ExperienceBounds,
     stopped: Arc<tokio::sync::Notify>,
+    /// The run folder's lock ([`LOCK_FILE`]), held while the process lives.
+    _lock: std::fs::File,
 }
 
 impl std::fmt::Debug for Incoming {
@@ -181,6 +182,28 @@ impl std::fmt::Debug for Incoming {
             "Incoming({}, {})",
             self.batch.actor_id, self.batch.sequence
         )
+    }
+}
+
+/// The lock file of a run folder: one learner at a time (an advisory `flock`, let go when the
+/// process ends however it ends).
+pub const LOCK_FILE: &str = ".learner.lock";
+
+/// Takes the run folder's lock, or says another learner holds it.
+fn lock_run_folder(out: &std::path::Path) -> Result<std::fs::File, LearnerError> {
+    let path = out.join(LOCK_FILE);
+    let f = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .map_err(|e| AgentError::io(&path, e))?;
+    match f.try_lock() {
+        Ok(()) => Ok(f),
+        Err(std::fs::TryLockError::WouldBlock) => {
+            Err(LearnerError::Busy(out.display().to_string()))
+        }
+        Err(std::fs::TryLockError::Error(e)) => Err(AgentError::io(&path, e).into()),
     }
 }
 
@@ -197,197 +220,22 @@ pub enum LearnerError {
     /// The log holds batches of another shape than the run's.
     #[error("the replay log does not belong to this run: {0}")]
     Mismatch(String),
+    /// Another learner holds the run folder.
+    #[error("{0} is in use by another learner (it holds the lock on {0}/{LOCK_FILE}); stop it, or choose another --out")]
+    Busy(String),
     /// The folder already holds a run and `--resume` was not given.
     #[error("{0} already holds a run: pass --resume to continue it, or choose another --out")]
     Exists(String),
 }
 
-/// Little-endian bytes of f32 values (the batch's array encoding).
-pub fn f32_bytes(v: &[f32]) -> Vec<u8> {
-    let mut out = Vec::with_capacity(4 * v.len());
-    for x in v {
-        out.extend_from_slice(&x.to_le_bytes());
-    }
-    out
-}
-
-/// The f32 values of little-endian bytes (a trailing partial value is ignored; lengths are
-/// validated before).
-pub fn f32s(b: &[u8]) -> Vec<f32> {
-    b.chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect()
-}
-
-/// A batch of `method`'s experiences for `PushTransitions` (what an actor sends).
-pub fn batch_from(
-    actor_id: &str,
-    sequence: u64,
-    method: Method,
-    shape: ExperienceShape,
-    policy_version: u64,
-    rows: &[Experience],
-    episodes: Vec<pb::EpisodeSummary>,
-) -> pb::TransitionBatch {
-    let s = shape;
-    let (mut obs, mut next_obs, mut action, mut reward) = (
-        Vec::with_capacity(rows.len() * s.agents * s.obs),
-        Vec::with_capacity(rows.len() * s.agents * s.obs),
-        Vec::with_capacity(rows.len() * s.agents * s.action),
-        Vec::with_capacity(rows.len() * s.agents),
-    );
-    let (mut option, mut terminal) = (Vec::new(), Vec::new());
-    for e in rows {
-        obs.extend_from_slice(&e.obs);
-        next_obs.extend_from_slice(&e.next_obs);
-        action.extend_from_slice(&e.action);
-        reward.extend_from_slice(&e.reward);
-        option.extend(e.option.iter().map(|&o| o.clamp(0, 255) as u8));
-        terminal.push(u8::from(e.terminal));
-    }
-    pb::TransitionBatch {
-        actor_id: actor_id.into(),
-        sequence,
-        method: method.name().into(),
-        count: rows.len() as u32,
-        agents: s.agents as u32,
-        obs_dim: s.obs as u32,
-        action_dim: s.action as u32,
-        obs: f32_bytes(&obs).into(),
-        option: option.into(),
-        action: f32_bytes(&action).into(),
-        reward: f32_bytes(&reward).into(),
-        next_obs: f32_bytes(&next_obs).into(),
-        terminal: terminal.into(),
-        episodes,
-        policy_version,
-    }
-}
-
-/// A batch's arrays decoded (one allocation per array, not per transition).
-struct Decoded {
-    obs: Vec<f32>,
-    next_obs: Vec<f32>,
-    action: Vec<f32>,
-    reward: Vec<f32>,
-    option: Vec<i64>,
-    terminal: Vec<bool>,
-}
-
-impl Decoded {
-    fn of(b: &pb::TransitionBatch) -> Self {
-        Self {
-            obs: f32s(&b.obs),
-            next_obs: f32s(&b.next_obs),
-            action: f32s(&b.action),
-            reward: f32s(&b.reward),
-            option: b.option.iter().map(|&o| i64::from(o)).collect(),
-            terminal: b.terminal.iter().map(|&t| t != 0).collect(),
-        }
-    }
-}
-
-/// Checks a batch against the run's method: ids, counts, lengths, values. The message says what
-/// is wrong.
-pub fn validate_batch(
-    b: &pb::TransitionBatch,
-    method: Method,
-    shape: ExperienceShape,
-) -> Result<(), String> {
-    if b.actor_id.is_empty() || b.actor_id.len() > MAX_ACTOR_ID {
-        return Err(format!(
-            "actor_id must have 1..={MAX_ACTOR_ID} bytes, has {}",
-            b.actor_id.len()
-        ));
-    }
-    if b.method != method.name() {
-        return Err(format!(
-            "batch of method {:?}, this learner trains {}",
-            b.method,
-            method.name()
-        ));
-    }
-    let s = shape;
-    if (b.agents as usize, b.obs_dim as usize, b.action_dim as usize) != (s.agents, s.obs, s.action)
-    {
-        return Err(format!(
-            "shape agents {} x obs {} x action {}, {} needs {} x {} x {}",
-            b.agents,
-            b.obs_dim,
-            b.action_dim,
-            method.name(),
-            s.agents,
-            s.obs,
-            s.action
-        ));
-    }
-    if b.count == 0 || b.count > MAX_BATCH {
-        return Err(format!("count must be in 1..={MAX_BATCH}, is {}", b.count));
-    }
-    let t = b.count as usize;
-    let want = [
-        ("obs", b.obs.len(), 4 * t * s.agents * s.obs),
-        ("next_obs", b.next_obs.len(), 4 * t * s.agents * s.obs),
-        ("action", b.action.len(), 4 * t * s.agents * s.action),
-        ("option", b.option.len(), t * s.agents),
-        ("reward", b.reward.len(), 4 * t * s.agents),
-        ("terminal", b.terminal.len(), t),
-    ];
-    for (name, got, need) in want {
-        if got != need {
-            return Err(format!(
-                "{name} has {got} bytes, {t} transitions need {need}"
-            ));
-        }
-    }
-    let values = |v: &'_ [u8]| {
-        v.chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect::<Vec<f32>>()
-    };
-    for (name, v) in [
-        ("obs", &b.obs),
-        ("next_obs", &b.next_obs),
-        ("reward", &b.reward),
-    ] {
-        // Non-finite f32: every exponent bit set.
-        if let Some(i) = v
-            .chunks_exact(4)
-            .position(|c| (u32::from_le_bytes([c[0], c[1], c[2], c[3]]) >> 23) & 0xff == 0xff)
-        {
-            return Err(format!("{name}[{i}] is not finite"));
-        }
-    }
-    if let Some(i) = b.action.chunks_exact(4).position(|c| {
-        let x = f32::from_le_bytes([c[0], c[1], c[2], c[3]]);
-        !(x.is_finite() && x.abs() <= 1.0 + 1e-5)
-    }) {
-        return Err(format!(
-            "action[{i}] = {} is not in [-1, 1]",
-            values(&b.action)[i]
-        ));
-    }
-    let k = s.options as u8;
-    if let Some(i) = b.option.iter().position(|&o| o >= k) {
-        return Err(format!("option[{i}] = {} is not in 0..{k}", b.option[i]));
-    }
-    if let Some(i) = b.terminal.iter().position(|&x| x > 1) {
-        return Err(format!("terminal[{i}] = {} is not 0 or 1", b.terminal[i]));
-    }
-    for (i, e) in b.episodes.iter().enumerate() {
-        let ok = [
-            e.distance_mm,
-            e.total_reward,
-            e.remaining_mm,
-            e.feasible_share,
-        ]
-        .iter()
-        .all(|v| v.is_finite());
-        if !ok || e.steps == 0 {
-            return Err(format!("episodes[{i}] has a non-finite value or no steps"));
-        }
-    }
-    Ok(())
+/// The wire shape of `method`'s batches with the run's bounds
+/// ([`hexgait_proto::wire::validate_batch`]).
+pub fn wire_shape(method: Method, s: ExperienceShape, b: ExperienceBounds) -> BatchShape<'static> {
+    BatchShape::new(method.name(), s.agents, s.obs, s.action, s.options).with_bounds(
+        b.obs,
+        b.reward,
+        b.max_steps,
+    )
 }
 
 /// The trainer thread's state.
@@ -395,7 +243,8 @@ struct Trainer {
     meta: CheckpointMeta,
     learner: Learner,
     buffer: ReplayBuffer,
-    limiter: RateLimiter,
+    /// The run's one rate limiter, shared with the writer (which asks it before taking more).
+    limiter: Arc<Mutex<RateLimiter>>,
     stats: EpisodeStats,
     batch_rng: rand_chacha::ChaCha8Rng,
     out: PathBuf,
@@ -419,7 +268,7 @@ impl Trainer {
         live: bool,
         secs: f64,
     ) -> Result<(), AgentError> {
-        let d = Decoded::of(b);
+        let d = DecodedBatch::of(b);
         let (n, o, c) = (b.agents as usize, b.obs_dim as usize, b.action_dim as usize);
         for t in 0..b.count as usize {
             self.buffer.push_row(&Row {
@@ -443,7 +292,7 @@ impl Trainer {
             *a = (a.0 + u64::from(b.count), b.policy_version, Instant::now());
         }
         self.meta.counters.transitions += u64::from(b.count);
-        self.limiter.inserted(b.count as usize, self.buffer.len());
+        lock(&self.limiter).inserted(b.count as usize, self.buffer.len());
         for e in &b.episodes {
             self.meta.counters.episodes += 1;
             let r = EpisodeRecord {
@@ -475,7 +324,7 @@ impl Trainer {
         s.train_aes = sum.aes;
         s.updates_per_sec = rates.0;
         s.transitions_per_sec = rates.1;
-        s.owed_updates = self.limiter.owed();
+        s.owed_updates = lock(&self.limiter).owed();
         s.alpha_discrete = self.last.alpha_discrete;
         s.alpha_continuous = self.last.alpha_continuous;
         let mut actors: Vec<pb::ActorStatus> = self
@@ -515,6 +364,7 @@ impl LearnerProcess {
     pub fn start(start: Start, opts: LearnerOptions) -> Result<Self, LearnerError> {
         let out = &opts.out;
         std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
+        let lock = lock_run_folder(out)?;
         let ckpt = out.join(hexgait_agents::train::CHECKPOINT_FILE);
         let (meta, learner, curve, terrain) = match start {
             Start::New {
@@ -542,6 +392,7 @@ impl LearnerProcess {
         let t = meta.agent.train.clone();
         let batch = meta.agent.sac.batch_size;
         let shape = ExperienceShape::of(method, &meta.model.game);
+        let bounds = ExperienceBounds::of(&meta.model.game, &terrain, meta.agent.sac.n_step);
         let buffer = ReplayBuffer::new(shape, t.buffer_size)?;
         let stats = EpisodeStats::from_curve(curve, t.window);
         // A new run waits for the random warm-up; anything continued (even from before its
@@ -551,7 +402,6 @@ impl LearnerProcess {
         } else {
             RunStart::Resumed
         };
-        let min_size = run_start.first_update_at(&t, batch);
         let seeds = StreamSeeds::of(meta.seed, meta.counters.episodes, 0);
         let counted = meta.replay_log_records.unwrap_or(0);
         std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
@@ -566,7 +416,7 @@ impl LearnerProcess {
             batch_rng: rand_chacha::ChaCha8Rng::seed_from_u64(seeds.batch),
             learner,
             buffer,
-            limiter: run_start.rate_limiter(&t, batch),
+            limiter: Arc::new(Mutex::new(run_start.rate_limiter(&t, batch))),
             stats,
             out: out.clone(),
             log_records: 0,
@@ -579,7 +429,7 @@ impl LearnerProcess {
             if replay_err.is_some() {
                 return;
             }
-            if let Err(e) = validate_batch(&b, method, shape) {
+            if let Err(e) = validate_batch(&b, wire_shape(method, shape, bounds)) {
                 replay_err = Some(e);
                 return;
             }
@@ -600,15 +450,7 @@ impl LearnerProcess {
         let agent = trainer.meta.agent.clone();
         let received = trainer.meta.counters.transitions;
         let updates0 = trainer.meta.counters.updates;
-        // What the writer holds the learner to: updates earned by what it has acknowledged,
-        // as the trainer's rate limiter will count them once inserted.
-        let pace = Pace {
-            ratio: t.update_ratio,
-            // The limiter earns from the transition that fills the buffer to its minimum.
-            start: received + min_size.saturating_sub(trainer.buffer.len()) as u64,
-            updates0,
-            max_owed: t.max_owed_updates,
-        };
+        let limiter = trainer.limiter.clone();
         let mut first = StatusSnapshot {
             method: method.name().into(),
             ..Default::default()
@@ -631,7 +473,7 @@ impl LearnerProcess {
 
             std::thread::Builder::new()
                 .name("replay-writer".into())
-                .spawn(move || writer_loop(log, writer_rx, train_tx, &shared, pace))
+                .spawn(move || writer_loop(log, writer_rx, train_tx, &shared, &limiter))
                 .map_err(|e| AgentError::io(out, e))?
         };
         let tr = {
@@ -667,7 +509,9 @@ impl LearnerProcess {
             meta_json,
             model,
             agent,
+            bounds,
             stopped,
+            _lock: lock,
         })
     }
 
@@ -740,36 +584,15 @@ impl LearnerProcess {
             weights: self.weights.clone(),
             method: self.method,
             shape: ExperienceShape::of(self.method, &self.model.game),
+            bounds: self.bounds,
             meta_json: self.meta_json.clone(),
         }
     }
 }
 
-/// The update-to-data ratio the writer holds the learner to.
-#[derive(Debug, Clone, Copy)]
-struct Pace {
-    ratio: f64,
-    /// Acknowledged transitions from which updates are earned.
-    start: u64,
-    /// Updates done when the process started.
-    updates0: u64,
-    max_owed: f64,
-}
-
-impl Pace {
-    /// Updates earned by the acknowledged transitions and not done yet. Counted from what was
-    /// acknowledged, not from what the trainer has inserted, so a burst of batches is held back
-    /// before it is taken (the trainer inserts them a little later).
-    fn owed(&self, shared: &Shared) -> f64 {
-        self.owed_with(shared, 0)
-    }
-
-    /// [`Pace::owed`] once `extra` more transitions are acknowledged.
-    fn owed_with(&self, shared: &Shared, extra: u64) -> f64 {
-        let received = shared.received.load(Ordering::SeqCst) + extra;
-        let done = shared.updates.load(Ordering::SeqCst) - self.updates0;
-        received.saturating_sub(self.start) as f64 * self.ratio - done as f64
-    }
+/// The limiter, whichever thread panicked while holding it (its numbers stay usable).
+fn lock(l: &Mutex<RateLimiter>) -> std::sync::MutexGuard<'_, RateLimiter> {
+    l.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 fn writer_loop(
@@ -777,18 +600,18 @@ fn writer_loop(
     rx: mpsc::Receiver<Incoming>,
     train: mpsc::Sender<pb::TransitionBatch>,
     shared: &Shared,
-    pace: Pace,
+    limiter: &Mutex<RateLimiter>,
 ) {
     loop {
         // Back-pressure: while the learner is far behind, do not take more.
-        while pace.owed(shared) > pace.max_owed && !shared.stop.load(Ordering::SeqCst) {
+        while !lock(limiter).insert_allowed(0) && !shared.stop.load(Ordering::SeqCst) {
             std::thread::sleep(Duration::from_millis(5));
         }
         if shared.stop.load(Ordering::SeqCst) {
             // What is queued now is logged and acknowledged; then the writer ends.
             let rest: Vec<Incoming> = rx.try_iter().collect();
             if !rest.is_empty() {
-                commit(&mut log, rest, &train, shared);
+                commit(&mut log, rest, &train, shared, limiter);
             }
             return;
         }
@@ -799,7 +622,7 @@ fn writer_loop(
                 if rest.is_empty() {
                     return;
                 }
-                commit(&mut log, rest, &train, shared);
+                commit(&mut log, rest, &train, shared, limiter);
             }
             continue;
         };
@@ -807,7 +630,7 @@ fn writer_loop(
         let mut group = vec![first];
         let mut bytes = 0usize;
         // A group holds what waits, up to 32 MB and what the pace allows.
-        while bytes < (32 << 20) && pace.owed_with(shared, extra) <= pace.max_owed {
+        while bytes < (32 << 20) && lock(limiter).insert_allowed(extra) {
             match rx.try_recv() {
                 Ok(i) => {
                     bytes += i.batch.obs.len() * 2;
@@ -817,7 +640,7 @@ fn writer_loop(
                 Err(_) => break,
             }
         }
-        commit(&mut log, group, &train, shared);
+        commit(&mut log, group, &train, shared, limiter);
     }
 }
 
@@ -826,6 +649,7 @@ fn commit(
     group: Vec<Incoming>,
     train: &mpsc::Sender<pb::TransitionBatch>,
     shared: &Shared,
+    limiter: &Mutex<RateLimiter>,
 ) {
     let (batches, acks): (Vec<pb::TransitionBatch>, Vec<_>) =
         group.into_iter().map(|i| (i.batch, i.ack)).unzip();
@@ -843,6 +667,8 @@ fn commit(
                     shared
                         .received
                         .fetch_add(u64::from(batch.count), Ordering::SeqCst);
+                    // Taken: the limiter counts it before the trainer inserts it.
+                    lock(limiter).acknowledged(u64::from(batch.count));
                 }
                 if !duplicate && train.send(batch).is_err() {
                     shared.fail("the trainer thread has stopped".into());
@@ -886,7 +712,7 @@ fn trainer_loop(
             let capped = opts
                 .max_updates
                 .is_some_and(|m| t.meta.counters.updates >= m);
-            let wait = if t.limiter.owed() >= 1.0 && !capped {
+            let wait = if lock(&t.limiter).owed() >= 1.0 && !capped {
                 Duration::ZERO
             } else {
                 Duration::from_millis(50)
@@ -910,11 +736,19 @@ fn trainer_loop(
                 {
                     break;
                 }
-                if !t.limiter.try_update() {
+                if !lock(&t.limiter).try_update() {
                     break;
                 }
                 let b = t.buffer.sample(&mut t.batch_rng, batch, device)?;
-                let last = t.learner.update(&b)?;
+                let last = match t.learner.update(&b) {
+                    Ok(s) => s,
+                    // Nothing changed: go on with the next minibatch.
+                    Err(AgentError::UpdateRefused(why)) => {
+                        tracing::warn!("{why}: not applied");
+                        continue;
+                    }
+                    Err(e) => return Err(e),
+                };
                 t.last = last;
                 t.meta.counters.updates += 1;
                 t.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
@@ -1014,6 +848,7 @@ pub struct LearnerService {
     weights: WeightsRx,
     method: Method,
     shape: ExperienceShape,
+    bounds: ExperienceBounds,
     meta_json: String,
 }
 
@@ -1040,7 +875,8 @@ impl pb::learner_server::Learner for LearnerService {
         let (pend_tx, mut pend_rx) = tokio::sync::mpsc::channel::<
             tokio::sync::oneshot::Receiver<Result<pb::PushAck, Status>>,
         >(1024);
-        let (shared, method, shape) = (self.shared.clone(), self.method, self.shape);
+        let (shared, method, shape, bounds) =
+            (self.shared.clone(), self.method, self.shape, self.bounds);
         // Acknowledgements in the order the batches came.
         let acks_out = out_tx.clone();
         tokio::spawn(async move {
@@ -1071,7 +907,7 @@ impl pb::learner_server::Learner for LearnerService {
                         return;
                     }
                 };
-                if let Err(why) = validate_batch(&batch, method, shape) {
+                if let Err(why) = validate_batch(&batch, wire_shape(method, shape, bounds)) {
                     // In order: the acknowledgements of the batches before it go out first.
                     let (tx, rx) = tokio::sync::oneshot::channel();
                     let _ = tx.send(Err(Status::invalid_argument(format!(
@@ -1121,7 +957,7 @@ impl pb::learner_server::Learner for LearnerService {
                 // Any other version than the subscriber's: after a learner restart the versions
                 // go on from its checkpoint and may be lower than what an actor holds.
                 if let Some(w) = newest.filter(|w| w.version != have) {
-                    for c in weights::chunks(&w) {
+                    for c in chunks(&w) {
                         if tx.send(Ok(c)).await.is_err() {
                             return;
                         }

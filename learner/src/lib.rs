@@ -1,6 +1,7 @@
-//! `hexgait-learner`: the service roles over gRPC (package `hexgait.v1` of `hexgait-proto`).
+//! `hexgait-learner`: the learner role and the Planner over gRPC (package `hexgait.v1` of
+//! `hexgait-proto`). The actor is its sibling, `hexgait-actor`; the two meet only in
+//! `hexgait-proto`.
 //!
-//! - [`actor`]: the actor process: games, inference on the newest weights, spooled delivery;
 //! - [`learner`]: the learner process: durable ingest, the updates, the broadcast, `Status`;
 //! - [`planner`]: the `Planner` service, a trained policy walked on a field, for `hexgait serve`
 //!   and the learner;
@@ -15,7 +16,6 @@
 //! The domain (game, TFM, policy, rollout) comes from `hexgait-core` and `hexgait-agents`; this
 //! crate only moves messages and calls them.
 
-pub mod actor;
 pub mod learner;
 pub mod planner;
 pub mod replay_log;

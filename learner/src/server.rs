@@ -1,5 +1,5 @@
 //! One gRPC server for the roles: the services it is given, gRPC health checking
-//! (`grpc.health.v1`: `""` and each service report `SERVING`), server reflection (`grpc.reflection.v1`)
+//! (`grpc.health.v1`: `""` and each service report `SERVING`), server reflection (`grpc.reflection.v1` and `v1alpha`)
 //! and, when a token is set, a bearer-token check on the hexgait services.
 //!
 //! - **Where it listens**: the address it is given; the CLI's default is `127.0.0.1`, so nothing is
@@ -8,7 +8,7 @@
 //!   <token>` gets `UNAUTHENTICATED`. Health and reflection stay open, so probes (Kubernetes,
 //!   compose) need no secret and reveal nothing but names.
 //! - **TLS**: with [`ServerOptions::tls`] the server speaks TLS (rustls); clients check it
-//!   against a CA certificate ([`ClientTls`], [`endpoint_for`]).
+//!   against a CA certificate (`hexgait_proto::client`).
 //! - **Limits**: messages up to [`MAX_MESSAGE_BYTES`] each way (transition batches are large).
 
 use std::future::Future;
@@ -19,14 +19,13 @@ use tokio_stream::wrappers::TcpListenerStream;
 use tonic::metadata::MetadataValue;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Server;
+use subtle::ConstantTimeEq;
 use tonic::{Request, Status};
 
 use hexgait_proto::v1 as pb;
+use hexgait_proto::wire::MAX_MESSAGE_BYTES;
 
 use crate::planner::{PlannerCore, PlannerService};
-
-/// Largest gRPC message accepted or sent [bytes].
-pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
 
 /// How a server runs.
 #[derive(Debug, Clone, Default)]
@@ -54,43 +53,6 @@ pub struct TlsIdentity {
     pub cert_pem: Vec<u8>,
     /// Private key.
     pub key_pem: Vec<u8>,
-}
-
-/// How a client checks a TLS server: the CA certificate (PEM) and the name to expect.
-#[derive(Debug, Clone)]
-pub struct ClientTls {
-    /// The CA (or the server's self-signed certificate), PEM.
-    pub ca_pem: Vec<u8>,
-    /// The server name its certificate must carry (default: the address's host).
-    pub domain: Option<String>,
-}
-
-/// A channel to `addr` (`HOST:PORT` or a URI), over TLS when `tls` is given.
-pub fn endpoint_for(
-    addr: &str,
-    tls: Option<&ClientTls>,
-) -> Result<tonic::transport::Endpoint, String> {
-    let uri = match tls {
-        Some(_) if !addr.contains("://") => format!("https://{addr}"),
-        _ => endpoint(addr),
-    };
-    let ep = tonic::transport::Endpoint::from_shared(uri)
-        .map_err(|e| format!("bad server address {addr:?}: {e}"))?;
-    match tls {
-        None => Ok(ep),
-        Some(t) => {
-            let host = addr
-                .rsplit_once("://")
-                .map_or(addr, |(_, rest)| rest)
-                .rsplit_once(':')
-                .map_or(addr, |(h, _)| h)
-                .to_string();
-            let cfg = tonic::transport::ClientTlsConfig::new()
-                .ca_certificate(tonic::transport::Certificate::from_pem(&t.ca_pem))
-                .domain_name(t.domain.clone().unwrap_or(host));
-            ep.tls_config(cfg).map_err(|e| format!("TLS: {e}"))
-        }
-    }
 }
 
 fn builder(opts: &ServerOptions) -> Result<Server, ServerError> {
@@ -139,7 +101,8 @@ impl tonic::service::Interceptor for TokenCheck {
             return Ok(req);
         };
         match req.metadata().get("authorization") {
-            Some(got) if got == want.as_ref() => Ok(req),
+            // In constant time: how much of a guess is right does not show in the answer's time.
+            Some(got) if bool::from(got.as_bytes().ct_eq(want.as_bytes())) => Ok(req),
             Some(_) => Err(Status::unauthenticated("the bearer token is wrong")),
             None => Err(Status::unauthenticated(
                 "this server requires a bearer token (authorization: Bearer <token>)",
@@ -174,15 +137,6 @@ pub enum ServerError {
     Transport(#[from] tonic::transport::Error),
 }
 
-/// The address of a server as a URI (`host:port` gets `http://`).
-pub fn endpoint(server: &str) -> String {
-    if server.contains("://") {
-        server.to_string()
-    } else {
-        format!("http://{server}")
-    }
-}
-
 /// Binds `addr` (port 0 picks a free one) and returns the listener with its real address.
 pub async fn bind(addr: SocketAddr) -> Result<(tokio::net::TcpListener, SocketAddr), ServerError> {
     let l = tokio::net::TcpListener::bind(addr)
@@ -194,18 +148,31 @@ pub async fn bind(addr: SocketAddr) -> Result<(tokio::net::TcpListener, SocketAd
     Ok((l, local))
 }
 
-/// Server reflection of `hexgait.v1` and `grpc.health.v1`.
+/// Server reflection of `hexgait.v1` and `grpc.health.v1`, in both versions of the protocol:
+/// `grpc.reflection.v1` and `grpc.reflection.v1alpha` (what Python's `grpcio-reflection`
+/// client and older tools speak).
+#[allow(clippy::type_complexity)]
 fn reflection() -> Result<
-    tonic_reflection::server::v1::ServerReflectionServer<
-        impl tonic_reflection::server::v1::ServerReflection,
-    >,
+    (
+        tonic_reflection::server::v1::ServerReflectionServer<
+            impl tonic_reflection::server::v1::ServerReflection,
+        >,
+        tonic_reflection::server::v1alpha::ServerReflectionServer<
+            impl tonic_reflection::server::v1alpha::ServerReflection,
+        >,
+    ),
     ServerError,
 > {
-    tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()
-        .map_err(|e| ServerError::Reflection(e.to_string()))
+    let configure = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let err = |e: tonic_reflection::server::Error| ServerError::Reflection(e.to_string());
+    Ok((
+        configure().build_v1().map_err(err)?,
+        configure().build_v1alpha().map_err(err)?,
+    ))
 }
 
 /// Serves the `Planner` (and health, reflection) on `listener` until `shutdown` completes.
@@ -223,10 +190,11 @@ pub async fn serve_planner(
     health
         .set_serving::<pb::planner_server::PlannerServer<PlannerService>>()
         .await;
-    let reflection = reflection()?;
+    let (reflection, reflection_v1alpha) = reflection()?;
     builder(&opts)?
         .add_service(health_service)
         .add_service(reflection)
+        .add_service(reflection_v1alpha)
         .add_service(InterceptedService::new(planner, check))
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
         .await?;
@@ -260,10 +228,11 @@ pub async fn serve_learner(
     health
         .set_serving::<pb::learner_server::LearnerServer<crate::learner::LearnerService>>()
         .await;
-    let reflection = reflection()?;
+    let (reflection, reflection_v1alpha) = reflection()?;
     builder(&opts)?
         .add_service(health_service)
         .add_service(reflection)
+        .add_service(reflection_v1alpha)
         .add_service(InterceptedService::new(planner, check.clone()))
         .add_service(InterceptedService::new(learner, check))
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)

@@ -1,4 +1,4 @@
-//! The actor process: many games ([`VecEnv`]) on the learner's run, batched policy inference on
+//! `hexgait-actor`, the actor process: many games ([`VecEnv`]) on the learner's run, batched policy inference on
 //! the newest weights, transitions streamed to the learner, nothing lost and nothing counted twice.
 //!
 //! - **The run**: the actor asks the learner what it trains (`Describe`: method, model, field), so
@@ -28,21 +28,19 @@ use std::time::Duration;
 use prost::Message;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use tonic::metadata::MetadataValue;
 use tonic::transport::Channel;
 
-use hexgait_agents::buffer::{Experience, ExperienceShape};
+use hexgait_agents::buffer::{Experience, ExperienceBounds, ExperienceShape};
 use hexgait_agents::policy::{ActingPolicy, Draw};
 use hexgait_agents::rollout::{Acting, ThreadedTfm, VecEnv};
 use hexgait_agents::train::{actor_salt, CheckpointMeta, RunStart, StreamSeeds};
 use hexgait_agents::AgentError;
 use hexgait_core::game::FeasibilityOracle;
 use hexgait_core::terrain::Terrain;
+use hexgait_proto::client::{endpoint_for, Backoff, ClientTls, TokenHeader};
 use hexgait_proto::v1 as pb;
-
-use crate::learner::batch_from;
-use crate::server::MAX_MESSAGE_BYTES;
-use crate::weights::{Reassembler, Weights};
+use hexgait_proto::weights::{Reassembler, Weights};
+use hexgait_proto::wire::{encode_batch, validate_batch, BatchShape, Row, MAX_MESSAGE_BYTES};
 
 /// How an actor runs.
 #[derive(Debug, Clone)]
@@ -72,7 +70,7 @@ pub struct ActorOptions {
     /// ([`hexgait_agents::train::actor_salt`]). Salt 0 plays the single-process trainer's streams.
     pub stream_salt: Option<u64>,
     /// TLS to the learner (`None`: plain text).
-    pub tls: Option<crate::server::ClientTls>,
+    pub tls: Option<ClientTls>,
 }
 
 /// What went wrong in an actor.
@@ -90,6 +88,9 @@ pub enum ActorError {
         /// Why.
         source: std::io::Error,
     },
+    /// The learner's address, TLS or token is unusable.
+    #[error(transparent)]
+    Client(#[from] hexgait_proto::client::ClientError),
     /// The learner's description of the run is unusable.
     #[error("the learner's run: {0}")]
     Run(String),
@@ -237,35 +238,17 @@ pub type LearnerClient = pb::learner_client::LearnerClient<
     tonic::service::interceptor::InterceptedService<Channel, TokenHeader>,
 >;
 
-/// Adds the bearer token to every call.
-#[derive(Clone, Debug)]
-pub struct TokenHeader(Option<MetadataValue<tonic::metadata::Ascii>>);
-
-impl tonic::service::Interceptor for TokenHeader {
-    fn call(&mut self, mut r: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
-        if let Some(t) = &self.0 {
-            r.metadata_mut().insert("authorization", t.clone());
-        }
-        Ok(r)
-    }
-}
-
 /// Connects to the learner, retrying with backoff until `stop` is set.
 pub async fn connect(
     addr: &str,
     token: Option<&str>,
-    tls: Option<&crate::server::ClientTls>,
+    tls: Option<&ClientTls>,
     stop: &AtomicBool,
 ) -> Result<LearnerClient, ActorError> {
-    let header = TokenHeader(
-        token
-            .map(|t| format!("Bearer {t}").parse())
-            .transpose()
-            .map_err(|_| ActorError::Run("the token must be printable ASCII".into()))?,
-    );
-    let mut wait = Duration::from_millis(100);
+    let header = TokenHeader::new(token)?;
+    let mut backoff = Backoff::new();
     loop {
-        let ch = crate::server::endpoint_for(addr, tls).map_err(ActorError::Run)?;
+        let ch = endpoint_for(addr, tls)?;
         match ch.connect().await {
             Ok(ch) => {
                 return Ok(
@@ -278,9 +261,9 @@ pub async fn connect(
                 if stop.load(Ordering::SeqCst) {
                     return Err(ActorError::Run(format!("stopped before connecting: {e}")));
                 }
+                let wait = backoff.next_wait();
                 tracing::info!("learner at {addr} not reachable ({e}); retrying in {wait:?}");
                 tokio::time::sleep(wait).await;
-                wait = (wait * 2).min(Duration::from_secs(5));
             }
         }
     }
@@ -395,7 +378,7 @@ async fn follow_weights(
     newest: Arc<Mutex<Option<Arc<Weights>>>>,
     stop: Arc<AtomicBool>,
 ) {
-    let mut wait = Duration::from_millis(100);
+    let mut backoff = Backoff::new();
     while !stop.load(Ordering::SeqCst) {
         let have = newest
             .lock()
@@ -408,7 +391,7 @@ async fn follow_weights(
         };
         match client.subscribe_weights(req).await {
             Ok(s) => {
-                wait = Duration::from_millis(100);
+                backoff.reset();
                 let mut s = s.into_inner();
                 let mut re = Reassembler::default();
                 while let Ok(Some(chunk)) = s.message().await {
@@ -425,8 +408,7 @@ async fn follow_weights(
             }
             Err(e) => tracing::debug!("SubscribeWeights: {e}"),
         }
-        tokio::time::sleep(wait).await;
-        wait = (wait * 2).min(Duration::from_secs(5));
+        backoff.wait().await;
     }
 }
 
@@ -438,7 +420,7 @@ async fn deliver(
     stop: Arc<AtomicBool>,
     counters: Arc<ActorCounters>,
 ) -> Result<(), ActorError> {
-    let mut wait = Duration::from_millis(100);
+    let mut backoff = Backoff::new();
     loop {
         let (tx, rx) = tokio::sync::mpsc::channel::<pb::TransitionBatch>(opts.max_unacked.max(1));
         let resp = client
@@ -447,6 +429,7 @@ async fn deliver(
         let mut acks = match resp {
             Ok(r) => r.into_inner(),
             Err(s) => {
+                let wait = backoff.next_wait();
                 tracing::info!("PushTransitions: {}; retrying in {wait:?}", s.message());
                 if stop.load(Ordering::SeqCst)
                     && outbox.spool.lock().map(|s| s.is_empty()).unwrap_or(true)
@@ -454,12 +437,11 @@ async fn deliver(
                     return Ok(());
                 }
                 tokio::time::sleep(wait).await;
-                wait = (wait * 2).min(Duration::from_secs(5));
                 counters.reconnects.fetch_add(1, Ordering::Relaxed);
                 continue;
             }
         };
-        wait = Duration::from_millis(100);
+        backoff.reset();
         // Everything spooled goes (again) first, in order; then new batches as they come.
         let mut sent_upto: Option<u64> = None;
         let result: Result<bool, tonic::Status> = loop {
@@ -518,8 +500,7 @@ async fn deliver(
             Err(s) => {
                 tracing::info!("the learner stream ended ({}); reconnecting", s.message());
                 counters.reconnects.fetch_add(1, Ordering::Relaxed);
-                tokio::time::sleep(wait).await;
-                wait = (wait * 2).min(Duration::from_secs(5));
+                backoff.wait().await;
             }
         }
     }
@@ -577,6 +558,7 @@ fn rollout(
         ),
     };
     let shape = ExperienceShape::of(method, &meta.model.game);
+    let bounds = ExperienceBounds::of(&meta.model.game, &terrain, meta.agent.sac.n_step);
     let mut policy = ActingPolicy::new(
         method.net_shape(&meta.model.game),
         &meta.agent.sac,
@@ -623,7 +605,7 @@ fn rollout(
             if rows.len() >= opts.batch {
                 seal(
                     opts,
-                    (method, shape),
+                    (method, shape, bounds),
                     &policy,
                     &mut rows,
                     &mut episodes,
@@ -636,7 +618,7 @@ fn rollout(
     if !rows.is_empty() {
         seal(
             opts,
-            (method, shape),
+            (method, shape, bounds),
             &policy,
             &mut rows,
             &mut episodes,
@@ -647,9 +629,55 @@ fn rollout(
     Ok(())
 }
 
+/// The wire shape of `method`'s batches with the run's bounds (what the learner checks).
+fn wire_shape(
+    method: hexgait_agents::Method,
+    s: ExperienceShape,
+    b: ExperienceBounds,
+) -> BatchShape<'static> {
+    BatchShape::new(method.name(), s.agents, s.obs, s.action, s.options).with_bounds(
+        b.obs,
+        b.reward,
+        b.max_steps,
+    )
+}
+
+/// The batch of `rows` (experiences of `method` of `shape`) that the actor `id` sends as its
+/// `sequence`th ([`hexgait_proto::wire::encode_batch`]).
+pub fn batch_of(
+    id: &str,
+    sequence: u64,
+    (method, shape): (hexgait_agents::Method, ExperienceShape),
+    policy_version: u64,
+    rows: &[Experience],
+    episodes: Vec<pb::EpisodeSummary>,
+) -> pb::TransitionBatch {
+    encode_batch(
+        id,
+        sequence,
+        BatchShape::new(
+            method.name(),
+            shape.agents,
+            shape.obs,
+            shape.action,
+            shape.options,
+        ),
+        policy_version,
+        rows.iter().map(|e| Row {
+            obs: &e.obs,
+            next_obs: &e.next_obs,
+            action: &e.action,
+            reward: &e.reward,
+            option: &e.option,
+            terminal: e.terminal,
+        }),
+        episodes,
+    )
+}
+
 fn seal(
     opts: &ActorOptions,
-    (method, shape): (hexgait_agents::Method, ExperienceShape),
+    (method, shape, bounds): (hexgait_agents::Method, ExperienceShape, ExperienceBounds),
     policy: &ActingPolicy,
     rows: &mut Vec<Experience>,
     episodes: &mut Vec<pb::EpisodeSummary>,
@@ -676,19 +704,20 @@ fn seal(
         .spool
         .lock()
         .map_err(|_| ActorError::Run("the spool lock is poisoned".into()))?;
-    let b = batch_from(
+    let b = batch_of(
         &opts.id,
         s.next_sequence(),
-        method,
-        shape,
+        (method, shape),
         policy.version(),
         rows,
         std::mem::take(episodes),
     );
     // A batch the learner would refuse must not enter the spool (it would be refused forever).
-    crate::learner::validate_batch(&b, method, shape).map_err(|message| ActorError::Refused {
-        sequence: b.sequence,
-        message: format!("made an invalid batch: {message}"),
+    validate_batch(&b, wire_shape(method, shape, bounds)).map_err(|message| {
+        ActorError::Refused {
+            sequence: b.sequence,
+            message: format!("made an invalid batch: {message}"),
+        }
     })?;
     s.add(b)?;
     drop(s);
@@ -696,6 +725,11 @@ fn seal(
     outbox.wake.notify_one();
     Ok(())
 }
+
+// The tests' scratch folders, one copy for every crate (the root crate's `tests/common`).
+#[cfg(test)]
+#[path = "../../tests/common/scratch.rs"]
+mod scratch;
 
 #[cfg(test)]
 mod tests {
