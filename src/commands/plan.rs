@@ -1,0 +1,83 @@
+//! `hexgait plan`: a plan asked of a running learner or `hexgait serve`.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Args;
+use hexgait_core::ModelConfig;
+
+use super::args::FieldArgs;
+
+/// Ask a running learner or `hexgait serve` for a plan; print it (or --json) and draw it (--svg).
+#[derive(Args)]
+pub struct PlanArgs {
+    /// Server address, HOST:PORT.
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    server: String,
+    #[command(flatten)]
+    field: FieldArgs,
+    /// Start of the centre of mass, X,Y [m].
+    #[arg(long, value_parser = hexgait::service::parse_xy, allow_hyphen_values = true)]
+    start: (f64, f64),
+    /// Target centre, X,Y [m].
+    #[arg(long, value_parser = hexgait::service::parse_xy, allow_hyphen_values = true)]
+    target: (f64, f64),
+    /// Step limit (default: the server's model, 100).
+    #[arg(long)]
+    max_steps: Option<u32>,
+    /// stochastic (seeded draws) or deterministic.
+    #[arg(long, default_value = "stochastic")]
+    policy: String,
+    /// Seed of a stochastic policy's draws.
+    #[arg(long, default_value_t = 0)]
+    policy_seed: u64,
+    /// Candidate steps drawn per step, the first the TFM accepts played (1 to 64, with the
+    /// stochastic policy). Default 1, the paper's game (docs/decisions.md); 4 with
+    /// `--method auto`.
+    #[arg(long)]
+    candidates: Option<u32>,
+    /// Planner: learned (the served policy, the default), astar-free, astar-tripod, or auto
+    /// (the policy with candidate steps, then A*-Free where it does not reach the target).
+    /// The reply names the planner that produced the plan.
+    #[arg(long, default_value = "learned", value_parser = ["learned", "astar-free", "astar-tripod", "auto"])]
+    method: String,
+    /// Bearer token, when the server requires one (or set HEXGAIT_TOKEN).
+    #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+    /// Print the plan as JSON.
+    #[arg(long)]
+    json: bool,
+    /// Draw the plan on its field as SVG (the field is made here with --config's parameters).
+    #[arg(long, value_name = "FILE")]
+    svg: Option<PathBuf>,
+    /// The CA certificate (PEM) to check a TLS server with; the address then uses TLS.
+    #[arg(long, value_name = "FILE")]
+    tls_ca: Option<PathBuf>,
+    /// The name the server's certificate must carry (default: the address's host).
+    #[arg(long)]
+    tls_domain: Option<String>,
+}
+
+impl PlanArgs {
+    /// Asks for the plan and prints (and draws) it; `cfg` makes the field for the drawing.
+    pub fn run(self, cfg: &ModelConfig) -> Result<()> {
+        hexgait::service::plan(
+            cfg,
+            &hexgait::service::PlanArgs {
+                server: self.server,
+                field: self.field.one_field()?,
+                start: self.start,
+                target: self.target,
+                max_steps: self.max_steps,
+                policy: self.policy,
+                policy_seed: self.policy_seed,
+                candidates: self.candidates,
+                method: self.method,
+                token: self.token,
+                json: self.json,
+                svg: self.svg,
+                tls: hexgait::service::client_tls(self.tls_ca.as_deref(), self.tls_domain)?,
+            },
+        )
+    }
+}
