@@ -14,6 +14,7 @@ pub mod learn;
 pub mod process;
 pub mod report;
 pub mod service;
+pub mod supervisor;
 
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
@@ -536,7 +537,7 @@ pub fn run_main_job(
             }
             Some(sv) => {
                 // The same run through the service: the learner and actors as processes.
-                service::up(&service::UpArgs {
+                supervisor::up(&supervisor::UpArgs {
                     run: learn::TrainArgs {
                         progress: false,
                         ..args

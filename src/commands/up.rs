@@ -61,7 +61,7 @@ impl UpArgs {
             episodes: self.episodes,
         };
         let run = self.flags.train_args(config.is_some(), budget)?;
-        hexgait::service::up(&hexgait::service::UpArgs {
+        hexgait::supervisor::up(&hexgait::supervisor::UpArgs {
             run,
             config: config.map(Path::to_path_buf),
             actors: self.actors,
