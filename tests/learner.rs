@@ -324,7 +324,11 @@ fn a_bad_batch_gets_invalid_argument_and_the_learner_loses_nothing() {
         let mut huge = good.clone();
         let r = vec![3e38_f32; hexgait_proto::wire::f32s(&huge.reward).len()];
         huge.reward = hexgait_proto::wire::f32_bytes(&r).into();
-        cases.push(("rewards of 3e38", huge, "reward[0] = 3e38 is outside the game's bound"));
+        cases.push((
+            "rewards of 3e38",
+            huge,
+            "reward[0] = 3e38 is outside the game's bound",
+        ));
         let mut far = good.clone();
         let mut o = hexgait_proto::wire::f32s(&far.obs);
         o[5] = 1e30;
@@ -332,7 +336,11 @@ fn a_bad_batch_gets_invalid_argument_and_the_learner_loses_nothing() {
         cases.push(("an observation of 1e30", far, "obs[5]"));
         let mut long = good.clone();
         long.episodes[0].steps = 101;
-        cases.push(("an episode longer than the game's", long, "episodes[0].steps = 101"));
+        cases.push((
+            "an episode longer than the game's",
+            long,
+            "episodes[0].steps = 101",
+        ));
         let mut opt = good.clone();
         let mut o = opt.option.to_vec();
         o[0] = 7;

@@ -15,11 +15,11 @@ use std::future::Future;
 use std::net::SocketAddr;
 use std::sync::Arc;
 
+use subtle::ConstantTimeEq;
 use tokio_stream::wrappers::TcpListenerStream;
 use tonic::metadata::MetadataValue;
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Server;
-use subtle::ConstantTimeEq;
 use tonic::{Request, Status};
 
 use hexgait_proto::v1 as pb;
