@@ -59,3 +59,24 @@ pub async fn stop_signal() {
         _ = term => {},
     }
 }
+
+/// A line on standard output that never panics (`println!` does when the pipe is closed): a role
+/// whose `hexgait up` is gone may have nobody reading its output, and must still stop cleanly
+/// (its parent watch, [`watch_parent`], stops it), not die of a panic. A line nobody reads is
+/// dropped.
+#[macro_export]
+macro_rules! outln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stdout(), $($arg)*);
+    }};
+}
+
+/// [`outln!`] for standard error.
+#[macro_export]
+macro_rules! errln {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), $($arg)*);
+    }};
+}

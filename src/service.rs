@@ -39,7 +39,7 @@ pub fn serve(
     let rt = runtime()?;
     rt.block_on(async move {
         let (listener, addr) = server::bind(listen).await?;
-        println!(
+        crate::outln!(
             "hexgait serve: listening on {addr} (checkpoint {}, policy version {version}{}{})",
             checkpoint.display(),
             if token.is_some() {
@@ -57,7 +57,7 @@ pub fn serve(
             plan_limits,
         };
         server::serve_planner(listener, core, opts, stop_signal()).await?;
-        eprintln!("hexgait serve: stopped");
+        crate::errln!("hexgait serve: stopped");
         anyhow::Ok(())
     })
 }
@@ -179,9 +179,9 @@ pub fn plan(cfg: &ModelConfig, a: &PlanArgs) -> Result<()> {
         crate::draw::plan_svg(&terrain, &robot, &plan, &start, cfg.game.target_radius, p)?;
     }
     if a.json {
-        println!("{}", serde_json::to_string(&reply_json(&reply))?);
+        crate::outln!("{}", serde_json::to_string(&reply_json(&reply))?);
     } else {
-        println!(
+        crate::outln!(
             "{} plan: {} steps ({} tried), {}, AES {:.3}, policy version {}",
             reply.method,
             reply.steps.len(),
@@ -364,7 +364,7 @@ pub fn learner(model: &ModelConfig, a: &LearnerArgs) -> Result<()> {
         .with_context(|| format!("starting the learner in {}", r.out.display()))?;
     let served = rt.block_on(async {
         let s = process.status();
-        println!(
+        crate::outln!(
             "hexgait learner: listening on {addr} ({}, {} transitions in the replay, policy version {}{})",
             s.method,
             s.replay_size,
@@ -399,7 +399,7 @@ pub fn learner(model: &ModelConfig, a: &LearnerArgs) -> Result<()> {
                 if !n.is_multiple_of(10) {
                     continue;
                 }
-                eprintln!(
+                crate::errln!(
                     "learner: replay {} | updates {} ({:.1}/s, owed {:.0}) | transitions {} ({:.0}/s) | episodes {} | ASR(200) {:.0}% | policy v{} | actors {}",
                     s.replay_size, s.updates, s.updates_per_sec, s.owed_updates,
                     s.transitions_received, s.transitions_per_sec, s.episodes,
@@ -427,7 +427,7 @@ pub fn learner(model: &ModelConfig, a: &LearnerArgs) -> Result<()> {
         match tokio::time::timeout(std::time::Duration::from_secs(15), serve).await {
             Ok(r) => r.map_err(anyhow::Error::from),
             Err(_) => {
-                eprintln!("hexgait learner: connections still open after 15 s; closing anyway");
+                crate::errln!("hexgait learner: connections still open after 15 s; closing anyway");
                 Ok(())
             }
         }
@@ -437,7 +437,7 @@ pub fn learner(model: &ModelConfig, a: &LearnerArgs) -> Result<()> {
     if let Err(why) = stopped {
         bail!("the learner stopped on a failure: {why}");
     }
-    eprintln!(
+    crate::errln!(
         "hexgait learner: stopped; checkpoint in {}",
         r.out.display()
     );
@@ -470,7 +470,7 @@ pub fn actor(opts: hexgait_actor::ActorOptions, spawn_workers: bool) -> Result<(
             while !done.load(Ordering::SeqCst) {
                 for w in &mut workers {
                     if let Err(e) = w.revive_worker("actor") {
-                        eprintln!("actor: {}: {e:#}", w.name);
+                        crate::errln!("actor: {}: {e:#}", w.name);
                     }
                 }
                 std::thread::sleep(std::time::Duration::from_millis(500));
@@ -507,7 +507,7 @@ fn run_actor_process(opts: hexgait_actor::ActorOptions) -> Result<()> {
             tick.tick().await;
             loop {
                 tick.tick().await;
-                eprintln!(
+                crate::errln!(
                     "actor {}: transitions {} | acknowledged {} | duplicates {} | policy v{} | reconnects {}",
                     id,
                     c.transitions.load(Ordering::Relaxed),
@@ -523,7 +523,7 @@ fn run_actor_process(opts: hexgait_actor::ActorOptions) -> Result<()> {
         r
     })?;
     use std::sync::atomic::Ordering as O;
-    println!(
+    crate::outln!(
         "actor done: {} transitions made, {} acknowledged, {} duplicate batches, policy version {}",
         counters.transitions.load(O::Relaxed),
         counters.acknowledged.load(O::Relaxed),
@@ -578,9 +578,9 @@ pub fn status(
         "actors": actors,
     });
     if as_json {
-        println!("{v}");
+        crate::outln!("{v}");
     } else {
-        println!(
+        crate::outln!(
             "{}: {} updates, policy {}, {} transitions received, replay {}/{}, {} actors connected",
             s.method,
             s.updates,
@@ -591,7 +591,7 @@ pub fn status(
             s.actors_connected
         );
         for a in &s.actors {
-            println!(
+            crate::outln!(
                 "  {}: {} transitions, policy {}, {}",
                 a.actor_id,
                 a.transitions,
@@ -628,7 +628,7 @@ pub fn health(server: &str, service: &str, tls: Option<&ClientTls>) -> Result<()
         Ok::<_, anyhow::Error>(r.into_inner().status())
     })?;
     if status == ServingStatus::Serving {
-        println!("{server}: SERVING");
+        crate::outln!("{server}: SERVING");
         Ok(())
     } else {
         bail!("{server}: {}", status.as_str_name())

@@ -81,7 +81,7 @@ impl Role {
             return Ok(());
         }
         if self.restarts >= WORKER_RESTARTS {
-            eprintln!(
+            crate::errln!(
                 "{who}: {} died {WORKER_RESTARTS} times; not starting it again",
                 self.name
             );
@@ -89,7 +89,7 @@ impl Role {
             return Ok(());
         }
         self.restarts += 1;
-        eprintln!("{who}: {} died; restarting it", self.name);
+        crate::errln!("{who}: {} died; restarting it", self.name);
         self.spawn(None)
     }
 
@@ -179,7 +179,7 @@ fn learner_address(role: &mut Role) -> Result<String> {
     // The rest of its output goes to our stderr (and its pipe stays open).
     std::thread::spawn(move || {
         for l in reader.lines().map_while(Result::ok) {
-            eprintln!("{l}");
+            crate::errln!("{l}");
         }
     });
     line.split_whitespace()
@@ -295,7 +295,7 @@ pub fn up(a: &UpArgs) -> Result<()> {
     for act in &mut actors {
         act.spawn(a.token.as_deref())?;
     }
-    eprintln!(
+    crate::errln!(
         "hexgait up: learner on {addr}, {} actors, {} TFM workers (group {group}); Ctrl-C stops (actors first, then the learner's checkpoint)",
         a.actors, a.tfm_workers
     );
@@ -383,7 +383,7 @@ pub fn up(a: &UpArgs) -> Result<()> {
                 bar.tick();
             } else if last_line.elapsed().as_secs_f64() >= 10.0 {
                 last_line = std::time::Instant::now();
-                eprintln!("[{:>6.0} s] {msg}", t0.elapsed().as_secs_f64());
+                crate::errln!("[{:>6.0} s] {msg}", t0.elapsed().as_secs_f64());
             }
             if done_time || done_eps {
                 break;
@@ -396,7 +396,7 @@ pub fn up(a: &UpArgs) -> Result<()> {
                 break;
             }
             learner.restarts += 1;
-            eprintln!("hexgait up: the learner died; restarting it with --resume");
+            crate::errln!("hexgait up: the learner died; restarting it with --resume");
             learner.spawn(a.token.as_deref())?;
             if let Err(e) = learner_address(&mut learner) {
                 result = Err(e);
@@ -406,7 +406,7 @@ pub fn up(a: &UpArgs) -> Result<()> {
         for act in &mut actors {
             if !act.alive() {
                 act.restarts += 1;
-                eprintln!("hexgait up: {} died; restarting it", act.name);
+                crate::errln!("hexgait up: {} died; restarting it", act.name);
                 act.spawn(a.token.as_deref())?;
             }
         }
@@ -416,7 +416,7 @@ pub fn up(a: &UpArgs) -> Result<()> {
         std::thread::sleep(std::time::Duration::from_millis(500));
     }
     bar.finish_and_clear();
-    eprintln!("hexgait up: stopping the actors");
+    crate::errln!("hexgait up: stopping the actors");
     for act in &mut actors {
         act.signal_term();
     }
@@ -426,12 +426,12 @@ pub fn up(a: &UpArgs) -> Result<()> {
     for w in &mut workers {
         w.stop(std::time::Duration::from_secs(5));
     }
-    eprintln!("hexgait up: stopping the learner");
+    crate::errln!("hexgait up: stopping the learner");
     learner.stop(std::time::Duration::from_secs(60));
     if let Some(s) = rt.block_on(learner_status(&addr, a.token.as_deref())) {
-        eprintln!("hexgait up: learner still answers after stop: {s:?}");
+        crate::errln!("hexgait up: learner still answers after stop: {s:?}");
     }
-    eprintln!("hexgait up: done; checkpoint in {}", r.out.display());
+    crate::errln!("hexgait up: done; checkpoint in {}", r.out.display());
     result
 }
 

@@ -5,7 +5,7 @@
 mod common;
 
 use std::path::Path;
-use std::process::{Child, Stdio};
+use std::process::{Child, Command, Stdio};
 
 use hexgait_actor::batch_of;
 use hexgait_agents::buffer::Experience;
@@ -404,6 +404,31 @@ fn a_second_learner_on_the_same_out_is_refused_and_the_first_goes_on() {
     first.kill9();
     let mut again = Learner::start(&d, true, &[]);
     assert!(again.alive());
+}
+
+#[test]
+fn a_learner_whose_output_nobody_reads_stops_cleanly_on_sigterm() {
+    // As when the `hexgait up` that started it was killed: its stdout and stderr are pipes with
+    // no reader. The lines it writes then are dropped; it must not die of a panic.
+    let d = root("closed-output");
+    let mut child = common::learner_command(&d, "127.0.0.1:0", false, &[])
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Reading its address takes stdout and drops it: both pipes are now closed.
+    let _addr = common::listening_address(&mut child);
+    drop(child.stderr.take());
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    let pid = child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let status = child.wait().unwrap();
+    assert!(status.success(), "{status:?}: not a clean stop");
+    // It saved its checkpoint on the way out.
+    assert!(d.join("run").join("checkpoint.json").exists());
 }
 
 #[test]
