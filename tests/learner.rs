@@ -379,6 +379,32 @@ fn a_bad_batch_gets_invalid_argument_and_the_learner_loses_nothing() {
 }
 
 #[test]
+fn a_sequence_reused_for_other_content_is_refused_and_a_true_resend_is_a_duplicate() {
+    let d = root("reused");
+    let learner = Learner::start(&d, false, &[]);
+    rt().block_on(async {
+        let mut c = client(&learner.addr).await;
+        let (acks, err) = push(&mut c, vec![batch("a", 0, 10)]).await;
+        assert!(err.is_none() && acks[0].accepted == 10, "{err:?}");
+        // Another process with the same id, or an actor that lost its spool, starts again at
+        // sequence 0 with other transitions.
+        let (acks, err) = push(&mut c, vec![batch("a", 0, 12)]).await;
+        assert!(acks.is_empty());
+        let err = err.expect("refused");
+        assert_eq!(err.code(), Code::FailedPrecondition, "{err:?}");
+        assert!(
+            err.message().contains("sequence reused"),
+            "{}",
+            err.message()
+        );
+        // The first batch sent again is a duplicate, as before.
+        let (acks, _) = push(&mut c, vec![batch("a", 0, 10)]).await;
+        assert!(acks[0].duplicate);
+        assert_eq!(status(&mut c).await.transitions_received, 10);
+    });
+}
+
+#[test]
 fn a_second_learner_on_the_same_out_is_refused_and_the_first_goes_on() {
     let d = root("two-on-one-out");
     let mut first = Learner::start(&d, false, &[]);

@@ -94,7 +94,8 @@ pub enum ActorError {
     /// The learner's description of the run is unusable.
     #[error("the learner's run: {0}")]
     Run(String),
-    /// The learner refused a batch (a bug or a version mismatch: it will not accept it later).
+    /// The learner refused a batch (a bug, a version mismatch, or its sequence number used
+    /// before for another batch: it will not accept it later).
     #[error("the learner refused batch {sequence}: {message}")]
     Refused {
         /// The batch.
@@ -491,7 +492,12 @@ async fn deliver(
         };
         match result {
             Ok(_) => return Ok(()),
-            Err(s) if s.code() == tonic::Code::InvalidArgument => {
+            Err(s)
+                if matches!(
+                    s.code(),
+                    tonic::Code::InvalidArgument | tonic::Code::FailedPrecondition
+                ) =>
+            {
                 return Err(ActorError::Refused {
                     sequence: sent_upto.unwrap_or(0),
                     message: s.message().into(),

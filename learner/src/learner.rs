@@ -656,6 +656,14 @@ fn commit(
     match log.append(&batches) {
         Ok(results) => {
             for ((ack_tx, res), batch) in acks.into_iter().zip(results).zip(batches) {
+                if res == Appended::Reused {
+                    let _ = ack_tx.send(Err(Status::failed_precondition(format!(
+                        "sequence reused: actor {:?} sent batch {} before with other content \
+                         (two actors with one id, or an actor that lost its spool); nothing stored",
+                        batch.actor_id, batch.sequence
+                    ))));
+                    continue;
+                }
                 let duplicate = res == Appended::Duplicate;
                 let ack = pb::PushAck {
                     actor_id: batch.actor_id.clone(),

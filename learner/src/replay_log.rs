@@ -6,17 +6,19 @@
 //!   one opened.
 //! - **Group commit**: [`ReplayLog::append`] writes any number of records and one `fsync` makes them
 //!   durable together; the learner acknowledges a batch only after the `fsync` that covers it.
-//! - **Exactly once**: the log keeps the `(actor_id, sequence)` of every record; a batch seen
-//!   before is not written again ([`Appended::Duplicate`]).
+//! - **Exactly once**: the log keeps the `(actor_id, sequence)` of every record with its
+//!   payload's checksum; a batch seen before is not written again ([`Appended::Duplicate`]), and
+//!   one whose key was used for other content is refused ([`Appended::Reused`]).
 //! - **Recovery** ([`ReplayLog::open`]): every segment is read in order; a record cut short or
-//!   with a wrong checksum at the end of the last segment is a write a crash interrupted (it was
-//!   never acknowledged, since its `fsync` did not return) and is truncated away. Damage anywhere
-//!   else is an error that names the segment and offset, and nothing is changed.
+//!   with a wrong checksum at the end of the last segment, with no valid record after it, is a
+//!   write a crash interrupted (it was never acknowledged, since its `fsync` did not return) and
+//!   is truncated away. Damage anywhere else, a bad record of the last segment that valid records
+//!   follow included, is an error that names the segment and offset, and nothing is changed.
 //!
 //! Retention: segments are kept (the dedup keys of old records must survive restarts); a run's
 //! log is as large as the transitions it received (about 1.6 kB per Hybrid-MASAC transition).
 
-use std::collections::HashSet;
+use std::collections::HashMap;
 use std::fs::{File, OpenOptions};
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
@@ -79,8 +81,12 @@ fn io(path: &Path) -> impl FnOnce(std::io::Error) -> LogError + '_ {
 pub enum Appended {
     /// Written (durable once `append` returns).
     New,
-    /// The same actor and sequence are already in the log; nothing written.
+    /// The same actor and sequence are already in the log with the same content; nothing
+    /// written.
     Duplicate,
+    /// The same actor and sequence are in the log with other content (a sequence number used
+    /// twice: a second process with the same id, or a spool lost); nothing written.
+    Reused,
 }
 
 /// The log, open for appending.
@@ -92,7 +98,8 @@ pub struct ReplayLog {
     path: PathBuf,
     index: u64,
     len: u64,
-    seen: HashSet<(String, u64)>,
+    /// Every record's key, with its payload's CRC-32.
+    seen: HashMap<(String, u64), u32>,
     records: u64,
     /// Set by the first failed write: the file's state is unknown, so every later append fails
     /// too (nothing may be acknowledged after a write that did not reach the disk).
@@ -131,7 +138,7 @@ impl ReplayLog {
     ) -> Result<Self, LogError> {
         std::fs::create_dir_all(dir).map_err(io(dir))?;
         let segs = segments(dir)?;
-        let mut seen = HashSet::new();
+        let mut seen = HashMap::new();
         let mut records = 0;
         let last = segs.len().saturating_sub(1);
         let mut tail: Option<(u64, PathBuf, u64)> = None;
@@ -160,16 +167,21 @@ impl ReplayLog {
                     // A record is never empty (a batch has an actor id): zeros are no record.
                     .filter(|(len, _)| *len > 0 && rest.len() >= 8 + len)
                     .filter(|(len, crc)| crc32fast::hash(&rest[8..8 + len]) == *crc);
-                let Some((len, _)) = parsed else {
-                    if k == last {
-                        // A write the crash interrupted: never acknowledged.
+                let Some((len, crc)) = parsed else {
+                    if k == last && valid_record_after(&bytes, at).is_none() {
+                        // A write the crash interrupted (nothing valid after it): never
+                        // acknowledged.
                         break at;
                     }
-                    return Err(damaged("a record is cut short or fails its checksum"));
+                    return Err(damaged(if k == last {
+                        "a record fails its checksum and valid records follow it (damage, not an interrupted write)"
+                    } else {
+                        "a record is cut short or fails its checksum"
+                    }));
                 };
                 let batch = pb::TransitionBatch::decode(&rest[8..8 + len])
                     .map_err(|e| damaged(&format!("undecodable record: {e}")))?;
-                seen.insert((batch.actor_id.clone(), batch.sequence));
+                seen.insert((batch.actor_id.clone(), batch.sequence), crc);
                 records += 1;
                 each(batch);
                 at += 8 + len;
@@ -215,7 +227,7 @@ impl ReplayLog {
 
     /// Whether this actor's batch is in the log.
     pub fn contains(&self, actor: &str, sequence: u64) -> bool {
-        self.seen.contains(&(actor.to_string(), sequence))
+        self.seen.contains_key(&(actor.to_string(), sequence))
     }
 
     /// Writes the batches not yet in the log and makes them durable with one `fsync`; one answer
@@ -238,11 +250,16 @@ impl ReplayLog {
         let mut out = Vec::with_capacity(batches.len());
         let mut buf = Vec::new();
         // Keys become "seen" only once their write is durable.
-        let mut new_keys: HashSet<(String, u64)> = HashSet::new();
+        let mut new_keys: HashMap<(String, u64), u32> = HashMap::new();
         for b in batches {
             let key = (b.actor_id.clone(), b.sequence);
-            if self.seen.contains(&key) || new_keys.contains(&key) {
-                out.push(Appended::Duplicate);
+            if let Some(&had) = self.seen.get(&key).or_else(|| new_keys.get(&key)) {
+                let crc = crc32fast::hash(&b.encode_to_vec());
+                out.push(if crc == had {
+                    Appended::Duplicate
+                } else {
+                    Appended::Reused
+                });
                 continue;
             }
             let len = b.encoded_len();
@@ -259,7 +276,7 @@ impl ReplayLog {
             let crc = crc32fast::hash(&buf[at + 8..]);
             buf[at + 4..at + 8].copy_from_slice(&crc.to_le_bytes());
             self.len += 8 + len as u64;
-            new_keys.insert(key);
+            new_keys.insert(key, crc);
             out.push(Appended::New);
         }
         self.flush(&mut buf)?;
@@ -296,6 +313,34 @@ impl ReplayLog {
         }
         Ok(())
     }
+}
+
+/// The offset of a whole record (length, checksum and a decodable batch with an actor id) that
+/// starts after the bad one at `bad`, if any: first where the bad record's own length says the
+/// next one starts (damage inside a payload), then at every later offset whose payload opens as
+/// a batch does (field 1, the actor id). An interrupted write leaves nothing valid after it.
+fn valid_record_after(bytes: &[u8], bad: usize) -> Option<usize> {
+    let whole = |at: usize| -> bool {
+        let rest = &bytes[at..];
+        if rest.len() < 9 || rest[8] != 0x0a {
+            return false;
+        }
+        let len = u32::from_le_bytes(rest[0..4].try_into().expect("4 bytes")) as usize;
+        let crc = u32::from_le_bytes(rest[4..8].try_into().expect("4 bytes"));
+        len > 0
+            && rest.len() >= 8 + len
+            && crc32fast::hash(&rest[8..8 + len]) == crc
+            && pb::TransitionBatch::decode(&rest[8..8 + len]).is_ok_and(|b| !b.actor_id.is_empty())
+    };
+    let claimed = bytes
+        .get(bad..bad + 4)
+        .map(|h| bad + 8 + u32::from_le_bytes(h.try_into().expect("4 bytes")) as usize);
+    if let Some(next) = claimed.filter(|n| *n < bytes.len()) {
+        if whole(next) {
+            return Some(next);
+        }
+    }
+    (bad + 1..bytes.len().saturating_sub(8)).find(|&at| whole(at))
 }
 
 /// Makes a new file's directory entry durable.
@@ -361,6 +406,29 @@ mod tests {
     }
 
     #[test]
+    fn a_key_used_again_for_other_content_is_reused_not_a_duplicate_even_after_reopening() {
+        let d = dir("reused");
+        let (mut sut, _) = reopen(&d, LogOptions::default());
+        assert_eq!(
+            sut.append(&[batch("a", 0, 4)]).unwrap(),
+            vec![Appended::New]
+        );
+        // The same key with other transitions: in one call and across a reopen.
+        assert_eq!(
+            sut.append(&[batch("a", 1, 4), batch("a", 1, 5)]).unwrap(),
+            vec![Appended::New, Appended::Reused]
+        );
+        drop(sut);
+        let (mut sut, got) = reopen(&d, LogOptions::default());
+        assert_eq!(got.len(), 2);
+        assert_eq!(
+            sut.append(&[batch("a", 0, 5), batch("a", 0, 4)]).unwrap(),
+            vec![Appended::Reused, Appended::Duplicate]
+        );
+        assert_eq!(sut.records(), 2, "nothing written");
+    }
+
+    #[test]
     fn an_interrupted_last_record_is_truncated_and_the_rest_kept() {
         let d = dir("torn");
         let (mut sut, _) = reopen(&d, LogOptions::default());
@@ -401,6 +469,48 @@ mod tests {
         assert_eq!(got.len(), 1);
         assert_eq!(sut.records(), 1);
         assert_eq!(std::fs::metadata(&path).unwrap().len(), full);
+    }
+
+    #[test]
+    fn damage_inside_the_last_segment_with_records_after_it_is_an_error_not_a_truncation() {
+        let d = dir("damaged-last");
+        let (mut sut, _) = reopen(&d, LogOptions::default());
+        for s in 0..10 {
+            sut.append(&[batch("a", s, 3)]).unwrap();
+        }
+        drop(sut);
+        let segs = segments(&d).unwrap();
+        assert_eq!(segs.len(), 1, "all ten in one (the last) segment");
+        let path = &segs[0].1;
+        let mut bytes = std::fs::read(path).unwrap();
+        // Where record k starts (sequence 0 encodes shorter than the others).
+        let start = |k: u64| -> usize { (0..k).map(|i| 8 + batch("a", i, 3).encoded_len()).sum() };
+        // Record 2 (the third): flip a byte of its payload.
+        let at = start(2);
+        bytes[at + 20] ^= 0xff;
+        std::fs::write(path, &bytes).unwrap();
+        let err = ReplayLog::open(&d, LogOptions::default(), |_| {}).unwrap_err();
+        let msg = err.to_string();
+        assert!(
+            msg.contains("segment-")
+                && msg.contains(&format!("byte {at}"))
+                && msg.contains("valid records follow"),
+            "{msg}"
+        );
+        assert_eq!(
+            std::fs::read(path).unwrap(),
+            bytes,
+            "nothing changed on disk"
+        );
+        // The same byte flipped in the last record is an interrupted write: truncated.
+        let mut torn = std::fs::read(path).unwrap();
+        torn[at + 20] ^= 0xff;
+        let last = start(9);
+        torn[last + 20] ^= 0xff;
+        std::fs::write(path, &torn).unwrap();
+        let (_, got) = reopen(&d, LogOptions::default());
+        assert_eq!(got.len(), 9);
+        assert_eq!(std::fs::metadata(path).unwrap().len(), last as u64);
     }
 
     #[test]
