@@ -32,7 +32,10 @@ pub fn serve(
     tls: Option<TlsIdentity>,
     plan_limits: Option<(usize, usize)>,
 ) -> Result<()> {
+    // One copy of the policy for each plan that may run at once.
+    let running = plan_limits.map_or_else(hexgait_learner::planner::default_running_plans, |l| l.0);
     let core = PlannerCore::from_checkpoint(checkpoint)
+        .and_then(|c| c.with_copies(running))
         .with_context(|| format!("loading checkpoint {}", checkpoint.display()))?;
     let version = core.policy_version();
     let core = Arc::new(core);

@@ -144,6 +144,28 @@ impl ActingPolicy {
         })
     }
 
+    /// Another policy with the same network, weights and version, on variables of its own: what
+    /// lets a planner plan several requests at once. Its variables are made by copying, but
+    /// making them draws their initial values from libtorch's global generator first, as
+    /// [`ActingPolicy::new`] does: make copies before anything else in the process depends on
+    /// that generator.
+    pub fn try_clone(&self) -> Result<Self, AgentError> {
+        let vs = VarStore::new(self.vs.device());
+        let net = Policy::new(&vs.root(), &self.shape);
+        for (_, t) in vs.variables() {
+            let _ = t.set_requires_grad(false);
+        }
+        let mut copy = Self {
+            vs,
+            net,
+            shape: self.shape.clone(),
+            version: 0,
+        };
+        let tensors: Vec<(String, Tensor)> = self.vs.variables().into_iter().collect();
+        copy.load_named(self.version, tensors, "")?;
+        Ok(copy)
+    }
+
     /// The view the rollout takes.
     pub fn as_ref(&self) -> PolicyRef<'_> {
         PolicyRef::new(&self.net, &self.shape, self.vs.device())

@@ -49,7 +49,11 @@ fn main() {
     )
     .unwrap();
     save_checkpoint(&dir, &mut meta, &learner, &[]).unwrap();
-    let core = Arc::new(PlannerCore::from_checkpoint(&dir).unwrap());
+    let core = Arc::new(
+        PlannerCore::from_checkpoint(&dir)
+            .and_then(|c| c.with_copies(hexgait_learner::planner::default_running_plans()))
+            .unwrap(),
+    );
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()
@@ -93,8 +97,9 @@ fn main() {
                 tried += r.steps_tried;
             }
         }
+        let one_rate = one.len() as f64 / (one.iter().sum::<f64>() / 1000.0);
         println!(
-            "plan/one_client: p50 {:.1} ms, p99 {:.1} ms over {} plans ({:.0} steps tried on average)",
+            "plan/one_client: p50 {:.1} ms, p99 {:.1} ms over {} plans ({:.0} steps tried on average), {one_rate:.1} plans/s",
             pct(&mut one, 0.5),
             pct(&mut one, 0.99),
             one.len(),
@@ -123,12 +128,15 @@ fn main() {
             all.extend(t.await.unwrap());
         }
         let wall = t0.elapsed().as_secs_f64();
+        let rate = all.len() as f64 / wall;
         println!(
-            "plan/32_clients: p50 {:.1} ms, p99 {:.1} ms over {} plans, {:.1} plans/s",
+            "plan/32_clients: p50 {:.1} ms, p99 {:.1} ms over {} plans, {rate:.1} plans/s ({:.2}x one client's, {} copies of the policy, {} cores)",
             pct(&mut all, 0.5),
             pct(&mut all, 0.99),
             all.len(),
-            all.len() as f64 / wall
+            rate / one_rate,
+            hexgait_learner::planner::default_running_plans(),
+            std::thread::available_parallelism().map_or(1, |n| n.get())
         );
         let _ = stop_tx.send(());
         let _ = tokio::time::timeout(Duration::from_secs(5), srv).await;

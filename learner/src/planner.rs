@@ -11,7 +11,8 @@
 //! Every request is validated before any work ([`validate`]); a bad one gets `INVALID_ARGUMENT`
 //! with what is wrong, and the server goes on.
 
-use std::sync::{Arc, Mutex};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
 
 use nalgebra::Point2;
 use tonic::{Request, Response, Status};
@@ -50,7 +51,13 @@ pub enum PolicySource {
 /// What a plan needs: the policy, its method and the model it was trained with.
 #[derive(Debug)]
 pub struct PlannerCore {
-    policy: Mutex<ActingPolicy>,
+    /// Copies of the policy free to plan with: a running plan takes one for itself
+    /// ([`PlannerCore::with_copies`]), so plans run in parallel, each on its own weights.
+    pool: Mutex<Vec<ActingPolicy>>,
+    /// Signalled when a copy comes back.
+    returned: Condvar,
+    /// The version of the newest weights a copy holds.
+    newest: AtomicU64,
     source: PolicySource,
     method: Method,
     model: ModelConfig,
@@ -67,7 +74,9 @@ impl PlannerCore {
     ) -> Result<Self, hexgait_core::ConfigError> {
         let robot = Robot::new(model.robot.clone())?;
         Ok(Self {
-            policy: Mutex::new(policy),
+            newest: AtomicU64::new(policy.version()),
+            pool: Mutex::new(vec![policy]),
+            returned: Condvar::new(),
             source,
             method,
             model,
@@ -81,9 +90,41 @@ impl PlannerCore {
         Ok(Self::new(policy, method, model, PolicySource::Fixed)?)
     }
 
-    /// The version of the policy planning now.
+    /// Keeps `n` copies of the policy (at least 1), so that up to `n` plans run at once, each
+    /// with its own ([`ActingPolicy::try_clone`]); call it before serving.
+    pub fn with_copies(self, n: usize) -> Result<Self, hexgait_agents::AgentError> {
+        {
+            let mut pool = lock(&self.pool);
+            pool.truncate(n.max(1));
+            while pool.len() < n {
+                let copy = pool[0].try_clone()?;
+                pool.push(copy);
+            }
+        }
+        Ok(self)
+    }
+
+    /// The version of the newest weights the planner holds.
     pub fn policy_version(&self) -> u64 {
-        self.policy.lock().map(|p| p.version()).unwrap_or(0)
+        self.newest.load(Ordering::SeqCst)
+    }
+
+    /// A copy of the policy for one plan, waiting while every copy is planning; it goes back
+    /// when the lease is dropped.
+    fn lease(&self) -> Lease<'_> {
+        let mut pool = lock(&self.pool);
+        loop {
+            if let Some(p) = pool.pop() {
+                return Lease {
+                    core: self,
+                    policy: Some(p),
+                };
+            }
+            pool = self
+                .returned
+                .wait(pool)
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
+        }
     }
 
     /// Plans one request (blocking: call it off the async runtime).
@@ -148,13 +189,10 @@ impl PlannerCore {
             PlanMethod::Astar(mode) => return astar(mode),
             PlanMethod::Learned | PlanMethod::Auto => {}
         }
-        self.refresh()?;
+        let mut lease = self.lease();
+        self.refresh(lease.policy())?;
+        let policy = lease.policy();
         let mut oracle = ThreadedTfm::new(tfm.with_mode(self.method.gait()), 1);
-        let policy = self
-            .policy
-            .lock()
-            // A plan that panicked leaves the weights as they were: go on with them.
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
         let version = policy.version();
         let done = evaluate(
             policy.as_ref(),
@@ -168,7 +206,7 @@ impl PlannerCore {
             &mut oracle,
         )
         .map_err(|e| Status::internal(format!("planning failed: {e}")))?;
-        drop(policy);
+        drop(lease);
         let e = done
             .into_iter()
             .next()
@@ -183,8 +221,8 @@ impl PlannerCore {
         Ok(learned)
     }
 
-    /// Loads the newest broadcast weights, if the planner follows a learner.
-    fn refresh(&self) -> Result<(), Status> {
+    /// Loads the newest broadcast weights into `p`, if the planner follows a learner.
+    fn refresh(&self, p: &mut ActingPolicy) -> Result<(), Status> {
         let PolicySource::Watch(rx) = &self.source else {
             return Ok(());
         };
@@ -192,16 +230,40 @@ impl PlannerCore {
         let Some(w) = newest else {
             return Err(Status::unavailable("the learner has no policy weights yet"));
         };
-        let mut p = self
-            .policy
-            .lock()
-            // A plan that panicked leaves the weights as they were: go on with them.
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
         if p.version() != w.version || p.version() == 0 {
             p.load_weights(w.version, &w.bytes)
                 .map_err(|e| Status::internal(format!("loading weights: {e}")))?;
+            self.newest.fetch_max(w.version, Ordering::SeqCst);
         }
         Ok(())
+    }
+}
+
+/// The pool, whichever plan panicked while holding its lock (the copies stay usable).
+fn lock(pool: &Mutex<Vec<ActingPolicy>>) -> std::sync::MutexGuard<'_, Vec<ActingPolicy>> {
+    pool.lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// One plan's copy of the policy, given back to the pool when dropped (a plan that fails or
+/// panics gives it back too).
+struct Lease<'a> {
+    core: &'a PlannerCore,
+    policy: Option<ActingPolicy>,
+}
+
+impl Lease<'_> {
+    fn policy(&mut self) -> &mut ActingPolicy {
+        self.policy.as_mut().expect("held until dropped")
+    }
+}
+
+impl Drop for Lease<'_> {
+    fn drop(&mut self) {
+        if let Some(p) = self.policy.take() {
+            lock(&self.core.pool).push(p);
+            self.core.returned.notify_one();
+        }
     }
 }
 
@@ -543,6 +605,52 @@ mod tests {
         Pile {
             top: nalgebra::Point3::new(x, y, 0.0),
         }
+    }
+
+    #[test]
+    fn plans_lease_their_own_copy_of_the_policy_so_several_run_at_once() {
+        let model = ModelConfig::default();
+        let m = Method::HybridMasac;
+        let policy = ActingPolicy::new(
+            m.net_shape(&model.game),
+            &hexgait_agents::sac::SacConfig {
+                hidden: 16,
+                features: 8,
+                attention: 4,
+                ..Default::default()
+            },
+            tch::Device::Cpu,
+        )
+        .unwrap();
+        let sut = PlannerCore::new(policy, m, model, PolicySource::Fixed)
+            .unwrap()
+            .with_copies(3)
+            .unwrap();
+        // Three plans hold three copies at once; a fourth would wait for one to come back.
+        let (a, b, c) = (sut.lease(), sut.lease(), sut.lease());
+        assert!(lock(&sut.pool).is_empty());
+        drop(b);
+        assert_eq!(lock(&sut.pool).len(), 1);
+        let d = sut.lease();
+        drop((a, c, d));
+        assert_eq!(lock(&sut.pool).len(), 3);
+        // A copy holds the same weights as the policy it copies.
+        let mut l = sut.lease();
+        let copy = l.policy().try_clone().unwrap();
+        let obs = tch::Tensor::ones(
+            [6, 1, copy.shape().obs],
+            (tch::Kind::Float, tch::Device::Cpu),
+        );
+        let (o1, a1) = l
+            .policy()
+            .as_ref()
+            .act(&obs, hexgait_agents::policy::Draw::Mean)
+            .unwrap();
+        let (o2, a2) = copy
+            .as_ref()
+            .act(&obs, hexgait_agents::policy::Draw::Mean)
+            .unwrap();
+        assert!(o1.equal(&o2) && a1.equal(&a2));
     }
 
     #[test]

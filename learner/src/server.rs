@@ -210,9 +210,14 @@ pub async fn serve_learner(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServerError> {
     let check = TokenCheck::new(opts.token.as_deref())?;
+    // One copy of the policy for each plan that may run at once.
+    let running = opts
+        .plan_limits
+        .map_or_else(crate::planner::default_running_plans, |l| l.0);
     let core = Arc::new(
         process
             .planner()
+            .and_then(|c| c.with_copies(running))
             .map_err(|e| ServerError::Reflection(format!("planner: {e}")))?,
     );
     let (health, health_service) = tonic_health::server::health_reporter();
