@@ -23,6 +23,15 @@ use crate::{field, FieldSpec};
 
 pub use crate::process::{runtime, stop_signal, watch_parent, PARENT_ENV};
 
+/// Refuses a token too weak to guard a server (`hexgait_learner::server::weak_token`: shorter
+/// than 16 characters, or a template's placeholder) before anything starts or is written.
+pub fn strong_token(token: Option<&str>) -> Result<()> {
+    if let Some(why) = token.and_then(hexgait_learner::server::weak_token) {
+        bail!("the token is refused: {why}; make one with `openssl rand -hex 32`");
+    }
+    Ok(())
+}
+
 /// `hexgait serve`: the checkpoint's policy behind the `Planner` service until Ctrl-C or SIGTERM.
 /// Prints `listening on ADDR` (the real port when `listen` has port 0) once it accepts calls.
 pub fn serve(
@@ -32,6 +41,7 @@ pub fn serve(
     tls: Option<TlsIdentity>,
     plan_limits: Option<(usize, usize)>,
 ) -> Result<()> {
+    strong_token(token.as_deref())?;
     // One copy of the policy for each plan that may run at once.
     let running = plan_limits.map_or_else(hexgait_learner::planner::default_running_plans, |l| l.0);
     let core = PlannerCore::from_checkpoint(checkpoint)
@@ -335,6 +345,7 @@ pub struct LearnerArgs {
 /// end. Prints `listening on ADDR` once it accepts calls, and a status line every 10 s on stderr.
 pub fn learner(model: &ModelConfig, a: &LearnerArgs) -> Result<()> {
     use hexgait_learner::learner::{LearnerOptions, LearnerProcess, Start};
+    strong_token(a.token.as_deref())?;
     let r = &a.run;
     let start = if r.resume {
         let meta = hexgait_agents::train::read_checkpoint_meta(&r.out)

@@ -194,6 +194,7 @@ fn learner_address(role: &mut Role) -> Result<String> {
 /// (it writes its checkpoint).
 pub fn up(a: &UpArgs) -> Result<()> {
     let r = &a.run;
+    crate::service::strong_token(a.token.as_deref())?;
     // Bound before any role starts: an address in use stops nothing half-started.
     let (live, _dashboard) = crate::dashboard::start_live(r.dashboard, &r.out, a.token.clone())?;
     let f = &r.field;

@@ -62,7 +62,7 @@ fn workers_of(group: &str) -> Vec<u32> {
 #[test]
 fn health_and_status_answer_for_a_live_learner_and_fail_clearly_otherwise() {
     let dir = common::tiny_run_dir("roles", "health");
-    let (mut l, addr) = learner(&dir, &["--token", "s3cret"]);
+    let (mut l, addr) = learner(&dir, &["--token", "s3cret-s3cret-s3cret"]);
     // Health needs no token (probes carry none).
     let ok = hexgait(&["health", "--server", &addr]);
     assert!(ok.status.success(), "{}", text(&ok.stderr));
@@ -94,7 +94,14 @@ fn health_and_status_answer_for_a_live_learner_and_fail_clearly_otherwise() {
         text(&down.stderr)
     );
 
-    let st = hexgait(&["status", "--server", &addr, "--token", "s3cret", "--json"]);
+    let st = hexgait(&[
+        "status",
+        "--server",
+        &addr,
+        "--token",
+        "s3cret-s3cret-s3cret",
+        "--json",
+    ]);
     assert!(st.status.success(), "{}", text(&st.stderr));
     let v: serde_json::Value = serde_json::from_slice(&st.stdout).unwrap();
     assert_eq!(v["method"], "hybrid-masac");

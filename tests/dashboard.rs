@@ -165,14 +165,14 @@ fn bad_dashboard_requests_get_a_4xx_with_a_message_the_token_is_required_and_the
         "--agent-config",
         agent.to_str().unwrap(),
         "--token",
-        "s3cret",
+        "s3cret-s3cret-s3cret",
         "--dashboard",
         "0",
     ]);
     let addr =
         dashboard_addr(&learner.line("dashboard: http://127.0.0.1:", Duration::from_secs(60)));
     learner.line("listening on", Duration::from_secs(60));
-    let auth = [("Authorization", "Bearer s3cret")];
+    let auth = [("Authorization", "Bearer s3cret-s3cret-s3cret")];
 
     let (code, body) = get(&addr, "/api/runs", &[]);
     assert_eq!(code, 401, "{body}");
@@ -180,7 +180,7 @@ fn bad_dashboard_requests_get_a_4xx_with_a_message_the_token_is_required_and_the
     let (code, _) = get(&addr, "/api/runs?token=wrong", &[]);
     assert_eq!(code, 401);
 
-    let (code, body) = get(&addr, "/api/runs?token=s3cret", &[]);
+    let (code, body) = get(&addr, "/api/runs?token=s3cret-s3cret-s3cret", &[]);
     assert_eq!(code, 200, "{body}");
     let runs = json(&body);
     assert_eq!(runs["live"], true);

@@ -458,9 +458,31 @@ fn a_learner_whose_output_nobody_reads_stops_cleanly_on_sigterm() {
 }
 
 #[test]
+fn a_short_or_placeholder_token_is_refused_before_the_learner_writes_anything() {
+    let d = root("weak-token");
+    for (token, says) in [
+        ("s3cret", "fewer than 16"),
+        ("change-me", "placeholder"),
+        ("please-change-me-now", "placeholder"),
+    ] {
+        let o = common::learner_command(&d, "127.0.0.1:0", false, &["--token", token])
+            .stderr(Stdio::piped())
+            .output()
+            .unwrap();
+        assert!(!o.status.success(), "{token}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains("the token is refused") && err.contains(says),
+            "{token}: {err}"
+        );
+        assert!(!d.join("run").exists(), "{token}: nothing written");
+    }
+}
+
+#[test]
 fn without_the_token_the_learner_answers_unauthenticated() {
     let dir = root("token");
-    let learner = Learner::start(&dir, false, &["--token", "t0ken"]);
+    let learner = Learner::start(&dir, false, &["--token", "t0ken-t0ken-t0ken-t0ken"]);
     rt().block_on(async {
         let mut c = client(&learner.addr).await;
         let err = c.status(pb::StatusRequest {}).await.unwrap_err();
@@ -473,7 +495,8 @@ fn without_the_token_the_learner_answers_unauthenticated() {
             .connect()
             .await
             .unwrap();
-        let token: tonic::metadata::MetadataValue<_> = "Bearer t0ken".parse().unwrap();
+        let token: tonic::metadata::MetadataValue<_> =
+            "Bearer t0ken-t0ken-t0ken-t0ken".parse().unwrap();
         let mut ok = LearnerClient::with_interceptor(channel, move |mut r: tonic::Request<()>| {
             r.metadata_mut().insert("authorization", token.clone());
             Ok(r)

@@ -532,7 +532,7 @@ fn each_kind_of_bad_plan_request_gets_its_status_and_the_server_stays_up() {
 
 #[test]
 fn without_the_token_a_plan_is_unauthenticated_while_health_stays_open() {
-    let server = Server::start(Some("s3cret"));
+    let server = Server::start(Some("s3cret-s3cret-s3cret"));
     rt().block_on(async {
         let err = client(&server.addr)
             .await
@@ -540,7 +540,7 @@ fn without_the_token_a_plan_is_unauthenticated_while_health_stays_open() {
             .await
             .unwrap_err();
         assert_eq!(err.code(), Code::Unauthenticated, "{err:?}");
-        for (token, ok) in [("wrong", false), ("s3cret", true)] {
+        for (token, ok) in [("wrong", false), ("s3cret-s3cret-s3cret", true)] {
             let r = hexgait::service::request_plan(&server.addr, Some(token), None, good_request())
                 .await;
             assert_eq!(r.is_ok(), ok, "token {token}: {r:?}");

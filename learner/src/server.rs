@@ -80,9 +80,39 @@ impl std::fmt::Debug for TokenCheck {
     }
 }
 
+/// The fewest characters of a server's token.
+pub const MIN_TOKEN_CHARS: usize = 16;
+
+/// Why `token` is too weak to guard a server, if it is: shorter than [`MIN_TOKEN_CHARS`], or a
+/// placeholder left from a template (`change-me`, `changeme`, `placeholder`, `replace-me`, ... in
+/// it, any case).
+pub fn weak_token(token: &str) -> Option<String> {
+    let lower = token.to_ascii_lowercase();
+    const PLACEHOLDERS: [&str; 6] = [
+        "change-me",
+        "changeme",
+        "change_me",
+        "placeholder",
+        "replace-me",
+        "replaceme",
+    ];
+    if let Some(p) = PLACEHOLDERS.iter().find(|p| lower.contains(*p)) {
+        return Some(format!("it is a placeholder ({p:?})"));
+    }
+    (token.chars().count() < MIN_TOKEN_CHARS).then(|| {
+        format!(
+            "it has {} characters, fewer than {MIN_TOKEN_CHARS}",
+            token.chars().count()
+        )
+    })
+}
+
 impl TokenCheck {
-    /// A check for `token` (`None`: everything passes).
+    /// A check for `token` (`None`: everything passes); a weak token ([`weak_token`]) is refused.
     pub fn new(token: Option<&str>) -> Result<Self, ServerError> {
+        if let Some(why) = token.and_then(weak_token) {
+            return Err(ServerError::WeakToken(why));
+        }
         let expected = token
             .map(|t| {
                 format!("Bearer {t}")
@@ -118,6 +148,9 @@ pub enum ServerError {
     /// The token has characters a header cannot carry.
     #[error("the token must be printable ASCII without spaces")]
     Token,
+    /// The token is too weak to guard a server.
+    #[error("the token is refused: {0}; make one with `openssl rand -hex 32`")]
+    WeakToken(String),
     /// Binding the address failed.
     #[error("cannot listen on {addr}: {source}")]
     Bind {
@@ -243,4 +276,18 @@ pub async fn serve_learner(
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
         .await?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_token_of_16_characters_passes_and_a_shorter_one_or_a_placeholder_is_weak() {
+        assert_eq!(weak_token("0123456789abcdef"), None);
+        assert!(weak_token("0123456789abcde").is_some_and(|w| w.contains("15 characters")));
+        assert!(weak_token("CHANGE-ME-0123456789").is_some_and(|w| w.contains("placeholder")));
+        assert!(TokenCheck::new(Some("s3cret")).is_err());
+        assert!(TokenCheck::new(None).is_ok());
+    }
 }
