@@ -33,7 +33,7 @@ fn manifests() -> Vec<PathBuf> {
 #[test]
 fn every_manifest_in_deploy_k8s_validates_strictly_against_the_kubernetes_schemas() {
     let files = manifests();
-    assert!(files.len() >= 3, "{files:?}");
+    assert!(files.len() >= 2, "{files:?}");
     let out = Command::new(validator())
         .arg("--strict")
         .args(&files)
@@ -42,9 +42,9 @@ fn every_manifest_in_deploy_k8s_validates_strictly_against_the_kubernetes_schema
     let text =
         String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{text}");
-    // Every resource the deployment needs was checked.
+    // Every resource the deployment needs was checked. The token's secret is not shipped: a
+    // placeholder would be refused by the learner; deploy/README.md makes it with a command.
     for kind in [
-        "secret/hexgait-token",
         "service/hexgait-learner",
         "statefulset/hexgait-learner",
         "deployment/hexgait-actor",
