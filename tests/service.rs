@@ -712,7 +712,7 @@ fn over_tls_a_client_with_the_ca_is_served_and_a_plain_text_client_is_not() {
     std::fs::write(&cert_path, &cert_pem).unwrap();
     std::fs::write(&key_path, &key_pem).unwrap();
     let server = Server::start_with(
-        Some("t0k"),
+        Some("t0k-t0k-t0k-t0k-t0k"),
         &[
             "--tls-cert",
             cert_path.to_str().unwrap(),
@@ -725,10 +725,14 @@ fn over_tls_a_client_with_the_ca_is_served_and_a_plain_text_client_is_not() {
         domain: Some("localhost".into()),
     };
     rt().block_on(async {
-        let ok =
-            hexgait::service::request_plan(&server.addr, Some("t0k"), Some(&tls), good_request())
-                .await
-                .unwrap();
+        let ok = hexgait::service::request_plan(
+            &server.addr,
+            Some("t0k-t0k-t0k-t0k-t0k"),
+            Some(&tls),
+            good_request(),
+        )
+        .await
+        .unwrap();
         assert!(ok.steps_tried >= 1);
         // TLS does not replace the token.
         let no_token =
@@ -738,17 +742,26 @@ fn over_tls_a_client_with_the_ca_is_served_and_a_plain_text_client_is_not() {
             .to_string()
             .contains("Unauthenticated"));
         // A plain-text client gets no answer from a TLS server.
-        let plain =
-            hexgait::service::request_plan(&server.addr, Some("t0k"), None, good_request()).await;
+        let plain = hexgait::service::request_plan(
+            &server.addr,
+            Some("t0k-t0k-t0k-t0k-t0k"),
+            None,
+            good_request(),
+        )
+        .await;
         assert!(plain.is_err());
         // Nor does a client that expects another name.
         let other = hexgait_proto::client::ClientTls {
             domain: Some("example.invalid".into()),
             ..tls.clone()
         };
-        let wrong =
-            hexgait::service::request_plan(&server.addr, Some("t0k"), Some(&other), good_request())
-                .await;
+        let wrong = hexgait::service::request_plan(
+            &server.addr,
+            Some("t0k-t0k-t0k-t0k-t0k"),
+            Some(&other),
+            good_request(),
+        )
+        .await;
         assert!(wrong.is_err());
     });
     std::fs::remove_dir_all(&dir).ok();
