@@ -327,7 +327,10 @@ fn valid_record_after(bytes: &[u8], bad: usize) -> Option<usize> {
         }
         let len = u32::from_le_bytes(rest[0..4].try_into().expect("4 bytes")) as usize;
         let crc = u32::from_le_bytes(rest[4..8].try_into().expect("4 bytes"));
+        // No record is larger than a gRPC message could carry: a longer length is noise, and
+        // checking it would hash up to the whole segment at every such offset.
         len > 0
+            && len <= hexgait_proto::wire::MAX_MESSAGE_BYTES
             && rest.len() >= 8 + len
             && crc32fast::hash(&rest[8..8 + len]) == crc
             && pb::TransitionBatch::decode(&rest[8..8 + len]).is_ok_and(|b| !b.actor_id.is_empty())
