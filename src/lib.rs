@@ -519,6 +519,7 @@ pub fn run_main_job(
             budget: hexgait_agents::train::Budget {
                 seconds: Some(left),
                 episodes: None,
+                transitions: None,
             },
             out: run.clone(),
             resume,

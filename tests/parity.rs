@@ -1,16 +1,18 @@
 //! One loop, two wirings (issue 32): on the same run, the single-process trainer and a one-actor
-//! service (`hexgait learner` + `hexgait actor --stream-salt 0`, real gRPC on 127.0.0.1) derive
-//! the same streams and the same warm-up rule from `hexgait_agents::train` (`StreamSeeds`,
-//! `RunStart`), so they play the same warm-up transitions, bit for bit.
+//! service (`hexgait learner` + `hexgait actor --stream-salt 0`, real gRPC on 127.0.0.1) call the
+//! same acting and learning steps (`hexgait_agents::steps`): they derive the same streams and the
+//! same warm-up rule, so they play the same warm-up transitions, bit for bit, and the same
+//! transitions earn the same updates, so they start updating at the same transition count.
 
 mod common;
 
 use std::process::{Command, Stdio};
 use std::sync::Arc;
 
-use hexgait_agents::train::{read_checkpoint_meta, Budget, Trainer};
+use hexgait_agents::train::{read_checkpoint_meta, Budget, RunStart, Trainer};
 use hexgait_core::terrain::Terrain;
 use hexgait_learner::replay_log::{LogOptions, ReplayLog};
+use hexgait_proto::v1 as pb;
 use hexgait_proto::wire::f32s;
 
 /// The warm-up rows the learner logged from the one actor: (obs, option, action) per row, in
@@ -98,6 +100,7 @@ fn the_trainer_and_a_one_actor_service_on_one_seed_play_the_same_warm_up_transit
             Budget {
                 seconds: None,
                 episodes: Some(1),
+                transitions: None,
             },
             &mut |_| {},
         )
@@ -118,4 +121,110 @@ fn the_trainer_and_a_one_actor_service_on_one_seed_play_the_same_warm_up_transit
         );
         assert!(&mine == row, "row {i} of the warm-up differs");
     }
+}
+
+/// `hexgait actor --stream-salt 0` on the learner at `addr` until it has played `n` transitions,
+/// in batches of 5 (not a divisor of the games' steps: the learner inserts in other groups than
+/// the trainer); its spool in `dir/spool` (a second life goes on with the next sequence).
+fn actor_plays(addr: &str, dir: &std::path::Path, envs: usize, n: u64) {
+    let out = Command::new(env!("CARGO_BIN_EXE_hexgait"))
+        .args(["actor", "--learner", addr, "--id", "parity"])
+        .args(["--envs", &envs.to_string(), "--batch", "5"])
+        .args(["--tfm-threads", "1", "--stream-salt", "0"])
+        .args(["--max-transitions", &n.to_string()])
+        .args(["--spool", dir.join("spool").to_str().unwrap()])
+        .env_remove("HEXGAIT_TOKEN")
+        .stdout(Stdio::null())
+        .stderr(Stdio::inherit())
+        .status()
+        .unwrap();
+    assert!(out.success(), "the actor failed: {out:?}");
+}
+
+/// The learner's (replay size, updates) once it holds `replay` transitions and owes no update.
+fn learner_settled(addr: &str, replay: u64) -> (u64, u64) {
+    let rt = common::rt();
+    rt.block_on(async {
+        let mut c = pb::learner_client::LearnerClient::connect(format!("http://{addr}"))
+            .await
+            .unwrap();
+        let t0 = std::time::Instant::now();
+        loop {
+            let s = c.status(pb::StatusRequest {}).await.unwrap().into_inner();
+            if s.replay_size >= replay && s.owed_updates < 1.0 {
+                return (s.replay_size, s.updates);
+            }
+            assert!(
+                t0.elapsed() < std::time::Duration::from_secs(60),
+                "the learner did not settle at {replay}: {s:?}"
+            );
+            tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+        }
+    })
+}
+
+#[test]
+fn the_trainer_and_a_one_actor_service_on_one_seed_start_updating_at_the_same_transition_count() {
+    let dir = common::tiny_run_dir("parity", "first-update");
+    let mut child = common::learner_command(&dir, "127.0.0.1:0", false, &["--seed", "4"])
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let addr = common::listening_address(&mut child);
+    let learner = common::Proc(child);
+    let meta = read_checkpoint_meta(&dir.join("run")).unwrap();
+    let t = &meta.agent.train;
+    let envs = t.envs as u64;
+    // Whole steps of the games, below the first update, just past it, and well past it.
+    let first = RunStart::Fresh.first_update_at(t, meta.agent.sac.batch_size) as u64;
+    let per_update = (1.0 / t.update_ratio).ceil() as u64;
+    let below = first / envs * envs;
+    let marks = [below, below + envs, first + 10 * per_update];
+    let marks = marks.map(|m| m.div_ceil(envs) * envs);
+    assert!(
+        marks[0] < first && marks[1] + 1 >= first,
+        "{marks:?} around {first}"
+    );
+    let mut service = Vec::new();
+    let mut played = 0;
+    for m in marks {
+        actor_plays(&addr, &dir, t.envs, m - played);
+        played = m;
+        service.push(learner_settled(&addr, m));
+    }
+    common::stop(learner);
+
+    let terrain = Arc::new(Terrain::from_data(meta.terrain.clone()).unwrap());
+    let mut trainer = Trainer::new(
+        meta.method,
+        meta.model.clone(),
+        meta.agent.clone(),
+        terrain,
+        meta.seed,
+        &dir.join("trainer"),
+    )
+    .unwrap();
+    let mut single = Vec::new();
+    for m in marks {
+        let budget = Budget {
+            seconds: None,
+            episodes: None,
+            transitions: Some(m),
+        };
+        trainer.run(budget, &mut |_| {}).unwrap();
+        let c = trainer.meta().counters;
+        single.push((trainer.buffer().len() as u64, c.updates));
+    }
+    assert_eq!(
+        single, service,
+        "(replay size, updates) at {marks:?} transitions"
+    );
+    // The rule both follow: every transition from the `first`th on earns `update_ratio`.
+    let earned = |m: u64| ((m + 1).saturating_sub(first) as f64 * t.update_ratio).floor() as u64;
+    assert_eq!(
+        single.iter().map(|s| s.1).collect::<Vec<_>>(),
+        marks.map(earned).to_vec(),
+        "updates at {marks:?} transitions, the first earned at {first}"
+    );
+    assert!(single[0].1 == 0 && single[1].1 >= 1, "{single:?}");
 }

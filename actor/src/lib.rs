@@ -1,9 +1,10 @@
-//! `hexgait-actor`, the actor process: many games ([`VecEnv`]) on the learner's run, batched policy inference on
-//! the newest weights, transitions streamed to the learner, nothing lost and nothing counted twice.
+//! `hexgait-actor`, the actor process: the run's acting step ([`ActingStep`], many games at once)
+//! on the learner's run, batched policy inference on the newest weights, transitions streamed to
+//! the learner, nothing lost and nothing counted twice.
 //!
 //! - **The run**: the actor asks the learner what it trains (`Describe`: method, model, field), so
-//!   both play the same game; its own streams are the trainer's ([`StreamSeeds`]) mixed with
-//!   its stream salt (a hash of its id by default; salt 0 plays the single-process trainer's).
+//!   both play the same game; its own streams are the trainer's
+//!   ([`hexgait_agents::steps::StreamSeeds`]) mixed with its stream salt (a hash of its id by default; salt 0 plays the single-process trainer's).
 //! - **Acting**: the trainer's warm-up rule ([`RunStart::acts_randomly`]): on a run the learner
 //!   has not updated yet, uniform random actions for the actor's first `train.warmup`
 //!   transitions, then draws of the newest policy (`SubscribeWeights`; a version is loaded
@@ -26,14 +27,13 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use prost::Message;
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 use tonic::transport::Channel;
 
 use hexgait_agents::buffer::{Experience, ExperienceBounds, ExperienceShape};
-use hexgait_agents::policy::{ActingPolicy, Draw};
-use hexgait_agents::rollout::{Acting, ThreadedTfm, VecEnv};
-use hexgait_agents::train::{actor_salt, CheckpointMeta, RunStart, StreamSeeds};
+use hexgait_agents::policy::ActingPolicy;
+use hexgait_agents::rollout::ThreadedTfm;
+use hexgait_agents::steps::{actor_salt, ActingStep, RunStart};
+use hexgait_agents::train::CheckpointMeta;
 use hexgait_agents::AgentError;
 use hexgait_core::game::FeasibilityOracle;
 use hexgait_core::terrain::Terrain;
@@ -523,34 +523,20 @@ fn rollout(
 ) -> Result<(), ActorError> {
     let method = meta.method;
     let terrain = Arc::new(Terrain::from_data(meta.terrain.clone()).map_err(AgentError::from)?);
-    let fields = hexgait_agents::train::training_fields(meta, &terrain)?;
     // The actor's own streams: the trainer's, mixed with its salt (a hash of its id by default).
     // A restarted actor (its spool already past batch 0) must not replay its previous life's
     // episodes: the batches it has sealed are mixed in (nothing on a first start).
     let salt = opts.stream_salt.unwrap_or_else(|| actor_salt(&opts.id));
     let life = outbox.spool.lock().map_or(0, |s| s.next_sequence());
-    let seeds = StreamSeeds::of(
-        meta.seed,
-        meta.counters.episodes,
-        salt ^ life.wrapping_mul(0x9e37_79b9_7f4a_7c15),
-    );
-    // The trainer's warm-up rule: a run the learner has not updated yet plays its first
-    // `warmup` transitions (this actor's) at random, then the policy the learner published.
-    let start = if meta.counters.updates == 0 {
-        RunStart::Fresh
-    } else {
-        RunStart::Resumed
-    };
-    let mut env = VecEnv::training(
-        method,
-        &meta.model,
-        fields,
+    // The trainer's acting step and warm-up rule: a run the learner has not updated yet plays
+    // its first `warmup` transitions at random, then the policy the learner published.
+    let mut acting = ActingStep::new(
+        meta,
+        &terrain,
         opts.envs.max(1),
-        seeds.env,
-        meta.agent.train.curriculum(),
-        meta.counters.episodes,
-    )?
-    .with_returns(meta.agent.sac.n_step, meta.agent.sac.gamma)?;
+        RunStart::of(meta),
+        salt ^ life.wrapping_mul(0x9e37_79b9_7f4a_7c15),
+    )?;
     let tfm = meta
         .model
         .build_tfm(method.gait())
@@ -563,38 +549,43 @@ fn rollout(
                 .map_err(|e| ActorError::Run(format!("the TFM worker pool: {e}")))?,
         ),
     };
-    let shape = ExperienceShape::of(method, &meta.model.game);
-    let bounds = ExperienceBounds::of(&meta.model.game, &terrain, meta.agent.sac.n_step);
+    let sealer = Sealer {
+        opts,
+        method,
+        shape: ExperienceShape::of(method, &meta.model.game),
+        bounds: ExperienceBounds::of(&meta.model.game, &terrain, meta.agent.sac.n_step),
+        outbox,
+        stop,
+    };
     let mut policy = ActingPolicy::new(
         method.net_shape(&meta.model.game),
         &meta.agent.sac,
         tch::Device::Cpu,
     )?;
-    let mut warm_rng = ChaCha8Rng::seed_from_u64(seeds.warmup);
-    let mut act_rng = ChaCha8Rng::seed_from_u64(seeds.act);
     let mut rows: Vec<Experience> = Vec::with_capacity(opts.batch);
     let mut episodes = Vec::new();
     let mut made = 0u64;
-    while !stop.load(Ordering::SeqCst) {
-        if opts.max_transitions.is_some_and(|m| made >= m) {
-            break;
+    loop {
+        let ending = stop.load(Ordering::SeqCst) || opts.max_transitions.is_some_and(|m| made >= m);
+        if ending {
+            // What is left goes out as a last, shorter batch.
+            if !rows.is_empty() {
+                sealer.seal(&policy, &mut rows, &mut episodes)?;
+            }
+            return Ok(());
         }
         let latest = newest.lock().ok().and_then(|w| w.clone());
         if let Some(w) = latest.filter(|w| w.version != policy.version()) {
             policy.load_weights(w.version, &w.bytes)?;
             counters.policy_version.store(w.version, Ordering::Relaxed);
         }
-        let acting = if start.acts_randomly(meta.counters.transitions + made, &meta.agent.train) {
-            Acting::Random(&mut warm_rng)
-        } else if policy.version() == 0 {
+        if !acting.acts_randomly() && policy.version() == 0 {
             // The warm-up is over and no weights have come yet (the learner publishes its
             // first version as soon as it starts).
             std::thread::sleep(Duration::from_millis(20));
             continue;
-        } else {
-            Acting::Policy(policy.as_ref(), Draw::Sample(&mut act_rng))
-        };
-        for s in env.step(acting, oracle.as_mut())? {
+        }
+        for s in acting.step(policy.as_ref(), oracle.as_mut())? {
             if let (Some(r), Some(end)) = (s.finished, s.end) {
                 episodes.push(pb::EpisodeSummary {
                     steps: r.steps as u32,
@@ -609,30 +600,10 @@ fn rollout(
             made += 1;
             counters.transitions.fetch_add(1, Ordering::Relaxed);
             if rows.len() >= opts.batch {
-                seal(
-                    opts,
-                    (method, shape, bounds),
-                    &policy,
-                    &mut rows,
-                    &mut episodes,
-                    outbox,
-                    stop,
-                )?;
+                sealer.seal(&policy, &mut rows, &mut episodes)?;
             }
         }
     }
-    if !rows.is_empty() {
-        seal(
-            opts,
-            (method, shape, bounds),
-            &policy,
-            &mut rows,
-            &mut episodes,
-            outbox,
-            stop,
-        )?;
-    }
-    Ok(())
 }
 
 /// The wire shape of `method`'s batches with the run's bounds (what the learner checks).
@@ -681,55 +652,74 @@ pub fn batch_of(
     )
 }
 
-fn seal(
-    opts: &ActorOptions,
-    (method, shape, bounds): (hexgait_agents::Method, ExperienceShape, ExperienceBounds),
-    policy: &ActingPolicy,
-    rows: &mut Vec<Experience>,
-    episodes: &mut Vec<pb::EpisodeSummary>,
-    outbox: &Outbox,
-    stop: &AtomicBool,
-) -> Result<(), ActorError> {
-    // Wait for room (bounded unacknowledged batches), unless stopping.
-    loop {
-        let full = outbox
+/// Seals the rollout's rows into the spool's next batch.
+struct Sealer<'a> {
+    opts: &'a ActorOptions,
+    method: hexgait_agents::Method,
+    shape: ExperienceShape,
+    bounds: ExperienceBounds,
+    outbox: &'a Outbox,
+    stop: &'a AtomicBool,
+}
+
+impl Sealer<'_> {
+    /// Waits for room in the spool (unless stopping), then seals `rows` and `episodes`, played
+    /// by `policy`, into the next batch and wakes the delivery.
+    fn seal(
+        &self,
+        policy: &ActingPolicy,
+        rows: &mut Vec<Experience>,
+        episodes: &mut Vec<pb::EpisodeSummary>,
+    ) -> Result<(), ActorError> {
+        let Self {
+            opts,
+            method,
+            shape,
+            bounds,
+            outbox,
+            stop,
+        } = *self;
+        // Wait for room (bounded unacknowledged batches), unless stopping.
+        loop {
+            let full = outbox
+                .spool
+                .lock()
+                .map(|s| s.len() >= opts.max_unacked.max(1))
+                .unwrap_or(false);
+            if !full || stop.load(Ordering::SeqCst) {
+                break;
+            }
+            let g = outbox
+                .space_lock
+                .lock()
+                .map_err(|_| ActorError::Run("lock".into()))?;
+            let _ = outbox.space.wait_timeout(g, Duration::from_millis(100));
+        }
+        let mut s = outbox
             .spool
             .lock()
-            .map(|s| s.len() >= opts.max_unacked.max(1))
-            .unwrap_or(false);
-        if !full || stop.load(Ordering::SeqCst) {
-            break;
-        }
-        let g = outbox
-            .space_lock
-            .lock()
-            .map_err(|_| ActorError::Run("lock".into()))?;
-        let _ = outbox.space.wait_timeout(g, Duration::from_millis(100));
+            .map_err(|_| ActorError::Run("the spool lock is poisoned".into()))?;
+        let b = batch_of(
+            &opts.id,
+            s.next_sequence(),
+            (method, shape),
+            policy.version(),
+            rows,
+            std::mem::take(episodes),
+        );
+        // A batch the learner would refuse must not enter the spool (it would be refused forever).
+        validate_batch(&b, wire_shape(method, shape, bounds)).map_err(|message| {
+            ActorError::Refused {
+                sequence: b.sequence,
+                message: format!("made an invalid batch: {message}"),
+            }
+        })?;
+        s.add(b)?;
+        drop(s);
+        rows.clear();
+        outbox.wake.notify_one();
+        Ok(())
     }
-    let mut s = outbox
-        .spool
-        .lock()
-        .map_err(|_| ActorError::Run("the spool lock is poisoned".into()))?;
-    let b = batch_of(
-        &opts.id,
-        s.next_sequence(),
-        (method, shape),
-        policy.version(),
-        rows,
-        std::mem::take(episodes),
-    );
-    // A batch the learner would refuse must not enter the spool (it would be refused forever).
-    validate_batch(&b, wire_shape(method, shape, bounds)).map_err(|message| {
-        ActorError::Refused {
-            sequence: b.sequence,
-            message: format!("made an invalid batch: {message}"),
-        }
-    })?;
-    s.add(b)?;
-    drop(s);
-    rows.clear();
-    outbox.wake.notify_one();
-    Ok(())
 }
 
 // The tests' scratch folders, one copy for every crate (the root crate's `tests/common`).

@@ -12,7 +12,11 @@
 //! - [`spec`]: each [`spec::Method`]'s observations and how its outputs drive the game;
 //! - [`returns`]: n-step returns folded from one game's transitions;
 //! - [`rollout`]: games stepped in lockstep against any [`hexgait_core::game::FeasibilityOracle`];
-//! - [`train`]: the single-process trainer, checkpoints, resume and fine-tuning;
+//! - [`steps`]: the two halves of the training loop, the acting step and the learning step, each
+//!   written once for the single-process trainer and the service's actor and learner;
+//! - [`limiter`]: the update-to-data rate limiter both sides ask;
+//! - [`stats`]: a run's curve, its window of episodes and its scalar log;
+//! - [`train`]: the single-process trainer (the two steps in one thread), resume and fine-tuning;
 //! - [`export`]: policy-only exports (the policy and its game, no critics or optimiser state).
 //!
 //! The learner's update takes a batch from a buffer it does not own, and the rollout reaches the
@@ -26,6 +30,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod error;
 pub mod export;
+pub mod limiter;
 pub mod nets;
 pub mod periodic;
 pub mod policy;
@@ -33,6 +38,8 @@ pub mod returns;
 pub mod rollout;
 pub mod sac;
 pub mod spec;
+pub mod stats;
+pub mod steps;
 pub mod train;
 
 pub use error::AgentError;

@@ -30,6 +30,7 @@ fn run(
         Budget {
             seconds: None,
             episodes: Some(3),
+            transitions: None,
         },
         &mut |_| {},
     )

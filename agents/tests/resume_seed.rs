@@ -21,6 +21,7 @@ fn a_resumed_run_reseeds_libtorch_from_its_seed_and_episodes_whatever_ran_before
         Budget {
             seconds: None,
             episodes: Some(2),
+            transitions: None,
         },
         &mut |_| {},
     )

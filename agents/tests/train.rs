@@ -18,6 +18,7 @@ fn episodes(n: u64) -> Budget {
     Budget {
         seconds: None,
         episodes: Some(n),
+        transitions: None,
     }
 }
 

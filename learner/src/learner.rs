@@ -30,20 +30,15 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use rand::SeedableRng;
 use tokio_stream::wrappers::ReceiverStream;
 use tokio_stream::Stream;
 use tonic::{Request, Response, Status, Streaming};
 
-use hexgait_agents::buffer::{ExperienceBounds, ExperienceShape, ReplayBuffer, Row};
-use hexgait_agents::periodic::PeriodicEval;
+use hexgait_agents::buffer::{ExperienceBounds, ExperienceShape, Row};
 use hexgait_agents::policy::ActingPolicy;
 use hexgait_agents::rollout::EpisodeEnd;
-use hexgait_agents::sac::{Learner, UpdateStats};
-use hexgait_agents::train::{
-    new_run, resume_run, save_checkpoint, AgentConfig, CheckpointMeta, EpisodeStats, RateLimiter,
-    RunStart, ScalarLog, StreamSeeds, SCALARS_EVERY,
-};
+use hexgait_agents::steps::{lock_limiter, LearningStep, RunStart};
+use hexgait_agents::train::{new_run, resume_run, AgentConfig, RateLimiter};
 use hexgait_agents::{AgentError, Method};
 use hexgait_core::metrics::EpisodeRecord;
 use hexgait_core::terrain::Terrain;
@@ -108,7 +103,7 @@ pub type StatusSnapshot = pb::StatusReply;
 
 /// State the gRPC handlers share with the threads.
 #[derive(Debug)]
-struct Shared {
+struct LearnerState {
     status: Mutex<StatusSnapshot>,
     actors: Mutex<HashMap<String, usize>>,
     /// Transitions durably stored (the writer counts them when it acknowledges).
@@ -121,7 +116,7 @@ struct Shared {
     closing: tokio::sync::watch::Sender<bool>,
 }
 
-impl Shared {
+impl LearnerState {
     /// The trainer's last snapshot with the live counters: connected actors, transitions
     /// acknowledged, and the version the broadcast holds (not the trainer's last view of it).
     fn snapshot(&self, weights: &WeightsRx) -> StatusSnapshot {
@@ -161,7 +156,7 @@ struct Incoming {
 /// A running learner: its threads and what the services need.
 #[derive(Debug)]
 pub struct LearnerProcess {
-    shared: Arc<Shared>,
+    shared: Arc<LearnerState>,
     writer_tx: Option<mpsc::Sender<Incoming>>,
     threads: Vec<std::thread::JoinHandle<()>>,
     weights: WeightsRx,
@@ -238,40 +233,45 @@ pub fn wire_shape(method: Method, s: ExperienceShape, b: ExperienceBounds) -> Ba
     )
 }
 
-/// The trainer thread's state.
-struct Trainer {
-    meta: CheckpointMeta,
-    learner: Learner,
-    buffer: ReplayBuffer,
-    /// The run's one rate limiter, shared with the writer (which asks it before taking more).
-    limiter: Arc<Mutex<RateLimiter>>,
-    stats: EpisodeStats,
-    batch_rng: rand_chacha::ChaCha8Rng,
-    out: PathBuf,
-    log_records: u64,
-    scalars: ScalarLog,
-    eval: Option<PeriodicEval>,
-    terrain: Arc<Terrain>,
-    /// Per actor id: transitions, the policy version of its newest batch, when that came.
-    actors: HashMap<String, (u64, u64, Instant)>,
-    /// The newest update's statistics.
-    last: UpdateStats,
+/// What the learner last heard from one actor (the status's `actors`).
+#[derive(Debug, Clone, Copy)]
+struct ActorSeen {
+    /// Transitions it delivered since the learner started.
+    transitions: u64,
+    /// The policy version its newest batch was played with.
+    policy_version: u64,
+    /// When that batch came.
+    at: Instant,
 }
 
-impl Trainer {
-    /// Inserts a batch; `count` says whether it is new to the counters, `live` whether it came
-    /// from an actor now (not from the log at start).
-    fn insert(
-        &mut self,
-        b: &pb::TransitionBatch,
-        count: bool,
-        live: bool,
-        secs: f64,
-    ) -> Result<(), AgentError> {
+/// The trainer thread's state: the run's learning step ([`LearningStep`], the single-process
+/// trainer's too) and what the service adds to it.
+#[derive(Debug)]
+struct TrainerThread {
+    step: LearningStep,
+    /// Replay-log records inserted (replayed at start, then live).
+    log_records: u64,
+    actors: HashMap<String, ActorSeen>,
+}
+
+/// Whether an inserted batch is new to the run's counters, and where it came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Origin {
+    /// A log record the checkpoint already counts (replayed at start).
+    Counted,
+    /// A log record after the checkpoint (replayed at start).
+    Replayed,
+    /// A batch an actor just delivered.
+    Live,
+}
+
+impl TrainerThread {
+    /// Inserts a batch into the learning step.
+    fn insert(&mut self, b: &pb::TransitionBatch, origin: Origin) -> Result<(), AgentError> {
         let d = DecodedBatch::of(b);
         let (n, o, c) = (b.agents as usize, b.obs_dim as usize, b.action_dim as usize);
         for t in 0..b.count as usize {
-            self.buffer.push_row(&Row {
+            self.step.push_row(&Row {
                 obs: &d.obs[t * n * o..(t + 1) * n * o],
                 option: &d.option[t * n..(t + 1) * n],
                 action: &d.action[t * n * c..(t + 1) * n * c],
@@ -281,20 +281,23 @@ impl Trainer {
             })?;
         }
         self.log_records += 1;
-        if !count {
+        if origin == Origin::Counted {
             return Ok(());
         }
-        if live {
-            let a = self
-                .actors
-                .entry(b.actor_id.clone())
-                .or_insert((0, 0, Instant::now()));
-            *a = (a.0 + u64::from(b.count), b.policy_version, Instant::now());
+        if origin == Origin::Live {
+            let a = self.actors.entry(b.actor_id.clone()).or_insert(ActorSeen {
+                transitions: 0,
+                policy_version: 0,
+                at: Instant::now(),
+            });
+            *a = ActorSeen {
+                transitions: a.transitions + u64::from(b.count),
+                policy_version: b.policy_version,
+                at: Instant::now(),
+            };
         }
-        self.meta.counters.transitions += u64::from(b.count);
-        lock(&self.limiter).inserted(b.count as usize, self.buffer.len());
+        self.step.inserted(b.count as usize);
         for e in &b.episodes {
-            self.meta.counters.episodes += 1;
             let r = EpisodeRecord {
                 steps: e.steps as usize,
                 distance_mm: e.distance_mm,
@@ -305,36 +308,39 @@ impl Trainer {
                 remaining_mm: e.remaining_mm,
                 feasible_share: e.feasible_share,
             };
-            self.stats.finish(&self.meta.counters, r, Some(end), secs);
+            self.step.finish_episode(r, Some(end));
         }
         Ok(())
     }
 
     /// Writes the counters into a status snapshot.
-    fn fill_status(&self, s: &mut StatusSnapshot, wtx: &WeightsTx, rates: (f64, f64)) {
-        let sum = self.stats.summary();
-        s.replay_size = self.buffer.len() as u64;
-        s.replay_capacity = self.buffer.capacity() as u64;
-        s.replay_bytes = self.buffer.memory_bytes();
-        s.updates = self.meta.counters.updates;
+    fn fill_status(&self, s: &mut StatusSnapshot, wtx: &WeightsTx, rates: Rates) {
+        let sum = self.step.recent();
+        let buffer = self.step.buffer();
+        let counters = self.step.meta().counters;
+        let last = self.step.last();
+        s.replay_size = buffer.len() as u64;
+        s.replay_capacity = buffer.capacity() as u64;
+        s.replay_bytes = buffer.memory_bytes();
+        s.updates = counters.updates;
         s.policy_version = wtx.borrow().as_ref().map_or(0, |w| w.version);
-        s.episodes = self.meta.counters.episodes;
+        s.episodes = counters.episodes;
         s.train_asr = sum.asr;
         s.train_aer = sum.aer.unwrap_or(0.0);
         s.train_aes = sum.aes;
-        s.updates_per_sec = rates.0;
-        s.transitions_per_sec = rates.1;
-        s.owed_updates = lock(&self.limiter).owed();
-        s.alpha_discrete = self.last.alpha_discrete;
-        s.alpha_continuous = self.last.alpha_continuous;
+        s.updates_per_sec = rates.updates;
+        s.transitions_per_sec = rates.transitions;
+        s.owed_updates = self.step.owed();
+        s.alpha_discrete = last.alpha_discrete;
+        s.alpha_continuous = last.alpha_continuous;
         let mut actors: Vec<pb::ActorStatus> = self
             .actors
             .iter()
-            .map(|(id, (n, v, at))| pb::ActorStatus {
+            .map(|(id, a)| pb::ActorStatus {
                 actor_id: id.clone(),
-                transitions: *n,
-                policy_version: *v,
-                seconds_since_batch: at.elapsed().as_secs_f64(),
+                transitions: a.transitions,
+                policy_version: a.policy_version,
+                seconds_since_batch: a.at.elapsed().as_secs_f64(),
                 connected: false,
             })
             .collect();
@@ -343,20 +349,27 @@ impl Trainer {
     }
 
     fn save(&mut self) -> Result<(), AgentError> {
-        self.scalars.flush()?;
-        self.meta.replay_log_records = Some(self.log_records);
-        save_checkpoint(&self.out, &mut self.meta, &self.learner, self.stats.curve())
+        self.step.meta_mut().replay_log_records = Some(self.log_records);
+        self.step.save()
     }
 
     fn publish(&self, tx: &WeightsTx) -> Result<(), AgentError> {
-        let bytes = self.learner.policy_weights()?;
+        let bytes = self.step.learner().policy_weights()?;
+        let meta = self.step.meta();
         tx.send_replace(Some(Arc::new(Weights {
-            version: self.meta.counters.updates + 1,
-            method: self.meta.method.name().into(),
+            version: meta.counters.updates + 1,
+            method: meta.method.name().into(),
             bytes,
         })));
         Ok(())
     }
+}
+
+/// Updates and transitions a second, over the last second or so.
+#[derive(Debug, Clone, Copy, Default)]
+struct Rates {
+    updates: f64,
+    transitions: f64,
 }
 
 impl LearnerProcess {
@@ -389,42 +402,20 @@ impl LearnerProcess {
             }
         };
         let method = meta.method;
-        let t = meta.agent.train.clone();
-        let batch = meta.agent.sac.batch_size;
         let shape = ExperienceShape::of(method, &meta.model.game);
         let bounds = ExperienceBounds::of(&meta.model.game, &terrain, meta.agent.sac.n_step);
-        let buffer = ReplayBuffer::new(shape, t.buffer_size)?;
-        let stats = EpisodeStats::from_curve(curve, t.window);
-        // A new run waits for the random warm-up; anything continued (even from before its
-        // first update: its log is replayed) for a batch, as the trainer does.
-        let run_start = if meta.counters.updates == 0 && meta.replay_log_records.is_none() {
-            RunStart::Fresh
-        } else {
-            RunStart::Resumed
-        };
-        let seeds = StreamSeeds::of(meta.seed, meta.counters.episodes, 0);
+        // The rule of every wiring: a run not updated yet waits for its warm-up, one continued
+        // from an update for a batch.
+        let run_start = RunStart::of(&meta);
         let counted = meta.replay_log_records.unwrap_or(0);
-        std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
-        let scalars = ScalarLog::open(out, meta.counters.updates, SCALARS_EVERY)?;
-        let eval = PeriodicEval::open(&meta, &terrain, out)?;
-        let mut trainer = Trainer {
-            scalars,
-            eval,
-            terrain,
-            actors: HashMap::new(),
-            last: UpdateStats::default(),
-            batch_rng: rand_chacha::ChaCha8Rng::seed_from_u64(seeds.batch),
-            learner,
-            buffer,
-            limiter: Arc::new(Mutex::new(run_start.rate_limiter(&t, batch))),
-            stats,
-            out: out.clone(),
+        let step = LearningStep::new(meta, terrain, learner, out, curve, run_start)?;
+        let mut trainer = TrainerThread {
+            step,
             log_records: 0,
-            meta,
+            actors: HashMap::new(),
         };
         // Refill the buffer from the log; records after the checkpoint count again.
         let mut replay_err = None;
-        let secs = trainer.meta.counters.train_secs;
         let log = ReplayLog::open(&out.join("replay"), opts.log.clone(), |b| {
             if replay_err.is_some() {
                 return;
@@ -433,8 +424,12 @@ impl LearnerProcess {
                 replay_err = Some(e);
                 return;
             }
-            let count = trainer.log_records >= counted;
-            if let Err(e) = trainer.insert(&b, count, false, secs) {
+            let origin = if trainer.log_records >= counted {
+                Origin::Replayed
+            } else {
+                Origin::Counted
+            };
+            if let Err(e) = trainer.insert(&b, origin) {
                 replay_err = Some(e.to_string());
             }
         })?;
@@ -444,19 +439,20 @@ impl LearnerProcess {
         let (wtx, wrx) = weights::channel();
         trainer.publish(&wtx)?;
         trainer.save()?;
-        let meta_json = serde_json::to_string(&trainer.meta)
-            .map_err(|e| AgentError::Checkpoint(e.to_string()))?;
-        let model = trainer.meta.model.clone();
-        let agent = trainer.meta.agent.clone();
-        let received = trainer.meta.counters.transitions;
-        let updates0 = trainer.meta.counters.updates;
-        let limiter = trainer.limiter.clone();
+        let meta = trainer.step.meta();
+        let meta_json =
+            serde_json::to_string(meta).map_err(|e| AgentError::Checkpoint(e.to_string()))?;
+        let model = meta.model.clone();
+        let agent = meta.agent.clone();
+        let received = meta.counters.transitions;
+        let updates0 = meta.counters.updates;
+        let limiter = trainer.step.limiter();
         let mut first = StatusSnapshot {
             method: method.name().into(),
             ..Default::default()
         };
-        trainer.fill_status(&mut first, &wtx, (0.0, 0.0));
-        let shared = Arc::new(Shared {
+        trainer.fill_status(&mut first, &wtx, Rates::default());
+        let shared = Arc::new(LearnerState {
             status: Mutex::new(first),
             actors: Mutex::new(HashMap::new()),
             received: AtomicU64::new(received),
@@ -484,7 +480,7 @@ impl LearnerProcess {
                 .name("trainer".into())
                 .spawn(move || {
                     /// Whatever ends the trainer (a return or a panic) stops the learner.
-                    struct Ended(Arc<Shared>, Arc<tokio::sync::Notify>);
+                    struct Ended(Arc<LearnerState>, Arc<tokio::sync::Notify>);
                     impl Drop for Ended {
                         fn drop(&mut self) {
                             if std::thread::panicking() {
@@ -590,21 +586,16 @@ impl LearnerProcess {
     }
 }
 
-/// The limiter, whichever thread panicked while holding it (its numbers stay usable).
-fn lock(l: &Mutex<RateLimiter>) -> std::sync::MutexGuard<'_, RateLimiter> {
-    l.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
-}
-
 fn writer_loop(
     mut log: ReplayLog,
     rx: mpsc::Receiver<Incoming>,
     train: mpsc::Sender<pb::TransitionBatch>,
-    shared: &Shared,
+    shared: &LearnerState,
     limiter: &Mutex<RateLimiter>,
 ) {
     loop {
         // Back-pressure: while the learner is far behind, do not take more.
-        while !lock(limiter).insert_allowed(0) && !shared.stop.load(Ordering::SeqCst) {
+        while !lock_limiter(limiter).insert_allowed(0) && !shared.stop.load(Ordering::SeqCst) {
             std::thread::sleep(Duration::from_millis(5));
         }
         if shared.stop.load(Ordering::SeqCst) {
@@ -630,7 +621,7 @@ fn writer_loop(
         let mut group = vec![first];
         let mut bytes = 0usize;
         // A group holds what waits, up to 32 MB and what the pace allows.
-        while bytes < (32 << 20) && lock(limiter).insert_allowed(extra) {
+        while bytes < (32 << 20) && lock_limiter(limiter).insert_allowed(extra) {
             match rx.try_recv() {
                 Ok(i) => {
                     bytes += i.batch.obs.len() * 2;
@@ -648,7 +639,7 @@ fn commit(
     log: &mut ReplayLog,
     group: Vec<Incoming>,
     train: &mpsc::Sender<pb::TransitionBatch>,
-    shared: &Shared,
+    shared: &LearnerState,
     limiter: &Mutex<RateLimiter>,
 ) {
     let (batches, acks): (Vec<pb::TransitionBatch>, Vec<_>) =
@@ -676,7 +667,7 @@ fn commit(
                         .received
                         .fetch_add(u64::from(batch.count), Ordering::SeqCst);
                     // Taken: the limiter counts it before the trainer inserts it.
-                    lock(limiter).acknowledged(u64::from(batch.count));
+                    lock_limiter(limiter).acknowledged(u64::from(batch.count));
                 }
                 if !duplicate && train.send(batch).is_err() {
                     shared.fail("the trainer thread has stopped".into());
@@ -695,32 +686,27 @@ fn commit(
 }
 
 fn trainer_loop(
-    mut t: Trainer,
+    mut t: TrainerThread,
     rx: mpsc::Receiver<pb::TransitionBatch>,
     wtx: &WeightsTx,
-    shared: &Shared,
+    shared: &LearnerState,
     opts: &LearnerOptions,
 ) {
-    let t0 = Instant::now();
-    let secs0 = t.meta.counters.train_secs;
-    let batch = t.meta.agent.sac.batch_size;
-    let ckpt_every = t.meta.agent.train.checkpoint_secs;
-    let device = t.learner.device();
-    let mut last_ckpt = Instant::now();
-    let mut last_rate = (
-        Instant::now(),
-        t.meta.counters.updates,
-        t.meta.counters.transitions,
-    );
-    let mut rates = (0.0, 0.0);
+    let updates = |t: &TrainerThread| t.step.meta().counters.updates;
+    let transitions = |t: &TrainerThread| t.step.meta().counters.transitions;
+    // Updates this learner may still do (`--max-updates`).
+    let room = |t: &TrainerThread| {
+        opts.max_updates
+            .map_or(u64::MAX, |m| m.saturating_sub(updates(t)))
+    };
+    let mut last_rate = (Instant::now(), updates(&t), transitions(&t));
+    let mut rates = Rates::default();
     let mut since_publish = 0u64;
+    t.step.begin();
     let result = (|| -> Result<(), AgentError> {
         loop {
             // Take every batch waiting; block briefly when nothing is owed.
-            let capped = opts
-                .max_updates
-                .is_some_and(|m| t.meta.counters.updates >= m);
-            let wait = if lock(&t.limiter).owed() >= 1.0 && !capped {
+            let wait = if t.step.owed() >= 1.0 && room(&t) > 0 {
                 Duration::ZERO
             } else {
                 Duration::from_millis(50)
@@ -732,80 +718,34 @@ fn trainer_loop(
                 Err(mpsc::RecvTimeoutError::Disconnected) => return Ok(()),
             };
             got.extend(rx.try_iter());
-            let secs = secs0 + t0.elapsed().as_secs_f64();
             for b in &got {
-                t.insert(b, true, true, secs)?;
+                t.insert(b, Origin::Live)?;
             }
             // A few updates at a time, so new batches go in between.
-            for _ in 0..4 {
-                if opts
-                    .max_updates
-                    .is_some_and(|m| t.meta.counters.updates >= m)
-                {
-                    break;
-                }
-                if !lock(&t.limiter).try_update() {
-                    break;
-                }
-                let b = t.buffer.sample(&mut t.batch_rng, batch, device)?;
-                let last = match t.learner.update(&b) {
-                    Ok(s) => s,
-                    // Nothing changed: go on with the next minibatch.
-                    Err(AgentError::UpdateRefused(why)) => {
-                        tracing::warn!("{why}: not applied");
-                        continue;
-                    }
-                    Err(e) => return Err(e),
-                };
-                t.last = last;
-                t.meta.counters.updates += 1;
-                t.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
-                let stats = &t.stats;
-                t.scalars
-                    .record(&t.meta.counters, || stats.summary(), &last)?;
-                shared
-                    .updates
-                    .store(t.meta.counters.updates, Ordering::SeqCst);
-                since_publish += 1;
-            }
+            let done = t.step.update(room(&t).min(4) as usize)?;
+            shared.updates.store(updates(&t), Ordering::SeqCst);
+            since_publish += done as u64;
             if since_publish >= opts.publish_every {
                 t.publish(wtx)?;
                 since_publish = 0;
             }
-            t.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
-            if let Some(eval) = t.eval.as_mut().filter(|e| e.due(t.meta.counters.updates)) {
-                // A side job: its failure is reported, and the learner goes on.
-                if let Err(e) = eval.run(&t.learner, &t.meta, &t.terrain, t.stats.curve()) {
-                    tracing::error!(
-                        "periodic evaluation at {} updates: {e}",
-                        t.meta.counters.updates
-                    );
-                }
-                t.meta.counters.train_secs = secs0 + t0.elapsed().as_secs_f64();
-            }
+            t.step.tick();
+            t.step.evaluate_if_due();
             let dt = last_rate.0.elapsed().as_secs_f64();
             if dt >= 1.0 {
-                rates = (
-                    (t.meta.counters.updates - last_rate.1) as f64 / dt,
-                    (t.meta.counters.transitions - last_rate.2) as f64 / dt,
-                );
-                last_rate = (
-                    Instant::now(),
-                    t.meta.counters.updates,
-                    t.meta.counters.transitions,
-                );
+                rates = Rates {
+                    updates: (updates(&t) - last_rate.1) as f64 / dt,
+                    transitions: (transitions(&t) - last_rate.2) as f64 / dt,
+                };
+                last_rate = (Instant::now(), updates(&t), transitions(&t));
             }
             if let Ok(mut s) = shared.status.lock() {
                 t.fill_status(&mut s, wtx, rates);
             }
-            if last_ckpt.elapsed().as_secs_f64() >= ckpt_every {
-                last_ckpt = Instant::now();
+            if t.step.checkpoint_due() {
                 t.save()?;
             }
-            if opts
-                .max_updates
-                .is_some_and(|m| t.meta.counters.updates >= m)
-            {
+            if room(&t) == 0 {
                 shared.stop.store(true, Ordering::SeqCst);
             }
         }
@@ -822,12 +762,12 @@ fn trainer_loop(
 
 /// Counts an actor's open streams for `actors_connected`.
 struct ActorGuard {
-    shared: Arc<Shared>,
+    shared: Arc<LearnerState>,
     id: String,
 }
 
 impl ActorGuard {
-    fn new(shared: Arc<Shared>, id: String) -> Self {
+    fn new(shared: Arc<LearnerState>, id: String) -> Self {
         if let Ok(mut a) = shared.actors.lock() {
             *a.entry(id.clone()).or_insert(0) += 1;
         }
@@ -851,7 +791,7 @@ impl Drop for ActorGuard {
 /// The tonic service of `Learner`.
 #[derive(Debug, Clone)]
 pub struct LearnerService {
-    shared: Arc<Shared>,
+    shared: Arc<LearnerState>,
     writer: Arc<Mutex<Option<mpsc::Sender<Incoming>>>>,
     weights: WeightsRx,
     method: Method,

@@ -42,6 +42,7 @@ impl TrainArgs {
         let budget = hexgait_agents::train::Budget {
             seconds: self.minutes.map(|m| m * 60.0),
             episodes: self.episodes,
+            transitions: None,
         };
         let args = hexgait::learn::TrainArgs {
             init: self.init,

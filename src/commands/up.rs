@@ -59,6 +59,7 @@ impl UpArgs {
         let budget = hexgait_agents::train::Budget {
             seconds: self.minutes.map(|m| m * 60.0),
             episodes: self.episodes,
+            transitions: None,
         };
         let run = self.flags.train_args(config.is_some(), budget)?;
         hexgait::supervisor::up(&hexgait::supervisor::UpArgs {
