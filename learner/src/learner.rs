@@ -11,11 +11,11 @@
 //!   before taking the next group: actors then wait for acknowledgements, so the update-to-data
 //!   ratio holds whatever the number of actors. It asks the trainer's own [`RateLimiter`]
 //!   (shared, [`RateLimiter::insert_allowed`]), which governs both sides as Reverb's does.
-//! - **Trainer thread** (libtorch): inserts batches into the [`ReplayBuffer`], asks the
-//!   [`RateLimiter`] for updates, runs [`hexgait_agents::sac::Learner::update`], publishes the
-//!   policy every `publish_every` updates (newest wins, `tokio::sync::watch`) and writes a
-//!   checkpoint every `checkpoint_secs` and at the end (the same [`save_checkpoint`] as
-//!   `hexgait train`).
+//! - **Trainer thread** (libtorch): the run's learning step ([`LearningStep`], the one the
+//!   single-process trainer calls): it inserts each batch into the replay buffer, asks the
+//!   [`RateLimiter`] for updates and does them, runs the periodic evaluation; the thread publishes
+//!   the policy every `publish_every` updates (newest wins, `tokio::sync::watch`) and writes a
+//!   checkpoint every `checkpoint_secs` and at the end (the same checkpoint as `hexgait train`).
 //!
 //! **Restart** (`--resume`): the checkpoint gives the networks, optimiser state and counters; the
 //! replay log refills the buffer, and the records after the checkpoint's
