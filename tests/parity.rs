@@ -9,7 +9,7 @@ mod common;
 use std::process::{Command, Stdio};
 use std::sync::Arc;
 
-use hexgait_agents::train::{read_checkpoint_meta, Budget, RunStart, Trainer};
+use hexgait_agents::train::{read_checkpoint_meta, Budget, CheckpointMeta, RunStart, Trainer};
 use hexgait_core::terrain::Terrain;
 use hexgait_learner::replay_log::{LogOptions, ReplayLog};
 use hexgait_proto::v1 as pb;
@@ -50,51 +50,43 @@ fn logged_rows(dir: &std::path::Path) -> Vec<(Vec<u32>, Vec<i64>, Vec<u32>)> {
     rows
 }
 
+/// `hexgait learner` on a new run of seed `seed` in `dir/run`: the process, its address and the
+/// run's description.
+fn new_learner(dir: &std::path::Path, seed: u64) -> (common::Proc, String, CheckpointMeta) {
+    let mut child =
+        common::learner_command(dir, "127.0.0.1:0", false, &["--seed", &seed.to_string()])
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+    let addr = common::listening_address(&mut child);
+    let learner = common::Proc(child);
+    (
+        learner,
+        addr,
+        read_checkpoint_meta(&dir.join("run")).unwrap(),
+    )
+}
+
+/// The single-process trainer of the run `meta` describes, writing to `out`.
+fn same_run(meta: &CheckpointMeta, out: &std::path::Path) -> Trainer {
+    let terrain = Arc::new(Terrain::from_data(meta.terrain.clone()).unwrap());
+    let (model, agent) = (meta.model.clone(), meta.agent.clone());
+    Trainer::new(meta.method, model, agent, terrain, meta.seed, out).unwrap()
+}
+
 #[test]
 fn the_trainer_and_a_one_actor_service_on_one_seed_play_the_same_warm_up_transitions() {
     let dir = common::tiny_run_dir("parity", "warmup");
-    let mut child = common::learner_command(&dir, "127.0.0.1:0", false, &["--seed", "3"])
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let addr = common::listening_address(&mut child);
-    let learner = common::Proc(child);
-    let meta = read_checkpoint_meta(&dir.join("run")).unwrap();
+    let (learner, addr, meta) = new_learner(&dir, 3);
     let warmup = meta.agent.train.warmup as u64;
     // The trainer's games (`train.envs`), salt 0, the warm-up and no further.
-    let out = Command::new(env!("CARGO_BIN_EXE_hexgait"))
-        .args(["actor", "--learner", &addr, "--id", "parity"])
-        .args([
-            "--envs",
-            &meta.agent.train.envs.to_string(),
-            "--batch",
-            "16",
-        ])
-        .args(["--tfm-threads", "1", "--stream-salt", "0"])
-        .args(["--max-transitions", &warmup.to_string()])
-        .args(["--spool", dir.join("spool").to_str().unwrap()])
-        .env_remove("HEXGAIT_TOKEN")
-        .stdout(Stdio::null())
-        .stderr(Stdio::inherit())
-        .status()
-        .unwrap();
-    assert!(out.success(), "the actor failed: {out:?}");
+    actor_plays(&addr, &dir, meta.agent.train.envs, 16, warmup);
     common::stop(learner);
     let service = logged_rows(&dir);
     assert!(!service.is_empty(), "the actor delivered its warm-up");
 
     // The same run in one process: the learner's own description of it, trained a little.
-    let terrain = Arc::new(Terrain::from_data(meta.terrain.clone()).unwrap());
-    let trainer_dir = dir.join("trainer");
-    let mut trainer = Trainer::new(
-        meta.method,
-        meta.model.clone(),
-        meta.agent.clone(),
-        terrain,
-        meta.seed,
-        &trainer_dir,
-    )
-    .unwrap();
+    let mut trainer = same_run(&meta, &dir.join("trainer"));
     trainer
         .run(
             Budget {
@@ -123,13 +115,13 @@ fn the_trainer_and_a_one_actor_service_on_one_seed_play_the_same_warm_up_transit
     }
 }
 
-/// `hexgait actor --stream-salt 0` on the learner at `addr` until it has played `n` transitions,
-/// in batches of 5 (not a divisor of the games' steps: the learner inserts in other groups than
-/// the trainer); its spool in `dir/spool` (a second life goes on with the next sequence).
-fn actor_plays(addr: &str, dir: &std::path::Path, envs: usize, n: u64) {
+/// `hexgait actor --stream-salt 0` with `envs` games on the learner at `addr` until it has
+/// played `n` transitions, in batches of `batch`; its spool in `dir/spool` (a second life goes on
+/// with the next sequence).
+fn actor_plays(addr: &str, dir: &std::path::Path, envs: usize, batch: usize, n: u64) {
     let out = Command::new(env!("CARGO_BIN_EXE_hexgait"))
         .args(["actor", "--learner", addr, "--id", "parity"])
-        .args(["--envs", &envs.to_string(), "--batch", "5"])
+        .args(["--envs", &envs.to_string(), "--batch", &batch.to_string()])
         .args(["--tfm-threads", "1", "--stream-salt", "0"])
         .args(["--max-transitions", &n.to_string()])
         .args(["--spool", dir.join("spool").to_str().unwrap()])
@@ -166,13 +158,7 @@ fn learner_settled(addr: &str, replay: u64) -> (u64, u64) {
 #[test]
 fn the_trainer_and_a_one_actor_service_on_one_seed_start_updating_at_the_same_transition_count() {
     let dir = common::tiny_run_dir("parity", "first-update");
-    let mut child = common::learner_command(&dir, "127.0.0.1:0", false, &["--seed", "4"])
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let addr = common::listening_address(&mut child);
-    let learner = common::Proc(child);
-    let meta = read_checkpoint_meta(&dir.join("run")).unwrap();
+    let (learner, addr, meta) = new_learner(&dir, 4);
     let t = &meta.agent.train;
     let envs = t.envs as u64;
     // Whole steps of the games, below the first update, just past it, and well past it.
@@ -188,22 +174,15 @@ fn the_trainer_and_a_one_actor_service_on_one_seed_start_updating_at_the_same_tr
     let mut service = Vec::new();
     let mut played = 0;
     for m in marks {
-        actor_plays(&addr, &dir, t.envs, m - played);
+        // In batches of 5, not a divisor of the games' steps: the learner inserts in other
+        // groups than the trainer.
+        actor_plays(&addr, &dir, t.envs, 5, m - played);
         played = m;
         service.push(learner_settled(&addr, m));
     }
     common::stop(learner);
 
-    let terrain = Arc::new(Terrain::from_data(meta.terrain.clone()).unwrap());
-    let mut trainer = Trainer::new(
-        meta.method,
-        meta.model.clone(),
-        meta.agent.clone(),
-        terrain,
-        meta.seed,
-        &dir.join("trainer"),
-    )
-    .unwrap();
+    let mut trainer = same_run(&meta, &dir.join("trainer"));
     let mut single = Vec::new();
     for m in marks {
         let budget = Budget {

@@ -198,6 +198,17 @@ pub struct Loaded {
     pub terrain: Arc<Terrain>,
 }
 
+impl Loaded {
+    /// A run made here rather than loaded ([`new_run`], a fine-tune's): the same three parts.
+    pub fn new_run(meta: CheckpointMeta, learner: Learner, terrain: Arc<Terrain>) -> Self {
+        Self {
+            meta,
+            learner,
+            terrain,
+        }
+    }
+}
+
 /// Reads and checks a checkpoint's `checkpoint.json` only (no tensors). Every failure is an error
 /// naming what is wrong; nothing is changed.
 pub fn read_checkpoint_meta(dir: &Path) -> Result<CheckpointMeta, AgentError> {

@@ -24,7 +24,7 @@ use hexgait_core::metrics::{EpisodeRecord, Summary};
 use hexgait_core::terrain::Terrain;
 
 use crate::buffer::{Experience, ExperienceShape, ReplayBuffer, Row};
-use crate::checkpoint::{save_checkpoint, training_fields, CheckpointMeta, CurvePoint};
+use crate::checkpoint::{save_checkpoint, training_fields, CheckpointMeta, CurvePoint, Loaded};
 use crate::config::TrainConfig;
 use crate::error::AgentError;
 use crate::limiter::RateLimiter;
@@ -218,16 +218,20 @@ pub fn lock_limiter(l: &Mutex<RateLimiter>) -> MutexGuard<'_, RateLimiter> {
 }
 
 impl LearningStep {
-    /// The learning side of the run `meta` on `terrain` with `learner`, writing to `out`, its
-    /// curve so far `curve`, started as `start` says (its first update, [`RunStart::rate_limiter`]).
+    /// The learning side of `run` (a new one, or one loaded from its checkpoint), writing to
+    /// `out`, its curve so far `curve`, started as `start` says (its first update,
+    /// [`RunStart::rate_limiter`]).
     pub fn new(
-        meta: CheckpointMeta,
-        terrain: Arc<Terrain>,
-        learner: Learner,
+        run: Loaded,
         out: &Path,
         curve: Vec<CurvePoint>,
         start: RunStart,
     ) -> Result<Self, AgentError> {
+        let Loaded {
+            meta,
+            learner,
+            terrain,
+        } = run;
         let t = &meta.agent.train;
         let batch = meta.agent.sac.batch_size;
         let buffer = ReplayBuffer::new(

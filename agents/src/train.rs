@@ -102,7 +102,12 @@ impl Trainer {
         out: &Path,
     ) -> Result<Self, AgentError> {
         let (meta, learner) = new_run(method, model, agent, &terrain, seed)?;
-        Self::assemble(meta, terrain, learner, out, Vec::new(), RunStart::Fresh)
+        Self::assemble(
+            Loaded::new_run(meta, learner, terrain),
+            out,
+            Vec::new(),
+            RunStart::Fresh,
+        )
     }
 
     /// A new run of `method` over the fields of `family` (each episode on a field drawn from it),
@@ -119,14 +124,19 @@ impl Trainer {
         let terrain = Arc::new(family.generate(0, &model.terrain)?);
         let (mut meta, learner) = new_run(method, model, agent, &terrain, seed)?;
         meta.family = Some(family);
-        Self::assemble(meta, terrain, learner, out, Vec::new(), RunStart::Fresh)
+        Self::assemble(
+            Loaded::new_run(meta, learner, terrain),
+            out,
+            Vec::new(),
+            RunStart::Fresh,
+        )
     }
 
     /// Continues the run saved in `dir` (written back to `dir`).
     pub fn resume(dir: &Path) -> Result<Self, AgentError> {
         let (l, curve) = resume_run(dir)?;
         let start = RunStart::of(&l.meta);
-        Self::assemble(l.meta, l.terrain, l.learner, dir, curve, start)
+        Self::assemble(l, dir, curve, start)
     }
 
     /// Fine-tunes the policy saved in `from` on another field (Table 5): weights and optimiser
@@ -162,21 +172,20 @@ impl Trainer {
         let mut learner = l.learner;
         learner.retune(&meta.agent.sac)?;
         learner.updates = 0;
-        Self::assemble(meta, terrain, learner, out, Vec::new(), RunStart::FineTune)
+        let run = Loaded::new_run(meta, learner, terrain);
+        Self::assemble(run, out, Vec::new(), RunStart::FineTune)
     }
 
     fn assemble(
-        meta: CheckpointMeta,
-        terrain: Arc<Terrain>,
-        learner: Learner,
+        run: Loaded,
         out: &Path,
         curve: Vec<CurvePoint>,
         start: RunStart,
     ) -> Result<Self, AgentError> {
-        let t = &meta.agent.train;
-        let acting = ActingStep::new(&meta, &terrain, t.envs, start, 0)?;
-        let oracle = ThreadedTfm::new(meta.model.build_tfm(meta.method.gait())?, t.tfm_threads);
-        let learning = LearningStep::new(meta, terrain, learner, out, curve, start)?;
+        let (m, t) = (&run.meta, &run.meta.agent.train);
+        let acting = ActingStep::new(m, &run.terrain, t.envs, start, 0)?;
+        let oracle = ThreadedTfm::new(m.model.build_tfm(m.method.gait())?, t.tfm_threads);
+        let learning = LearningStep::new(run, out, curve, start)?;
         Ok(Self {
             acting,
             learning,

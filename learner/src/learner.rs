@@ -38,7 +38,7 @@ use hexgait_agents::buffer::{ExperienceBounds, ExperienceShape, Row};
 use hexgait_agents::policy::ActingPolicy;
 use hexgait_agents::rollout::EpisodeEnd;
 use hexgait_agents::steps::{lock_limiter, LearningStep, RunStart};
-use hexgait_agents::train::{new_run, resume_run, AgentConfig, RateLimiter};
+use hexgait_agents::train::{new_run, resume_run, AgentConfig, Loaded, RateLimiter};
 use hexgait_agents::{AgentError, Method};
 use hexgait_core::metrics::EpisodeRecord;
 use hexgait_core::terrain::Terrain;
@@ -408,7 +408,8 @@ impl LearnerProcess {
         // from an update for a batch.
         let run_start = RunStart::of(&meta);
         let counted = meta.replay_log_records.unwrap_or(0);
-        let step = LearningStep::new(meta, terrain, learner, out, curve, run_start)?;
+        let run = Loaded::new_run(meta, learner, terrain);
+        let step = LearningStep::new(run, out, curve, run_start)?;
         let mut trainer = TrainerThread {
             step,
             log_records: 0,
