@@ -531,6 +531,31 @@ fn each_kind_of_bad_plan_request_gets_its_status_and_the_server_stays_up() {
 }
 
 #[test]
+fn a_plan_request_over_the_decode_limit_is_refused_unread_and_the_server_goes_on() {
+    let mut server = Server::start(None);
+    // 60 000 piles, about 1.7 MB: twelve times the largest valid field, over the 1 MiB limit.
+    let huge = pb::PlanRequest {
+        field: (0..60_000)
+            .map(|i| pb::Pile {
+                x: i as f64 * 1e-5,
+                y: 0.5,
+                z: 0.0,
+            })
+            .collect(),
+        ..good_request()
+    };
+    rt().block_on(async {
+        let mut c = client(&server.addr).await;
+        let err = c.plan(huge).await.expect_err("a 1.7 MB request");
+        assert_eq!(err.code(), Code::OutOfRange, "{err:?}");
+        assert!(err.message().contains("too large"), "{:?}", err.message());
+        // The same connection still plans.
+        c.plan(good_request()).await.unwrap();
+    });
+    assert!(server.alive());
+}
+
+#[test]
 fn without_the_token_a_plan_is_unauthenticated_while_health_stays_open() {
     let server = Server::start(Some("s3cret-s3cret-s3cret"));
     rt().block_on(async {

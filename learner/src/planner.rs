@@ -39,6 +39,11 @@ pub const MAX_STEPS: u32 = 1000;
 /// steps take any number of candidates up to 64.
 pub const MAX_PLAN_SOLVES: u64 = 16_000;
 
+/// Largest `Plan` request the server decodes (larger ones are refused before they are read
+/// whole, `OUT_OF_RANGE`): the largest valid request, a field of [`MAX_PILES`] piles, is about
+/// 140 KB.
+pub const MAX_PLAN_REQUEST_BYTES: usize = 1 << 20;
+
 /// Where the planner's policy comes from.
 #[derive(Debug)]
 pub enum PolicySource {
@@ -600,6 +605,36 @@ impl pb::planner_server::Planner for PlannerService {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use prost::Message;
+
+    #[test]
+    fn the_largest_valid_plan_request_is_well_under_the_decode_limit() {
+        // Every field at its largest valid size: the most piles, each coordinate a full double.
+        let p = |i: usize| pb::Pile {
+            x: 1.234_567_890_123 + i as f64,
+            y: -1.234_567_890_123,
+            z: 0.123_456_789_012_3,
+        };
+        let point = pb::Point2 { x: 1.1, y: -1.1 };
+        let req = pb::PlanRequest {
+            env: "e3".into(),
+            piles: MAX_PILES as u32,
+            seed: u64::MAX,
+            field: (0..MAX_PILES).map(p).collect(),
+            start: Some(point),
+            target: Some(point),
+            max_steps: Some(MAX_STEPS),
+            policy: "stochastic".into(),
+            policy_seed: u64::MAX,
+            candidates: Some(64),
+            method: "astar-tripod".into(),
+        };
+        let n = req.encoded_len();
+        assert!(
+            n * 4 < MAX_PLAN_REQUEST_BYTES,
+            "{n} bytes: the limit must leave room"
+        );
+    }
 
     fn pile(x: f64, y: f64) -> Pile {
         Pile {

@@ -9,7 +9,10 @@
 //!   compose) need no secret and reveal nothing but names.
 //! - **TLS**: with [`ServerOptions::tls`] the server speaks TLS (rustls); clients check it
 //!   against a CA certificate (`hexgait_proto::client`).
-//! - **Limits**: messages up to [`MAX_MESSAGE_BYTES`] each way (transition batches are large).
+//! - **Limits**: messages up to [`MAX_MESSAGE_BYTES`] each way (transition batches are large),
+//!   a `Plan` request up to [`crate::planner::MAX_PLAN_REQUEST_BYTES`]; at most
+//!   [`MAX_STREAMS_PER_CONNECTION`] streams open on one connection; HTTP/2 and TCP keepalives
+//!   (`hexgait_proto::client::KEEPALIVE_INTERVAL`), so a silent client is dropped.
 
 use std::future::Future;
 use std::net::SocketAddr;
@@ -22,6 +25,7 @@ use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Server;
 use tonic::{Request, Status};
 
+use hexgait_proto::client::{KEEPALIVE_INTERVAL, KEEPALIVE_TIMEOUT, TCP_KEEPALIVE};
 use hexgait_proto::v1 as pb;
 use hexgait_proto::wire::MAX_MESSAGE_BYTES;
 
@@ -55,8 +59,18 @@ pub struct TlsIdentity {
     pub key_pem: Vec<u8>,
 }
 
+/// Most streams one client connection may have open at once (a connection asking for more
+/// waits); an actor uses two, a planner client one a plan in flight.
+pub const MAX_STREAMS_PER_CONNECTION: u32 = 64;
+
 fn builder(opts: &ServerOptions) -> Result<Server, ServerError> {
-    let mut b = Server::builder();
+    // Keepalives as every client of the project sends them (`hexgait_proto::client`): a silent
+    // client's connection, and the streams on it, are dropped rather than held for ever.
+    let mut b = Server::builder()
+        .http2_keepalive_interval(Some(KEEPALIVE_INTERVAL))
+        .http2_keepalive_timeout(Some(KEEPALIVE_TIMEOUT))
+        .tcp_keepalive(Some(TCP_KEEPALIVE))
+        .max_concurrent_streams(Some(MAX_STREAMS_PER_CONNECTION));
     if let Some(id) = &opts.tls {
         let identity = tonic::transport::Identity::from_pem(&id.cert_pem, &id.key_pem);
         b = b
@@ -218,7 +232,7 @@ pub async fn serve_planner(
     let check = TokenCheck::new(opts.token.as_deref())?;
     let (health, health_service) = tonic_health::server::health_reporter();
     let planner = pb::planner_server::PlannerServer::new(planner_service(core, &opts))
-        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_decoding_message_size(crate::planner::MAX_PLAN_REQUEST_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
     health
         .set_serving::<pb::planner_server::PlannerServer<PlannerService>>()
@@ -255,7 +269,7 @@ pub async fn serve_learner(
     );
     let (health, health_service) = tonic_health::server::health_reporter();
     let planner = pb::planner_server::PlannerServer::new(planner_service(core, &opts))
-        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_decoding_message_size(crate::planner::MAX_PLAN_REQUEST_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
     let learner = pb::learner_server::LearnerServer::new(process.service())
         .max_decoding_message_size(MAX_MESSAGE_BYTES)

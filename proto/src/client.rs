@@ -1,10 +1,27 @@
 //! What every client of the hexgait servers shares (actors, `hexgait status`, `plan`, `health`):
 //! the address and TLS of a channel ([`endpoint_for`], [`ClientTls`]), the bearer token on every
 //! call ([`TokenHeader`]), one reconnection backoff ([`Backoff`]) and one error ([`ClientError`]).
+//!
+//! **Keepalives and timeouts** (issue 33): a connection whose other end has gone silent (a
+//! partition, a stopped process) must be noticed, by both ends, without waiting for the kernel.
+//! Every channel [`endpoint_for`] makes, and every server of the project, sends HTTP/2 pings every
+//! [`KEEPALIVE_INTERVAL`] (idle or not) and drops the connection when one is not answered within
+//! [`KEEPALIVE_TIMEOUT`]; TCP keepalive ([`TCP_KEEPALIVE`]) is on beneath; a connection attempt
+//! gives up after [`CONNECT_TIMEOUT`]. A dead stream is then an error its owner sees (an actor
+//! reconnects and resends its spool) rather than a hang.
 
 use std::time::Duration;
 
 use tonic::metadata::{Ascii, MetadataValue};
+
+/// Between two HTTP/2 pings on a connection, idle or not (clients and servers alike).
+pub const KEEPALIVE_INTERVAL: Duration = Duration::from_secs(20);
+/// How long a ping may go unanswered before the connection is dropped.
+pub const KEEPALIVE_TIMEOUT: Duration = Duration::from_secs(20);
+/// TCP keepalive on every connection.
+pub const TCP_KEEPALIVE: Duration = Duration::from_secs(60);
+/// How long a client waits for a connection to open.
+pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// Why a client could not be set up or reach its server.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -61,10 +78,16 @@ pub fn endpoint_for(
         Some(_) if !addr.contains("://") => format!("https://{addr}"),
         _ => uri(addr),
     };
-    let ep = tonic::transport::Endpoint::from_shared(uri).map_err(|e| ClientError::Address {
-        addr: addr.into(),
-        message: e.to_string(),
-    })?;
+    let ep = tonic::transport::Endpoint::from_shared(uri)
+        .map_err(|e| ClientError::Address {
+            addr: addr.into(),
+            message: e.to_string(),
+        })?
+        .http2_keep_alive_interval(KEEPALIVE_INTERVAL)
+        .keep_alive_timeout(KEEPALIVE_TIMEOUT)
+        .keep_alive_while_idle(true)
+        .tcp_keepalive(Some(TCP_KEEPALIVE))
+        .connect_timeout(CONNECT_TIMEOUT);
     match tls {
         None => Ok(ep),
         Some(t) => {
