@@ -523,3 +523,69 @@ fn a_scratch_folder_is_removed_after_a_passing_test_and_kept_after_a_failing_one
     assert!(kept.exists(), "{} was removed", kept.display());
     std::fs::remove_dir_all(*kept).unwrap();
 }
+
+#[test]
+fn a_flooding_actor_does_not_hold_back_another_actors_acknowledgements() {
+    let dir = common::Scratch::new("learner-fair");
+    // Every 1000-transition batch earns 50 updates and at most 20 may be owed: the writer takes
+    // a flood batch only as fast as the trainer does its updates, so the flood waits in the
+    // learner, as a deep window does.
+    std::fs::write(
+        dir.join("agent.json"),
+        r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
+            "train": {"envs": 2, "warmup": 64, "update_ratio": 0.05, "max_owed_updates": 20,
+                      "buffer_size": 200000, "torch_threads": 1, "tfm_threads": 1}}"#,
+    )
+    .unwrap();
+    let mut l = Learner::start(&dir, false, &[]);
+    let latencies = rt().block_on(async {
+        // One actor with a deep window: four streams, each sending all its batches at once.
+        let mut floods = Vec::new();
+        for s in 0..4u64 {
+            let batches: Vec<_> = (0..25)
+                .map(|i| batch("flood", s * 1000 + i, 1000))
+                .collect();
+            let mut c = client(&l.addr).await;
+            floods.push(tokio::spawn(async move { push(&mut c, batches).await }));
+        }
+        // The other actor: one small batch at a time, each sent when the last was acknowledged.
+        tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+        let mut c = client(&l.addr).await;
+        let (tx, rx) = tokio::sync::mpsc::channel(1);
+        let mut acks = c
+            .push_transitions(tokio_stream::wrappers::ReceiverStream::new(rx))
+            .await
+            .unwrap()
+            .into_inner();
+        let mut latencies = Vec::new();
+        for seq in 0..10 {
+            let sent = std::time::Instant::now();
+            tx.send(batch("light", seq, 8)).await.unwrap();
+            let a = acks.message().await.unwrap().expect("an acknowledgement");
+            assert_eq!(a.sequence, seq);
+            latencies.push(sent.elapsed().as_secs_f64());
+        }
+        let mut status = c_status(&l.addr).await;
+        let s = status
+            .status(pb::StatusRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        eprintln!(
+            "the light actor's acknowledgements: {latencies:.3?} s; the learner has {} of the \
+             flood's 100 000 transitions",
+            s.transitions_received - 80
+        );
+        for f in floods {
+            f.abort();
+        }
+        latencies
+    });
+    assert!(l.alive());
+    let worst = latencies.iter().copied().fold(0.0, f64::max);
+    // Served in turn: a light batch waits for about one flood batch's updates, not the flood's.
+    assert!(
+        worst < 3.0,
+        "the light actor waited {worst:.2} s for an acknowledgement behind the flood"
+    );
+}

@@ -147,10 +147,63 @@ impl LearnerState {
     }
 }
 
-/// One batch waiting for the log.
+/// One batch waiting for the log, holding its share of [`WRITER_QUEUE_BYTES`] until it is
+/// logged.
 struct Incoming {
     batch: pb::TransitionBatch,
     ack: tokio::sync::oneshot::Sender<Result<pb::PushAck, Status>>,
+    room: tokio::sync::OwnedSemaphorePermit,
+}
+
+/// Bytes of batches that may wait for the log, all streams together: a handler takes its
+/// batch's size from this budget before it hands the batch on (waiting, first come first served,
+/// while it is spent), and the writer gives it back once the batch is logged. With the HTTP/2
+/// flow control beneath, what clients send beyond it waits in their own memory, not here.
+pub const WRITER_QUEUE_BYTES: usize = 256 << 20;
+
+/// Batches one push stream may have read and not yet acknowledged: the handler reads no more
+/// until the oldest is acknowledged.
+pub const MAX_UNACKED_PER_STREAM: usize = 64;
+
+/// Batches waiting for the log, one queue per actor, taken in turn (round robin), so an actor
+/// with many batches waiting does not hold back another's acknowledgements.
+#[derive(Debug, Default)]
+struct Waiting {
+    by_actor: HashMap<String, std::collections::VecDeque<Incoming>>,
+    /// Actors with batches waiting, in the order they are served.
+    turn: std::collections::VecDeque<String>,
+}
+
+impl Waiting {
+    fn push(&mut self, i: Incoming) {
+        let q = self.by_actor.entry(i.batch.actor_id.clone()).or_default();
+        if q.is_empty() {
+            self.turn.push_back(i.batch.actor_id.clone());
+        }
+        q.push_back(i);
+    }
+
+    /// The next actor's oldest batch.
+    fn pop(&mut self) -> Option<Incoming> {
+        let id = self.turn.pop_front()?;
+        let q = self.by_actor.get_mut(&id)?;
+        let i = q.pop_front();
+        if q.is_empty() {
+            self.by_actor.remove(&id);
+        } else {
+            self.turn.push_back(id);
+        }
+        i
+    }
+
+    fn is_empty(&self) -> bool {
+        self.turn.is_empty()
+    }
+
+    /// Everything, each actor's in order.
+    fn drain(&mut self) -> Vec<Incoming> {
+        std::iter::from_fn(|| self.pop()).collect()
+    }
 }
 
 /// A running learner: its threads and what the services need.
@@ -158,6 +211,8 @@ struct Incoming {
 pub struct LearnerProcess {
     shared: Arc<LearnerState>,
     writer_tx: Option<mpsc::Sender<Incoming>>,
+    /// The writer's budget of waiting bytes, shared by every service made.
+    queue_budget: Arc<tokio::sync::Semaphore>,
     threads: Vec<std::thread::JoinHandle<()>>,
     weights: WeightsRx,
     method: Method,
@@ -500,6 +555,7 @@ impl LearnerProcess {
         Ok(Self {
             shared,
             writer_tx: Some(writer_tx),
+            queue_budget: Arc::new(tokio::sync::Semaphore::new(WRITER_QUEUE_BYTES)),
             threads: vec![w, tr],
             weights: wrx,
             method,
@@ -578,6 +634,7 @@ impl LearnerProcess {
         LearnerService {
             shared: self.shared.clone(),
             writer: Arc::new(Mutex::new(self.writer_tx.clone())),
+            queue_budget: self.queue_budget.clone(),
             weights: self.weights.clone(),
             method: self.method,
             shape: ExperienceShape::of(self.method, &self.model.game),
@@ -594,43 +651,47 @@ fn writer_loop(
     shared: &LearnerState,
     limiter: &Mutex<RateLimiter>,
 ) {
+    let mut waiting = Waiting::default();
+    let stopping = || shared.stop.load(Ordering::SeqCst);
     loop {
         // Back-pressure: while the learner is far behind, do not take more.
-        while !lock_limiter(limiter).insert_allowed(0) && !shared.stop.load(Ordering::SeqCst) {
+        while !lock_limiter(limiter).insert_allowed(0) && !stopping() {
             std::thread::sleep(Duration::from_millis(5));
         }
-        if shared.stop.load(Ordering::SeqCst) {
+        rx.try_iter().for_each(|i| waiting.push(i));
+        if stopping() {
             // What is queued now is logged and acknowledged; then the writer ends.
-            let rest: Vec<Incoming> = rx.try_iter().collect();
+            let rest = waiting.drain();
             if !rest.is_empty() {
                 commit(&mut log, rest, &train, shared, limiter);
             }
             return;
         }
-        let Ok(first) = rx.recv_timeout(Duration::from_millis(100)) else {
-            if shared.stop.load(Ordering::SeqCst) {
-                // Drain what is queued, then end.
-                let rest: Vec<Incoming> = rx.try_iter().collect();
-                if rest.is_empty() {
+        if waiting.is_empty() {
+            match rx.recv_timeout(Duration::from_millis(100)) {
+                Ok(i) => waiting.push(i),
+                Err(mpsc::RecvTimeoutError::Timeout) => continue,
+                Err(mpsc::RecvTimeoutError::Disconnected) => {
+                    let rest = waiting.drain();
+                    if !rest.is_empty() {
+                        commit(&mut log, rest, &train, shared, limiter);
+                    }
                     return;
                 }
-                commit(&mut log, rest, &train, shared, limiter);
             }
+        }
+        let Some(first) = waiting.pop() else {
             continue;
         };
         let mut extra = u64::from(first.batch.count);
+        let mut bytes = first.batch.obs.len() * 2;
         let mut group = vec![first];
-        let mut bytes = 0usize;
-        // A group holds what waits, up to 32 MB and what the pace allows.
+        // A group holds what waits, each actor in turn, up to 32 MB and what the pace allows.
         while bytes < (32 << 20) && lock_limiter(limiter).insert_allowed(extra) {
-            match rx.try_recv() {
-                Ok(i) => {
-                    bytes += i.batch.obs.len() * 2;
-                    extra += u64::from(i.batch.count);
-                    group.push(i);
-                }
-                Err(_) => break,
-            }
+            let Some(i) = waiting.pop() else { break };
+            bytes += i.batch.obs.len() * 2;
+            extra += u64::from(i.batch.count);
+            group.push(i);
         }
         commit(&mut log, group, &train, shared, limiter);
     }
@@ -643,8 +704,15 @@ fn commit(
     shared: &LearnerState,
     limiter: &Mutex<RateLimiter>,
 ) {
-    let (batches, acks): (Vec<pb::TransitionBatch>, Vec<_>) =
-        group.into_iter().map(|i| (i.batch, i.ack)).unzip();
+    // The batches' room in the writer's budget is given back once they are logged.
+    let mut rooms = Vec::with_capacity(group.len());
+    let (batches, acks): (Vec<pb::TransitionBatch>, Vec<_>) = group
+        .into_iter()
+        .map(|i| {
+            rooms.push(i.room);
+            (i.batch, i.ack)
+        })
+        .unzip();
     match log.append(&batches) {
         Ok(results) => {
             for ((ack_tx, res), batch) in acks.into_iter().zip(results).zip(batches) {
@@ -794,6 +862,8 @@ impl Drop for ActorGuard {
 pub struct LearnerService {
     shared: Arc<LearnerState>,
     writer: Arc<Mutex<Option<mpsc::Sender<Incoming>>>>,
+    /// The writer's budget of waiting bytes ([`WRITER_QUEUE_BYTES`]).
+    queue_budget: Arc<tokio::sync::Semaphore>,
     weights: WeightsRx,
     method: Method,
     shape: ExperienceShape,
@@ -823,7 +893,8 @@ impl pb::learner_server::Learner for LearnerService {
         let (out_tx, out_rx) = tokio::sync::mpsc::channel::<Result<pb::PushAck, Status>>(256);
         let (pend_tx, mut pend_rx) = tokio::sync::mpsc::channel::<
             tokio::sync::oneshot::Receiver<Result<pb::PushAck, Status>>,
-        >(1024);
+        >(MAX_UNACKED_PER_STREAM);
+        let budget = self.queue_budget.clone();
         let (shared, method, shape, bounds) =
             (self.shared.clone(), self.method, self.shape, self.bounds);
         // Acknowledgements in the order the batches came.
@@ -869,10 +940,21 @@ impl pb::learner_server::Learner for LearnerService {
                 if guard.as_ref().is_none_or(|g| g.id != batch.actor_id) {
                     guard = Some(ActorGuard::new(shared.clone(), batch.actor_id.clone()));
                 }
+                // Room in the writer's budget first (a batch larger than the whole budget takes
+                // all of it).
+                let size = prost::Message::encoded_len(&batch).clamp(1, WRITER_QUEUE_BYTES) as u32;
+                let room = tokio::select! {
+                    r = budget.clone().acquire_many_owned(size) => r,
+                    _ = closing.wait_for(|c| *c) => return,
+                };
+                let Ok(room) = room else { return };
                 let (ack_tx, ack_rx) = tokio::sync::oneshot::channel();
-                if writer.send(Incoming { batch, ack: ack_tx }).is_err()
-                    || pend_tx.send(ack_rx).await.is_err()
-                {
+                let incoming = Incoming {
+                    batch,
+                    ack: ack_tx,
+                    room,
+                };
+                if writer.send(incoming).is_err() || pend_tx.send(ack_rx).await.is_err() {
                     let _ = out_tx
                         .send(Err(Status::unavailable("the learner is stopping")))
                         .await;
