@@ -6,6 +6,7 @@
 //! Output formats are documented in `docs/cli.md`.
 
 pub mod charts;
+pub mod commands;
 pub mod dashboard;
 pub mod draw;
 pub mod fields_eval;
@@ -13,8 +14,10 @@ pub mod figures;
 pub mod learn;
 pub mod process;
 pub mod report;
+pub mod role;
 pub mod service;
 pub mod supervisor;
+pub mod token;
 
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
@@ -98,6 +101,16 @@ impl EnvChoice {
         s.parse::<EnvKind>()
             .map(Self::One)
             .map_err(|e| format!("{e} (or mixed, with --fields)"))
+    }
+}
+
+/// The name [`EnvChoice::parse`] reads.
+impl std::fmt::Display for EnvChoice {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::One(k) => k.fmt(f),
+            Self::Mixed => f.write_str("mixed"),
+        }
     }
 }
 
@@ -537,7 +550,7 @@ pub fn run_main_job(
             }
             Some(sv) => {
                 // The same run through the service: the learner and actors as processes.
-                supervisor::up(&supervisor::UpArgs {
+                supervisor::up(&supervisor::UpOptions {
                     run: learn::TrainArgs {
                         progress: false,
                         ..args

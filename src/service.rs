@@ -19,18 +19,10 @@ use hexgait_proto::client::{endpoint_for, ClientTls, TokenHeader};
 use hexgait_proto::v1 as pb;
 use hexgait_proto::wire::MAX_MESSAGE_BYTES;
 
+use crate::token::strong_token;
 use crate::{field, FieldSpec};
 
 pub use crate::process::{runtime, stop_signal, watch_parent, PARENT_ENV};
-
-/// Refuses a token too weak to guard a server (`hexgait_learner::server::weak_token`: shorter
-/// than 16 characters, or a template's placeholder) before anything starts or is written.
-pub fn strong_token(token: Option<&str>) -> Result<()> {
-    if let Some(why) = token.and_then(hexgait_learner::server::weak_token) {
-        bail!("the token is refused: {why}; make one with `openssl rand -hex 32`");
-    }
-    Ok(())
-}
 
 /// `hexgait serve`: the checkpoint's policy behind the `Planner` service until Ctrl-C or SIGTERM.
 /// Prints `listening on ADDR` (the real port when `listen` has port 0) once it accepts calls.
@@ -322,9 +314,9 @@ fn reply_json(r: &pb::PlanReply) -> serde_json::Value {
     })
 }
 
-/// Options of `hexgait learner`.
+/// The learner role as `hexgait learner` resolved its flags ([`crate::commands::learner::LearnerArgs`]).
 #[derive(Debug, Clone)]
-pub struct LearnerArgs {
+pub struct LearnerRole {
     /// The run (method, field, seed, folder, resume, agent config) as `hexgait train` takes it.
     pub run: crate::learn::TrainArgs,
     /// Address to listen on.
@@ -343,7 +335,7 @@ pub struct LearnerArgs {
 
 /// `hexgait learner`: the learner role until Ctrl-C, SIGTERM, or its budget; a checkpoint at the
 /// end. Prints `listening on ADDR` once it accepts calls, and a status line every 10 s on stderr.
-pub fn learner(model: &ModelConfig, a: &LearnerArgs) -> Result<()> {
+pub fn learner(model: &ModelConfig, a: &LearnerRole) -> Result<()> {
     use hexgait_learner::learner::{LearnerOptions, LearnerProcess, Start};
     strong_token(a.token.as_deref())?;
     let r = &a.run;
@@ -468,7 +460,7 @@ pub fn actor(opts: hexgait_actor::ActorOptions, spawn_workers: bool) -> Result<(
     use std::sync::atomic::AtomicBool;
     let mut workers = match (&opts.tfm_workers, spawn_workers) {
         (Some(p), true) => {
-            crate::supervisor::worker_roles(&p.group, p.workers, p.ipc_root.as_deref(), None)
+            crate::role::worker_roles(&p.group, p.workers, p.ipc_root.as_deref(), None)
         }
         (None, true) => bail!("--spawn-tfm-workers needs --tfm-workers N (N > 0)"),
         (_, false) => Vec::new(),

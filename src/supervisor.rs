@@ -1,19 +1,23 @@
 //! `hexgait up`'s supervisor: the learner, the actors and the TFM workers as processes of this
-//! binary on one machine, one progress line, a role that dies started again. Its `Role` also
-//! runs the TFM workers an actor starts itself (`hexgait actor --spawn-tfm-workers`).
+//! binary on one machine ([`crate::role`]), one progress line, a role that dies started again.
 
 use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
 use hexgait_proto::v1 as pb;
 
-use crate::process::{runtime, stop_signal, PARENT_ENV};
+use crate::commands::actor::{ActorArgs, DEFAULT_MAX_UNACKED};
+use crate::commands::args::RunFlags;
+use crate::commands::learner::{LearnerArgs, DEFAULT_PUBLISH_EVERY};
+use crate::process::{runtime, stop_signal};
+use crate::role::{worker_roles, worker_stats_file, Role};
 
-/// Options of `hexgait up`.
+/// What `hexgait up` runs, as its flags ([`crate::commands::up::UpArgs`]) or `hexgait run
+/// --actors` resolved them.
 #[derive(Debug, Clone)]
-pub struct UpArgs {
+pub struct UpOptions {
     /// The run as `hexgait train` takes it (method, field, seeds, folder, resume, agent config).
     pub run: crate::learn::TrainArgs,
     /// The `--config` file, passed on to the roles.
@@ -34,137 +38,8 @@ pub struct UpArgs {
     pub token: Option<String>,
 }
 
-/// One role process of `hexgait up`.
-pub(crate) struct Role {
-    pub(crate) name: String,
-    args: Vec<String>,
-    child: Option<std::process::Child>,
-    restarts: u32,
-}
-
-impl Role {
-    pub(crate) fn spawn(&mut self, token: Option<&str>) -> Result<()> {
-        use std::os::unix::process::CommandExt;
-        let exe = std::env::current_exe().context("finding the hexgait binary")?;
-        let mut cmd = std::process::Command::new(exe);
-        cmd.args(&self.args)
-            .stdin(std::process::Stdio::null())
-            .stdout(std::process::Stdio::piped())
-            .stderr(std::process::Stdio::inherit())
-            // Its own process group: Ctrl-C reaches `up`, which stops the roles in order.
-            .process_group(0);
-        // If `up` dies without stopping its roles (SIGKILL), each stops as on SIGTERM
-        // ([`watch_parent`]).
-        cmd.env(PARENT_ENV, std::process::id().to_string());
-        match token {
-            Some(t) => cmd.env("HEXGAIT_TOKEN", t),
-            None => cmd.env_remove("HEXGAIT_TOKEN"),
-        };
-        self.child = Some(
-            cmd.spawn()
-                .with_context(|| format!("starting the {}", self.name))?,
-        );
-        Ok(())
-    }
-
-    fn alive(&mut self) -> bool {
-        self.child
-            .as_mut()
-            .is_some_and(|c| matches!(c.try_wait(), Ok(None)))
-    }
-
-    /// Starts a TFM worker role again when it died, up to [`WORKER_RESTARTS`] times; after
-    /// that it stays down (its actors go on with the other workers, or fail as unavailable).
-    /// `who` starts the log lines.
-    pub(crate) fn revive_worker(&mut self, who: &str) -> Result<()> {
-        if self.child.is_none() || self.alive() {
-            return Ok(());
-        }
-        if self.restarts >= WORKER_RESTARTS {
-            crate::errln!(
-                "{who}: {} died {WORKER_RESTARTS} times; not starting it again",
-                self.name
-            );
-            self.child = None;
-            return Ok(());
-        }
-        self.restarts += 1;
-        crate::errln!("{who}: {} died; restarting it", self.name);
-        self.spawn(None)
-    }
-
-    /// Sends SIGTERM.
-    fn signal_term(&mut self) {
-        if let Some(c) = self.child.as_mut() {
-            let _ = std::process::Command::new("kill")
-                .args(["-TERM", &c.id().to_string()])
-                .status();
-        }
-    }
-
-    /// SIGTERM, then wait up to `grace` (SIGKILL after).
-    pub(crate) fn stop(&mut self, grace: std::time::Duration) {
-        let Some(c) = self.child.as_mut() else {
-            return;
-        };
-        let _ = std::process::Command::new("kill")
-            .args(["-TERM", &c.id().to_string()])
-            .status();
-        let t0 = std::time::Instant::now();
-        while matches!(c.try_wait(), Ok(None)) && t0.elapsed() < grace {
-            std::thread::sleep(std::time::Duration::from_millis(50));
-        }
-        let _ = c.kill();
-        let _ = c.wait();
-    }
-}
-
-/// Restarts of one TFM worker before `up` or an actor leaves it down.
-const WORKER_RESTARTS: u32 = 10;
-
-/// Where TFM worker `i` writes its counters (`--stats`) under `dir`.
-fn worker_stats_file(dir: &Path, i: u32) -> PathBuf {
-    dir.join(format!("worker-{i}.json"))
-}
-
-/// TFM workers `0..n` of `group` as roles (`hexgait tfm-worker`), in the iceoryx2 folder
-/// `ipc_root`, each writing its counters to `stats_dir/worker-K.json` when given.
-pub(crate) fn worker_roles(
-    group: &str,
-    n: u32,
-    ipc_root: Option<&Path>,
-    stats_dir: Option<&Path>,
-) -> Vec<Role> {
-    (0..n)
-        .map(|i| {
-            let mut args: Vec<String> = vec![
-                "tfm-worker".into(),
-                "--group".into(),
-                group.into(),
-                "--id".into(),
-                i.to_string(),
-            ];
-            if let Some(d) = stats_dir {
-                args.extend([
-                    "--stats".into(),
-                    worker_stats_file(d, i).display().to_string(),
-                ]);
-            }
-            if let Some(r) = ipc_root {
-                args.extend(["--ipc-root".into(), r.display().to_string()]);
-            }
-            Role {
-                name: format!("tfm-worker-{i}"),
-                args,
-                child: None,
-                restarts: 0,
-            }
-        })
-        .collect()
-}
-
 /// Reads the learner's first line (`listening on ADDR`) and returns the address.
-fn learner_address(role: &mut Role) -> Result<String> {
+fn learner_address(role: &mut Role) -> Result<SocketAddr> {
     use std::io::BufRead;
     let out = role
         .child
@@ -183,8 +58,7 @@ fn learner_address(role: &mut Role) -> Result<String> {
         }
     });
     line.split_whitespace()
-        .find(|w| w.parse::<SocketAddr>().is_ok())
-        .map(str::to_string)
+        .find_map(|w| w.parse::<SocketAddr>().ok())
         .with_context(|| format!("the learner did not start: {line:?}"))
 }
 
@@ -192,66 +66,31 @@ fn learner_address(role: &mut Role) -> Result<String> {
 /// one progress line, a role that dies started again (the learner with `--resume`), Ctrl-C or
 /// SIGTERM (or the budget) stops the actors first (they deliver what they hold), then the learner
 /// (it writes its checkpoint).
-pub fn up(a: &UpArgs) -> Result<()> {
+pub fn up(a: &UpOptions) -> Result<()> {
     let r = &a.run;
-    crate::service::strong_token(a.token.as_deref())?;
+    crate::token::strong_token(a.token.as_deref())?;
     // Bound before any role starts: an address in use stops nothing half-started.
     let (live, _dashboard) = crate::dashboard::start_live(r.dashboard, &r.out, a.token.clone())?;
-    let f = &r.field;
-    let mut base = vec![
-        "learner".to_string(),
-        "--method".into(),
-        r.method.name().into(),
-        "--env".into(),
-        if f.mixed {
-            "mixed".to_string()
-        } else {
-            f.env.to_string()
-        },
-        "--piles".into(),
-        f.piles.to_string(),
-        "--seed".into(),
-        r.seed.to_string(),
-        "--field-seed".into(),
-        f.seed.to_string(),
-        "--out".into(),
-        r.out.display().to_string(),
-    ];
-    if let Some(t) = &f.file {
-        base.extend(["--terrain".into(), t.display().to_string()]);
-    }
-    if f.family().is_some() {
-        base.extend(["--fields".into(), f.fields.to_string()]);
-    }
-    if let Some(c) = &a.config {
-        base.extend(["--config".into(), c.display().to_string()]);
-    }
-    if let Some(o) = r.given.obs {
-        base.extend(["--obs".into(), o.name().into()]);
-    }
-    if let Some(f) = r.given.foothold {
-        base.extend(["--foothold".into(), f.name().into()]);
-    }
-    let mut first = base.clone();
-    first.extend(["--listen".into(), a.listen.to_string()]);
-    if r.resume {
-        first.push("--resume".into());
-    } else if let Some(p) = &r.agent {
-        first.extend(["--agent-config".into(), p.display().to_string()]);
-    }
-    let mut learner = Role {
-        name: "learner".into(),
-        args: first,
-        child: None,
-        restarts: 0,
+    let config = a.config.as_deref();
+    let learner_flags = |listen: SocketAddr, flags: RunFlags| LearnerArgs {
+        flags,
+        listen,
+        token: None, // in the environment
+        max_updates: None,
+        minutes: None,
+        publish_every: DEFAULT_PUBLISH_EVERY,
+        tls_cert: None,
+        tls_key: None,
     };
+    let mut learner = Role::new(
+        "learner".into(),
+        &learner_flags(a.listen, RunFlags::of_run(r)),
+        config,
+    );
     learner.spawn(a.token.as_deref())?;
     let addr = learner_address(&mut learner)?;
     // A restarted learner resumes its run on the same address.
-    learner.args = base;
-    learner
-        .args
-        .extend(["--listen".into(), addr.clone(), "--resume".into()]);
+    learner.set_flags(&learner_flags(addr, RunFlags::of_run(r).resumed()), config);
     // This run's own worker group: two `up`s on one machine do not share workers.
     let group = format!("up-{}", std::process::id());
     // Each worker's counters, for the live view.
@@ -265,32 +104,28 @@ pub fn up(a: &UpArgs) -> Result<()> {
         w.spawn(None)?;
     }
     let mut actors: Vec<Role> = (0..a.actors)
-        .map(|i| Role {
-            name: format!("actor-{i}"),
-            args: vec![
-                "actor".into(),
-                "--learner".into(),
-                addr.clone(),
-                "--id".into(),
-                format!("actor-{i}"),
-                "--spool".into(),
-                r.out.join("spool").display().to_string(),
-                "--envs".into(),
-                a.envs.to_string(),
-                "--batch".into(),
-                a.batch.to_string(),
-                "--tfm-threads".into(),
-                a.tfm_threads.to_string(),
-                "--tfm-workers".into(),
-                a.tfm_workers.to_string(),
-                "--tfm-group".into(),
-                group.clone(),
+        .map(|i| {
+            let id = format!("actor-{i}");
+            let flags = ActorArgs {
+                learner: addr.to_string(),
+                id: id.clone(),
+                envs: a.envs,
+                batch: a.batch,
+                max_unacked: DEFAULT_MAX_UNACKED,
+                spool: r.out.join("spool"),
+                tfm_threads: a.tfm_threads,
+                tfm_workers: a.tfm_workers,
+                tfm_group: group.clone(),
+                ipc_root: None,
+                spawn_tfm_workers: false,
+                max_transitions: None,
                 // Actor 0 plays the single-process trainer's streams, the others their own.
-                "--stream-salt".into(),
-                i.to_string(),
-            ],
-            child: None,
-            restarts: 0,
+                stream_salt: Some(i as u64),
+                token: None, // in the environment
+                tls_ca: None,
+                tls_domain: None,
+            };
+            Role::new(id, &flags, None)
         })
         .collect();
     for act in &mut actors {
@@ -322,7 +157,7 @@ pub fn up(a: &UpArgs) -> Result<()> {
         if stop.load(std::sync::atomic::Ordering::SeqCst) {
             break;
         }
-        let s = rt.block_on(learner_status(&addr, a.token.as_deref()));
+        let s = rt.block_on(learner_status(addr, a.token.as_deref()));
         let alive = actors
             .iter_mut()
             .map(|x| usize::from(x.alive()))
@@ -429,17 +264,17 @@ pub fn up(a: &UpArgs) -> Result<()> {
     }
     crate::errln!("hexgait up: stopping the learner");
     learner.stop(std::time::Duration::from_secs(60));
-    if let Some(s) = rt.block_on(learner_status(&addr, a.token.as_deref())) {
+    if let Some(s) = rt.block_on(learner_status(addr, a.token.as_deref())) {
         crate::errln!("hexgait up: learner still answers after stop: {s:?}");
     }
     crate::errln!("hexgait up: done; checkpoint in {}", r.out.display());
     result
 }
 
-async fn learner_status(addr: &str, token: Option<&str>) -> Option<pb::StatusReply> {
+async fn learner_status(addr: SocketAddr, token: Option<&str>) -> Option<pb::StatusReply> {
     let never = std::sync::atomic::AtomicBool::new(true);
     let fut = async {
-        let mut c = hexgait_actor::connect(addr, token, None, &never)
+        let mut c = hexgait_actor::connect(&addr.to_string(), token, None, &never)
             .await
             .ok()?;
         c.status(pb::StatusRequest {})

@@ -1,69 +1,74 @@
 //! `hexgait actor`: the actor role.
 
+use std::ffi::OsString;
 use std::path::PathBuf;
 
+use crate::positive;
 use anyhow::Result;
 use clap::Args;
-use hexgait::positive;
 
 use super::args::tfm_worker_count;
+use super::argv::{Argv, RoleArgs, ToArgv};
+
+/// Batches that may wait for acknowledgement, unless `--max-unacked` says.
+pub const DEFAULT_MAX_UNACKED: usize = 8;
 
 /// The actor role: plays the learner's run (many games, the newest policy) and streams the
 /// transitions to it; unacknowledged batches wait in a spool and are resent after a restart.
-#[derive(Args)]
+#[derive(Args, Clone, Debug, PartialEq)]
 pub struct ActorArgs {
     /// The learner's address, HOST:PORT.
     #[arg(long, default_value = "127.0.0.1:50051")]
-    learner: String,
+    pub learner: String,
     /// This actor's id: stable across restarts (it names the spool and the sequence stream).
     #[arg(long)]
-    id: String,
+    pub id: String,
     /// Games stepped together.
     #[arg(long, default_value_t = 16)]
-    envs: usize,
+    pub envs: usize,
     /// Transitions per batch sent.
     #[arg(long, default_value_t = 256)]
-    batch: usize,
+    pub batch: usize,
     /// Batches that may wait for acknowledgement before the rollout waits (small keeps the
     /// actor's data fresh when the learner paces it).
-    #[arg(long, default_value_t = 8)]
-    max_unacked: usize,
+    #[arg(long, default_value_t = DEFAULT_MAX_UNACKED)]
+    pub max_unacked: usize,
     /// Spool folder (unacknowledged batches, per actor id).
     #[arg(long, default_value = "spool")]
-    spool: PathBuf,
+    pub spool: PathBuf,
     /// Solver threads of the feasibility model (with --tfm-workers 0).
     #[arg(long, default_value_t = 2)]
-    tfm_threads: usize,
+    pub tfm_threads: usize,
     /// Use TFM workers `0..N` of --tfm-group on this machine (`hexgait tfm-worker`, over
     /// iceoryx2 shared memory) instead of solver threads; 0: threads.
     #[arg(long, default_value_t = 0)]
-    tfm_workers: u32,
+    pub tfm_workers: u32,
     /// The TFM workers' group (their `--group`).
     #[arg(long, default_value = "default")]
-    tfm_group: String,
+    pub tfm_group: String,
     /// The TFM workers' iceoryx2 folder (their `--ipc-root`; default: iceoryx2's own).
     #[arg(long, value_name = "DIR", env = "HEXGAIT_IPC_ROOT")]
-    ipc_root: Option<PathBuf>,
+    pub ipc_root: Option<PathBuf>,
     /// Start the --tfm-workers workers as this actor's own child processes (restarted when
     /// one dies, stopped with the actor): one container then holds an actor and its workers.
     #[arg(long)]
-    spawn_tfm_workers: bool,
+    pub spawn_tfm_workers: bool,
     /// Stop after this many transitions.
     #[arg(long)]
-    max_transitions: Option<u64>,
+    pub max_transitions: Option<u64>,
     /// Mixed into the run seed for this actor's random streams (default: a hash of --id);
     /// 0 plays the single-process trainer's streams (`hexgait up` gives actor i salt i).
     #[arg(long)]
-    stream_salt: Option<u64>,
+    pub stream_salt: Option<u64>,
     /// Bearer token the learner requires (or set HEXGAIT_TOKEN).
     #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
-    token: Option<String>,
+    pub token: Option<String>,
     /// The CA certificate (PEM) to check a TLS server with; the address then uses TLS.
     #[arg(long, value_name = "FILE")]
-    tls_ca: Option<PathBuf>,
+    pub tls_ca: Option<PathBuf>,
     /// The name the server's certificate must carry (default: the address's host).
     #[arg(long)]
-    tls_domain: Option<String>,
+    pub tls_domain: Option<String>,
 }
 
 impl ActorArgs {
@@ -99,7 +104,7 @@ impl ActorArgs {
         if id.is_empty() || id.len() > max_id {
             anyhow::bail!("--id must have 1 to {max_id} bytes");
         }
-        hexgait::service::actor(
+        crate::service::actor(
             hexgait_actor::ActorOptions {
                 learner,
                 id,
@@ -115,9 +120,96 @@ impl ActorArgs {
                 }),
                 max_transitions,
                 stream_salt,
-                tls: hexgait::service::client_tls(tls_ca.as_deref(), tls_domain)?,
+                tls: crate::service::client_tls(tls_ca.as_deref(), tls_domain)?,
             },
             spawn_tfm_workers,
         )
+    }
+}
+
+impl ToArgv for ActorArgs {
+    fn to_argv(&self) -> Vec<OsString> {
+        let Self {
+            learner,
+            id,
+            envs,
+            batch,
+            max_unacked,
+            spool,
+            tfm_threads,
+            tfm_workers,
+            tfm_group,
+            ipc_root,
+            spawn_tfm_workers,
+            max_transitions,
+            stream_salt,
+            token: _, // in the environment (HEXGAIT_TOKEN), never on a command line
+            tls_ca,
+            tls_domain,
+        } = self;
+        Argv::default()
+            .value("--learner", learner)
+            .value("--id", id)
+            .path("--spool", spool)
+            .value("--envs", envs)
+            .value("--batch", batch)
+            .value("--max-unacked", max_unacked)
+            .value("--tfm-threads", tfm_threads)
+            .value("--tfm-workers", tfm_workers)
+            .value("--tfm-group", tfm_group)
+            .opt_path("--ipc-root", ipc_root.as_deref())
+            .switch("--spawn-tfm-workers", *spawn_tfm_workers)
+            .opt("--max-transitions", *max_transitions)
+            .opt("--stream-salt", *stream_salt)
+            .opt_path("--tls-ca", tls_ca.as_deref())
+            .opt("--tls-domain", tls_domain.as_deref())
+            .finish()
+    }
+}
+
+impl RoleArgs for ActorArgs {
+    const SUBCOMMAND: &'static str = "actor";
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::commands::argv::{holds, parse_back};
+
+    #[test]
+    fn the_actor_reads_back_its_flags() {
+        let a = ActorArgs {
+            learner: "10.0.0.2:50051".into(),
+            id: "actor-3".into(),
+            envs: 4,
+            batch: 64,
+            max_unacked: 2,
+            spool: "run/spool".into(),
+            tfm_threads: 3,
+            tfm_workers: 2,
+            tfm_group: "up-12".into(),
+            ipc_root: Some("/tmp/ipc".into()),
+            spawn_tfm_workers: true,
+            max_transitions: Some(1000),
+            stream_salt: Some(0),
+            token: None,
+            tls_ca: Some("ca.pem".into()),
+            tls_domain: Some("learner.example".into()),
+        };
+        assert_eq!(parse_back::<ActorArgs>(&a.to_argv()), a);
+        let plain = ActorArgs {
+            spawn_tfm_workers: false,
+            max_transitions: None,
+            stream_salt: None,
+            tls_ca: None,
+            tls_domain: None,
+            ..a.clone()
+        };
+        assert_eq!(parse_back::<ActorArgs>(&plain.to_argv()), plain);
+        let secret = ActorArgs {
+            token: Some("a-token-of-sixteen-chars".into()),
+            ..a
+        };
+        assert!(!holds(&secret.to_argv(), "a-token-of-sixteen-chars"));
     }
 }

@@ -2,9 +2,9 @@
 
 use std::path::PathBuf;
 
+use crate::positive;
 use anyhow::Result;
 use clap::Args;
-use hexgait::positive;
 use hexgait_core::tfm::GaitMode;
 use hexgait_core::ModelConfig;
 
@@ -35,8 +35,8 @@ impl AstarArgs {
             pairs, pair_seed, ..
         } = self.pairs;
         positive("pairs", pairs)?;
-        let t = hexgait::field(cfg, &self.field.one_field()?)?;
-        let r = hexgait::run_astar(cfg, &t, self.gait, pairs, pair_seed, !self.json)?;
+        let t = crate::field(cfg, &self.field.one_field()?)?;
+        let r = crate::run_astar(cfg, &t, self.gait, pairs, pair_seed, !self.json)?;
         if let Some(p) = self.svg {
             let robot = hexgait_core::robot::Robot::new(cfg.robot.clone())?;
             if r.draw_first_plan(&t, &robot, cfg.game.target_radius, &p)?

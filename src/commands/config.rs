@@ -11,7 +11,7 @@ pub struct ConfigArgs {}
 impl ConfigArgs {
     /// Prints `cfg` and the derived robot quantities.
     pub fn run(self, cfg: &ModelConfig) -> Result<()> {
-        println!("{}", hexgait::config_json(cfg)?);
+        println!("{}", crate::config_json(cfg)?);
         Ok(())
     }
 }

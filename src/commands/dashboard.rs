@@ -12,7 +12,7 @@ pub struct DashboardArgs {
     #[arg(long, value_name = "DIR")]
     runs: PathBuf,
     /// PORT on 127.0.0.1, or HOST:PORT.
-    #[arg(long, default_value = "6006", value_parser = hexgait::dashboard::parse_listen)]
+    #[arg(long, default_value = "6006", value_parser = crate::dashboard::parse_listen)]
     listen: std::net::SocketAddr,
     /// Require this token from the page (`?token=` in its address) and API clients.
     #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
@@ -22,6 +22,6 @@ pub struct DashboardArgs {
 impl DashboardArgs {
     /// Serves until Ctrl-C.
     pub fn run(self) -> Result<()> {
-        hexgait::dashboard::serve_folders(&self.runs, self.listen, self.token)
+        crate::dashboard::serve_folders(&self.runs, self.listen, self.token)
     }
 }

@@ -3,9 +3,9 @@
 
 use std::path::PathBuf;
 
+use crate::{positive, FieldSpec};
 use anyhow::{Context, Result};
 use clap::Args;
-use hexgait::{positive, FieldSpec};
 use hexgait_agents::rollout::EvalWeights;
 use hexgait_core::terrain::EnvKind;
 use hexgait_core::ModelConfig;
@@ -78,7 +78,7 @@ impl EvalArgs {
     /// Evaluates and prints the summary line (or JSON); with `--fields`, on many fields.
     pub fn run(self, cfg: &ModelConfig) -> Result<()> {
         positive("pairs", self.pairs.pairs)?;
-        hexgait::check_candidates(self.candidates, self.pairs.policy)?;
+        crate::check_candidates(self.candidates, self.pairs.policy)?;
         if let (Some(count), Some(first)) = (self.other.fields, self.other.field_seed) {
             return self.run_fields(count, first);
         }
@@ -116,11 +116,11 @@ impl EvalArgs {
                     other.seed.or(meta.field.seed).unwrap_or(1),
                 )
             };
-            Some(hexgait::field(cfg, &spec)?)
+            Some(crate::field(cfg, &spec)?)
         } else {
             None
         };
-        let mut r = hexgait::learn::eval_checkpoint(
+        let mut r = crate::learn::eval_checkpoint(
             &checkpoint,
             terrain,
             pairs,
@@ -130,7 +130,7 @@ impl EvalArgs {
             weights,
         )?;
         if let Some(p) = out {
-            hexgait::write_atomic(&p, serde_json::to_string(&r)?.as_bytes())?;
+            crate::write_atomic(&p, serde_json::to_string(&r)?.as_bytes())?;
         }
         if json {
             if !full {
@@ -138,7 +138,7 @@ impl EvalArgs {
             }
             println!("{}", serde_json::to_string(&r)?);
         } else {
-            println!("{}", hexgait::learn::eval_line(&r));
+            println!("{}", crate::learn::eval_line(&r));
         }
         Ok(())
     }
@@ -149,7 +149,7 @@ impl EvalArgs {
         let (env, piles) = match (other.env, other.piles) {
             (Some(e), Some(p)) => (e, p),
             (e, p) => {
-                let (te, tp) = hexgait::fields_eval::trained_kind(checkpoint)?;
+                let (te, tp) = crate::fields_eval::trained_kind(checkpoint)?;
                 (e.unwrap_or(te), p.unwrap_or(tp))
             }
         };
@@ -159,9 +159,9 @@ impl EvalArgs {
             first,
             positive("fields", count)?,
         );
-        let e = hexgait::fields_eval::eval_fields(
+        let e = crate::fields_eval::eval_fields(
             checkpoint,
-            &hexgait::fields_eval::FieldsEvalArgs {
+            &crate::fields_eval::FieldsEvalArgs {
                 family,
                 pairs: self.pairs.pairs,
                 pair_seed: self.pairs.pair_seed,
@@ -173,12 +173,12 @@ impl EvalArgs {
             },
         )?;
         if let Some(p) = &self.out {
-            hexgait::write_atomic(p, serde_json::to_string_pretty(&e)?.as_bytes())?;
+            crate::write_atomic(p, serde_json::to_string_pretty(&e)?.as_bytes())?;
         }
         if self.json {
             println!("{}", serde_json::to_string(&e)?);
         } else {
-            println!("{}", hexgait::fields_eval::fields_eval_line(&e));
+            println!("{}", crate::fields_eval::fields_eval_line(&e));
         }
         Ok(())
     }

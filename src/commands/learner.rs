@@ -1,5 +1,6 @@
 //! `hexgait learner`: the learner role.
 
+use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 
 use anyhow::Result;
@@ -7,58 +8,118 @@ use clap::Args;
 use hexgait_core::ModelConfig;
 
 use super::args::RunFlags;
+use super::argv::{Argv, RoleArgs, ToArgv};
+
+/// Updates between two published policy versions, unless `--publish-every` says.
+pub const DEFAULT_PUBLISH_EVERY: u64 = 25;
 
 /// The learner role: replay buffer with a durable log, updates, weight broadcast, Status and
 /// Plan over gRPC; actors (`hexgait actor`, or any client of proto/) push transitions to it.
-#[derive(Args)]
+#[derive(Args, Clone, Debug, PartialEq)]
 pub struct LearnerArgs {
+    /// The run.
     #[command(flatten)]
     pub flags: RunFlags,
     /// Address to listen on (port 0: a free port, printed on the first line).
     #[arg(long, default_value = "127.0.0.1:50051")]
-    listen: std::net::SocketAddr,
+    pub listen: std::net::SocketAddr,
     /// Require this bearer token from actors and clients (or set HEXGAIT_TOKEN).
     #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
-    token: Option<String>,
+    pub token: Option<String>,
     /// Stop after this many updates in total.
     #[arg(long)]
-    max_updates: Option<u64>,
+    pub max_updates: Option<u64>,
     /// Stop after this many minutes.
     #[arg(long)]
-    minutes: Option<f64>,
+    pub minutes: Option<f64>,
     /// Updates between two published policy versions.
-    #[arg(long, default_value_t = 25)]
-    publish_every: u64,
+    #[arg(long, default_value_t = DEFAULT_PUBLISH_EVERY)]
+    pub publish_every: u64,
     /// TLS certificate chain (PEM); with --tls-key the server speaks TLS.
     #[arg(long, value_name = "FILE")]
-    tls_cert: Option<PathBuf>,
+    pub tls_cert: Option<PathBuf>,
     /// TLS private key (PEM).
     #[arg(long, value_name = "FILE")]
-    tls_key: Option<PathBuf>,
+    pub tls_key: Option<PathBuf>,
 }
 
 impl LearnerArgs {
     /// Serves the learner with `cfg` (`config`: the `--config` file it came from, if any) until
     /// it is stopped or its budget is spent.
     pub fn run(self, cfg: &ModelConfig, config: Option<&Path>) -> Result<()> {
-        self.minutes.map(hexgait::positive_minutes).transpose()?;
+        self.minutes.map(crate::positive_minutes).transpose()?;
         let run = self
             .flags
             .train_args(config.is_some(), hexgait_agents::train::Budget::default())?;
-        hexgait::service::learner(
+        crate::service::learner(
             cfg,
-            &hexgait::service::LearnerArgs {
+            &crate::service::LearnerRole {
                 run,
                 listen: self.listen,
                 token: self.token,
                 max_updates: self.max_updates,
                 minutes: self.minutes,
                 publish_every: self.publish_every,
-                tls: hexgait::service::tls_identity(
+                tls: crate::service::tls_identity(
                     self.tls_cert.as_deref(),
                     self.tls_key.as_deref(),
                 )?,
             },
         )
+    }
+}
+
+impl ToArgv for LearnerArgs {
+    fn to_argv(&self) -> Vec<OsString> {
+        let Self {
+            flags,
+            listen,
+            token: _, // in the environment (HEXGAIT_TOKEN), never on a command line
+            max_updates,
+            minutes,
+            publish_every,
+            tls_cert,
+            tls_key,
+        } = self;
+        Argv::default()
+            .extend(flags)
+            .value("--listen", listen)
+            .opt("--max-updates", *max_updates)
+            .opt("--minutes", *minutes)
+            .value("--publish-every", publish_every)
+            .opt_path("--tls-cert", tls_cert.as_deref())
+            .opt_path("--tls-key", tls_key.as_deref())
+            .finish()
+    }
+}
+
+impl RoleArgs for LearnerArgs {
+    const SUBCOMMAND: &'static str = "learner";
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::commands::argv::{holds, parse_back};
+
+    #[test]
+    fn the_learner_reads_back_its_flags() {
+        let flags = parse_back::<RunFlags>(&["--out".into(), "run".into(), "--resume".into()]);
+        let a = LearnerArgs {
+            flags,
+            listen: "127.0.0.1:0".parse().unwrap(),
+            token: None,
+            max_updates: Some(7),
+            minutes: Some(0.25),
+            publish_every: 3,
+            tls_cert: Some("c.pem".into()),
+            tls_key: Some("k.pem".into()),
+        };
+        assert_eq!(parse_back::<LearnerArgs>(&a.to_argv()), a);
+        let secret = LearnerArgs {
+            token: Some("a-token-of-sixteen-chars".into()),
+            ..a
+        };
+        assert!(!holds(&secret.to_argv(), "a-token-of-sixteen-chars"));
     }
 }

@@ -17,10 +17,10 @@ pub struct PlanArgs {
     #[command(flatten)]
     field: FieldArgs,
     /// Start of the centre of mass, X,Y [m].
-    #[arg(long, value_parser = hexgait::service::parse_xy, allow_hyphen_values = true)]
+    #[arg(long, value_parser = crate::service::parse_xy, allow_hyphen_values = true)]
     start: (f64, f64),
     /// Target centre, X,Y [m].
-    #[arg(long, value_parser = hexgait::service::parse_xy, allow_hyphen_values = true)]
+    #[arg(long, value_parser = crate::service::parse_xy, allow_hyphen_values = true)]
     target: (f64, f64),
     /// Step limit (default: the server's model, 100).
     #[arg(long)]
@@ -61,9 +61,9 @@ pub struct PlanArgs {
 impl PlanArgs {
     /// Asks for the plan and prints (and draws) it; `cfg` makes the field for the drawing.
     pub fn run(self, cfg: &ModelConfig) -> Result<()> {
-        hexgait::service::plan(
+        crate::service::plan(
             cfg,
-            &hexgait::service::PlanArgs {
+            &crate::service::PlanArgs {
                 server: self.server,
                 field: self.field.one_field()?,
                 start: self.start,
@@ -76,7 +76,7 @@ impl PlanArgs {
                 token: self.token,
                 json: self.json,
                 svg: self.svg,
-                tls: hexgait::service::client_tls(self.tls_ca.as_deref(), self.tls_domain)?,
+                tls: crate::service::client_tls(self.tls_ca.as_deref(), self.tls_domain)?,
             },
         )
     }

@@ -40,7 +40,7 @@ impl ReportArgs {
         if !self.docs.is_empty() {
             return self.update_docs();
         }
-        let found = hexgait::report::collect_runs(&self.runs)?;
+        let found = crate::report::collect_runs(&self.runs)?;
         if found.is_empty() {
             anyhow::bail!("no run folders (with checkpoint.json) under the --runs given");
         }
@@ -50,7 +50,7 @@ impl ReportArgs {
             }
             None => String::new(),
         };
-        hexgait::report::write_report(&found, &self.astar, &self.out, &cmds)?;
+        crate::report::write_report(&found, &self.astar, &self.out, &cmds)?;
         println!("{} runs; report: {}", found.len(), self.out.display());
         Ok(())
     }
@@ -60,9 +60,9 @@ impl ReportArgs {
         let mut stale = Vec::new();
         for f in &self.docs {
             if self.check {
-                stale.extend(hexgait::figures::check(&self.root, f)?);
+                stale.extend(crate::figures::check(&self.root, f)?);
             } else {
-                let n = hexgait::figures::update(&self.root, f)?;
+                let n = crate::figures::update(&self.root, f)?;
                 println!("{}: {n} figure blocks from their JSON", f.display());
             }
         }

@@ -2,9 +2,9 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::positive;
 use anyhow::{Context, Result};
 use clap::Args;
-use hexgait::positive;
 use hexgait_agents::rollout::{EvalPolicy, EvalWeights};
 use hexgait_core::ModelConfig;
 
@@ -55,7 +55,7 @@ pub struct RunArgs {
     #[arg(long, value_name = "RULE", value_parser = hexgait_core::game::FootholdRule::parse)]
     foothold: Option<hexgait_core::game::FootholdRule>,
     /// Serve the live view of the training on PORT of 127.0.0.1 (or HOST:PORT).
-    #[arg(long, value_name = "PORT", value_parser = hexgait::dashboard::parse_listen)]
+    #[arg(long, value_name = "PORT", value_parser = crate::dashboard::parse_listen)]
     dashboard: Option<std::net::SocketAddr>,
     /// Also evaluate on this many held-out fields of the kind (the reporting set,
     /// docs/results/protocol.md), A*-Free and A*-Tripod on the same pairs, into
@@ -63,13 +63,13 @@ pub struct RunArgs {
     #[arg(long, default_value_t = 20)]
     eval_fields: usize,
     /// Seed of the first held-out field.
-    #[arg(long, default_value_t = hexgait::REPORT_FIELD_SEED)]
+    #[arg(long, default_value_t = crate::REPORT_FIELD_SEED)]
     eval_field_seed: u64,
     /// Pairs on each held-out field.
     #[arg(long, default_value_t = 100)]
     eval_pairs: usize,
     /// Seed of the held-out pairs.
-    #[arg(long, default_value_t = hexgait::REPORT_PAIR_SEED)]
+    #[arg(long, default_value_t = crate::REPORT_PAIR_SEED)]
     eval_pair_seed: u64,
     /// Table 1 on held-out fields: evaluate on this many fields (from --eval-field-seed,
     /// --eval-pairs pairs each) of each of the paper's nine environments (E1-E3 with 300,
@@ -102,16 +102,16 @@ impl RunArgs {
             (None, EvalPolicy::Stochastic) => 4,
             (None, EvalPolicy::Deterministic) => 1,
         };
-        hexgait::check_candidates(candidates, policy)?;
-        hexgait::positive_minutes(self.minutes)?;
+        crate::check_candidates(candidates, policy)?;
+        crate::positive_minutes(self.minutes)?;
         tfm_worker_count(self.tfm_workers)?;
-        let service = (self.actors > 0).then(|| hexgait::MainJobService {
+        let service = (self.actors > 0).then(|| crate::MainJobService {
             actors: self.actors,
             tfm_workers: self.tfm_workers,
             config: config.map(Path::to_path_buf),
         });
         let out = &self.out;
-        let reports = hexgait::run_main_job(
+        let reports = crate::run_main_job(
             cfg,
             &self.field.spec()?,
             self.field.run_seed(),
@@ -124,7 +124,7 @@ impl RunArgs {
             out,
             service.as_ref(),
             self.dashboard,
-            hexgait::HeldOut {
+            crate::HeldOut {
                 fields: self.eval_fields,
                 first_seed: self.eval_field_seed,
                 pairs: self.eval_pairs,

@@ -44,13 +44,13 @@ impl ServeArgs {
             .unwrap_or_else(hexgait_learner::planner::default_running_plans);
         let checkpoint = match self.checkpoint {
             Some(c) => c,
-            None => hexgait::default_policy_dir()?,
+            None => crate::default_policy_dir()?,
         };
-        hexgait::service::serve(
+        crate::service::serve(
             &checkpoint,
             self.listen,
             self.token,
-            hexgait::service::tls_identity(self.tls_cert.as_deref(), self.tls_key.as_deref())?,
+            crate::service::tls_identity(self.tls_cert.as_deref(), self.tls_key.as_deref())?,
             Some((running, self.max_waiting_plans)),
         )
     }

@@ -28,10 +28,10 @@ pub struct StatusArgs {
 impl StatusArgs {
     /// Prints the learner's Status.
     pub fn run(self) -> Result<()> {
-        hexgait::service::status(
+        crate::service::status(
             &self.server,
             self.token.as_deref(),
-            hexgait::service::client_tls(self.tls_ca.as_deref(), self.tls_domain)?.as_ref(),
+            crate::service::client_tls(self.tls_ca.as_deref(), self.tls_domain)?.as_ref(),
             self.json,
         )
     }
@@ -58,10 +58,10 @@ pub struct HealthArgs {
 impl HealthArgs {
     /// Asks once; an error (exit 1) unless the server is serving.
     pub fn run(self) -> Result<()> {
-        hexgait::service::health(
+        crate::service::health(
             &self.server,
             &self.service,
-            hexgait::service::client_tls(self.tls_ca.as_deref(), self.tls_domain)?.as_ref(),
+            crate::service::client_tls(self.tls_ca.as_deref(), self.tls_domain)?.as_ref(),
         )
     }
 }

@@ -24,9 +24,9 @@ pub struct TerrainArgs {
 impl TerrainArgs {
     /// Makes the field with `cfg` and prints (and draws) it.
     pub fn run(self, cfg: &ModelConfig) -> Result<()> {
-        let t = hexgait::field(cfg, &self.field.one_field()?)?;
+        let t = crate::field(cfg, &self.field.one_field()?)?;
         if let Some(p) = self.svg {
-            hexgait::draw::terrain_svg(&t, &p)?;
+            crate::draw::terrain_svg(&t, &p)?;
         }
         if self.json {
             println!("{}", serde_json::to_string(&t)?);

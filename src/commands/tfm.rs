@@ -51,15 +51,15 @@ impl TfmArgs {
                 gait,
                 policy_seed,
             } => {
-                let t = hexgait::field(cfg, &field.one_field()?)?;
+                let t = crate::field(cfg, &field.one_field()?)?;
                 let mut out = BufWriter::new(stdout.lock());
-                hexgait::tfm_sample(cfg, t, gait, count, policy_seed, &mut out)?;
+                crate::tfm_sample(cfg, t, gait, count, policy_seed, &mut out)?;
                 out.flush()?;
             }
             TfmCommand::Check { gait } => {
                 let stdin = std::io::stdin();
                 let mut out = BufWriter::new(stdout.lock());
-                let bad = hexgait::tfm_check(cfg, gait, &mut stdin.lock(), &mut out)?;
+                let bad = crate::tfm_check(cfg, gait, &mut stdin.lock(), &mut out)?;
                 out.flush()?;
                 if bad > 0 {
                     eprintln!(

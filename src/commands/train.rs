@@ -11,6 +11,7 @@ use super::args::{PairArgs, RunFlags};
 /// Train a learned method (Hybrid-MASAC by default) on one field, checkpoint, then evaluate.
 #[derive(Args)]
 pub struct TrainArgs {
+    /// The run.
     #[command(flatten)]
     pub flags: RunFlags,
     /// Wall-clock budget of this invocation [minutes].
@@ -38,12 +39,12 @@ impl TrainArgs {
             pair_seed,
             policy,
         } = self.pairs;
-        self.minutes.map(hexgait::positive_minutes).transpose()?;
+        self.minutes.map(crate::positive_minutes).transpose()?;
         let budget = hexgait_agents::train::Budget {
             seconds: self.minutes.map(|m| m * 60.0),
             episodes: self.episodes,
         };
-        let args = hexgait::learn::TrainArgs {
+        let args = crate::learn::TrainArgs {
             init: self.init,
             pairs: if self.no_eval { 0 } else { pairs },
             pair_seed,
@@ -51,8 +52,8 @@ impl TrainArgs {
             progress: true,
             ..self.flags.train_args(config.is_some(), budget)?
         };
-        if let Some(r) = hexgait::learn::train(cfg, &args)? {
-            println!("{}", hexgait::learn::eval_line(&r));
+        if let Some(r) = crate::learn::train(cfg, &args)? {
+            println!("{}", crate::learn::eval_line(&r));
         }
         Ok(())
     }

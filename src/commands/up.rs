@@ -2,9 +2,9 @@
 
 use std::path::Path;
 
+use crate::positive;
 use anyhow::Result;
 use clap::Args;
-use hexgait::positive;
 
 use super::args::{tfm_worker_count, RunFlags};
 
@@ -18,6 +18,7 @@ pub struct UpArgs {
     /// The learner's address (port 0: a free one).
     #[arg(long, default_value = "127.0.0.1:50051")]
     listen: std::net::SocketAddr,
+    /// The run.
     #[command(flatten)]
     pub flags: RunFlags,
     /// Wall-clock budget [minutes].
@@ -52,7 +53,7 @@ impl UpArgs {
         tfm_worker_count(self.tfm_workers)?;
         positive("envs", self.envs)?;
         positive("batch", self.batch)?;
-        self.minutes.map(hexgait::positive_minutes).transpose()?;
+        self.minutes.map(crate::positive_minutes).transpose()?;
         if self.minutes.is_none() && self.episodes.is_none() {
             anyhow::bail!("give a budget: --minutes and/or --episodes");
         }
@@ -61,7 +62,7 @@ impl UpArgs {
             episodes: self.episodes,
         };
         let run = self.flags.train_args(config.is_some(), budget)?;
-        hexgait::supervisor::up(&hexgait::supervisor::UpArgs {
+        crate::supervisor::up(&crate::supervisor::UpOptions {
             run,
             config: config.map(Path::to_path_buf),
             actors: self.actors,
