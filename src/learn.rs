@@ -20,7 +20,8 @@ use hexgait_core::terrain::{EnvKind, Terrain};
 use hexgait_core::tfm::{GaitMode, TRIPODS};
 use hexgait_core::ModelConfig;
 
-use crate::{field, write_atomic, FieldSpec};
+use crate::{field, FieldSpec};
+use hexgait_agents::train::write_atomic;
 
 /// Name of the evaluation file `hexgait train` writes into its folder.
 pub const EVAL_FILE: &str = "eval.json";

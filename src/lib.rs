@@ -25,6 +25,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
+use hexgait_agents::train::write_atomic;
 use hexgait_core::astar::{PairResult, Planner};
 use hexgait_core::config::Derived;
 use hexgait_core::game::{self, sample_start, EpisodeStart, Game, HybridAction, Phase};
@@ -763,7 +764,7 @@ fn held_out_first(report_md: &Path, fields_evals: &[PathBuf]) -> Result<()> {
     }
     let body = std::fs::read_to_string(report_md)
         .with_context(|| format!("reading {}", report_md.display()))?;
-    write_atomic(report_md, (head + &body).as_bytes())
+    Ok(write_atomic(report_md, (head + &body).as_bytes())?)
 }
 
 /// The main job's headline numbers, `DIR/metrics.json`: the run folder, Hybrid-MASAC's evaluation
@@ -795,28 +796,18 @@ fn write_metrics(
             .map(|p| report::read_json::<fields_eval::FieldsEval>(p))
             .collect::<Result<Vec<_>>>()?,
     });
-    write_atomic(
+    Ok(write_atomic(
         &out_dir.join("metrics.json"),
         serde_json::to_string_pretty(&metrics)?.as_bytes(),
-    )
+    )?)
 }
 
-/// Writes a file through a temporary file and a rename, so a reader never sees half of it
-/// ([`hexgait_agents::train::write_atomic`]).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    Ok(hexgait_agents::train::write_atomic(path, bytes)?)
-}
-
-/// Fails with a clear message unless `--candidates` is in `1..=MAX_CANDIDATES` and, above 1,
-/// goes with the stochastic policy.
+/// `--candidates` checked by the rule that owns it
+/// ([`hexgait_agents::rollout::check_candidates`]: `1..=MAX_CANDIDATES`, above 1 only with the
+/// stochastic policy); the error names the flags given.
 pub fn check_candidates(m: usize, policy: hexgait_agents::rollout::EvalPolicy) -> Result<usize> {
-    use hexgait_agents::rollout::{EvalPolicy, MAX_CANDIDATES};
-    if !(1..=MAX_CANDIDATES).contains(&m) {
-        bail!("--candidates must be 1 to {MAX_CANDIDATES}, got {m}");
-    }
-    if m > 1 && policy == EvalPolicy::Deterministic {
-        bail!("--candidates {m} needs --policy stochastic: the deterministic policy proposes the same step every time");
-    }
+    hexgait_agents::rollout::check_candidates(m, policy)
+        .with_context(|| format!("--candidates {m} with --policy {}", policy.name()))?;
     Ok(m)
 }
 

@@ -908,7 +908,7 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
             commands.trim_end()
         ));
     }
-    crate::write_atomic(out, s.as_bytes())
+    Ok(hexgait_agents::train::write_atomic(out, s.as_bytes())?)
 }
 
 #[cfg(test)]

@@ -478,17 +478,23 @@ fn train_eval_resume_and_report_work_end_to_end() {
     assert_eq!(timeless(&c), timeless(&stdout(&hexgait(&cand))));
     assert_eq!(timeless(&c)["candidates"], 4);
     for (flags, says) in [
-        (&["--candidates", "0"][..], "--candidates must be 1 to 64"),
-        (&["--candidates", "65"][..], "--candidates must be 1 to 64"),
+        (
+            &["--candidates", "0"][..],
+            ["--candidates 0", "must be 1 to 64"],
+        ),
+        (
+            &["--candidates", "65"][..],
+            ["--candidates 65", "must be 1 to 64"],
+        ),
         (
             &["--candidates", "4", "--policy", "deterministic"][..],
-            "needs --policy stochastic",
+            ["--policy deterministic", "need the stochastic policy"],
         ),
     ] {
         let o = hexgait(&[&eval[..], flags].concat());
         assert!(!o.status.success(), "{flags:?} was accepted");
         let e = String::from_utf8_lossy(&o.stderr);
-        assert!(e.contains(says), "{flags:?}: {e}");
+        assert!(says.iter().all(|s| e.contains(s)), "{flags:?}: {e}");
     }
     // Transfer to another field, written where the report finds it.
     let transfer = run.join("transfer-e1.json");

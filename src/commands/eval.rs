@@ -130,7 +130,7 @@ impl EvalArgs {
             weights,
         )?;
         if let Some(p) = out {
-            crate::write_atomic(&p, serde_json::to_string(&r)?.as_bytes())?;
+            hexgait_agents::train::write_atomic(&p, serde_json::to_string(&r)?.as_bytes())?;
         }
         if json {
             if !full {
@@ -173,7 +173,7 @@ impl EvalArgs {
             },
         )?;
         if let Some(p) = &self.out {
-            crate::write_atomic(p, serde_json::to_string_pretty(&e)?.as_bytes())?;
+            hexgait_agents::train::write_atomic(p, serde_json::to_string_pretty(&e)?.as_bytes())?;
         }
         if self.json {
             println!("{}", serde_json::to_string(&e)?);
