@@ -158,18 +158,9 @@ pub struct RunFlags {
     /// Learner and schedule parameters (JSON, any subset of `hexgait agent-config`).
     #[arg(long, value_name = "FILE")]
     pub agent_config: Option<PathBuf>,
-    /// What each leg agent observes: paper (eq. 12, the default), local (eq. 12 and the piles
-    /// nearest each foot, nearest first) or sectors (eq. 12 and the nearest pile in each
-    /// direction from each foot; docs/decisions.md). Sets `game.observation` of the model
-    /// configuration.
-    #[arg(long, value_name = "MODE", value_parser = hexgait_core::game::ObservationMode::parse)]
-    pub obs: Option<hexgait_core::game::ObservationMode>,
-    /// Which pile a swing foot lands on: nearest (the paper, the default: the pile nearest the
-    /// aimed point) or reachable (the nearest of `game.foothold_candidates` piles inside the
-    /// leg's workspace; beyond the paper, docs/decisions.md). Sets `game.foothold` of the model
-    /// configuration.
-    #[arg(long, value_name = "RULE", value_parser = hexgait_core::game::FootholdRule::parse)]
-    pub foothold: Option<hexgait_core::game::FootholdRule>,
+    /// `--obs` and `--foothold`.
+    #[command(flatten)]
+    pub game: GameOverrides,
     /// Serve the live view (web page: curves, counters, the newest evaluation plan) on PORT of
     /// 127.0.0.1, or on HOST:PORT; port 0 picks a free one. Off unless given.
     #[arg(long, value_name = "PORT", value_parser = crate::dashboard::parse_listen)]
@@ -196,8 +187,8 @@ impl RunFlags {
                 method: given_method,
                 field: self.field.given(),
                 model_config,
-                obs: self.obs,
-                foothold: self.foothold,
+                obs: self.game.obs,
+                foothold: self.game.foothold,
             },
             budget,
             out: self.out,
@@ -223,8 +214,10 @@ impl RunFlags {
             out: run.out.clone(),
             resume: run.resume,
             agent_config: if run.resume { None } else { run.agent.clone() },
-            obs: run.given.obs,
-            foothold: run.given.foothold,
+            game: GameOverrides {
+                obs: run.given.obs,
+                foothold: run.given.foothold,
+            },
             dashboard: None,
         }
     }
@@ -240,10 +233,7 @@ impl RunFlags {
 
     /// Its `--obs` and `--foothold`.
     pub fn game(&self) -> GameOverrides {
-        GameOverrides {
-            obs: self.obs,
-            foothold: self.foothold,
-        }
+        self.game
     }
 }
 
@@ -255,8 +245,7 @@ impl ToArgv for RunFlags {
             out,
             resume,
             agent_config,
-            obs,
-            foothold,
+            game,
             dashboard,
         } = self;
         Argv::default()
@@ -265,8 +254,7 @@ impl ToArgv for RunFlags {
             .path("--out", out)
             .switch("--resume", *resume)
             .opt_path("--agent-config", agent_config.as_deref())
-            .opt("--obs", obs.map(ObservationMode::name))
-            .opt("--foothold", foothold.map(FootholdRule::name))
+            .extend(game)
             .opt("--dashboard", *dashboard)
             .finish()
     }
@@ -274,12 +262,30 @@ impl ToArgv for RunFlags {
 
 /// The `--obs` and `--foothold` of train, learner, up and run: they set `game.observation` and
 /// `game.foothold` of the model configuration that the command then uses.
-#[derive(Clone, Copy, Default)]
+#[derive(Args, Clone, Copy, Default, Debug, PartialEq)]
 pub struct GameOverrides {
-    /// `--obs`.
+    /// What each leg agent observes: paper (eq. 12, the default), local (eq. 12 and the piles
+    /// nearest each foot, nearest first) or sectors (eq. 12 and the nearest pile in each
+    /// direction from each foot; docs/decisions.md). Sets `game.observation` of the model
+    /// configuration; a `hexgait run` folder then ends in `-local` or `-sectors`.
+    #[arg(long, value_name = "MODE", value_parser = ObservationMode::parse)]
     pub obs: Option<ObservationMode>,
-    /// `--foothold`.
+    /// Which pile a swing foot lands on: nearest (the paper, the default: the pile nearest the
+    /// aimed point) or reachable (the nearest of `game.foothold_candidates` piles inside the
+    /// leg's workspace; beyond the paper, docs/decisions.md). Sets `game.foothold` of the model
+    /// configuration; a `hexgait run` folder then ends in `-reachable`.
+    #[arg(long, value_name = "RULE", value_parser = FootholdRule::parse)]
     pub foothold: Option<FootholdRule>,
+}
+
+impl ToArgv for GameOverrides {
+    fn to_argv(&self) -> Vec<OsString> {
+        let Self { obs, foothold } = self;
+        Argv::default()
+            .opt("--obs", obs.map(ObservationMode::name))
+            .opt("--foothold", foothold.map(FootholdRule::name))
+            .finish()
+    }
 }
 
 impl GameOverrides {
@@ -366,8 +372,10 @@ mod tests {
             out: "runs/a b".into(),
             resume: true,
             agent_config: Some("agent.json".into()),
-            obs: Some(ObservationMode::Sectors),
-            foothold: Some(FootholdRule::Reachable),
+            game: GameOverrides {
+                obs: Some(ObservationMode::Sectors),
+                foothold: Some(FootholdRule::Reachable),
+            },
             dashboard: Some("127.0.0.1:8080".parse().unwrap()),
         };
         assert_eq!(parse_back::<RunFlags>(&r.to_argv()), r);
@@ -390,8 +398,10 @@ mod tests {
             out: "o".into(),
             resume: false,
             agent_config: Some("a.json".into()),
-            obs: Some(ObservationMode::Local),
-            foothold: None,
+            game: GameOverrides {
+                obs: Some(ObservationMode::Local),
+                foothold: None,
+            },
             dashboard: None,
         };
         let budget = hexgait_agents::train::Budget::default();

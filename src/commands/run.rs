@@ -44,16 +44,8 @@ pub struct RunArgs {
     /// Output folder for report.md, metrics.json, astar.json, the run folder and the pictures.
     #[arg(long, default_value = "out")]
     out: PathBuf,
-    /// What each leg agent observes: paper (eq. 12, the default), local (with the piles
-    /// nearest each foot) or sectors (the nearest pile per direction); such a run's folder
-    /// ends in `-local` or `-sectors`.
-    #[arg(long, value_name = "MODE", value_parser = hexgait_core::game::ObservationMode::parse)]
-    obs: Option<hexgait_core::game::ObservationMode>,
-    /// Which pile a swing foot lands on: nearest (the paper, the default) or reachable (the
-    /// nearest pile inside the leg's workspace, beyond the paper); a reachable run's folder
-    /// ends in `-reachable`.
-    #[arg(long, value_name = "RULE", value_parser = hexgait_core::game::FootholdRule::parse)]
-    foothold: Option<hexgait_core::game::FootholdRule>,
+    #[command(flatten)]
+    game: GameOverrides,
     /// Serve the live view of the training on PORT of 127.0.0.1 (or HOST:PORT).
     #[arg(long, value_name = "PORT", value_parser = crate::dashboard::parse_listen)]
     dashboard: Option<std::net::SocketAddr>,
@@ -81,10 +73,7 @@ pub struct RunArgs {
 impl RunArgs {
     /// Its `--obs` and `--foothold`.
     pub fn game(&self) -> GameOverrides {
-        GameOverrides {
-            obs: self.obs,
-            foothold: self.foothold,
-        }
+        self.game
     }
 
     /// Runs the main job with `cfg` (`config`: its `--config` file, passed on to the service's
