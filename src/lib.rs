@@ -6,6 +6,7 @@
 //! Output formats are documented in `docs/cli.md`.
 
 pub mod charts;
+pub mod commands;
 pub mod dashboard;
 pub mod draw;
 pub mod fields_eval;
@@ -13,8 +14,10 @@ pub mod figures;
 pub mod learn;
 pub mod process;
 pub mod report;
+pub mod role;
 pub mod service;
 pub mod supervisor;
+pub mod token;
 
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
@@ -22,6 +25,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
+use hexgait_agents::train::write_atomic;
 use hexgait_core::astar::{PairResult, Planner};
 use hexgait_core::config::Derived;
 use hexgait_core::game::{self, sample_start, EpisodeStart, Game, HybridAction, Phase};
@@ -98,6 +102,16 @@ impl EnvChoice {
         s.parse::<EnvKind>()
             .map(Self::One)
             .map_err(|e| format!("{e} (or mixed, with --fields)"))
+    }
+}
+
+/// The name [`EnvChoice::parse`] reads.
+impl std::fmt::Display for EnvChoice {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::One(k) => k.fmt(f),
+            Self::Mixed => f.write_str("mixed"),
+        }
     }
 }
 
@@ -538,7 +552,7 @@ pub fn run_main_job(
             }
             Some(sv) => {
                 // The same run through the service: the learner and actors as processes.
-                supervisor::up(&supervisor::UpArgs {
+                supervisor::up(&supervisor::UpOptions {
                     run: learn::TrainArgs {
                         progress: false,
                         ..args
@@ -751,7 +765,7 @@ fn held_out_first(report_md: &Path, fields_evals: &[PathBuf]) -> Result<()> {
     }
     let body = std::fs::read_to_string(report_md)
         .with_context(|| format!("reading {}", report_md.display()))?;
-    write_atomic(report_md, (head + &body).as_bytes())
+    Ok(write_atomic(report_md, (head + &body).as_bytes())?)
 }
 
 /// The main job's headline numbers, `DIR/metrics.json`: the run folder, Hybrid-MASAC's evaluation
@@ -783,28 +797,18 @@ fn write_metrics(
             .map(|p| report::read_json::<fields_eval::FieldsEval>(p))
             .collect::<Result<Vec<_>>>()?,
     });
-    write_atomic(
+    Ok(write_atomic(
         &out_dir.join("metrics.json"),
         serde_json::to_string_pretty(&metrics)?.as_bytes(),
-    )
+    )?)
 }
 
-/// Writes a file through a temporary file and a rename, so a reader never sees half of it
-/// ([`hexgait_agents::train::write_atomic`]).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    Ok(hexgait_agents::train::write_atomic(path, bytes)?)
-}
-
-/// Fails with a clear message unless `--candidates` is in `1..=MAX_CANDIDATES` and, above 1,
-/// goes with the stochastic policy.
+/// `--candidates` checked by the rule that owns it
+/// ([`hexgait_agents::rollout::check_candidates`]: `1..=MAX_CANDIDATES`, above 1 only with the
+/// stochastic policy); the error names the flags given.
 pub fn check_candidates(m: usize, policy: hexgait_agents::rollout::EvalPolicy) -> Result<usize> {
-    use hexgait_agents::rollout::{EvalPolicy, MAX_CANDIDATES};
-    if !(1..=MAX_CANDIDATES).contains(&m) {
-        bail!("--candidates must be 1 to {MAX_CANDIDATES}, got {m}");
-    }
-    if m > 1 && policy == EvalPolicy::Deterministic {
-        bail!("--candidates {m} needs --policy stochastic: the deterministic policy proposes the same step every time");
-    }
+    hexgait_agents::rollout::check_candidates(m, policy)
+        .with_context(|| format!("--candidates {m} with --policy {}", policy.name()))?;
     Ok(m)
 }
 
