@@ -209,7 +209,7 @@ pub enum Runs {
 }
 
 #[derive(Debug)]
-struct Shared {
+struct ViewState {
     runs: Runs,
     token: Option<String>,
 }
@@ -239,7 +239,7 @@ impl Dashboard {
             .with_context(|| format!("dashboard: listening on {listen}"))?;
         std_listener.set_nonblocking(true)?;
         let addr = std_listener.local_addr()?;
-        let shared = Arc::new(Shared { runs, token });
+        let shared = Arc::new(ViewState { runs, token });
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_all()
@@ -318,7 +318,7 @@ const APP_CSS: &str = include_str!("../assets/dashboard/app.css");
 const UPLOT_JS: &str = include_str!("../assets/dashboard/vendor/uPlot.iife.min.js");
 const UPLOT_CSS: &str = include_str!("../assets/dashboard/vendor/uPlot.min.css");
 
-fn router(shared: Arc<Shared>) -> Router {
+fn router(shared: Arc<ViewState>) -> Router {
     let asset = |body: &'static str, kind: &'static str| {
         get(move || async move { ([(header::CONTENT_TYPE, kind)], body) })
     };
@@ -347,7 +347,11 @@ fn error(code: StatusCode, msg: impl Into<String>) -> Response {
 }
 
 /// The query's parameters once the token is checked.
-fn admit(s: &Shared, headers: &HeaderMap, q: Params) -> Result<HashMap<String, String>, Response> {
+fn admit(
+    s: &ViewState,
+    headers: &HeaderMap,
+    q: Params,
+) -> Result<HashMap<String, String>, Response> {
     let Query(q) = q.map_err(|e| error(StatusCode::BAD_REQUEST, format!("bad query: {e}")))?;
     if let Some(want) = &s.token {
         let bearer = headers
@@ -367,7 +371,7 @@ fn admit(s: &Shared, headers: &HeaderMap, q: Params) -> Result<HashMap<String, S
 
 /// [`admit`], then the folder of the run the query names.
 fn admit_run(
-    s: &Shared,
+    s: &ViewState,
     headers: &HeaderMap,
     q: Params,
 ) -> Result<(HashMap<String, String>, PathBuf), Response> {
@@ -418,7 +422,7 @@ fn find_runs(root: &Path) -> Vec<(String, PathBuf)> {
     out
 }
 
-impl Shared {
+impl ViewState {
     fn runs(&self) -> Vec<(String, PathBuf)> {
         match &self.runs {
             Runs::Live { dir, .. } => vec![(run_name(dir), dir.clone())],
@@ -461,7 +465,7 @@ fn checkpoint(dir: &Path) -> Option<Value> {
     }))
 }
 
-async fn api_runs(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) -> Response {
+async fn api_runs(State(s): State<Arc<ViewState>>, headers: HeaderMap, q: Params) -> Response {
     if let Err(r) = admit(&s, &headers, q) {
         return r;
     }
@@ -477,7 +481,7 @@ async fn api_runs(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) -
     Json(json!({ "live": live, "runs": runs })).into_response()
 }
 
-async fn api_scalars(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) -> Response {
+async fn api_scalars(State(s): State<Arc<ViewState>>, headers: HeaderMap, q: Params) -> Response {
     let (q, dir) = match admit_run(&s, &headers, q) {
         Ok(v) => v,
         Err(r) => return r,
@@ -550,7 +554,7 @@ fn read_lines(path: &Path, from: u64, max: usize) -> std::io::Result<Value> {
     }))
 }
 
-async fn api_evals(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) -> Response {
+async fn api_evals(State(s): State<Arc<ViewState>>, headers: HeaderMap, q: Params) -> Response {
     let (_, dir) = match admit_run(&s, &headers, q) {
         Ok(v) => v,
         Err(r) => return r,
@@ -563,7 +567,7 @@ async fn api_evals(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) 
     Json(json!({ "records": records })).into_response()
 }
 
-async fn api_plan(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) -> Response {
+async fn api_plan(State(s): State<Arc<ViewState>>, headers: HeaderMap, q: Params) -> Response {
     let (_, dir) = match admit_run(&s, &headers, q) {
         Ok(v) => v,
         Err(r) => return r,
@@ -583,7 +587,7 @@ async fn api_plan(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) -
     }
 }
 
-async fn api_status(State(s): State<Arc<Shared>>, headers: HeaderMap, q: Params) -> Response {
+async fn api_status(State(s): State<Arc<ViewState>>, headers: HeaderMap, q: Params) -> Response {
     let (_, dir) = match admit_run(&s, &headers, q) {
         Ok(v) => v,
         Err(r) => return r,

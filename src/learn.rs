@@ -214,7 +214,7 @@ pub struct Given {
 
 /// Options of `hexgait train`.
 #[derive(Debug, Clone)]
-pub struct TrainArgs {
+pub struct TrainJob {
     /// Method.
     pub method: Method,
     /// Field (ignored with `resume`).
@@ -288,7 +288,7 @@ fn game_flag_diffs(g: &Given, game: &hexgait_core::game::GameParams) -> Vec<Stri
 /// With `--resume` a run goes on exactly as saved: every flag that would change it (method, field,
 /// seeds, model or agent configuration) must be absent or equal to the checkpoint's. A differing
 /// one is an error naming each difference, so nothing is dropped silently.
-pub fn check_resume_flags(meta: &CheckpointMeta, model: &ModelConfig, a: &TrainArgs) -> Result<()> {
+pub fn check_resume_flags(meta: &CheckpointMeta, model: &ModelConfig, a: &TrainJob) -> Result<()> {
     let g = &a.given;
     let mut diffs = Vec::new();
     if let Some(m) = g.method {
@@ -370,7 +370,7 @@ pub fn check_resume_flags(meta: &CheckpointMeta, model: &ModelConfig, a: &TrainA
 }
 
 /// `hexgait train`: trains, checkpoints, then evaluates into `out/eval.json`.
-pub fn train(model: &ModelConfig, a: &TrainArgs) -> Result<Option<EvalReport>> {
+pub fn train(model: &ModelConfig, a: &TrainJob) -> Result<Option<EvalReport>> {
     if a.budget.seconds.is_none() && a.budget.episodes.is_none() {
         bail!("give a budget: --minutes and/or --episodes");
     }

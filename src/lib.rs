@@ -521,7 +521,7 @@ pub fn run_main_job(
         } else {
             minutes * 60.0
         };
-        let args = learn::TrainArgs {
+        let args = learn::TrainJob {
             method: hexgait_agents::Method::HybridMasac,
             field: spec.clone(),
             seed,
@@ -553,7 +553,7 @@ pub fn run_main_job(
             Some(sv) => {
                 // The same run through the service: the learner and actors as processes.
                 supervisor::up(&supervisor::UpOptions {
-                    run: learn::TrainArgs {
+                    run: learn::TrainJob {
                         progress: false,
                         ..args
                     },

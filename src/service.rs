@@ -69,7 +69,7 @@ pub fn serve(
 
 /// Options of `hexgait plan`.
 #[derive(Debug, Clone)]
-pub struct PlanArgs {
+pub struct PlanQuery {
     /// Server address.
     pub server: String,
     /// The field.
@@ -139,7 +139,7 @@ pub fn parse_xy(s: &str) -> std::result::Result<(f64, f64), String> {
 }
 
 /// `hexgait plan`: asks a server for a plan, prints it (a line or JSON) and draws it.
-pub fn plan(cfg: &ModelConfig, a: &PlanArgs) -> Result<()> {
+pub fn plan(cfg: &ModelConfig, a: &PlanQuery) -> Result<()> {
     let mut req = pb::PlanRequest {
         start: Some(pb::Point2 {
             x: a.start.0,
@@ -318,7 +318,7 @@ fn reply_json(r: &pb::PlanReply) -> serde_json::Value {
 #[derive(Debug, Clone)]
 pub struct LearnerRole {
     /// The run (method, field, seed, folder, resume, agent config) as `hexgait train` takes it.
-    pub run: crate::learn::TrainArgs,
+    pub run: crate::learn::TrainJob,
     /// Address to listen on.
     pub listen: SocketAddr,
     /// Bearer token required from actors and clients.
@@ -336,21 +336,21 @@ pub struct LearnerRole {
 /// `hexgait learner`: the learner role until Ctrl-C, SIGTERM, or its budget; a checkpoint at the
 /// end. Prints `listening on ADDR` once it accepts calls, and a status line every 10 s on stderr.
 pub fn learner(model: &ModelConfig, a: &LearnerRole) -> Result<()> {
-    use hexgait_learner::learner::{LearnerOptions, LearnerProcess, Start};
+    use hexgait_learner::learner::{LearnerOptions, LearnerProcess, RunOpening};
     strong_token(a.token.as_deref())?;
     let r = &a.run;
     let start = if r.resume {
         let meta = hexgait_agents::train::read_checkpoint_meta(&r.out)
             .with_context(|| format!("resuming from {}", r.out.display()))?;
         crate::learn::check_resume_flags(&meta, model, r)?;
-        Start::Resume
+        RunOpening::Resume
     } else {
         let terrain = Arc::new(field(model, &r.field)?);
         let family = r.field.family();
         if let Some(f) = &family {
             crate::learn::check_family_observes(model, f)?;
         }
-        Start::New {
+        RunOpening::New {
             method: r.method,
             model: model.clone(),
             agent: crate::learn::load_agent_config(r.agent.as_deref())?,

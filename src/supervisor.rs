@@ -19,7 +19,7 @@ use crate::role::{worker_roles, worker_stats_file, Role};
 #[derive(Debug, Clone)]
 pub struct UpOptions {
     /// The run as `hexgait train` takes it (method, field, seeds, folder, resume, agent config).
-    pub run: crate::learn::TrainArgs,
+    pub run: crate::learn::TrainJob,
     /// The `--config` file, passed on to the roles.
     pub config: Option<PathBuf>,
     /// Actor processes.

@@ -565,12 +565,7 @@ fn a_flooding_actor_does_not_hold_back_another_actors_acknowledgements() {
             assert_eq!(a.sequence, seq);
             latencies.push(sent.elapsed().as_secs_f64());
         }
-        let mut status = c_status(&l.addr).await;
-        let s = status
-            .status(pb::StatusRequest {})
-            .await
-            .unwrap()
-            .into_inner();
+        let s = status(&mut client(&l.addr).await).await;
         eprintln!(
             "the light actor's acknowledgements: {latencies:.3?} s; the learner has {} of the \
              flood's 100 000 transitions",

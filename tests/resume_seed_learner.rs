@@ -9,7 +9,7 @@ use std::sync::Arc;
 
 use hexgait_agents::train::{Budget, Trainer};
 use hexgait_core::terrain::Terrain;
-use hexgait_learner::learner::{LearnerOptions, LearnerProcess, Start};
+use hexgait_learner::learner::{LearnerOptions, LearnerProcess, RunOpening};
 use tch::Tensor;
 
 fn draws() -> Vec<f32> {
@@ -49,7 +49,7 @@ fn a_resumed_learner_reseeds_libtorch_as_a_resumed_trainer_does() {
     // The learner resumes it, after other draws in this process.
     tch::manual_seed(4242);
     let _ = draws();
-    let learner = LearnerProcess::start(Start::Resume, LearnerOptions::new(&run)).unwrap();
+    let learner = LearnerProcess::start(RunOpening::Resume, LearnerOptions::new(&run)).unwrap();
     // No actor: its trainer thread draws nothing, so the generator is where the resume left it.
     let after_learner = draws();
     learner.shutdown().unwrap();

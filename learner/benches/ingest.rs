@@ -14,7 +14,7 @@ use hexgait_agents::train::{AgentConfig, TrainConfig};
 use hexgait_agents::Method;
 use hexgait_core::terrain::{EnvKind, Terrain};
 use hexgait_core::ModelConfig;
-use hexgait_learner::learner::{LearnerOptions, LearnerProcess, Start};
+use hexgait_learner::learner::{LearnerOptions, LearnerProcess, RunOpening};
 use hexgait_learner::server::{self, ServerOptions};
 use hexgait_proto::v1 as pb;
 use hexgait_proto::wire::{encode_batch, BatchShape, Row};
@@ -58,7 +58,7 @@ fn main() {
     let dir = std::env::temp_dir().join(format!("hexgait-ingest-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let process = LearnerProcess::start(
-        Start::New {
+        RunOpening::New {
             method: m,
             model,
             agent,

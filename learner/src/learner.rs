@@ -78,7 +78,7 @@ impl LearnerOptions {
 /// A new run or the one in the folder.
 #[derive(Debug, Clone)]
 #[allow(clippy::large_enum_variant)] // made once per process
-pub enum Start {
+pub enum RunOpening {
     /// A new run.
     New {
         /// The method.
@@ -429,13 +429,13 @@ struct Rates {
 
 impl LearnerProcess {
     /// Opens the run (new or resumed), replays the log and starts the writer and trainer threads.
-    pub fn start(start: Start, opts: LearnerOptions) -> Result<Self, LearnerError> {
+    pub fn start(start: RunOpening, opts: LearnerOptions) -> Result<Self, LearnerError> {
         let out = &opts.out;
         std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
         let lock = lock_run_folder(out)?;
         let ckpt = out.join(hexgait_agents::train::CHECKPOINT_FILE);
         let (meta, learner, curve, terrain) = match start {
-            Start::New {
+            RunOpening::New {
                 method,
                 model,
                 agent,
@@ -450,7 +450,7 @@ impl LearnerProcess {
                 meta.family = family;
                 (meta, learner, Vec::new(), terrain)
             }
-            Start::Resume => {
+            RunOpening::Resume => {
                 // The trainer's resume: libtorch re-seeded from (seed, episodes) as well.
                 let (l, curve) = resume_run(out)?;
                 (l.meta, l.learner, curve, l.terrain)

@@ -173,13 +173,13 @@ impl RunFlags {
         self,
         model_config: bool,
         budget: hexgait_agents::train::Budget,
-    ) -> Result<crate::learn::TrainArgs> {
+    ) -> Result<crate::learn::TrainJob> {
         let given_method = self
             .method
             .as_deref()
             .map(hexgait_agents::Method::parse)
             .transpose()?;
-        Ok(crate::learn::TrainArgs {
+        Ok(crate::learn::TrainJob {
             method: given_method.unwrap_or(hexgait_agents::Method::HybridMasac),
             field: self.field.spec()?,
             seed: self.field.run_seed(),
@@ -207,7 +207,7 @@ impl RunFlags {
     /// observation, foothold rule; each one given, as `hexgait up` passes its run to the
     /// learner). No `--dashboard`: the live view is the caller's. A resumed run takes no
     /// `--agent-config`: its agent configuration is the checkpoint's.
-    pub fn of_run(run: &crate::learn::TrainArgs) -> Self {
+    pub fn of_run(run: &crate::learn::TrainJob) -> Self {
         Self {
             method: Some(run.method.name().to_string()),
             field: FieldArgs::of_spec(&run.field, run.seed),

@@ -63,7 +63,7 @@ impl PlanArgs {
     pub fn run(self, cfg: &ModelConfig) -> Result<()> {
         crate::service::plan(
             cfg,
-            &crate::service::PlanArgs {
+            &crate::service::PlanQuery {
                 server: self.server,
                 field: self.field.one_field()?,
                 start: self.start,

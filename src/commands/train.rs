@@ -45,7 +45,7 @@ impl TrainArgs {
             episodes: self.episodes,
             transitions: None,
         };
-        let args = crate::learn::TrainArgs {
+        let args = crate::learn::TrainJob {
             init: self.init,
             pairs: if self.no_eval { 0 } else { pairs },
             pair_seed,
