@@ -329,3 +329,40 @@ fn a_learner_told_to_stop_while_an_actor_is_connected_exits_and_leaves_a_checkpo
     let log = logged(&dir);
     assert!(contiguous(&log["a0"].0));
 }
+
+#[test]
+fn an_actor_whose_only_tfm_worker_froze_stops_on_sigterm_and_delivers_what_it_made() {
+    let dir = root("worker-frozen");
+    let group = format!("test-{}-wfrozen", std::process::id());
+    let w0 = tfm_worker(&group, 0);
+    let (l, addr) = learner(&dir, "127.0.0.1:0", false);
+    let a = actor_with(
+        &dir,
+        &addr,
+        "a0",
+        1_000_000,
+        &["--tfm-workers", "1", "--tfm-group", &group],
+    );
+    wait_for(&addr, "the first batches", Duration::from_secs(120), |s| {
+        s.replay_size >= 200
+    });
+    // Frozen (alive, silent): the actor's step waits for answers that do not come.
+    let signal = |pid: u32, sig: &str| {
+        assert!(Command::new("kill")
+            .args([sig, &pid.to_string()])
+            .status()
+            .unwrap()
+            .success());
+    };
+    signal(w0.0.id(), "-STOP");
+    std::thread::sleep(Duration::from_secs(1));
+    signal(a.0.id(), "-TERM");
+    let (made, acked, _) = finish(a, Duration::from_secs(20));
+    assert_eq!(made, acked, "what it made is delivered");
+    let s = wait_for(&addr, "the replay", Duration::from_secs(30), |s| {
+        s.transitions_received >= acked
+    });
+    assert_eq!(s.transitions_received, acked);
+    signal(w0.0.id(), "-CONT");
+    stop(l);
+}

@@ -1,6 +1,7 @@
 //! `hexgait tfm-worker` processes over real iceoryx2, reached through the actors' oracle
 //! ([`TfmPool`]): a worker killed with SIGKILL mid-request loses no step and answers none twice;
-//! a restarted worker is used again.
+//! a restarted worker is used again; a frozen one (SIGSTOP) is routed around within the request
+//! deadline and used again once it thaws (SIGCONT).
 
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
@@ -111,4 +112,73 @@ fn a_worker_started_with_a_bad_group_exits_with_a_clear_error() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("letters, digits"), "{err}");
+}
+
+fn signal(p: &Proc, sig: &str) {
+    let ok = Command::new("kill")
+        .args([sig, &p.0.id().to_string()])
+        .status()
+        .unwrap()
+        .success();
+    assert!(ok, "kill {sig}");
+}
+
+#[test]
+fn a_frozen_worker_is_routed_around_within_the_deadline_and_used_again_once_it_thaws() {
+    let group = format!("test-{}-stop", std::process::id());
+    let cfg = ModelConfig::default();
+    let tfm = cfg.build_tfm(GaitMode::Free).unwrap();
+    let terrain = Arc::new(Terrain::generate(EnvKind::E3, 150, 1, &cfg.terrain).unwrap());
+    let batch = sample_transitions(&tfm, &terrain, &cfg.game, 600, 6, true).unwrap();
+    let want = tfm.check_batch(&batch);
+    let w0 = worker(&group, 0);
+    let _w1 = worker(&group, 1);
+    let deadline = Duration::from_secs(2);
+    let mut pool = TfmPool::new(
+        &tfm,
+        PoolOptions {
+            request_timeout: deadline,
+            unavailable_after: Duration::from_secs(30),
+            ..PoolOptions::new(&group, 2)
+        },
+    )
+    .unwrap();
+    wait_ready(&mut pool, &batch[..2], 2);
+
+    // Worker 0 frozen mid-request (SIGSTOP: alive, silent): its part goes to worker 1 once the
+    // deadline has passed, and the batch is answered whole, once.
+    let t0 = Instant::now();
+    let ticket = pool.submit(GaitMode::Free, batch.clone()).unwrap();
+    std::thread::sleep(Duration::from_millis(2));
+    signal(&w0, "-STOP");
+    let got = loop {
+        if let Some(a) = pool.poll(ticket, true).unwrap() {
+            break a;
+        }
+    };
+    let took = t0.elapsed();
+    assert_eq!(got, want, "every answer once, and the right one");
+    assert!(
+        took < deadline * 3,
+        "the frozen worker held the batch {took:?}"
+    );
+    // While frozen, batches go on through worker 1 without waiting for it.
+    for _ in 0..3 {
+        let t = Instant::now();
+        assert_eq!(pool.check_batch(GaitMode::Free, &batch).unwrap(), want);
+        assert!(
+            t.elapsed() < deadline,
+            "a batch waited {:?} for the frozen worker: {:?}",
+            t.elapsed(),
+            pool.stats()
+        );
+    }
+    let s = pool.stats();
+    assert!(s.workers_lost >= 1 && s.duplicate_answers == 0, "{s:?}");
+
+    // Thawed (SIGCONT): it answers again and is used again.
+    signal(&w0, "-CONT");
+    wait_ready(&mut pool, &batch[..2], 2);
+    assert_eq!(pool.check_batch(GaitMode::Free, &batch).unwrap(), want);
+    assert_eq!(pool.stats().duplicate_answers, 0);
 }

@@ -518,7 +518,7 @@ fn rollout(
     meta: &CheckpointMeta,
     outbox: &Outbox,
     newest: &Mutex<Option<Arc<Weights>>>,
-    stop: &AtomicBool,
+    stop: &Arc<AtomicBool>,
     counters: &ActorCounters,
 ) -> Result<(), ActorError> {
     let method = meta.method;
@@ -546,7 +546,8 @@ fn rollout(
         None => Box::new(ThreadedTfm::new(tfm, opts.tfm_threads)),
         Some(pool) => Box::new(
             hexgait_tfm_worker::TfmPool::new(&tfm, pool.clone())
-                .map_err(|e| ActorError::Run(format!("the TFM worker pool: {e}")))?,
+                .map_err(|e| ActorError::Run(format!("the TFM worker pool: {e}")))?
+                .with_stop(stop.clone()),
         ),
     };
     let sealer = Sealer {
@@ -585,7 +586,14 @@ fn rollout(
             std::thread::sleep(Duration::from_millis(20));
             continue;
         }
-        for s in acting.step(policy.as_ref(), oracle.as_mut())? {
+        let steps = match acting.step(policy.as_ref(), oracle.as_mut()) {
+            Ok(steps) => steps,
+            // Told to stop while the TFM workers had not answered: the step is dropped whole
+            // (none of its transitions was made); what was made goes out.
+            Err(_) if stop.load(Ordering::SeqCst) => continue,
+            Err(e) => return Err(e.into()),
+        };
+        for s in steps {
             if let (Some(r), Some(end)) = (s.finished, s.end) {
                 episodes.push(pb::EpisodeSummary {
                     steps: r.steps as u32,

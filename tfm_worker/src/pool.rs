@@ -13,12 +13,20 @@
 //!   a restarted worker (same group and id) is configured and used again.
 //! - **No worker**: parts wait; when no worker has been connected for `unavailable_after`, the
 //!   batch fails with [`OracleError::Unavailable`].
+//! - **A frozen worker** (alive and silent: SIGSTOP, a hung machine) is a worker that does not
+//!   answer within `request_timeout` (5 s by default): it is lost, its part goes to another
+//!   worker, and it gets no part again until it has answered a configuration request on a new
+//!   connection (each such request times out the same way while it stays frozen).
+//! - **Stopping**: with [`TfmPool::with_stop`], a wait for answers ends (with
+//!   [`OracleError::Unavailable`]) as soon as the flag is set, so the thread that steps the
+//!   games sees its stop even while every worker is frozen.
 //!
 //! The ports are iceoryx2 `ipc` ports, which are not `Send`: make the pool on the thread that
 //! steps the games.
 
 use std::collections::{HashMap, VecDeque};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use hexgait_core::error::OracleError;
@@ -69,7 +77,7 @@ impl PoolOptions {
             ipc_root: None,
             workers,
             parts_per_worker: 1,
-            request_timeout: Duration::from_secs(30),
+            request_timeout: Duration::from_secs(5),
             reconnect_every: Duration::from_millis(100),
             unavailable_after: Duration::from_secs(60),
             max_attempts: 3,
@@ -161,6 +169,8 @@ pub struct TfmPool {
     last_look: Option<Instant>,
     last_connected: Instant,
     stats: PoolStats,
+    /// Set: waits for answers end ([`TfmPool::with_stop`]).
+    stop: Option<Arc<AtomicBool>>,
 }
 
 impl std::fmt::Debug for TfmPool {
@@ -234,9 +244,17 @@ impl TfmPool {
             last_look: None,
             last_connected: Instant::now(),
             stats: PoolStats::default(),
+            stop: None,
         };
         pool.look_for_workers();
         Ok(pool)
+    }
+
+    /// Ends every wait for answers once `stop` is set: the ticket waited for fails with
+    /// [`OracleError::Unavailable`] (the caller is stopping; its answers are not needed).
+    pub fn with_stop(mut self, stop: Arc<AtomicBool>) -> Self {
+        self.stop = Some(stop);
+        self
     }
 
     /// What the pool has seen so far.
@@ -612,6 +630,13 @@ impl FeasibilityOracle for TfmPool {
             self.pump();
             if let Some(done) = self.take_if_done(t) {
                 return done.map(Some);
+            }
+            if self.stop.as_ref().is_some_and(|s| s.load(Ordering::SeqCst)) {
+                self.in_flight.remove(&t);
+                self.queue.retain(|p| p.ticket != t);
+                return Err(OracleError::Unavailable(
+                    "stopping: the answers are no longer waited for".into(),
+                ));
             }
             if self.last_connected.elapsed() > self.opts.unavailable_after {
                 self.in_flight.remove(&t);
