@@ -584,3 +584,33 @@ fn a_flooding_actor_does_not_hold_back_another_actors_acknowledgements() {
         "the light actor waited {worst:.2} s for an acknowledgement behind the flood"
     );
 }
+
+#[test]
+fn a_client_inventing_actor_ids_cannot_grow_what_the_learner_remembers() {
+    let dir = root("many-ids");
+    let mut l = Learner::start(&dir, false, &[]);
+    rt().block_on(async {
+        let mut c = client(&l.addr).await;
+        let n = hexgait_learner::learner::MAX_ACTORS_REMEMBERED + 100;
+        let batches: Vec<_> = (0..n).map(|i| batch(&format!("id-{i}"), 0, 1)).collect();
+        let (acks, err) = push(&mut c, batches).await;
+        assert!(err.is_none() && acks.len() == n, "{err:?}");
+        let s = status_at(&mut c, n as u64).await;
+        assert_eq!(s.transitions_received, n as u64);
+        assert_eq!(
+            s.actors.len(),
+            hexgait_learner::learner::MAX_ACTORS_REMEMBERED,
+            "the status lists at most the bound"
+        );
+        let newest = format!("id-{}", n - 1);
+        assert!(
+            s.actors.iter().any(|a| a.actor_id == newest),
+            "the newest is remembered"
+        );
+        assert!(
+            !s.actors.iter().any(|a| a.actor_id == "id-0"),
+            "the oldest is forgotten"
+        );
+    });
+    assert!(l.alive());
+}

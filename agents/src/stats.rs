@@ -13,6 +13,21 @@ use crate::error::AgentError;
 use crate::rollout::EpisodeEnd;
 use crate::sac::UpdateStats;
 
+/// Most points a learning curve keeps (a run of more episodes keeps a thinned curve of its older
+/// half, [`EpisodeStats::finish`]): 100 000 points, about 20 MB of checkpoint JSON.
+pub const MAX_CURVE_POINTS: usize = 100_000;
+
+/// Drops every other point of the older half of `curve` (the first and the newest half kept).
+fn decimate_older_half<T>(curve: &mut Vec<T>) {
+    let half = curve.len() / 2;
+    let mut i = 0;
+    curve.retain(|_| {
+        let keep = i >= half || i % 2 == 0;
+        i += 1;
+        keep
+    });
+}
+
 /// The learning curve and the moving window of the last episodes (section 4.1's ASR over 200).
 #[derive(Debug, Clone, Default)]
 pub struct EpisodeStats {
@@ -67,6 +82,15 @@ impl EpisodeStats {
             remaining_mm: end.map_or(0.0, |e| e.remaining_mm),
             feasible_share: end.map_or(0.0, |e| e.feasible_share),
         });
+        self.bound_curve();
+    }
+
+    /// Keeps the curve at most [`MAX_CURVE_POINTS`] long: past it, every other point of its older
+    /// half is dropped (the newest half, and so the window, stay whole).
+    fn bound_curve(&mut self) {
+        if self.curve.len() > MAX_CURVE_POINTS {
+            decimate_older_half(&mut self.curve);
+        }
     }
 
     /// AER/AES/ASR over the window.
@@ -233,6 +257,24 @@ impl ScalarLog {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_curve_past_its_bound_thins_its_older_half_and_keeps_the_newest_whole() {
+        let mut c: Vec<u32> = (0..10).collect();
+        decimate_older_half(&mut c);
+        assert_eq!(c, [0, 2, 4, 5, 6, 7, 8, 9]);
+        // Bounded however long it runs, the newest points all there.
+        let mut c: Vec<u32> = Vec::new();
+        for i in 0..1000 {
+            c.push(i);
+            if c.len() > 100 {
+                decimate_older_half(&mut c);
+            }
+        }
+        assert!(c.len() <= 100);
+        assert_eq!(c[c.len() - 40..], (960..1000).collect::<Vec<_>>()[..]);
+        assert_eq!(c[0], 0);
+    }
 
     #[test]
     fn episode_stats_keep_the_window_and_go_on_from_a_saved_curve() {

@@ -288,6 +288,10 @@ pub fn wire_shape(method: Method, s: ExperienceShape, b: ExperienceBounds) -> Ba
     )
 }
 
+/// Actors the status lists (and the learner remembers): beyond it, the one heard from longest
+/// ago is forgotten, so a client inventing ids cannot grow the learner's memory or its status.
+pub const MAX_ACTORS_REMEMBERED: usize = 1024;
+
 /// What the learner last heard from one actor (the status's `actors`).
 #[derive(Debug, Clone, Copy)]
 struct ActorSeen {
@@ -340,6 +344,18 @@ impl TrainerThread {
             return Ok(());
         }
         if origin == Origin::Live {
+            if self.actors.len() >= MAX_ACTORS_REMEMBERED && !self.actors.contains_key(&b.actor_id)
+            {
+                // The one heard from longest ago makes room.
+                if let Some(oldest) = self
+                    .actors
+                    .iter()
+                    .min_by_key(|(_, a)| a.at)
+                    .map(|(id, _)| id.clone())
+                {
+                    self.actors.remove(&oldest);
+                }
+            }
             let a = self.actors.entry(b.actor_id.clone()).or_insert(ActorSeen {
                 transitions: 0,
                 policy_version: 0,

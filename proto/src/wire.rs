@@ -261,6 +261,14 @@ pub fn validate_batch(b: &pb::TransitionBatch, shape: BatchShape<'_>) -> Result<
     if let Some(i) = b.terminal.iter().position(|&x| x > 1) {
         return Err(format!("terminal[{i}] = {} is not 0 or 1", b.terminal[i]));
     }
+    // Every episode ends with a transition of its batch.
+    if b.episodes.len() > b.count as usize {
+        return Err(format!(
+            "{} episode summaries for {} transitions: an episode ends with a transition of its batch",
+            b.episodes.len(),
+            b.count
+        ));
+    }
     // An episode's distances are at most the field's extent a step (1 000 mm a metre), its
     // reward at most every leg's bound every step.
     let steps = f64::from(s.max_steps.min(1 << 20));
@@ -370,6 +378,11 @@ mod tests {
         let far = refused(&|b| b.next_obs = f32_bytes(&[1e30; 12]).into());
         assert!(far.contains("next_obs[0]"), "{far}");
         assert!(refused(&|b| b.episodes[0].steps = 101).contains("episodes[0].steps = 101"));
+        assert!(refused(&|b| {
+            let e = b.episodes[0];
+            b.episodes = vec![e; b.count as usize + 1];
+        })
+        .contains("episode summaries for"));
         assert!(refused(&|b| b.episodes[0].steps = 0).contains("episodes[0].steps = 0"));
         assert!(refused(&|b| b.episodes[0].total_reward = 3e38).contains("total_reward"));
         assert!(refused(&|b| b.episodes[0].feasible_share = 1.5).contains("feasible_share"));
