@@ -332,7 +332,7 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
                         GaitMode::Free,
                         a.pairs,
                         a.pair_seed,
-                        false,
+                        crate::ProgressView::Silent,
                     )?;
                     let t = crate::run_astar(
                         model,
@@ -340,7 +340,7 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
                         GaitMode::Tripod,
                         a.pairs,
                         a.pair_seed,
-                        false,
+                        crate::ProgressView::Silent,
                     )?;
                     Ok((f, t.summary))
                 })

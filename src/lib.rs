@@ -305,6 +305,15 @@ impl AstarReport {
     }
 }
 
+/// Whether long work draws a progress bar on the terminal.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ProgressView {
+    /// A bar on stderr.
+    Bar,
+    /// Nothing (machine-readable output, or work running beside other work).
+    Silent,
+}
+
 /// Runs A* with one gait on `pairs` seeded pairs.
 pub fn run_astar(
     cfg: &ModelConfig,
@@ -312,7 +321,7 @@ pub fn run_astar(
     mode: GaitMode,
     pairs: usize,
     pair_seed: u64,
-    progress: bool,
+    progress: ProgressView,
 ) -> Result<AstarReport> {
     let tfm = cfg.build_tfm(GaitMode::Free)?;
     let starts = evaluation_pairs(&tfm, terrain, &cfg.game, pairs, pair_seed)?;
@@ -321,10 +330,9 @@ pub fn run_astar(
         GaitMode::Free => "a*-free",
         GaitMode::Tripod => "a*-tripod",
     };
-    let bar = if progress {
-        ProgressBar::new(pairs as u64)
-    } else {
-        ProgressBar::hidden()
+    let bar = match progress {
+        ProgressView::Bar => ProgressBar::new(pairs as u64),
+        ProgressView::Silent => ProgressBar::hidden(),
     };
     bar.set_style(
         ProgressStyle::with_template(
@@ -475,7 +483,14 @@ pub fn run_main_job(
     let terrain = field(cfg, spec)?;
     let mut reports = Vec::new();
     for mode in [GaitMode::Tripod, GaitMode::Free] {
-        reports.push(run_astar(cfg, &terrain, mode, pairs, pair_seed, true)?);
+        reports.push(run_astar(
+            cfg,
+            &terrain,
+            mode,
+            pairs,
+            pair_seed,
+            ProgressView::Bar,
+        )?);
     }
     let astar = out_dir.join("astar.json");
     write_atomic(&astar, serde_json::to_string_pretty(&reports)?.as_bytes())?;

@@ -93,43 +93,5 @@ fn main() -> Result<()> {
 }
 
 #[cfg(test)]
-mod tests {
-    use std::ffi::OsString;
-    use std::path::Path;
-
-    use clap::Parser;
-    use hexgait::commands::argv::RoleArgs;
-
-    use super::{Cli, Command};
-
-    /// `hexgait` and the command line that `hexgait up` gives a role.
-    fn parse(flags: &impl RoleArgs) -> Cli {
-        let mut argv = vec![OsString::from("hexgait")];
-        argv.extend(flags.command_line(Some(Path::new("model.json"))));
-        let cli = Cli::try_parse_from(&argv).unwrap_or_else(|e| panic!("{argv:?}: {e}"));
-        assert_eq!(cli.config.as_deref(), Some(Path::new("model.json")));
-        cli
-    }
-
-    /// What `hexgait ARGS` parses to.
-    fn command(args: &[&str]) -> Command {
-        let argv = [&["hexgait"], args].concat();
-        Cli::try_parse_from(&argv).expect("flags").command
-    }
-
-    #[test]
-    fn a_role_command_line_names_its_subcommand() {
-        let Command::Learner(learner) = command(&["learner", "--out", "run"]) else {
-            panic!("not a learner")
-        };
-        assert!(matches!(parse(&learner).command, Command::Learner(b) if b == learner));
-        let Command::Actor(actor) = command(&["actor", "--id", "a"]) else {
-            panic!("not an actor")
-        };
-        assert!(matches!(parse(&actor).command, Command::Actor(b) if b == actor));
-        let worker = hexgait::commands::tfm_worker::worker_args("g", 2);
-        let same =
-            |b: &hexgait_tfm_worker::cli::WorkerArgs| format!("{b:?}") == format!("{worker:?}");
-        assert!(matches!(parse(&worker).command, Command::TfmWorker(b) if same(&b)));
-    }
-}
+#[path = "main_tests.rs"]
+mod tests;

@@ -36,7 +36,12 @@ impl AstarArgs {
         } = self.pairs;
         positive("pairs", pairs)?;
         let t = crate::field(cfg, &self.field.one_field()?)?;
-        let r = crate::run_astar(cfg, &t, self.gait, pairs, pair_seed, !self.json)?;
+        let view = if self.json {
+            crate::ProgressView::Silent
+        } else {
+            crate::ProgressView::Bar
+        };
+        let r = crate::run_astar(cfg, &t, self.gait, pairs, pair_seed, view)?;
         if let Some(p) = self.svg {
             let robot = hexgait_core::robot::Robot::new(cfg.robot.clone())?;
             if r.draw_first_plan(&t, &robot, cfg.game.target_radius, &p)?
