@@ -366,3 +366,21 @@ fn an_actor_whose_only_tfm_worker_froze_stops_on_sigterm_and_delivers_what_it_ma
     signal(w0.0.id(), "-CONT");
     stop(l);
 }
+
+#[test]
+fn an_actor_whose_spool_was_lost_starts_a_new_incarnation_and_every_new_transition_arrives() {
+    let dir = root("spool-lost");
+    let (l, addr) = learner(&dir, "127.0.0.1:0", false);
+    let (made, acked, _) = finish(actor(&dir, &addr, "a0", 200), Duration::from_secs(240));
+    assert_eq!((made, acked), (200, 200));
+    // The spool is gone (a new disk, a wiped container): the same id starts at sequence 0
+    // again, under a new incarnation, and nothing it sends is taken for its old batches.
+    std::fs::remove_dir_all(dir.join("spool")).unwrap();
+    let (made, acked, _) = finish(actor(&dir, &addr, "a0", 200), Duration::from_secs(240));
+    assert_eq!((made, acked), (200, 200), "every new transition was taken");
+    let s = wait_for(&addr, "the replay", Duration::from_secs(30), |s| {
+        s.replay_size >= 400
+    });
+    assert_eq!(s.transitions_received, 400);
+    stop(l);
+}

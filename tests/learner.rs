@@ -614,3 +614,91 @@ fn a_client_inventing_actor_ids_cannot_grow_what_the_learner_remembers() {
     });
     assert!(l.alive());
 }
+
+/// The run id the learner at `addr` describes.
+async fn run_id(c: &mut LearnerClient<Channel>) -> String {
+    let d = c
+        .describe(pb::DescribeRequest {})
+        .await
+        .unwrap()
+        .into_inner();
+    let meta: serde_json::Value = serde_json::from_str(&d.checkpoint_json).unwrap();
+    meta["run_id"].as_str().unwrap().to_string()
+}
+
+#[test]
+fn a_batch_of_another_run_is_refused_and_one_of_this_run_is_taken() {
+    let dir = root("run-id");
+    let mut l = Learner::start(&dir, false, &[]);
+    rt().block_on(async {
+        let mut c = client(&l.addr).await;
+        let id = run_id(&mut c).await;
+        assert_eq!(id.len(), 16, "{id:?}");
+        let mut other = batch("a", 0, 10);
+        other.run_id = "0123456789abcdef".into();
+        let (acks, err) = push(&mut c, vec![other]).await;
+        let err = err.expect("refused");
+        assert!(acks.is_empty());
+        assert_eq!(err.code(), Code::FailedPrecondition, "{err:?}");
+        assert!(err.message().contains("another run"), "{}", err.message());
+        let mut mine = batch("a", 0, 10);
+        mine.run_id = id;
+        let (acks, err) = push(&mut c, vec![mine]).await;
+        assert!(
+            err.is_none() && acks.len() == 1 && acks[0].accepted == 10,
+            "{err:?}"
+        );
+        assert_eq!(status_at(&mut c, 10).await.transitions_received, 10);
+    });
+    assert!(l.alive());
+}
+
+#[test]
+fn two_processes_streaming_under_one_actor_id_the_later_is_told() {
+    let dir = root("one-id");
+    let mut l = Learner::start(&dir, false, &[]);
+    rt().block_on(async {
+        // The first process: a stream that stays open.
+        let mut c1 = client(&l.addr).await;
+        let (tx, rx) = tokio::sync::mpsc::channel(4);
+        let mut acks1 = c1
+            .push_transitions(tokio_stream::wrappers::ReceiverStream::new(rx))
+            .await
+            .unwrap()
+            .into_inner();
+        let with = |seq: u64, incarnation: u64| {
+            let mut b = batch("same", seq, 5);
+            b.incarnation = incarnation;
+            b
+        };
+        tx.send(with(0, 11)).await.unwrap();
+        assert_eq!(acks1.message().await.unwrap().unwrap().accepted, 5);
+        // The second, another incarnation under the same id, while the first streams.
+        let mut c2 = client(&l.addr).await;
+        let (acks, err) = push(&mut c2, vec![with(0, 22)]).await;
+        let err = err.expect("told");
+        assert!(acks.is_empty());
+        assert_eq!(err.code(), Code::FailedPrecondition, "{err:?}");
+        assert!(
+            err.message().contains("in use by another process"),
+            "{}",
+            err.message()
+        );
+        // The first goes on; once it has gone, the id is free for the other.
+        tx.send(with(1, 11)).await.unwrap();
+        assert_eq!(acks1.message().await.unwrap().unwrap().accepted, 5);
+        drop(tx);
+        while acks1.message().await.ok().flatten().is_some() {}
+        let t0 = std::time::Instant::now();
+        loop {
+            let (acks, err) = push(&mut c2, vec![with(0, 22)]).await;
+            if err.is_none() {
+                assert_eq!(acks[0].accepted, 5, "a new incarnation's sequence 0 is new");
+                break;
+            }
+            assert!(t0.elapsed().as_secs() < 10, "the id stayed taken: {err:?}");
+            tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+        }
+    });
+    assert!(l.alive());
+}

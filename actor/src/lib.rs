@@ -118,6 +118,17 @@ pub struct Spool {
     dir: PathBuf,
     pending: BTreeMap<u64, pb::TransitionBatch>,
     next: u64,
+    incarnation: u64,
+}
+
+/// A new spool's incarnation: from the clock and the process, never 0 (0 is "not said").
+fn new_incarnation() -> u64 {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    (nanos ^ u64::from(std::process::id()).rotate_left(40))
+        .wrapping_mul(0x9e37_79b9_7f4a_7c15)
+        .max(1)
 }
 
 impl Spool {
@@ -157,11 +168,41 @@ impl Spool {
                 _ => tracing::warn!("spool file {} is unreadable; skipped", e.path().display()),
             }
         }
+        // The incarnation: a new spool draws one (so an actor whose spool was lost does not
+        // reuse the numbers of its previous life); a spool from before incarnations keeps 0.
+        let inc_path = dir.join("incarnation");
+        let incarnation = match std::fs::read_to_string(&inc_path) {
+            Ok(t) => t.trim().parse::<u64>().map_err(|e| ActorError::Spool {
+                path: inc_path.clone(),
+                source: std::io::Error::new(std::io::ErrorKind::InvalidData, e),
+            })?,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                if next == 0 && pending.is_empty() {
+                    let n = new_incarnation();
+                    let tmp = dir.join("incarnation.tmp");
+                    std::fs::write(&tmp, n.to_string())
+                        .and_then(|()| std::fs::File::open(&tmp)?.sync_all())
+                        .and_then(|()| std::fs::rename(&tmp, &inc_path))
+                        .and_then(|()| std::fs::File::open(dir)?.sync_all())
+                        .map_err(spool_err(&inc_path))?;
+                    n
+                } else {
+                    0
+                }
+            }
+            Err(e) => return Err(spool_err(&inc_path)(e)),
+        };
         Ok(Self {
             dir: dir.to_path_buf(),
             pending,
             next,
+            incarnation,
         })
+    }
+
+    /// The spool's incarnation (0: a spool from before incarnations).
+    pub fn incarnation(&self) -> u64 {
+        self.incarnation
     }
 
     /// The next sequence number.
@@ -552,6 +593,7 @@ fn rollout(
     };
     let sealer = Sealer {
         opts,
+        run_id: &meta.run_id,
         method,
         shape: ExperienceShape::of(method, &meta.model.game),
         bounds: ExperienceBounds::of(&meta.model.game, &terrain, meta.agent.sac.n_step),
@@ -663,6 +705,8 @@ pub fn batch_of(
 /// Seals the rollout's rows into the spool's next batch.
 struct Sealer<'a> {
     opts: &'a ActorOptions,
+    /// The run the batches are played for (the learner's `run_id`).
+    run_id: &'a str,
     method: hexgait_agents::Method,
     shape: ExperienceShape,
     bounds: ExperienceBounds,
@@ -681,6 +725,7 @@ impl Sealer<'_> {
     ) -> Result<(), ActorError> {
         let Self {
             opts,
+            run_id,
             method,
             shape,
             bounds,
@@ -707,7 +752,7 @@ impl Sealer<'_> {
             .spool
             .lock()
             .map_err(|_| ActorError::Run("the spool lock is poisoned".into()))?;
-        let b = batch_of(
+        let mut b = batch_of(
             &opts.id,
             s.next_sequence(),
             (method, shape),
@@ -715,6 +760,8 @@ impl Sealer<'_> {
             rows,
             std::mem::take(episodes),
         );
+        b.incarnation = s.incarnation();
+        b.run_id = run_id.to_string();
         // A batch the learner would refuse must not enter the spool (it would be refused forever).
         validate_batch(&b, wire_shape(method, shape, bounds)).map_err(|message| {
             ActorError::Refused {

@@ -121,6 +121,23 @@ pub struct CheckpointMeta {
     /// (later records are counted again on resume). `None` for `hexgait train`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub replay_log_records: Option<u64>,
+    /// The run's id, made when the run is ([`new_run_id`]); a learner stamps it on what it
+    /// describes and refuses batches of another run. Empty in checkpoints older than it (the
+    /// learner gives such a run one when it opens it).
+    #[serde(default)]
+    pub run_id: String,
+}
+
+/// A new run's id: 16 hexadecimal digits from the clock and the process (not from the run's
+/// seed: two runs of one seed are two runs). It names the run; nothing random in training
+/// depends on it.
+pub fn new_run_id() -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64);
+    let mixed =
+        (nanos ^ u64::from(std::process::id()).rotate_left(40)).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    format!("{mixed:016x}")
 }
 
 impl CheckpointMeta {
@@ -293,6 +310,7 @@ pub fn new_run(
         weights: String::new(),
         init_from: None,
         replay_log_records: None,
+        run_id: new_run_id(),
     };
     Ok((meta, learner))
 }

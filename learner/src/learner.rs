@@ -105,7 +105,7 @@ pub type StatusSnapshot = pb::StatusReply;
 #[derive(Debug)]
 struct LearnerState {
     status: Mutex<StatusSnapshot>,
-    actors: Mutex<HashMap<String, usize>>,
+    actors: Mutex<HashMap<String, OpenActor>>,
     /// Transitions durably stored (the writer counts them when it acknowledges).
     received: AtomicU64,
     /// Updates done (the trainer counts them).
@@ -217,6 +217,8 @@ pub struct LearnerProcess {
     weights: WeightsRx,
     method: Method,
     meta_json: String,
+    /// The run's id.
+    run_id: String,
     model: ModelConfig,
     agent: AgentConfig,
     bounds: ExperienceBounds,
@@ -472,6 +474,11 @@ impl LearnerProcess {
                 (l.meta, l.learner, curve, l.terrain)
             }
         };
+        let mut meta = meta;
+        if meta.run_id.is_empty() {
+            // A run from before run ids: it gets one now (saved with the first checkpoint).
+            meta.run_id = hexgait_agents::checkpoint::new_run_id();
+        }
         let method = meta.method;
         let shape = ExperienceShape::of(method, &meta.model.game);
         let bounds = ExperienceBounds::of(&meta.model.game, &terrain, meta.agent.sac.n_step);
@@ -512,6 +519,7 @@ impl LearnerProcess {
         trainer.publish(&wtx)?;
         trainer.save()?;
         let meta = trainer.step.meta();
+        let run_id = meta.run_id.clone();
         let meta_json =
             serde_json::to_string(meta).map_err(|e| AgentError::Checkpoint(e.to_string()))?;
         let model = meta.model.clone();
@@ -576,6 +584,7 @@ impl LearnerProcess {
             weights: wrx,
             method,
             meta_json,
+            run_id,
             model,
             agent,
             bounds,
@@ -656,6 +665,7 @@ impl LearnerProcess {
             shape: ExperienceShape::of(self.method, &self.model.game),
             bounds: self.bounds,
             meta_json: self.meta_json.clone(),
+            run_id: self.run_id.clone(),
         }
     }
 }
@@ -851,21 +861,46 @@ struct ActorGuard {
     id: String,
 }
 
+/// An actor id's open push streams and the incarnation they carry (0: not said).
+#[derive(Debug, Clone, Copy, Default)]
+struct OpenActor {
+    streams: usize,
+    incarnation: u64,
+}
+
 impl ActorGuard {
-    fn new(shared: Arc<LearnerState>, id: String) -> Self {
+    /// Counts a stream of actor `id` (its batches of `incarnation`), unless another process
+    /// streams as `id` now: a live stream of another incarnation of it (two processes given one
+    /// `--id`: the later is told).
+    fn claim(shared: Arc<LearnerState>, id: String, incarnation: u64) -> Result<Self, Status> {
         if let Ok(mut a) = shared.actors.lock() {
-            *a.entry(id.clone()).or_insert(0) += 1;
+            let open = a.entry(id.clone()).or_default();
+            if open.streams > 0
+                && incarnation != 0
+                && open.incarnation != 0
+                && open.incarnation != incarnation
+            {
+                return Err(Status::failed_precondition(format!(
+                    "actor id {id:?} is in use by another process (incarnation {:x}; this one's \
+                     {incarnation:x}): give each actor its own --id",
+                    open.incarnation
+                )));
+            }
+            open.streams += 1;
+            if incarnation != 0 {
+                open.incarnation = incarnation;
+            }
         }
-        Self { shared, id }
+        Ok(Self { shared, id })
     }
 }
 
 impl Drop for ActorGuard {
     fn drop(&mut self) {
         if let Ok(mut a) = self.shared.actors.lock() {
-            if let Some(n) = a.get_mut(&self.id) {
-                *n -= 1;
-                if *n == 0 {
+            if let Some(open) = a.get_mut(&self.id) {
+                open.streams -= 1;
+                if open.streams == 0 {
                     a.remove(&self.id);
                 }
             }
@@ -885,6 +920,8 @@ pub struct LearnerService {
     shape: ExperienceShape,
     bounds: ExperienceBounds,
     meta_json: String,
+    /// The run's id (`CheckpointMeta::run_id`).
+    run_id: String,
 }
 
 type AckStream = Pin<Box<dyn Stream<Item = Result<pb::PushAck, Status>> + Send>>;
@@ -913,6 +950,7 @@ impl pb::learner_server::Learner for LearnerService {
         let budget = self.queue_budget.clone();
         let (shared, method, shape, bounds) =
             (self.shared.clone(), self.method, self.shape, self.bounds);
+        let run_id = self.run_id.clone();
         // Acknowledgements in the order the batches came.
         let acks_out = out_tx.clone();
         tokio::spawn(async move {
@@ -953,8 +991,35 @@ impl pb::learner_server::Learner for LearnerService {
                     let _ = pend_tx.send(rx).await;
                     return;
                 }
-                if guard.as_ref().is_none_or(|g| g.id != batch.actor_id) {
-                    guard = Some(ActorGuard::new(shared.clone(), batch.actor_id.clone()));
+                // A batch of another run (a spool left from it) is refused, never stored.
+                let refusal = if !batch.run_id.is_empty() && batch.run_id != run_id {
+                    Some(Status::failed_precondition(format!(
+                        "batch {} of {:?} was played for run {}; this learner trains run {}: a \
+                         spool left from another run (move it away or give the actor another \
+                         --spool)",
+                        batch.sequence, batch.actor_id, batch.run_id, run_id
+                    )))
+                } else if guard.as_ref().is_none_or(|g| g.id != batch.actor_id) {
+                    match ActorGuard::claim(
+                        shared.clone(),
+                        batch.actor_id.clone(),
+                        batch.incarnation,
+                    ) {
+                        Ok(g) => {
+                            guard = Some(g);
+                            None
+                        }
+                        Err(s) => Some(s),
+                    }
+                } else {
+                    None
+                };
+                if let Some(status) = refusal {
+                    // In order: the acknowledgements of the batches before it go out first.
+                    let (tx, rx) = tokio::sync::oneshot::channel();
+                    let _ = tx.send(Err(status));
+                    let _ = pend_tx.send(rx).await;
+                    return;
                 }
                 // Room in the writer's budget first (a batch larger than the whole budget takes
                 // all of it).
@@ -993,8 +1058,10 @@ impl pb::learner_server::Learner for LearnerService {
         }
         let mut rx = self.weights.clone();
         let (tx, out) = tokio::sync::mpsc::channel(4);
+        // Counted as connected; it carries no incarnation, so it claims none.
         let guard = (!req.actor_id.is_empty())
-            .then(|| ActorGuard::new(self.shared.clone(), req.actor_id.clone()));
+            .then(|| ActorGuard::claim(self.shared.clone(), req.actor_id.clone(), 0))
+            .transpose()?;
         let mut closing = self.shared.closing.subscribe();
         tokio::spawn(async move {
             let _guard = guard;

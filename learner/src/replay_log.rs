@@ -6,7 +6,7 @@
 //!   one opened.
 //! - **Group commit**: [`ReplayLog::append`] writes any number of records and one `fsync` makes them
 //!   durable together; the learner acknowledges a batch only after the `fsync` that covers it.
-//! - **Exactly once**: the log keeps the `(actor_id, sequence)` of every record with its
+//! - **Exactly once**: the log keeps the `(actor_id, incarnation, sequence)` of every record with its
 //!   payload's checksum; a batch seen before is not written again ([`Appended::Duplicate`]), and
 //!   one whose key was used for other content is refused ([`Appended::Reused`]).
 //! - **Recovery** ([`ReplayLog::open`]): every segment is read in order; a record cut short or
@@ -99,11 +99,18 @@ pub struct ReplayLog {
     index: u64,
     len: u64,
     /// Every record's key, with its payload's CRC-32.
-    seen: HashMap<(String, u64), u32>,
+    seen: HashMap<Key, u32>,
     records: u64,
     /// Set by the first failed write: the file's state is unknown, so every later append fails
     /// too (nothing may be acknowledged after a write that did not reach the disk).
     failed: Option<String>,
+}
+
+/// What a batch is known by: its actor, the actor's incarnation and its sequence.
+type Key = (String, u64, u64);
+
+fn key_of(b: &pb::TransitionBatch) -> Key {
+    (b.actor_id.clone(), b.incarnation, b.sequence)
 }
 
 fn segment_path(dir: &Path, index: u64) -> PathBuf {
@@ -181,7 +188,7 @@ impl ReplayLog {
                 };
                 let batch = pb::TransitionBatch::decode(&rest[8..8 + len])
                     .map_err(|e| damaged(&format!("undecodable record: {e}")))?;
-                seen.insert((batch.actor_id.clone(), batch.sequence), crc);
+                seen.insert(key_of(&batch), crc);
                 records += 1;
                 each(batch);
                 at += 8 + len;
@@ -225,9 +232,10 @@ impl ReplayLog {
         self.records
     }
 
-    /// Whether this actor's batch is in the log.
-    pub fn contains(&self, actor: &str, sequence: u64) -> bool {
-        self.seen.contains_key(&(actor.to_string(), sequence))
+    /// Whether this actor's batch (of its incarnation `incarnation`) is in the log.
+    pub fn contains(&self, actor: &str, incarnation: u64, sequence: u64) -> bool {
+        self.seen
+            .contains_key(&(actor.to_string(), incarnation, sequence))
     }
 
     /// Writes the batches not yet in the log and makes them durable with one `fsync`; one answer
@@ -250,9 +258,9 @@ impl ReplayLog {
         let mut out = Vec::with_capacity(batches.len());
         let mut buf = Vec::new();
         // Keys become "seen" only once their write is durable.
-        let mut new_keys: HashMap<(String, u64), u32> = HashMap::new();
+        let mut new_keys: HashMap<Key, u32> = HashMap::new();
         for b in batches {
-            let key = (b.actor_id.clone(), b.sequence);
+            let key = key_of(b);
             if let Some(&had) = self.seen.get(&key).or_else(|| new_keys.get(&key)) {
                 let crc = crc32fast::hash(&b.encode_to_vec());
                 out.push(if crc == had {
@@ -405,7 +413,7 @@ mod tests {
         want.extend((1..6).map(|s| ("a".to_string(), s)));
         assert_eq!(got, want);
         assert_eq!(sut.records(), 7);
-        assert!(sut.contains("a", 5) && !sut.contains("a", 6));
+        assert!(sut.contains("a", 0, 5) && !sut.contains("a", 0, 6));
     }
 
     #[test]

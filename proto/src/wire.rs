@@ -100,6 +100,9 @@ pub struct Row<'a> {
     pub terminal: bool,
 }
 
+/// Longest `run_id` a batch may carry (a run's id is 16 hexadecimal digits).
+pub const MAX_RUN_ID: usize = 64;
+
 /// The batch of `rows` for `PushTransitions` (what an actor sends): `rows` must have the
 /// lengths of `shape` (the learner checks them, [`validate_batch`]).
 pub fn encode_batch<'r>(
@@ -149,6 +152,9 @@ pub fn encode_batch<'r>(
         terminal: terminal.into(),
         episodes,
         policy_version,
+        // Stamped by the sender that knows them (the actor: its spool's incarnation, the run).
+        incarnation: 0,
+        run_id: String::new(),
     }
 }
 
@@ -260,6 +266,12 @@ pub fn validate_batch(b: &pb::TransitionBatch, shape: BatchShape<'_>) -> Result<
     }
     if let Some(i) = b.terminal.iter().position(|&x| x > 1) {
         return Err(format!("terminal[{i}] = {} is not 0 or 1", b.terminal[i]));
+    }
+    if b.run_id.len() > MAX_RUN_ID {
+        return Err(format!(
+            "run_id has {} bytes, at most {MAX_RUN_ID}",
+            b.run_id.len()
+        ));
     }
     // Every episode ends with a transition of its batch.
     if b.episodes.len() > b.count as usize {
@@ -378,6 +390,7 @@ mod tests {
         let far = refused(&|b| b.next_obs = f32_bytes(&[1e30; 12]).into());
         assert!(far.contains("next_obs[0]"), "{far}");
         assert!(refused(&|b| b.episodes[0].steps = 101).contains("episodes[0].steps = 101"));
+        assert!(refused(&|b| b.run_id = "r".repeat(65)).contains("run_id has 65 bytes"));
         assert!(refused(&|b| {
             let e = b.episodes[0];
             b.episodes = vec![e; b.count as usize + 1];
