@@ -469,7 +469,7 @@ pub fn run_main_job(
     dashboard: Option<std::net::SocketAddr>,
     held_out: HeldOut,
 ) -> Result<Vec<AstarReport>> {
-    check_candidates(candidates, policy)?;
+    candidates_flag(candidates, policy)?;
     if let Some(f) = spec.family() {
         f.validate()?;
         if f.seeds().end > TRAIN_SEEDS_BELOW {
@@ -821,7 +821,7 @@ fn write_metrics(
 /// `--candidates` checked by the rule that owns it
 /// ([`hexgait_agents::rollout::check_candidates`]: `1..=MAX_CANDIDATES`, above 1 only with the
 /// stochastic policy); the error names the flags given.
-pub fn check_candidates(m: usize, policy: hexgait_agents::rollout::EvalPolicy) -> Result<usize> {
+pub fn candidates_flag(m: usize, policy: hexgait_agents::rollout::EvalPolicy) -> Result<usize> {
     hexgait_agents::rollout::check_candidates(m, policy)
         .with_context(|| format!("--candidates {m} with --policy {}", policy.name()))?;
     Ok(m)

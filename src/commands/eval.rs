@@ -78,7 +78,7 @@ impl EvalArgs {
     /// Evaluates and prints the summary line (or JSON); with `--fields`, on many fields.
     pub fn run(self, cfg: &ModelConfig) -> Result<()> {
         positive("pairs", self.pairs.pairs)?;
-        crate::check_candidates(self.candidates, self.pairs.policy)?;
+        crate::candidates_flag(self.candidates, self.pairs.policy)?;
         if let (Some(count), Some(first)) = (self.other.fields, self.other.field_seed) {
             return self.run_fields(count, first);
         }

@@ -91,7 +91,7 @@ impl RunArgs {
             (None, EvalPolicy::Stochastic) => 4,
             (None, EvalPolicy::Deterministic) => 1,
         };
-        crate::check_candidates(candidates, policy)?;
+        crate::candidates_flag(candidates, policy)?;
         crate::positive_minutes(self.minutes)?;
         tfm_worker_count(self.tfm_workers)?;
         let service = (self.actors > 0).then(|| crate::MainJobService {
