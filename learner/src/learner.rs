@@ -882,7 +882,8 @@ impl ActorGuard {
             {
                 return Err(Status::failed_precondition(format!(
                     "actor id {id:?} is in use by another process (incarnation {:x}; this one's \
-                     {incarnation:x}): give each actor its own --id",
+                     {incarnation:x}): give each actor its own --id (if that process is gone, \
+                     its stream closes within about 40 s: try again then)",
                     open.incarnation
                 )));
             }
