@@ -123,12 +123,7 @@ pub struct Spool {
 
 /// A new spool's incarnation: from the clock and the process, never 0 (0 is "not said").
 fn new_incarnation() -> u64 {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64);
-    (nanos ^ u64::from(std::process::id()).rotate_left(40))
-        .wrapping_mul(0x9e37_79b9_7f4a_7c15)
-        .max(1)
+    hexgait_agents::checkpoint::clock_id().max(1)
 }
 
 impl Spool {

@@ -128,16 +128,20 @@ pub struct CheckpointMeta {
     pub run_id: String,
 }
 
-/// A new run's id: 16 hexadecimal digits from the clock and the process (not from the run's
-/// seed: two runs of one seed are two runs). It names the run; nothing random in training
-/// depends on it.
-pub fn new_run_id() -> String {
+/// A number from the clock and the process, for names that must differ between runs and
+/// processes (a run's id, an actor spool's incarnation), never for anything random in training:
+/// those take the run's seed.
+pub fn clock_id() -> u64 {
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64);
-    let mixed =
-        (nanos ^ u64::from(std::process::id()).rotate_left(40)).wrapping_mul(0x9e37_79b9_7f4a_7c15);
-    format!("{mixed:016x}")
+    (nanos ^ u64::from(std::process::id()).rotate_left(40)).wrapping_mul(0x9e37_79b9_7f4a_7c15)
+}
+
+/// A new run's id: [`clock_id`] in 16 hexadecimal digits (not from the run's seed: two runs of
+/// one seed are two runs). It names the run; nothing random in training depends on it.
+pub fn new_run_id() -> String {
+    format!("{:016x}", clock_id())
 }
 
 impl CheckpointMeta {

@@ -900,7 +900,7 @@ impl Drop for ActorGuard {
     fn drop(&mut self) {
         if let Ok(mut a) = self.shared.actors.lock() {
             if let Some(open) = a.get_mut(&self.id) {
-                open.streams -= 1;
+                open.streams = open.streams.saturating_sub(1);
                 if open.streams == 0 {
                     a.remove(&self.id);
                 }
