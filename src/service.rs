@@ -331,6 +331,8 @@ pub struct LearnerRole {
     pub publish_every: u64,
     /// TLS identity (`None`: plain text).
     pub tls: Option<TlsIdentity>,
+    /// Size at which a replay-log segment is closed [bytes] (retention removes whole segments).
+    pub log_segment_bytes: u64,
 }
 
 /// `hexgait learner`: the learner role until Ctrl-C, SIGTERM, or its budget; a checkpoint at the
@@ -362,6 +364,7 @@ pub fn learner(model: &ModelConfig, a: &LearnerRole) -> Result<()> {
     let mut opts = LearnerOptions::new(&r.out);
     opts.max_updates = a.max_updates;
     opts.publish_every = a.publish_every.max(1);
+    opts.log.segment_bytes = a.log_segment_bytes.max(1);
     // Bind first: a port in use must not leave a new run folder behind.
     let rt = runtime()?;
     let (listener, addr) = rt.block_on(server::bind(a.listen))?;
@@ -411,6 +414,9 @@ pub fn learner(model: &ModelConfig, a: &LearnerRole) -> Result<()> {
                     s.transitions_received, s.transitions_per_sec, s.episodes,
                     100.0 * s.train_asr, s.policy_version, s.actors_connected
                 );
+                if !s.storage_error.is_empty() {
+                    crate::errln!("learner: {}", s.storage_error);
+                }
             }
         };
         let opts = ServerOptions {

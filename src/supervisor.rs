@@ -81,6 +81,7 @@ pub fn up(a: &UpOptions) -> Result<()> {
         publish_every: DEFAULT_PUBLISH_EVERY,
         tls_cert: None,
         tls_key: None,
+        log_segment_bytes: crate::commands::learner::DEFAULT_LOG_SEGMENT_BYTES,
     };
     let mut learner = Role::new(
         "learner".into(),

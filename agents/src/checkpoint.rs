@@ -193,10 +193,15 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), AgentError> {
         ".{}.tmp",
         path.file_name().and_then(|n| n.to_str()).unwrap_or("out")
     ));
-    let mut f = std::fs::File::create(&tmp).map_err(|e| AgentError::io(&tmp, e))?;
-    f.write_all(bytes).map_err(|e| AgentError::io(&tmp, e))?;
-    f.sync_all().map_err(|e| AgentError::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| AgentError::io(path, e))?;
+    let written = std::fs::File::create(&tmp)
+        .and_then(|mut f| f.write_all(bytes).and_then(|()| f.sync_all()))
+        .map_err(|e| AgentError::io(&tmp, e))
+        .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| AgentError::io(path, e)));
+    if written.is_err() {
+        // A full disk: the half-written file would only take more of it.
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written?;
     sync_dir(dir)
 }
 
@@ -343,8 +348,10 @@ pub fn training_fields(
 }
 
 /// Writes a checkpoint into `dir` (atomically, see the module docs): the learner's tensors under a
-/// new name, then `checkpoint.json` (with `meta`'s counters) by rename, then the learning curve,
-/// then the older tensor file is removed. `meta.weights` and `meta.optimiser_steps` are updated.
+/// new name, then `checkpoint.json` (with `meta`'s counters) by rename, then the older tensor
+/// file is removed, then the learning curve is written. A failure before `checkpoint.json` is
+/// renamed leaves the previous checkpoint as it was, on disk and in `meta`, and removes what it
+/// had written (a full disk is not made fuller). `meta.weights` and `meta.optimiser_steps` are updated.
 pub fn save_checkpoint(
     dir: &Path,
     meta: &mut CheckpointMeta,
@@ -366,25 +373,44 @@ pub fn save_checkpoint(
     let name = format!("weights-{:08}.ot", meta.counters.updates);
     let wpath = dir.join(&name);
     let tmp = dir.join(format!("{name}.tmp"));
-    Tensor::save_multi(&tensors, &tmp)?;
     // The tensors durable under their name before the JSON names them, and both before the old
     // tensors go.
-    std::fs::File::open(&tmp)
-        .and_then(|f| f.sync_all())
-        .map_err(|e| AgentError::io(&tmp, e))?;
-    std::fs::rename(&tmp, &wpath).map_err(|e| AgentError::io(&wpath, e))?;
-    sync_dir(dir)?;
+    // Serialised in memory, then written: libtorch's own file writer aborts the process when
+    // the disk is full (its destructor throws), where a write of ours returns the error.
+    let mut bytes = Vec::new();
+    Tensor::save_multi_to_stream(&tensors, &mut bytes)?;
+    let tensors_saved = std::fs::File::create(&tmp)
+        .and_then(|mut f| {
+            use std::io::Write;
+            f.write_all(&bytes).and_then(|()| f.sync_all())
+        })
+        .map_err(|e| AgentError::io(&tmp, e))
+        .and_then(|()| std::fs::rename(&tmp, &wpath).map_err(|e| AgentError::io(&wpath, e)))
+        .and_then(|()| sync_dir(dir));
+    if tensors_saved.is_err() {
+        // Nothing names the new file yet: it goes, and the checkpoint stays as it was.
+        let _ = std::fs::remove_file(&tmp);
+    }
+    tensors_saved?;
     let old = std::mem::replace(&mut meta.weights, name.clone());
-    meta.optimiser_steps = steps;
+    let old_steps = std::mem::replace(&mut meta.optimiser_steps, steps);
     let json =
         serde_json::to_vec_pretty(&*meta).map_err(|e| AgentError::Checkpoint(e.to_string()))?;
-    write_atomic(&dir.join(CHECKPOINT_FILE), &json)?;
-    let curve = serde_json::to_vec(curve).map_err(|e| AgentError::Checkpoint(e.to_string()))?;
-    write_atomic(&dir.join(CURVE_FILE), &curve)?;
+    if let Err(e) = write_atomic(&dir.join(CHECKPOINT_FILE), &json) {
+        // checkpoint.json still names the old tensors: so does `meta`, and the new ones go.
+        if old != name {
+            let _ = std::fs::remove_file(&wpath);
+        }
+        meta.weights = old;
+        meta.optimiser_steps = old_steps;
+        return Err(e);
+    }
     if !old.is_empty() && old != name {
         let _ = std::fs::remove_file(dir.join(old));
         sync_dir(dir)?;
     }
+    let curve = serde_json::to_vec(curve).map_err(|e| AgentError::Checkpoint(e.to_string()))?;
+    write_atomic(&dir.join(CURVE_FILE), &curve)?;
     Ok(())
 }
 

@@ -112,6 +112,17 @@ struct LearnerState {
     updates: AtomicU64,
     stop: AtomicBool,
     failed: Mutex<Option<String>>,
+    /// Why the writer refuses batches now (the log could not store the last group: a full
+    /// disk); cleared by the next group stored.
+    log_refusing: Mutex<Option<String>>,
+    /// Why the newest checkpoint could not be written (the previous one is kept); cleared by
+    /// the next one written.
+    save_failing: Mutex<Option<String>>,
+    /// Log records the newest durable checkpoint counts (what retention may remove).
+    checkpointed: AtomicU64,
+    /// Bytes of the log's segments on disk and records retention removed (the writer's).
+    log_bytes: AtomicU64,
+    log_retired: AtomicU64,
     /// Ends the handlers' streams when the learner stops (so the server can close).
     closing: tokio::sync::watch::Sender<bool>,
 }
@@ -129,7 +140,20 @@ impl LearnerState {
         }
         s.transitions_received = self.received.load(Ordering::SeqCst);
         s.policy_version = weights.borrow().as_ref().map_or(0, |w| w.version);
+        s.storage_error = [&self.log_refusing, &self.save_failing]
+            .iter()
+            .filter_map(|m| m.lock().ok().and_then(|e| e.clone()))
+            .collect::<Vec<_>>()
+            .join("; ");
+        s.replay_log_bytes = self.log_bytes.load(Ordering::SeqCst);
+        s.replay_log_records_retired = self.log_retired.load(Ordering::SeqCst);
         s
+    }
+
+    fn set(slot: &Mutex<Option<String>>, why: Option<String>) {
+        if let Ok(mut e) = slot.lock() {
+            *e = why;
+        }
     }
 
     fn fail(&self, why: String) {
@@ -341,7 +365,6 @@ impl TrainerThread {
                 terminal: d.terminal[t],
             })?;
         }
-        self.log_records += 1;
         if origin == Origin::Counted {
             return Ok(());
         }
@@ -495,7 +518,7 @@ impl LearnerProcess {
         };
         // Refill the buffer from the log; records after the checkpoint count again.
         let mut replay_err = None;
-        let log = ReplayLog::open(&out.join("replay"), opts.log.clone(), |b| {
+        let log = ReplayLog::open(&out.join("replay"), opts.log.clone(), |index, b| {
             if replay_err.is_some() {
                 return;
             }
@@ -503,11 +526,12 @@ impl LearnerProcess {
                 replay_err = Some(e);
                 return;
             }
-            let origin = if trainer.log_records >= counted {
+            let origin = if index >= counted {
                 Origin::Replayed
             } else {
                 Origin::Counted
             };
+            trainer.log_records = index + 1;
             if let Err(e) = trainer.insert(&b, origin) {
                 replay_err = Some(e.to_string());
             }
@@ -515,9 +539,22 @@ impl LearnerProcess {
         if let Some(e) = replay_err {
             return Err(LearnerError::Mismatch(e));
         }
+        if log.retired_records() > counted {
+            // Retention removed records this checkpoint does not count: an older checkpoint
+            // than the log's (put back by hand); its counters cannot be made to match.
+            return Err(LearnerError::Mismatch(format!(
+                "the log removed {} records, but the checkpoint counts only {counted}: the \
+                 checkpoint is older than the log",
+                log.retired_records()
+            )));
+        }
+        trainer.log_records = log.records();
         let (wtx, wrx) = weights::channel();
         trainer.publish(&wtx)?;
         trainer.save()?;
+        let checkpointed = trainer.log_records;
+        let capacity = trainer.step.buffer().capacity() as u64;
+        let (log_bytes, log_retired) = (log.bytes(), log.retired_records());
         let meta = trainer.step.meta();
         let run_id = meta.run_id.clone();
         let meta_json =
@@ -539,6 +576,11 @@ impl LearnerProcess {
             updates: AtomicU64::new(updates0),
             stop: AtomicBool::new(false),
             failed: Mutex::new(None),
+            log_refusing: Mutex::new(None),
+            save_failing: Mutex::new(None),
+            checkpointed: AtomicU64::new(checkpointed),
+            log_bytes: AtomicU64::new(log_bytes),
+            log_retired: AtomicU64::new(log_retired),
             closing: tokio::sync::watch::channel(false).0,
         });
         let (writer_tx, writer_rx) = mpsc::channel::<Incoming>();
@@ -549,7 +591,7 @@ impl LearnerProcess {
 
             std::thread::Builder::new()
                 .name("replay-writer".into())
-                .spawn(move || writer_loop(log, writer_rx, train_tx, &shared, &limiter))
+                .spawn(move || writer_loop(log, writer_rx, train_tx, &shared, &limiter, capacity))
                 .map_err(|e| AgentError::io(out, e))?
         };
         let tr = {
@@ -670,16 +712,43 @@ impl LearnerProcess {
     }
 }
 
+/// Removes the log segments the newest durable checkpoint and the replay buffer no longer need
+/// ([`ReplayLog::retire`]); a failure is reported and changes nothing.
+fn retire(log: &mut ReplayLog, shared: &LearnerState, capacity: u64, done: &mut u64) {
+    let counted = shared.checkpointed.load(Ordering::SeqCst);
+    if counted > *done {
+        *done = counted;
+        match log.retire(counted, capacity) {
+            Ok(r) if r.segments > 0 => tracing::info!(
+                "replay log: removed {} old segments ({} records, {} transitions): the \
+                 checkpoint counts them and the buffer holds newer ones",
+                r.segments,
+                r.records,
+                r.transitions
+            ),
+            Ok(_) => {}
+            Err(e) => tracing::warn!("replay log: old segments kept: {e}"),
+        }
+    }
+    shared.log_bytes.store(log.bytes(), Ordering::SeqCst);
+    shared
+        .log_retired
+        .store(log.retired_records(), Ordering::SeqCst);
+}
+
 fn writer_loop(
     mut log: ReplayLog,
     rx: mpsc::Receiver<Incoming>,
     train: mpsc::Sender<pb::TransitionBatch>,
     shared: &LearnerState,
     limiter: &Mutex<RateLimiter>,
+    capacity: u64,
 ) {
     let mut waiting = Waiting::default();
     let stopping = || shared.stop.load(Ordering::SeqCst);
+    let mut retired_at = 0;
     loop {
+        retire(&mut log, shared, capacity, &mut retired_at);
         // Back-pressure: while the learner is far behind, do not take more.
         while !lock_limiter(limiter).insert_allowed(0) && !stopping() {
             std::thread::sleep(Duration::from_millis(5));
@@ -770,13 +839,35 @@ fn commit(
                 let _ = ack_tx.send(Ok(ack));
             }
         }
+        Err(e @ LogError::NotWritten { .. }) => {
+            // Nothing stored, the log as it was: refuse these (their actors keep them and send
+            // them again) and go on; Status says why until a group is stored again.
+            let why = format!("the replay log cannot store batches now: {e}");
+            if shared.log_refusing.lock().is_ok_and(|r| r.is_none()) {
+                tracing::error!("{why}; the learner takes batches again once they can be stored");
+            }
+            LearnerState::set(&shared.log_refusing, Some(why.clone()));
+            for ack_tx in acks {
+                let _ = ack_tx.send(Err(Status::unavailable(format!(
+                    "{why}; send it again later"
+                ))));
+            }
+            // Not at once: a full disk does not empty itself in a moment.
+            std::thread::sleep(Duration::from_millis(250));
+            return;
+        }
         Err(e) => {
             let why = format!("replay log: {e}");
             for ack_tx in acks {
                 let _ = ack_tx.send(Err(Status::unavailable(why.clone())));
             }
             shared.fail(why);
+            return;
         }
+    }
+    if shared.log_refusing.lock().is_ok_and(|r| r.is_some()) {
+        tracing::info!("the replay log stores batches again");
+        LearnerState::set(&shared.log_refusing, None);
     }
 }
 
@@ -815,6 +906,7 @@ fn trainer_loop(
             got.extend(rx.try_iter());
             for b in &got {
                 t.insert(b, Origin::Live)?;
+                t.log_records += 1;
             }
             // A few updates at a time, so new batches go in between.
             let done = t.step.update(room(&t).min(4) as usize)?;
@@ -838,7 +930,7 @@ fn trainer_loop(
                 t.fill_status(&mut s, wtx, rates);
             }
             if t.step.checkpoint_due() {
-                t.save()?;
+                saved(t.save(), &t, shared)?;
             }
             if room(&t) == 0 {
                 shared.stop.store(true, Ordering::SeqCst);
@@ -852,6 +944,36 @@ fn trainer_loop(
     match result.and(saved) {
         Ok(()) => {}
         Err(e) => shared.fail(format!("trainer: {e}")),
+    }
+}
+
+/// What a periodic checkpoint's outcome means: written, the log records it counts may be
+/// retired; not written for want of disk (or any I/O), the previous checkpoint stands, Status
+/// says why and training goes on (the next one is tried when due); any other failure stops.
+fn saved(
+    r: Result<(), AgentError>,
+    t: &TrainerThread,
+    shared: &LearnerState,
+) -> Result<(), AgentError> {
+    match r {
+        Ok(()) => {
+            shared.checkpointed.store(t.log_records, Ordering::SeqCst);
+            if shared.save_failing.lock().is_ok_and(|f| f.is_some()) {
+                tracing::info!("checkpoints are written again");
+                LearnerState::set(&shared.save_failing, None);
+            }
+            Ok(())
+        }
+        Err(e @ (AgentError::Io { .. } | AgentError::Torch(_))) => {
+            let why = format!(
+                "the checkpoint at update {} could not be written ({e}); the previous one is kept",
+                t.step.meta().counters.updates,
+            );
+            tracing::error!("{why}");
+            LearnerState::set(&shared.save_failing, Some(why));
+            Ok(())
+        }
+        Err(e) => Err(e),
     }
 }
 

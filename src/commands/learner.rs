@@ -41,7 +41,14 @@ pub struct LearnerArgs {
     /// TLS private key (PEM).
     #[arg(long, value_name = "FILE")]
     pub tls_key: Option<PathBuf>,
+    /// Size at which a replay-log segment is closed [bytes]; old segments are removed whole,
+    /// so smaller segments keep the disk closer to what the buffer needs.
+    #[arg(long, default_value_t = DEFAULT_LOG_SEGMENT_BYTES, value_parser = clap::value_parser!(u64).range(1..))]
+    pub log_segment_bytes: u64,
 }
+
+/// The replay log's segment size unless `--log-segment-bytes` says (256 MiB).
+pub const DEFAULT_LOG_SEGMENT_BYTES: u64 = 256 << 20;
 
 impl LearnerArgs {
     /// Serves the learner with `cfg` (`config`: the `--config` file it came from, if any) until
@@ -64,6 +71,7 @@ impl LearnerArgs {
                     self.tls_cert.as_deref(),
                     self.tls_key.as_deref(),
                 )?,
+                log_segment_bytes: self.log_segment_bytes,
             },
         )
     }
@@ -80,6 +88,7 @@ impl ToArgv for LearnerArgs {
             publish_every,
             tls_cert,
             tls_key,
+            log_segment_bytes,
         } = self;
         Argv::default()
             .extend(flags)
@@ -89,6 +98,7 @@ impl ToArgv for LearnerArgs {
             .value("--publish-every", publish_every)
             .opt_path("--tls-cert", tls_cert.as_deref())
             .opt_path("--tls-key", tls_key.as_deref())
+            .value("--log-segment-bytes", log_segment_bytes)
             .finish()
     }
 }
@@ -114,6 +124,7 @@ mod tests {
             publish_every: 3,
             tls_cert: Some("c.pem".into()),
             tls_key: Some("k.pem".into()),
+            log_segment_bytes: 4096,
         };
         assert_eq!(parse_back::<LearnerArgs>(&a.to_argv()), a);
         let secret = LearnerArgs {
