@@ -333,6 +333,8 @@ pub struct LearnerRole {
     pub tls: Option<TlsIdentity>,
     /// Size at which a replay-log segment is closed [bytes] (retention removes whole segments).
     pub log_segment_bytes: u64,
+    /// Fault injection for tests: the weights become NaN after this update.
+    pub fault_diverge_at: Option<u64>,
 }
 
 /// `hexgait learner`: the learner role until Ctrl-C, SIGTERM, or its budget; a checkpoint at the
@@ -365,6 +367,7 @@ pub fn learner(model: &ModelConfig, a: &LearnerRole) -> Result<()> {
     opts.max_updates = a.max_updates;
     opts.publish_every = a.publish_every.max(1);
     opts.log.segment_bytes = a.log_segment_bytes.max(1);
+    opts.fault_diverge_at = a.fault_diverge_at;
     // Bind first: a port in use must not leave a new run folder behind.
     let rt = runtime()?;
     let (listener, addr) = rt.block_on(server::bind(a.listen))?;

@@ -82,6 +82,7 @@ pub fn up(a: &UpOptions) -> Result<()> {
         tls_cert: None,
         tls_key: None,
         log_segment_bytes: crate::commands::learner::DEFAULT_LOG_SEGMENT_BYTES,
+        fault_diverge_at_update: None,
     };
     let mut learner = Role::new(
         "learner".into(),

@@ -136,7 +136,7 @@ fn logged(dir: &Path) -> std::collections::BTreeMap<String, (Vec<u64>, u64)> {
     ReplayLog::open(
         &dir.join("run").join("replay"),
         LogOptions::default(),
-        |b| {
+        |_, b| {
             let e = out.entry(b.actor_id.clone()).or_default();
             e.0.push(b.sequence);
             e.1 += u64::from(b.count);

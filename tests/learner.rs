@@ -878,3 +878,50 @@ fn a_full_disk_refuses_batches_with_a_clear_status_keeps_the_checkpoint_and_take
     drop(learner);
     drop(disk);
 }
+
+#[test]
+fn weights_made_nan_by_an_update_go_back_to_the_last_checkpoint_and_training_goes_on() {
+    let dir = root("diverge");
+    let run = dir.join("run");
+    let mut learner = Learner::start(&dir, false, &["--fault-diverge-at-update", "5"]);
+    rt().block_on(async {
+        let mut c = client(&learner.addr).await;
+        let (_, err) = push(&mut c, (0..6).map(|s| batch("a", s, 50)).collect()).await;
+        assert!(err.is_none(), "{err:?}");
+        let t0 = std::time::Instant::now();
+        let s = loop {
+            let s = status(&mut c).await;
+            if s.rollbacks == 1 && s.updates > 10 {
+                break s;
+            }
+            assert!(
+                t0.elapsed().as_secs() < 60,
+                "rollbacks {}, updates {}",
+                s.rollbacks,
+                s.updates
+            );
+            tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+        };
+        assert!(learner.alive(), "the learner goes on");
+        // The broadcast holds finite weights of after the rollback.
+        let mut w = c
+            .subscribe_weights(pb::SubscribeWeightsRequest {
+                actor_id: String::new(),
+                have_version: 0,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let first = w.message().await.unwrap().unwrap();
+        assert!(first.version > 0 && s.policy_version > 0);
+        // Batches are still taken.
+        let (acks, err) = push(&mut c, vec![batch("a", 6, 50)]).await;
+        assert!(err.is_none() && !acks[0].duplicate, "{err:?}");
+    });
+    // The checkpoint on disk is good: it loads, and a resumed learner goes on from it.
+    let loaded = hexgait_agents::train::load_checkpoint(&run, tch::Device::Cpu).unwrap();
+    assert!(loaded.learner.first_non_finite().is_none());
+    learner.kill9();
+    let mut again = Learner::start(&dir, true, &[]);
+    assert!(again.alive());
+}

@@ -22,7 +22,7 @@ fn logged_rows(dir: &std::path::Path) -> Vec<(Vec<u32>, Vec<i64>, Vec<u32>)> {
     ReplayLog::open(
         &dir.join("run").join("replay"),
         LogOptions::default(),
-        |b| batches.push(b),
+        |_, b| batches.push(b),
     )
     .unwrap();
     batches.sort_by_key(|b| b.sequence);

@@ -575,6 +575,36 @@ impl Learner {
         )
     }
 
+    /// The first variable holding a value that is not finite, by name. One sum of every
+    /// variable answers the common case with one read; only a sum that is not finite (a NaN
+    /// or an infinity somewhere, or finite values summing past `f32::MAX`) looks at each.
+    pub fn first_non_finite(&self) -> Option<String> {
+        let vars = self.vs.variables();
+        let total = tch::no_grad(|| {
+            vars.values()
+                .map(|t| t.sum(tch::Kind::Double))
+                .reduce(|a, b| a + b)
+        });
+        if total.is_none_or(|t| t.double_value(&[]).is_finite()) {
+            return None;
+        }
+        vars.into_iter()
+            .find(|(_, t)| t.isfinite().logical_not().any().int64_value(&[]) != 0)
+            .map(|(name, _)| name)
+    }
+
+    /// Fault injection for tests: fills the policy's first variable with NaN, as a diverged
+    /// update would leave it.
+    pub fn poison_weights(&mut self) {
+        let mut vars = group(&self.vs, "policy");
+        vars.sort_by(|a, b| a.0.cmp(&b.0));
+        if let Some((_, t)) = vars.first_mut() {
+            tch::no_grad(|| {
+                let _ = t.fill_(f64::NAN);
+            });
+        }
+    }
+
     /// Restores what [`Learner::state`] gave; shapes must match this learner's. A state without
     /// the slow average (a checkpoint from before `slow_average_tau`) starts it from the target
     /// policy, the nearest average it holds.

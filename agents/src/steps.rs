@@ -210,7 +210,17 @@ pub struct LearningStep {
     secs0: f64,
     since: Instant,
     last_checkpoint: Instant,
+    /// Times the learner went back to the last checkpoint (weights not finite), in all and
+    /// since the last checkpoint written.
+    rollbacks: u64,
+    rollbacks_since_save: u32,
+    /// Fault injection: the update after which the weights are made NaN (a test's hook).
+    diverge_at: Option<u64>,
 }
+
+/// Rollbacks to the last checkpoint in a row (no checkpoint written between) after which a
+/// diverging run stops instead: its data, not one unlucky minibatch, makes it diverge.
+pub const MAX_ROLLBACKS_IN_A_ROW: u32 = 3;
 
 /// Locks a limiter, whatever a panic elsewhere left it as (it holds plain numbers).
 pub fn lock_limiter(l: &Mutex<RateLimiter>) -> MutexGuard<'_, RateLimiter> {
@@ -259,6 +269,9 @@ impl LearningStep {
             last: UpdateStats::default(),
             since: Instant::now(),
             last_checkpoint: Instant::now(),
+            rollbacks: 0,
+            rollbacks_since_save: 0,
+            diverge_at: None,
         })
     }
 
@@ -310,7 +323,11 @@ impl LearningStep {
 
     /// Does up to `most` of the updates the rate limiter has earned: each samples a minibatch,
     /// updates, and records the scalars. An update the learner refuses (its loss not finite) has
-    /// changed nothing and is not counted; it spends its credit. Returns the updates done.
+    /// changed nothing and is not counted; it spends its credit. Weights that are not finite
+    /// after the updates (a loss that became so after the optimisers stepped, or any other
+    /// cause) are never kept: the learner goes back to the last checkpoint and training goes on
+    /// from there ([`LearningStep::rollbacks`]); after [`MAX_ROLLBACKS_IN_A_ROW`] without a
+    /// checkpoint written between, this is an error. Returns the updates done.
     pub fn update(&mut self, most: usize) -> Result<usize, AgentError> {
         let batch = self.meta.agent.sac.batch_size;
         let device = self.learner.device();
@@ -327,6 +344,10 @@ impl LearningStep {
                     tracing::warn!("{why}: not applied");
                     continue;
                 }
+                Err(AgentError::Diverged(why)) => {
+                    self.roll_back(&why)?;
+                    return Ok(done);
+                }
                 Err(e) => return Err(e),
             };
             done += 1;
@@ -335,8 +356,63 @@ impl LearningStep {
             let stats = &self.stats;
             self.scalars
                 .record(&self.meta.counters, || stats.summary(), &self.last)?;
+            if self.diverge_at == Some(self.meta.counters.updates) {
+                self.diverge_at = None;
+                self.learner.poison_weights();
+            }
+            // Checked after every update: the next one would sample from weights not finite.
+            if let Some(name) = self.learner.first_non_finite() {
+                let why = format!(
+                    "after update {}: {name} is not finite",
+                    self.meta.counters.updates
+                );
+                self.roll_back(&why)?;
+                break;
+            }
         }
         Ok(done)
+    }
+
+    /// Goes back to the checkpoint in the run folder: its weights, optimiser state and update
+    /// count (the transitions and episodes stay: the data is not what is undone).
+    fn roll_back(&mut self, why: &str) -> Result<(), AgentError> {
+        if self.rollbacks_since_save >= MAX_ROLLBACKS_IN_A_ROW {
+            return Err(AgentError::Diverged(format!(
+                "{why}; {MAX_ROLLBACKS_IN_A_ROW} returns to the last checkpoint in a row did not help"
+            )));
+        }
+        let saved = crate::checkpoint::read_checkpoint_meta(&self.out).map_err(|e| {
+            AgentError::Diverged(format!("{why}; no checkpoint to go back to: {e}"))
+        })?;
+        let path = self.out.join(&saved.weights);
+        let tensors = tch::Tensor::load_multi(&path)
+            .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", path.display())))?;
+        self.learner
+            .load_state(tensors, saved.optimiser_steps, true)?;
+        self.learner.updates = saved.counters.updates;
+        self.meta.counters.updates = saved.counters.updates;
+        self.meta.weights = saved.weights;
+        self.meta.optimiser_steps = saved.optimiser_steps;
+        self.rollbacks += 1;
+        self.rollbacks_since_save += 1;
+        tracing::error!(
+            "{why}: the weights are not kept; back to the checkpoint at update {} (rollback {}), \
+             training goes on",
+            saved.counters.updates,
+            self.rollbacks
+        );
+        Ok(())
+    }
+
+    /// Times the learner went back to the last checkpoint because its weights were not finite.
+    pub fn rollbacks(&self) -> u64 {
+        self.rollbacks
+    }
+
+    /// Fault injection for tests: the weights become NaN after update `update` (once), as a
+    /// diverging update would leave them.
+    pub fn diverge_at(&mut self, update: Option<u64>) {
+        self.diverge_at = update;
     }
 
     /// Runs the periodic evaluation when it is due. A side job: its failure is reported, and
@@ -365,7 +441,9 @@ impl LearningStep {
     /// Writes the checkpoint and the learning curve (atomically), the scalars flushed first.
     pub fn save(&mut self) -> Result<(), AgentError> {
         self.scalars.flush()?;
-        save_checkpoint(&self.out, &mut self.meta, &self.learner, self.stats.curve())
+        save_checkpoint(&self.out, &mut self.meta, &self.learner, self.stats.curve())?;
+        self.rollbacks_since_save = 0;
+        Ok(())
     }
 
     /// The learner.

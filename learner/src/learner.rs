@@ -61,6 +61,9 @@ pub struct LearnerOptions {
     pub log: LogOptions,
     /// Updates after which the learner stops by itself (`None`: until told).
     pub max_updates: Option<u64>,
+    /// Fault injection for tests: the weights become NaN after this update
+    /// ([`LearningStep::diverge_at`]).
+    pub fault_diverge_at: Option<u64>,
 }
 
 impl LearnerOptions {
@@ -71,6 +74,7 @@ impl LearnerOptions {
             publish_every: 25,
             log: LogOptions::default(),
             max_updates: None,
+            fault_diverge_at: None,
         }
     }
 }
@@ -429,6 +433,7 @@ impl TrainerThread {
         s.owed_updates = self.step.owed();
         s.alpha_discrete = last.alpha_discrete;
         s.alpha_continuous = last.alpha_continuous;
+        s.rollbacks = self.step.rollbacks();
         let mut actors: Vec<pb::ActorStatus> = self
             .actors
             .iter()
@@ -510,7 +515,8 @@ impl LearnerProcess {
         let run_start = RunStart::of(&meta);
         let counted = meta.replay_log_records.unwrap_or(0);
         let run = Loaded::new_run(meta, learner, terrain);
-        let step = LearningStep::new(run, out, curve, run_start)?;
+        let mut step = LearningStep::new(run, out, curve, run_start)?;
+        step.diverge_at(opts.fault_diverge_at);
         let mut trainer = TrainerThread {
             step,
             log_records: 0,

@@ -45,6 +45,10 @@ pub struct LearnerArgs {
     /// so smaller segments keep the disk closer to what the buffer needs.
     #[arg(long, default_value_t = DEFAULT_LOG_SEGMENT_BYTES, value_parser = clap::value_parser!(u64).range(1..))]
     pub log_segment_bytes: u64,
+    /// Fault injection for tests: make the weights NaN after this update, as a diverged update
+    /// would (the learner must go back to its last checkpoint and go on).
+    #[arg(long, hide = true, value_name = "UPDATE")]
+    pub fault_diverge_at_update: Option<u64>,
 }
 
 /// The replay log's segment size unless `--log-segment-bytes` says (256 MiB).
@@ -72,6 +76,7 @@ impl LearnerArgs {
                     self.tls_key.as_deref(),
                 )?,
                 log_segment_bytes: self.log_segment_bytes,
+                fault_diverge_at: self.fault_diverge_at_update,
             },
         )
     }
@@ -89,6 +94,7 @@ impl ToArgv for LearnerArgs {
             tls_cert,
             tls_key,
             log_segment_bytes,
+            fault_diverge_at_update,
         } = self;
         Argv::default()
             .extend(flags)
@@ -99,6 +105,7 @@ impl ToArgv for LearnerArgs {
             .opt_path("--tls-cert", tls_cert.as_deref())
             .opt_path("--tls-key", tls_key.as_deref())
             .value("--log-segment-bytes", log_segment_bytes)
+            .opt("--fault-diverge-at-update", *fault_diverge_at_update)
             .finish()
     }
 }
@@ -125,6 +132,7 @@ mod tests {
             tls_cert: Some("c.pem".into()),
             tls_key: Some("k.pem".into()),
             log_segment_bytes: 4096,
+            fault_diverge_at_update: Some(9),
         };
         assert_eq!(parse_back::<LearnerArgs>(&a.to_argv()), a);
         let secret = LearnerArgs {
