@@ -539,11 +539,12 @@ fn run_actor_process(opts: hexgait_actor::ActorOptions) -> Result<()> {
     })?;
     use std::sync::atomic::Ordering as O;
     crate::outln!(
-        "actor done: {} transitions made, {} acknowledged, {} duplicate batches, policy version {}",
+        "actor done: {} transitions made, {} acknowledged, {} duplicate batches, policy version {}, {} reconnects",
         counters.transitions.load(O::Relaxed),
         counters.acknowledged.load(O::Relaxed),
         counters.duplicates.load(O::Relaxed),
-        counters.policy_version.load(O::Relaxed)
+        counters.policy_version.load(O::Relaxed),
+        counters.reconnects.load(O::Relaxed)
     );
     Ok(())
 }

@@ -24,7 +24,13 @@ fn root(name: &str) -> common::Scratch {
 
 /// Starts `hexgait learner` in `dir/run`, on `listen`; returns it and its address.
 fn learner(dir: &Path, listen: &str, resume: bool) -> (Proc, String) {
+    learner_env(dir, listen, resume, &[])
+}
+
+/// [`learner`] with more environment.
+fn learner_env(dir: &Path, listen: &str, resume: bool, env: &[(&str, &str)]) -> (Proc, String) {
     let mut child = common::learner_command(dir, listen, resume, &[])
+        .envs(env.iter().copied())
         .stderr(Stdio::null())
         .spawn()
         .unwrap();
@@ -38,6 +44,18 @@ fn actor(dir: &Path, addr: &str, id: &str, max: u64) -> Proc {
 
 /// An actor with more flags (`--tfm-workers`, `--tfm-group`).
 fn actor_with(dir: &Path, addr: &str, id: &str, max: u64, extra: &[&str]) -> Proc {
+    actor_env(dir, addr, id, max, extra, &[])
+}
+
+/// [`actor_with`] with more environment.
+fn actor_env(
+    dir: &Path,
+    addr: &str,
+    id: &str,
+    max: u64,
+    extra: &[&str],
+    env: &[(&str, &str)],
+) -> Proc {
     let child = Command::new(bin())
         .args([
             "actor",
@@ -53,6 +71,7 @@ fn actor_with(dir: &Path, addr: &str, id: &str, max: u64, extra: &[&str]) -> Pro
         .args(["--tfm-threads", "1", "--max-transitions", &max.to_string()])
         .args(["--spool", dir.join("spool").to_str().unwrap()])
         .args(extra)
+        .envs(env.iter().copied())
         .env_remove("HEXGAIT_TOKEN")
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
@@ -72,8 +91,14 @@ fn tfm_worker(group: &str, id: u32) -> Proc {
     Proc(child)
 }
 
-/// Waits for an actor to finish; its final line's numbers.
-fn finish(mut p: Proc, within: Duration) -> (u64, u64, u64) {
+/// Waits for an actor to finish; its final line's numbers (made, acknowledged, policy version).
+fn finish(p: Proc, within: Duration) -> (u64, u64, u64) {
+    let n = finish_all(p, within);
+    (n[0], n[1], n[3])
+}
+
+/// Waits for an actor to finish; every number of its final line.
+fn finish_all(mut p: Proc, within: Duration) -> Vec<u64> {
     let t0 = Instant::now();
     loop {
         if let Some(st) = p.0.try_wait().unwrap() {
@@ -92,9 +117,18 @@ fn finish(mut p: Proc, within: Duration) -> (u64, u64, u64) {
         .split(|c: char| !c.is_ascii_digit())
         .filter_map(|w| w.parse().ok())
         .collect();
-    // "actor done: M transitions made, A acknowledged, D duplicate batches, policy version V"
-    assert!(nums.len() >= 4, "{out}");
-    (nums[0], nums[1], nums[3])
+    // "actor done: M transitions made, A acknowledged, D duplicate batches, policy version V,
+    // R reconnects"
+    assert!(nums.len() >= 5, "{out}");
+    nums
+}
+
+fn signal(pid: u32, sig: &str) {
+    assert!(Command::new("kill")
+        .args([sig, &pid.to_string()])
+        .status()
+        .unwrap()
+        .success());
 }
 
 fn rt() -> tokio::runtime::Runtime {
@@ -347,13 +381,6 @@ fn an_actor_whose_only_tfm_worker_froze_stops_on_sigterm_and_delivers_what_it_ma
         s.replay_size >= 200
     });
     // Frozen (alive, silent): the actor's step waits for answers that do not come.
-    let signal = |pid: u32, sig: &str| {
-        assert!(Command::new("kill")
-            .args([sig, &pid.to_string()])
-            .status()
-            .unwrap()
-            .success());
-    };
     signal(w0.0.id(), "-STOP");
     std::thread::sleep(Duration::from_secs(1));
     signal(a.0.id(), "-TERM");
@@ -383,4 +410,53 @@ fn an_actor_whose_spool_was_lost_starts_a_new_incarnation_and_every_new_transiti
     });
     assert_eq!(s.transitions_received, 400);
     stop(l);
+}
+
+#[test]
+fn a_silent_peer_is_noticed_within_the_keepalive_window_and_the_actor_resends_after_the_partition()
+{
+    // Keepalives of 1 s (ping every second, 1 s to answer) instead of 20 s, so the partitions
+    // below can be short: 6 s is three windows.
+    let ka = [("HEXGAIT_KEEPALIVE_SECS", "1")];
+    let dir = root("partition");
+    let (l, addr) = learner_env(&dir, "127.0.0.1:0", false, &ka);
+    let a = actor_env(&dir, &addr, "a0", 1500, &[], &ka);
+    wait_for(&addr, "first batches", Duration::from_secs(120), |s| {
+        s.transitions_received >= 200 && s.actors.iter().any(|a| a.connected)
+    });
+    // The actor goes silent: the learner drops its streams and says so.
+    signal(a.0.id(), "-STOP");
+    let t0 = Instant::now();
+    wait_for(
+        &addr,
+        "the stopped actor marked not connected",
+        Duration::from_secs(10),
+        |s| s.actors_connected == 0 && s.actors.iter().all(|a| !a.connected),
+    );
+    let noticed = t0.elapsed();
+    signal(a.0.id(), "-CONT");
+    wait_for(&addr, "the actor back", Duration::from_secs(20), |s| {
+        s.actors.iter().any(|a| a.connected)
+    });
+    // The learner goes silent for three windows: the actor notices, keeps spooling,
+    // reconnects once the learner answers again and resends what was not acknowledged.
+    signal(l.0.id(), "-STOP");
+    std::thread::sleep(Duration::from_secs(6));
+    signal(l.0.id(), "-CONT");
+    let n = finish_all(a, Duration::from_secs(240));
+    // Batches stored whose acknowledgements the partition cut came back as duplicates (50
+    // transitions each).
+    assert_eq!((n[0], n[1] + 50 * n[2]), (1500, 1500), "{n:?}");
+    assert!(
+        n[4] >= 2,
+        "the actor reconnected after each partition: {n:?}"
+    );
+    let s = wait_for(&addr, "the replay", Duration::from_secs(30), |s| {
+        s.replay_size >= 1500
+    });
+    assert_eq!(s.transitions_received, 1500, "every transition once");
+    stop(l);
+    let log = logged(&dir);
+    assert!(contiguous(&log["a0"].0));
+    eprintln!("the stopped actor was marked not connected after {noticed:?}");
 }

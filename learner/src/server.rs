@@ -25,7 +25,7 @@ use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Server;
 use tonic::{Request, Status};
 
-use hexgait_proto::client::{KEEPALIVE_INTERVAL, KEEPALIVE_TIMEOUT, TCP_KEEPALIVE};
+use hexgait_proto::client::{keepalive, TCP_KEEPALIVE};
 use hexgait_proto::v1 as pb;
 use hexgait_proto::wire::MAX_MESSAGE_BYTES;
 
@@ -66,9 +66,10 @@ pub const MAX_STREAMS_PER_CONNECTION: u32 = 64;
 fn builder(opts: &ServerOptions) -> Result<Server, ServerError> {
     // Keepalives as every client of the project sends them (`hexgait_proto::client`): a silent
     // client's connection, and the streams on it, are dropped rather than held for ever.
+    let (interval, timeout) = keepalive().map_err(ServerError::Setting)?;
     let mut b = Server::builder()
-        .http2_keepalive_interval(Some(KEEPALIVE_INTERVAL))
-        .http2_keepalive_timeout(Some(KEEPALIVE_TIMEOUT))
+        .http2_keepalive_interval(Some(interval))
+        .http2_keepalive_timeout(Some(timeout))
         .tcp_keepalive(Some(TCP_KEEPALIVE))
         .max_concurrent_streams(Some(MAX_STREAMS_PER_CONNECTION));
     if let Some(id) = &opts.tls {
@@ -176,6 +177,9 @@ pub enum ServerError {
     /// The TLS certificate or key is unusable.
     #[error("TLS: {0}")]
     Tls(String),
+    /// A setting of the environment is unusable.
+    #[error("{0}")]
+    Setting(String),
     /// Reflection could not be built.
     #[error("reflection: {0}")]
     Reflection(String),

@@ -6,7 +6,7 @@
 //! partition, a stopped process) must be noticed, by both ends, without waiting for the kernel.
 //! Every channel [`endpoint_for`] makes, and every server of the project, sends HTTP/2 pings every
 //! [`KEEPALIVE_INTERVAL`] (idle or not) and drops the connection when one is not answered within
-//! [`KEEPALIVE_TIMEOUT`]; TCP keepalive ([`TCP_KEEPALIVE`]) is on beneath; a connection attempt
+//! [`KEEPALIVE_TIMEOUT`] (both set by [`KEEPALIVE_ENV`], [`keepalive`]); TCP keepalive ([`TCP_KEEPALIVE`]) is on beneath; a connection attempt
 //! gives up after [`CONNECT_TIMEOUT`]. A dead stream is then an error its owner sees (an actor
 //! reconnects and resends its spool) rather than a hang.
 
@@ -18,6 +18,27 @@ use tonic::metadata::{Ascii, MetadataValue};
 pub const KEEPALIVE_INTERVAL: Duration = Duration::from_secs(20);
 /// How long a ping may go unanswered before the connection is dropped.
 pub const KEEPALIVE_TIMEOUT: Duration = Duration::from_secs(20);
+/// The environment variable that sets the keepalive interval and timeout of every client and
+/// server of a process, in whole seconds (1 to 3600; default 20): shorter notices a silent peer
+/// sooner, longer suits a slow, lossy link.
+pub const KEEPALIVE_ENV: &str = "HEXGAIT_KEEPALIVE_SECS";
+
+/// The keepalive interval and timeout: [`KEEPALIVE_ENV`] if set, else [`KEEPALIVE_INTERVAL`] and
+/// [`KEEPALIVE_TIMEOUT`]. A value that is not a whole number of seconds from 1 to 3600 is an
+/// error naming the variable.
+pub fn keepalive() -> Result<(Duration, Duration), String> {
+    match std::env::var(KEEPALIVE_ENV) {
+        Err(std::env::VarError::NotPresent) => Ok((KEEPALIVE_INTERVAL, KEEPALIVE_TIMEOUT)),
+        Err(e) => Err(format!("{KEEPALIVE_ENV}: {e}")),
+        Ok(v) => match v.trim().parse::<u64>() {
+            Ok(s @ 1..=3600) => Ok((Duration::from_secs(s), Duration::from_secs(s))),
+            _ => Err(format!(
+                "{KEEPALIVE_ENV}={v:?}: must be a whole number of seconds from 1 to 3600"
+            )),
+        },
+    }
+}
+
 /// TCP keepalive on every connection.
 pub const TCP_KEEPALIVE: Duration = Duration::from_secs(60);
 /// How long a client waits for a connection to open.
@@ -38,6 +59,9 @@ pub enum ClientError {
     /// The TLS settings are unusable.
     #[error("TLS: {0}")]
     Tls(String),
+    /// A setting of the environment is unusable.
+    #[error("{0}")]
+    Setting(String),
     /// The token cannot be sent in a header.
     #[error("the token must be printable ASCII")]
     Token,
@@ -78,13 +102,14 @@ pub fn endpoint_for(
         Some(_) if !addr.contains("://") => format!("https://{addr}"),
         _ => uri(addr),
     };
+    let (interval, timeout) = keepalive().map_err(ClientError::Setting)?;
     let ep = tonic::transport::Endpoint::from_shared(uri)
         .map_err(|e| ClientError::Address {
             addr: addr.into(),
             message: e.to_string(),
         })?
-        .http2_keep_alive_interval(KEEPALIVE_INTERVAL)
-        .keep_alive_timeout(KEEPALIVE_TIMEOUT)
+        .http2_keep_alive_interval(interval)
+        .keep_alive_timeout(timeout)
         .keep_alive_while_idle(true)
         .tcp_keepalive(Some(TCP_KEEPALIVE))
         .connect_timeout(CONNECT_TIMEOUT);
