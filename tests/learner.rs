@@ -925,3 +925,114 @@ fn weights_made_nan_by_an_update_go_back_to_the_last_checkpoint_and_training_goe
     let mut again = Learner::start(&dir, true, &[]);
     assert!(again.alive());
 }
+
+/// A process's resident memory now and at its peak [bytes] (`VmRSS`, `VmHWM`).
+fn rss(pid: u32) -> (u64, u64) {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    let kib = |key: &str| -> u64 {
+        s.lines()
+            .find(|l| l.starts_with(key))
+            .and_then(|l| l.split_whitespace().nth(1))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("no {key} in /proc/{pid}/status"))
+    };
+    (kib("VmRSS:") << 10, kib("VmHWM:") << 10)
+}
+
+#[test]
+fn a_flood_of_streams_that_never_read_acks_leaves_the_learners_memory_bounded_and_others_acknowledged(
+) {
+    let dir = common::Scratch::new("learner-flood-memory");
+    // As in the fairness test, the writer takes a flood batch only as fast as the trainer does
+    // its updates: what the flood sends beyond that must wait in bounded queues, or in the
+    // clients. A small buffer keeps the replay's own memory out of the figure.
+    std::fs::write(
+        dir.join("agent.json"),
+        r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
+            "train": {"envs": 2, "warmup": 64, "update_ratio": 0.05, "max_owed_updates": 20,
+                      "buffer_size": 5000, "torch_threads": 1, "tfm_threads": 1}}"#,
+    )
+    .unwrap();
+    let mut l = Learner::start(&dir, false, &[]);
+    let pid = l.child.id();
+    const CONNECTIONS: u64 = 4;
+    const STREAMS: u64 = 16; // per connection
+    const PER_STREAM: u64 = 40;
+    let one = batch("flood", 0, 1000);
+    // Its payload (the encoded batch is a few bytes more).
+    let batch_bytes = (one.obs.len() + one.next_obs.len() + one.action.len() + one.reward.len())
+        as u64
+        + (one.option.len() + one.terminal.len()) as u64;
+    let (base, latencies, sent) = rt().block_on(async {
+        let mut c = client(&l.addr).await;
+        let (_, err) = push(&mut c, vec![batch("light", 0, 8)]).await;
+        assert!(err.is_none(), "{err:?}");
+        let base = rss(pid).0;
+        // Many streams on a few connections, each writing large batches as fast as it may
+        // and never reading an acknowledgement.
+        let sent = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let mut floods = Vec::new();
+        for k in 0..CONNECTIONS {
+            let c = client(&l.addr).await;
+            for s in 0..STREAMS {
+                let (mut c, one, sent) = (c.clone(), one.clone(), sent.clone());
+                let first = (k * STREAMS + s) * 1000 + 1;
+                let batches = (0..PER_STREAM).map(move |i| {
+                    sent.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    pb::TransitionBatch {
+                        sequence: first + i,
+                        ..one.clone()
+                    }
+                });
+                floods.push(tokio::spawn(async move {
+                    let _acks_never_read = c.push_transitions(tokio_stream::iter(batches)).await;
+                    std::future::pending::<()>().await;
+                }));
+            }
+        }
+        tokio::time::sleep(std::time::Duration::from_secs(3)).await;
+        // Another actor, one small batch at a time, during the flood.
+        let mut latencies = Vec::new();
+        for seq in 1..6 {
+            let t0 = std::time::Instant::now();
+            let (acks, err) = push(&mut c, vec![batch("light", seq, 8)]).await;
+            assert!(err.is_none() && acks.len() == 1, "{err:?}");
+            latencies.push(t0.elapsed().as_secs_f64());
+        }
+        tokio::time::sleep(std::time::Duration::from_secs(3)).await;
+        let sent = sent.load(std::sync::atomic::Ordering::Relaxed);
+        for f in floods {
+            f.abort();
+        }
+        (base, latencies, sent)
+    });
+    assert!(l.alive());
+    let peak = rss(pid).1;
+    let grew = peak.saturating_sub(base);
+    // The bound (docs/service.md): the writer's budget, and per stream one batch decoded and
+    // waiting for it plus one being read, and per connection its HTTP/2 window (5 MiB); 64 MiB
+    // for the rest (the trainer's work, allocator slack).
+    let streams = CONNECTIONS * STREAMS;
+    let bound = hexgait_learner::learner::WRITER_QUEUE_BYTES as u64
+        + streams * 2 * batch_bytes
+        + CONNECTIONS * (5 << 20)
+        + (64 << 20);
+    eprintln!(
+        "flood: {streams} streams offered {} MB ({sent} batches of {batch_bytes} B taken from the \
+         iterators); the learner grew {} MB at its peak (bound {} MB); the light actor's \
+         acknowledgements took {latencies:.2?} s",
+        streams * PER_STREAM * batch_bytes >> 20,
+        grew >> 20,
+        bound >> 20
+    );
+    assert!(
+        streams * PER_STREAM * batch_bytes > 2 * bound,
+        "the flood offers more than twice the bound"
+    );
+    assert!(
+        grew < bound,
+        "the learner grew {grew} B, over the bound {bound} B"
+    );
+    let worst = latencies.iter().copied().fold(0.0, f64::max);
+    assert!(worst < 5.0, "the light actor waited {worst:.2} s");
+}

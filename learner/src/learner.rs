@@ -180,14 +180,24 @@ impl LearnerState {
 struct Incoming {
     batch: pb::TransitionBatch,
     ack: tokio::sync::oneshot::Sender<Result<pb::PushAck, Status>>,
-    room: tokio::sync::OwnedSemaphorePermit,
+    /// Its room in the writer's budget and in its actor's share of it.
+    room: (
+        tokio::sync::OwnedSemaphorePermit,
+        tokio::sync::OwnedSemaphorePermit,
+    ),
 }
 
 /// Bytes of batches that may wait for the log, all streams together: a handler takes its
-/// batch's size from this budget before it hands the batch on (waiting, first come first served,
-/// while it is spent), and the writer gives it back once the batch is logged. With the HTTP/2
+/// batch's size from its actor's share ([`ACTOR_QUEUE_BYTES`]) and then from this budget before
+/// it hands the batch on (waiting while either is spent), and the writer gives both back once
+/// the batch is logged. With the HTTP/2
 /// flow control beneath, what clients send beyond it waits in their own memory, not here.
 pub const WRITER_QUEUE_BYTES: usize = 256 << 20;
+
+/// Bytes of one actor's batches that may wait for the log (all its streams together): a
+/// flooding actor's handlers wait on its own share, so the shared budget keeps room for the
+/// others' batches (which the writer then serves in turn, [`Waiting`]).
+pub const ACTOR_QUEUE_BYTES: usize = 64 << 20;
 
 /// Batches one push stream may have read and not yet acknowledged: the handler reads no more
 /// until the oldest is acknowledged.
@@ -987,13 +997,27 @@ fn saved(
 struct ActorGuard {
     shared: Arc<LearnerState>,
     id: String,
+    /// The actor's share of the writer's budget.
+    queue: Arc<tokio::sync::Semaphore>,
 }
 
-/// An actor id's open push streams and the incarnation they carry (0: not said).
-#[derive(Debug, Clone, Copy, Default)]
+/// An actor id's open push streams, the incarnation they carry (0: not said) and its share of
+/// the writer's budget ([`ACTOR_QUEUE_BYTES`]).
+#[derive(Debug, Clone)]
 struct OpenActor {
     streams: usize,
     incarnation: u64,
+    queue: Arc<tokio::sync::Semaphore>,
+}
+
+impl Default for OpenActor {
+    fn default() -> Self {
+        Self {
+            streams: 0,
+            incarnation: 0,
+            queue: Arc::new(tokio::sync::Semaphore::new(ACTOR_QUEUE_BYTES)),
+        }
+    }
 }
 
 impl ActorGuard {
@@ -1001,7 +1025,12 @@ impl ActorGuard {
     /// streams as `id` now: a live stream of another incarnation of it (two processes given one
     /// `--id`: the later is told).
     fn claim(shared: Arc<LearnerState>, id: String, incarnation: u64) -> Result<Self, Status> {
-        if let Ok(mut a) = shared.actors.lock() {
+        let queue;
+        {
+            let mut a = shared
+                .actors
+                .lock()
+                .map_err(|_| Status::internal("actors lock"))?;
             let open = a.entry(id.clone()).or_default();
             if open.streams > 0
                 && incarnation != 0
@@ -1019,8 +1048,9 @@ impl ActorGuard {
             if incarnation != 0 {
                 open.incarnation = incarnation;
             }
+            queue = open.queue.clone();
         }
-        Ok(Self { shared, id })
+        Ok(Self { shared, id, queue })
     }
 }
 
@@ -1150,11 +1180,23 @@ impl pb::learner_server::Learner for LearnerService {
                     let _ = pend_tx.send(rx).await;
                     return;
                 }
-                // Room in the writer's budget first (a batch larger than the whole budget takes
-                // all of it).
-                let size = prost::Message::encoded_len(&batch).clamp(1, WRITER_QUEUE_BYTES) as u32;
+                // Room in the actor's share first, then in the writer's budget (a batch larger
+                // than either takes all of it).
+                let size = prost::Message::encoded_len(&batch).max(1);
+                let Some(share) = guard.as_ref().map(|g| g.queue.clone()) else {
+                    return;
+                };
                 let room = tokio::select! {
-                    r = budget.clone().acquire_many_owned(size) => r,
+                    r = async {
+                        let own = share
+                            .acquire_many_owned(size.min(ACTOR_QUEUE_BYTES) as u32)
+                            .await?;
+                        let all = budget
+                            .clone()
+                            .acquire_many_owned(size.min(WRITER_QUEUE_BYTES) as u32)
+                            .await?;
+                        Ok::<_, tokio::sync::AcquireError>((all, own))
+                    } => r,
                     _ = closing.wait_for(|c| *c) => return,
                 };
                 let Ok(room) = room else { return };
