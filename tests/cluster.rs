@@ -5,131 +5,20 @@
 
 mod common;
 
-use std::io::Read;
 use std::path::Path;
-use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{stop, Proc};
+use common::stop;
 use hexgait_learner::replay_log::{LogOptions, ReplayLog};
 use hexgait_proto::v1 as pb;
-
-fn bin() -> &'static str {
-    env!("CARGO_BIN_EXE_hexgait")
-}
 
 fn root(name: &str) -> common::Scratch {
     common::tiny_run_dir("cluster", name)
 }
 
-/// Starts `hexgait learner` in `dir/run`, on `listen`; returns it and its address.
-fn learner(dir: &Path, listen: &str, resume: bool) -> (Proc, String) {
-    learner_env(dir, listen, resume, &[])
-}
-
-/// [`learner`] with more environment.
-fn learner_env(dir: &Path, listen: &str, resume: bool, env: &[(&str, &str)]) -> (Proc, String) {
-    let mut child = common::learner_command(dir, listen, resume, &[])
-        .envs(env.iter().copied())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let addr = common::listening_address(&mut child);
-    (Proc(child), addr)
-}
-
-fn actor(dir: &Path, addr: &str, id: &str, max: u64) -> Proc {
-    actor_with(dir, addr, id, max, &[])
-}
-
-/// An actor with more flags (`--tfm-workers`, `--tfm-group`).
-fn actor_with(dir: &Path, addr: &str, id: &str, max: u64, extra: &[&str]) -> Proc {
-    actor_env(dir, addr, id, max, extra, &[])
-}
-
-/// [`actor_with`] with more environment.
-fn actor_env(
-    dir: &Path,
-    addr: &str,
-    id: &str,
-    max: u64,
-    extra: &[&str],
-    env: &[(&str, &str)],
-) -> Proc {
-    let child = Command::new(bin())
-        .args([
-            "actor",
-            "--learner",
-            addr,
-            "--id",
-            id,
-            "--envs",
-            "4",
-            "--batch",
-            "50",
-        ])
-        .args(["--tfm-threads", "1", "--max-transitions", &max.to_string()])
-        .args(["--spool", dir.join("spool").to_str().unwrap()])
-        .args(extra)
-        .envs(env.iter().copied())
-        .env_remove("HEXGAIT_TOKEN")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    Proc(child)
-}
-
-/// `hexgait tfm-worker --group GROUP --id ID`.
-fn tfm_worker(group: &str, id: u32) -> Proc {
-    let child = Command::new(bin())
-        .args(["tfm-worker", "--group", group, "--id", &id.to_string()])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    Proc(child)
-}
-
-/// Waits for an actor to finish; its final line's numbers (made, acknowledged, policy version).
-fn finish(p: Proc, within: Duration) -> (u64, u64, u64) {
-    let n = finish_all(p, within);
-    (n[0], n[1], n[3])
-}
-
-/// Waits for an actor to finish; every number of its final line.
-fn finish_all(mut p: Proc, within: Duration) -> Vec<u64> {
-    let t0 = Instant::now();
-    loop {
-        if let Some(st) = p.0.try_wait().unwrap() {
-            assert!(st.success(), "the actor failed: {st:?}");
-            break;
-        }
-        assert!(
-            t0.elapsed() < within,
-            "the actor did not finish in {within:?}"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    let mut out = String::new();
-    p.0.stdout.take().unwrap().read_to_string(&mut out).unwrap();
-    let nums: Vec<u64> = out
-        .split(|c: char| !c.is_ascii_digit())
-        .filter_map(|w| w.parse().ok())
-        .collect();
-    // "actor done: M transitions made, A acknowledged, D duplicate batches, policy version V,
-    // R reconnects"
-    assert!(nums.len() >= 5, "{out}");
-    nums
-}
-
-fn signal(pid: u32, sig: &str) {
-    assert!(Command::new("kill")
-        .args([sig, &pid.to_string()])
-        .status()
-        .unwrap()
-        .success());
-}
+use common::{
+    actor, actor_env, actor_with, finish, finish_all, learner, learner_env, signal, tfm_worker,
+};
 
 fn rt() -> tokio::runtime::Runtime {
     tokio::runtime::Builder::new_current_thread()
