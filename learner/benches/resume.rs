@@ -1,0 +1,148 @@
+//! How long a learner takes to resume against how long its run was: a replay log of `N`
+//! Hybrid-MASAC transitions (batches of 256), a replay buffer of 20 000, resumed with the whole
+//! log kept (as before retention) and with the segments retention removes gone (segments of
+//! 8 MiB, the checkpoint counting every record). Retention bounds the resume by the buffer's
+//! size, not the run's length.
+//!
+//! `cargo bench -p hexgait-learner --bench resume` prints one line per (N, log) with the median
+//! of 3 resumes; `HEXGAIT_BENCH_SIZES` (comma list, default 20000,80000,320000) sets the Ns.
+#![allow(missing_docs)]
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use hexgait_agents::buffer::ExperienceShape;
+use hexgait_agents::train::{AgentConfig, TrainConfig};
+use hexgait_agents::Method;
+use hexgait_core::terrain::{EnvKind, Terrain};
+use hexgait_core::ModelConfig;
+use hexgait_learner::learner::{LearnerOptions, LearnerProcess, RunOpening};
+use hexgait_learner::replay_log::{LogOptions, ReplayLog};
+use hexgait_proto::wire::{encode_batch, BatchShape, Row};
+use rand::{Rng, SeedableRng};
+
+const BUFFER: usize = 20_000;
+const PER_BATCH: usize = 256;
+
+fn main() {
+    let sizes: Vec<usize> = std::env::var("HEXGAIT_BENCH_SIZES")
+        .unwrap_or_else(|_| "20000,80000,320000".into())
+        .split(',')
+        .map(|v| v.trim().parse().expect("HEXGAIT_BENCH_SIZES=n,n,..."))
+        .collect();
+    let m = Method::HybridMasac;
+    let game = hexgait_core::game::GameParams::default();
+    let shape = ExperienceShape::of(m, &game);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let (a, o, c) = (shape.agents, shape.obs, shape.action);
+    let rows: Vec<hexgait_agents::buffer::Experience> = (0..PER_BATCH)
+        .map(|_| hexgait_agents::buffer::Experience {
+            obs: (0..a * o).map(|_| rng.random_range(-1.0..1.0)).collect(),
+            option: (0..a).map(|_| rng.random_range(0..2)).collect(),
+            action: (0..a * c).map(|_| rng.random_range(-1.0..1.0)).collect(),
+            reward: (0..a).map(|_| rng.random_range(-1.0..0.0)).collect(),
+            next_obs: (0..a * o).map(|_| rng.random_range(-1.0..1.0)).collect(),
+            terminal: false,
+        })
+        .collect();
+    let wire = BatchShape::new(
+        m.name(),
+        shape.agents,
+        shape.obs,
+        shape.action,
+        shape.options,
+    );
+    let batch = |s: u64| {
+        let rows = rows.iter().map(|e| Row {
+            obs: &e.obs,
+            next_obs: &e.next_obs,
+            action: &e.action,
+            reward: &e.reward,
+            option: &e.option,
+            terminal: e.terminal,
+        });
+        encode_batch("bench", s, wire, 0, rows, Vec::new())
+    };
+    let model = ModelConfig::default();
+    let terrain = Arc::new(Terrain::generate(EnvKind::E1, 300, 1, &model.terrain).unwrap());
+    let agent = AgentConfig {
+        train: TrainConfig {
+            update_ratio: 0.0,
+            buffer_size: BUFFER,
+            checkpoint_secs: 1e9,
+            torch_threads: 1,
+            ..TrainConfig::default()
+        },
+        ..AgentConfig::default()
+    };
+    for &n in &sizes {
+        for retained in [false, true] {
+            let dir = std::env::temp_dir().join(format!(
+                "hexgait-resume-{}-{n}-{retained}",
+                std::process::id()
+            ));
+            let _ = std::fs::remove_dir_all(&dir);
+            LearnerProcess::start(
+                RunOpening::New {
+                    method: m,
+                    model: model.clone(),
+                    agent: agent.clone(),
+                    terrain: terrain.clone(),
+                    family: None,
+                    seed: 1,
+                },
+                LearnerOptions::new(&dir),
+            )
+            .unwrap()
+            .shutdown()
+            .unwrap();
+            // The run's log, as if the learner had taken it all and checkpointed after it.
+            let opts = LogOptions {
+                segment_bytes: 8 << 20,
+                sync: false,
+            };
+            let mut log = ReplayLog::open(&dir.join("replay"), opts.clone(), |_, _| {}).unwrap();
+            let batches = n / PER_BATCH;
+            for s in 0..batches as u64 {
+                log.append(&[batch(s)]).unwrap();
+            }
+            if retained {
+                log.retire(batches as u64, BUFFER as u64).unwrap();
+            }
+            let (bytes, records) = (log.bytes(), log.records() - log.retired_records());
+            drop(log);
+            let ckpt = dir.join(hexgait_agents::train::CHECKPOINT_FILE);
+            let mut meta: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(&ckpt).unwrap()).unwrap();
+            meta["replay_log_records"] = serde_json::json!(batches);
+            std::fs::write(&ckpt, serde_json::to_vec(&meta).unwrap()).unwrap();
+            let mut secs = Vec::new();
+            for _ in 0..3 {
+                let t0 = Instant::now();
+                let p =
+                    LearnerProcess::start(RunOpening::Resume, LearnerOptions::new(&dir)).unwrap();
+                secs.push(t0.elapsed().as_secs_f64());
+                assert_eq!(
+                    p.status().transitions_received,
+                    0,
+                    "counted by the checkpoint"
+                );
+                assert_eq!(
+                    p.status().replay_size as usize,
+                    (batches * PER_BATCH).min(BUFFER)
+                );
+                p.shutdown().unwrap();
+            }
+            secs.sort_by(f64::total_cmp);
+            println!(
+                "resume/log_{n}_transitions/{}: median {:.3} s over 3 (min {:.3}, max {:.3}); {records} records, {} MB read",
+                if retained { "retained" } else { "whole_log" },
+                secs[1],
+                secs[0],
+                secs[2],
+                bytes >> 20
+            );
+            let _ = std::fs::remove_dir_all(&dir);
+        }
+    }
+}
