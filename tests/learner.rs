@@ -1021,7 +1021,7 @@ fn a_flood_of_streams_that_never_read_acks_leaves_the_learners_memory_bounded_an
         "flood: {streams} streams offered {} MB ({sent} batches of {batch_bytes} B taken from the \
          iterators); the learner grew {} MB at its peak (bound {} MB); the light actor's \
          acknowledgements took {latencies:.2?} s",
-        streams * PER_STREAM * batch_bytes >> 20,
+        (streams * PER_STREAM * batch_bytes) >> 20,
         grew >> 20,
         bound >> 20
     );
