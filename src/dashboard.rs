@@ -175,7 +175,7 @@ pub fn learner_status(
 pub fn start_live(
     listen: Option<SocketAddr>,
     dir: &Path,
-    token: Option<String>,
+    access: ViewAccess,
 ) -> Result<(LiveStatus, Option<Dashboard>)> {
     let status = live_status();
     let server = listen
@@ -186,7 +186,7 @@ pub fn start_live(
                     dir: dir.to_path_buf(),
                     status: status.clone(),
                 },
-                token,
+                access.clone(),
             )
         })
         .transpose()?;
@@ -208,10 +208,30 @@ pub enum Runs {
     Folders(PathBuf),
 }
 
+/// Who may read a dashboard's API.
+#[derive(Debug, Clone, Default)]
+pub struct ViewAccess {
+    /// Tokens any one of which opens the API (none: it is open).
+    pub tokens: Vec<String>,
+    /// The token the address printed at the start carries (`?token=`); `None`: the address
+    /// carries none (the user knows the token, it is not printed).
+    pub link: Option<String>,
+}
+
+impl ViewAccess {
+    /// `token` opens the API (none: open); the printed address does not carry it.
+    pub fn token(token: Option<String>) -> Self {
+        Self {
+            tokens: token.into_iter().collect(),
+            link: None,
+        }
+    }
+}
+
 #[derive(Debug)]
 struct ViewState {
     runs: Runs,
-    token: Option<String>,
+    tokens: Vec<String>,
 }
 
 /// Parses `--dashboard`: `PORT` (on 127.0.0.1) or `HOST:PORT`.
@@ -233,13 +253,17 @@ pub struct Dashboard {
 
 impl Dashboard {
     /// Binds `listen` now (an address in use is an error here, not later) and serves on a thread
-    /// of its own. Prints `dashboard: http://ADDR/` on stderr.
-    pub fn start(listen: SocketAddr, runs: Runs, token: Option<String>) -> Result<Self> {
+    /// of its own. Prints `dashboard: http://ADDR/` on stderr (`http://ADDR/?token=TOKEN` with
+    /// [`ViewAccess::link`]).
+    pub fn start(listen: SocketAddr, runs: Runs, access: ViewAccess) -> Result<Self> {
         let std_listener = std::net::TcpListener::bind(listen)
             .with_context(|| format!("dashboard: listening on {listen}"))?;
         std_listener.set_nonblocking(true)?;
         let addr = std_listener.local_addr()?;
-        let shared = Arc::new(ViewState { runs, token });
+        let shared = Arc::new(ViewState {
+            runs,
+            tokens: access.tokens,
+        });
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_all()
@@ -268,7 +292,10 @@ impl Dashboard {
                 })
             })
             .context("dashboard: starting its thread")?;
-        eprintln!("dashboard: http://{addr}/");
+        match &access.link {
+            Some(t) => eprintln!("dashboard: http://{addr}/?token={t}"),
+            None => eprintln!("dashboard: http://{addr}/"),
+        }
         Ok(Self {
             addr,
             stop: Some(tx),
@@ -306,7 +333,11 @@ pub fn serve_folders(root: &Path, listen: SocketAddr, token: Option<String>) -> 
         );
     }
     eprintln!("{} runs under {}", found.len(), root.display());
-    let _d = Dashboard::start(listen, Runs::Folders(root.to_path_buf()), token)?;
+    let _d = Dashboard::start(
+        listen,
+        Runs::Folders(root.to_path_buf()),
+        ViewAccess::token(token),
+    )?;
     let rt = crate::process::runtime()?;
     rt.block_on(crate::process::stop_signal());
     Ok(())
@@ -353,13 +384,19 @@ fn admit(
     q: Params,
 ) -> Result<HashMap<String, String>, Response> {
     let Query(q) = q.map_err(|e| error(StatusCode::BAD_REQUEST, format!("bad query: {e}")))?;
-    if let Some(want) = &s.token {
+    if !s.tokens.is_empty() {
         let bearer = headers
             .get(header::AUTHORIZATION)
             .and_then(|v| v.to_str().ok())
             .and_then(|v| v.strip_prefix("Bearer "));
         let given = bearer.or(q.get("token").map(String::as_str));
-        if given != Some(want.as_str()) {
+        // Every token compared, each in constant time (`subtle`, through the learner's check).
+        let admitted = given.is_some_and(|g| {
+            s.tokens.iter().fold(false, |any, want| {
+                any | hexgait_learner::server::same_secret(g.as_bytes(), want.as_bytes())
+            })
+        });
+        if !admitted {
             return Err(error(
                 StatusCode::UNAUTHORIZED,
                 "this dashboard needs the learner's token: add ?token=TOKEN to the page's address",

@@ -452,7 +452,7 @@ pub fn train(model: &ModelConfig, a: &TrainJob) -> Result<Option<EvalReport>> {
     // Without a terminal the bar is hidden; a line every 30 s goes to stderr instead.
     let tty = std::io::IsTerminal::is_terminal(&std::io::stderr());
     let mut last_line = Instant::now();
-    let (live, _dashboard) = crate::dashboard::start_live(a.dashboard, &a.out, None)?;
+    let (live, _dashboard) = crate::dashboard::start_live(a.dashboard, &a.out, Default::default())?;
     let mut rate = crate::dashboard::Rate::new();
     let mut report = |p: &Progress| {
         let tps = rate.of(p.counters.transitions);

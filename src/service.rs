@@ -365,7 +365,11 @@ pub fn learner(model: &ModelConfig, a: &LearnerRole) -> Result<()> {
     // Bind first: a port in use must not leave a new run folder behind.
     let rt = runtime()?;
     let (listener, addr) = rt.block_on(server::bind(a.listen))?;
-    let (live, _dashboard) = crate::dashboard::start_live(r.dashboard, &r.out, a.token.clone())?;
+    let (live, _dashboard) = crate::dashboard::start_live(
+        r.dashboard,
+        &r.out,
+        crate::dashboard::ViewAccess::token(a.token.clone()),
+    )?;
     let process = LearnerProcess::start(start, opts)
         .with_context(|| format!("starting the learner in {}", r.out.display()))?;
     let served = rt.block_on(async {

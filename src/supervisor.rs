@@ -34,9 +34,13 @@ pub struct UpOptions {
     pub tfm_threads: usize,
     /// TFM worker processes shared by the actors (0: threads in each actor).
     pub tfm_workers: u32,
-    /// Bearer token for the roles (passed in the environment, not on command lines).
+    /// Bearer token for the roles (passed in the environment, not on command lines); `None`:
+    /// [`up`] draws a fresh one ([`crate::token::fresh_token`]).
     pub token: Option<String>,
 }
+
+/// The file in the run folder where [`up`] leaves the token of its cluster (mode 0600).
+pub const TOKEN_FILE: &str = "token";
 
 /// Reads the learner's first line (`listening on ADDR`) and returns the address.
 fn learner_address(role: &mut Role) -> Result<SocketAddr> {
@@ -69,8 +73,23 @@ fn learner_address(role: &mut Role) -> Result<SocketAddr> {
 pub fn up(a: &UpOptions) -> Result<()> {
     let r = &a.run;
     crate::token::strong_token(a.token.as_deref())?;
-    // Bound before any role starts: an address in use stops nothing half-started.
-    let (live, _dashboard) = crate::dashboard::start_live(r.dashboard, &r.out, a.token.clone())?;
+    // Never an open learner: a token drawn here when none is given.
+    let (token, drawn) = match &a.token {
+        Some(t) => (t.clone(), false),
+        None => (crate::token::fresh_token()?, true),
+    };
+    // Bound before any role starts: an address in use stops nothing half-started. The address
+    // it prints carries a token drawn here (`?token=`); the user knows one they gave.
+    let (live, _dashboard) = crate::dashboard::start_live(
+        r.dashboard,
+        &r.out,
+        crate::dashboard::ViewAccess {
+            tokens: vec![token.clone()],
+            link: drawn.then(|| token.clone()),
+        },
+    )?;
+    let token_value = token;
+    let token = Some(token_value.as_str());
     let config = a.config.as_deref();
     let learner_flags = |listen: SocketAddr, flags: RunFlags| LearnerArgs {
         flags,
@@ -87,8 +106,12 @@ pub fn up(a: &UpOptions) -> Result<()> {
         &learner_flags(a.listen, RunFlags::of_run(r)),
         config,
     );
-    learner.spawn(a.token.as_deref())?;
+    learner.spawn(token)?;
     let addr = learner_address(&mut learner)?;
+    // Where a client on this machine finds the token (`hexgait status`, `plan`): written once the
+    // learner holds the run folder, so a second `up` on the folder (refused) leaves it alone.
+    let token_file = r.out.join(TOKEN_FILE);
+    crate::token::write_private(&token_file, &token_value)?;
     // A restarted learner resumes its run on the same address.
     learner.set_flags(&learner_flags(addr, RunFlags::of_run(r).resumed()), config);
     // This run's own worker group: two `up`s on one machine do not share workers.
@@ -129,11 +152,15 @@ pub fn up(a: &UpOptions) -> Result<()> {
         })
         .collect();
     for act in &mut actors {
-        act.spawn(a.token.as_deref())?;
+        act.spawn(token)?;
     }
     crate::errln!(
         "hexgait up: learner on {addr}, {} actors, {} TFM workers (group {group}); Ctrl-C stops (actors first, then the learner's checkpoint)",
         a.actors, a.tfm_workers
+    );
+    crate::errln!(
+        "hexgait up: the token is in {f} (mode 0600): HEXGAIT_TOKEN=$(cat {f}) hexgait status --server {addr}",
+        f = token_file.display()
     );
     let rt = runtime()?;
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -157,7 +184,7 @@ pub fn up(a: &UpOptions) -> Result<()> {
         if stop.load(std::sync::atomic::Ordering::SeqCst) {
             break;
         }
-        let s = rt.block_on(learner_status(addr, a.token.as_deref()));
+        let s = rt.block_on(learner_status(addr, token));
         let alive = actors
             .iter_mut()
             .map(|x| usize::from(x.alive()))
@@ -233,7 +260,7 @@ pub fn up(a: &UpOptions) -> Result<()> {
             }
             learner.restarts += 1;
             crate::errln!("hexgait up: the learner died; restarting it with --resume");
-            learner.spawn(a.token.as_deref())?;
+            learner.spawn(token)?;
             if let Err(e) = learner_address(&mut learner) {
                 result = Err(e);
                 break;
@@ -243,7 +270,7 @@ pub fn up(a: &UpOptions) -> Result<()> {
             if !act.alive() {
                 act.restarts += 1;
                 crate::errln!("hexgait up: {} died; restarting it", act.name);
-                act.spawn(a.token.as_deref())?;
+                act.spawn(token)?;
             }
         }
         for w in &mut workers {
@@ -264,7 +291,7 @@ pub fn up(a: &UpOptions) -> Result<()> {
     }
     crate::errln!("hexgait up: stopping the learner");
     learner.stop(std::time::Duration::from_secs(60));
-    if let Some(s) = rt.block_on(learner_status(addr, a.token.as_deref())) {
+    if let Some(s) = rt.block_on(learner_status(addr, token)) {
         crate::errln!("hexgait up: learner still answers after stop: {s:?}");
     }
     crate::errln!("hexgait up: done; checkpoint in {}", r.out.display());

@@ -1,6 +1,7 @@
-//! The token rule of the servers this binary starts (a learner, `hexgait serve`, `hexgait up`).
+//! The token rule of the servers this binary starts (a learner, `hexgait serve`, `hexgait up`),
+//! and the fresh tokens `hexgait up` (and `hexgait run`) draw when none is given.
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 
 /// Refuses a token too weak to guard a server (`hexgait_learner::server::weak_token`: shorter
 /// than 16 characters, or a template's placeholder) before anything starts or is written.
@@ -9,4 +10,73 @@ pub fn strong_token(token: Option<&str>) -> Result<()> {
         bail!("the token is refused: {why}; make one with `openssl rand -hex 32`");
     }
     Ok(())
+}
+
+/// Bytes of a token [`fresh_token`] draws.
+pub const FRESH_TOKEN_BYTES: usize = 32;
+
+/// A new token: [`FRESH_TOKEN_BYTES`] bytes from the operating system's random source
+/// (`getrandom` through `rand`'s `OsRng`), as 64 lower-case hex digits.
+pub fn fresh_token() -> Result<String> {
+    use rand::TryRngCore;
+    let mut bytes = [0u8; FRESH_TOKEN_BYTES];
+    rand::rngs::OsRng
+        .try_fill_bytes(&mut bytes)
+        .context("drawing a token from the operating system's random source")?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// Writes `token` to `path` readable by its owner only (mode 0600, set when the file is made,
+/// so it is never readable by others, not even for a moment), replacing what was there.
+pub fn write_private(path: &std::path::Path, token: &str) -> Result<()> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let tmp = path.with_extension("tmp");
+    let _ = std::fs::remove_file(&tmp);
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(&tmp)
+        .with_context(|| format!("writing {}", tmp.display()))?;
+    f.write_all(token.as_bytes())
+        .and_then(|()| f.write_all(b"\n"))
+        .and_then(|()| f.sync_all())
+        .with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_fresh_token_is_64_hex_digits_strong_and_new_each_time() {
+        let a = fresh_token().unwrap();
+        let b = fresh_token().unwrap();
+        assert_eq!(a.len(), 2 * FRESH_TOKEN_BYTES);
+        assert!(a
+            .bytes()
+            .all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase()));
+        assert_ne!(a, b);
+        assert!(strong_token(Some(&a)).is_ok());
+    }
+
+    #[test]
+    fn a_private_token_file_has_mode_0600_and_holds_the_token() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("hexgait-token-file-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("token");
+        std::fs::write(&p, "old").unwrap();
+        write_private(&p, "0123456789abcdef0123").unwrap();
+        let mode = std::fs::metadata(&p).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o600);
+        assert_eq!(
+            std::fs::read_to_string(&p).unwrap(),
+            "0123456789abcdef0123\n"
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }

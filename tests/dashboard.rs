@@ -97,13 +97,16 @@ impl Drop for Proc {
     }
 }
 
-/// `host:port` from a line `dashboard: http://host:port/`.
+/// `host:port` from a line `dashboard: http://host:port/` (or `.../?token=TOKEN`).
 fn dashboard_addr(line: &str) -> String {
-    line.split("http://")
-        .nth(1)
-        .unwrap()
-        .trim_end_matches('/')
-        .to_string()
+    let url = line.split("http://").nth(1).unwrap();
+    url[..url.find('/').unwrap_or(url.len())].to_string()
+}
+
+/// The token of a line `dashboard: http://host:port/?token=TOKEN`, if it has one.
+fn dashboard_token(line: &str) -> Option<String> {
+    line.split_once("/?token=")
+        .map(|(_, t)| t.split_whitespace().next().unwrap_or("").to_string())
 }
 
 /// A plain HTTP/1.1 GET: status code and body.
@@ -169,8 +172,11 @@ fn bad_dashboard_requests_get_a_4xx_with_a_message_the_token_is_required_and_the
         "--dashboard",
         "0",
     ]);
-    let addr =
-        dashboard_addr(&learner.line("dashboard: http://127.0.0.1:", Duration::from_secs(60)));
+    let link = learner.line("dashboard: http://127.0.0.1:", Duration::from_secs(60));
+    let addr = dashboard_addr(&link);
+    // A token the user gave is not printed.
+    assert_eq!(dashboard_token(&link), None, "{link}");
+    assert!(!link.contains("s3cret"), "{link}");
     learner.line("listening on", Duration::from_secs(60));
     let auth = [("Authorization", "Bearer s3cret-s3cret-s3cret")];
 
@@ -230,15 +236,19 @@ fn chromium() -> Option<PathBuf> {
     (!p.is_empty()).then(|| PathBuf::from(p))
 }
 
-fn learner_status(addr: &str) -> pb::StatusReply {
+fn learner_status(addr: &str, token: &str) -> pb::StatusReply {
     let rt = tokio::runtime::Builder::new_current_thread()
         .enable_all()
         .build()
         .unwrap();
     rt.block_on(async {
-        let mut c = pb::learner_client::LearnerClient::connect(format!("http://{addr}"))
+        let channel = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+            .unwrap()
+            .connect()
             .await
             .unwrap();
+        let auth = hexgait_proto::client::TokenHeader::new(Some(token)).unwrap();
+        let mut c = pb::learner_client::LearnerClient::with_interceptor(channel, auth);
         c.status(pb::StatusRequest {}).await.unwrap().into_inner()
     })
 }
@@ -298,7 +308,11 @@ fn a_short_up_run_shows_curves_a_drawn_plan_and_the_learners_counters_in_headles
         "--dashboard",
         "0",
     ]);
-    let dash = dashboard_addr(&up.line("dashboard: http://127.0.0.1:", Duration::from_secs(60)));
+    // `up` drew the token; the address it prints carries it.
+    let link = up.line("dashboard: http://127.0.0.1:", Duration::from_secs(60));
+    let dash = dashboard_addr(&link);
+    let token = dashboard_token(&link).expect("the printed address carries the token");
+    let q = format!("&token={token}");
     let learner = up
         .line("hexgait up: learner on", Duration::from_secs(60))
         .split("learner on ")
@@ -315,18 +329,18 @@ fn a_short_up_run_shows_curves_a_drawn_plan_and_the_learners_counters_in_headles
             t0.elapsed() < Duration::from_secs(240),
             "no plan within 4 minutes"
         );
-        let (code, _) = get(&dash, "/api/plan?run=run", &[]);
-        let (_, scalars) = get(&dash, "/api/scalars?run=run", &[]);
+        let (code, _) = get(&dash, &format!("/api/plan?run=run{q}"), &[]);
+        let (_, scalars) = get(&dash, &format!("/api/scalars?run=run{q}"), &[]);
         if code == 200 && !json(&scalars)["records"].as_array().unwrap().is_empty() {
             break;
         }
         std::thread::sleep(Duration::from_millis(500));
     }
-    let before = learner_status(&learner);
+    let before = learner_status(&learner, &token);
     // `up` refreshes the page's status about every half second: wait until it has passed `before`.
     let t1 = Instant::now();
     loop {
-        let (_, st) = get(&dash, "/api/status?run=run", &[]);
+        let (_, st) = get(&dash, &format!("/api/status?run=run{q}"), &[]);
         let live = json(&st)["live"].clone();
         let at_least = |k: &str, v: u64| live[k].as_u64().is_some_and(|x| x >= v);
         if at_least("updates", before.updates)
@@ -353,12 +367,12 @@ fn a_short_up_run_shows_curves_a_drawn_plan_and_the_learners_counters_in_headles
                 "--virtual-time-budget=9000",
             ])
             .args(extra)
-            .arg(format!("http://{dash}/"))
+            .arg(format!("http://{dash}/?token={token}"))
             .output()
             .unwrap()
     };
     let dumped = run_browser(&["--dump-dom".to_string()]);
-    let after = learner_status(&learner);
+    let after = learner_status(&learner, &token);
     let dom = String::from_utf8_lossy(&dumped.stdout).into_owned();
     assert!(
         dom.contains("id=\"chart-asr\""),

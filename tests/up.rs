@@ -205,3 +205,110 @@ fn the_roles_of_an_up_killed_with_sigkill_stop_on_their_own() {
     );
     std::fs::remove_dir_all(&root).ok();
 }
+
+/// Command lines of every process (`/proc/PID/cmdline`, arguments joined by spaces).
+fn command_lines() -> Vec<String> {
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().parse::<u32>().is_ok())
+        .filter_map(|e| std::fs::read(e.path().join("cmdline")).ok())
+        .map(|c| String::from_utf8_lossy(&c).replace('\0', " "))
+        .collect()
+}
+
+#[test]
+fn up_without_a_token_draws_one_into_a_0600_file_off_every_command_line_and_status_needs_it() {
+    use std::os::unix::fs::PermissionsExt;
+    let (root, agent) = scratch_with_tiny_agent("up-token");
+    let out = root.join("run");
+    let mut up = Command::new(env!("CARGO_BIN_EXE_hexgait"))
+        .args(["up", "--actors", "1", "--tfm-workers", "0", "--env", "e1"])
+        .args(["--listen", "127.0.0.1:0", "--minutes", "5", "--envs", "2"])
+        .args(["--out", out.to_str().unwrap()])
+        .args(["--agent-config", agent.to_str().unwrap()])
+        .env_remove("HEXGAIT_TOKEN")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let err = up.stderr.take().unwrap();
+    let (tx, rx) = mpsc::channel::<String>();
+    std::thread::spawn(move || {
+        for l in BufReader::new(err).lines().map_while(Result::ok) {
+            let _ = tx.send(l);
+        }
+    });
+    let t0 = Instant::now();
+    let line = loop {
+        match rx.recv_timeout(Duration::from_secs(60).saturating_sub(t0.elapsed())) {
+            Ok(l) if l.contains("hexgait up: the token is in") => break l,
+            Ok(_) => {}
+            Err(_) => panic!("up did not say where its token is"),
+        }
+    };
+    let addr = line
+        .split("--server ")
+        .nth(1)
+        .expect("the line shows the status command")
+        .trim()
+        .to_string();
+    let file = out.join("token");
+    assert!(line.contains(file.to_str().unwrap()), "{line}");
+    let mode = std::fs::metadata(&file).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode, 0o600, "the token file is for its owner only");
+    let token = std::fs::read_to_string(&file).unwrap().trim().to_string();
+    assert_eq!(token.len(), 64, "{token:?}");
+    assert!(token.bytes().all(|b| b.is_ascii_hexdigit()), "{token:?}");
+    assert!(!line.contains(&token), "the token itself is not printed");
+    let status = |token: Option<&str>| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_hexgait"));
+        c.args(["status", "--server", &addr, "--json"])
+            .env_remove("HEXGAIT_TOKEN");
+        if let Some(t) = token {
+            c.env("HEXGAIT_TOKEN", t);
+        }
+        c.output().unwrap()
+    };
+    let open = status(None);
+    assert!(
+        !open.status.success(),
+        "the learner answered without a token"
+    );
+    assert!(
+        String::from_utf8_lossy(&open.stderr).contains("Unauthenticated"),
+        "{}",
+        String::from_utf8_lossy(&open.stderr)
+    );
+    let ok = status(Some(&token));
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    // The roles run (their command lines name the run folder), none with the token on it.
+    let lines = command_lines();
+    let roles: Vec<&String> = lines
+        .iter()
+        .filter(|l| l.contains(out.to_str().unwrap()))
+        .collect();
+    assert!(roles.len() >= 2, "learner and actor: {roles:?}");
+    assert!(
+        !lines.iter().any(|l| l.contains(&token)),
+        "a command line holds the token"
+    );
+    Command::new("kill")
+        .args(["-INT", &up.id().to_string()])
+        .status()
+        .unwrap();
+    let t1 = Instant::now();
+    let s = loop {
+        if let Some(s) = up.try_wait().unwrap() {
+            break s;
+        }
+        assert!(t1.elapsed() < Duration::from_secs(120), "up did not stop");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(s.success(), "{s:?}");
+    std::fs::remove_dir_all(&root).ok();
+}

@@ -121,6 +121,13 @@ pub fn weak_token(token: &str) -> Option<String> {
     })
 }
 
+/// `a == b` in constant time for equal lengths (`subtle`): how much of a guess is right does not
+/// show in the time of the answer. A length that differs is told at once (a token's length is
+/// not its secret: [`crate::server`]'s tokens and those `hexgait up` draws have known lengths).
+pub fn same_secret(a: &[u8], b: &[u8]) -> bool {
+    bool::from(a.ct_eq(b))
+}
+
 impl TokenCheck {
     /// A check for `token` (`None`: everything passes); a weak token ([`weak_token`]) is refused.
     pub fn new(token: Option<&str>) -> Result<Self, ServerError> {
@@ -146,7 +153,7 @@ impl tonic::service::Interceptor for TokenCheck {
         };
         match req.metadata().get("authorization") {
             // In constant time: how much of a guess is right does not show in the answer's time.
-            Some(got) if bool::from(got.as_bytes().ct_eq(want.as_bytes())) => Ok(req),
+            Some(got) if same_secret(got.as_bytes(), want.as_bytes()) => Ok(req),
             Some(_) => Err(Status::unauthenticated("the bearer token is wrong")),
             None => Err(Status::unauthenticated(
                 "this server requires a bearer token (authorization: Bearer <token>)",
