@@ -1,9 +1,10 @@
 # A local hexgait cluster: one learner, N actors, each actor with its own TFM workers.
 #
-#   export HEXGAIT_TOKEN=$(openssl rand -hex 32)
+#   export HEXGAIT_TOKEN=$(openssl rand -hex 32)        # the write token: the roles only
+#   export HEXGAIT_READ_TOKEN=$(openssl rand -hex 32)   # optional: Status, Describe, Plan only
 #   docker compose -f deploy/compose.yaml up -d                    # or podman-compose
 #   docker compose -f deploy/compose.yaml up -d --scale actor=4      # or HEXGAIT_ACTORS=4
-#   hexgait status --server 127.0.0.1:50051 --token "$HEXGAIT_TOKEN"
+#   hexgait status --server 127.0.0.1:50051                        # sends HEXGAIT_READ_TOKEN
 #
 # The learner keeps its run (checkpoints, the replay log, scalars, evaluations) on the named
 # volume `data` and resumes from it when it is restarted or recreated. Each actor container runs
@@ -32,6 +33,8 @@ services:
         fi
     environment:
       HEXGAIT_TOKEN: ${HEXGAIT_TOKEN:?set HEXGAIT_TOKEN, e.g. export HEXGAIT_TOKEN=$(openssl rand -hex 32)}
+      # The read token (Status, Describe, Plan); empty: none, the write token opens everything.
+      HEXGAIT_READ_TOKEN: ${HEXGAIT_READ_TOKEN:-}
       HEXGAIT_LISTEN: ${HEXGAIT_LISTEN:-0.0.0.0:50051}
       HEXGAIT_ENV: ${HEXGAIT_ENV:-e3}
       HEXGAIT_PILES: ${HEXGAIT_PILES:-150}

@@ -580,6 +580,7 @@ pub fn run_main_job(
                     tfm_threads: 1,
                     tfm_workers: sv.tfm_workers,
                     token: None,
+                    read_token: None,
                 })?;
             }
         }

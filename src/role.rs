@@ -37,7 +37,9 @@ impl Role {
         self.args = flags.command_line(config);
     }
 
-    pub(crate) fn spawn(&mut self, token: Option<&str>) -> Result<()> {
+    /// Starts it, with `tokens` in its environment (`HEXGAIT_TOKEN`, `HEXGAIT_READ_TOKEN`; the
+    /// ones not given removed from what it inherits).
+    pub(crate) fn spawn(&mut self, tokens: &RoleTokens<'_>) -> Result<()> {
         use std::os::unix::process::CommandExt;
         let exe = std::env::current_exe().context("finding the hexgait binary")?;
         let mut cmd = std::process::Command::new(exe);
@@ -50,10 +52,15 @@ impl Role {
         // If `up` dies without stopping its roles (SIGKILL), each stops as on SIGTERM
         // ([`crate::process::watch_parent`]).
         cmd.env(PARENT_ENV, std::process::id().to_string());
-        match token {
-            Some(t) => cmd.env("HEXGAIT_TOKEN", t),
-            None => cmd.env_remove("HEXGAIT_TOKEN"),
-        };
+        for (name, value) in [
+            ("HEXGAIT_TOKEN", tokens.write),
+            ("HEXGAIT_READ_TOKEN", tokens.read),
+        ] {
+            match value {
+                Some(t) => cmd.env(name, t),
+                None => cmd.env_remove(name),
+            };
+        }
         self.child = Some(
             cmd.spawn()
                 .with_context(|| format!("starting the {}", self.name))?,
@@ -84,7 +91,7 @@ impl Role {
         }
         self.restarts += 1;
         crate::errln!("{who}: {} died; restarting it", self.name);
-        self.spawn(None)
+        self.spawn(&RoleTokens::default())
     }
 
     /// Sends SIGTERM.
@@ -111,6 +118,15 @@ impl Role {
         let _ = c.kill();
         let _ = c.wait();
     }
+}
+
+/// The tokens a role gets in its environment, never on its command line.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct RoleTokens<'a> {
+    /// `HEXGAIT_TOKEN`: the write token.
+    pub(crate) write: Option<&'a str>,
+    /// `HEXGAIT_READ_TOKEN`: the read token.
+    pub(crate) read: Option<&'a str>,
 }
 
 /// Restarts of one TFM worker before `up` or an actor leaves it down.

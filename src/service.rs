@@ -19,7 +19,7 @@ use hexgait_proto::client::{endpoint_for, ClientTls, TokenHeader};
 use hexgait_proto::v1 as pb;
 use hexgait_proto::wire::MAX_MESSAGE_BYTES;
 
-use crate::token::strong_token;
+use crate::token::usable_tokens;
 use crate::{field, FieldSpec};
 
 pub use crate::process::{runtime, stop_signal, watch_parent, PARENT_ENV};
@@ -30,10 +30,11 @@ pub fn serve(
     checkpoint: &Path,
     listen: SocketAddr,
     token: Option<String>,
+    read_token: Option<String>,
     tls: Option<TlsIdentity>,
     plan_limits: Option<(usize, usize)>,
 ) -> Result<()> {
-    strong_token(token.as_deref())?;
+    usable_tokens(token.as_deref(), read_token.as_deref())?;
     // One copy of the policy for each plan that may run at once.
     let running = plan_limits.map_or_else(hexgait_learner::planner::default_running_plans, |l| l.0);
     let core = PlannerCore::from_checkpoint(checkpoint)
@@ -58,6 +59,7 @@ pub fn serve(
         std::io::stdout().flush().ok();
         let opts = ServerOptions {
             token,
+            read_token,
             tls,
             plan_limits,
         };
@@ -321,8 +323,10 @@ pub struct LearnerRole {
     pub run: crate::learn::TrainJob,
     /// Address to listen on.
     pub listen: SocketAddr,
-    /// Bearer token required from actors and clients.
+    /// Bearer token required from actors and clients: the write token.
     pub token: Option<String>,
+    /// The read token (Status, Describe, Plan, the live view).
+    pub read_token: Option<String>,
     /// Stop after this many updates in total.
     pub max_updates: Option<u64>,
     /// Stop after this many minutes.
@@ -337,7 +341,7 @@ pub struct LearnerRole {
 /// end. Prints `listening on ADDR` once it accepts calls, and a status line every 10 s on stderr.
 pub fn learner(model: &ModelConfig, a: &LearnerRole) -> Result<()> {
     use hexgait_learner::learner::{LearnerOptions, LearnerProcess, RunOpening};
-    strong_token(a.token.as_deref())?;
+    usable_tokens(a.token.as_deref(), a.read_token.as_deref())?;
     let r = &a.run;
     let start = if r.resume {
         let meta = hexgait_agents::train::read_checkpoint_meta(&r.out)
@@ -368,7 +372,10 @@ pub fn learner(model: &ModelConfig, a: &LearnerRole) -> Result<()> {
     let (live, _dashboard) = crate::dashboard::start_live(
         r.dashboard,
         &r.out,
-        crate::dashboard::ViewAccess::token(a.token.clone()),
+        crate::dashboard::ViewAccess {
+            tokens: a.token.iter().chain(&a.read_token).cloned().collect(),
+            link: None,
+        },
     )?;
     let process = LearnerProcess::start(start, opts)
         .with_context(|| format!("starting the learner in {}", r.out.display()))?;
@@ -419,6 +426,7 @@ pub fn learner(model: &ModelConfig, a: &LearnerRole) -> Result<()> {
         };
         let opts = ServerOptions {
             token: a.token.clone(),
+            read_token: a.read_token.clone(),
             tls: a.tls.clone(),
             plan_limits: None,
         };
@@ -470,7 +478,7 @@ pub fn actor(opts: hexgait_actor::ActorOptions, spawn_workers: bool) -> Result<(
         (_, false) => Vec::new(),
     };
     for w in &mut workers {
-        w.spawn(None)?;
+        w.spawn(&crate::role::RoleTokens::default())?;
     }
     let done = Arc::new(AtomicBool::new(false));
     let supervisor = (!workers.is_empty()).then(|| {

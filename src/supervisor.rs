@@ -12,7 +12,7 @@ use crate::commands::actor::{ActorArgs, DEFAULT_MAX_UNACKED};
 use crate::commands::args::RunFlags;
 use crate::commands::learner::{LearnerArgs, DEFAULT_PUBLISH_EVERY};
 use crate::process::{runtime, stop_signal};
-use crate::role::{worker_roles, worker_stats_file, Role};
+use crate::role::{worker_roles, worker_stats_file, Role, RoleTokens};
 
 /// What `hexgait up` runs, as its flags ([`crate::commands::up::UpArgs`]) or `hexgait run
 /// --actors` resolved them.
@@ -34,13 +34,15 @@ pub struct UpOptions {
     pub tfm_threads: usize,
     /// TFM worker processes shared by the actors (0: threads in each actor).
     pub tfm_workers: u32,
-    /// Bearer token for the roles (passed in the environment, not on command lines); `None`:
+    /// The write token of the roles (passed in the environment, not on command lines); `None`:
     /// [`up`] draws a fresh one ([`crate::token::fresh_token`]).
     pub token: Option<String>,
+    /// The read token (Status, Describe, Plan, the live view); `None`: [`up`] draws one.
+    pub read_token: Option<String>,
 }
 
-/// The file in the run folder where [`up`] leaves the token of its cluster (mode 0600).
-pub const TOKEN_FILE: &str = "token";
+/// The file in the run folder where [`up`] leaves the read token of its cluster (mode 0600).
+pub const READ_TOKEN_FILE: &str = "read-token";
 
 /// Reads the learner's first line (`listening on ADDR`) and returns the address.
 fn learner_address(role: &mut Role) -> Result<SocketAddr> {
@@ -72,29 +74,44 @@ fn learner_address(role: &mut Role) -> Result<SocketAddr> {
 /// (it writes its checkpoint).
 pub fn up(a: &UpOptions) -> Result<()> {
     let r = &a.run;
-    crate::token::strong_token(a.token.as_deref())?;
-    // Never an open learner: a token drawn here when none is given.
-    let (token, drawn) = match &a.token {
-        Some(t) => (t.clone(), false),
-        None => (crate::token::fresh_token()?, true),
+    // Never an open learner: each token drawn here when not given; then both checked (a weak
+    // one, or the same twice, is refused before anything starts).
+    let write = match &a.token {
+        Some(t) => t.clone(),
+        None => crate::token::fresh_token()?,
     };
+    let read = match &a.read_token {
+        Some(t) => t.clone(),
+        None => crate::token::fresh_token()?,
+    };
+    crate::token::usable_tokens(Some(&write), Some(&read))?;
     // Bound before any role starts: an address in use stops nothing half-started. The address
-    // it prints carries a token drawn here (`?token=`); the user knows one they gave.
+    // it prints carries the read token (`?token=`), never the write token.
     let (live, _dashboard) = crate::dashboard::start_live(
         r.dashboard,
         &r.out,
         crate::dashboard::ViewAccess {
-            tokens: vec![token.clone()],
-            link: drawn.then(|| token.clone()),
+            tokens: vec![write.clone(), read.clone()],
+            link: Some(read.clone()),
         },
     )?;
-    let token_value = token;
-    let token = Some(token_value.as_str());
+    // The learner takes both; actors push, so they get the write token only.
+    let learner_tokens = RoleTokens {
+        write: Some(&write),
+        read: Some(&read),
+    };
+    let actor_tokens = RoleTokens {
+        write: Some(&write),
+        read: None,
+    };
+    // What `up` itself asks (Status) needs only reading.
+    let token = Some(read.as_str());
     let config = a.config.as_deref();
     let learner_flags = |listen: SocketAddr, flags: RunFlags| LearnerArgs {
         flags,
         listen,
         token: None, // in the environment
+        read_token: None,
         max_updates: None,
         minutes: None,
         publish_every: DEFAULT_PUBLISH_EVERY,
@@ -106,12 +123,13 @@ pub fn up(a: &UpOptions) -> Result<()> {
         &learner_flags(a.listen, RunFlags::of_run(r)),
         config,
     );
-    learner.spawn(token)?;
+    learner.spawn(&learner_tokens)?;
     let addr = learner_address(&mut learner)?;
-    // Where a client on this machine finds the token (`hexgait status`, `plan`): written once the
-    // learner holds the run folder, so a second `up` on the folder (refused) leaves it alone.
-    let token_file = r.out.join(TOKEN_FILE);
-    crate::token::write_private(&token_file, &token_value)?;
+    // Where a client on this machine finds the read token (`hexgait status`, `plan`): written
+    // once the learner holds the run folder, so a second `up` on the folder (refused) leaves it
+    // alone. The write token is written nowhere: only the roles have it.
+    let token_file = r.out.join(READ_TOKEN_FILE);
+    crate::token::write_private(&token_file, &read)?;
     // A restarted learner resumes its run on the same address.
     learner.set_flags(&learner_flags(addr, RunFlags::of_run(r).resumed()), config);
     // This run's own worker group: two `up`s on one machine do not share workers.
@@ -124,7 +142,7 @@ pub fn up(a: &UpOptions) -> Result<()> {
     }
     let mut workers = worker_roles(&group, a.tfm_workers, None, Some(&stats_dir));
     for w in &mut workers {
-        w.spawn(None)?;
+        w.spawn(&RoleTokens::default())?;
     }
     let mut actors: Vec<Role> = (0..a.actors)
         .map(|i| {
@@ -152,14 +170,14 @@ pub fn up(a: &UpOptions) -> Result<()> {
         })
         .collect();
     for act in &mut actors {
-        act.spawn(token)?;
+        act.spawn(&actor_tokens)?;
     }
     crate::errln!(
         "hexgait up: learner on {addr}, {} actors, {} TFM workers (group {group}); Ctrl-C stops (actors first, then the learner's checkpoint)",
         a.actors, a.tfm_workers
     );
     crate::errln!(
-        "hexgait up: the token is in {f} (mode 0600): HEXGAIT_TOKEN=$(cat {f}) hexgait status --server {addr}",
+        "hexgait up: the read token is in {f} (mode 0600): HEXGAIT_READ_TOKEN=$(cat {f}) hexgait status --server {addr}",
         f = token_file.display()
     );
     let rt = runtime()?;
@@ -260,7 +278,7 @@ pub fn up(a: &UpOptions) -> Result<()> {
             }
             learner.restarts += 1;
             crate::errln!("hexgait up: the learner died; restarting it with --resume");
-            learner.spawn(token)?;
+            learner.spawn(&learner_tokens)?;
             if let Err(e) = learner_address(&mut learner) {
                 result = Err(e);
                 break;
@@ -270,7 +288,7 @@ pub fn up(a: &UpOptions) -> Result<()> {
             if !act.alive() {
                 act.restarts += 1;
                 crate::errln!("hexgait up: {} died; restarting it", act.name);
-                act.spawn(token)?;
+                act.spawn(&actor_tokens)?;
             }
         }
         for w in &mut workers {

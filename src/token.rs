@@ -1,15 +1,21 @@
 //! The token rule of the servers this binary starts (a learner, `hexgait serve`, `hexgait up`),
 //! and the fresh tokens `hexgait up` (and `hexgait run`) draw when none is given.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 
-/// Refuses a token too weak to guard a server (`hexgait_learner::server::weak_token`: shorter
-/// than 16 characters, or a template's placeholder) before anything starts or is written.
-pub fn strong_token(token: Option<&str>) -> Result<()> {
-    if let Some(why) = token.and_then(hexgait_learner::server::weak_token) {
-        bail!("the token is refused: {why}; make one with `openssl rand -hex 32`");
-    }
+/// Refuses a pair of tokens a server would refuse (`hexgait_learner::server::TokenCheck::new`:
+/// one too weak to guard a server, `hexgait_learner::server::weak_token`: shorter than 16
+/// characters, or a template's placeholder; a read token without the write token or equal to
+/// it), before anything starts or is written.
+pub fn usable_tokens(token: Option<&str>, read_token: Option<&str>) -> Result<()> {
+    hexgait_learner::server::TokenCheck::new(token, read_token)?;
     Ok(())
+}
+
+/// The read token of a flag or `HEXGAIT_READ_TOKEN`; an empty one is none (a compose file passes
+/// `HEXGAIT_READ_TOKEN=` when it is not set).
+pub fn read_token(given: Option<String>) -> Option<String> {
+    given.filter(|t| !t.is_empty())
 }
 
 /// Bytes of a token [`fresh_token`] draws.
@@ -60,7 +66,8 @@ mod tests {
             .bytes()
             .all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase()));
         assert_ne!(a, b);
-        assert!(strong_token(Some(&a)).is_ok());
+        assert!(usable_tokens(Some(&a), Some(&b)).is_ok());
+        assert!(usable_tokens(Some(&a), Some(&a)).is_err());
     }
 
     #[test]

@@ -702,3 +702,142 @@ fn two_processes_streaming_under_one_actor_id_the_later_is_told() {
     });
     assert!(l.alive());
 }
+
+/// A learner client that sends `authorization: Bearer TOKEN` on every call.
+type Authed = LearnerClient<
+    tonic::service::interceptor::InterceptedService<Channel, hexgait_proto::client::TokenHeader>,
+>;
+
+async fn client_with(addr: &str, token: &str) -> Authed {
+    let channel = Channel::from_shared(format!("http://{addr}"))
+        .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let auth = hexgait_proto::client::TokenHeader::new(Some(token)).unwrap();
+    LearnerClient::with_interceptor(channel, auth)
+        .max_decoding_message_size(64 << 20)
+        .max_encoding_message_size(64 << 20)
+}
+
+/// [`push`] with a token.
+async fn push_with(
+    c: &mut Authed,
+    batches: Vec<pb::TransitionBatch>,
+) -> (Vec<pb::PushAck>, Option<tonic::Status>) {
+    let n = batches.len();
+    let mut acks = Vec::new();
+    let mut stream = match c.push_transitions(tokio_stream::iter(batches)).await {
+        Ok(r) => r.into_inner(),
+        Err(s) => return (acks, Some(s)),
+    };
+    while acks.len() < n {
+        match stream.message().await {
+            Ok(Some(a)) => acks.push(a),
+            Ok(None) => break,
+            Err(s) => return (acks, Some(s)),
+        }
+    }
+    (acks, None)
+}
+
+const WRITE: &str = "wr1te-t0ken-wr1te-t0ken";
+const READ: &str = "r3ad-t0ken-r3ad-t0ken";
+
+#[test]
+fn a_read_token_gets_status_describe_and_plan_but_cannot_push_or_subscribe_and_the_write_token_can()
+{
+    let dir = root("read-token");
+    let mut child = common::learner_command(&dir, "127.0.0.1:0", false, &["--token", WRITE])
+        .env("HEXGAIT_READ_TOKEN", READ)
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let addr = common::listening_address(&mut child);
+    let mut learner = Learner { child, addr };
+    rt().block_on(async {
+        let mut reader = client_with(&learner.addr, READ).await;
+        let s = reader
+            .status(pb::StatusRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(s.transitions_received, 0);
+        reader.describe(pb::DescribeRequest {}).await.unwrap();
+        // Plan passes the check: an empty request gets the planner's own answer.
+        let channel = Channel::from_shared(format!("http://{}", learner.addr))
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
+        let auth = hexgait_proto::client::TokenHeader::new(Some(READ)).unwrap();
+        let mut planner = pb::planner_client::PlannerClient::with_interceptor(channel, auth);
+        let e = planner.plan(pb::PlanRequest::default()).await.unwrap_err();
+        assert_eq!(e.code(), Code::InvalidArgument, "{e:?}");
+        // Pushing and the weights need the write token.
+        let (acks, err) = push_with(&mut reader, vec![batch("r", 0, 5)]).await;
+        assert!(acks.is_empty());
+        let err = err.expect("the read token pushed");
+        assert_eq!(err.code(), Code::PermissionDenied, "{err:?}");
+        assert!(err.message().contains("write token"), "{}", err.message());
+        let e = reader
+            .subscribe_weights(pb::SubscribeWeightsRequest {
+                actor_id: "r".into(),
+                have_version: 0,
+            })
+            .await
+            .unwrap_err();
+        assert_eq!(e.code(), Code::PermissionDenied, "{e:?}");
+        // A wrong token is not a read token.
+        let mut stranger = client_with(&learner.addr, "n0t-the-t0ken-n0t-the-t0ken").await;
+        let e = stranger.status(pb::StatusRequest {}).await.unwrap_err();
+        assert_eq!(e.code(), Code::Unauthenticated, "{e:?}");
+        // The write token pushes, and reads.
+        let mut writer = client_with(&learner.addr, WRITE).await;
+        let (acks, err) = push_with(&mut writer, vec![batch("w", 0, 5)]).await;
+        assert!(
+            err.is_none() && acks.len() == 1 && acks[0].accepted == 5,
+            "{err:?}"
+        );
+        writer.status(pb::StatusRequest {}).await.unwrap();
+        let s = reader
+            .status(pb::StatusRequest {})
+            .await
+            .unwrap()
+            .into_inner();
+        assert_eq!(
+            s.transitions_received, 5,
+            "only the writer's batch was taken"
+        );
+    });
+    assert!(learner.alive());
+}
+
+#[test]
+fn a_read_token_alone_or_equal_to_the_token_or_weak_is_refused_before_the_learner_writes_anything()
+{
+    let d = root("read-token-bad");
+    for (token, read, says) in [
+        (None, READ, "needs a token"),
+        (Some(WRITE), WRITE, "differ"),
+        (Some(WRITE), "short", "the read token is refused"),
+    ] {
+        let mut cmd = common::learner_command(&d, "127.0.0.1:0", false, &[]);
+        if let Some(t) = token {
+            cmd.args(["--token", t]);
+        }
+        let o = cmd
+            .env("HEXGAIT_READ_TOKEN", read)
+            .stderr(Stdio::piped())
+            .output()
+            .unwrap();
+        assert!(!o.status.success(), "{token:?} {read}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(says), "{token:?} {read}: {err}");
+        assert!(
+            !err.contains(READ) && !err.contains(WRITE),
+            "a token is printed: {err}"
+        );
+        assert!(!d.join("run").exists(), "{read}: nothing written");
+    }
+}

@@ -218,7 +218,8 @@ fn command_lines() -> Vec<String> {
 }
 
 #[test]
-fn up_without_a_token_draws_one_into_a_0600_file_off_every_command_line_and_status_needs_it() {
+fn up_without_tokens_draws_both_the_read_one_into_a_0600_file_none_on_a_command_line_status_needs_it(
+) {
     use std::os::unix::fs::PermissionsExt;
     let (root, agent) = scratch_with_tiny_agent("up-token");
     let out = root.join("run");
@@ -242,7 +243,7 @@ fn up_without_a_token_draws_one_into_a_0600_file_off_every_command_line_and_stat
     let t0 = Instant::now();
     let line = loop {
         match rx.recv_timeout(Duration::from_secs(60).saturating_sub(t0.elapsed())) {
-            Ok(l) if l.contains("hexgait up: the token is in") => break l,
+            Ok(l) if l.contains("hexgait up: the read token is in") => break l,
             Ok(_) => {}
             Err(_) => panic!("up did not say where its token is"),
         }
@@ -253,7 +254,7 @@ fn up_without_a_token_draws_one_into_a_0600_file_off_every_command_line_and_stat
         .expect("the line shows the status command")
         .trim()
         .to_string();
-    let file = out.join("token");
+    let file = out.join("read-token");
     assert!(line.contains(file.to_str().unwrap()), "{line}");
     let mode = std::fs::metadata(&file).unwrap().permissions().mode() & 0o777;
     assert_eq!(mode, 0o600, "the token file is for its owner only");
@@ -264,9 +265,10 @@ fn up_without_a_token_draws_one_into_a_0600_file_off_every_command_line_and_stat
     let status = |token: Option<&str>| {
         let mut c = Command::new(env!("CARGO_BIN_EXE_hexgait"));
         c.args(["status", "--server", &addr, "--json"])
-            .env_remove("HEXGAIT_TOKEN");
+            .env_remove("HEXGAIT_TOKEN")
+            .env_remove("HEXGAIT_READ_TOKEN");
         if let Some(t) = token {
-            c.env("HEXGAIT_TOKEN", t);
+            c.env("HEXGAIT_READ_TOKEN", t);
         }
         c.output().unwrap()
     };
@@ -295,8 +297,34 @@ fn up_without_a_token_draws_one_into_a_0600_file_off_every_command_line_and_stat
     assert!(roles.len() >= 2, "learner and actor: {roles:?}");
     assert!(
         !lines.iter().any(|l| l.contains(&token)),
-        "a command line holds the token"
+        "a command line holds the read token"
     );
+    // The actor got the write token (another one: the read token cannot push) and not the
+    // read token; neither stands on its command line.
+    let actor = std::fs::read_dir("/proc")
+        .unwrap()
+        .flatten()
+        .find(|e| {
+            std::fs::read(e.path().join("cmdline")).is_ok_and(|c| {
+                String::from_utf8_lossy(&c)
+                    .replace('\0', " ")
+                    .contains(&format!("actor-0 --spool {}", out.join("spool").display()))
+            })
+        })
+        .expect("actor-0 runs");
+    let env = std::fs::read(actor.path().join("environ")).unwrap();
+    let env: Vec<String> = env
+        .split(|&b| b == 0)
+        .map(|v| String::from_utf8_lossy(v).into_owned())
+        .collect();
+    let write = env
+        .iter()
+        .find_map(|v| v.strip_prefix("HEXGAIT_TOKEN="))
+        .expect("the actor has the write token");
+    assert_eq!(write.len(), 64);
+    assert_ne!(write, token, "the write token is not the read token");
+    assert!(!env.iter().any(|v| v.starts_with("HEXGAIT_READ_TOKEN=")));
+    assert!(!lines.iter().any(|l| l.contains(write)));
     Command::new("kill")
         .args(["-INT", &up.id().to_string()])
         .status()

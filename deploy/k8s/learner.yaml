@@ -66,6 +66,13 @@ spec:
                 secretKeyRef:
                   name: hexgait-token
                   key: token
+            # The read token (Status, Describe, Plan), when the Secret has one.
+            - name: HEXGAIT_READ_TOKEN
+              valueFrom:
+                secretKeyRef:
+                  name: hexgait-token
+                  key: read-token
+                  optional: true
           ports:
             - name: grpc
               containerPort: 50051

@@ -1,12 +1,16 @@
 //! One gRPC server for the roles: the services it is given, gRPC health checking
 //! (`grpc.health.v1`: `""` and each service report `SERVING`), server reflection (`grpc.reflection.v1` and `v1alpha`)
-//! and, when a token is set, a bearer-token check on the hexgait services.
+//! and, when a token is set, a bearer-token check on the hexgait services, by method.
 //!
 //! - **Where it listens**: the address it is given; the CLI's default is `127.0.0.1`, so nothing is
 //!   reachable from another machine unless a user asks for it (`--listen 0.0.0.0:PORT`).
-//! - **Token**: with [`ServerOptions::token`] set, a hexgait call without `authorization: Bearer
-//!   <token>` gets `UNAUTHENTICATED`. Health and reflection stay open, so probes (Kubernetes,
-//!   compose) need no secret and reveal nothing but names.
+//! - **Tokens**: with [`ServerOptions::token`] (the write token) set, a hexgait call without
+//!   `authorization: Bearer <token>` gets `UNAUTHENTICATED`. With [`ServerOptions::read_token`]
+//!   too, that token opens the methods that only read ([`READ_METHODS`]: `Status`, `Describe`,
+//!   `Plan`); any other method called with it (`PushTransitions`, `SubscribeWeights`, and any
+//!   method added later) gets `PERMISSION_DENIED`. The write token opens every method.
+//!   Health and reflection stay open, so probes (Kubernetes, compose) need no secret and reveal
+//!   nothing but names. The check is [`Guarded`], around each hexgait service.
 //! - **TLS**: with [`ServerOptions::tls`] the server speaks TLS (rustls); clients check it
 //!   against a CA certificate (`hexgait_proto::client`).
 //! - **Limits**: messages up to [`MAX_MESSAGE_BYTES`] each way (transition batches are large),
@@ -18,12 +22,15 @@ use std::future::Future;
 use std::net::SocketAddr;
 use std::sync::Arc;
 
+use std::convert::Infallible;
+use std::task::{Context, Poll};
+
 use subtle::ConstantTimeEq;
 use tokio_stream::wrappers::TcpListenerStream;
-use tonic::metadata::MetadataValue;
-use tonic::service::interceptor::InterceptedService;
+use tonic::codegen::{http, BoxFuture, Service};
+use tonic::server::NamedService;
 use tonic::transport::Server;
-use tonic::{Request, Status};
+use tonic::Status;
 
 use hexgait_proto::client::{KEEPALIVE_INTERVAL, KEEPALIVE_TIMEOUT, TCP_KEEPALIVE};
 use hexgait_proto::v1 as pb;
@@ -34,8 +41,10 @@ use crate::planner::{PlannerCore, PlannerService};
 /// How a server runs.
 #[derive(Debug, Clone, Default)]
 pub struct ServerOptions {
-    /// A bearer token the hexgait services require (`None`: open).
+    /// The write token: a bearer token every hexgait method accepts (`None`: open).
     pub token: Option<String>,
+    /// The read token: a bearer token [`READ_METHODS`] accept as well (needs [`Self::token`]).
+    pub read_token: Option<String>,
     /// TLS: the server's certificate chain and private key, PEM (`None`: plain text).
     pub tls: Option<TlsIdentity>,
     /// `Plan` calls running at once and waiting (`None`: one per core, and
@@ -80,16 +89,49 @@ fn builder(opts: &ServerOptions) -> Result<Server, ServerError> {
     Ok(b)
 }
 
-/// The interceptor that checks the bearer token.
+/// The methods a read token opens (gRPC paths): they change nothing and hand out no weights.
+/// Every other method of a guarded service needs the write token.
+pub const READ_METHODS: [&str; 3] = [
+    "/hexgait.v1.Learner/Status",
+    "/hexgait.v1.Learner/Describe",
+    "/hexgait.v1.Planner/Plan",
+];
+
+/// What a method needs of a token.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Access {
+    /// The read token or the write token.
+    Read,
+    /// The write token.
+    Write,
+}
+
+impl Access {
+    /// What the method at gRPC `path` (`/package.Service/Method`) needs: [`Access::Read`] for
+    /// [`READ_METHODS`], [`Access::Write`] for anything else.
+    pub fn of(path: &str) -> Self {
+        if READ_METHODS.contains(&path) {
+            Self::Read
+        } else {
+            Self::Write
+        }
+    }
+}
+
+/// The check of the bearer tokens: which token a call carries, and whether its method takes it.
 #[derive(Clone)]
 pub struct TokenCheck {
-    expected: Option<Arc<MetadataValue<tonic::metadata::Ascii>>>,
+    /// `Bearer <write token>`, the header's whole value.
+    write: Option<Arc<Vec<u8>>>,
+    /// `Bearer <read token>`.
+    read: Option<Arc<Vec<u8>>>,
 }
 
 impl std::fmt::Debug for TokenCheck {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("TokenCheck")
-            .field("required", &self.expected.is_some())
+            .field("required", &self.write.is_some())
+            .field("read_token", &self.read.is_some())
             .finish()
     }
 }
@@ -129,35 +171,96 @@ pub fn same_secret(a: &[u8], b: &[u8]) -> bool {
 }
 
 impl TokenCheck {
-    /// A check for `token` (`None`: everything passes); a weak token ([`weak_token`]) is refused.
-    pub fn new(token: Option<&str>) -> Result<Self, ServerError> {
-        if let Some(why) = token.and_then(weak_token) {
-            return Err(ServerError::WeakToken(why));
+    /// A check for the write token `token` and the read token `read` (`None` for both:
+    /// everything passes). Refused: a weak token ([`weak_token`]), a read token without a write
+    /// token or equal to it, a token a header cannot carry. The messages never show a token.
+    pub fn new(token: Option<&str>, read: Option<&str>) -> Result<Self, ServerError> {
+        let header = |which: &'static str, t: &str| {
+            if let Some(why) = weak_token(t) {
+                return Err(ServerError::WeakToken { which, why });
+            }
+            let h = format!("Bearer {t}");
+            // What a gRPC header can carry: printable ASCII; no spaces inside the token.
+            if t.contains(' ') || h.parse::<tonic::metadata::AsciiMetadataValue>().is_err() {
+                return Err(ServerError::Token { which });
+            }
+            Ok(Arc::new(h.into_bytes()))
+        };
+        match (token, read) {
+            (None, Some(_)) => Err(ServerError::ReadTokenAlone),
+            (Some(w), Some(r)) if same_secret(w.as_bytes(), r.as_bytes()) => {
+                Err(ServerError::SameTokens)
+            }
+            _ => Ok(Self {
+                write: token.map(|t| header("token", t)).transpose()?,
+                read: read.map(|t| header("read token", t)).transpose()?,
+            }),
         }
-        let expected = token
-            .map(|t| {
-                format!("Bearer {t}")
-                    .parse::<MetadataValue<_>>()
-                    .map_err(|_| ServerError::Token)
-            })
-            .transpose()?
-            .map(Arc::new);
-        Ok(Self { expected })
+    }
+
+    /// Whether a call of the method at gRPC `path` with the `authorization` header `auth` may
+    /// go on: `UNAUTHENTICATED` without a token or with one that is neither, `PERMISSION_DENIED`
+    /// for the read token on a method that needs the write token ([`Access::of`]). Both tokens
+    /// are compared, each in constant time.
+    pub fn admit(&self, path: &str, auth: Option<&[u8]>) -> Result<(), Status> {
+        let Some(write) = &self.write else {
+            return Ok(());
+        };
+        let Some(got) = auth else {
+            return Err(Status::unauthenticated(
+                "this server requires a bearer token (authorization: Bearer <token>)",
+            ));
+        };
+        let is_write = same_secret(got, write);
+        let is_read = self.read.as_ref().is_some_and(|r| same_secret(got, r));
+        match (is_write, is_read, Access::of(path)) {
+            (true, _, _) | (false, true, Access::Read) => Ok(()),
+            (false, true, Access::Write) => Err(Status::permission_denied(format!(
+                "the read token opens Status, Describe and Plan only; {} needs the write token",
+                path.rsplit('/').next().unwrap_or(path)
+            ))),
+            (false, false, _) => Err(Status::unauthenticated("the bearer token is wrong")),
+        }
     }
 }
 
-impl tonic::service::Interceptor for TokenCheck {
-    fn call(&mut self, req: Request<()>) -> Result<Request<()>, Status> {
-        let Some(want) = &self.expected else {
-            return Ok(req);
-        };
-        match req.metadata().get("authorization") {
-            // In constant time: how much of a guess is right does not show in the answer's time.
-            Some(got) if same_secret(got.as_bytes(), want.as_bytes()) => Ok(req),
-            Some(_) => Err(Status::unauthenticated("the bearer token is wrong")),
-            None => Err(Status::unauthenticated(
-                "this server requires a bearer token (authorization: Bearer <token>)",
-            )),
+/// A hexgait service behind the [`TokenCheck`]: a call its check refuses is answered with the
+/// refusal's status and never reaches the service.
+#[derive(Debug, Clone)]
+pub struct Guarded<S> {
+    inner: S,
+    check: TokenCheck,
+}
+
+impl<S> Guarded<S> {
+    /// `inner` behind `check`.
+    pub fn new(inner: S, check: TokenCheck) -> Self {
+        Self { inner, check }
+    }
+}
+
+impl<S: NamedService> NamedService for Guarded<S> {
+    const NAME: &'static str = S::NAME;
+}
+
+impl<S, B> Service<http::Request<B>> for Guarded<S>
+where
+    S: Service<http::Request<B>, Response = http::Response<tonic::body::Body>, Error = Infallible>,
+    S::Future: Send + 'static,
+{
+    type Response = http::Response<tonic::body::Body>;
+    type Error = Infallible;
+    type Future = BoxFuture<Self::Response, Infallible>;
+
+    fn poll_ready(&mut self, cx: &mut Context<'_>) -> Poll<Result<(), Infallible>> {
+        self.inner.poll_ready(cx)
+    }
+
+    fn call(&mut self, req: http::Request<B>) -> Self::Future {
+        let auth = req.headers().get("authorization").map(|v| v.as_bytes());
+        match self.check.admit(req.uri().path(), auth) {
+            Ok(()) => Box::pin(self.inner.call(req)),
+            Err(status) => Box::pin(std::future::ready(Ok(status.into_http()))),
         }
     }
 }
@@ -166,12 +269,26 @@ impl tonic::service::Interceptor for TokenCheck {
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum ServerError {
-    /// The token has characters a header cannot carry.
-    #[error("the token must be printable ASCII without spaces")]
-    Token,
-    /// The token is too weak to guard a server.
-    #[error("the token is refused: {0}; make one with `openssl rand -hex 32`")]
-    WeakToken(String),
+    /// A token has characters a header cannot carry.
+    #[error("the {which} must be printable ASCII without spaces")]
+    Token {
+        /// `token` (the write token) or `read token`.
+        which: &'static str,
+    },
+    /// A token is too weak to guard a server.
+    #[error("the {which} is refused: {why}; make one with `openssl rand -hex 32`")]
+    WeakToken {
+        /// `token` (the write token) or `read token`.
+        which: &'static str,
+        /// Why.
+        why: String,
+    },
+    /// A read token with no write token: the methods that write would be open.
+    #[error("a read token needs a token (the write token) as well: give --token or HEXGAIT_TOKEN")]
+    ReadTokenAlone,
+    /// The read token is the write token.
+    #[error("the read token must differ from the token (the write token)")]
+    SameTokens,
     /// Binding the address failed.
     #[error("cannot listen on {addr}: {source}")]
     Bind {
@@ -236,7 +353,7 @@ pub async fn serve_planner(
     opts: ServerOptions,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServerError> {
-    let check = TokenCheck::new(opts.token.as_deref())?;
+    let check = TokenCheck::new(opts.token.as_deref(), opts.read_token.as_deref())?;
     let (health, health_service) = tonic_health::server::health_reporter();
     let planner = pb::planner_server::PlannerServer::new(planner_service(core, &opts))
         .max_decoding_message_size(crate::planner::MAX_PLAN_REQUEST_BYTES)
@@ -249,7 +366,7 @@ pub async fn serve_planner(
         .add_service(health_service)
         .add_service(reflection)
         .add_service(reflection_v1alpha)
-        .add_service(InterceptedService::new(planner, check))
+        .add_service(Guarded::new(planner, check))
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
         .await?;
     Ok(())
@@ -263,7 +380,7 @@ pub async fn serve_learner(
     opts: ServerOptions,
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServerError> {
-    let check = TokenCheck::new(opts.token.as_deref())?;
+    let check = TokenCheck::new(opts.token.as_deref(), opts.read_token.as_deref())?;
     // One copy of the policy for each plan that may run at once.
     let running = opts
         .plan_limits
@@ -292,8 +409,8 @@ pub async fn serve_learner(
         .add_service(health_service)
         .add_service(reflection)
         .add_service(reflection_v1alpha)
-        .add_service(InterceptedService::new(planner, check.clone()))
-        .add_service(InterceptedService::new(learner, check))
+        .add_service(Guarded::new(planner, check.clone()))
+        .add_service(Guarded::new(learner, check))
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
         .await?;
     Ok(())
@@ -308,7 +425,81 @@ mod tests {
         assert_eq!(weak_token("0123456789abcdef"), None);
         assert!(weak_token("0123456789abcde").is_some_and(|w| w.contains("15 characters")));
         assert!(weak_token("CHANGE-ME-0123456789").is_some_and(|w| w.contains("placeholder")));
-        assert!(TokenCheck::new(Some("s3cret")).is_err());
-        assert!(TokenCheck::new(None).is_ok());
+        assert!(TokenCheck::new(Some("s3cret"), None).is_err());
+        assert!(TokenCheck::new(None, None).is_ok());
+    }
+
+    const W: &str = "wr1te-t0ken-wr1te-t0ken";
+    const R: &str = "r3ad-t0ken-r3ad-t0ken";
+
+    #[test]
+    fn a_read_token_alone_equal_to_the_write_token_weak_or_unsendable_is_refused_without_showing_it(
+    ) {
+        let e = TokenCheck::new(None, Some(R)).unwrap_err();
+        assert!(matches!(e, ServerError::ReadTokenAlone), "{e}");
+        let e = TokenCheck::new(Some(W), Some(W)).unwrap_err();
+        assert!(matches!(e, ServerError::SameTokens), "{e}");
+        let e = TokenCheck::new(Some(W), Some("short")).unwrap_err();
+        assert!(
+            e.to_string().starts_with("the read token is refused"),
+            "{e}"
+        );
+        let e = TokenCheck::new(Some("a token with spaces in it"), None).unwrap_err();
+        assert!(matches!(e, ServerError::Token { which: "token" }), "{e}");
+        let e = TokenCheck::new(Some(W), Some("r\u{e9}ad-t0ken-r\u{e9}ad-t0ken")).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                ServerError::Token {
+                    which: "read token"
+                }
+            ),
+            "{e}"
+        );
+        for e in [
+            TokenCheck::new(Some(W), Some(W)).unwrap_err(),
+            TokenCheck::new(None, Some(R)).unwrap_err(),
+        ] {
+            assert!(
+                !e.to_string().contains(W) && !e.to_string().contains(R),
+                "{e}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_read_token_opens_only_the_read_methods_and_the_write_token_opens_every_method() {
+        use tonic::Code;
+        let c = TokenCheck::new(Some(W), Some(R)).unwrap();
+        let (w, r) = (format!("Bearer {W}"), format!("Bearer {R}"));
+        let code = |path: &str, auth: Option<&str>| {
+            c.admit(path, auth.map(str::as_bytes))
+                .err()
+                .map(|s| s.code())
+        };
+        for m in READ_METHODS {
+            assert_eq!(code(m, Some(&r)), None, "{m}");
+            assert_eq!(code(m, Some(&w)), None, "{m}");
+            assert_eq!(code(m, None), Some(Code::Unauthenticated), "{m}");
+        }
+        for m in [
+            "/hexgait.v1.Learner/PushTransitions",
+            "/hexgait.v1.Learner/SubscribeWeights",
+            "/hexgait.v1.Learner/SomethingNew",
+        ] {
+            assert_eq!(code(m, Some(&r)), Some(Code::PermissionDenied), "{m}");
+            assert_eq!(code(m, Some(&w)), None, "{m}");
+        }
+        assert_eq!(
+            code(READ_METHODS[0], Some("Bearer n0t-the-t0ken-n0t-the-t0ken")),
+            Some(Code::Unauthenticated)
+        );
+        // Without a read token only the write token opens anything; with no token all is open.
+        let only_w = TokenCheck::new(Some(W), None).unwrap();
+        assert!(only_w.admit(READ_METHODS[0], Some(r.as_bytes())).is_err());
+        let open = TokenCheck::new(None, None).unwrap();
+        assert!(open
+            .admit("/hexgait.v1.Learner/PushTransitions", None)
+            .is_ok());
     }
 }

@@ -23,9 +23,14 @@ pub struct LearnerArgs {
     /// Address to listen on (port 0: a free port, printed on the first line).
     #[arg(long, default_value = "127.0.0.1:50051")]
     pub listen: std::net::SocketAddr,
-    /// Require this bearer token from actors and clients (or set HEXGAIT_TOKEN).
+    /// Require this bearer token from actors and clients (or set HEXGAIT_TOKEN): the write
+    /// token, which opens every method.
     #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
+    /// A second token that opens only Status, Describe and Plan (and the live view), or set
+    /// HEXGAIT_READ_TOKEN (empty: none); needs --token.
+    #[arg(long, env = "HEXGAIT_READ_TOKEN", hide_env_values = true)]
+    pub read_token: Option<String>,
     /// Stop after this many updates in total.
     #[arg(long)]
     pub max_updates: Option<u64>,
@@ -57,6 +62,7 @@ impl LearnerArgs {
                 run,
                 listen: self.listen,
                 token: self.token,
+                read_token: crate::token::read_token(self.read_token),
                 max_updates: self.max_updates,
                 minutes: self.minutes,
                 publish_every: self.publish_every,
@@ -74,7 +80,8 @@ impl ToArgv for LearnerArgs {
         let Self {
             flags,
             listen,
-            token: _, // in the environment (HEXGAIT_TOKEN), never on a command line
+            token: _,      // in the environment (HEXGAIT_TOKEN), never on a command line
+            read_token: _, // in the environment (HEXGAIT_READ_TOKEN)
             max_updates,
             minutes,
             publish_every,
@@ -109,6 +116,7 @@ mod tests {
             flags,
             listen: "127.0.0.1:0".parse().unwrap(),
             token: None,
+            read_token: None,
             max_updates: Some(7),
             minutes: Some(0.25),
             publish_every: 3,
@@ -118,8 +126,10 @@ mod tests {
         assert_eq!(parse_back::<LearnerArgs>(&a.to_argv()), a);
         let secret = LearnerArgs {
             token: Some("a-token-of-sixteen-chars".into()),
+            read_token: Some("a-read-token-of-sixteen".into()),
             ..a
         };
         assert!(!holds(&secret.to_argv(), "a-token-of-sixteen-chars"));
+        assert!(!holds(&secret.to_argv(), "a-read-token-of-sixteen"));
     }
 }

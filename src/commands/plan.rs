@@ -41,9 +41,13 @@ pub struct PlanArgs {
     /// The reply names the planner that produced the plan.
     #[arg(long, default_value = "learned", value_parser = ["learned", "astar-free", "astar-tripod", "auto"])]
     method: String,
-    /// Bearer token, when the server requires one (or set HEXGAIT_TOKEN).
+    /// Bearer token, when the server requires one (or set HEXGAIT_TOKEN): the write token or
+    /// the read token.
     #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
     token: Option<String>,
+    /// The read token (or set HEXGAIT_READ_TOKEN; empty: none): sent instead of --token.
+    #[arg(long, env = "HEXGAIT_READ_TOKEN", hide_env_values = true)]
+    read_token: Option<String>,
     /// Print the plan as JSON.
     #[arg(long)]
     json: bool,
@@ -73,7 +77,7 @@ impl PlanArgs {
                 policy_seed: self.policy_seed,
                 candidates: self.candidates,
                 method: self.method,
-                token: self.token,
+                token: crate::token::read_token(self.read_token).or(self.token),
                 json: self.json,
                 svg: self.svg,
                 tls: crate::service::client_tls(self.tls_ca.as_deref(), self.tls_domain)?,

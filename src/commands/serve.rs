@@ -19,6 +19,10 @@ pub struct ServeArgs {
     /// Require this bearer token from clients (or set HEXGAIT_TOKEN).
     #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
     token: Option<String>,
+    /// A second token that opens Plan as well (or set HEXGAIT_READ_TOKEN; empty: none); needs
+    /// --token. (Plan is all `serve` has: the two differ only in name here.)
+    #[arg(long, env = "HEXGAIT_READ_TOKEN", hide_env_values = true)]
+    read_token: Option<String>,
     /// TLS certificate chain (PEM); with --tls-key the server speaks TLS.
     #[arg(long, value_name = "FILE")]
     tls_cert: Option<PathBuf>,
@@ -50,6 +54,7 @@ impl ServeArgs {
             &checkpoint,
             self.listen,
             self.token,
+            crate::token::read_token(self.read_token),
             crate::service::tls_identity(self.tls_cert.as_deref(), self.tls_key.as_deref())?,
             Some((running, self.max_waiting_plans)),
         )

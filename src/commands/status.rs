@@ -11,9 +11,13 @@ pub struct StatusArgs {
     /// Learner address, HOST:PORT.
     #[arg(long, default_value = "127.0.0.1:50051")]
     server: String,
-    /// Bearer token, when the learner requires one (or set HEXGAIT_TOKEN).
+    /// Bearer token, when the learner requires one (or set HEXGAIT_TOKEN): the write token or
+    /// the read token.
     #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
     token: Option<String>,
+    /// The read token (or set HEXGAIT_READ_TOKEN; empty: none): sent instead of --token.
+    #[arg(long, env = "HEXGAIT_READ_TOKEN", hide_env_values = true)]
+    read_token: Option<String>,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -30,7 +34,9 @@ impl StatusArgs {
     pub fn run(self) -> Result<()> {
         crate::service::status(
             &self.server,
-            self.token.as_deref(),
+            crate::token::read_token(self.read_token)
+                .or(self.token)
+                .as_deref(),
             crate::service::client_tls(self.tls_ca.as_deref(), self.tls_domain)?.as_ref(),
             self.json,
         )

@@ -40,9 +40,14 @@ pub struct UpArgs {
     /// memory; 0: each actor solves in its own threads (--tfm-threads).
     #[arg(long, default_value_t = 2)]
     tfm_workers: u32,
-    /// Bearer token between the roles (or set HEXGAIT_TOKEN).
+    /// The write token between the roles (or set HEXGAIT_TOKEN); default: a fresh one, which
+    /// only the roles get.
     #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
     token: Option<String>,
+    /// The read token: Status, Describe, Plan and the live view (or set HEXGAIT_READ_TOKEN);
+    /// default: a fresh one, written to RUN/read-token (mode 0600).
+    #[arg(long, env = "HEXGAIT_READ_TOKEN", hide_env_values = true)]
+    read_token: Option<String>,
 }
 
 impl UpArgs {
@@ -73,6 +78,7 @@ impl UpArgs {
             tfm_threads: self.tfm_threads,
             tfm_workers: self.tfm_workers,
             token: self.token,
+            read_token: crate::token::read_token(self.read_token),
         })
     }
 }
