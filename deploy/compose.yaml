@@ -14,6 +14,8 @@
 # filesystem, which `restart` keeps), so a restarted actor resends its spool under the same
 # sequence stream; a recreated container is a new actor. Where containers can only use
 # the host's network (podman on this project's machines), add deploy/compose.host.yaml.
+# TLS between the roles (optional): add deploy/compose.tls.yaml, which mounts the certificates
+# and sets HEXGAIT_TLS_SERVER_ARGS and HEXGAIT_TLS_CLIENT_ARGS below (deploy/README.md).
 name: hexgait
 
 x-role: &role
@@ -27,9 +29,11 @@ services:
     command:
       - >-
         if [ -f /data/run/checkpoint.json ];
-        then exec hexgait learner --out /data/run --listen "$$HEXGAIT_LISTEN" --resume;
+        then exec hexgait learner --out /data/run --listen "$$HEXGAIT_LISTEN" --resume
+        $$HEXGAIT_TLS_SERVER_ARGS;
         else exec hexgait learner --out /data/run --listen "$$HEXGAIT_LISTEN"
-        --env "$$HEXGAIT_ENV" --piles "$$HEXGAIT_PILES" --seed "$$HEXGAIT_SEED" $$HEXGAIT_LEARNER_ARGS;
+        --env "$$HEXGAIT_ENV" --piles "$$HEXGAIT_PILES" --seed "$$HEXGAIT_SEED" $$HEXGAIT_LEARNER_ARGS
+        $$HEXGAIT_TLS_SERVER_ARGS;
         fi
     environment:
       HEXGAIT_TOKEN: ${HEXGAIT_TOKEN:?set HEXGAIT_TOKEN, e.g. export HEXGAIT_TOKEN=$(openssl rand -hex 32)}
@@ -41,13 +45,16 @@ services:
       HEXGAIT_SEED: ${HEXGAIT_SEED:-1}
       # More flags for a new run, e.g. "--obs local --agent-config /data/agent.json".
       HEXGAIT_LEARNER_ARGS: ${HEXGAIT_LEARNER_ARGS:-}
+      # TLS (deploy/compose.tls.yaml sets both): the server's flags, and the health check's.
+      HEXGAIT_TLS_SERVER_ARGS: ${HEXGAIT_TLS_SERVER_ARGS:-}
+      HEXGAIT_TLS_CLIENT_ARGS: ${HEXGAIT_TLS_CLIENT_ARGS:-}
     ports:
       # Plan and Status clients on this machine only.
       - "127.0.0.1:${HEXGAIT_PORT:-50051}:50051"
     volumes:
       - data:/data
     healthcheck:
-      test: ["CMD-SHELL", "hexgait health --server 127.0.0.1:$${HEXGAIT_LISTEN##*:}"]
+      test: ["CMD-SHELL", "hexgait health --server 127.0.0.1:$${HEXGAIT_LISTEN##*:} $$HEXGAIT_TLS_CLIENT_ARGS"]
       interval: 5s
       timeout: 10s
       retries: 60
@@ -62,12 +69,13 @@ services:
         [ -s /data/actor-id ] || od -An -N6 -tx1 /dev/urandom | tr -d ' \n' > /data/actor-id;
         exec hexgait actor --learner "$$HEXGAIT_LEARNER" --id "actor-$$(cat /data/actor-id)"
         --spool /data/spool --tfm-workers "$$HEXGAIT_TFM_WORKERS" --spawn-tfm-workers
-        $$HEXGAIT_ACTOR_ARGS
+        $$HEXGAIT_ACTOR_ARGS $$HEXGAIT_TLS_CLIENT_ARGS
     environment:
       HEXGAIT_TOKEN: ${HEXGAIT_TOKEN:?set HEXGAIT_TOKEN}
       HEXGAIT_LEARNER: ${HEXGAIT_LEARNER:-learner:50051}
       HEXGAIT_TFM_WORKERS: ${HEXGAIT_TFM_WORKERS:-2}
       HEXGAIT_ACTOR_ARGS: ${HEXGAIT_ACTOR_ARGS:-}
+      HEXGAIT_TLS_CLIENT_ARGS: ${HEXGAIT_TLS_CLIENT_ARGS:-}
     # `--scale actor=N` (docker compose) or HEXGAIT_ACTORS=N (also podman-compose 1.0, whose
     # --scale does nothing).
     deploy:

@@ -100,29 +100,55 @@ pub struct PlanQuery {
     pub tls: Option<ClientTls>,
 }
 
-/// Reads `--tls-cert` and `--tls-key` (both or neither).
+/// Reads `--tls-cert` and `--tls-key` (both or neither) and checks that a server can use them
+/// ([`TlsIdentity::check`]), before anything starts.
 pub fn tls_identity(cert: Option<&Path>, key: Option<&Path>) -> Result<Option<TlsIdentity>> {
     match (cert, key) {
         (None, None) => Ok(None),
-        (Some(c), Some(k)) => Ok(Some(TlsIdentity {
-            cert_pem: std::fs::read(c).with_context(|| format!("reading {}", c.display()))?,
-            key_pem: std::fs::read(k).with_context(|| format!("reading {}", k.display()))?,
-        })),
+        (Some(c), Some(k)) => {
+            let id = TlsIdentity {
+                cert_pem: std::fs::read(c)
+                    .with_context(|| format!("reading --tls-cert {}", c.display()))?,
+                key_pem: std::fs::read(k)
+                    .with_context(|| format!("reading --tls-key {}", k.display()))?,
+            };
+            id.check().with_context(|| {
+                format!(
+                    "--tls-cert {} with --tls-key {} is unusable",
+                    c.display(),
+                    k.display()
+                )
+            })?;
+            Ok(Some(id))
+        }
         _ => bail!("give both --tls-cert and --tls-key, or neither"),
     }
 }
 
-/// Reads `--tls-ca` (and `--tls-domain`).
+/// Reads `--tls-ca` (and `--tls-domain`); a file with no PEM certificate in it is refused.
 pub fn client_tls(ca: Option<&Path>, domain: Option<String>) -> Result<Option<ClientTls>> {
     match ca {
         None if domain.is_some() => bail!("--tls-domain needs --tls-ca"),
         None => Ok(None),
-        Some(p) => Ok(Some(ClientTls {
-            ca_pem: std::fs::read(p).with_context(|| format!("reading {}", p.display()))?,
-            domain,
-        })),
+        Some(p) => {
+            let ca_pem =
+                std::fs::read(p).with_context(|| format!("reading --tls-ca {}", p.display()))?;
+            if !ca_pem
+                .windows(CERT_PEM.len())
+                .any(|w| w == CERT_PEM.as_bytes())
+            {
+                bail!(
+                    "--tls-ca {}: no PEM certificate in it ({CERT_PEM}...)",
+                    p.display()
+                );
+            }
+            Ok(Some(ClientTls { ca_pem, domain }))
+        }
     }
 }
+
+/// How a PEM certificate begins.
+const CERT_PEM: &str = "-----BEGIN CERTIFICATE-----";
 
 /// Parses `X,Y` in metres.
 pub fn parse_xy(s: &str) -> std::result::Result<(f64, f64), String> {

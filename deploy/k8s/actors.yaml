@@ -1,6 +1,8 @@
 # Actors: each pod is one actor and its TFM workers, as containers of the pod sharing an in-memory
 # /dev/shm and the iceoryx2 folder under /tmp (same user in every container). Scale with
 #   kubectl scale deployment hexgait-actor --replicas=N
+# TLS: when the Secret `hexgait-tls` exists, the actor checks the learner with its ca.crt (the
+# only key of it mounted here); deploy/k8s/learner.yaml then serves TLS.
 apiVersion: apps/v1
 kind: Deployment
 metadata:
@@ -36,8 +38,9 @@ spec:
           # resends its spool under the same sequence stream.
           args:
             - >-
+              TLS=; if [ -f /tls/ca.crt ]; then TLS="--tls-ca /tls/ca.crt"; fi;
               exec hexgait actor --learner hexgait-learner:50051 --id "$POD_NAME"
-              --spool /spool --tfm-workers 2 --tfm-group pod
+              --spool /spool --tfm-workers 2 --tfm-group pod $TLS
           env:
             - name: POD_NAME
               valueFrom:
@@ -55,13 +58,16 @@ spec:
             limits:
               cpu: "2"
               memory: 4Gi
-          volumeMounts: &shared
+          volumeMounts:
             - name: shm
               mountPath: /dev/shm
             - name: iceoryx
               mountPath: /tmp
             - name: spool
               mountPath: /spool
+            - name: tls
+              mountPath: /tls
+              readOnly: true
         - name: tfm-worker-0
           image: hexgait:latest
           imagePullPolicy: IfNotPresent
@@ -73,7 +79,13 @@ spec:
             limits:
               cpu: "1"
               memory: 1Gi
-          volumeMounts: *shared
+          volumeMounts: &shared
+            - name: shm
+              mountPath: /dev/shm
+            - name: iceoryx
+              mountPath: /tmp
+            - name: spool
+              mountPath: /spool
         - name: tfm-worker-1
           image: hexgait:latest
           imagePullPolicy: IfNotPresent
@@ -97,3 +109,12 @@ spec:
             sizeLimit: 64Mi
         - name: spool
           emptyDir: {}
+        # The learner's CA certificate only; optional: no Secret, no TLS.
+        - name: tls
+          secret:
+            secretName: hexgait-tls
+            optional: true
+            defaultMode: 0440
+            items:
+              - key: ca.crt
+                path: ca.crt

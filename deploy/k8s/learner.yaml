@@ -1,5 +1,8 @@
 # The learner: one pod with a persistent volume (checkpoints, the replay log, scalars), a Service
 # for actors and Plan clients. A restarted pod resumes the run it finds on the volume.
+# TLS (optional): when the Secret `hexgait-tls` exists (tls.crt naming `hexgait-learner`,
+# tls.key, ca.crt; deploy/README.md), the learner serves TLS with it and its probes check over
+# TLS; without the Secret it serves plain text.
 apiVersion: v1
 kind: Service
 metadata:
@@ -54,11 +57,12 @@ spec:
           command: ["/bin/sh", "-c"]
           args:
             - >-
+              TLS=; if [ -f /tls/tls.crt ]; then TLS="--tls-cert /tls/tls.crt --tls-key /tls/tls.key"; fi;
               if [ -f /data/run/checkpoint.json ]; then
-              exec hexgait learner --out /data/run --listen 0.0.0.0:50051 --resume;
+              exec hexgait learner --out /data/run --listen 0.0.0.0:50051 --resume $TLS;
               else
               exec hexgait learner --out /data/run --listen 0.0.0.0:50051
-              --env e3 --piles 150 --seed 1;
+              --env e3 --piles 150 --seed 1 $TLS;
               fi
           env:
             - name: HEXGAIT_TOKEN
@@ -76,20 +80,30 @@ spec:
           ports:
             - name: grpc
               containerPort: 50051
-          # gRPC health checking (grpc.health.v1, service ""): open without the token.
+          # gRPC health checking (grpc.health.v1, service ""), open without the token, asked by
+          # `hexgait health` (the kubelet's own gRPC probe speaks no TLS): over TLS when the
+          # Secret hexgait-tls is mounted.
           startupProbe:
-            grpc:
-              port: 50051
+            exec: &health
+              command:
+                - /bin/sh
+                - -c
+                - >-
+                  if [ -f /tls/ca.crt ];
+                  then exec hexgait health --server 127.0.0.1:50051 --tls-ca /tls/ca.crt --tls-domain hexgait-learner;
+                  else exec hexgait health --server 127.0.0.1:50051;
+                  fi
             periodSeconds: 5
+            timeoutSeconds: 10
             failureThreshold: 60
           readinessProbe:
-            grpc:
-              port: 50051
+            exec: *health
             periodSeconds: 10
+            timeoutSeconds: 10
           livenessProbe:
-            grpc:
-              port: 50051
+            exec: *health
             periodSeconds: 20
+            timeoutSeconds: 10
             failureThreshold: 6
           resources:
             requests:
@@ -102,6 +116,16 @@ spec:
           volumeMounts:
             - name: data
               mountPath: /data
+            - name: tls
+              mountPath: /tls
+              readOnly: true
+      volumes:
+        # The learner's certificate, key and CA; optional: no Secret, no TLS.
+        - name: tls
+          secret:
+            secretName: hexgait-tls
+            optional: true
+            defaultMode: 0440
   volumeClaimTemplates:
     - metadata:
         name: data

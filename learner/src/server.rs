@@ -68,6 +68,31 @@ pub struct TlsIdentity {
     pub key_pem: Vec<u8>,
 }
 
+impl TlsIdentity {
+    /// Whether a server can use it: the PEM is read and the TLS configuration made as a server
+    /// makes it (a missing certificate or key, a key that is not of the certificate: an error
+    /// saying so), so a bad file is an error before anything starts.
+    pub fn check(&self) -> Result<(), ServerError> {
+        let identity = tonic::transport::Identity::from_pem(&self.cert_pem, &self.key_pem);
+        Server::builder()
+            .tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))
+            .map(drop)
+            .map_err(|e| ServerError::Tls(tls_message(&e)))
+    }
+}
+
+/// A transport error with its causes (tonic's own message is only "transport error").
+fn tls_message(e: &tonic::transport::Error) -> String {
+    let mut m = e.to_string();
+    let mut source = std::error::Error::source(e);
+    while let Some(s) = source {
+        m.push_str(": ");
+        m.push_str(&s.to_string());
+        source = s.source();
+    }
+    m
+}
+
 /// Most streams one client connection may have open at once (a connection asking for more
 /// waits); an actor uses two, a planner client one a plan in flight.
 pub const MAX_STREAMS_PER_CONNECTION: u32 = 64;
@@ -84,7 +109,7 @@ fn builder(opts: &ServerOptions) -> Result<Server, ServerError> {
         let identity = tonic::transport::Identity::from_pem(&id.cert_pem, &id.key_pem);
         b = b
             .tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))
-            .map_err(|e| ServerError::Tls(e.to_string()))?;
+            .map_err(|e| ServerError::Tls(tls_message(&e)))?;
     }
     Ok(b)
 }

@@ -69,11 +69,28 @@ pub fn uri(addr: &str) -> String {
     }
 }
 
-/// A channel to `addr` (`HOST:PORT` or a URI), over TLS when `tls` is given.
+/// A channel to `addr` (`HOST:PORT` or a URI), over TLS when `tls` is given. Refused, as
+/// [`ClientError::Tls`]: an `https://` address without `tls` (there is no CA to check the
+/// server with) and an `http://` address with it (the channel would not use TLS).
 pub fn endpoint_for(
     addr: &str,
     tls: Option<&ClientTls>,
 ) -> Result<tonic::transport::Endpoint, ClientError> {
+    let scheme = addr.split_once("://").map(|(s, _)| s.to_ascii_lowercase());
+    match (scheme.as_deref(), tls) {
+        (Some("https"), None) => {
+            return Err(ClientError::Tls(format!(
+                "{addr}: an https:// address needs the CA certificate to check the server with (--tls-ca FILE)"
+            )))
+        }
+        (Some("http"), Some(_)) => {
+            return Err(ClientError::Tls(format!(
+                "{addr}: TLS to an http:// address; write https://{} or HOST:PORT",
+                addr.split_once("://").map_or(addr, |(_, rest)| rest)
+            )))
+        }
+        _ => {}
+    }
     let uri = match tls {
         Some(_) if !addr.contains("://") => format!("https://{addr}"),
         _ => uri(addr),
@@ -195,6 +212,20 @@ mod tests {
         let e = endpoint_for("not a uri", None).unwrap_err();
         assert!(matches!(e, ClientError::Address { .. }), "{e}");
         assert_eq!(TokenHeader::new(Some("é")).unwrap_err(), ClientError::Token);
+        let tls = ClientTls {
+            ca_pem: Vec::new(),
+            domain: None,
+        };
+        let e = endpoint_for("https://127.0.0.1:1", None).unwrap_err();
+        assert!(
+            matches!(&e, ClientError::Tls(m) if m.contains("--tls-ca")),
+            "{e}"
+        );
+        let e = endpoint_for("http://127.0.0.1:1", Some(&tls)).unwrap_err();
+        assert!(
+            matches!(&e, ClientError::Tls(m) if m.contains("https://127.0.0.1:1")),
+            "{e}"
+        );
         assert!(TokenHeader::new(Some("abc")).is_ok());
     }
 }
