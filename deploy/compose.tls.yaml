@@ -3,7 +3,12 @@
 #   HEXGAIT_TLS_DIR holds tls.crt (the learner's certificate chain, naming `learner`, the
 #   actors' address for it; add `127.0.0.1` or `localhost` to reach it from this machine),
 #   tls.key (its private key) and ca.crt (the CA that signed it, or tls.crt itself when it is
-#   self-signed). The container user (10001) must be able to read them.
+#   self-signed). The container user (10001) must be able to read them. A self-signed
+#   certificate must not be marked as a CA (rustls refuses it as the server's own:
+#   CaUsedAsEndEntity), which `openssl req -x509` does by default; e.g.
+#     openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -days 365 \
+#       -subj /CN=learner -addext subjectAltName=DNS:learner,DNS:localhost,IP:127.0.0.1 \
+#       -addext basicConstraints=critical,CA:FALSE -keyout tls.key -out tls.crt && cp tls.crt ca.crt
 #
 #   export HEXGAIT_TLS_DIR=$PWD/tls
 #   docker compose -f deploy/compose.yaml -f deploy/compose.tls.yaml up -d

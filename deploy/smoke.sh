@@ -11,6 +11,10 @@
 #   5. restarts the learner: it resumes from its checkpoint with its replay, the actors go on;
 #   6. tears everything down (also on failure), volume included.
 #
+# SMOKE_TLS=1 runs the same with deploy/compose.tls.yaml: a self-signed certificate made here
+# with openssl (names learner, localhost, 127.0.0.1), every client over TLS, and a plain-text
+# client must get no Status.
+#
 # Engine: docker (with `docker compose`) where a Docker engine answers, else podman with
 # podman-compose (podman, runc and debootstrap installed with apt when missing and run as root,
 # podman-compose 1.5.0 from PyPI into target/smoke/venv). No registry is needed: with
@@ -82,6 +86,32 @@ EOF
 esac
 say "engine: ${engine[*]}, compose: ${compose[*]}"
 
+# --- TLS (SMOKE_TLS=1) ----------------------------------------------------------------------
+cli_mounts=()
+cli_tls=()
+if [ "${SMOKE_TLS:-0}" = 1 ]; then
+  tls_dir=$work/tls
+  rm -rf "$tls_dir"
+  mkdir -p "$tls_dir"
+  openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:P-256 -nodes -days 1 -subj /CN=learner \
+    -addext "subjectAltName=DNS:learner,DNS:localhost,IP:127.0.0.1" \
+    -addext "basicConstraints=critical,CA:FALSE" \
+    -keyout "$tls_dir/tls.key" -out "$tls_dir/tls.crt" 2>/dev/null || fail "openssl: the test certificate"
+  # Self-signed: the certificate is its own CA. (Not a CA certificate: rustls refuses a
+  # server certificate marked CA:TRUE, openssl's default for -x509: CaUsedAsEndEntity.)
+  cp "$tls_dir/tls.crt" "$tls_dir/ca.crt"
+  # The container user (10001) must read them: a throwaway test key.
+  chmod 0755 "$tls_dir"
+  chmod 0644 "$tls_dir"/*
+  export HEXGAIT_TLS_DIR=$tls_dir
+  # On the host's network (podman here) the actors reach the learner at 127.0.0.1.
+  if [ "$SMOKE_ENGINE" = podman ]; then export HEXGAIT_TLS_NAME=localhost; fi
+  compose_files+=(-f deploy/compose.tls.yaml)
+  cli_mounts=(-v "$tls_dir:/tls:ro")
+  cli_tls=(--tls-ca /tls/ca.crt)
+  say "TLS: deploy/compose.tls.yaml with a self-signed certificate in $tls_dir"
+fi
+
 # --- the base image (podman here: no registry, so made with debootstrap) ---------------------
 if ! "${engine[@]}" image exists "$base_image" 2>/dev/null \
   && ! "${engine[@]}" image inspect "$base_image" >/dev/null 2>&1; then
@@ -142,7 +172,7 @@ teardown() {
 trap teardown EXIT
 
 # The CLI in a throwaway container on the host's network (the learner's port is on 127.0.0.1).
-cli() { "${engine[@]}" run --rm --network host -e HEXGAIT_TOKEN "$image" "$@"; }
+cli() { "${engine[@]}" run --rm --network host -e HEXGAIT_TOKEN "${cli_mounts[@]}" "$image" "$@" "${cli_tls[@]}"; }
 status() { cli status --server "127.0.0.1:$port" --json; }
 field() { python3 -c "import json,sys; v=json.load(sys.stdin); print($1)"; }
 
@@ -186,6 +216,15 @@ wait_healthy() {
 }
 wait_healthy 120
 say "the learner's health check passes"
+if [ "${SMOKE_TLS:-0}" = 1 ]; then
+  # Once it answers over TLS, a plain-text client must get nothing.
+  wait_for 120 "Status over TLS" 'True' >/dev/null
+  if "${engine[@]}" run --rm --network host -e HEXGAIT_TOKEN "$image" \
+    status --server "127.0.0.1:$port" --json >/dev/null 2>&1; then
+    fail "a plain-text client got Status from the TLS learner"
+  fi
+  say "over TLS: Status answers with the CA, a plain-text client gets nothing"
+fi
 
 two_actors='len([a for a in v["actors"] if a["transitions"] > 0 and a["connected"]]) >= 2'
 s=$(wait_for 300 "transitions from two actors" "$two_actors")
