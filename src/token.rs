@@ -1,12 +1,89 @@
-//! The token rule of the servers this binary starts (a learner, `hexgait serve`, `hexgait up`).
+//! The token rule of the servers this binary starts (a learner, `hexgait serve`, `hexgait up`),
+//! and the fresh tokens `hexgait up` (and `hexgait run`) draw when none is given.
 
-use anyhow::{bail, Result};
+use anyhow::{Context, Result};
 
-/// Refuses a token too weak to guard a server (`hexgait_learner::server::weak_token`: shorter
-/// than 16 characters, or a template's placeholder) before anything starts or is written.
-pub fn strong_token(token: Option<&str>) -> Result<()> {
-    if let Some(why) = token.and_then(hexgait_learner::server::weak_token) {
-        bail!("the token is refused: {why}; make one with `openssl rand -hex 32`");
-    }
+/// Refuses a pair of tokens a server would refuse (`hexgait_learner::server::TokenCheck::new`:
+/// one too weak to guard a server, `hexgait_learner::server::weak_token`: shorter than 16
+/// characters, or a template's placeholder; a read token without the write token or equal to
+/// it), before anything starts or is written.
+pub fn usable_tokens(token: Option<&str>, read_token: Option<&str>) -> Result<()> {
+    hexgait_learner::server::TokenCheck::new(token, read_token)?;
     Ok(())
+}
+
+/// The read token of a flag or `HEXGAIT_READ_TOKEN`; an empty one is none (a compose file passes
+/// `HEXGAIT_READ_TOKEN=` when it is not set).
+pub fn read_token(given: Option<String>) -> Option<String> {
+    given.filter(|t| !t.is_empty())
+}
+
+/// Bytes of a token [`fresh_token`] draws.
+pub const FRESH_TOKEN_BYTES: usize = 32;
+
+/// A new token: [`FRESH_TOKEN_BYTES`] bytes from the operating system's random source
+/// (`getrandom` through `rand`'s `OsRng`), as 64 lower-case hex digits.
+pub fn fresh_token() -> Result<String> {
+    use rand::TryRngCore;
+    let mut bytes = [0u8; FRESH_TOKEN_BYTES];
+    rand::rngs::OsRng
+        .try_fill_bytes(&mut bytes)
+        .context("drawing a token from the operating system's random source")?;
+    Ok(bytes.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// Writes `token` to `path` readable by its owner only (mode 0600, set when the file is made,
+/// so it is never readable by others, not even for a moment), replacing what was there.
+pub fn write_private(path: &std::path::Path, token: &str) -> Result<()> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let tmp = path.with_extension("tmp");
+    let _ = std::fs::remove_file(&tmp);
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(&tmp)
+        .with_context(|| format!("writing {}", tmp.display()))?;
+    f.write_all(token.as_bytes())
+        .and_then(|()| f.write_all(b"\n"))
+        .and_then(|()| f.sync_all())
+        .with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_fresh_token_is_64_hex_digits_strong_and_new_each_time() {
+        let a = fresh_token().unwrap();
+        let b = fresh_token().unwrap();
+        assert_eq!(a.len(), 2 * FRESH_TOKEN_BYTES);
+        assert!(a
+            .bytes()
+            .all(|c| c.is_ascii_hexdigit() && !c.is_ascii_uppercase()));
+        assert_ne!(a, b);
+        assert!(usable_tokens(Some(&a), Some(&b)).is_ok());
+        assert!(usable_tokens(Some(&a), Some(&a)).is_err());
+    }
+
+    #[test]
+    fn a_private_token_file_has_mode_0600_and_holds_the_token() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = std::env::temp_dir().join(format!("hexgait-token-file-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("token");
+        std::fs::write(&p, "old").unwrap();
+        write_private(&p, "0123456789abcdef0123").unwrap();
+        let mode = std::fs::metadata(&p).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o600);
+        assert_eq!(
+            std::fs::read_to_string(&p).unwrap(),
+            "0123456789abcdef0123\n"
+        );
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }
