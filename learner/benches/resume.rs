@@ -5,7 +5,9 @@
 //! size, not the run's length.
 //!
 //! `cargo bench -p hexgait-learner --bench resume` prints one line per (N, log) with the median
-//! of 3 resumes; `HEXGAIT_BENCH_SIZES` (comma list, default 20000,80000,320000) sets the Ns.
+//! of 3 resumes; `HEXGAIT_BENCH_SIZES` (comma list, default 20000,160000,1280000) sets the Ns.
+//! `HEXGAIT_BENCH_COLD=1` drops the page cache before each resume (as a restarted machine
+//! reads its disk; needs root), so the log is read from the disk, not from memory.
 #![allow(missing_docs)]
 
 use std::sync::Arc;
@@ -26,7 +28,7 @@ const PER_BATCH: usize = 256;
 
 fn main() {
     let sizes: Vec<usize> = std::env::var("HEXGAIT_BENCH_SIZES")
-        .unwrap_or_else(|_| "20000,80000,320000".into())
+        .unwrap_or_else(|_| "20000,160000,1280000".into())
         .split(',')
         .map(|v| v.trim().parse().expect("HEXGAIT_BENCH_SIZES=n,n,..."))
         .collect();
@@ -116,8 +118,30 @@ fn main() {
                 serde_json::from_slice(&std::fs::read(&ckpt).unwrap()).unwrap();
             meta["replay_log_records"] = serde_json::json!(batches);
             std::fs::write(&ckpt, serde_json::to_vec(&meta).unwrap()).unwrap();
+            // A resume removes what retention may (the whole-log case too, once it is checkpointed):
+            // every run starts from hard links to the log as it was built.
+            let replay = dir.join("replay");
+            let pristine = dir.join("replay-built");
+            std::fs::rename(&replay, &pristine).unwrap();
+            let relink = || {
+                let _ = std::fs::remove_dir_all(&replay);
+                std::fs::create_dir_all(&replay).unwrap();
+                for e in std::fs::read_dir(&pristine).unwrap() {
+                    let e = e.unwrap();
+                    std::fs::hard_link(e.path(), replay.join(e.file_name())).unwrap();
+                }
+            };
             let mut secs = Vec::new();
+            let cold = std::env::var("HEXGAIT_BENCH_COLD").is_ok();
             for _ in 0..3 {
+                relink();
+                if cold {
+                    let ok = std::process::Command::new("sh")
+                        .args(["-c", "sync && echo 3 > /proc/sys/vm/drop_caches"])
+                        .status()
+                        .is_ok_and(|s| s.success());
+                    assert!(ok, "HEXGAIT_BENCH_COLD needs root to drop the page cache");
+                }
                 let t0 = Instant::now();
                 let p =
                     LearnerProcess::start(RunOpening::Resume, LearnerOptions::new(&dir)).unwrap();
@@ -135,8 +159,9 @@ fn main() {
             }
             secs.sort_by(f64::total_cmp);
             println!(
-                "resume/log_{n}_transitions/{}: median {:.3} s over 3 (min {:.3}, max {:.3}); {records} records, {} MB read",
+                "resume/log_{n}_transitions/{}{}: median {:.3} s over 3 (min {:.3}, max {:.3}); {records} records, {} MB read",
                 if retained { "retained" } else { "whole_log" },
+                if cold { "/cold" } else { "" },
                 secs[1],
                 secs[0],
                 secs[2],
