@@ -12,7 +12,7 @@ use hexgait_agents::buffer::Experience;
 use hexgait_agents::Method;
 use hexgait_proto::v1 as pb;
 use pb::learner_client::LearnerClient;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use tonic::transport::Channel;
 use tonic::Code;
 
@@ -63,32 +63,40 @@ impl Drop for Learner {
 
 use common::rt;
 
-async fn client(addr: &str) -> LearnerClient<Channel> {
-    LearnerClient::connect(format!("http://{addr}"))
-        .await
+/// A learner client; with a token, it sends `authorization: Bearer TOKEN` on every call.
+type Client = LearnerClient<
+    tonic::service::interceptor::InterceptedService<Channel, hexgait_proto::client::TokenHeader>,
+>;
+
+async fn client(addr: &str) -> Client {
+    client_token(addr, None).await
+}
+
+async fn client_with(addr: &str, token: &str) -> Client {
+    client_token(addr, Some(token)).await
+}
+
+async fn client_token(addr: &str, token: Option<&str>) -> Client {
+    let channel = Channel::from_shared(format!("http://{addr}"))
         .unwrap()
+        .connect()
+        .await
+        .unwrap();
+    let auth = hexgait_proto::client::TokenHeader::new(token).unwrap();
+    LearnerClient::with_interceptor(channel, auth)
         .max_decoding_message_size(64 << 20)
         .max_encoding_message_size(64 << 20)
 }
 
 /// `n` random valid Hybrid-MASAC transitions.
 fn rows(seed: u64, n: usize) -> Vec<Experience> {
-    let m = Method::HybridMasac;
-    let (a, o, c) = (
-        m.agents(),
-        m.obs_dim(&hexgait_core::game::GameParams::default()),
-        m.action_dim(),
+    let shape = hexgait_agents::buffer::ExperienceShape::of(
+        Method::HybridMasac,
+        &hexgait_core::game::GameParams::default(),
     );
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     (0..n)
-        .map(|_| Experience {
-            obs: (0..a * o).map(|_| rng.random_range(-1.0..1.0)).collect(),
-            option: (0..a).map(|_| rng.random_range(0..2)).collect(),
-            action: (0..a * c).map(|_| rng.random_range(-1.0..1.0)).collect(),
-            reward: (0..a).map(|_| rng.random_range(-1.0..0.0)).collect(),
-            next_obs: (0..a * o).map(|_| rng.random_range(-1.0..1.0)).collect(),
-            terminal: false,
-        })
+        .map(|_| Experience::random(shape, &mut rng))
         .collect()
 }
 
@@ -119,7 +127,7 @@ fn batch(actor: &str, seq: u64, n: usize) -> pb::TransitionBatch {
 
 /// Pushes `batches` on one stream; the acknowledgements (or the status that ended the stream).
 async fn push(
-    c: &mut LearnerClient<Channel>,
+    c: &mut Client,
     batches: Vec<pb::TransitionBatch>,
 ) -> (Vec<pb::PushAck>, Option<tonic::Status>) {
     let n = batches.len();
@@ -138,13 +146,13 @@ async fn push(
     (acks, None)
 }
 
-async fn status(c: &mut LearnerClient<Channel>) -> pb::StatusReply {
+async fn status(c: &mut Client) -> pb::StatusReply {
     c.status(pb::StatusRequest {}).await.unwrap().into_inner()
 }
 
 /// The status once the trainer has inserted `replay` transitions (acknowledged batches are
 /// durable at once and inserted into the buffer just after).
-async fn status_at(c: &mut LearnerClient<Channel>, replay: u64) -> pb::StatusReply {
+async fn status_at(c: &mut Client, replay: u64) -> pb::StatusReply {
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
     loop {
         let s = status(c).await;
@@ -616,7 +624,7 @@ fn a_client_inventing_actor_ids_cannot_grow_what_the_learner_remembers() {
 }
 
 /// The run id the learner at `addr` describes.
-async fn run_id(c: &mut LearnerClient<Channel>) -> String {
+async fn run_id(c: &mut Client) -> String {
     let d = c
         .describe(pb::DescribeRequest {})
         .await
@@ -1037,44 +1045,6 @@ fn a_flood_of_streams_that_never_read_acks_leaves_the_learners_memory_bounded_an
     assert!(worst < 5.0, "the light actor waited {worst:.2} s");
 }
 
-/// A learner client that sends `authorization: Bearer TOKEN` on every call.
-type Authed = LearnerClient<
-    tonic::service::interceptor::InterceptedService<Channel, hexgait_proto::client::TokenHeader>,
->;
-
-async fn client_with(addr: &str, token: &str) -> Authed {
-    let channel = Channel::from_shared(format!("http://{addr}"))
-        .unwrap()
-        .connect()
-        .await
-        .unwrap();
-    let auth = hexgait_proto::client::TokenHeader::new(Some(token)).unwrap();
-    LearnerClient::with_interceptor(channel, auth)
-        .max_decoding_message_size(64 << 20)
-        .max_encoding_message_size(64 << 20)
-}
-
-/// [`push`] with a token.
-async fn push_with(
-    c: &mut Authed,
-    batches: Vec<pb::TransitionBatch>,
-) -> (Vec<pb::PushAck>, Option<tonic::Status>) {
-    let n = batches.len();
-    let mut acks = Vec::new();
-    let mut stream = match c.push_transitions(tokio_stream::iter(batches)).await {
-        Ok(r) => r.into_inner(),
-        Err(s) => return (acks, Some(s)),
-    };
-    while acks.len() < n {
-        match stream.message().await {
-            Ok(Some(a)) => acks.push(a),
-            Ok(None) => break,
-            Err(s) => return (acks, Some(s)),
-        }
-    }
-    (acks, None)
-}
-
 const WRITE: &str = "wr1te-t0ken-wr1te-t0ken";
 const READ: &str = "r3ad-t0ken-r3ad-t0ken";
 
@@ -1109,7 +1079,7 @@ fn a_read_token_gets_status_describe_and_plan_but_cannot_push_or_subscribe_and_t
         let e = planner.plan(pb::PlanRequest::default()).await.unwrap_err();
         assert_eq!(e.code(), Code::InvalidArgument, "{e:?}");
         // Pushing and the weights need the write token.
-        let (acks, err) = push_with(&mut reader, vec![batch("r", 0, 5)]).await;
+        let (acks, err) = push(&mut reader, vec![batch("r", 0, 5)]).await;
         assert!(acks.is_empty());
         let err = err.expect("the read token pushed");
         assert_eq!(err.code(), Code::PermissionDenied, "{err:?}");
@@ -1128,7 +1098,7 @@ fn a_read_token_gets_status_describe_and_plan_but_cannot_push_or_subscribe_and_t
         assert_eq!(e.code(), Code::Unauthenticated, "{e:?}");
         // The write token pushes, and reads.
         let mut writer = client_with(&learner.addr, WRITE).await;
-        let (acks, err) = push_with(&mut writer, vec![batch("w", 0, 5)]).await;
+        let (acks, err) = push(&mut writer, vec![batch("w", 0, 5)]).await;
         assert!(
             err.is_none() && acks.len() == 1 && acks[0].accepted == 5,
             "{err:?}"

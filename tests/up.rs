@@ -144,23 +144,7 @@ fn up_restarts_a_killed_actor_and_worker_and_stops_cleanly_on_ctrl_c_leaving_a_c
 fn the_roles_of_an_up_killed_with_sigkill_stop_on_their_own() {
     let (root, agent) = scratch_with_tiny_agent("up-kill");
     let out = root.join("run");
-    let mut up = Command::new(env!("CARGO_BIN_EXE_hexgait"))
-        .args(["up", "--actors", "1", "--tfm-workers", "1", "--env", "e1"])
-        .args(["--listen", "127.0.0.1:0", "--minutes", "5", "--envs", "2"])
-        .args(["--out", out.to_str().unwrap()])
-        .args(["--agent-config", agent.to_str().unwrap()])
-        .env_remove("HEXGAIT_TOKEN")
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let err = up.stderr.take().unwrap();
-    let (tx, rx) = mpsc::channel::<String>();
-    std::thread::spawn(move || {
-        for l in BufReader::new(err).lines().map_while(Result::ok) {
-            let _ = tx.send(l);
-        }
-    });
+    let (mut up, rx) = spawn_up(&out, &agent, 1);
     let t0 = Instant::now();
     loop {
         match rx.recv_timeout(Duration::from_secs(60).saturating_sub(t0.elapsed())) {
@@ -223,23 +207,7 @@ fn up_without_tokens_draws_both_the_read_one_into_a_0600_file_none_on_a_command_
     use std::os::unix::fs::PermissionsExt;
     let (root, agent) = scratch_with_tiny_agent("up-token");
     let out = root.join("run");
-    let mut up = Command::new(env!("CARGO_BIN_EXE_hexgait"))
-        .args(["up", "--actors", "1", "--tfm-workers", "0", "--env", "e1"])
-        .args(["--listen", "127.0.0.1:0", "--minutes", "5", "--envs", "2"])
-        .args(["--out", out.to_str().unwrap()])
-        .args(["--agent-config", agent.to_str().unwrap()])
-        .env_remove("HEXGAIT_TOKEN")
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let err = up.stderr.take().unwrap();
-    let (tx, rx) = mpsc::channel::<String>();
-    std::thread::spawn(move || {
-        for l in BufReader::new(err).lines().map_while(Result::ok) {
-            let _ = tx.send(l);
-        }
-    });
+    let (mut up, rx) = spawn_up(&out, &agent, 0);
     let t0 = Instant::now();
     let line = loop {
         match rx.recv_timeout(Duration::from_secs(60).saturating_sub(t0.elapsed())) {
@@ -339,4 +307,39 @@ fn up_without_tokens_draws_both_the_read_one_into_a_0600_file_none_on_a_command_
     };
     assert!(s.success(), "{s:?}");
     std::fs::remove_dir_all(&root).ok();
+}
+
+/// `hexgait up` with one actor and `workers` TFM workers into `out`, for 5 minutes, without a
+/// token given; its stderr lines come on the channel.
+fn spawn_up(
+    out: &std::path::Path,
+    agent: &std::path::Path,
+    workers: u32,
+) -> (std::process::Child, mpsc::Receiver<String>) {
+    let mut up = Command::new(env!("CARGO_BIN_EXE_hexgait"))
+        .args([
+            "up",
+            "--actors",
+            "1",
+            "--tfm-workers",
+            &workers.to_string(),
+            "--env",
+            "e1",
+        ])
+        .args(["--listen", "127.0.0.1:0", "--minutes", "5", "--envs", "2"])
+        .args(["--out", out.to_str().unwrap()])
+        .args(["--agent-config", agent.to_str().unwrap()])
+        .env_remove("HEXGAIT_TOKEN")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let err = up.stderr.take().unwrap();
+    let (tx, rx) = mpsc::channel::<String>();
+    std::thread::spawn(move || {
+        for l in BufReader::new(err).lines().map_while(Result::ok) {
+            let _ = tx.send(l);
+        }
+    });
+    (up, rx)
 }

@@ -63,6 +63,22 @@ pub struct Experience {
 }
 
 impl Experience {
+    /// A random experience of `shape` inside every bound a run sets: observations and actions
+    /// in [-1, 1], options below the shape's count, rewards in [-1, 0], not terminal. For
+    /// benches and tests that need valid transitions of a method's size.
+    pub fn random(shape: ExperienceShape, rng: &mut impl Rng) -> Self {
+        let (a, o, c) = (shape.agents, shape.obs, shape.action);
+        let options = shape.options.max(1) as i64;
+        Self {
+            obs: (0..a * o).map(|_| rng.random_range(-1.0..1.0)).collect(),
+            option: (0..a).map(|_| rng.random_range(0..options)).collect(),
+            action: (0..a * c).map(|_| rng.random_range(-1.0..1.0)).collect(),
+            reward: (0..a).map(|_| rng.random_range(-1.0..0.0)).collect(),
+            next_obs: (0..a * o).map(|_| rng.random_range(-1.0..1.0)).collect(),
+            terminal: false,
+        }
+    }
+
     /// The experience as a borrowed row.
     pub fn row(&self) -> Row<'_> {
         Row {

@@ -18,7 +18,7 @@ use hexgait_learner::learner::{LearnerOptions, LearnerProcess, RunOpening};
 use hexgait_learner::server::{self, ServerOptions};
 use hexgait_proto::v1 as pb;
 use hexgait_proto::wire::{encode_batch, BatchShape, Row};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 
 fn main() {
     let per_batch: usize = std::env::var("HEXGAIT_BENCH_BATCH")
@@ -28,20 +28,10 @@ fn main() {
     let total = 40_000usize;
     let m = Method::HybridMasac;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    let (a, o, c) = (
-        m.agents(),
-        m.obs_dim(&hexgait_core::game::GameParams::default()),
-        m.action_dim(),
-    );
+    let shape =
+        hexgait_agents::buffer::ExperienceShape::of(m, &hexgait_core::game::GameParams::default());
     let rows: Vec<Experience> = (0..per_batch)
-        .map(|_| Experience {
-            obs: (0..a * o).map(|_| rng.random_range(-1.0..1.0)).collect(),
-            option: (0..a).map(|_| rng.random_range(0..2)).collect(),
-            action: (0..a * c).map(|_| rng.random_range(-1.0..1.0)).collect(),
-            reward: (0..a).map(|_| rng.random_range(-1.0..0.0)).collect(),
-            next_obs: (0..a * o).map(|_| rng.random_range(-1.0..1.0)).collect(),
-            terminal: false,
-        })
+        .map(|_| Experience::random(shape, &mut rng))
         .collect();
     let model = ModelConfig::default();
     let terrain = Arc::new(Terrain::generate(EnvKind::E1, 300, 1, &model.terrain).unwrap());

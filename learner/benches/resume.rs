@@ -21,7 +21,7 @@ use hexgait_core::ModelConfig;
 use hexgait_learner::learner::{LearnerOptions, LearnerProcess, RunOpening};
 use hexgait_learner::replay_log::{LogOptions, ReplayLog};
 use hexgait_proto::wire::{encode_batch, BatchShape, Row};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 
 const BUFFER: usize = 20_000;
 const PER_BATCH: usize = 256;
@@ -36,16 +36,8 @@ fn main() {
     let game = hexgait_core::game::GameParams::default();
     let shape = ExperienceShape::of(m, &game);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    let (a, o, c) = (shape.agents, shape.obs, shape.action);
     let rows: Vec<hexgait_agents::buffer::Experience> = (0..PER_BATCH)
-        .map(|_| hexgait_agents::buffer::Experience {
-            obs: (0..a * o).map(|_| rng.random_range(-1.0..1.0)).collect(),
-            option: (0..a).map(|_| rng.random_range(0..2)).collect(),
-            action: (0..a * c).map(|_| rng.random_range(-1.0..1.0)).collect(),
-            reward: (0..a).map(|_| rng.random_range(-1.0..0.0)).collect(),
-            next_obs: (0..a * o).map(|_| rng.random_range(-1.0..1.0)).collect(),
-            terminal: false,
-        })
+        .map(|_| hexgait_agents::buffer::Experience::random(shape, &mut rng))
         .collect();
     let wire = BatchShape::new(
         m.name(),
