@@ -214,22 +214,31 @@ pub struct ReplayBuffer {
 }
 
 impl ReplayBuffer {
-    /// An empty buffer; memory grows with use up to `capacity` experiences.
+    /// An empty buffer; memory grows with use up to `capacity` experiences. The storage is
+    /// reserved at once where the system grants it (address space only: pages are touched, and
+    /// resident, as experiences arrive), so filling it never copies it to grow; where it does
+    /// not, the vectors grow as they fill.
     pub fn new(shape: ExperienceShape, capacity: usize) -> Result<Self, AgentError> {
         if capacity == 0 {
             return Err(AgentError::config("train.buffer_size", "must be positive"));
         }
+        fn reserved<T>(n: usize) -> Vec<T> {
+            let mut v = Vec::new();
+            let _ = v.try_reserve_exact(n);
+            v
+        }
+        let (n, o, a) = (shape.agents, shape.obs, shape.action);
         Ok(Self {
             shape,
             capacity,
             len: 0,
             next: 0,
-            obs: Vec::new(),
-            next_obs: Vec::new(),
-            action: Vec::new(),
-            option: Vec::new(),
-            reward: Vec::new(),
-            terminal: Vec::new(),
+            obs: reserved(capacity.saturating_mul(n * o)),
+            next_obs: reserved(capacity.saturating_mul(n * o)),
+            action: reserved(capacity.saturating_mul(n * a)),
+            option: reserved(capacity.saturating_mul(n)),
+            reward: reserved(capacity.saturating_mul(n)),
+            terminal: reserved(capacity),
         })
     }
 
