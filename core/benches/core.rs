@@ -2,7 +2,9 @@
 //! produces, one environment step without the TFM, nearest-pile lookup, and A*-Free per pair.
 //!
 //! Run with `cargo bench -p hexgait-core`. The p99 of the TFM check is printed separately
-//! (`tfm_check_distribution`), since criterion reports means and medians.
+//! (`tfm_check_distribution`), since criterion reports means and medians, and so are the checks
+//! the dynamics decide (`tfm_check_reaching_dynamics`, issue 34's unit) and the ones settled
+//! before them.
 
 #![allow(missing_docs)]
 
@@ -55,6 +57,45 @@ fn benches(c: &mut Criterion) {
         times[times.len() - 1],
         times.len()
     );
+
+    // The same, split by how far a check goes: the transitions the dynamics (Clarabel) decide
+    // (feasible, or failed there), and those the phase or kinematic checks settle before.
+    let reaches: Vec<bool> = transitions
+        .iter()
+        .map(|t| {
+            let v = tfm.check(t).unwrap();
+            v.feasible || v.failed == Some(hexgait_core::tfm::Check::Dynamics)
+        })
+        .collect();
+    for (name, want) in [
+        ("reaching_dynamics", true),
+        ("settled_before_dynamics", false),
+    ] {
+        let picked: Vec<&_> = transitions
+            .iter()
+            .zip(&reaches)
+            .filter(|(_, r)| **r == want)
+            .map(|(t, _)| t)
+            .collect();
+        if picked.is_empty() {
+            continue;
+        }
+        let mut times: Vec<f64> = (0..4000)
+            .map(|k| {
+                let t0 = Instant::now();
+                black_box(tfm.check(picked[k % picked.len()]).unwrap());
+                t0.elapsed().as_secs_f64() * 1e6
+            })
+            .collect();
+        times.sort_by(f64::total_cmp);
+        println!(
+            "tfm_check_{name}: median {:.1} us, p99 {:.1} us over 4000 checks of {} of the {} sampled transitions",
+            times[times.len() / 2],
+            times[times.len() * 99 / 100],
+            picked.len(),
+            transitions.len()
+        );
+    }
 
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     let start = sample_start(&tfm, &terrain, &cfg.game, &mut rng).unwrap();
