@@ -275,16 +275,27 @@ pub fn load_checkpoint(dir: &Path, device: Device) -> Result<Loaded, AgentError>
         meta.agent.sac.clone(),
         device,
     )?;
-    let wpath = dir.join(&meta.weights);
-    let tensors = Tensor::load_multi(&wpath)
-        .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", wpath.display())))?;
-    learner.load_state(tensors, meta.optimiser_steps, true)?;
-    learner.updates = meta.counters.updates;
+    load_weights(dir, &meta, &mut learner)?;
     Ok(Loaded {
         meta,
         learner,
         terrain,
     })
+}
+
+/// Loads the tensors `meta` names in `dir` into `learner`: its weights, optimiser state and
+/// update count, as the checkpoint holds them.
+pub fn load_weights(
+    dir: &Path,
+    meta: &CheckpointMeta,
+    learner: &mut Learner,
+) -> Result<(), AgentError> {
+    let wpath = dir.join(&meta.weights);
+    let tensors = Tensor::load_multi(&wpath)
+        .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", wpath.display())))?;
+    learner.load_state(tensors, meta.optimiser_steps, true)?;
+    learner.updates = meta.counters.updates;
+    Ok(())
 }
 
 /// The description and fresh learner of a new run of `method` on `terrain` (networks initialised

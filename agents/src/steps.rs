@@ -384,12 +384,7 @@ impl LearningStep {
         let saved = crate::checkpoint::read_checkpoint_meta(&self.out).map_err(|e| {
             AgentError::Diverged(format!("{why}; no checkpoint to go back to: {e}"))
         })?;
-        let path = self.out.join(&saved.weights);
-        let tensors = tch::Tensor::load_multi(&path)
-            .map_err(|e| AgentError::Checkpoint(format!("{}: {e}", path.display())))?;
-        self.learner
-            .load_state(tensors, saved.optimiser_steps, true)?;
-        self.learner.updates = saved.counters.updates;
+        crate::checkpoint::load_weights(&self.out, &saved, &mut self.learner)?;
         self.meta.counters.updates = saved.counters.updates;
         self.meta.weights = saved.weights;
         self.meta.optimiser_steps = saved.optimiser_steps;

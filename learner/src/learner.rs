@@ -547,7 +547,6 @@ impl LearnerProcess {
             } else {
                 Origin::Counted
             };
-            trainer.log_records = index + 1;
             if let Err(e) = trainer.insert(&b, origin) {
                 replay_err = Some(e.to_string());
             }

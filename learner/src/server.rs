@@ -73,10 +73,13 @@ impl TlsIdentity {
     /// makes it (a missing certificate or key, a key that is not of the certificate: an error
     /// saying so), so a bad file is an error before anything starts.
     pub fn check(&self) -> Result<(), ServerError> {
+        self.configure(Server::builder()).map(drop)
+    }
+
+    /// `b` speaking TLS with this identity.
+    fn configure(&self, b: Server) -> Result<Server, ServerError> {
         let identity = tonic::transport::Identity::from_pem(&self.cert_pem, &self.key_pem);
-        Server::builder()
-            .tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))
-            .map(drop)
+        b.tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))
             .map_err(|e| ServerError::Tls(tls_message(&e)))
     }
 }
@@ -101,18 +104,15 @@ fn builder(opts: &ServerOptions) -> Result<Server, ServerError> {
     // Keepalives as every client of the project sends them (`hexgait_proto::client`): a silent
     // client's connection, and the streams on it, are dropped rather than held for ever.
     let (interval, timeout) = keepalive().map_err(ServerError::Setting)?;
-    let mut b = Server::builder()
+    let b = Server::builder()
         .http2_keepalive_interval(Some(interval))
         .http2_keepalive_timeout(Some(timeout))
         .tcp_keepalive(Some(TCP_KEEPALIVE))
         .max_concurrent_streams(Some(MAX_STREAMS_PER_CONNECTION));
-    if let Some(id) = &opts.tls {
-        let identity = tonic::transport::Identity::from_pem(&id.cert_pem, &id.key_pem);
-        b = b
-            .tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))
-            .map_err(|e| ServerError::Tls(tls_message(&e)))?;
+    match &opts.tls {
+        Some(id) => id.configure(b),
+        None => Ok(b),
     }
-    Ok(b)
 }
 
 /// The methods a read token opens (gRPC paths): they change nothing and hand out no weights.
