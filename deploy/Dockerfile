@@ -8,7 +8,8 @@
 #       takes a binary built on this machine (stage `prebuilt`), as deploy/smoke.sh does where no
 #       registry can be pulled from (BASE_IMAGE is then a locally made Debian bookworm)
 #
-# The last stage holds the stripped binary, the libtorch libraries it links (libtorch_cpu,
+# The last stage holds the two stripped binaries (hexgait, which runs the commands that need no
+# libtorch and hands the rest to hexgait-full beside it), the libtorch libraries hexgait-full links (libtorch_cpu,
 # libc10, libgomp and the two small CUDA runtime libraries the PyPI build names), the default
 # policy (policies/default) and nothing else; it runs as the non-root user hexgait (10001).
 # Size: deploy/README.md.
@@ -23,7 +24,7 @@ RUN apt-get update \
 WORKDIR /src
 COPY . .
 RUN ./scripts/libtorch.sh \
- && cargo build --release --locked --bin hexgait \
+ && cargo build --release --locked --bin hexgait --bin hexgait-full \
  && deploy/collect.sh target/release/hexgait /out
 
 FROM ${BASE_IMAGE} AS prebuilt
@@ -34,7 +35,7 @@ FROM ${BINARY} AS binary
 FROM ${BASE_IMAGE}
 RUN groupadd --gid 10001 hexgait \
  && useradd --uid 10001 --gid 10001 --home-dir /data --create-home --shell /usr/sbin/nologin hexgait
-COPY --from=binary /out/bin/hexgait /usr/local/bin/hexgait
+COPY --from=binary /out/bin/ /usr/local/bin/
 COPY --from=binary /out/lib/ /usr/local/lib/hexgait/
 ENV LD_LIBRARY_PATH=/usr/local/lib/hexgait
 # The committed general policy (policies/default: `hexgait export`), what `hexgait serve` and

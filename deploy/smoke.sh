@@ -132,10 +132,10 @@ fi
 # --- the image ------------------------------------------------------------------------------
 build=${SMOKE_BUILD:-prebuilt}
 if [ "$build" = prebuilt ]; then
-  if [ ! -x target/release/hexgait ]; then
-    say "building target/release/hexgait"
+  if [ ! -x target/release/hexgait ] || [ ! -x target/release/hexgait-full ]; then
+    say "building target/release/hexgait and hexgait-full"
     ./scripts/libtorch.sh
-    cargo build --release --locked --bin hexgait
+    cargo build --release --locked --bin hexgait --bin hexgait-full
   fi
   deploy/collect.sh target/release/hexgait target/image
 fi

@@ -6,7 +6,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ./scripts/libtorch.sh >/dev/null
-cargo build --release --locked --bin hexgait
+cargo build --release --locked --bin hexgait --bin hexgait-full
 runs="${1:-results}"
 mkdir -p "$runs"
 h=./target/release/hexgait

@@ -26,7 +26,7 @@ fi
 # time; docs/decisions.md). Inherited by the roles `hexgait run` starts. Set them to override.
 export MALLOC_MMAP_THRESHOLD_="${MALLOC_MMAP_THRESHOLD_:-33554432}"
 export MALLOC_TRIM_THRESHOLD_="${MALLOC_TRIM_THRESHOLD_:-268435456}"
-cargo build --release --locked --bin hexgait
+cargo build --release --locked --bin hexgait --bin hexgait-full
 obs=(--obs local)
 foothold=(--foothold reachable)
 weights=(--weights slow-averaged)

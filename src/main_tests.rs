@@ -1,4 +1,4 @@
-//! Unit tests of the binary's command line (`src/main.rs`): the roles' command lines that
+//! Unit tests of the binary's command line (`src/full.rs`, the `hexgait-full` binary): the roles' command lines that
 //! `hexgait up` makes parse back through the real [`Cli`].
 
 use std::ffi::OsString;
@@ -7,7 +7,7 @@ use std::path::Path;
 use clap::Parser;
 use hexgait::commands::argv::RoleArgs;
 
-use super::{Cli, Command};
+use super::{Cli, Command, LightCommand};
 
 /// `hexgait` and the command line that `hexgait up` gives a role.
 fn parse(flags: &impl RoleArgs) -> Cli {
@@ -36,5 +36,7 @@ fn a_role_command_line_names_its_subcommand() {
     assert!(matches!(parse(&actor).command, Command::Actor(b) if b == actor));
     let worker = hexgait::commands::tfm_worker::worker_args("g", 2);
     let same = |b: &hexgait_tfm_worker::cli::WorkerArgs| format!("{b:?}") == format!("{worker:?}");
-    assert!(matches!(parse(&worker).command, Command::TfmWorker(b) if same(&b)));
+    assert!(
+        matches!(parse(&worker).command, Command::Light(LightCommand::TfmWorker(b)) if same(&b))
+    );
 }

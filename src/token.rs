@@ -12,11 +12,7 @@ pub fn usable_tokens(token: Option<&str>, read_token: Option<&str>) -> Result<()
     Ok(())
 }
 
-/// The read token of a flag or `HEXGAIT_READ_TOKEN`; an empty one is none (a compose file passes
-/// `HEXGAIT_READ_TOKEN=` when it is not set).
-pub fn read_token(given: Option<String>) -> Option<String> {
-    given.filter(|t| !t.is_empty())
-}
+pub use hexgait_cli::read_token;
 
 /// Bytes of a token [`fresh_token`] draws.
 pub const FRESH_TOKEN_BYTES: usize = 32;

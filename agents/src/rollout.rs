@@ -49,45 +49,8 @@ pub enum Acting<'a> {
     Policy(PolicyRef<'a>, Draw<'a>),
 }
 
-/// The policy an evaluation plays.
-///
-/// Stochastic is the default (our choice; the paper does not say): an infeasible transition leaves
-/// the state, and so the observation, unchanged, so a deterministic policy that proposes one
-/// infeasible step proposes it again until the episode is cut. A draw tries another step. The
-/// draws are seeded (the pair seed), so an evaluation is repeatable.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum EvalPolicy {
-    /// Draws from the policy, from a generator seeded for the evaluation.
-    #[default]
-    Stochastic,
-    /// The most likely phase and `tanh(mean)`.
-    Deterministic,
-}
-
-impl EvalPolicy {
-    /// Name on the command line and in files.
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Stochastic => "stochastic",
-            Self::Deterministic => "deterministic",
-        }
-    }
-
-    /// Parses [`EvalPolicy::name`].
-    pub fn parse(s: &str) -> Result<Self, AgentError> {
-        match s {
-            "stochastic" => Ok(Self::Stochastic),
-            "deterministic" => Ok(Self::Deterministic),
-            _ => Err(AgentError::config(
-                "policy",
-                format!("unknown evaluation policy {s:?}: stochastic or deterministic"),
-            )),
-        }
-    }
-}
-
 pub use crate::config::EvalWeights;
+pub use hexgait_core::metrics::EvalPolicy;
 
 /// The curriculum of a schedule (here, beside [`Curriculum`], so that the schedule's own module
 /// does not depend on the rollout).

@@ -10,7 +10,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::error::GameError;
+use crate::error::{ConfigError, GameError};
 use crate::game::{sample_start, EpisodeStart, GameParams};
 use crate::terrain::Terrain;
 use crate::tfm::Tfm;
@@ -85,6 +85,44 @@ pub fn evaluation_pairs(
     (0..count)
         .map(|_| sample_start(tfm, terrain, game, &mut rng))
         .collect()
+}
+
+/// The policy an evaluation plays.
+///
+/// Stochastic is the default (our choice; the paper does not say): an infeasible transition leaves
+/// the state, and so the observation, unchanged, so a deterministic policy that proposes one
+/// infeasible step proposes it again until the episode is cut. A draw tries another step. The
+/// draws are seeded (the pair seed), so an evaluation is repeatable.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EvalPolicy {
+    /// Draws from the policy, from a generator seeded for the evaluation.
+    #[default]
+    Stochastic,
+    /// The most likely phase and `tanh(mean)`.
+    Deterministic,
+}
+
+impl EvalPolicy {
+    /// Name on the command line and in files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Stochastic => "stochastic",
+            Self::Deterministic => "deterministic",
+        }
+    }
+
+    /// Parses [`EvalPolicy::name`].
+    pub fn parse(s: &str) -> Result<Self, ConfigError> {
+        match s {
+            "stochastic" => Ok(Self::Stochastic),
+            "deterministic" => Ok(Self::Deterministic),
+            _ => Err(ConfigError::invalid(
+                "policy",
+                format!("unknown evaluation policy {s:?}: stochastic or deterministic"),
+            )),
+        }
+    }
 }
 
 #[cfg(test)]

@@ -17,7 +17,7 @@ fields="${1:-10}"
 policy="${POLICY:-policies/default}"
 dest="${DEST:-docs/results/general-e3-150/table1}"
 ./scripts/libtorch.sh >/dev/null
-cargo build --release --locked --bin hexgait
+cargo build --release --locked --bin hexgait --bin hexgait-full
 mkdir -p "$dest"
 for piles in 300 200 150; do
   for kind in e1 e2 e3; do

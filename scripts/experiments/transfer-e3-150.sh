@@ -13,7 +13,7 @@ set -euo pipefail
 cd "$(dirname "$0")/../.."
 general="${1:-out/general-e3-150}/hybrid-masac-e3-150-fields1000-s1-local-reachable"
 paper="${2:-out/paper-e3-150}/hybrid-masac-e3-150-s1"
-cargo build --release --locked --bin hexgait
+cargo build --release --locked --bin hexgait --bin hexgait-full
 for kind in e1 e2; do
   ./target/release/hexgait eval --checkpoint "$general" --weights slow-averaged \
     --env "$kind" --piles 150 --fields 20 --field-seed 30001 --pairs 100 --pair-seed 21 \

@@ -1,143 +1,20 @@
-//! Flag groups and value parsers that several subcommands share.
+//! Flag groups and value parsers that several subcommands share. The field and the evaluation
+//! pairs are `hexgait-cli`'s (the commands that need no libtorch take them too).
 
 use std::path::PathBuf;
 
 use std::ffi::OsString;
 
-use crate::{positive, EnvChoice, FieldSpec};
+use crate::EnvChoice;
 use anyhow::Result;
 use clap::Args;
 use hexgait_agents::rollout::{EvalPolicy, EvalWeights};
 use hexgait_core::game::{FootholdRule, ObservationMode};
-use hexgait_core::terrain::EnvKind;
 use hexgait_core::ModelConfig;
 
+pub use hexgait_cli::commands::args::{FieldArgs, PairArgs};
+
 use super::argv::{Argv, ToArgv};
-
-/// The field or family of fields of a command.
-#[derive(Args, Clone, Debug, PartialEq)]
-pub struct FieldArgs {
-    /// Environment: e1 (flat), e2 (random heights), e3 (stairs) [default: e3]; with --fields
-    /// also mixed (E1, E2 and E3 in turn).
-    #[arg(long, value_parser = EnvChoice::parse)]
-    pub env: Option<EnvChoice>,
-    /// Train over a family of this many fields (train, learner, up, run): field i has seed
-    /// --field-seed + i (kinds in turn with --env mixed), and each episode plays a field drawn
-    /// from the family (docs/results/protocol.md gives the seed ranges) [default: 1, one field].
-    #[arg(long)]
-    pub fields: Option<usize>,
-    /// Number of piles [default: 150].
-    #[arg(long)]
-    pub piles: Option<usize>,
-    /// Seed [default: 1]: of the field, and with `train` also of the run (networks, episode
-    /// starts, warm-up, minibatches).
-    #[arg(long)]
-    pub seed: Option<u64>,
-    /// Seed of the field when it differs from --seed, so several training seeds share one field.
-    #[arg(long)]
-    pub field_seed: Option<u64>,
-    /// A terrain JSON file (as `hexgait terrain --json` writes) instead of a generated field.
-    #[arg(long, value_name = "FILE")]
-    pub terrain: Option<PathBuf>,
-}
-
-impl FieldArgs {
-    /// The field or family given (train, learner, up, run).
-    pub fn spec(&self) -> Result<FieldSpec> {
-        let piles = positive("piles", self.piles.unwrap_or(150))?;
-        let fields = positive("fields", self.fields.unwrap_or(1))?;
-        let mixed = self.env == Some(EnvChoice::Mixed);
-        if mixed && self.fields.is_none() {
-            anyhow::bail!("--env mixed is a family of fields: give --fields N (3 or more)");
-        }
-        if (fields > 1 || mixed) && self.terrain.is_some() {
-            anyhow::bail!("--terrain names one field: it excludes --fields and --env mixed");
-        }
-        Ok(FieldSpec {
-            env: match self.env {
-                Some(EnvChoice::One(k)) => k,
-                Some(EnvChoice::Mixed) => EnvKind::E1,
-                None => EnvKind::E3,
-            },
-            piles,
-            seed: self.field_seed.unwrap_or(self.run_seed()),
-            file: self.terrain.clone(),
-            fields,
-            mixed,
-        })
-    }
-
-    /// One field (terrain, tfm sample, astar, serve, plan): --fields and --env mixed refused.
-    pub fn one_field(&self) -> Result<FieldSpec> {
-        if self.fields.is_some() || self.env == Some(EnvChoice::Mixed) {
-            anyhow::bail!(
-                "this command takes one field: drop --fields and --env mixed (they are for train, learner, up and run)"
-            );
-        }
-        self.spec()
-    }
-
-    /// The run's seed (`--seed`, default 1).
-    pub fn run_seed(&self) -> u64 {
-        self.seed.unwrap_or(1)
-    }
-
-    /// What was given on the command line, for `--resume` to hold against the checkpoint.
-    fn given(&self) -> crate::learn::GivenField {
-        crate::learn::GivenField {
-            env: match self.env {
-                Some(EnvChoice::One(k)) => Some(k),
-                _ => None,
-            },
-            fields: self.fields,
-            mixed: self.env == Some(EnvChoice::Mixed),
-            piles: self.piles,
-            seed: self.seed,
-            field_seed: self.field_seed,
-            terrain: self.terrain.clone(),
-        }
-    }
-}
-
-impl FieldArgs {
-    /// The flags that give `spec` and the run seed `seed` (each one given, none left to a
-    /// default), as `hexgait up` passes a run to its learner.
-    pub fn of_spec(spec: &FieldSpec, seed: u64) -> Self {
-        Self {
-            env: Some(if spec.mixed {
-                EnvChoice::Mixed
-            } else {
-                EnvChoice::One(spec.env)
-            }),
-            fields: spec.family().map(|_| spec.fields),
-            piles: Some(spec.piles),
-            seed: Some(seed),
-            field_seed: Some(spec.seed),
-            terrain: spec.file.clone(),
-        }
-    }
-}
-
-impl ToArgv for FieldArgs {
-    fn to_argv(&self) -> Vec<OsString> {
-        let Self {
-            env,
-            fields,
-            piles,
-            seed,
-            field_seed,
-            terrain,
-        } = self;
-        Argv::default()
-            .opt("--env", *env)
-            .opt("--fields", *fields)
-            .opt("--piles", *piles)
-            .opt("--seed", *seed)
-            .opt("--field-seed", *field_seed)
-            .opt_path("--terrain", terrain.as_deref())
-            .finish()
-    }
-}
 
 /// What names a training run: `train`, `learner` and `up` take the same flags.
 #[derive(Args, Clone, Debug, PartialEq)]
@@ -185,7 +62,7 @@ impl RunFlags {
             seed: self.field.run_seed(),
             given: crate::learn::Given {
                 method: given_method,
-                field: self.field.given(),
+                field: given(&self.field),
                 model_config,
                 obs: self.game.obs,
                 foothold: self.game.foothold,
@@ -300,23 +177,20 @@ impl GameOverrides {
     }
 }
 
-/// The start/target pairs of an evaluation and its policy.
-#[derive(Args, Clone)]
-pub struct PairArgs {
-    /// Start/target pairs.
-    #[arg(long, default_value_t = 100)]
-    pub pairs: usize,
-    /// Seed of the start/target pairs (and of a stochastic policy's draws).
-    #[arg(long, default_value_t = 2)]
-    pub pair_seed: u64,
-    /// Policy of the evaluation: stochastic (draws, seeded) or deterministic (most likely phase,
-    /// mean action). A* ignores it.
-    #[arg(long, default_value = "stochastic", value_parser = parse_policy)]
-    pub policy: EvalPolicy,
-}
-
-fn parse_policy(s: &str) -> std::result::Result<EvalPolicy, String> {
-    EvalPolicy::parse(s).map_err(|e| e.to_string())
+/// What was given on the command line, for `--resume` to hold against the checkpoint.
+fn given(f: &FieldArgs) -> crate::learn::GivenField {
+    crate::learn::GivenField {
+        env: match f.env {
+            Some(EnvChoice::One(k)) => Some(k),
+            _ => None,
+        },
+        fields: f.fields,
+        mixed: f.env == Some(EnvChoice::Mixed),
+        piles: f.piles,
+        seed: f.seed,
+        field_seed: f.field_seed,
+        terrain: f.terrain.clone(),
+    }
 }
 
 /// `--weights`: current, averaged or slow-averaged.
@@ -337,6 +211,7 @@ pub fn tfm_worker_count(n: u32) -> Result<()> {
 mod tests {
     use super::*;
     use crate::commands::argv::parse_back;
+    use hexgait_core::terrain::EnvKind;
 
     fn field() -> FieldArgs {
         FieldArgs {
@@ -347,21 +222,6 @@ mod tests {
             field_seed: Some(40),
             terrain: Some("t.json".into()),
         }
-    }
-
-    #[test]
-    fn field_flags_read_back() {
-        let f = field();
-        assert_eq!(parse_back::<FieldArgs>(&f.to_argv()), f);
-        let one = FieldArgs {
-            env: Some(EnvChoice::One(EnvKind::E2)),
-            fields: None,
-            piles: None,
-            seed: None,
-            field_seed: None,
-            terrain: None,
-        };
-        assert_eq!(parse_back::<FieldArgs>(&one.to_argv()), one);
     }
 
     #[test]

@@ -2,19 +2,8 @@
 
 use anyhow::Result;
 use clap::Args;
-use hexgait_core::ModelConfig;
 
-/// Print every model parameter (robot, terrain, TFM, reward, game, A*) as JSON.
-#[derive(Args)]
-pub struct ConfigArgs {}
-
-impl ConfigArgs {
-    /// Prints `cfg` and the derived robot quantities.
-    pub fn run(self, cfg: &ModelConfig) -> Result<()> {
-        println!("{}", crate::config_json(cfg)?);
-        Ok(())
-    }
-}
+pub use hexgait_cli::commands::config::ConfigArgs;
 
 /// Print every learner and schedule parameter (Table 4 and our choices) as JSON.
 #[derive(Args)]

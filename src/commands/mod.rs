@@ -4,20 +4,15 @@
 
 pub mod actor;
 pub mod args;
-pub mod argv;
-pub mod astar;
 pub mod config;
 pub mod dashboard;
 pub mod eval;
 pub mod export;
 pub mod learner;
-pub mod plan;
 pub mod report;
 pub mod run;
 pub mod serve;
-pub mod status;
-pub mod terrain;
-pub mod tfm;
-pub mod tfm_worker;
 pub mod train;
 pub mod up;
+
+pub use hexgait_cli::commands::{argv, astar, plan, status, terrain, tfm, tfm_worker};

@@ -85,7 +85,7 @@ impl Argv {
 
 /// What `A`'s parser makes of `argv` (flags only, no program name); panics on a refusal. The
 /// tests of each [`ToArgv`] hold `parse_back(a.to_argv()) == a`.
-#[cfg(test)]
+#[doc(hidden)]
 pub fn parse_back<A: clap::Args + clap::FromArgMatches>(argv: &[OsString]) -> A {
     let cmd = A::augment_args(clap::Command::new("role").no_binary_name(true));
     let m = cmd
@@ -95,7 +95,7 @@ pub fn parse_back<A: clap::Args + clap::FromArgMatches>(argv: &[OsString]) -> A 
 }
 
 /// `true` when `argv` holds `s` (for the tests: a token never stands there).
-#[cfg(test)]
+#[doc(hidden)]
 pub fn holds(argv: &[OsString], s: &str) -> bool {
     argv.iter().any(|a| a == std::ffi::OsStr::new(s))
 }

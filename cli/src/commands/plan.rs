@@ -17,10 +17,10 @@ pub struct PlanArgs {
     #[command(flatten)]
     field: FieldArgs,
     /// Start of the centre of mass, X,Y [m].
-    #[arg(long, value_parser = crate::service::parse_xy, allow_hyphen_values = true)]
+    #[arg(long, value_parser = crate::client::parse_xy, allow_hyphen_values = true)]
     start: (f64, f64),
     /// Target centre, X,Y [m].
-    #[arg(long, value_parser = crate::service::parse_xy, allow_hyphen_values = true)]
+    #[arg(long, value_parser = crate::client::parse_xy, allow_hyphen_values = true)]
     target: (f64, f64),
     /// Step limit (default: the server's model, 100).
     #[arg(long)]
@@ -65,9 +65,9 @@ pub struct PlanArgs {
 impl PlanArgs {
     /// Asks for the plan and prints (and draws) it; `cfg` makes the field for the drawing.
     pub fn run(self, cfg: &ModelConfig) -> Result<()> {
-        crate::service::plan(
+        crate::client::plan(
             cfg,
-            &crate::service::PlanQuery {
+            &crate::client::PlanQuery {
                 server: self.server,
                 field: self.field.one_field()?,
                 start: self.start,
@@ -77,10 +77,10 @@ impl PlanArgs {
                 policy_seed: self.policy_seed,
                 candidates: self.candidates,
                 method: self.method,
-                token: crate::token::read_token(self.read_token).or(self.token),
+                token: crate::read_token(self.read_token).or(self.token),
                 json: self.json,
                 svg: self.svg,
-                tls: crate::service::client_tls(self.tls_ca.as_deref(), self.tls_domain)?,
+                tls: crate::client::client_tls(self.tls_ca.as_deref(), self.tls_domain)?,
             },
         )
     }

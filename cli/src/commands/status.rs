@@ -32,12 +32,10 @@ pub struct StatusArgs {
 impl StatusArgs {
     /// Prints the learner's Status.
     pub fn run(self) -> Result<()> {
-        crate::service::status(
+        crate::client::status(
             &self.server,
-            crate::token::read_token(self.read_token)
-                .or(self.token)
-                .as_deref(),
-            crate::service::client_tls(self.tls_ca.as_deref(), self.tls_domain)?.as_ref(),
+            crate::read_token(self.read_token).or(self.token).as_deref(),
+            crate::client::client_tls(self.tls_ca.as_deref(), self.tls_domain)?.as_ref(),
             self.json,
         )
     }
@@ -64,10 +62,10 @@ pub struct HealthArgs {
 impl HealthArgs {
     /// Asks once; an error (exit 1) unless the server is serving.
     pub fn run(self) -> Result<()> {
-        crate::service::health(
+        crate::client::health(
             &self.server,
             &self.service,
-            crate::service::client_tls(self.tls_ca.as_deref(), self.tls_domain)?.as_ref(),
+            crate::client::client_tls(self.tls_ca.as_deref(), self.tls_domain)?.as_ref(),
         )
     }
 }
