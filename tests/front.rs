@@ -17,6 +17,9 @@ fn run_env(bin: &str, args: &[&str], stdin: &[u8], env: &[(&str, &str)]) -> Outp
     let mut child = Command::new(bin)
         .args(args)
         .env_remove("HEXGAIT_FULL")
+        // A backtrace names the binary's own frames; the errors themselves are compared.
+        .env_remove("RUST_BACKTRACE")
+        .env_remove("RUST_LIB_BACKTRACE")
         .envs(env.iter().copied())
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
@@ -117,7 +120,9 @@ fn the_light_commands_give_what_hexgait_full_gives() {
     let (f, g) = (run(FRONT, &bad, b""), run(FULL, &bad, b""));
     assert!(!f.status.success());
     assert_eq!(f.status.code(), g.status.code());
-    assert_eq!(f.stderr, g.stderr);
+    let text = |o: &Output| String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(text(&f), text(&g));
+    assert!(text(&f).contains("--fields"), "{}", text(&f));
 }
 
 #[test]
