@@ -67,9 +67,17 @@ fn benches(c: &mut Criterion) {
             v.feasible || v.failed == Some(hexgait_core::tfm::Check::Dynamics)
         })
         .collect();
-    for (name, want) in [
-        ("reaching_dynamics", true),
-        ("settled_before_dynamics", false),
+    // The model before `tfm.reuse_solver` (a fresh Clarabel solver per check), beside the
+    // default, for the A/B of issue 34's target 1.
+    let fresh = {
+        let mut c = cfg.clone();
+        c.tfm.reuse_solver = false;
+        c.build_tfm(GaitMode::Free).unwrap()
+    };
+    for (name, want, model) in [
+        ("reaching_dynamics", true, &tfm),
+        ("reaching_dynamics_fresh_solver", true, &fresh),
+        ("settled_before_dynamics", false, &tfm),
     ] {
         let picked: Vec<&_> = transitions
             .iter()
@@ -83,7 +91,7 @@ fn benches(c: &mut Criterion) {
         let mut times: Vec<f64> = (0..4000)
             .map(|k| {
                 let t0 = Instant::now();
-                black_box(tfm.check(picked[k % picked.len()]).unwrap());
+                black_box(model.check(picked[k % picked.len()]).unwrap());
                 t0.elapsed().as_secs_f64() * 1e6
             })
             .collect();

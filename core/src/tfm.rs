@@ -45,6 +45,9 @@
 //! (`tfm.kinematic_samples`), since the workspace constraints do depend on intermediate poses when
 //! the body tilts.
 //!
+//! Each thread keeps one Clarabel solver per program shape and gives it each check's data
+//! (`tfm.reuse_solver`), so a check pays for the interior-point iterations and not for the set-up.
+//!
 //! Cost in conservatism: a transition that needs a body path other than the straight smooth one
 //! (for example swaying sideways to move over a support triangle) is rejected here although the
 //! paper's free-trajectory problem could accept it; the quintic profile also fixes the timing.
@@ -58,6 +61,7 @@ use clarabel::solver::{
 };
 use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
+use std::cell::RefCell;
 
 use crate::error::{ConfigError, TfmError};
 use crate::robot::{BodyPose, LegId, Robot, LEGS};
@@ -104,6 +108,13 @@ pub struct TfmParams {
     pub min_kinematic_margin: f64,
     /// Clarabel iteration limit.
     pub max_iter: u32,
+    /// Keep one Clarabel solver per problem shape (support count, knots) and thread, and give
+    /// it each new transition's data, instead of building a solver per check (our choice: on).
+    /// The program is the same; what is saved is the set-up (the KKT system's ordering and
+    /// allocation). Its constraint matrix then keeps the entries that happen to be zero, so the
+    /// arithmetic may differ from a fresh solver's in the last digits (`tests/tfm.rs` holds the
+    /// verdicts equal on 100 000 sampled transitions).
+    pub reuse_solver: bool,
 }
 
 impl Default for TfmParams {
@@ -117,6 +128,7 @@ impl Default for TfmParams {
             min_dynamic_margin: 0.05,
             min_kinematic_margin: 0.0,
             max_iter: 50,
+            reuse_solver: true,
         }
     }
 }
@@ -553,8 +565,11 @@ impl Tfm {
         let mut vals = Vec::new();
         let mut b = Vec::new();
         let mut row = 0usize;
+        // A reused solver needs the same sparsity pattern for every transition of its shape, so
+        // it keeps the entries that happen to be zero; a fresh one drops them.
+        let keep_zeros = p.reuse_solver;
         let mut push = |r: usize, c: usize, x: f64| {
-            if x != 0.0 {
+            if x != 0.0 || keep_zeros {
                 rows.push(r);
                 cols.push(c);
                 vals.push(x);
@@ -575,7 +590,10 @@ impl Tfm {
                 let S = skew(&(t.from.feet[i] - r[k]));
                 for a in 0..3 {
                     for c in 0..3 {
-                        push(row + 3 + a, var(k, j, c), S[(a, c)]);
+                        // The diagonal of a cross product's matrix is zero in every transition.
+                        if a != c {
+                            push(row + 3 + a, var(k, j, c), S[(a, c)]);
+                        }
                     }
                 }
             }
@@ -616,23 +634,7 @@ impl Tfm {
             ns * (K + 1),
         ));
         cones.push(SupportedConeT::NonnegativeConeT(1));
-        let settings = DefaultSettingsBuilder::default()
-            .verbose(false)
-            .max_iter(p.max_iter)
-            .presolve_enable(false)
-            .equilibrate_enable(false)
-            .tol_gap_abs(1e-4)
-            .tol_gap_rel(1e-4)
-            .tol_feas(1e-6)
-            .iterative_refinement_enable(false)
-            .build()
-            .expect("static settings are valid");
-        let mut solver = match DefaultSolver::new(&P, &q, &A, &b, &cones, settings) {
-            Ok(s) => s,
-            Err(e) => return DynamicOutcome::Inconclusive(format!("setup: {e}")),
-        };
-        solver.solve();
-        match solver.solution.status {
+        let outcome = |solver: &DefaultSolver<f64>| match solver.solution.status {
             SolverStatus::Solved | SolverStatus::AlmostSolved => {
                 DynamicOutcome::Margin(solver.solution.x[s_idx])
             }
@@ -640,8 +642,61 @@ impl Tfm {
                 DynamicOutcome::Infeasible
             }
             other => DynamicOutcome::Inconclusive(format!("{other:?}")),
+        };
+        let fresh = |P: &CscMatrix<f64>, q: &[f64], A: &CscMatrix<f64>, b: &[f64]| {
+            let settings = DefaultSettingsBuilder::default()
+                .verbose(false)
+                .max_iter(p.max_iter)
+                .presolve_enable(false)
+                .equilibrate_enable(false)
+                .tol_gap_abs(1e-4)
+                .tol_gap_rel(1e-4)
+                .tol_feas(1e-6)
+                .iterative_refinement_enable(false)
+                .build()
+                .expect("static settings are valid");
+            DefaultSolver::new(P, q, A, b, &cones, settings)
+        };
+        if !p.reuse_solver {
+            return match fresh(&P, &q, &A, &b) {
+                Ok(mut solver) => {
+                    solver.solve();
+                    outcome(&solver)
+                }
+                Err(e) => DynamicOutcome::Inconclusive(format!("setup: {e}")),
+            };
         }
+        // The problem's shape: everything but A's values and b is fixed by it (the cones, q,
+        // P, the settings).
+        let shape = (ns, K, p.max_iter);
+        SOLVERS.with_borrow_mut(|solvers| {
+            if let Some((_, solver)) = solvers.iter_mut().find(|(k, _)| *k == shape) {
+                if solver.update_A(&A).is_ok() && solver.update_b(&b).is_ok() {
+                    solver.solve();
+                    return outcome(solver);
+                }
+            }
+            solvers.retain(|(k, _)| *k != shape);
+            match fresh(&P, &q, &A, &b) {
+                Ok(mut solver) => {
+                    solver.solve();
+                    let out = outcome(&solver);
+                    solvers.push((shape, solver));
+                    out
+                }
+                Err(e) => DynamicOutcome::Inconclusive(format!("setup: {e}")),
+            }
+        })
     }
+}
+
+/// What fixes a dynamics program's structure: support legs, intervals, iteration limit.
+type Shape = (usize, usize, u32);
+
+thread_local! {
+    /// The reused Clarabel solvers of this thread ([`TfmParams::reuse_solver`]), by shape: at
+    /// most 6 x the interval counts in use.
+    static SOLVERS: RefCell<Vec<(Shape, DefaultSolver<f64>)>> = const { RefCell::new(Vec::new()) };
 }
 
 /// What `T_d` found.

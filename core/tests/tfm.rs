@@ -391,3 +391,97 @@ fn a_negative_minimum_dynamic_margin_is_refused_by_validation() {
     let err = c.build_tfm(GaitMode::Free).unwrap_err();
     assert!(err.to_string().contains("tfm.min_dynamic_margin"), "{err}");
 }
+
+/// A reused Clarabel solver (`tfm.reuse_solver`, the default) gives the verdicts of a fresh
+/// solver per check (the model before the reuse), on 100 000 transitions as the game produces
+/// them under a random policy: three kinds of field, several seeds, both gaits. The game goes on
+/// with the fresh solver's verdict, so both see the same transitions.
+#[test]
+fn a_reused_solver_gives_the_verdicts_of_a_fresh_solver_on_100000_sampled_transitions() {
+    use hexgait_core::game::{random_action, sample_start, Game};
+    use hexgait_core::terrain::{EnvKind, Terrain};
+    use hexgait_core::ModelConfig;
+    use rand::SeedableRng;
+    use std::sync::Arc;
+
+    const PER_RUN: usize = 12_500;
+    let runs: Vec<(EnvKind, u64, GaitMode)> = vec![
+        (EnvKind::E1, 11, GaitMode::Free),
+        (EnvKind::E2, 12, GaitMode::Free),
+        (EnvKind::E3, 1, GaitMode::Free),
+        (EnvKind::E3, 13, GaitMode::Free),
+        (EnvKind::E3, 30_001, GaitMode::Free),
+        (EnvKind::E2, 14, GaitMode::Free),
+        (EnvKind::E1, 15, GaitMode::Tripod),
+        (EnvKind::E3, 16, GaitMode::Tripod),
+    ];
+    let compare = |&(kind, seed, mode): &(EnvKind, u64, GaitMode)| {
+        let mut cfg = ModelConfig::default();
+        cfg.tfm.reuse_solver = false;
+        let fresh = cfg.build_tfm(mode).unwrap();
+        cfg.tfm.reuse_solver = true;
+        let reused = cfg.build_tfm(mode).unwrap();
+        let terrain = Arc::new(Terrain::generate(kind, 150, seed, &cfg.terrain).unwrap());
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let start = sample_start(&fresh, &terrain, &cfg.game, &mut rng).unwrap();
+        let mut game = Game::new(
+            fresh.robot().clone(),
+            terrain.clone(),
+            cfg.game.clone(),
+            start,
+        )
+        .unwrap();
+        let (mut dynamics, mut worst) = (0usize, 0.0f64);
+        for n in 0..PER_RUN {
+            if game.finished().0 {
+                game.reset_to(sample_start(&fresh, &terrain, &cfg.game, &mut rng).unwrap());
+            }
+            let mut action = random_action(&mut rng, &cfg.game.bounds, 0.7);
+            if mode == GaitMode::Tripod {
+                let tripod = TRIPODS[1 - game.next_swing_tripod() % 2];
+                for (leg, support) in action.legs.iter_mut().zip(tripod) {
+                    leg.phase = hexgait_core::game::Phase::from_support(support);
+                }
+            }
+            let p = game.propose(&action).unwrap();
+            let a = fresh.check(&p.transition).unwrap();
+            let b = reused.check(&p.transition).unwrap();
+            let what = format!("{kind} seed {seed} {mode:?}, transition {n}");
+            assert_eq!(
+                (a.feasible, a.failed, a.leg, a.stage),
+                (b.feasible, b.failed, b.leg, b.stage),
+                "{what}: {a:?} against {b:?}"
+            );
+            assert_eq!(a.margins.phase, b.margins.phase, "{what}");
+            assert_eq!(a.margins.kinematic, b.margins.kinematic, "{what}");
+            assert_eq!(a.solver_status, b.solver_status, "{what}");
+            match (a.margins.dynamic, b.margins.dynamic) {
+                (Some(x), Some(y)) => {
+                    dynamics += 1;
+                    worst = worst.max((x - y).abs());
+                    // Clarabel's own tolerance on the margin is 1e-4 (its gap).
+                    assert!((x - y).abs() <= 1e-4, "{what}: margin {x} against {y}");
+                }
+                (x, y) => assert_eq!(x, y, "{what}"),
+            }
+            game.apply(&p, &a);
+        }
+        (dynamics, worst)
+    };
+    let results: Vec<(usize, f64)> = std::thread::scope(|s| {
+        let (first, second) = runs.split_at(runs.len() / 2);
+        let h = s.spawn(|| first.iter().map(compare).collect::<Vec<_>>());
+        let mut r: Vec<_> = second.iter().map(compare).collect();
+        let mut all = h.join().unwrap();
+        all.append(&mut r);
+        all
+    });
+    let dynamics: usize = results.iter().map(|r| r.0).sum();
+    let worst = results.iter().map(|r| r.1).fold(0.0, f64::max);
+    eprintln!(
+        "{} transitions, {dynamics} decided by the dynamics; largest margin difference {worst:.2e} N",
+        PER_RUN * runs.len()
+    );
+    // Enough of them reach the solver for the comparison to mean something.
+    assert!(dynamics > 10_000, "only {dynamics} reached the dynamics");
+}
