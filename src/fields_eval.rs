@@ -218,7 +218,7 @@ impl Evaluee {
     /// The checkpoint or export in `dir`; `weights` (`None`: the checkpoint's
     /// `train.eval_weights`, or the export's own) must be the export's when `dir` is one.
     fn load(dir: &Path, weights: Option<EvalWeights>) -> Result<Self> {
-        let device = tch::Device::cuda_if_available();
+        let device = hexgait_agents::device::device();
         if is_export(dir) {
             let e =
                 read_export(dir).with_context(|| format!("reading export {}", dir.display()))?;

@@ -4,10 +4,11 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use hexgait::commands::args::GameOverrides;
 use hexgait::commands::*;
+use hexgait_agents::device::DeviceChoice;
 use hexgait_cli::front::LightCommand;
 
 /// Free-gait motion planning for a hexapod on plum blossom piles.
@@ -17,6 +18,10 @@ struct Cli {
     /// JSON file with model parameters (any subset of `hexgait config`; the rest are defaults).
     #[arg(long, global = true, value_name = "FILE")]
     config: Option<PathBuf>,
+    /// Where the networks live and the updates run: cpu, cuda (an error where libtorch sees no
+    /// CUDA device) or auto (cuda where there is one). `hexgait up` gives its roles the same.
+    #[arg(long, global = true, env = hexgait_agents::device::DEVICE_ENV, default_value = "cpu", value_parser = parse_device)]
+    device: DeviceChoice,
     #[command(subcommand)]
     command: Command,
 }
@@ -54,12 +59,17 @@ impl Command {
     }
 }
 
+fn parse_device(s: &str) -> std::result::Result<DeviceChoice, String> {
+    DeviceChoice::parse(s).map_err(|e| e.to_string())
+}
+
 fn main() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
+    hexgait_agents::device::select(cli.device).context("--device")?;
     hexgait::service::watch_parent();
     let mut cfg = hexgait::load_config(cli.config.as_deref())?;
     cli.command.game_overrides().apply(&mut cfg);

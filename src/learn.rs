@@ -133,7 +133,7 @@ pub fn eval_checkpoint(
     candidates: usize,
     weights: Option<EvalWeights>,
 ) -> Result<EvalReport> {
-    let l = load_checkpoint(dir, tch::Device::cuda_if_available())
+    let l = load_checkpoint(dir, hexgait_agents::device::device())
         .with_context(|| format!("loading checkpoint {}", dir.display()))?;
     let weights = weights.unwrap_or(l.meta.agent.train.eval_weights);
     let same_field = terrain.is_none();

@@ -52,6 +52,9 @@ impl Role {
         // If `up` dies without stopping its roles (SIGKILL), each stops as on SIGTERM
         // ([`crate::process::watch_parent`]).
         cmd.env(PARENT_ENV, std::process::id().to_string());
+        // The device `up` was given, whether by flag or by the environment.
+        let device = hexgait_agents::device::chosen();
+        cmd.env(hexgait_agents::device::DEVICE_ENV, device.name());
         for (name, value) in [
             ("HEXGAIT_TOKEN", tokens.write),
             ("HEXGAIT_READ_TOKEN", tokens.read),

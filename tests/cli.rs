@@ -756,3 +756,35 @@ fn bad_training_input_is_a_clear_error() {
     );
     std::fs::remove_dir_all(&root).ok();
 }
+
+/// `--device` (or `HEXGAIT_DEVICE`): cpu works; cuda is refused with a clear error where
+/// libtorch sees no CUDA device (and works where it does); anything else names the choices.
+#[test]
+fn device_cuda_is_refused_clearly_without_a_gpu_and_other_names_are_refused_with_the_choices() {
+    // agent-config loads libtorch and nothing else: what it shows is the flag's own check.
+    stdout(&hexgait(&["--device", "cpu", "agent-config"]));
+    let o = hexgait(&["--device", "cuda", "agent-config"]);
+    if tch::Cuda::is_available() {
+        stdout(&o);
+    } else {
+        assert!(!o.status.success());
+        let e = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            e.contains("--device") && e.contains("no CUDA device"),
+            "{e}"
+        );
+    }
+    assert_refused(
+        &["--device", "gpu"],
+        &["agent-config"],
+        "gpu",
+        "cpu, cuda or auto",
+    );
+    let o = Command::new(env!("CARGO_BIN_EXE_hexgait"))
+        .arg("agent-config")
+        .env("HEXGAIT_DEVICE", "tpu")
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("cpu, cuda or auto"));
+}

@@ -314,7 +314,7 @@ pub fn new_run(
     let learner = Learner::new(
         method.net_shape(&model.game),
         agent.sac.clone(),
-        Device::cuda_if_available(),
+        crate::device::device(),
     )?;
     let meta = CheckpointMeta {
         version: 1,
@@ -437,7 +437,7 @@ pub fn seed_torch_on_resume(meta: &CheckpointMeta) {
 /// of libtorch's generator here) and the learning curve so far. The one resume path of
 /// `Trainer::resume` and the learner process.
 pub fn resume_run(dir: &Path) -> Result<(Loaded, Vec<CurvePoint>), AgentError> {
-    let l = load_checkpoint(dir, Device::cuda_if_available())?;
+    let l = load_checkpoint(dir, crate::device::device())?;
     threads(&l.meta.agent.train);
     seed_torch_on_resume(&l.meta);
     let curve = std::fs::read_to_string(dir.join(CURVE_FILE))

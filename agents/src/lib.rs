@@ -7,6 +7,7 @@
 //!   of drawing actions;
 //! - [`sac`]: the [`sac::Learner`], its losses (eq. 4, 8-11) and target networks;
 //! - [`config`]: an agent's configuration (learner, schedule, evaluation weights);
+//! - [`device`]: the process's device (`--device cpu|cuda|auto`);
 //! - [`checkpoint`]: runs on disk: checkpoints, the curve, new runs and resumes;
 //! - [`buffer`]: the replay buffer, plain data in and tensor batches out;
 //! - [`spec`]: each [`spec::Method`]'s observations and how its outputs drive the game;
@@ -28,6 +29,7 @@ pub mod bandit;
 pub mod buffer;
 pub mod checkpoint;
 pub mod config;
+pub mod device;
 pub mod error;
 pub mod export;
 pub mod limiter;

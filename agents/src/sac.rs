@@ -454,10 +454,11 @@ impl Learner {
 
         // Critic: J_Q = 1/2 (Q(o, a^d, a^c) - y)^2, summed over agents and twins.
         let mut critic_loss = Tensor::from(0f32).to_device(self.device());
-        let mut q_taken_mean = 0.0;
+        // The last critic's mean Q of the actions taken (a statistic, read with the others).
+        let mut q_taken_mean = None;
         for c in &self.critics {
             let q = c.forward_taken(&b.obs, &b.action, &b.option);
-            q_taken_mean = q.mean(Kind::Float).double_value(&[]);
+            q_taken_mean = Some(q.mean(Kind::Float).detach());
             critic_loss += ((q - &y).square() * 0.5)
                 .mean_dim(1, false, Kind::Float)
                 .sum(Kind::Float);
@@ -516,22 +517,39 @@ impl Learner {
 
         let ent_d = -(&probs * &logp_d)
             .sum_dim_intlist(-1, false, Kind::Float)
-            .mean(Kind::Float)
-            .double_value(&[]);
+            .mean(Kind::Float);
         let ent_c = -(&probs * &logp_c)
             .sum_dim_intlist(-1, false, Kind::Float)
-            .mean(Kind::Float)
-            .double_value(&[]);
-        let (td, tc) = self.temperatures();
+            .mean(Kind::Float);
+        // Every statistic in one copy to the host (one synchronisation on a GPU, not one a
+        // scalar): the scalars as they were, then the temperatures of each agent.
+        let zero = || Tensor::from(0f32).to_device(self.device());
+        let scalars = Tensor::stack(
+            &[
+                policy_loss.detach(),
+                ent_d,
+                ent_c,
+                q_taken_mean.unwrap_or_else(zero),
+            ],
+            0,
+        );
+        let alphas = Tensor::cat(&[self.log_alpha_d.detach(), self.log_alpha_c.detach()], 0)
+            .exp()
+            .to_kind(Kind::Double);
+        let host = Vec::<f64>::try_from(
+            Tensor::cat(&[scalars.to_kind(Kind::Double), alphas], 0).to_device(Device::Cpu),
+        )?;
+        let (scalars, alphas) = host.split_at(4);
+        let (td, tc) = alphas.split_at(self.shape.agents as usize);
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
         let stats = UpdateStats {
             critic_loss: critic_value,
-            policy_loss: policy_loss.double_value(&[]),
-            alpha_discrete: mean(&td),
-            alpha_continuous: mean(&tc),
-            entropy_discrete: ent_d,
-            entropy_continuous: ent_c,
-            q_mean: q_taken_mean,
+            policy_loss: scalars[0],
+            alpha_discrete: mean(td),
+            alpha_continuous: mean(tc),
+            entropy_discrete: scalars[1],
+            entropy_continuous: scalars[2],
+            q_mean: scalars[3],
         };
         if !stats.critic_loss.is_finite() || !stats.policy_loss.is_finite() {
             return Err(AgentError::Diverged(format!(

@@ -22,7 +22,6 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
-use tch::Device;
 
 use hexgait_core::metrics::Summary;
 use hexgait_core::terrain::{FieldFamily, Terrain};
@@ -152,7 +151,7 @@ impl Trainer {
         out: &Path,
         agent: Option<AgentConfig>,
     ) -> Result<Self, AgentError> {
-        let l = load_checkpoint(from, Device::cuda_if_available())?;
+        let l = load_checkpoint(from, crate::device::device())?;
         let mut meta = l.meta;
         if let Some(a) = agent {
             a.validate()?;
