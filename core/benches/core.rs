@@ -69,13 +69,33 @@ fn benches(c: &mut Criterion) {
         .collect();
     // The model before `tfm.reuse_solver` (a fresh Clarabel solver per check), beside the
     // default, for the A/B of issue 34's target 1.
+    // The steps of issue 34's target 1, each beside the default: Clarabel for every transition
+    // (no closed-form accept) with a reused solver, and the model before both (a fresh solver).
+    let reused = {
+        let mut c = cfg.clone();
+        c.tfm.closed_form_accept = false;
+        c.build_tfm(GaitMode::Free).unwrap()
+    };
     let fresh = {
         let mut c = cfg.clone();
+        c.tfm.closed_form_accept = false;
         c.tfm.reuse_solver = false;
         c.build_tfm(GaitMode::Free).unwrap()
     };
+    let closed_form = transitions
+        .iter()
+        .filter(|t| {
+            let (a, b) = (tfm.check(t).unwrap(), fresh.check(t).unwrap());
+            (a.margin - b.margin).abs() > 1e-4
+        })
+        .count();
+    println!(
+        "tfm_closed_form_accept: {closed_form} of the {} sampled transitions accepted without Clarabel",
+        transitions.len()
+    );
     for (name, want, model) in [
         ("reaching_dynamics", true, &tfm),
+        ("reaching_dynamics_clarabel_reused", true, &reused),
         ("reaching_dynamics_fresh_solver", true, &fresh),
         ("settled_before_dynamics", false, &tfm),
     ] {
@@ -95,9 +115,10 @@ fn benches(c: &mut Criterion) {
                 t0.elapsed().as_secs_f64() * 1e6
             })
             .collect();
+        let mean = times.iter().sum::<f64>() / times.len() as f64;
         times.sort_by(f64::total_cmp);
         println!(
-            "tfm_check_{name}: median {:.1} us, p99 {:.1} us over 4000 checks of {} of the {} sampled transitions",
+            "tfm_check_{name}: mean {mean:.1} us, median {:.1} us, p99 {:.1} us over 4000 checks of {} of the {} sampled transitions",
             times[times.len() / 2],
             times[times.len() * 99 / 100],
             picked.len(),

@@ -33,8 +33,9 @@
 //!   forces up to `sqrt(2) mu f.n` along its diagonals: a transition feasible only in the pyramid's
 //!   corners is rejected here.
 //! - Clarabel maximises the margin `s` (bounded by `mu m g`). `s* >= min_dynamic_margin` (validated
-//!   `>= 0`) is feasible; the margin [N] is `s*`. If no force distribution satisfies the equalities at
-//!   all (for example fewer than three non-collinear supports), Clarabel reports primal infeasibility.
+//!   `>= 0`) is feasible; the margin [N] is `s*` (or the closed form's lower bound of it, below).
+//!   If no force distribution satisfies the equalities at all (for example fewer than three
+//!   non-collinear supports), Clarabel reports primal infeasibility.
 //!
 //! Why `K = 2` by default: Clarabel's time grows about linearly with the knots (about 70 us per knot
 //! with six supports on this 2-core machine), and the motion is slow (a 50 mm step in 1 s peaks at
@@ -45,7 +46,11 @@
 //! (`tfm.kinematic_samples`), since the workspace constraints do depend on intermediate poses when
 //! the body tilts.
 //!
-//! Each thread keeps one Clarabel solver per program shape and gives it each check's data
+//! Before Clarabel, a closed form: at each knot the forces of least weighted norm that satisfy
+//! the equalities (one 6 x 6 solve). They bound the optimum `s*` from below, so where their
+//! smallest cone margin clears `min_dynamic_margin` at every knot the transition is feasible and
+//! Clarabel is skipped (`tfm.closed_form_accept`; the margin reported is then that bound). Each
+//! thread keeps one Clarabel solver per program shape and gives it each check's data
 //! (`tfm.reuse_solver`), so a check pays for the interior-point iterations and not for the set-up.
 //!
 //! Cost in conservatism: a transition that needs a body path other than the straight smooth one
@@ -59,7 +64,7 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
-use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
+use nalgebra::{Matrix3, Matrix6, Point3, Rotation3, Vector3, Vector6};
 use serde::{Deserialize, Serialize};
 use std::cell::RefCell;
 
@@ -115,6 +120,18 @@ pub struct TfmParams {
     /// arithmetic may differ from a fresh solver's in the last digits (`tests/tfm.rs` holds the
     /// verdicts equal on 100 000 sampled transitions).
     pub reuse_solver: bool,
+    /// Accept without Clarabel a transition whose closed-form force distribution already clears
+    /// `min_dynamic_margin` at every knot (our choice: on). At each knot the forces of least
+    /// weighted norm that satisfy Newton-Euler are found from one 6 x 6 system; any forces that
+    /// satisfy it bound the program's optimum from below, so such a transition is feasible, and
+    /// its verdict is the one Clarabel gives. Its margin is then that lower bound, not the
+    /// optimum. Transitions it does not clear go to Clarabel as before.
+    pub closed_form_accept: bool,
+    /// How much a tangential force counts against a normal one in that distribution's norm
+    /// (our choice: 0.05, chosen on the tuning fields, `core/examples/closed_form_sweep.rs`):
+    /// `f^T W f` with `W = n n^T + (I - n n^T) / share`, so the forces lean towards the cones'
+    /// axes. In `(0, 1]`; it changes which transitions skip Clarabel, never a verdict.
+    pub closed_form_tangent_share: f64,
 }
 
 impl Default for TfmParams {
@@ -129,6 +146,8 @@ impl Default for TfmParams {
             min_kinematic_margin: 0.0,
             max_iter: 50,
             reuse_solver: true,
+            closed_form_accept: true,
+            closed_form_tangent_share: 0.05,
         }
     }
 }
@@ -171,6 +190,12 @@ impl TfmParams {
             return Err(ConfigError::invalid(
                 "tfm.kinematic_samples",
                 "must be in 1..=256",
+            ));
+        }
+        if !(self.closed_form_tangent_share > 0.0 && self.closed_form_tangent_share <= 1.0) {
+            return Err(ConfigError::invalid(
+                "tfm.closed_form_tangent_share",
+                "must be in (0, 1]",
             ));
         }
         if self.max_iter == 0 {
@@ -556,6 +581,22 @@ impl Tfm {
             });
         }
 
+        if p.closed_form_accept {
+            let lower = (0..=K)
+                .map(|k| {
+                    let load = KnotLoad {
+                        r: r[k],
+                        force: (acc[k] - g) * m,
+                        moment: L_dot[k],
+                    };
+                    closed_form_margin(&supports, &t.from.feet, normals, &load, p)
+                })
+                .try_fold(self.s_max(), |lo, s| s.map(|s| lo.min(s)));
+            if let Some(lo) = lower.filter(|lo| *lo >= p.min_dynamic_margin) {
+                return DynamicOutcome::Margin(lo);
+            }
+        }
+
         // Decision variables: f_{k,j} (3 each, knot-major), then s.
         let n = 3 * ns * (K + 1) + 1;
         let var = |k: usize, j: usize, c: usize| 3 * (ns * k + j) + c;
@@ -688,6 +729,60 @@ impl Tfm {
             }
         })
     }
+}
+
+/// What the supports must give at one knot: where the body is, the force and the moment about it.
+struct KnotLoad {
+    r: Point3<f64>,
+    force: Vector3<f64>,
+    moment: Vector3<f64>,
+}
+
+/// The friction-cone margin of the closed-form forces at one knot: the support forces `f_j` of
+/// least weighted norm (tangential components weighted `1 / share`,
+/// [`TfmParams::closed_form_tangent_share`]) with `sum f_j = force` and
+/// `sum (p_j - r) x f_j = moment`, and the smallest `mu n_j.f_j - |(t1_j.f_j, t2_j.f_j)|` over
+/// the support legs. Those forces satisfy the knot's equalities, so this is at most the largest
+/// margin the program can reach there. `None` when the supports cannot balance a moment (fewer
+/// than three, or collinear).
+fn closed_form_margin(
+    supports: &[usize],
+    feet: &[Point3<f64>; LEGS],
+    normals: &[Vector3<f64>; LEGS],
+    load: &KnotLoad,
+    p: &TfmParams,
+) -> Option<f64> {
+    let KnotLoad { r, force, moment } = load;
+    let mu = p.friction;
+    // W_j^-1 = c I + (1 - c) n n^T, and G_j = [I; S_j] with S_j = skew(p_j - r).
+    let c = p.closed_form_tangent_share;
+    let winv = |n: &Vector3<f64>| Matrix3::identity() * c + n * n.transpose() * (1.0 - c);
+    // G W^-1 G^T, block by block.
+    let (mut a, mut b, mut d) = (Matrix3::zeros(), Matrix3::zeros(), Matrix3::zeros());
+    for &i in supports {
+        let w = winv(&normals[i]);
+        let sw = skew(&(feet[i] - r)) * w;
+        a += w;
+        b += sw;
+        d += sw * skew(&(feet[i] - r)).transpose();
+    }
+    let mut m = Matrix6::zeros();
+    m.fixed_view_mut::<3, 3>(0, 0).copy_from(&a);
+    m.fixed_view_mut::<3, 3>(0, 3).copy_from(&b.transpose());
+    m.fixed_view_mut::<3, 3>(3, 0).copy_from(&b);
+    m.fixed_view_mut::<3, 3>(3, 3).copy_from(&d);
+    let h = Vector6::new(force.x, force.y, force.z, moment.x, moment.y, moment.z);
+    let y = m.cholesky()?.solve(&h);
+    let (top, bot) = (y.fixed_rows::<3>(0), y.fixed_rows::<3>(3));
+    let mut lowest = f64::INFINITY;
+    for &i in supports {
+        let n = normals[i];
+        let f = winv(&n) * (top + skew(&(feet[i] - r)).transpose() * bot);
+        let (t1, t2) = tangents(&n);
+        let margin = mu * n.dot(&f) - t1.dot(&f).hypot(t2.dot(&f));
+        lowest = lowest.min(margin);
+    }
+    lowest.is_finite().then_some(lowest)
 }
 
 /// What fixes a dynamics program's structure: support legs, intervals, iteration limit.

@@ -392,12 +392,16 @@ fn a_negative_minimum_dynamic_margin_is_refused_by_validation() {
     assert!(err.to_string().contains("tfm.min_dynamic_margin"), "{err}");
 }
 
-/// A reused Clarabel solver (`tfm.reuse_solver`, the default) gives the verdicts of a fresh
-/// solver per check (the model before the reuse), on 100 000 transitions as the game produces
-/// them under a random policy: three kinds of field, several seeds, both gaits. The game goes on
-/// with the fresh solver's verdict, so both see the same transitions.
+/// The default model (a reused Clarabel solver, `tfm.reuse_solver`, and the closed-form accept,
+/// `tfm.closed_form_accept`) gives the verdicts of the model before them (a fresh solver per
+/// check, Clarabel for every transition that reaches the dynamics), on 100 000 transitions as the
+/// game produces them under a random policy: three kinds of field, several seeds, both gaits.
+/// The game goes on with the old model's verdict, so every model sees the same transitions.
+/// Margins: the reused solver's within Clarabel's tolerance of the fresh one's; the closed form's
+/// a lower bound of Clarabel's optimum that clears the threshold.
 #[test]
-fn a_reused_solver_gives_the_verdicts_of_a_fresh_solver_on_100000_sampled_transitions() {
+fn the_default_model_gives_the_verdicts_of_a_fresh_solver_for_every_check_on_100000_sampled_transitions(
+) {
     use hexgait_core::game::{random_action, sample_start, Game};
     use hexgait_core::terrain::{EnvKind, Terrain};
     use hexgait_core::ModelConfig;
@@ -415,26 +419,34 @@ fn a_reused_solver_gives_the_verdicts_of_a_fresh_solver_on_100000_sampled_transi
         (EnvKind::E1, 15, GaitMode::Tripod),
         (EnvKind::E3, 16, GaitMode::Tripod),
     ];
+    #[derive(Default)]
+    struct Seen {
+        dynamics: usize,
+        closed_form: usize,
+        worst_reused: f64,
+    }
     let compare = |&(kind, seed, mode): &(EnvKind, u64, GaitMode)| {
         let mut cfg = ModelConfig::default();
-        cfg.tfm.reuse_solver = false;
-        let fresh = cfg.build_tfm(mode).unwrap();
-        cfg.tfm.reuse_solver = true;
+        let default = cfg.build_tfm(mode).unwrap();
+        cfg.tfm.closed_form_accept = false;
         let reused = cfg.build_tfm(mode).unwrap();
+        cfg.tfm.reuse_solver = false;
+        let old = cfg.build_tfm(mode).unwrap();
+        let s_min = cfg.tfm.min_dynamic_margin;
         let terrain = Arc::new(Terrain::generate(kind, 150, seed, &cfg.terrain).unwrap());
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let start = sample_start(&fresh, &terrain, &cfg.game, &mut rng).unwrap();
+        let start = sample_start(&old, &terrain, &cfg.game, &mut rng).unwrap();
         let mut game = Game::new(
-            fresh.robot().clone(),
+            old.robot().clone(),
             terrain.clone(),
             cfg.game.clone(),
             start,
         )
         .unwrap();
-        let (mut dynamics, mut worst) = (0usize, 0.0f64);
+        let mut seen = Seen::default();
         for n in 0..PER_RUN {
             if game.finished().0 {
-                game.reset_to(sample_start(&fresh, &terrain, &cfg.game, &mut rng).unwrap());
+                game.reset_to(sample_start(&old, &terrain, &cfg.game, &mut rng).unwrap());
             }
             let mut action = random_action(&mut rng, &cfg.game.bounds, 0.7);
             if mode == GaitMode::Tripod {
@@ -444,31 +456,43 @@ fn a_reused_solver_gives_the_verdicts_of_a_fresh_solver_on_100000_sampled_transi
                 }
             }
             let p = game.propose(&action).unwrap();
-            let a = fresh.check(&p.transition).unwrap();
-            let b = reused.check(&p.transition).unwrap();
+            let a = old.check(&p.transition).unwrap();
             let what = format!("{kind} seed {seed} {mode:?}, transition {n}");
-            assert_eq!(
-                (a.feasible, a.failed, a.leg, a.stage),
-                (b.feasible, b.failed, b.leg, b.stage),
-                "{what}: {a:?} against {b:?}"
-            );
-            assert_eq!(a.margins.phase, b.margins.phase, "{what}");
-            assert_eq!(a.margins.kinematic, b.margins.kinematic, "{what}");
+            let b = reused.check(&p.transition).unwrap();
+            let c = default.check(&p.transition).unwrap();
+            for b in [&b, &c] {
+                assert_eq!(
+                    (a.feasible, a.failed, a.leg, a.stage),
+                    (b.feasible, b.failed, b.leg, b.stage),
+                    "{what}: {a:?} against {b:?}"
+                );
+                assert_eq!(a.margins.phase, b.margins.phase, "{what}");
+                assert_eq!(a.margins.kinematic, b.margins.kinematic, "{what}");
+                assert_eq!(
+                    a.margins.dynamic.is_some(),
+                    b.margins.dynamic.is_some(),
+                    "{what}"
+                );
+            }
             assert_eq!(a.solver_status, b.solver_status, "{what}");
-            match (a.margins.dynamic, b.margins.dynamic) {
-                (Some(x), Some(y)) => {
-                    dynamics += 1;
-                    worst = worst.max((x - y).abs());
-                    // Clarabel's own tolerance on the margin is 1e-4 (its gap).
-                    assert!((x - y).abs() <= 1e-4, "{what}: margin {x} against {y}");
+            if let (Some(x), Some(y)) = (a.margins.dynamic, b.margins.dynamic) {
+                seen.dynamics += 1;
+                seen.worst_reused = seen.worst_reused.max((x - y).abs());
+                // Clarabel's own tolerance on the margin is 1e-4 (its gap).
+                assert!((x - y).abs() <= 1e-4, "{what}: margin {x} against {y}");
+            }
+            if let (Some(x), Some(z)) = (a.margins.dynamic, c.margins.dynamic) {
+                if (x - z).abs() > 1e-4 {
+                    // Settled by the closed form: a lower bound that clears the threshold.
+                    seen.closed_form += 1;
+                    assert!(z < x && z >= s_min && c.feasible, "{what}: {z} against {x}");
                 }
-                (x, y) => assert_eq!(x, y, "{what}"),
             }
             game.apply(&p, &a);
         }
-        (dynamics, worst)
+        seen
     };
-    let results: Vec<(usize, f64)> = std::thread::scope(|s| {
+    let results: Vec<Seen> = std::thread::scope(|s| {
         let (first, second) = runs.split_at(runs.len() / 2);
         let h = s.spawn(|| first.iter().map(compare).collect::<Vec<_>>());
         let mut r: Vec<_> = second.iter().map(compare).collect();
@@ -476,12 +500,19 @@ fn a_reused_solver_gives_the_verdicts_of_a_fresh_solver_on_100000_sampled_transi
         all.append(&mut r);
         all
     });
-    let dynamics: usize = results.iter().map(|r| r.0).sum();
-    let worst = results.iter().map(|r| r.1).fold(0.0, f64::max);
+    let dynamics: usize = results.iter().map(|r| r.dynamics).sum();
+    let closed: usize = results.iter().map(|r| r.closed_form).sum();
+    let worst = results.iter().map(|r| r.worst_reused).fold(0.0, f64::max);
     eprintln!(
-        "{} transitions, {dynamics} decided by the dynamics; largest margin difference {worst:.2e} N",
+        "{} transitions, {dynamics} decided by the dynamics, {closed} of them visibly by the closed form; \
+         largest margin difference of the reused solver {worst:.2e} N",
         PER_RUN * runs.len()
     );
-    // Enough of them reach the solver for the comparison to mean something.
+    // Enough of them reach the dynamics, and the closed form, for the comparison to mean
+    // something.
     assert!(dynamics > 10_000, "only {dynamics} reached the dynamics");
+    assert!(
+        closed > 1_000,
+        "only {closed} were settled by the closed form"
+    );
 }
