@@ -1018,12 +1018,13 @@ fn a_flood_of_streams_that_never_read_acks_leaves_the_learners_memory_bounded_an
     let peak = rss(pid).1;
     let grew = peak.saturating_sub(base);
     // The bound (docs/service.md): the writer's budget, and per stream one batch decoded and
-    // waiting for it plus one being read, and per connection its HTTP/2 window (5 MiB); 64 MiB
-    // for the rest (the trainer's work, allocator slack).
+    // waiting for it plus one being read, and per connection its HTTP/2 window (what all its
+    // streams may have in flight together); 64 MiB for the rest (the trainer's work, allocator
+    // slack).
     let streams = CONNECTIONS * STREAMS;
     let bound = hexgait_learner::learner::WRITER_QUEUE_BYTES as u64
         + streams * 2 * batch_bytes
-        + CONNECTIONS * (5 << 20)
+        + CONNECTIONS * u64::from(hexgait_proto::wire::HTTP2_CONNECTION_WINDOW_BYTES)
         + (64 << 20);
     eprintln!(
         "flood: {streams} streams offered {} MB ({sent} batches of {batch_bytes} B taken from the \

@@ -34,7 +34,7 @@ use tonic::Status;
 
 use hexgait_proto::client::{keepalive, TCP_KEEPALIVE};
 use hexgait_proto::v1 as pb;
-use hexgait_proto::wire::MAX_MESSAGE_BYTES;
+use hexgait_proto::wire::{self, MAX_MESSAGE_BYTES};
 
 use crate::planner::{PlannerCore, PlannerService};
 
@@ -108,7 +108,10 @@ fn builder(opts: &ServerOptions) -> Result<Server, ServerError> {
         .http2_keepalive_interval(Some(interval))
         .http2_keepalive_timeout(Some(timeout))
         .tcp_keepalive(Some(TCP_KEEPALIVE))
-        .max_concurrent_streams(Some(MAX_STREAMS_PER_CONNECTION));
+        .max_concurrent_streams(Some(MAX_STREAMS_PER_CONNECTION))
+        .max_frame_size(Some(wire::HTTP2_MAX_FRAME_BYTES))
+        .initial_stream_window_size(Some(wire::HTTP2_STREAM_WINDOW_BYTES))
+        .initial_connection_window_size(Some(wire::HTTP2_CONNECTION_WINDOW_BYTES));
     match &opts.tls {
         Some(id) => id.configure(b),
         None => Ok(b),

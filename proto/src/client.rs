@@ -129,6 +129,8 @@ pub fn endpoint_for(
         .keep_alive_timeout(timeout)
         .keep_alive_while_idle(true)
         .tcp_keepalive(Some(TCP_KEEPALIVE))
+        .initial_stream_window_size(crate::wire::HTTP2_STREAM_WINDOW_BYTES)
+        .initial_connection_window_size(crate::wire::HTTP2_CONNECTION_WINDOW_BYTES)
         .connect_timeout(CONNECT_TIMEOUT);
     match tls {
         None => Ok(ep),

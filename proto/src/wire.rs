@@ -11,6 +11,17 @@ use crate::v1 as pb;
 
 /// Largest gRPC message accepted or sent by any hexgait server or client [bytes].
 pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
+/// The largest HTTP/2 frame a peer may send to a hexgait server (the protocol's default is
+/// 16 KiB): a batch of transitions then travels in a few frames rather than dozens. With the
+/// windows below, ingest over loopback went from 45 000 to 101 000 transitions/s
+/// (`docs/results/benchmarks/ingest-ab-http2.json`).
+pub const HTTP2_MAX_FRAME_BYTES: u32 = 1 << 20;
+/// How much one stream may send before its receiver acknowledges it (HTTP/2 flow control), in
+/// each direction: batches to the learner, weights to the actors.
+pub const HTTP2_STREAM_WINDOW_BYTES: u32 = 8 << 20;
+/// The same for all the streams of one connection together: the most a connection holds in
+/// flight, whatever its number of streams.
+pub const HTTP2_CONNECTION_WINDOW_BYTES: u32 = 16 << 20;
 /// Most transitions in one batch.
 pub const MAX_BATCH: u32 = 65_536;
 /// Longest actor id [bytes].
