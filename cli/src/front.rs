@@ -35,24 +35,20 @@ struct Cli {
 }
 
 /// The subcommands that need no libtorch; `hexgait-full` takes them too, flattened into its own.
+/// Each one's help is its `Args` struct's doc comment, so the variants carry none (a variant's
+/// doc comment would replace it).
 #[derive(Subcommand)]
+#[allow(missing_docs)]
 pub enum LightCommand {
-    /// A field.
     Terrain(terrain::TerrainArgs),
-    /// The model parameters.
     Config(config::ConfigArgs),
-    /// The TFM on JSON lines.
     Tfm(tfm::TfmArgs),
     /// The TFM worker role: serves the free-gait and fixed-gait feasibility model over iceoryx2
     /// shared memory to the actors of this machine that name its group (`--tfm-group`).
     TfmWorker(hexgait_tfm_worker::cli::WorkerArgs),
-    /// A learner's Status.
     Status(status::StatusArgs),
-    /// A server's gRPC health.
     Health(status::HealthArgs),
-    /// A plan from a server.
     Plan(plan::PlanArgs),
-    /// A* on seeded pairs.
     Astar(astar::AstarArgs),
 }
 
@@ -211,5 +207,34 @@ mod tests {
         light.sort_unstable();
         assert_eq!(names, light);
         Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn each_light_subcommand_is_described_by_its_own_flags_doc_comment() {
+        let cmd = Cli::command();
+        let about = |name: &str| {
+            cmd.find_subcommand(name)
+                .and_then(|c| c.get_about())
+                .map(|a| a.to_string())
+                .unwrap_or_default()
+        };
+        assert!(
+            about("terrain").starts_with("Generate a field"),
+            "{}",
+            about("terrain")
+        );
+        assert!(
+            about("astar").starts_with("A*-Tripod or A*-Free"),
+            "{}",
+            about("astar")
+        );
+        assert!(
+            about("plan").starts_with("Ask a running learner"),
+            "{}",
+            about("plan")
+        );
+        assert!(about("status").starts_with("Ask a running learner for its Status"));
+        assert!(about("config").starts_with("Print every model parameter"));
+        assert!(about("tfm").starts_with("The transition feasibility model"));
     }
 }
