@@ -2,8 +2,9 @@
 //! `hexgait` without loading it, and give what `hexgait-full` gives; every other command is
 //! handed to `hexgait-full` with its arguments, and its exit status comes back.
 
+mod common;
+
 use std::io::Write;
-use std::path::Path;
 use std::process::{Command, Output, Stdio};
 
 const FRONT: &str = env!("CARGO_BIN_EXE_hexgait");
@@ -88,7 +89,7 @@ fn the_light_commands_run_without_loading_libtorch() {
 
 #[test]
 fn the_light_commands_give_what_hexgait_full_gives() {
-    let dir = tempdir("same-output");
+    let dir = common::Scratch::new("front-same-output");
     let config = dir.join("model.json");
     std::fs::write(&config, r#"{"terrain": {"pile_radius": 0.03}}"#).unwrap();
     let config = config.to_str().unwrap();
@@ -154,7 +155,7 @@ fn a_command_that_needs_libtorch_is_run_by_hexgait_full_with_its_arguments_and_e
 
 #[test]
 fn without_hexgait_full_beside_it_light_commands_still_run_and_the_rest_say_what_is_missing() {
-    let dir = tempdir("alone");
+    let dir = common::Scratch::new("front-alone");
     let alone = dir.join("hexgait");
     std::fs::copy(FRONT, &alone).unwrap();
     let alone = alone.to_str().unwrap();
@@ -181,12 +182,4 @@ fn without_hexgait_full_beside_it_light_commands_still_run_and_the_rest_say_what
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr)
         .contains("HEXGAIT_FULL=/nonexistent/hexgait-full is not a file"));
-}
-
-/// A fresh folder of this test binary's own under cargo's temporary folder.
-fn tempdir(name: &str) -> std::path::PathBuf {
-    let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("front-{name}"));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
 }

@@ -532,19 +532,25 @@ fn a_scratch_folder_is_removed_after_a_passing_test_and_kept_after_a_failing_one
     std::fs::remove_dir_all(*kept).unwrap();
 }
 
+/// `dir/agent.json` of a learner that takes a flood only as fast as it updates: every
+/// 1000-transition batch earns 50 updates and at most 20 may be owed, with a replay buffer of
+/// `buffer_size` transitions.
+fn write_slow_learner_agent(dir: &std::path::Path, buffer_size: usize) {
+    let agent = format!(
+        r#"{{"sac": {{"hidden": 16, "features": 8, "attention": 4, "batch_size": 32}},
+            "train": {{"envs": 2, "warmup": 64, "update_ratio": 0.05, "max_owed_updates": 20,
+                      "buffer_size": {buffer_size}, "torch_threads": 1, "tfm_threads": 1}}}}"#
+    );
+    std::fs::write(dir.join("agent.json"), agent).unwrap();
+}
+
 #[test]
 fn a_flooding_actor_does_not_hold_back_another_actors_acknowledgements() {
     let dir = common::Scratch::new("learner-fair");
     // Every 1000-transition batch earns 50 updates and at most 20 may be owed: the writer takes
     // a flood batch only as fast as the trainer does its updates, so the flood waits in the
     // learner, as a deep window does.
-    std::fs::write(
-        dir.join("agent.json"),
-        r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
-            "train": {"envs": 2, "warmup": 64, "update_ratio": 0.05, "max_owed_updates": 20,
-                      "buffer_size": 200000, "torch_threads": 1, "tfm_threads": 1}}"#,
-    )
-    .unwrap();
+    write_slow_learner_agent(&dir, 200_000);
     let mut l = Learner::start(&dir, false, &[]);
     let latencies = rt().block_on(async {
         // One actor with a deep window: four streams, each sending all its batches at once.
@@ -954,13 +960,7 @@ fn a_flood_of_streams_that_never_read_acks_leaves_the_learners_memory_bounded_an
     // As in the fairness test, the writer takes a flood batch only as fast as the trainer does
     // its updates: what the flood sends beyond that must wait in bounded queues, or in the
     // clients. A small buffer keeps the replay's own memory out of the figure.
-    std::fs::write(
-        dir.join("agent.json"),
-        r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
-            "train": {"envs": 2, "warmup": 64, "update_ratio": 0.05, "max_owed_updates": 20,
-                      "buffer_size": 5000, "torch_threads": 1, "tfm_threads": 1}}"#,
-    )
-    .unwrap();
+    write_slow_learner_agent(&dir, 5_000);
     let mut l = Learner::start(&dir, false, &[]);
     let pid = l.child.id();
     const CONNECTIONS: u64 = 4;

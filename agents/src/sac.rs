@@ -455,10 +455,10 @@ impl Learner {
         // Critic: J_Q = 1/2 (Q(o, a^d, a^c) - y)^2, summed over agents and twins.
         let mut critic_loss = Tensor::from(0f32).to_device(self.device());
         // The last critic's mean Q of the actions taken (a statistic, read with the others).
-        let mut q_taken_mean = None;
+        let mut q_taken_mean = Tensor::from(0f32).to_device(self.device());
         for c in &self.critics {
             let q = c.forward_taken(&b.obs, &b.action, &b.option);
-            q_taken_mean = Some(q.mean(Kind::Float).detach());
+            q_taken_mean = q.mean(Kind::Float).detach();
             critic_loss += ((q - &y).square() * 0.5)
                 .mean_dim(1, false, Kind::Float)
                 .sum(Kind::Float);
@@ -523,16 +523,7 @@ impl Learner {
             .mean(Kind::Float);
         // Every statistic in one copy to the host (one synchronisation on a GPU, not one a
         // scalar): the scalars as they were, then the temperatures of each agent.
-        let zero = || Tensor::from(0f32).to_device(self.device());
-        let scalars = Tensor::stack(
-            &[
-                policy_loss.detach(),
-                ent_d,
-                ent_c,
-                q_taken_mean.unwrap_or_else(zero),
-            ],
-            0,
-        );
+        let scalars = Tensor::stack(&[policy_loss.detach(), ent_d, ent_c, q_taken_mean], 0);
         let alphas = Tensor::cat(&[self.log_alpha_d.detach(), self.log_alpha_c.detach()], 0)
             .exp()
             .to_kind(Kind::Double);

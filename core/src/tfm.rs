@@ -757,14 +757,18 @@ fn closed_form_margin(
     // W_j^-1 = c I + (1 - c) n n^T, and G_j = [I; S_j] with S_j = skew(p_j - r).
     let c = p.closed_form_tangent_share;
     let winv = |n: &Vector3<f64>| Matrix3::identity() * c + n * n.transpose() * (1.0 - c);
+    // Each support's W^-1 and S, made once for both passes below.
+    let legs: Vec<(usize, Matrix3<f64>, Matrix3<f64>)> = supports
+        .iter()
+        .map(|&i| (i, winv(&normals[i]), skew(&(feet[i] - r))))
+        .collect();
     // G W^-1 G^T, block by block.
     let (mut a, mut b, mut d) = (Matrix3::zeros(), Matrix3::zeros(), Matrix3::zeros());
-    for &i in supports {
-        let w = winv(&normals[i]);
-        let sw = skew(&(feet[i] - r)) * w;
+    for (_, w, sk) in &legs {
+        let sw = sk * w;
         a += w;
         b += sw;
-        d += sw * skew(&(feet[i] - r)).transpose();
+        d += sw * sk.transpose();
     }
     let mut m = Matrix6::zeros();
     m.fixed_view_mut::<3, 3>(0, 0).copy_from(&a);
@@ -775,9 +779,9 @@ fn closed_form_margin(
     let y = m.cholesky()?.solve(&h);
     let (top, bot) = (y.fixed_rows::<3>(0), y.fixed_rows::<3>(3));
     let mut lowest = f64::INFINITY;
-    for &i in supports {
-        let n = normals[i];
-        let f = winv(&n) * (top + skew(&(feet[i] - r)).transpose() * bot);
+    for (i, w, sk) in &legs {
+        let n = normals[*i];
+        let f = w * (top + sk.transpose() * bot);
         let (t1, t2) = tangents(&n);
         let margin = mu * n.dot(&f) - t1.dot(&f).hypot(t2.dot(&f));
         lowest = lowest.min(margin);
