@@ -58,7 +58,6 @@ fn a_worker_killed_mid_request_loses_no_step_answers_none_twice_and_a_restarted_
     let cfg = ModelConfig::default();
     let tfm = cfg.build_tfm(GaitMode::Free).unwrap();
     let terrain = Arc::new(Terrain::generate(EnvKind::E3, 150, 1, &cfg.terrain).unwrap());
-    // Full checks (~0.15 ms each): each worker's half takes tens of milliseconds.
     let batch = sample_transitions(&tfm, &terrain, &cfg.game, 600, 5, true).unwrap();
     let want = tfm.check_batch(&batch);
     let mut w0 = worker(&group, 0);
@@ -73,8 +72,11 @@ fn a_worker_killed_mid_request_loses_no_step_answers_none_twice_and_a_restarted_
     .unwrap();
     wait_ready(&mut pool, &batch[..2], 2);
 
+    // Worker 0 is frozen before the batch goes out, so the part `submit` hands it is certainly
+    // unanswered when it is killed: the test does not race the TFM's speed.
+    signal(&w0, "-STOP");
     let ticket = pool.submit(GaitMode::Free, batch.clone()).unwrap();
-    std::thread::sleep(Duration::from_millis(5));
+    std::thread::sleep(Duration::from_millis(20));
     kill9(&mut w0);
     let got = loop {
         if let Some(a) = pool.poll(ticket, true).unwrap() {
@@ -145,12 +147,12 @@ fn a_frozen_worker_is_routed_around_within_the_deadline_and_used_again_once_it_t
     .unwrap();
     wait_ready(&mut pool, &batch[..2], 2);
 
-    // Worker 0 frozen mid-request (SIGSTOP: alive, silent): its part goes to worker 1 once the
-    // deadline has passed, and the batch is answered whole, once.
+    // Worker 0 frozen (SIGSTOP: alive, silent) before the batch goes out, so the part `submit`
+    // hands it is certainly unanswered (the TFM's speed is not raced): that part goes to worker
+    // 1 once the deadline has passed, and the batch is answered whole, once.
+    signal(&w0, "-STOP");
     let t0 = Instant::now();
     let ticket = pool.submit(GaitMode::Free, batch.clone()).unwrap();
-    std::thread::sleep(Duration::from_millis(2));
-    signal(&w0, "-STOP");
     let got = loop {
         if let Some(a) = pool.poll(ticket, true).unwrap() {
             break a;
@@ -174,7 +176,10 @@ fn a_frozen_worker_is_routed_around_within_the_deadline_and_used_again_once_it_t
         );
     }
     let s = pool.stats();
-    assert!(s.workers_lost >= 1 && s.duplicate_answers == 0, "{s:?}");
+    assert!(
+        s.workers_lost >= 1 && s.parts_resent >= 1 && s.duplicate_answers == 0,
+        "{s:?}"
+    );
 
     // Thawed (SIGCONT): it answers again and is used again.
     signal(&w0, "-CONT");
