@@ -1,14 +1,52 @@
 //! Adam (Kingma and Ba) over a fixed list of tensors, with its state in plain tensors so that a
 //! checkpoint can hold it (tch's optimiser does not expose its moments).
+//!
+//! The parameters are moved into one flat buffer ([`flatten`]: each variable becomes a view of
+//! it), and the moments are flat too, so a step is a handful of operations on three long tensors
+//! whatever the number of parameters, not some twenty per parameter: on the CPU each libtorch
+//! operation costs a dispatch and a fork and join of its threads, which for these small
+//! networks outweighed the arithmetic. The clipping scale stays on the device (no host read).
 
 use tch::{Kind, Tensor};
+
+/// Moves `vars` into one new flat buffer and returns it: afterwards each variable is a view of
+/// its slice (`set_data`, so every handle to it, the var store's included, sees the buffer), in
+/// the order given. An in-place operation on the buffer changes them all at once.
+pub fn flatten(vars: &[Tensor]) -> Tensor {
+    tch::no_grad(|| {
+        let Some(first) = vars.first() else {
+            return Tensor::zeros([0], (Kind::Float, tch::Device::Cpu));
+        };
+        let flat = Tensor::cat(
+            &vars
+                .iter()
+                .map(|v| v.detach().reshape([-1]))
+                .collect::<Vec<_>>(),
+            0,
+        )
+        .to_kind(first.kind());
+        let mut offset = 0;
+        for v in vars {
+            let n = v.numel() as i64;
+            let mut v = v.shallow_clone();
+            let size = v.size();
+            v.set_data(&flat.narrow(0, offset, n).view(size.as_slice()));
+            offset += n;
+        }
+        flat
+    })
+}
 
 /// One Adam optimiser over a group of parameters.
 #[derive(Debug)]
 pub struct Adam {
+    /// The parameters, views of `flat`.
     params: Vec<Tensor>,
-    m: Vec<Tensor>,
-    v: Vec<Tensor>,
+    /// Every parameter's values, one after another.
+    flat: Tensor,
+    /// The moments, laid out as `flat`.
+    m: Tensor,
+    v: Tensor,
     /// Steps taken.
     pub steps: i64,
     /// Learning rate.
@@ -22,20 +60,27 @@ pub struct Adam {
 }
 
 impl Adam {
-    /// An optimiser for `params` (shallow clones of the variables it updates).
+    /// An optimiser for `params` (shallow clones of the variables it updates); moves them into
+    /// one flat buffer ([`flatten`]).
     pub fn new(params: Vec<Tensor>, lr: f64, clip: Option<f64>) -> Self {
-        let m = params.iter().map(|p| p.zeros_like()).collect();
-        let v = params.iter().map(|p| p.zeros_like()).collect();
+        let flat = flatten(&params);
         Self {
+            m: flat.zeros_like(),
+            v: flat.zeros_like(),
             params,
-            m,
-            v,
+            flat,
             steps: 0,
             lr,
             betas: (0.9, 0.999),
             eps: 1e-8,
             clip,
         }
+    }
+
+    /// The parameters' flat buffer (each parameter is a view of it), in the order they were
+    /// given: what the target networks' averages move towards.
+    pub fn flat(&self) -> &Tensor {
+        &self.flat
     }
 
     /// Clears the gradients of the parameters.
@@ -45,8 +90,11 @@ impl Adam {
         }
     }
 
-    /// One step on the current gradients; returns the gradient norm before clipping.
-    pub fn step(&mut self) -> f64 {
+    /// One step on the current gradients: `m <- b1 m + (1 - b1) g`, `v <- b2 v + (1 - b2) g^2`,
+    /// `p <- p - lr (m / c1) / (sqrt(v / c2) + eps)` with the bias corrections `c1`, `c2`, on the
+    /// gradient scaled by `min(1, clip / |g|)` where a clip is set. Reads nothing back to the
+    /// host.
+    pub fn step(&mut self) {
         tch::no_grad(|| {
             let grads: Vec<Tensor> = self
                 .params
@@ -54,46 +102,55 @@ impl Adam {
                 .map(|p| {
                     let g = p.grad();
                     if g.defined() {
-                        g
+                        g.reshape([-1])
                     } else {
-                        p.zeros_like()
+                        p.zeros_like().reshape([-1])
                     }
                 })
                 .collect();
-            let norm = grads
-                .iter()
-                .map(|g| g.square().sum(Kind::Float))
-                .fold(Tensor::from(0f32), |a, b| a + b)
-                .sqrt()
-                .double_value(&[]);
-            let scale = match self.clip {
-                Some(c) if norm > c => c / (norm + 1e-12),
-                _ => 1.0,
-            };
+            let mut g = Tensor::cat(&grads, 0);
+            if let Some(c) = self.clip {
+                let norm = g.square().sum(Kind::Float).sqrt();
+                let scale = (norm + 1e-12).reciprocal().g_mul_scalar(c).clamp_max(1.0);
+                g *= scale;
+            }
             self.steps += 1;
             let (b1, b2) = self.betas;
             let c1 = 1.0 - b1.powi(self.steps as i32);
             let c2 = 1.0 - b2.powi(self.steps as i32);
-            for i in 0..self.params.len() {
-                let g = &grads[i] * scale;
-                let m = &self.m[i] * b1 + &g * (1.0 - b1);
-                let v = &self.v[i] * b2 + g.square() * (1.0 - b2);
-                let update = (&m / c1) / ((&v / c2).sqrt() + self.eps) * self.lr;
-                let p = &self.params[i] - update;
-                self.params[i].copy_(&p);
-                self.m[i].copy_(&m);
-                self.v[i].copy_(&v);
-            }
-            norm
+            let _ = self.m.lerp_(&g, 1.0 - b1);
+            let _ = self
+                .v
+                .g_mul_scalar_(b2)
+                .addcmul_(&g, &g.g_mul_scalar(1.0 - b2));
+            let denom = self
+                .v
+                .sqrt()
+                .g_div_scalar_(c2.sqrt())
+                .g_add_scalar_(self.eps);
+            let _ = self
+                .flat
+                .addcdiv_(&self.m.g_mul_scalar(-self.lr / c1), &denom);
         })
     }
 
-    /// The moments as named tensors (`m.<i>`, `v.<i>`), for a checkpoint.
+    /// Each parameter's slice of a flat tensor, as views.
+    fn views<'a>(&'a self, flat: &'a Tensor) -> impl Iterator<Item = Tensor> + 'a {
+        let mut offset = 0;
+        self.params.iter().map(move |p| {
+            let n = p.numel() as i64;
+            let v = flat.narrow(0, offset, n).view(p.size().as_slice());
+            offset += n;
+            v
+        })
+    }
+
+    /// The moments as named tensors (`m.<i>`, `v.<i>`, one per parameter), for a checkpoint.
     pub fn state(&self) -> Vec<(String, Tensor)> {
-        let mut out = Vec::with_capacity(2 * self.m.len());
-        for (i, (m, v)) in self.m.iter().zip(&self.v).enumerate() {
-            out.push((format!("m.{i}"), m.shallow_clone()));
-            out.push((format!("v.{i}"), v.shallow_clone()));
+        let mut out = Vec::with_capacity(2 * self.params.len());
+        for (i, (m, v)) in self.views(&self.m).zip(self.views(&self.v)).enumerate() {
+            out.push((format!("m.{i}"), m));
+            out.push((format!("v.{i}"), v));
         }
         out
     }
@@ -104,20 +161,32 @@ impl Adam {
         steps: i64,
         mut get: impl FnMut(&str) -> Option<Tensor>,
     ) -> Result<(), String> {
-        for i in 0..self.m.len() {
-            for (name, dst) in [("m", &mut self.m[i]), ("v", &mut self.v[i])] {
+        // Every name and shape is checked before anything is written.
+        let mut srcs = Vec::with_capacity(2 * self.params.len());
+        for (i, p) in self.params.iter().enumerate() {
+            for name in ["m", "v"] {
                 let key = format!("{name}.{i}");
                 let src = get(&key).ok_or_else(|| format!("optimiser state {key} is missing"))?;
-                if src.size() != dst.size() {
+                if src.size() != p.size() {
                     return Err(format!(
                         "optimiser state {key} has shape {:?}, expected {:?}",
                         src.size(),
-                        dst.size()
+                        p.size()
                     ));
                 }
-                tch::no_grad(|| dst.copy_(&src));
+                srcs.push(src);
             }
         }
+        let dsts: Vec<Tensor> = self
+            .views(&self.m)
+            .zip(self.views(&self.v))
+            .flat_map(|(m, v)| [m, v])
+            .collect();
+        tch::no_grad(|| {
+            for (mut dst, src) in dsts.into_iter().zip(&srcs) {
+                dst.copy_(src);
+            }
+        });
         self.steps = steps;
         Ok(())
     }

@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 use tch::nn::{self, VarStore};
 use tch::{Device, Kind, Tensor};
 
-use crate::adam::Adam;
+use crate::adam::{flatten, Adam};
 use crate::error::AgentError;
 use crate::nets::{sample, Critic, NetShape, Policy, PolicySample};
 use crate::policy::PolicyRef;
@@ -78,9 +78,10 @@ pub struct Learner {
     opt_critic: Adam,
     opt_alpha: Adam,
     mask: Tensor,
-    /// `(network, target)` variable pairs, matched by name once, for [`Learner::soft_update`].
+    /// `(network, target)` flat buffers (the policy's, the critics'), laid out alike, for
+    /// [`Learner::soft_update`].
     target_pairs: Vec<(Tensor, Tensor)>,
-    /// `(policy, slow average)` variable pairs, matched by name once.
+    /// `(policy, slow average)` flat buffers.
     slow_pairs: Vec<(Tensor, Tensor)>,
     /// The critics' variables, frozen during the policy step.
     critic_params: Vec<Tensor>,
@@ -110,15 +111,6 @@ impl Drop for Frozen<'_> {
             let _ = p.set_requires_grad(true);
         }
     }
-}
-
-/// `(source, copy)` variable pairs of the groups `src` and `dst`, matched by name.
-fn pairs(vs: &VarStore, src: &str, dst: &str) -> Vec<(Tensor, Tensor)> {
-    group(vs, src)
-        .into_iter()
-        .zip(group(vs, dst))
-        .map(|((_, a), (_, b))| (a, b))
-        .collect()
 }
 
 /// Variables of `vs` whose name starts with `prefix.`, sorted by name (a fixed order).
@@ -186,11 +178,27 @@ impl Learner {
             None,
         );
         let mask = shape.option_mask().to_device(device);
-        let mut target_pairs = Vec::new();
-        for src in std::iter::once("policy".to_string()).chain(critic_prefixes.iter().cloned()) {
-            target_pairs.extend(pairs(&vs, &src, &format!("target_{src}")));
-        }
-        let slow_pairs = pairs(&vs, "policy", SLOW_POLICY);
+        // Each average moves towards its source in one operation: the averages are flat
+        // buffers laid out as the optimisers' (the same names after the prefix, in order).
+        let target_critic_refs: Vec<String> = critic_prefixes
+            .iter()
+            .map(|p| format!("target_{p}"))
+            .collect();
+        let target_critic_refs: Vec<&str> = target_critic_refs.iter().map(String::as_str).collect();
+        let target_pairs = vec![
+            (
+                opt_policy.flat().shallow_clone(),
+                flatten(&params(&["target_policy"])),
+            ),
+            (
+                opt_critic.flat().shallow_clone(),
+                flatten(&params(&target_critic_refs)),
+            ),
+        ];
+        let slow_pairs = vec![(
+            opt_policy.flat().shallow_clone(),
+            flatten(&params(&[SLOW_POLICY])),
+        )];
         let mut sut = Self {
             vs,
             shape,
@@ -715,20 +723,39 @@ mod tests {
 
     #[test]
     fn targets_start_equal_and_move_by_tau() {
+        // Every average, matched to its source by name (the flat buffers must line up).
         let mut sut = tiny(2, vec![1, 2]);
-        let p = group(&sut.vs, "q0");
-        let t = group(&sut.vs, "target_q0");
-        let before: Vec<Tensor> = t.iter().map(|(_, x)| x.detach().copy()).collect();
-        for ((_, a), (_, b)) in p.iter().zip(&t) {
-            assert!(a.allclose(b, 0.0, 0.0, false));
+        let tau = sut.cfg.tau;
+        let slow = sut.cfg.slow_average_tau;
+        let averages = [
+            ("q0", "target_q0", tau),
+            ("q1", "target_q1", tau),
+            ("policy", "target_policy", tau),
+            ("policy", SLOW_POLICY, slow),
+        ];
+        let strip = |name: &str, prefix: &str| name[prefix.len() + 1..].to_string();
+        let mut before = Vec::new();
+        for (src, dst, _) in averages {
+            let (p, t) = (group(&sut.vs, src), group(&sut.vs, dst));
+            assert_eq!(p.len(), t.len());
+            for ((na, a), (nb, b)) in p.iter().zip(&t) {
+                assert_eq!(strip(na, src), strip(nb, dst));
+                assert!(a.allclose(b, 0.0, 0.0, false), "{nb} starts as {na}");
+            }
+            before.push(t.iter().map(|(_, x)| x.detach().copy()).collect::<Vec<_>>());
         }
         sut.update(&batch(2, 8, 3)).unwrap();
-        let tau = sut.cfg.tau;
-        let p = group(&sut.vs, "q0");
-        let t = group(&sut.vs, "target_q0");
-        for (((_, a), (_, b)), old) in p.iter().zip(&t).zip(&before) {
-            let want = a * tau + old * (1.0 - tau);
-            assert!(b.allclose(&want, 1e-6, 1e-7, false));
+        for ((src, dst, rate), before) in averages.into_iter().zip(&before) {
+            let (p, t) = (group(&sut.vs, src), group(&sut.vs, dst));
+            let mut moved = false;
+            for (((na, a), (_, b)), old) in p.iter().zip(&t).zip(before) {
+                let want = a * rate + old * (1.0 - rate);
+                assert!(b.allclose(&want, 1e-6, 1e-7, false), "{dst} of {na}");
+                moved |= !a.allclose(old, 0.0, 0.0, false);
+            }
+            // (Not every tensor: with two agents the attention weights are 1 and w_k, w_q get
+            // no gradient.)
+            assert!(moved, "{src} did not move");
         }
     }
 
@@ -805,12 +832,18 @@ mod tests {
     #[test]
     fn an_update_whose_critic_loss_is_not_finite_changes_nothing_and_the_next_is_applied() {
         let mut sut = tiny(2, vec![1, 2]);
-        let (before, steps) = sut.state();
+        // Copies: the state's tensors are the live variables and moments.
+        let snapshot = |sut: &Learner| {
+            let (st, steps) = sut.state();
+            let st: Vec<(String, Tensor)> = st.into_iter().map(|(k, t)| (k, t.copy())).collect();
+            (st, steps)
+        };
+        let (before, steps) = snapshot(&sut);
         let mut bad = batch(2, 8, 3);
         bad.reward = Tensor::full([2, 8], f64::INFINITY, (Kind::Float, Device::Cpu));
         let err = sut.update(&bad).unwrap_err();
         assert!(matches!(err, AgentError::UpdateRefused(_)), "{err}");
-        let (after, steps_after) = sut.state();
+        let (after, steps_after) = snapshot(&sut);
         assert_eq!(steps, steps_after, "no optimiser stepped");
         for ((name, a), (_, b)) in before.iter().zip(&after) {
             assert!(a.equal(b), "{name} changed");
@@ -818,6 +851,22 @@ mod tests {
         assert_eq!(sut.updates, 0);
         sut.update(&batch(2, 8, 3)).unwrap();
         assert_eq!(sut.updates, 1);
+        // And the applied one moved the variables and the moments (the comparison can fail).
+        let (applied, _) = snapshot(&sut);
+        for name in [
+            "var.policy.l1.w",
+            "var.q0.g.w",
+            "adam.critic.m.0",
+            "adam.policy.v.0",
+        ] {
+            let find = |st: &[(String, Tensor)]| {
+                st.iter()
+                    .find(|(k, _)| k == name)
+                    .map(|(_, t)| t.shallow_clone())
+                    .unwrap_or_else(|| panic!("{name} in the state"))
+            };
+            assert!(!find(&before).equal(&find(&applied)), "{name} did not move");
+        }
     }
 
     #[test]
@@ -917,6 +966,39 @@ mod tests {
                 (want - got).abs() < 0.03,
                 "agent {i}: pi {want:.3}, drawn {got:.3}"
             );
+        }
+    }
+
+    #[test]
+    fn the_saved_weights_and_state_are_no_larger_than_their_tensors_alone_and_read_back_equal() {
+        // The variables and moments are views of flat buffers: libtorch writes a buffer once,
+        // with each view's offset, so nothing is saved twice and each tensor reads back whole.
+        let mut l = tiny(2, vec![1, 2]);
+        l.update(&batch(2, 8, 3)).unwrap();
+        let save = |v: &[(String, Tensor)]| {
+            let mut out = Vec::new();
+            Tensor::save_multi_to_stream(v, &mut out).unwrap();
+            out
+        };
+        let copied = |v: &[(String, Tensor)]| -> Vec<(String, Tensor)> {
+            v.iter()
+                .map(|(k, t)| (k.clone(), t.detach().copy()))
+                .collect()
+        };
+        let policy: Vec<(String, Tensor)> = group(&l.vs, "policy")
+            .into_iter()
+            .map(|(k, t)| (k["policy".len() + 1..].to_string(), t))
+            .collect();
+        let weights = l.policy_weights().unwrap();
+        assert!(weights.len() <= save(&copied(&policy)).len());
+        let (state, _) = l.state();
+        let bytes = save(&state);
+        assert!(bytes.len() <= save(&copied(&state)).len());
+        let back = Tensor::load_multi_from_stream(std::io::Cursor::new(bytes)).unwrap();
+        let back: std::collections::HashMap<String, Tensor> = back.into_iter().collect();
+        assert_eq!(back.len(), state.len());
+        for (k, t) in &state {
+            assert!(back[k].equal(t), "{k} read back otherwise");
         }
     }
 
