@@ -2,10 +2,11 @@
 //! checkpoint can hold it (tch's optimiser does not expose its moments).
 //!
 //! The parameters are moved into one flat buffer ([`flatten`]: each variable becomes a view of
-//! it), and the moments are flat too, so a step is a handful of operations on three long tensors
-//! whatever the number of parameters, not some twenty per parameter: on the CPU each libtorch
-//! operation costs a dispatch and a fork and join of its threads, which for these small
-//! networks outweighed the arithmetic. The clipping scale stays on the device (no host read).
+//! it), and the moments are flat too, so a step is about ten operations on three long tensors
+//! whatever the number of parameters, not some twenty per parameter (on the CPU each libtorch
+//! operation costs a dispatch and a fork and join of its threads). The clipping scale stays on
+//! the device, so a step reads nothing back to the host. On the CPU the update's time did not
+//! change measurably (`docs/results/benchmarks/update-flat-adam.json`).
 
 use tch::{Kind, Tensor};
 
@@ -25,16 +26,25 @@ pub fn flatten(vars: &[Tensor]) -> Tensor {
             0,
         )
         .to_kind(first.kind());
-        let mut offset = 0;
-        for v in vars {
-            let n = v.numel() as i64;
-            let mut v = v.shallow_clone();
-            let size = v.size();
-            v.set_data(&flat.narrow(0, offset, n).view(size.as_slice()));
-            offset += n;
+        for (v, slice) in vars.iter().zip(views(&flat, vars)) {
+            v.shallow_clone().set_data(&slice);
         }
         flat
     })
+}
+
+/// Each of `like`'s slices of `flat` (laid out as [`flatten`] lays them), as views shaped as
+/// the tensors of `like`.
+fn views(flat: &Tensor, like: &[Tensor]) -> Vec<Tensor> {
+    let mut offset = 0;
+    like.iter()
+        .map(|p| {
+            let n = p.numel() as i64;
+            let v = flat.narrow(0, offset, n).view(p.size().as_slice());
+            offset += n;
+            v
+        })
+        .collect()
 }
 
 /// One Adam optimiser over a group of parameters.
@@ -134,21 +144,14 @@ impl Adam {
         })
     }
 
-    /// Each parameter's slice of a flat tensor, as views.
-    fn views<'a>(&'a self, flat: &'a Tensor) -> impl Iterator<Item = Tensor> + 'a {
-        let mut offset = 0;
-        self.params.iter().map(move |p| {
-            let n = p.numel() as i64;
-            let v = flat.narrow(0, offset, n).view(p.size().as_slice());
-            offset += n;
-            v
-        })
-    }
-
     /// The moments as named tensors (`m.<i>`, `v.<i>`, one per parameter), for a checkpoint.
     pub fn state(&self) -> Vec<(String, Tensor)> {
         let mut out = Vec::with_capacity(2 * self.params.len());
-        for (i, (m, v)) in self.views(&self.m).zip(self.views(&self.v)).enumerate() {
+        for (i, (m, v)) in views(&self.m, &self.params)
+            .into_iter()
+            .zip(views(&self.v, &self.params))
+            .enumerate()
+        {
             out.push((format!("m.{i}"), m));
             out.push((format!("v.{i}"), v));
         }
@@ -177,9 +180,9 @@ impl Adam {
                 srcs.push(src);
             }
         }
-        let dsts: Vec<Tensor> = self
-            .views(&self.m)
-            .zip(self.views(&self.v))
+        let dsts: Vec<Tensor> = views(&self.m, &self.params)
+            .into_iter()
+            .zip(views(&self.v, &self.params))
             .flat_map(|(m, v)| [m, v])
             .collect();
         tch::no_grad(|| {

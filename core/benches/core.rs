@@ -67,8 +67,6 @@ fn benches(c: &mut Criterion) {
             v.feasible || v.failed == Some(hexgait_core::tfm::Check::Dynamics)
         })
         .collect();
-    // The model before `tfm.reuse_solver` (a fresh Clarabel solver per check), beside the
-    // default, for the A/B of issue 34's target 1.
     // The steps of issue 34's target 1, each beside the default: Clarabel for every transition
     // (no closed-form accept) with a reused solver, and the model before both (a fresh solver).
     let reused = {

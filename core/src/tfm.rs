@@ -582,18 +582,26 @@ impl Tfm {
         }
 
         if p.closed_form_accept {
-            let lower = (0..=K)
-                .map(|k| {
-                    let load = KnotLoad {
-                        r: r[k],
-                        force: (acc[k] - g) * m,
-                        moment: L_dot[k],
-                    };
-                    closed_form_margin(&supports, &t.from.feet, normals, &load, p)
-                })
-                .try_fold(self.s_max(), |lo, s| s.map(|s| lo.min(s)));
-            if let Some(lo) = lower.filter(|lo| *lo >= p.min_dynamic_margin) {
-                return DynamicOutcome::Margin(lo);
+            // Accepted only if every knot clears the threshold: the first that does not sends
+            // the transition to Clarabel, and the knots after it are not looked at.
+            let form = ClosedForm::new(&supports, normals, p);
+            let mut lowest = self.s_max();
+            let cleared = (0..=K).all(|k| {
+                let load = KnotLoad {
+                    r: r[k],
+                    force: (acc[k] - g) * m,
+                    moment: L_dot[k],
+                };
+                match form.margin(&t.from.feet, &load) {
+                    Some(s) if s >= p.min_dynamic_margin => {
+                        lowest = lowest.min(s);
+                        true
+                    }
+                    _ => false,
+                }
+            });
+            if cleared {
+                return DynamicOutcome::Margin(lowest);
             }
         }
 
@@ -738,55 +746,72 @@ struct KnotLoad {
     moment: Vector3<f64>,
 }
 
-/// The friction-cone margin of the closed-form forces at one knot: the support forces `f_j` of
-/// least weighted norm (tangential components weighted `1 / share`,
-/// [`TfmParams::closed_form_tangent_share`]) with `sum f_j = force` and
-/// `sum (p_j - r) x f_j = moment`, and the smallest `mu n_j.f_j - |(t1_j.f_j, t2_j.f_j)|` over
-/// the support legs. Those forces satisfy the knot's equalities, so this is at most the largest
-/// margin the program can reach there. `None` when the supports cannot balance a moment (fewer
-/// than three, or collinear).
-fn closed_form_margin(
-    supports: &[usize],
-    feet: &[Point3<f64>; LEGS],
-    normals: &[Vector3<f64>; LEGS],
-    load: &KnotLoad,
-    p: &TfmParams,
-) -> Option<f64> {
-    let KnotLoad { r, force, moment } = load;
-    let mu = p.friction;
-    // W_j^-1 = c I + (1 - c) n n^T, and G_j = [I; S_j] with S_j = skew(p_j - r).
-    let c = p.closed_form_tangent_share;
-    let winv = |n: &Vector3<f64>| Matrix3::identity() * c + n * n.transpose() * (1.0 - c);
-    // Each support's W^-1 and S, made once for both passes below.
-    let legs: Vec<(usize, Matrix3<f64>, Matrix3<f64>)> = supports
-        .iter()
-        .map(|&i| (i, winv(&normals[i]), skew(&(feet[i] - r))))
-        .collect();
-    // G W^-1 G^T, block by block.
-    let (mut a, mut b, mut d) = (Matrix3::zeros(), Matrix3::zeros(), Matrix3::zeros());
-    for (_, w, sk) in &legs {
-        let sw = sk * w;
-        a += w;
-        b += sw;
-        d += sw * sk.transpose();
+/// The closed-form force distribution of one transition's supports
+/// ([`TfmParams::closed_form_accept`]): the support forces `f_j` of least weighted norm
+/// (tangential components weighted `1 / share`, [`TfmParams::closed_form_tangent_share`]) with
+/// `sum f_j = force` and `sum (p_j - r) x f_j = moment` at a knot. Those forces satisfy the
+/// knot's equalities, so their smallest cone margin is at most the largest margin the program
+/// can reach there.
+struct ClosedForm {
+    /// Each support leg, its normal `n` and its `W_j^-1 = c I + (1 - c) n n^T` (the same at
+    /// every knot).
+    legs: Vec<(usize, Vector3<f64>, Matrix3<f64>)>,
+    mu: f64,
+}
+
+impl ClosedForm {
+    fn new(supports: &[usize], normals: &[Vector3<f64>; LEGS], p: &TfmParams) -> Self {
+        let c = p.closed_form_tangent_share;
+        let legs = supports
+            .iter()
+            .map(|&i| {
+                let n = normals[i];
+                (
+                    i,
+                    n,
+                    Matrix3::identity() * c + n * n.transpose() * (1.0 - c),
+                )
+            })
+            .collect();
+        Self {
+            legs,
+            mu: p.friction,
+        }
     }
-    let mut m = Matrix6::zeros();
-    m.fixed_view_mut::<3, 3>(0, 0).copy_from(&a);
-    m.fixed_view_mut::<3, 3>(0, 3).copy_from(&b.transpose());
-    m.fixed_view_mut::<3, 3>(3, 0).copy_from(&b);
-    m.fixed_view_mut::<3, 3>(3, 3).copy_from(&d);
-    let h = Vector6::new(force.x, force.y, force.z, moment.x, moment.y, moment.z);
-    let y = m.cholesky()?.solve(&h);
-    let (top, bot) = (y.fixed_rows::<3>(0), y.fixed_rows::<3>(3));
-    let mut lowest = f64::INFINITY;
-    for (i, w, sk) in &legs {
-        let n = normals[*i];
-        let f = w * (top + sk.transpose() * bot);
-        let (t1, t2) = tangents(&n);
-        let margin = mu * n.dot(&f) - t1.dot(&f).hypot(t2.dot(&f));
-        lowest = lowest.min(margin);
+
+    /// The smallest `mu n_j.f_j - |(t1_j.f_j, t2_j.f_j)|` over the support legs at one knot.
+    /// `None` when the supports cannot balance a moment (fewer than three, or collinear).
+    fn margin(&self, feet: &[Point3<f64>; LEGS], load: &KnotLoad) -> Option<f64> {
+        let KnotLoad { r, force, moment } = load;
+        // G_j = [I; S_j] with S_j = skew(p_j - r), made once for both passes below.
+        let mut skews = [Matrix3::zeros(); LEGS];
+        for (j, (i, _, _)) in self.legs.iter().enumerate() {
+            skews[j] = skew(&(feet[*i] - r));
+        }
+        // G W^-1 G^T, block by block.
+        let (mut a, mut b, mut d) = (Matrix3::zeros(), Matrix3::zeros(), Matrix3::zeros());
+        for ((_, _, w), sk) in self.legs.iter().zip(&skews) {
+            let sw = sk * w;
+            a += w;
+            b += sw;
+            d += sw * sk.transpose();
+        }
+        let mut m = Matrix6::zeros();
+        m.fixed_view_mut::<3, 3>(0, 0).copy_from(&a);
+        m.fixed_view_mut::<3, 3>(0, 3).copy_from(&b.transpose());
+        m.fixed_view_mut::<3, 3>(3, 0).copy_from(&b);
+        m.fixed_view_mut::<3, 3>(3, 3).copy_from(&d);
+        let h = Vector6::new(force.x, force.y, force.z, moment.x, moment.y, moment.z);
+        let y = m.cholesky()?.solve(&h);
+        let (top, bot) = (y.fixed_rows::<3>(0), y.fixed_rows::<3>(3));
+        let mut lowest = f64::INFINITY;
+        for ((_, n, w), sk) in self.legs.iter().zip(&skews) {
+            let f = w * (top + sk.transpose() * bot);
+            let (t1, t2) = tangents(n);
+            lowest = lowest.min(self.mu * n.dot(&f) - t1.dot(&f).hypot(t2.dot(&f)));
+        }
+        lowest.is_finite().then_some(lowest)
     }
-    lowest.is_finite().then_some(lowest)
 }
 
 /// What fixes a dynamics program's structure: support legs, intervals, iteration limit.
