@@ -40,7 +40,10 @@ fi
 echo "== cargo fmt --check"
 cargo fmt --all -- --check
 echo "== cargo clippy"
-cargo clippy --workspace --all-targets --locked -- -D warnings
+# In the release profile, as the tests: the build scripts (torch-sys compiles libtorch's C++
+# wrapper in its own, iceoryx2 runs bindgen) and the proc macros are then built and run once for
+# both, not once per profile. Code under cfg(debug_assertions) is not linted; there is none.
+cargo clippy --workspace --all-targets --locked --release -- -D warnings
 echo "== cargo test"
 cargo test --workspace --release --locked
 echo "== deploy/smoke.sh (the image and the compose cluster in real containers, about 2 minutes)"
