@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Pieces of the Hybrid-MASAC update at batch 1024, timed alone in PyTorch (the same libtorch
-2.13 the learner links, from .venv), to show where an update's time goes and why it is far from
-the CPU's arithmetic limit (issue 34, target 2). Not the learner: a replica of its shapes.
+2.13 the learner links, from .venv), beside one large product as the CPU's reference rate, to
+show how fast the update's products run on their own (issue 34, target 2). Not the learner: a
+replica of its shapes.
 
     .venv/bin/python scripts/update_microbench.py [--json OUT]
 
@@ -80,7 +81,7 @@ def main():
             lambda: big_a @ big_b,
             2048**3 * 2,
         ),
-        "attention (K=2) forward": (lambda: attend(), None),
+        "attention (K=2) forward": (attend, None),
         "attention (K=2) forward and backward": (lambda: attend().backward(g_v), None),
         "two 64-wide layers over K B rows, forward and backward": (
             lambda: layers().backward(g_x),
