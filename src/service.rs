@@ -57,6 +57,7 @@ pub fn serve(
             read_token,
             tls,
             plan_limits,
+            accept: None,
         };
         server::serve_planner(listener, core, opts, stop_signal()).await?;
         crate::errln!("hexgait serve: stopped");
@@ -211,6 +212,7 @@ pub fn learner(model: &ModelConfig, a: &LearnerRole) -> Result<()> {
             read_token: a.read_token.clone(),
             tls: a.tls.clone(),
             plan_limits: None,
+            accept: None,
         };
         let serve = server::serve_learner(listener, &process, opts, async {
             let _ = stop_rx.await;

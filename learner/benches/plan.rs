@@ -105,6 +105,50 @@ fn main() {
             one.len(),
             tried as f64 / one.len() as f64
         );
+        // The same client, A*-Free (no policy): 30 plans in turn.
+        let mut astar = Vec::new();
+        for i in 0..32 {
+            let mut r = req(i);
+            r.method = "astar-free".into();
+            let t0 = Instant::now();
+            c.plan(r).await.unwrap();
+            if i >= 2 {
+                astar.push(t0.elapsed().as_secs_f64() * 1000.0);
+            }
+        }
+        println!(
+            "plan/astar_free_one_client: p50 {:.1} ms, p99 {:.1} ms over {} plans",
+            pct(&mut astar, 0.5),
+            pct(&mut astar, 0.99),
+            astar.len()
+        );
+        // A round trip with no work behind it: the health check, 200 in turn on one connection
+        // (what a server's reply costs on its own; Nagle's algorithm would add about 40 ms).
+        let channel = tonic::transport::Endpoint::from_shared(format!("http://{addr}"))
+            .unwrap()
+            .connect()
+            .await
+            .unwrap();
+        let mut health = tonic_health::pb::health_client::HealthClient::new(channel);
+        let mut rtt = Vec::new();
+        for i in 0..202 {
+            let t0 = Instant::now();
+            health
+                .check(tonic_health::pb::HealthCheckRequest {
+                    service: String::new(),
+                })
+                .await
+                .unwrap();
+            if i >= 2 {
+                rtt.push(t0.elapsed().as_secs_f64() * 1000.0);
+            }
+        }
+        println!(
+            "health/one_client: p50 {:.2} ms, p99 {:.2} ms over {} checks",
+            pct(&mut rtt, 0.5),
+            pct(&mut rtt, 0.99),
+            rtt.len()
+        );
         // 32 clients at once, 4 plans each.
         let t0 = Instant::now();
         let tasks: Vec<_> = (0..32u64)

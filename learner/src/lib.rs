@@ -16,6 +16,7 @@
 //! The domain (game, TFM, policy, rollout) comes from `hexgait-core` and `hexgait-agents`; this
 //! crate only moves messages and calls them.
 
+pub mod accept;
 pub mod learner;
 pub mod planner;
 pub mod replay_log;

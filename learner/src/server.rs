@@ -17,6 +17,9 @@
 //!   a `Plan` request up to [`crate::planner::MAX_PLAN_REQUEST_BYTES`]; at most
 //!   [`MAX_STREAMS_PER_CONNECTION`] streams open on one connection; HTTP/2 and TCP keepalives
 //!   (`hexgait_proto::client::KEEPALIVE_INTERVAL`), so a silent client is dropped.
+//! - **Connections** come through [`crate::accept`]: TCP_NODELAY and TCP keepalive on every
+//!   socket (tonic sets neither on an incoming stream), a cap on open connections and a deadline
+//!   for a connection's first request ([`ServerOptions::accept`]).
 
 use std::future::Future;
 use std::net::SocketAddr;
@@ -26,16 +29,16 @@ use std::convert::Infallible;
 use std::task::{Context, Poll};
 
 use subtle::ConstantTimeEq;
-use tokio_stream::wrappers::TcpListenerStream;
 use tonic::codegen::{http, BoxFuture, Service};
 use tonic::server::NamedService;
 use tonic::transport::Server;
 use tonic::Status;
 
-use hexgait_proto::client::{keepalive, TCP_KEEPALIVE};
+use hexgait_proto::client::keepalive;
 use hexgait_proto::v1 as pb;
 use hexgait_proto::wire::{self, MAX_MESSAGE_BYTES};
 
+use crate::accept::{incoming, AcceptOptions, MarkServedLayer};
 use crate::planner::{PlannerCore, PlannerService};
 
 /// How a server runs.
@@ -50,6 +53,17 @@ pub struct ServerOptions {
     /// `Plan` calls running at once and waiting (`None`: one per core, and
     /// [`crate::planner::MAX_WAITING_PLANS`]).
     pub plan_limits: Option<(usize, usize)>,
+    /// Connections open at once and the deadline of a connection's first request (`None`:
+    /// [`AcceptOptions::from_env`]).
+    pub accept: Option<AcceptOptions>,
+}
+
+impl ServerOptions {
+    fn accept(&self) -> Result<AcceptOptions, ServerError> {
+        self.accept
+            .map_or_else(AcceptOptions::from_env, Ok)
+            .map_err(ServerError::Setting)
+    }
 }
 
 fn planner_service(core: Arc<PlannerCore>, opts: &ServerOptions) -> PlannerService {
@@ -107,7 +121,6 @@ fn builder(opts: &ServerOptions) -> Result<Server, ServerError> {
     let b = Server::builder()
         .http2_keepalive_interval(Some(interval))
         .http2_keepalive_timeout(Some(timeout))
-        .tcp_keepalive(Some(TCP_KEEPALIVE))
         .max_concurrent_streams(Some(MAX_STREAMS_PER_CONNECTION))
         .max_frame_size(Some(wire::HTTP2_MAX_FRAME_BYTES))
         .initial_stream_window_size(Some(wire::HTTP2_STREAM_WINDOW_BYTES))
@@ -394,12 +407,14 @@ pub async fn serve_planner(
         .set_serving::<pb::planner_server::PlannerServer<PlannerService>>()
         .await;
     let (reflection, reflection_v1alpha) = reflection()?;
+    let (connections, _) = incoming(listener, opts.accept()?);
     builder(&opts)?
+        .layer(MarkServedLayer)
         .add_service(health_service)
         .add_service(reflection)
         .add_service(reflection_v1alpha)
         .add_service(Guarded::new(planner, check))
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
+        .serve_with_incoming_shutdown(connections, shutdown)
         .await?;
     Ok(())
 }
@@ -437,13 +452,15 @@ pub async fn serve_learner(
         .set_serving::<pb::learner_server::LearnerServer<crate::learner::LearnerService>>()
         .await;
     let (reflection, reflection_v1alpha) = reflection()?;
+    let (connections, _) = incoming(listener, opts.accept()?);
     builder(&opts)?
+        .layer(MarkServedLayer)
         .add_service(health_service)
         .add_service(reflection)
         .add_service(reflection_v1alpha)
         .add_service(Guarded::new(planner, check.clone()))
         .add_service(Guarded::new(learner, check))
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
+        .serve_with_incoming_shutdown(connections, shutdown)
         .await?;
     Ok(())
 }
