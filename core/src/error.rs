@@ -45,6 +45,18 @@ pub enum TerrainError {
         /// Field side [m].
         size: f64,
     },
+    /// More piles than could ever fit at the minimum spacing ([`crate::terrain::TerrainParams::max_piles`]).
+    #[error("{requested} piles cannot fit at a minimum spacing of {spacing} m on a {size} m field: at most {max} could")]
+    CannotFit {
+        /// Piles asked for.
+        requested: usize,
+        /// The most that could fit.
+        max: usize,
+        /// Minimum spacing [m].
+        spacing: f64,
+        /// Field side [m].
+        size: f64,
+    },
     /// A field has no piles.
     #[error("a terrain needs at least one pile")]
     Empty,

@@ -119,6 +119,26 @@ impl TerrainParams {
         }
         Ok(())
     }
+
+    /// The most piles that could ever be placed at [`Self::min_spacing`] on the field: disks of
+    /// diameter `min_spacing` around the centres do not overlap and lie in a square of side
+    /// `size + min_spacing`, and no packing of equal disks covers more than pi/(2 sqrt 3) (about
+    /// 0.907, the hexagonal packing) of an area. Dart throwing stalls well below it (about 0.55,
+    /// random sequential adsorption), so a request above it is certainly refused, at once,
+    /// without a placement attempt. `usize::MAX` for a spacing of 0.
+    pub fn max_piles(&self) -> usize {
+        if self.min_spacing <= 0.0 {
+            return usize::MAX;
+        }
+        let side = self.size + self.min_spacing;
+        let disk = std::f64::consts::PI * self.min_spacing * self.min_spacing / 4.0;
+        let bound = std::f64::consts::PI / (2.0 * 3f64.sqrt()) * side * side / disk;
+        if bound.is_finite() && bound < usize::MAX as f64 {
+            bound.floor() as usize
+        } else {
+            usize::MAX
+        }
+    }
 }
 
 /// One pile: the centre of its flat top.
@@ -198,6 +218,14 @@ impl Terrain {
             return Err(
                 ConfigError::invalid("kind", "custom fields are loaded, not generated").into(),
             );
+        }
+        if piles > params.max_piles() {
+            return Err(TerrainError::CannotFit {
+                requested: piles,
+                max: params.max_piles(),
+                spacing: params.min_spacing,
+                size: params.size,
+            });
         }
         // The stream of one seed is split by kind so that E1/E2/E3 of one seed share positions
         // only by design choice: they do (same position stream), heights come from a second stream.
@@ -484,6 +512,42 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn more_piles_than_can_fit_are_refused_before_any_placement_and_fewer_are_not() {
+        let p = TerrainParams::default();
+        let max = p.max_piles();
+        // 1.2 m field, 40 mm spacing: a hexagonal packing of the 1.24 m square holds 1 109.
+        assert_eq!(max, 1109);
+        let e = Terrain::generate(EnvKind::E3, 5000, 1, &p).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                TerrainError::CannotFit {
+                    requested: 5000,
+                    max: 1109,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert!(e.to_string().contains("at most 1109"), "{e}");
+        // Just above the bound: still refused without an attempt.
+        let e = Terrain::generate(EnvKind::E1, max + 1, 1, &p).unwrap_err();
+        assert!(matches!(e, TerrainError::CannotFit { .. }), "{e}");
+        // Below it, dart throwing is tried and gives up as before (it stalls near 0.55).
+        let few = TerrainParams {
+            attempts_per_pile: 5,
+            ..p.clone()
+        };
+        let e = Terrain::generate(EnvKind::E1, max, 1, &few).unwrap_err();
+        assert!(matches!(e, TerrainError::TooDense { .. }), "{e}");
+        let none = TerrainParams {
+            min_spacing: 0.0,
+            ..p
+        };
+        assert_eq!(none.max_piles(), usize::MAX);
     }
 
     #[test]

@@ -11,7 +11,7 @@
 //! Every request is validated before any work ([`validate`]); a bad one gets `INVALID_ARGUMENT`
 //! with what is wrong, and the server goes on.
 
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 
 use nalgebra::Point2;
@@ -67,6 +67,26 @@ pub struct PlannerCore {
     method: Method,
     model: ModelConfig,
     robot: Robot,
+    /// Plans running now, and the most that ever ran at once ([`PlannerCore::plans_running`]).
+    running: AtomicUsize,
+    peak: AtomicUsize,
+}
+
+/// Counts a plan as running while it lives.
+struct Running<'a>(&'a PlannerCore);
+
+impl<'a> Running<'a> {
+    fn new(core: &'a PlannerCore) -> Self {
+        let now = core.running.fetch_add(1, Ordering::SeqCst) + 1;
+        core.peak.fetch_max(now, Ordering::SeqCst);
+        Self(core)
+    }
+}
+
+impl Drop for Running<'_> {
+    fn drop(&mut self) {
+        self.0.running.fetch_sub(1, Ordering::SeqCst);
+    }
 }
 
 impl PlannerCore {
@@ -86,7 +106,17 @@ impl PlannerCore {
             method,
             model,
             robot,
+            running: AtomicUsize::new(0),
+            peak: AtomicUsize::new(0),
         })
+    }
+
+    /// Plans running now, and the most that have run at once since the planner was made.
+    pub fn plans_running(&self) -> (usize, usize) {
+        (
+            self.running.load(Ordering::SeqCst),
+            self.peak.load(Ordering::SeqCst),
+        )
     }
 
     /// The policy saved in a checkpoint folder or a policy export (`hexgait export`), fixed.
@@ -134,6 +164,7 @@ impl PlannerCore {
 
     /// Plans one request (blocking: call it off the async runtime).
     pub fn plan(&self, req: &pb::PlanRequest) -> Result<pb::PlanReply, Status> {
+        let _running = Running::new(self);
         let valid = validate(req, &self.model)?;
         let terrain = Arc::new(match valid.field {
             FieldChoice::Generated { env, piles, seed } => {
@@ -364,6 +395,15 @@ fn validate(req: &pb::PlanRequest, model: &ModelConfig) -> Result<Valid, Status>
                 "piles must be in 1..={MAX_PILES}, got {piles}"
             )));
         }
+        let fit = model.terrain.max_piles();
+        if piles > fit {
+            return Err(bad(format!(
+                "{piles} piles cannot fit the {} m field at the minimum spacing of {:.1} mm: at \
+                 most {fit} could",
+                model.terrain.size,
+                1000.0 * model.terrain.min_spacing
+            )));
+        }
         FieldChoice::Generated {
             env,
             piles,
@@ -586,18 +626,27 @@ impl pb::planner_server::Planner for PlannerService {
                 self.limit
             )));
         }
-        let _admitted = Admitted(self.admitted.clone());
-        let _slot = self
+        let admitted = Admitted(self.admitted.clone());
+        let req = request.into_inner();
+        // Refused before it waits: a request that cannot plan takes no slot.
+        validate(&req, &self.core.model)?;
+        let slot = self
             .running
-            .acquire()
+            .clone()
+            .acquire_owned()
             .await
             .map_err(|_| Status::unavailable("the planner is shutting down"))?;
         let core = self.core.clone();
-        let req = request.into_inner();
         let span = tracing::info_span!("plan", env = %req.env, piles = req.piles);
-        let out = tokio::task::spawn_blocking(move || span.in_scope(|| core.plan(&req)))
-            .await
-            .map_err(|e| Status::internal(format!("the planning task failed: {e}")))??;
+        // The slot and the admission go with the blocking job, not with this call: a call the
+        // client cancels drops this future, but its job runs to its end on the thread, and until
+        // then it holds its slot, so cancelled calls never run more plans than the slots.
+        let out = tokio::task::spawn_blocking(move || {
+            let _held = (slot, admitted);
+            span.in_scope(|| core.plan(&req))
+        })
+        .await
+        .map_err(|e| Status::internal(format!("the planning task failed: {e}")))??;
         Ok(Response::new(out))
     }
 }
