@@ -181,14 +181,26 @@ pub const CHECKPOINT_FILE: &str = "checkpoint.json";
 pub const CURVE_FILE: &str = "curve.json";
 
 /// Writes `bytes` to `path` through a temporary file beside it (`.NAME.tmp`, one per target
-/// name), `fsync` and a rename, so a reader never sees half of it. The one atomic write of the
-/// workspace's files (the CLI's too).
+/// name), `fsync`, a rename and an `fsync` of the folder, so a reader never sees half of it and
+/// the new name survives a power cut. The one atomic write of the workspace's files (the CLI's
+/// too).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), AgentError> {
-    use std::io::Write;
-    let dir = path
-        .parent()
+    replace_file(path, bytes)?;
+    sync_dir(parent_of(path))
+}
+
+fn parent_of(path: &Path) -> &Path {
+    path.parent()
         .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
+        .unwrap_or(Path::new("."))
+}
+
+/// [`write_atomic`] up to the rename, without the folder's `fsync`: when it returns `Ok`, `path`
+/// holds `bytes` for every reader, though a power cut may still bring back the old file. On an
+/// error nothing was renamed (the temporary file is removed).
+fn replace_file(path: &Path, bytes: &[u8]) -> Result<(), AgentError> {
+    use std::io::Write;
+    let dir = parent_of(path);
     let tmp = dir.join(format!(
         ".{}.tmp",
         path.file_name().and_then(|n| n.to_str()).unwrap_or("out")
@@ -201,16 +213,96 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), AgentError> {
         // A full disk: the half-written file would only take more of it.
         let _ = std::fs::remove_file(&tmp);
     }
-    written?;
-    sync_dir(dir)
+    written
 }
 
 /// Makes the names in `dir` durable (a rename or a removal survives a power cut once this
 /// returns).
 pub fn sync_dir(dir: &Path) -> Result<(), AgentError> {
+    #[cfg(test)]
+    if faults::dir_sync_fails() {
+        return Err(AgentError::io(
+            dir,
+            std::io::Error::other("injected: the folder's fsync failed"),
+        ));
+    }
     std::fs::File::open(dir)
         .and_then(|d| d.sync_all())
         .map_err(|e| AgentError::io(dir, e))
+}
+
+/// Faults the unit tests inject into this module's writes.
+#[cfg(test)]
+pub(crate) mod faults {
+    use std::cell::Cell;
+
+    thread_local! {
+        /// `n > 0`: the `n`-th [`super::sync_dir`] from now on this thread fails (0: none).
+        pub(crate) static DIR_SYNC_FAILS_AT: Cell<u32> = const { Cell::new(0) };
+    }
+
+    /// Counts one folder `fsync`: whether it is the one to fail.
+    pub(crate) fn dir_sync_fails() -> bool {
+        DIR_SYNC_FAILS_AT.with(|n| match n.get() {
+            0 => false,
+            k => {
+                n.set(k - 1);
+                k == 1
+            }
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::train::AgentConfig;
+    use crate::Method;
+    use hexgait_core::terrain::{EnvKind, Terrain};
+    use hexgait_core::ModelConfig;
+
+    #[test]
+    fn a_failed_folder_fsync_after_the_rename_leaves_a_checkpoint_that_loads() {
+        let dir = std::env::temp_dir().join(format!("hexgait-ckpt-fsync-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let model = ModelConfig::default();
+        let terrain = Terrain::generate(EnvKind::E1, 60, 1, &model.terrain).unwrap();
+        let (mut meta, learner) = new_run(
+            Method::HybridMasac,
+            model,
+            AgentConfig::default(),
+            &terrain,
+            1,
+        )
+        .unwrap();
+        save_checkpoint(&dir, &mut meta, &learner, &[]).unwrap();
+        let first = meta.weights.clone();
+        meta.counters.updates += 10;
+        // The first folder fsync of the save is the tensors', the second checkpoint.json's.
+        faults::DIR_SYNC_FAILS_AT.with(|n| n.set(2));
+        let e = save_checkpoint(&dir, &mut meta, &learner, &[]).unwrap_err();
+        faults::DIR_SYNC_FAILS_AT.with(|n| n.set(0));
+        assert!(e.to_string().contains("injected"), "{e}");
+        let on_disk = read_checkpoint_meta(&dir).unwrap();
+        assert_ne!(on_disk.weights, first, "checkpoint.json was renamed");
+        assert_eq!(
+            meta.weights, on_disk.weights,
+            "meta describes what is on disk"
+        );
+        // Whichever checkpoint.json a power cut leaves, its tensors are there.
+        assert!(
+            dir.join(&on_disk.weights).is_file(),
+            "the new tensors were removed"
+        );
+        assert!(dir.join(&first).is_file(), "the old tensors were removed");
+        load_checkpoint(&dir, tch::Device::Cpu).unwrap();
+        // The next save goes through and tidies up.
+        meta.counters.updates += 10;
+        save_checkpoint(&dir, &mut meta, &learner, &[]).unwrap();
+        load_checkpoint(&dir, tch::Device::Cpu).unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
 
 /// A loaded checkpoint: its description and a learner with its weights.
@@ -362,7 +454,9 @@ pub fn training_fields(
 /// new name, then `checkpoint.json` (with `meta`'s counters) by rename, then the older tensor
 /// file is removed, then the learning curve is written. A failure before `checkpoint.json` is
 /// renamed leaves the previous checkpoint as it was, on disk and in `meta`, and removes what it
-/// had written (a full disk is not made fuller). `meta.weights` and `meta.optimiser_steps` are updated.
+/// had written (a full disk is not made fuller); a failure after it (the folder's `fsync`) keeps
+/// both tensor files, so either `checkpoint.json` a power cut leaves names tensors that are
+/// there. `meta.weights` and `meta.optimiser_steps` are updated.
 pub fn save_checkpoint(
     dir: &Path,
     meta: &mut CheckpointMeta,
@@ -407,7 +501,7 @@ pub fn save_checkpoint(
     let old_steps = std::mem::replace(&mut meta.optimiser_steps, steps);
     let json =
         serde_json::to_vec_pretty(&*meta).map_err(|e| AgentError::Checkpoint(e.to_string()))?;
-    if let Err(e) = write_atomic(&dir.join(CHECKPOINT_FILE), &json) {
+    if let Err(e) = replace_file(&dir.join(CHECKPOINT_FILE), &json) {
         // checkpoint.json still names the old tensors: so does `meta`, and the new ones go.
         if old != name {
             let _ = std::fs::remove_file(&wpath);
@@ -416,6 +510,10 @@ pub fn save_checkpoint(
         meta.optimiser_steps = old_steps;
         return Err(e);
     }
+    // Renamed: checkpoint.json names the new tensors now. If the folder's fsync fails, a power
+    // cut may still bring back the old checkpoint.json, which names the old tensors: both stay,
+    // `meta` describes the new one, and the error is returned.
+    sync_dir(dir)?;
     if !old.is_empty() && old != name {
         let _ = std::fs::remove_file(dir.join(old));
         sync_dir(dir)?;
