@@ -187,3 +187,69 @@ fn a_frozen_worker_is_routed_around_within_the_deadline_and_used_again_once_it_t
     assert_eq!(pool.check_batch(GaitMode::Free, &batch).unwrap(), want);
     assert_eq!(pool.stats().duplicate_answers, 0);
 }
+
+#[test]
+fn every_worker_frozen_fails_the_step_as_unavailable_in_time_and_a_thawed_worker_is_used_again() {
+    let group = format!("test-{}-allstop", std::process::id());
+    let cfg = ModelConfig::default();
+    let tfm = cfg.build_tfm(GaitMode::Free).unwrap();
+    let terrain = Arc::new(Terrain::generate(EnvKind::E3, 150, 1, &cfg.terrain).unwrap());
+    let batch = sample_transitions(&tfm, &terrain, &cfg.game, 200, 7, true).unwrap();
+    let want = tfm.check_batch(&batch);
+    let w0 = worker(&group, 0);
+    let w1 = worker(&group, 1);
+    let (request_timeout, unavailable_after) = (Duration::from_millis(500), Duration::from_secs(3));
+    let mut pool = TfmPool::new(
+        &tfm,
+        PoolOptions {
+            request_timeout,
+            unavailable_after,
+            ..PoolOptions::new(&group, 2)
+        },
+    )
+    .unwrap();
+    wait_ready(&mut pool, &batch[..2], 2);
+
+    // Both frozen: the pool reconnects to them (they are alive) and sends their configuration
+    // again, which they never answer; the step fails as unavailable, not as a hang.
+    signal(&w0, "-STOP");
+    signal(&w1, "-STOP");
+    let t0 = Instant::now();
+    let ticket = pool.submit(GaitMode::Free, batch.clone()).unwrap();
+    let err = loop {
+        match pool.poll(ticket, false) {
+            Ok(Some(_)) => panic!("frozen workers answered"),
+            Ok(None) => std::thread::sleep(Duration::from_millis(5)),
+            Err(e) => break e,
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "every worker frozen: the step still waits after {:?}",
+            t0.elapsed()
+        );
+    };
+    let took = t0.elapsed();
+    assert!(
+        matches!(err, hexgait_core::error::OracleError::Unavailable(_)),
+        "{err}"
+    );
+    assert!(
+        took >= unavailable_after && took < unavailable_after + 4 * request_timeout,
+        "Unavailable after {took:?}, documented {unavailable_after:?}"
+    );
+
+    // One thawed: the next batch goes through it.
+    signal(&w1, "-CONT");
+    let t1 = Instant::now();
+    let got = loop {
+        match pool.check_batch(GaitMode::Free, &batch) {
+            Ok(a) => break a,
+            Err(e) => assert!(
+                t1.elapsed() < Duration::from_secs(30),
+                "the thawed worker was not used again: {e}"
+            ),
+        }
+    };
+    assert_eq!(got, want);
+    signal(&w0, "-CONT");
+}

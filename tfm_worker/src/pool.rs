@@ -11,8 +11,11 @@
 //!   A part that has failed on `max_attempts` workers fails its batch ([`OracleError::Worker`]).
 //! - **Rejoin**: workers that are not connected are looked for again every `reconnect_every`;
 //!   a restarted worker (same group and id) is configured and used again.
-//! - **No worker**: parts wait; when no worker has been connected for `unavailable_after`, the
-//!   batch fails with [`OracleError::Unavailable`].
+//! - **No worker**: parts wait; when no worker has answered anything (a part or a configuration)
+//!   for `unavailable_after` while work waits, the batch fails with [`OracleError::Unavailable`]:
+//!   no worker up, or every worker frozen (a frozen worker is reconnected to and sent its
+//!   configuration again and again, and never answers). Time with nothing waiting does not count,
+//!   so a later batch is tried afresh and goes through once a worker answers again.
 //! - **A frozen worker** (alive and silent: SIGSTOP, a hung machine) is a worker that does not
 //!   answer within `request_timeout` (5 s by default): it is lost, its part goes to another
 //!   worker, and it gets no part again until it has answered a configuration request on a new
@@ -58,7 +61,7 @@ pub struct PoolOptions {
     pub request_timeout: Duration,
     /// How often missing workers are looked for (and dead nodes cleaned up).
     pub reconnect_every: Duration,
-    /// With no worker connected for this long, waiting batches fail.
+    /// With work waiting and no answer from any worker for this long, waiting batches fail.
     pub unavailable_after: Duration,
     /// Workers a part may fail on before its batch fails.
     pub max_attempts: u32,
@@ -167,7 +170,8 @@ pub struct TfmPool {
     in_flight: HashMap<u64, InFlight>,
     next_ticket: u64,
     last_look: Option<Instant>,
-    last_connected: Instant,
+    /// The last reply of any worker, or the last moment nothing waited for one.
+    last_answered: Instant,
     stats: PoolStats,
     /// Set: waits for answers end ([`TfmPool::with_stop`]).
     stop: Option<Arc<AtomicBool>>,
@@ -242,7 +246,7 @@ impl TfmPool {
             in_flight: HashMap::new(),
             next_ticket: 0,
             last_look: None,
-            last_connected: Instant::now(),
+            last_answered: Instant::now(),
             stats: PoolStats::default(),
             stop: None,
         };
@@ -420,6 +424,7 @@ impl TfmPool {
                 Err(why) => self.lose(k, &why),
                 Ok(Err(e)) => self.lose(k, &format!("unreadable reply: {e}")),
                 Ok(Ok(reply)) => {
+                    self.last_answered = now;
                     let conn = self.slots[k].conn.as_mut().expect("connected");
                     let busy = conn.busy.take().expect("busy");
                     self.absorb(k, busy, reply);
@@ -441,8 +446,8 @@ impl TfmPool {
         if look_due && (missing || slow) {
             self.look_for_workers();
         }
-        if self.slots.iter().any(|s| s.conn.is_some()) {
-            self.last_connected = now;
+        if self.in_flight.is_empty() {
+            self.last_answered = now;
         }
         self.dispatch();
     }
@@ -590,6 +595,10 @@ impl FeasibilityOracle for TfmPool {
     ) -> Result<Ticket, OracleError> {
         let ticket = self.next_ticket;
         self.next_ticket += 1;
+        if self.in_flight.is_empty() {
+            // Nothing was waiting: the time since the last answer was idle, not unanswered.
+            self.last_answered = Instant::now();
+        }
         let len = transitions.len();
         let live = self
             .slots
@@ -638,11 +647,11 @@ impl FeasibilityOracle for TfmPool {
                     "stopping: the answers are no longer waited for".into(),
                 ));
             }
-            if self.last_connected.elapsed() > self.opts.unavailable_after {
+            if self.last_answered.elapsed() > self.opts.unavailable_after {
                 self.in_flight.remove(&t);
                 self.queue.retain(|p| p.ticket != t);
                 return Err(OracleError::Unavailable(format!(
-                    "no TFM worker of group {:?} (ids 0..{}) has been reachable for {:?}; start them with `hexgait tfm-worker --group {} --id N`",
+                    "no TFM worker of group {:?} (ids 0..{}) has answered for {:?} (none is up, or every one is frozen); start them with `hexgait tfm-worker --group {} --id N`",
                     self.opts.group, self.opts.workers, self.opts.unavailable_after, self.opts.group
                 )));
             }
