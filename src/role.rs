@@ -10,7 +10,7 @@ use anyhow::{Context, Result};
 
 use crate::commands::argv::RoleArgs;
 use crate::commands::tfm_worker::worker_args;
-use crate::process::PARENT_ENV;
+use crate::process::{signal, Signal, PARENT_ENV};
 
 /// One role: a child process of this binary (`hexgait ROLE ...`), started again when it dies.
 pub(crate) struct Role {
@@ -18,6 +18,27 @@ pub(crate) struct Role {
     args: Vec<OsString>,
     pub(crate) child: Option<std::process::Child>,
     pub(crate) restarts: u32,
+    /// When it was last started.
+    started: Option<std::time::Instant>,
+    /// Deaths in a row that came within [`SHORT_LIFE`] of a start.
+    quick_deaths: u32,
+    /// When a role found dead is to be started again.
+    due: Option<std::time::Instant>,
+}
+
+/// A role that dies sooner than this after its start counts as failing to start
+/// ([`restart_delay`]).
+pub(crate) const SHORT_LIFE: std::time::Duration = std::time::Duration::from_secs(60);
+
+/// How long a role that died waits before it is started again, after `quick_deaths` deaths in
+/// a row within [`SHORT_LIFE`] of their start: at once after a long life, then 1 s doubling to
+/// 32 s, so a role that cannot start (an id held by another process, a learner that refuses it)
+/// is not restarted every half second without end.
+pub(crate) fn restart_delay(quick_deaths: u32) -> std::time::Duration {
+    match quick_deaths {
+        0 => std::time::Duration::ZERO,
+        n => std::time::Duration::from_secs(1 << (n - 1).min(5)),
+    }
 }
 
 impl Role {
@@ -29,7 +50,40 @@ impl Role {
             args: flags.command_line(config),
             child: None,
             restarts: 0,
+            started: None,
+            quick_deaths: 0,
+            due: None,
         }
+    }
+
+    /// Starts a role found dead again, after [`restart_delay`]: the first call after its death
+    /// schedules the start (and says so), a later one starts it once it is due. Returns whether
+    /// it started it now.
+    pub(crate) fn revive_after_backoff(
+        &mut self,
+        who: &str,
+        tokens: &RoleTokens<'_>,
+    ) -> Result<bool> {
+        let now = std::time::Instant::now();
+        let due = match self.due {
+            Some(d) => d,
+            None => {
+                let short = self
+                    .started
+                    .is_some_and(|t| now.duration_since(t) < SHORT_LIFE);
+                self.quick_deaths = if short { self.quick_deaths + 1 } else { 0 };
+                let wait = restart_delay(self.quick_deaths);
+                crate::errln!("{who}: {} died; restarting it in {wait:?}", self.name);
+                *self.due.insert(now + wait)
+            }
+        };
+        if now < due {
+            return Ok(false);
+        }
+        self.due = None;
+        self.restarts += 1;
+        self.spawn(tokens)?;
+        Ok(true)
     }
 
     /// Its next start runs with these flags instead.
@@ -68,6 +122,7 @@ impl Role {
             cmd.spawn()
                 .with_context(|| format!("starting the {}", self.name))?,
         );
+        self.started = Some(std::time::Instant::now());
         Ok(())
     }
 
@@ -100,9 +155,7 @@ impl Role {
     /// Sends SIGTERM.
     pub(crate) fn signal_term(&mut self) {
         if let Some(c) = self.child.as_mut() {
-            let _ = std::process::Command::new("kill")
-                .args(["-TERM", &c.id().to_string()])
-                .status();
+            let _ = signal(c.id(), Signal::Term);
         }
     }
 
@@ -111,9 +164,7 @@ impl Role {
         let Some(c) = self.child.as_mut() else {
             return;
         };
-        let _ = std::process::Command::new("kill")
-            .args(["-TERM", &c.id().to_string()])
-            .status();
+        let _ = signal(c.id(), Signal::Term);
         let t0 = std::time::Instant::now();
         while matches!(c.try_wait(), Ok(None)) && t0.elapsed() < grace {
             std::thread::sleep(std::time::Duration::from_millis(50));
@@ -158,4 +209,17 @@ pub(crate) fn worker_roles(
             Role::new(format!("tfm-worker-{i}"), &flags, None)
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    #[test]
+    fn a_role_that_keeps_dying_at_start_waits_longer_each_time_up_to_32_s() {
+        assert_eq!(restart_delay(0), Duration::ZERO);
+        let waits: Vec<u64> = (1..=8).map(|n| restart_delay(n).as_secs()).collect();
+        assert_eq!(waits, [1, 2, 4, 8, 16, 32, 32, 32]);
+    }
 }
