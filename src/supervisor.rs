@@ -288,9 +288,7 @@ pub fn up(a: &UpOptions) -> Result<()> {
         }
         for act in &mut actors {
             if !act.alive() {
-                act.restarts += 1;
-                crate::errln!("hexgait up: {} died; restarting it", act.name);
-                act.spawn(&actor_tokens)?;
+                act.revive_after_backoff("hexgait up", &actor_tokens)?;
             }
         }
         for w in &mut workers {

@@ -692,7 +692,7 @@ fn two_processes_streaming_under_one_actor_id_the_later_is_told() {
         let (acks, err) = push(&mut c2, vec![with(0, 22)]).await;
         let err = err.expect("told");
         assert!(acks.is_empty());
-        assert_eq!(err.code(), Code::FailedPrecondition, "{err:?}");
+        assert_eq!(err.code(), Code::Aborted, "{err:?}");
         assert!(
             err.message().contains("in use by another process"),
             "{}",

@@ -15,8 +15,8 @@
 //! - **Delivery**: transitions are sealed into batches of `batch` with the next sequence number,
 //!   written to the spool folder (`spool/<actor>/`, atomically, fsync) and only then sent. A batch
 //!   leaves the spool when the learner acknowledges it (durable there). On a lost connection the
-//!   actor reconnects with exponential backoff (100 ms doubling to 5 s) and resends every spooled
-//!   batch in order; the learner deduplicates by actor id and sequence. A restarted actor (same
+//!   actor reconnects with exponential backoff (100 ms doubling to 5 s; reset by an
+//!   acknowledgement, not by a stream that opens) and resends every spooled batch in order; the learner deduplicates by actor id and sequence. A restarted actor (same
 //!   id, same spool) resends what its previous life had not seen acknowledged and goes on with the
 //!   next sequence number. At most `max_unacked` batches wait: then the rollout waits too.
 
@@ -449,6 +449,11 @@ async fn follow_weights(
     }
 }
 
+/// How long an actor waits for its id to be freed (the learner's `ABORTED`: another stream holds
+/// it) before it stops: longer than a learner takes to drop the stream of a process that is gone
+/// (about 40 s, its keepalive window).
+pub const ID_IN_USE_PATIENCE: Duration = Duration::from_secs(90);
+
 /// Sends spooled batches and takes acknowledgements, reconnecting and resending on failure.
 async fn deliver(
     mut client: LearnerClient,
@@ -458,6 +463,9 @@ async fn deliver(
     counters: Arc<ActorCounters>,
 ) -> Result<(), ActorError> {
     let mut backoff = Backoff::new();
+    // When the learner first said this actor's id is in use by another stream (reset by an
+    // acknowledgement).
+    let mut aborted_since: Option<std::time::Instant> = None;
     loop {
         let (tx, rx) = tokio::sync::mpsc::channel::<pb::TransitionBatch>(opts.max_unacked.max(1));
         let resp = client
@@ -478,7 +486,9 @@ async fn deliver(
                 continue;
             }
         };
-        backoff.reset();
+        // The backoff is reset by an acknowledgement, not by an open stream: a learner that
+        // opens streams and refuses what comes on them (a full disk) is not sent the whole spool
+        // again at the shortest wait.
         // Everything spooled goes (again) first, in order; then new batches as they come.
         let mut sent_upto: Option<u64> = None;
         let result: Result<bool, tonic::Status> = loop {
@@ -507,6 +517,8 @@ async fn deliver(
                 _ = tokio::time::sleep(Duration::from_millis(200)) => {},
                 ack = acks.message() => match ack {
                     Ok(Some(a)) => {
+                        backoff.reset();
+                        aborted_since = None;
                         let mut s = match outbox.spool.lock() {
                             Ok(s) => s,
                             Err(_) => break Ok(true),
@@ -538,6 +550,25 @@ async fn deliver(
                     sequence: sent_upto.unwrap_or(0),
                     message: s.message().into(),
                 })
+            }
+            Err(s) if s.code() == tonic::Code::Aborted => {
+                // The id is held by another stream (another process, or this one's previous life
+                // whose stream the learner has not dropped yet): it may pass, so the actor waits
+                // with backoff, and stops only if it lasts ID_IN_USE_PATIENCE.
+                let since = *aborted_since.get_or_insert_with(std::time::Instant::now);
+                if since.elapsed() >= ID_IN_USE_PATIENCE {
+                    return Err(ActorError::Refused {
+                        sequence: sent_upto.unwrap_or(0),
+                        message: format!(
+                            "{} (still so after {:?})",
+                            s.message(),
+                            ID_IN_USE_PATIENCE
+                        ),
+                    });
+                }
+                tracing::warn!("{}; retrying", s.message());
+                counters.reconnects.fetch_add(1, Ordering::Relaxed);
+                backoff.wait().await;
             }
             Err(s) => {
                 tracing::info!("the learner stream ended ({}); reconnecting", s.message());

@@ -1036,7 +1036,9 @@ impl ActorGuard {
                 && open.incarnation != 0
                 && open.incarnation != incarnation
             {
-                return Err(Status::failed_precondition(format!(
+                // ABORTED: it may pass (the other process's stream closes once it is gone),
+                // so an actor retries rather than stops.
+                return Err(Status::aborted(format!(
                     "actor id {id:?} is in use by another process (incarnation {:x}; this one's \
                      {incarnation:x}): give each actor its own --id (if that process is gone, \
                      its stream closes within about 40 s: try again then)",
