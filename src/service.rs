@@ -40,6 +40,9 @@ pub fn serve(
     let rt = runtime()?;
     rt.block_on(async move {
         let (listener, addr) = server::bind(listen).await?;
+        if let Some(w) = crate::token::open_to_network_warning(addr, token.as_deref()) {
+            crate::errln!("hexgait serve: {w}");
+        }
         crate::outln!(
             "hexgait serve: listening on {addr} (checkpoint {}, policy version {version}{}{})",
             checkpoint.display(),
@@ -161,6 +164,9 @@ pub fn learner(model: &ModelConfig, a: &LearnerRole) -> Result<()> {
         .with_context(|| format!("starting the learner in {}", r.out.display()))?;
     let served = rt.block_on(async {
         let s = process.status();
+        if let Some(w) = crate::token::open_to_network_warning(addr, a.token.as_deref()) {
+            crate::errln!("hexgait learner: {w}");
+        }
         crate::outln!(
             "hexgait learner: listening on {addr} ({}, {} transitions in the replay, policy version {}{})",
             s.method,

@@ -14,6 +14,18 @@ pub fn usable_tokens(token: Option<&str>, read_token: Option<&str>) -> Result<()
 
 pub use hexgait_cli::read_token;
 
+/// The warning a server gives when it listens where other machines can reach it with no token:
+/// anyone who reaches the port may then push transitions, take the weights and plan.
+pub fn open_to_network_warning(addr: std::net::SocketAddr, token: Option<&str>) -> Option<String> {
+    (!addr.ip().is_loopback() && token.is_none()).then(|| {
+        format!(
+            "warning: listening on {addr}, reachable from other machines, with no token: anyone \
+             who reaches it can call every method; set HEXGAIT_TOKEN (openssl rand -hex 32), or \
+             listen on 127.0.0.1"
+        )
+    })
+}
+
 /// Bytes of a token [`fresh_token`] draws.
 pub const FRESH_TOKEN_BYTES: usize = 32;
 
@@ -52,6 +64,19 @@ pub fn write_private(path: &std::path::Path, token: &str) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_server_open_to_the_network_without_a_token_is_warned_about() {
+        let any: std::net::SocketAddr = "0.0.0.0:50051".parse().unwrap();
+        let lo: std::net::SocketAddr = "127.0.0.1:50051".parse().unwrap();
+        let w = open_to_network_warning(any, None).expect("warned");
+        assert!(w.contains("0.0.0.0:50051") && w.contains("no token"), "{w}");
+        assert_eq!(
+            open_to_network_warning(any, Some("t0ken-t0ken-t0ken")),
+            None
+        );
+        assert_eq!(open_to_network_warning(lo, None), None);
+    }
 
     #[test]
     fn a_fresh_token_is_64_hex_digits_strong_and_new_each_time() {

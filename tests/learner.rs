@@ -106,7 +106,8 @@ fn batch(actor: &str, seq: u64, n: usize) -> pb::TransitionBatch {
         distance_mm: 500.0,
         total_reward: -20.0,
         success: seq.is_multiple_of(2),
-        remaining_mm: 300.0,
+        // As the game ends an episode: within the target radius (150 mm) on success.
+        remaining_mm: if seq.is_multiple_of(2) { 100.0 } else { 300.0 },
         feasible_share: 0.5,
     }];
     batch_of(

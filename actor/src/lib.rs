@@ -688,11 +688,9 @@ fn wire_shape(
     s: ExperienceShape,
     b: ExperienceBounds,
 ) -> BatchShape<'static> {
-    BatchShape::new(method.name(), s.agents, s.obs, s.action, s.options).with_bounds(
-        b.obs,
-        b.reward,
-        b.max_steps,
-    )
+    BatchShape::new(method.name(), s.agents, s.obs, s.action, s.options)
+        .with_bounds(b.obs, b.reward, b.max_steps)
+        .with_target_radius_mm(b.target_radius_mm)
 }
 
 /// The batch of `rows` (experiences of `method` of `shape`) that the actor `id` sends as its

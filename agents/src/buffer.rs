@@ -104,6 +104,8 @@ pub struct ExperienceBounds {
     pub reward: f32,
     /// Most steps of an episode.
     pub max_steps: u32,
+    /// The target radius [mm]: an episode that succeeded ends within it of its target.
+    pub target_radius_mm: f32,
 }
 
 impl ExperienceBounds {
@@ -125,6 +127,7 @@ impl ExperienceBounds {
             obs: b.observation as f32,
             reward: (b.reward * n_step.max(1) as f64) as f32,
             max_steps: b.max_steps,
+            target_radius_mm: (1000.0 * game.target_radius) as f32,
         }
     }
 }

@@ -326,7 +326,7 @@ pub fn status(
         for a in &s.actors {
             crate::outln!(
                 "  {}: {} transitions, policy {}, {}",
-                a.actor_id,
+                printable(&a.actor_id),
                 a.transitions,
                 a.policy_version,
                 if a.connected {
@@ -338,6 +338,12 @@ pub fn status(
         }
     }
     Ok(())
+}
+
+/// `s` safe to print on a terminal: control characters (an escape sequence in an actor id a
+/// client chose) escaped as Rust does (`\u{1b}`), the rest as it is.
+pub fn printable(s: &str) -> String {
+    s.escape_debug().to_string()
 }
 
 /// Asks a server's `grpc.health.v1` service whether `service` ("" for the whole server) is
@@ -365,5 +371,18 @@ pub fn health(server: &str, service: &str, tls: Option<&ClientTls>) -> Result<()
         Ok(())
     } else {
         bail!("{server}: {}", status.as_str_name())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_actor_id_with_terminal_escapes_prints_escaped() {
+        assert_eq!(printable("actor-1"), "actor-1");
+        let shown = printable("a\u{1b}[2J\u{7}b\n");
+        assert!(!shown.chars().any(char::is_control), "{shown:?}");
+        assert_eq!(shown, "a\\u{1b}[2J\\u{7}b\\n");
     }
 }

@@ -321,11 +321,9 @@ pub enum LearnerError {
 /// The wire shape of `method`'s batches with the run's bounds
 /// ([`hexgait_proto::wire::validate_batch`]).
 pub fn wire_shape(method: Method, s: ExperienceShape, b: ExperienceBounds) -> BatchShape<'static> {
-    BatchShape::new(method.name(), s.agents, s.obs, s.action, s.options).with_bounds(
-        b.obs,
-        b.reward,
-        b.max_steps,
-    )
+    BatchShape::new(method.name(), s.agents, s.obs, s.action, s.options)
+        .with_bounds(b.obs, b.reward, b.max_steps)
+        .with_target_radius_mm(b.target_radius_mm)
 }
 
 /// Actors the status lists (and the learner remembers): beyond it, the one heard from longest

@@ -41,8 +41,8 @@ use hexgait_proto::wire::{self, MAX_MESSAGE_BYTES};
 use crate::accept::{incoming, AcceptOptions, MarkServedLayer};
 use crate::planner::{PlannerCore, PlannerService};
 
-/// How a server runs.
-#[derive(Debug, Clone, Default)]
+/// How a server runs. Its `Debug` shows whether a token and a TLS key are set, never them.
+#[derive(Clone, Default)]
 pub struct ServerOptions {
     /// The write token: a bearer token every hexgait method accepts (`None`: open).
     pub token: Option<String>,
@@ -56,6 +56,18 @@ pub struct ServerOptions {
     /// Connections open at once and the deadline of a connection's first request (`None`:
     /// [`AcceptOptions::from_env`]).
     pub accept: Option<AcceptOptions>,
+}
+
+impl std::fmt::Debug for ServerOptions {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ServerOptions")
+            .field("token", &self.token.as_ref().map(|_| "<set>"))
+            .field("read_token", &self.read_token.as_ref().map(|_| "<set>"))
+            .field("tls", &self.tls)
+            .field("plan_limits", &self.plan_limits)
+            .field("accept", &self.accept)
+            .finish()
+    }
 }
 
 impl ServerOptions {
@@ -73,13 +85,22 @@ fn planner_service(core: Arc<PlannerCore>, opts: &ServerOptions) -> PlannerServi
     }
 }
 
-/// A server's TLS identity, PEM.
-#[derive(Debug, Clone)]
+/// A server's TLS identity, PEM. Its `Debug` shows the certificate's size, never the key.
+#[derive(Clone)]
 pub struct TlsIdentity {
     /// Certificate chain.
     pub cert_pem: Vec<u8>,
     /// Private key.
     pub key_pem: Vec<u8>,
+}
+
+impl std::fmt::Debug for TlsIdentity {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TlsIdentity")
+            .field("cert_pem_bytes", &self.cert_pem.len())
+            .field("key_pem", &"<set>")
+            .finish()
+    }
 }
 
 impl TlsIdentity {
@@ -468,6 +489,24 @@ pub async fn serve_learner(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn server_options_debug_shows_neither_token_nor_key() {
+        let o = ServerOptions {
+            token: Some(W.into()),
+            read_token: Some(R.into()),
+            tls: Some(TlsIdentity {
+                cert_pem: b"CERT".to_vec(),
+                key_pem: b"-----BEGIN PRIVATE KEY----- s3cr3t-k3y".to_vec(),
+            }),
+            ..Default::default()
+        };
+        let shown = format!("{o:?}");
+        for secret in [W, R, "s3cr3t-k3y", "PRIVATE KEY"] {
+            assert!(!shown.contains(secret), "{shown}");
+        }
+        assert!(shown.contains("<set>"), "{shown}");
+    }
 
     #[test]
     fn a_token_of_16_characters_passes_and_a_shorter_one_or_a_placeholder_is_weak() {

@@ -63,6 +63,9 @@ pub struct BatchShape<'a> {
     pub reward_abs_max: f32,
     /// Most steps of an episode (`EpisodeSummary.steps`).
     pub max_steps: u32,
+    /// The game's target radius [mm] ([`BatchShape::with_target_radius_mm`]; `f32::MAX`: not
+    /// checked).
+    pub target_radius_mm: f32,
 }
 
 impl<'a> BatchShape<'a> {
@@ -79,6 +82,17 @@ impl<'a> BatchShape<'a> {
             obs_abs_max: f32::MAX,
             reward_abs_max: f32::MAX,
             max_steps: u32::MAX,
+            target_radius_mm: f32::MAX,
+        }
+    }
+
+    /// Episodes end on success within `radius_mm` of their target, or at the step limit
+    /// ([`Self::with_bounds`]): a summary that says otherwise (a success far from the target, a
+    /// failure before the limit) is refused, so a client cannot forge the training ASR.
+    pub fn with_target_radius_mm(self, radius_mm: f32) -> Self {
+        Self {
+            target_radius_mm: radius_mm,
+            ..self
         }
     }
 
@@ -316,6 +330,26 @@ pub fn validate_batch(b: &pb::TransitionBatch, shape: BatchShape<'_>) -> Result<
                 ));
             }
         }
+        // (After the range checks: remaining_mm is finite here.)
+        if s.target_radius_mm < f32::MAX {
+            // The game's end: success within the target radius (a millimetre of slack for the
+            // rounding between the game and the summary), or the step limit.
+            let radius = f64::from(s.target_radius_mm);
+            if e.success && e.remaining_mm > radius + 1.0 {
+                return Err(format!(
+                    "episodes[{i}] says success with remaining_mm = {} beyond the target radius \
+                     of {radius} mm",
+                    e.remaining_mm
+                ));
+            }
+            if !e.success && s.max_steps < u32::MAX && e.steps < s.max_steps {
+                return Err(format!(
+                    "episodes[{i}] failed after {} steps, before the step limit of {}: an \
+                     episode ends on success or at the limit",
+                    e.steps, s.max_steps
+                ));
+            }
+        }
     }
     Ok(())
 }
@@ -411,6 +445,30 @@ mod tests {
         assert!(refused(&|b| b.episodes[0].total_reward = 3e38).contains("total_reward"));
         assert!(refused(&|b| b.episodes[0].feasible_share = 1.5).contains("feasible_share"));
         assert!(refused(&|b| b.episodes[0].remaining_mm = -1.0).contains("remaining_mm"));
+        // With the game's target radius, a summary must end as the game ends an episode.
+        let game = shape().with_target_radius_mm(150.0);
+        let check = |f: &dyn Fn(&mut pb::EpisodeSummary)| {
+            let mut b = batch();
+            f(&mut b.episodes[0]);
+            validate_batch(&b, game)
+        };
+        let forged = check(&|e| {
+            e.steps = 100;
+            e.success = true;
+        })
+        .unwrap_err();
+        assert!(
+            forged.contains("says success with remaining_mm = 200"),
+            "{forged}"
+        );
+        let early = check(&|e| e.steps = 40).unwrap_err();
+        assert!(early.contains("before the step limit of 100"), "{early}");
+        check(&|e| {
+            e.success = true;
+            e.remaining_mm = 120.0;
+        })
+        .unwrap();
+        check(&|e| e.steps = 100).unwrap();
         // At the bound is in.
         let mut edge = batch();
         edge.reward = f32_bytes(&[5.0, -5.0, 5.0, -5.0]).into();
