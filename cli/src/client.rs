@@ -139,7 +139,7 @@ pub fn plan(cfg: &ModelConfig, a: &PlanQuery) -> Result<()> {
         crate::outln!("{}", serde_json::to_string(&reply_json(&reply))?);
     } else {
         crate::outln!(
-            "{} plan: {} steps ({} tried), {}, AES {:.3}, policy version {}",
+            "{} plan: {} steps ({} tried), {}, AES {:.3}, policy version {}, {} TFM solves, {:.1} ms",
             reply.method,
             reply.steps.len(),
             reply.steps_tried,
@@ -149,7 +149,9 @@ pub fn plan(cfg: &ModelConfig, a: &PlanQuery) -> Result<()> {
                 "did not reach the target"
             },
             reply.aes,
-            reply.policy_version
+            reply.policy_version,
+            reply.tfm_solves,
+            reply.plan_ms
         );
     }
     Ok(())
@@ -253,6 +255,8 @@ fn reply_json(r: &pb::PlanReply) -> serde_json::Value {
         "success": r.success,
         "aes": r.aes,
         "steps_tried": r.steps_tried,
+        "tfm_solves": r.tfm_solves,
+        "plan_ms": r.plan_ms,
         "start": r.start.as_ref().map(|s| json!({
             "com": v3(&s.com), "euler": eu(&s.euler), "feet": feet(&s.feet),
         })),

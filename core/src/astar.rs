@@ -88,6 +88,10 @@ pub struct PairResult {
     pub plan: Option<Plan>,
     /// A* nodes expanded.
     pub expanded: usize,
+    /// Transitions this plan checked with the TFM (edges already cached by an earlier plan on
+    /// the field cost none).
+    #[serde(default)]
+    pub tfm_solves: u64,
 }
 
 impl PairResult {
@@ -124,6 +128,8 @@ pub struct Planner<'a> {
     cell: f64,
     stances: HashMap<(u16, u16), Option<Stance>>,
     edges: EdgeCache,
+    /// Transitions checked with the TFM so far (counted from `&self`).
+    solves: std::sync::atomic::AtomicU64,
 }
 
 #[derive(PartialEq)]
@@ -163,6 +169,7 @@ impl<'a> Planner<'a> {
             cell,
             stances: HashMap::new(),
             edges: HashMap::new(),
+            solves: std::sync::atomic::AtomicU64::new(0),
         })
     }
 
@@ -250,6 +257,8 @@ impl<'a> Planner<'a> {
                     support,
                     normals: [Vector3::z(); LEGS],
                 };
+                self.solves
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 match self.tfm.check(&t) {
                     Ok(v) if v.feasible => {}
                     _ => continue 'pattern,
@@ -277,6 +286,8 @@ impl<'a> Planner<'a> {
 
     /// Plans from a start stance to a target area.
     pub fn plan(&mut self, start: &EpisodeStart) -> PairResult {
+        let solves = |p: &Self| p.solves.load(std::sync::atomic::Ordering::Relaxed);
+        let solves_before = solves(self);
         let distance_mm = start.distance() * 1000.0;
         let budget = self.game.max_steps as usize;
         let target = start.target;
@@ -314,6 +325,7 @@ impl<'a> Planner<'a> {
                     distance_mm,
                     plan: Some(plan),
                     expanded,
+                    tfm_solves: solves(self) - solves_before,
                 };
             }
             expanded += 1;
@@ -364,6 +376,7 @@ impl<'a> Planner<'a> {
             distance_mm,
             plan: None,
             expanded,
+            tfm_solves: solves(self) - solves_before,
         }
     }
 

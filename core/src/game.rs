@@ -625,6 +625,41 @@ pub type Answers = Vec<Result<Verdict, TfmError>>;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub struct Ticket(pub u64);
 
+/// An oracle that counts the transitions it is asked to check (the TFM solves a plan costs),
+/// over another.
+#[derive(Debug)]
+pub struct Counted<O> {
+    /// The oracle that answers.
+    pub inner: O,
+    /// Transitions submitted so far.
+    pub submitted: u64,
+}
+
+impl<O> Counted<O> {
+    /// Counts what `inner` is asked, from 0.
+    pub fn new(inner: O) -> Self {
+        Self {
+            inner,
+            submitted: 0,
+        }
+    }
+}
+
+impl<O: FeasibilityOracle> FeasibilityOracle for Counted<O> {
+    fn submit(
+        &mut self,
+        mode: GaitMode,
+        transitions: Vec<Transition>,
+    ) -> Result<Ticket, OracleError> {
+        self.submitted += transitions.len() as u64;
+        self.inner.submit(mode, transitions)
+    }
+
+    fn poll(&mut self, ticket: Ticket, wait: bool) -> Result<Option<Answers>, OracleError> {
+        self.inner.poll(ticket, wait)
+    }
+}
+
 /// Anything that answers feasibility questions in batches, without blocking the caller: the
 /// in-process thread pool of `hexgait-agents`, or a client of TFM workers in other processes.
 ///

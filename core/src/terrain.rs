@@ -574,7 +574,11 @@ mod tests {
             attempts_per_pile: 50,
             ..TerrainParams::default()
         };
+        // More than could ever fit: refused before any attempt.
         let err = Terrain::generate(EnvKind::E1, 5000, 1, &p).unwrap_err();
+        assert!(matches!(err, TerrainError::CannotFit { .. }), "{err}");
+        // Under the packing bound but past what dart throwing reaches: its attempts run out.
+        let err = Terrain::generate(EnvKind::E1, 1000, 1, &p).unwrap_err();
         assert!(matches!(err, TerrainError::TooDense { .. }), "{err}");
     }
 

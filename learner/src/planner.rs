@@ -20,7 +20,7 @@ use tonic::{Request, Response, Status};
 use hexgait_agents::policy::ActingPolicy;
 use hexgait_agents::rollout::{check_candidates, evaluate, EvalPolicy, ThreadedTfm};
 use hexgait_agents::Method;
-use hexgait_core::game::{stance_at, stance_is_valid, EpisodeStart};
+use hexgait_core::game::{stance_at, stance_is_valid, Counted, EpisodeStart};
 use hexgait_core::metrics::{EpisodeRecord, Summary};
 use hexgait_core::robot::{Robot, LEGS};
 use hexgait_core::terrain::{EnvKind, Pile, Terrain, TerrainData};
@@ -165,6 +165,13 @@ impl PlannerCore {
     /// Plans one request (blocking: call it off the async runtime).
     pub fn plan(&self, req: &pb::PlanRequest) -> Result<pb::PlanReply, Status> {
         let _running = Running::new(self);
+        let t0 = std::time::Instant::now();
+        let mut reply = self.plan_timed(req)?;
+        reply.plan_ms = 1000.0 * t0.elapsed().as_secs_f64();
+        Ok(reply)
+    }
+
+    fn plan_timed(&self, req: &pb::PlanRequest) -> Result<pb::PlanReply, Status> {
         let valid = validate(req, &self.model)?;
         let terrain = Arc::new(match valid.field {
             FieldChoice::Generated { env, piles, seed } => {
@@ -219,7 +226,9 @@ impl PlannerCore {
                 stances: vec![start.stance],
                 phases: Vec::new(),
             });
-            Ok(reply(&plan, &record, &start, 0, mode_name(mode)))
+            let mut out = reply(&plan, &record, &start, 0, mode_name(mode));
+            out.tfm_solves = r.tfm_solves;
+            Ok(out)
         };
         match valid.method {
             PlanMethod::Astar(mode) => return astar(mode),
@@ -228,7 +237,7 @@ impl PlannerCore {
         let mut lease = self.lease();
         self.refresh(lease.policy())?;
         let policy = lease.policy();
-        let mut oracle = ThreadedTfm::new(tfm.with_mode(self.method.gait()), 1);
+        let mut oracle = Counted::new(ThreadedTfm::new(tfm.with_mode(self.method.gait()), 1));
         let version = policy.version();
         let done = evaluate(
             policy.as_ref(),
@@ -247,9 +256,13 @@ impl PlannerCore {
             .into_iter()
             .next()
             .ok_or_else(|| Status::internal("no episode"))?;
-        let learned = reply(&e.plan, &e.record, &start, version, self.method.name());
+        let mut learned = reply(&e.plan, &e.record, &start, version, self.method.name());
+        learned.tfm_solves = oracle.submitted;
         if valid.method == PlanMethod::Auto && !learned.success {
-            let fallback = astar(GaitMode::Free)?;
+            let mut fallback = astar(GaitMode::Free)?;
+            // Both planners' solves: what the answer cost.
+            fallback.tfm_solves += learned.tfm_solves;
+            learned.tfm_solves = fallback.tfm_solves;
             if fallback.success {
                 return Ok(fallback);
             }
@@ -563,6 +576,8 @@ fn reply(
         start: Some(stance(&start.stance)),
         method: method.into(),
         steps_tried: record.steps as u32,
+        tfm_solves: 0,
+        plan_ms: 0.0,
     }
 }
 

@@ -121,3 +121,31 @@ async fn a_field_of_more_piles_than_can_fit_is_refused_before_it_takes_a_slot() 
     assert!(e.message().contains("at most 1109 could"), "{e}");
     assert_eq!(core.plans_running(), (0, 0), "the refused plan ran");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_plan_reply_carries_its_tfm_solves_and_its_time() {
+    let core = core();
+    let (addr, _stop) = serve(core.clone(), 1).await;
+    let mut c = pb::planner_client::PlannerClient::connect(addr)
+        .await
+        .unwrap();
+    // The policy, one candidate a step: one solve a step tried.
+    let mut learned = long_plan(3);
+    learned.max_steps = Some(20);
+    let r = c.plan(learned.clone()).await.unwrap().into_inner();
+    assert!(r.steps_tried >= 1 && r.tfm_solves >= 1, "{r:?}");
+    assert!(r.tfm_solves <= u64::from(r.steps_tried), "{r:?}");
+    assert!(r.plan_ms > 0.0, "{r:?}");
+    // Four candidates a step: up to four solves a step.
+    learned.candidates = Some(4);
+    let r4 = c.plan(learned).await.unwrap().into_inner();
+    assert!(r4.tfm_solves <= 4 * u64::from(r4.steps_tried), "{r4:?}");
+    assert!(r4.tfm_solves >= u64::from(r4.steps_tried), "{r4:?}");
+    // A*-Free: the edges it checked.
+    let mut astar = long_plan(0);
+    astar.method = "astar-free".into();
+    astar.max_steps = None;
+    let a = c.plan(astar).await.unwrap().into_inner();
+    assert_eq!(a.method, "astar-free");
+    assert!(a.tfm_solves > 0 && a.plan_ms > 0.0, "{a:?}");
+}
