@@ -107,9 +107,13 @@ fn good_request() -> pb::PlanRequest {
     }
 }
 
-/// One plan from the server at `addr`; panics on an error status.
+/// One plan from the server at `addr`; panics on an error status. Its `plan_ms` (a measured
+/// time, not part of the plan) is checked to be positive and then set to 0, so that plans
+/// compare whole.
 fn plan(addr: &str, req: pb::PlanRequest) -> pb::PlanReply {
-    rt().block_on(async { client(addr).await.plan(req).await.unwrap().into_inner() })
+    let r = rt().block_on(async { client(addr).await.plan(req).await.unwrap().into_inner() });
+    assert!(r.plan_ms > 0.0, "{r:?}");
+    pb::PlanReply { plan_ms: 0.0, ..r }
 }
 
 #[test]
@@ -251,8 +255,21 @@ fn an_auto_plan_is_the_policys_when_it_arrives_and_a_star_frees_when_it_does_not
                 },
             );
             assert!(free.success);
+            // Its cost is both planners': the policy's four candidates a step, then A*-Free's.
             assert_eq!(
-                auto, free,
+                auto.tfm_solves,
+                learned.tfm_solves + free.tfm_solves,
+                "seed {seed}"
+            );
+            assert_eq!(
+                pb::PlanReply {
+                    tfm_solves: 0,
+                    ..auto
+                },
+                pb::PlanReply {
+                    tfm_solves: 0,
+                    ..free
+                },
                 "seed {seed}: A*-Free's plan, from the same start"
             );
             fell_back += 1;

@@ -2,7 +2,11 @@
 # for actors and Plan clients. A restarted pod resumes the run it finds on the volume.
 # TLS (optional): when the Secret `hexgait-tls` exists (tls.crt naming `hexgait-learner`,
 # tls.key, ca.crt; deploy/README.md), the learner serves TLS with it and its probes check over
-# TLS; without the Secret it serves plain text.
+# TLS; without the Secret it serves plain text, unless HEXGAIT_REQUIRE_TLS is "1": then it
+# refuses to start (fail closed).
+# Security: the pod meets the "restricted" Pod Security Standard (non-root, no privilege
+# escalation, every capability dropped, the runtime's seccomp profile; tests/k8s_manifests.rs),
+# and a NetworkPolicy lets in only the hexgait pods and pods labelled hexgait.io/client=true.
 apiVersion: v1
 kind: Service
 metadata:
@@ -45,6 +49,8 @@ spec:
         runAsGroup: 10001
         fsGroup: 10001
         runAsNonRoot: true
+        seccompProfile:
+          type: RuntimeDefault
       # A GPU node: uncomment, and request the GPU below (the learner uses CUDA when libtorch
       # in the image has it; see deploy/README.md).
       # nodeSelector:
@@ -52,11 +58,18 @@ spec:
       terminationGracePeriodSeconds: 90
       containers:
         - name: learner
-          image: hexgait:latest
+          image: hexgait:0.1.0
           imagePullPolicy: IfNotPresent
+          securityContext: &restricted
+            allowPrivilegeEscalation: false
+            capabilities:
+              drop: ["ALL"]
           command: ["/bin/sh", "-c"]
           args:
             - >-
+              if [ "$HEXGAIT_REQUIRE_TLS" = 1 ] && [ ! -f /tls/tls.crt ]; then
+              echo "hexgait: HEXGAIT_REQUIRE_TLS=1 and the Secret hexgait-tls is not mounted: not serving plain text" >&2; exit 1;
+              fi;
               TLS=; if [ -f /tls/tls.crt ]; then TLS="--tls-cert /tls/tls.crt --tls-key /tls/tls.key"; fi;
               if [ -f /data/run/checkpoint.json ]; then
               exec hexgait learner --out /data/run --listen 0.0.0.0:50051 --resume $TLS;
@@ -65,6 +78,10 @@ spec:
               --env e3 --piles 150 --seed 1 $TLS;
               fi
           env:
+            # "1": no TLS Secret, no learner (fail closed); anything else: TLS when the Secret
+            # is there.
+            - name: HEXGAIT_REQUIRE_TLS
+              value: "0"
             - name: HEXGAIT_TOKEN
               valueFrom:
                 secretKeyRef:
@@ -134,3 +151,30 @@ spec:
         resources:
           requests:
             storage: 20Gi
+---
+# Only the hexgait pods (actors) and pods labelled hexgait.io/client=true (Plan and Status
+# clients) of this namespace reach the learner's port.
+apiVersion: networking.k8s.io/v1
+kind: NetworkPolicy
+metadata:
+  name: hexgait-learner
+  labels:
+    app.kubernetes.io/name: hexgait
+    app.kubernetes.io/component: learner
+spec:
+  podSelector:
+    matchLabels:
+      app.kubernetes.io/name: hexgait
+      app.kubernetes.io/component: learner
+  policyTypes: ["Ingress"]
+  ingress:
+    - from:
+        - podSelector:
+            matchLabels:
+              app.kubernetes.io/name: hexgait
+        - podSelector:
+            matchLabels:
+              hexgait.io/client: "true"
+      ports:
+        - port: grpc
+          protocol: TCP
