@@ -1,0 +1,153 @@
+//! The spool: each batch written to disk (atomically, fsync) before it is sent, kept until the learner acknowledges it, read back by a restarted actor.
+
+use super::*;
+
+fn spool_err(path: &Path) -> impl FnOnce(std::io::Error) -> ActorError + '_ {
+    move |source| ActorError::Spool {
+        path: path.to_path_buf(),
+        source,
+    }
+}
+
+/// The batches written and not yet acknowledged, on disk and in memory.
+#[derive(Debug)]
+pub struct Spool {
+    dir: PathBuf,
+    pending: BTreeMap<u64, pb::TransitionBatch>,
+    next: u64,
+    incarnation: u64,
+}
+
+/// A new spool's incarnation: from the clock and the process, never 0 (0 is "not said").
+fn new_incarnation() -> u64 {
+    hexgait_agents::checkpoint::clock_id().max(1)
+}
+
+impl Spool {
+    /// Opens `dir`, reading the batches a previous run left.
+    pub fn open(dir: &Path) -> Result<Self, ActorError> {
+        std::fs::create_dir_all(dir).map_err(spool_err(dir))?;
+        let mut pending = BTreeMap::new();
+        // A missing `next` is a new spool; an unreadable one must not restart the numbering
+        // (the learner would take the new batches for duplicates).
+        let next_path = dir.join("next");
+        let mut next = match std::fs::read_to_string(&next_path) {
+            Ok(t) => t.trim().parse::<u64>().map_err(|e| ActorError::Spool {
+                path: next_path.clone(),
+                source: std::io::Error::new(std::io::ErrorKind::InvalidData, e),
+            })?,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => 0,
+            Err(e) => return Err(spool_err(&next_path)(e)),
+        };
+        for e in std::fs::read_dir(dir).map_err(spool_err(dir))? {
+            let e = e.map_err(spool_err(dir))?;
+            let name = e.file_name().to_string_lossy().to_string();
+            let Some(seq) = name
+                .strip_prefix("batch-")
+                .and_then(|s| s.strip_suffix(".pb"))
+                .and_then(|s| s.parse::<u64>().ok())
+            else {
+                continue;
+            };
+            let bytes = std::fs::read(e.path()).map_err(spool_err(&e.path()))?;
+            match pb::TransitionBatch::decode(bytes.as_slice()) {
+                Ok(b) if b.sequence == seq => {
+                    next = next.max(seq + 1);
+                    pending.insert(seq, b);
+                }
+                // A file cut short by a crash before its rename cannot be here (renamed only
+                // when complete); anything else unreadable is skipped with a warning.
+                _ => tracing::warn!("spool file {} is unreadable; skipped", e.path().display()),
+            }
+        }
+        // The incarnation: a new spool draws one (so an actor whose spool was lost does not
+        // reuse the numbers of its previous life); a spool from before incarnations keeps 0.
+        let inc_path = dir.join("incarnation");
+        let incarnation = match std::fs::read_to_string(&inc_path) {
+            Ok(t) => t.trim().parse::<u64>().map_err(|e| ActorError::Spool {
+                path: inc_path.clone(),
+                source: std::io::Error::new(std::io::ErrorKind::InvalidData, e),
+            })?,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                if next == 0 && pending.is_empty() {
+                    let n = new_incarnation();
+                    let tmp = dir.join("incarnation.tmp");
+                    std::fs::write(&tmp, n.to_string())
+                        .and_then(|()| std::fs::File::open(&tmp)?.sync_all())
+                        .and_then(|()| std::fs::rename(&tmp, &inc_path))
+                        .and_then(|()| std::fs::File::open(dir)?.sync_all())
+                        .map_err(spool_err(&inc_path))?;
+                    n
+                } else {
+                    0
+                }
+            }
+            Err(e) => return Err(spool_err(&inc_path)(e)),
+        };
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            pending,
+            next,
+            incarnation,
+        })
+    }
+
+    /// The spool's incarnation (0: a spool from before incarnations).
+    pub fn incarnation(&self) -> u64 {
+        self.incarnation
+    }
+
+    /// The next sequence number.
+    pub fn next_sequence(&self) -> u64 {
+        self.next
+    }
+
+    /// Batches waiting.
+    pub fn len(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// Whether nothing waits.
+    pub fn is_empty(&self) -> bool {
+        self.pending.is_empty()
+    }
+
+    /// Writes a sealed batch (its sequence is the next one) durably.
+    pub fn add(&mut self, b: pb::TransitionBatch) -> Result<(), ActorError> {
+        use std::io::Write;
+        let seq = b.sequence;
+        let path = self.dir.join(format!("batch-{seq:016}.pb"));
+        let tmp = self.dir.join(format!("batch-{seq:016}.tmp"));
+        let mut f = std::fs::File::create(&tmp).map_err(spool_err(&tmp))?;
+        f.write_all(&b.encode_to_vec()).map_err(spool_err(&tmp))?;
+        f.sync_all().map_err(spool_err(&tmp))?;
+        std::fs::rename(&tmp, &path).map_err(spool_err(&path))?;
+        self.next = seq + 1;
+        let next = self.dir.join("next");
+        let ntmp = self.dir.join("next.tmp");
+        let mut nf = std::fs::File::create(&ntmp).map_err(spool_err(&ntmp))?;
+        nf.write_all(self.next.to_string().as_bytes())
+            .and_then(|_| nf.sync_all())
+            .map_err(spool_err(&ntmp))?;
+        std::fs::rename(&ntmp, &next).map_err(spool_err(&next))?;
+        std::fs::File::open(&self.dir)
+            .and_then(|d| d.sync_all())
+            .map_err(spool_err(&self.dir))?;
+        self.pending.insert(seq, b);
+        Ok(())
+    }
+
+    /// Drops an acknowledged batch.
+    pub fn acknowledged(&mut self, seq: u64) -> Result<(), ActorError> {
+        if self.pending.remove(&seq).is_some() {
+            let path = self.dir.join(format!("batch-{seq:016}.pb"));
+            std::fs::remove_file(&path).map_err(spool_err(&path))?;
+        }
+        Ok(())
+    }
+
+    /// The waiting batches in order.
+    pub fn batches(&self) -> impl Iterator<Item = &pb::TransitionBatch> {
+        self.pending.values()
+    }
+}
