@@ -39,12 +39,12 @@ use hexgait_core::ModelConfig;
 pub const REPORT_FIELD_SEED: u64 = 30_001;
 /// The reporting set's pair seed.
 pub const REPORT_PAIR_SEED: u64 = 21;
-/// The tuning set's first field seed (A/B choices of settings; docs/results/protocol.md).
+/// The tuning set's first field seed (A/B choices of settings, pair seed 11;
+/// docs/results/protocol.md).
 pub const TUNE_FIELD_SEED: u64 = 20_001;
-/// The tuning set's pair seed.
-pub const TUNE_PAIR_SEED: u64 = 11;
-/// Training families stay below this seed, so that neither set shares a layout with them.
-pub const TRAIN_SEEDS_BELOW: u64 = 20_001;
+/// Training families stay below the tuning set's first seed, so that neither set shares a
+/// layout with them.
+pub const TRAIN_SEEDS_BELOW: u64 = TUNE_FIELD_SEED;
 
 /// The main job's evaluation on fields the policy never saw (`hexgait run --eval-fields`).
 #[derive(Debug, Clone, Copy)]

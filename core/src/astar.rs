@@ -173,11 +173,6 @@ impl<'a> Planner<'a> {
         })
     }
 
-    /// Edges evaluated so far (cache size).
-    pub fn cached_edges(&self) -> usize {
-        self.edges.len()
-    }
-
     fn centre(&self, c: (u16, u16)) -> Point2<f64> {
         Point2::new(
             (c.0 as f64 + 0.5) * self.cell,
