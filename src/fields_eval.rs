@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use hexgait_agents::export::{is_export, read_export};
 use hexgait_agents::policy::ActingPolicy;
-use hexgait_agents::rollout::{evaluate, EvalPolicy, EvalWeights, ThreadedTfm};
+use hexgait_agents::rollout::{evaluate, EvalPolicy, EvalWeights, Refusals, ThreadedTfm};
 use hexgait_agents::train::load_checkpoint;
 use hexgait_core::metrics::{evaluation_pairs, EpisodeRecord, Summary};
 use hexgait_core::terrain::{EnvKind, FieldFamily, Terrain};
@@ -106,6 +106,9 @@ pub struct FieldResult {
     /// learned one.
     #[serde(default)]
     pub auto: Option<Summary>,
+    /// Why the learned policy's refused steps on the pairs were refused.
+    #[serde(default)]
+    pub refusals: Option<Refusals>,
 }
 
 /// The fields where A*-Free reaches a threshold: how the learned policy does there.
@@ -170,6 +173,9 @@ pub struct FieldsEval {
     pub auto: Option<PlannerSpread>,
     /// The fields where A*-Free solves at least 95% of the pairs.
     pub where_astar_free_95: Option<WhereAstarSolves>,
+    /// Why the learned policy's refused steps were refused, over every field.
+    #[serde(default)]
+    pub refusals: Option<Refusals>,
     /// Wall time of the whole evaluation [s].
     pub seconds: f64,
 }
@@ -357,6 +363,9 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
                 &mut oracle,
             )?;
             let records: Vec<EpisodeRecord> = done.iter().map(|e| e.record).collect();
+            let refusals = done
+                .iter()
+                .fold(Refusals::default(), |t, e| t.plus(&e.refusals));
             let astar = match astar {
                 Some(h) => Some(
                     h.join()
@@ -364,8 +373,9 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
                 ),
                 None => None,
             };
-            Ok((records, astar))
+            Ok(((records, refusals), astar))
         })?;
+        let (learned, refusals) = learned;
         let auto = match &astar {
             Some((free, _)) if a.candidates > 1 => {
                 Some(Summary::of(&auto_records(&learned, &free.results)?))
@@ -380,6 +390,7 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
             astar_free: astar.as_ref().map(|x| x.0.summary),
             astar_tripod: astar.as_ref().map(|x| x.1),
             auto,
+            refusals: Some(refusals),
         };
         if a.progress {
             let pct = |s: Option<Summary>| {
@@ -421,6 +432,7 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
             astar_tripod: None,
             auto: None,
             where_astar_free_95: None,
+            refusals: None,
             fields: Vec::new(),
             seconds: 0.0,
         },
@@ -494,6 +506,11 @@ pub fn summarise(mut e: FieldsEval, fields: Vec<FieldResult>, seconds: f64) -> F
                 / n,
         }
     });
+    e.refusals = fields
+        .iter()
+        .map(|f| f.refusals)
+        .collect::<Option<Vec<_>>>()
+        .map(|r| r.iter().fold(Refusals::default(), |t, x| t.plus(x)));
     e.fields = fields;
     e.seconds = seconds;
     e
@@ -527,18 +544,67 @@ pub fn fields_eval_line(e: &FieldsEval) -> String {
         line += &format!("; auto {}", pm(&t.asr));
     }
     if let Some(w) = &e.where_astar_free_95 {
-        line += &format!(
-            "; on the {} fields where A*-Free >= 95%: {:.1}%",
-            w.fields,
-            100.0 * w.learned_asr
-        );
+        if w.fields == 0 {
+            line += "; no field where A*-Free >= 95%";
+        } else {
+            line += &format!(
+                "; on the {} fields where A*-Free >= 95%: {:.1}%",
+                w.fields,
+                100.0 * w.learned_asr
+            );
+        }
+    }
+    if let Some(r) = &e.refusals {
+        line += &format!("; {}", refusals_line(r));
     }
     line
+}
+
+/// What share of the steps played were refused, and why (shares of the refused steps).
+pub fn refusals_line(r: &Refusals) -> String {
+    let of = |n: u64, d: u64| 100.0 * n as f64 / d.max(1) as f64;
+    format!(
+        "{:.1}% of {} steps refused: phase {:.1}%, kinematics {:.1}% (start {:.1}%, path {:.1}%, \
+         end {:.1}%), dynamics {:.1}%; {:.1}% knowable without the TFM",
+        of(r.refused, r.steps),
+        r.steps,
+        of(r.phase, r.refused),
+        of(
+            r.kinematics_start + r.kinematics_path + r.kinematics_end,
+            r.refused
+        ),
+        of(r.kinematics_start, r.refused),
+        of(r.kinematics_path, r.refused),
+        of(r.kinematics_end, r.refused),
+        of(r.dynamics, r.refused),
+        of(r.known_without_tfm, r.refused)
+    )
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_refusal_line_gives_shares_of_the_refused_steps() {
+        let r = Refusals {
+            steps: 200,
+            refused: 50,
+            phase: 10,
+            kinematics_start: 0,
+            kinematics_path: 5,
+            kinematics_end: 25,
+            dynamics: 10,
+            known_without_tfm: 30,
+        };
+        assert_eq!(
+            refusals_line(&r),
+            "25.0% of 200 steps refused: phase 20.0%, kinematics 60.0% (start 0.0%, path 10.0%, \
+             end 50.0%), dynamics 20.0%; 60.0% knowable without the TFM"
+        );
+        // No refusal: shares of nothing are 0, not NaN.
+        assert!(!refusals_line(&Refusals::default()).contains("NaN"));
+    }
 
     #[test]
     fn spread_is_mean_and_sample_deviation() {

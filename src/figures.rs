@@ -443,6 +443,7 @@ mod tests {
                 astar_free: Some(s(0.9 + 0.05 * i as f64)),
                 astar_tripod: Some(s(0.5)),
                 auto: None,
+                refusals: None,
             })
             .collect();
         let blank = FieldsEval {
@@ -467,6 +468,7 @@ mod tests {
             weights: hexgait_agents::rollout::EvalWeights::SlowAveraged,
             candidates: 1,
             held_out: true,
+            refusals: None,
             fields: Vec::new(),
             learned: crate::fields_eval::PlannerSpread {
                 asr: crate::fields_eval::Spread::of(&[0.0]).unwrap(),

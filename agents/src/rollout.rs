@@ -419,6 +419,68 @@ struct Pending {
     candidates: usize,
 }
 
+/// Why the steps a game played were refused: the TFM's first failed check for each refused
+/// step (appendix C: phase `T_c`, kinematics `T_k` at the start stance, along the body path or
+/// at the end stance, dynamics `T_d`, an unconverged solve counted as dynamics), and how many of
+/// the refusals the game's proposal already showed before the TFM was asked (an illegal phase
+/// combination, or a foot outside its workspace at the end stance: what a mask could remove
+/// without a solve). With candidate steps, the step played is counted, not every candidate.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Refusals {
+    /// Steps played.
+    pub steps: u64,
+    /// Of which refused.
+    pub refused: u64,
+    /// Refused by the phase rule.
+    pub phase: u64,
+    /// Refused by kinematics at the start stance.
+    pub kinematics_start: u64,
+    /// Refused by kinematics along the body path.
+    pub kinematics_path: u64,
+    /// Refused by kinematics at the end stance.
+    pub kinematics_end: u64,
+    /// Refused by the dynamics (or an unconverged solve).
+    pub dynamics: u64,
+    /// Refused steps the proposal showed infeasible before the TFM was asked.
+    pub known_without_tfm: u64,
+}
+
+impl Refusals {
+    /// Counts one played step: `proposal` and the TFM's `verdict` on it.
+    pub fn count(&mut self, proposal: &Proposal, verdict: &hexgait_core::tfm::Verdict) {
+        use hexgait_core::tfm::{Check, KinStage};
+        self.steps += 1;
+        if verdict.feasible {
+            return;
+        }
+        self.refused += 1;
+        match (verdict.failed, verdict.stage) {
+            (Some(Check::Phase), _) => self.phase += 1,
+            (Some(Check::Kinematics), Some(KinStage::Start)) => self.kinematics_start += 1,
+            (Some(Check::Kinematics), Some(KinStage::Path)) => self.kinematics_path += 1,
+            (Some(Check::Kinematics), _) => self.kinematics_end += 1,
+            (Some(Check::Dynamics), _) | (None, _) => self.dynamics += 1,
+        }
+        if proposal.phase_illegal || proposal.kinematic_violations() > 0 {
+            self.known_without_tfm += 1;
+        }
+    }
+
+    /// The sum of `self` and `other`.
+    pub fn plus(self, o: &Self) -> Self {
+        Self {
+            steps: self.steps + o.steps,
+            refused: self.refused + o.refused,
+            phase: self.phase + o.phase,
+            kinematics_start: self.kinematics_start + o.kinematics_start,
+            kinematics_path: self.kinematics_path + o.kinematics_path,
+            kinematics_end: self.kinematics_end + o.kinematics_end,
+            dynamics: self.dynamics + o.dynamics,
+            known_without_tfm: self.known_without_tfm + o.known_without_tfm,
+        }
+    }
+}
+
 /// Games stepped together.
 #[derive(Debug)]
 pub struct VecEnv {
@@ -440,6 +502,8 @@ pub struct VecEnv {
     returns: Vec<NStepReturns>,
     /// Candidate steps drawn per game and step ([`VecEnv::with_candidates`]).
     candidates: usize,
+    /// Why each game's current or last episode's steps were refused.
+    refusals: Vec<Refusals>,
 }
 
 /// The most candidate steps [`VecEnv::with_candidates`] takes per game and step.
@@ -579,6 +643,7 @@ impl VecEnv {
             started: 0,
             returns: vec![NStepReturns::new(1, 1.0)?; starts.len()],
             candidates: 1,
+            refusals: vec![Refusals::default(); starts.len()],
         })
     }
 
@@ -623,6 +688,11 @@ impl VecEnv {
     /// episode.
     pub fn plans(&self) -> &[Plan] {
         &self.plans
+    }
+
+    /// Why the steps of each game's current or last episode were refused.
+    pub fn refusals(&self) -> &[Refusals] {
+        &self.refusals
     }
 
     fn playing(&self) -> Vec<usize> {
@@ -799,6 +869,7 @@ impl VecEnv {
             let tried = &verdicts[i * cand..(i + 1) * cand];
             let row = i * cand + tried.iter().position(|v| v.feasible).unwrap_or(0);
             let verdict = &verdicts[row];
+            self.refusals[g].count(&p.proposals[row], verdict);
             let outcome = self.games[g].apply(&p.proposals[row], verdict);
             if verdict.feasible {
                 let plan = &mut self.plans[g];
@@ -858,6 +929,7 @@ impl VecEnv {
                     stances: vec![candidate.stance],
                     phases: Vec::new(),
                 };
+                self.refusals[g] = Refusals::default();
                 self.slots[g] = Slot::Playing;
             } else {
                 self.slots[g] = self.redraw(draws, Some(field))?;
@@ -957,6 +1029,8 @@ pub struct Evaluated {
     pub record: EpisodeRecord,
     /// Feasible steps taken.
     pub plan: Plan,
+    /// Why its refused steps were refused.
+    pub refusals: Refusals,
 }
 
 /// Plays every start once with `policy`; a stochastic policy draws from a generator seeded with
@@ -994,7 +1068,8 @@ pub fn evaluate(
         .iter()
         .zip(records)
         .zip(env.plans().iter().cloned())
-        .map(|((s, r), plan)| Evaluated {
+        .zip(env.refusals().iter().copied())
+        .map(|(((s, r), plan), refusals)| Evaluated {
             start: *s,
             record: r.unwrap_or(EpisodeRecord {
                 steps: 0,
@@ -1003,6 +1078,7 @@ pub fn evaluate(
                 success: false,
             }),
             plan,
+            refusals,
         })
         .collect())
 }

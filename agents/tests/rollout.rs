@@ -616,3 +616,39 @@ fn training_refuses_no_fields_and_fields_of_different_sizes() {
     let err = make(vec![common::field(), other]).unwrap_err();
     assert!(err.to_string().contains("size"), "{err}");
 }
+
+#[test]
+fn an_evaluation_counts_each_refused_step_once_by_the_tfm_check_that_refused_it() {
+    let (mut model, starts, learner) = evaluation_setup(4);
+    model.game.max_steps = 15;
+    let tfm = model.build_tfm(GaitMode::Free).unwrap();
+    let mut oracle = ThreadedTfm::new(tfm.clone(), 2);
+    let done = evaluate(
+        learner.policy(),
+        Method::HybridMasac,
+        &model,
+        common::field(),
+        &starts,
+        EvalPolicy::Stochastic,
+        1,
+        5,
+        &mut oracle,
+    )
+    .unwrap();
+    let mut refused_total = 0;
+    for e in &done {
+        let r = e.refusals;
+        // Every step played is counted once; the refused ones are those the plan lacks.
+        assert_eq!(r.steps, e.record.steps as u64, "{r:?}");
+        assert_eq!(r.refused, r.steps - e.plan.phases.len() as u64, "{r:?}");
+        assert_eq!(
+            r.refused,
+            r.phase + r.kinematics_start + r.kinematics_path + r.kinematics_end + r.dynamics,
+            "{r:?}"
+        );
+        assert!(r.known_without_tfm <= r.refused, "{r:?}");
+        refused_total += r.refused;
+    }
+    // An untrained policy on 4 pairs of 15 steps is refused somewhere.
+    assert!(refused_total > 0);
+}
