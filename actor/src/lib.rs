@@ -99,6 +99,19 @@ pub enum ActorError {
     /// The learner's description of the run is unusable.
     #[error("the learner's run: {0}")]
     Run(String),
+    /// `--batch` is more than one message can carry for this run's transitions.
+    #[error(
+        "--batch {batch}: a batch of this run's transitions ({bytes} bytes each) would not fit \
+         in one message; use --batch {max} or less"
+    )]
+    BatchTooLarge {
+        /// As asked.
+        batch: usize,
+        /// Bytes of one transition.
+        bytes: usize,
+        /// The largest that fits.
+        max: usize,
+    },
     /// The learner refused a batch (a bug, a version mismatch, or its sequence number used
     /// before for another batch: it will not accept it later).
     #[error("the learner refused batch {sequence}: {message}")]
@@ -285,6 +298,40 @@ mod tests {
     use super::*;
 
     use crate::scratch;
+
+    #[test]
+    fn a_batch_larger_than_one_message_is_refused_naming_the_largest_that_fits() {
+        let wide = BatchShape::new("hybrid-masac", 6, 400, 3, 2);
+        let max = wide.max_batch();
+        rollout::batch_fits(max, &wide).unwrap();
+        let e = rollout::batch_fits(max + 1, &wide).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains(&format!("use --batch {max} or less")),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn an_unreadable_spool_file_is_moved_aside_and_its_sequence_is_not_reused() {
+        let d = scratch::Scratch::new("spool-damaged");
+        drop(Spool::open(&d).unwrap());
+        std::fs::write(d.join("batch-00000007.pb"), b"\xff\xff not a batch").unwrap();
+        let sut = Spool::open(&d).unwrap();
+        assert!(sut.is_empty());
+        assert!(sut.next_sequence() >= 8, "{}", sut.next_sequence());
+        assert!(!d.join("batch-00000007.pb").exists(), "left in the spool");
+        let kept = d.join(spool::DAMAGED_DIR).join("batch-00000007.pb");
+        assert_eq!(
+            std::fs::read(&kept).unwrap(),
+            b"\xff\xff not a batch",
+            "the damaged file is kept as it was"
+        );
+        drop(sut);
+        // Reopened: nothing to move again, and the number stays taken (the next-sequence file).
+        let again = Spool::open(&d).unwrap();
+        assert!(again.next_sequence() >= 8);
+    }
 
     #[test]
     fn a_spool_keeps_unacknowledged_batches_and_the_next_sequence_across_reopening() {

@@ -49,6 +49,10 @@ pub(crate) fn rollout(
         outbox,
         stop,
     };
+    batch_fits(
+        opts.batch,
+        &wire_shape(sealer.method, sealer.shape, sealer.bounds),
+    )?;
     let mut policy = ActingPolicy::new(
         method.net_shape(&meta.model.game),
         &meta.agent.sac,
@@ -103,6 +107,19 @@ pub(crate) fn rollout(
             }
         }
     }
+}
+
+/// Whether batches of `batch` transitions of `shape` fit in one message.
+pub(crate) fn batch_fits(batch: usize, shape: &BatchShape<'_>) -> Result<(), ActorError> {
+    let max = shape.max_batch();
+    if batch > max {
+        return Err(ActorError::BatchTooLarge {
+            batch,
+            bytes: shape.transition_bytes(),
+            max,
+        });
+    }
+    Ok(())
 }
 
 /// The wire shape of `method`'s batches with the run's bounds (what the learner checks).

@@ -9,6 +9,9 @@ fn spool_err(path: &Path) -> impl FnOnce(std::io::Error) -> ActorError + '_ {
     }
 }
 
+/// The spool's subfolder for batch files that cannot be read (kept, never sent).
+pub const DAMAGED_DIR: &str = "damaged";
+
 /// The batches written and not yet acknowledged, on disk and in memory.
 #[derive(Debug)]
 pub struct Spool {
@@ -50,14 +53,40 @@ impl Spool {
                 continue;
             };
             let bytes = std::fs::read(e.path()).map_err(spool_err(&e.path()))?;
+            // Its number is taken either way: a new batch under it would be other content under
+            // a sequence the learner may have seen.
+            next = next.max(seq + 1);
             match pb::TransitionBatch::decode(bytes.as_slice()) {
                 Ok(b) if b.sequence == seq => {
-                    next = next.max(seq + 1);
                     pending.insert(seq, b);
                 }
                 // A file cut short by a crash before its rename cannot be here (renamed only
-                // when complete); anything else unreadable is skipped with a warning.
-                _ => tracing::warn!("spool file {} is unreadable; skipped", e.path().display()),
+                // when complete); anything else unreadable is moved aside, kept for whoever
+                // wants to look, and not read again at every start.
+                _ => {
+                    let aside = dir.join(DAMAGED_DIR);
+                    std::fs::create_dir_all(&aside).map_err(spool_err(&aside))?;
+                    let to = aside.join(&name);
+                    std::fs::rename(e.path(), &to).map_err(spool_err(&e.path()))?;
+                    tracing::warn!(
+                        "spool file {} is unreadable; moved to {} and not sent",
+                        e.path().display(),
+                        to.display()
+                    );
+                }
+            }
+        }
+        // Batches moved aside keep their numbers taken.
+        if let Ok(aside) = std::fs::read_dir(dir.join(DAMAGED_DIR)) {
+            for e in aside.flatten() {
+                let name = e.file_name().to_string_lossy().to_string();
+                if let Some(seq) = name
+                    .strip_prefix("batch-")
+                    .and_then(|s| s.strip_suffix(".pb"))
+                    .and_then(|s| s.parse::<u64>().ok())
+                {
+                    next = next.max(seq + 1);
+                }
             }
         }
         // The incarnation: a new spool draws one (so an actor whose spool was lost does not

@@ -69,6 +69,21 @@ pub struct BatchShape<'a> {
 }
 
 impl<'a> BatchShape<'a> {
+    /// Bytes one transition takes in a batch: `obs` and `next_obs`, the actions and the rewards
+    /// as f32 (4 bytes each), an option byte a leg and a terminal byte.
+    pub fn transition_bytes(&self) -> usize {
+        self.agents * (2 * self.obs + self.action + 1) * 4 + self.agents + 1
+    }
+
+    /// The most transitions a batch of this shape may carry and still fit in one message of
+    /// [`MAX_MESSAGE_BYTES`] (its episode summaries, at most one a transition, and the header
+    /// included), and at most [`MAX_BATCH`].
+    pub fn max_batch(&self) -> usize {
+        // An episode summary is at most about 60 bytes; the header (ids, run id) under 1 KiB.
+        let per = self.transition_bytes() + 64;
+        ((MAX_MESSAGE_BYTES - 1024) / per).min(MAX_BATCH as usize)
+    }
+
     /// `method`'s batches: `agents` leg agents of `obs` observations, `action` continuous
     /// actions and `options` options each; any finite value ([`BatchShape::with_bounds`]
     /// bounds them).
@@ -389,6 +404,47 @@ mod tests {
                 feasible_share: 0.5,
             }],
         )
+    }
+
+    #[test]
+    fn the_largest_batch_of_a_shape_fits_one_message() {
+        use prost::Message;
+        // A wide shape: 6 agents of 400 observations.
+        let s = BatchShape::new("hybrid-masac", 6, 400, 3, 2);
+        let n = s.max_batch();
+        assert!(n < MAX_BATCH as usize, "{n}");
+        let (obs, act) = (vec![0.5f32; 6 * 400], vec![0.1f32; 6 * 3]);
+        let rows = (0..n).map(|_| Row {
+            obs: &obs,
+            next_obs: &obs,
+            action: &act,
+            reward: &[1.0; 6],
+            option: &[1; 6],
+            terminal: false,
+        });
+        let summary = pb::EpisodeSummary {
+            steps: 100,
+            distance_mm: 500.0,
+            total_reward: -1.0,
+            success: false,
+            remaining_mm: 300.0,
+            feasible_share: 0.5,
+        };
+        let b = encode_batch(
+            &"a".repeat(64),
+            u64::MAX,
+            s,
+            u64::MAX,
+            rows,
+            vec![summary; n],
+        );
+        assert!(
+            b.encoded_len() <= MAX_MESSAGE_BYTES,
+            "{} bytes",
+            b.encoded_len()
+        );
+        // The paper's shape takes the whole MAX_BATCH.
+        assert_eq!(shape().max_batch(), MAX_BATCH as usize);
     }
 
     #[test]
