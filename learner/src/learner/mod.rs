@@ -303,6 +303,14 @@ pub enum LearnerError {
     /// The folder already holds a run and `--resume` was not given.
     #[error("{0} already holds a run: pass --resume to continue it, or choose another --out")]
     Exists(String),
+    /// A new run's folder holds a replay log but no checkpoint (another run's, or one whose
+    /// checkpoint was removed).
+    #[error(
+        "{0} is part of a replay log, but the folder has no checkpoint.json: a new run would take \
+         in another run's transitions; move replay/ away, or put its checkpoint back and pass \
+         --resume"
+    )]
+    StaleReplay(String),
 }
 
 /// The wire shape of `method`'s batches with the run's bounds

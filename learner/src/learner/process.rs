@@ -41,6 +41,9 @@ impl LearnerProcess {
                 if ckpt.exists() {
                     return Err(LearnerError::Exists(out.display().to_string()));
                 }
+                if let Some(found) = stale_replay(&out.join("replay")) {
+                    return Err(LearnerError::StaleReplay(found));
+                }
                 let (mut meta, learner) = new_run(method, model, agent, &terrain, seed)?;
                 meta.family = family;
                 (meta, learner, Vec::new(), terrain)
@@ -264,4 +267,18 @@ impl LearnerProcess {
             run_id: self.run_id.clone(),
         }
     }
+}
+
+/// What in `dir` says it holds another run's replay log (a segment with bytes in it, or the
+/// record of retired segments), if anything: a new run must not take those transitions in.
+fn stale_replay(dir: &Path) -> Option<String> {
+    let entries = std::fs::read_dir(dir).ok()?;
+    entries.flatten().find_map(|e| {
+        let name = e.file_name().to_string_lossy().to_string();
+        let holds = (name.starts_with("segment-")
+            && name.ends_with(".log")
+            && e.metadata().is_ok_and(|m| m.len() > 0))
+            || name == "retired.json";
+        holds.then(|| e.path().display().to_string())
+    })
 }
