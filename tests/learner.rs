@@ -1327,3 +1327,50 @@ fn a_missing_or_unusable_tls_file_is_a_clear_error_before_the_learner_writes_any
         "{err}"
     );
 }
+
+#[test]
+fn policy_versions_only_grow_across_a_rollback_so_a_subscriber_gets_the_new_weights() {
+    let dir = root("versions");
+    // Published every 5 updates; the weights go NaN after update 12, after versions 6 and 11
+    // were published, and the learner goes back to its first checkpoint (update 0).
+    let learner = Learner::start(&dir, false, &["--fault-diverge-at-update", "12"]);
+    rt().block_on(async {
+        let mut c = client(&learner.addr).await;
+        let mut w = c
+            .subscribe_weights(pb::SubscribeWeightsRequest {
+                actor_id: String::new(),
+                have_version: 0,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let mut pusher = client(&learner.addr).await;
+        let (_, err) = push(&mut pusher, (0..8).map(|s| batch("a", s, 50)).collect()).await;
+        assert!(err.is_none(), "{err:?}");
+        let mut versions: Vec<u64> = Vec::new();
+        let t0 = std::time::Instant::now();
+        loop {
+            let s = status(&mut c).await;
+            if s.rollbacks == 1 && versions.len() >= 4 {
+                break;
+            }
+            assert!(
+                t0.elapsed().as_secs() < 90,
+                "rollbacks {}, updates {}, versions seen {versions:?}",
+                s.rollbacks,
+                s.updates
+            );
+            if let Ok(Ok(Some(chunk))) =
+                tokio::time::timeout(std::time::Duration::from_millis(200), w.message()).await
+            {
+                if versions.last() != Some(&chunk.version) {
+                    versions.push(chunk.version);
+                }
+            }
+        }
+        assert!(
+            versions.windows(2).all(|p| p[0] < p[1]),
+            "versions went back: {versions:?}"
+        );
+    });
+}

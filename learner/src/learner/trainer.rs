@@ -109,8 +109,11 @@ impl TrainerThread {
     pub(super) fn publish(&self, tx: &WeightsTx) -> Result<(), AgentError> {
         let bytes = self.step.learner().policy_weights()?;
         let meta = self.step.meta();
+        // Versions only grow: after a rollback the update count repeats, and a version number
+        // a subscriber already holds must not name other weights.
+        let after = tx.borrow().as_ref().map_or(0, |w| w.version + 1);
         tx.send_replace(Some(Arc::new(Weights {
-            version: meta.counters.updates + 1,
+            version: (meta.counters.updates + 1).max(after),
             method: meta.method.name().into(),
             bytes,
         })));
