@@ -116,6 +116,8 @@ pub struct LearnerRole {
     pub log_segment_bytes: u64,
     /// Fault injection for tests: the weights become NaN after this update.
     pub fault_diverge_at: Option<u64>,
+    /// With `fault_diverge_at`: every time the run reaches it.
+    pub fault_diverge_repeats: bool,
 }
 
 /// `hexgait learner`: the learner role until Ctrl-C, SIGTERM, or its budget; a checkpoint at the
@@ -149,6 +151,7 @@ pub fn learner(model: &ModelConfig, a: &LearnerRole) -> Result<()> {
     opts.publish_every = a.publish_every.max(1);
     opts.log.segment_bytes = a.log_segment_bytes.max(1);
     opts.fault_diverge_at = a.fault_diverge_at;
+    opts.fault_diverge_repeats = a.fault_diverge_repeats;
     // Bind first: a port in use must not leave a new run folder behind.
     let rt = runtime()?;
     let (listener, addr) = rt.block_on(server::bind(a.listen))?;

@@ -119,6 +119,7 @@ pub fn up(a: &UpOptions) -> Result<()> {
         tls_key: None,
         log_segment_bytes: crate::commands::learner::DEFAULT_LOG_SEGMENT_BYTES,
         fault_diverge_at_update: None,
+        fault_diverge_repeats: false,
     };
     let mut learner = Role::new(
         "learner".into(),

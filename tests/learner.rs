@@ -1374,3 +1374,63 @@ fn policy_versions_only_grow_across_a_rollback_so_a_subscriber_gets_the_new_weig
         );
     });
 }
+
+#[test]
+fn a_run_whose_data_keeps_diverging_stops_with_the_error_instead_of_rolling_back_for_ever() {
+    let dir = common::Scratch::new("learner-keeps-diverging");
+    std::fs::write(
+        dir.join("agent.json"),
+        r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
+            "train": {"envs": 2, "warmup": 64, "update_ratio": 0.05, "buffer_size": 100000,
+                      "torch_threads": 1, "tfm_threads": 1, "checkpoint_secs": 0.1}}"#,
+    )
+    .unwrap();
+    // Every time the run reaches update 6 its weights go NaN; checkpoints every 0.1 s are
+    // written on the way back there, each time.
+    let mut child = common::learner_command(
+        &dir,
+        "127.0.0.1:0",
+        false,
+        &["--fault-diverge-at-update", "6", "--fault-diverge-repeats"],
+    )
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
+    let addr = common::listening_address(&mut child);
+    let mut learner = common::Proc(child);
+    rt().block_on(async {
+        let mut c = client(&addr).await;
+        let t0 = std::time::Instant::now();
+        // Batches slowly, so that updates (0.05 a transition) come over several checkpoints.
+        for seq in 0..400u64 {
+            if !learner.alive() {
+                break;
+            }
+            // (A learner that rolls back for ever also owes updates for ever, and holds the
+            // acknowledgements: the push is given up after a while.)
+            let _ = tokio::time::timeout(
+                std::time::Duration::from_secs(2),
+                push(&mut c, vec![batch("a", seq, 50)]),
+            )
+            .await;
+            tokio::time::sleep(std::time::Duration::from_millis(150)).await;
+            assert!(
+                t0.elapsed().as_secs() < 50,
+                "the learner still rolls back after {:?}",
+                t0.elapsed()
+            );
+        }
+    });
+    let status = learner.0.wait().unwrap();
+    let mut err = String::new();
+    use std::io::Read;
+    learner
+        .0
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut err)
+        .unwrap();
+    assert!(!status.success(), "{status:?}");
+    assert!(err.contains("did not help"), "{err}");
+}

@@ -211,11 +211,16 @@ pub struct LearningStep {
     since: Instant,
     last_checkpoint: Instant,
     /// Times the learner went back to the last checkpoint (weights not finite), in all and
-    /// since the last checkpoint written.
+    /// since the run last got past the update where it diverged (a checkpoint written before it
+    /// gets there again does not count as recovery).
     rollbacks: u64,
     rollbacks_since_save: u32,
-    /// Fault injection: the update after which the weights are made NaN (a test's hook).
+    /// The update count at which the weights were last found not finite.
+    diverged_at: Option<u64>,
+    /// Fault injection: the update after which the weights are made NaN (a test's hook), and
+    /// whether every time the run reaches it (else once).
     diverge_at: Option<u64>,
+    diverge_repeats: bool,
 }
 
 /// Rollbacks to the last checkpoint in a row (no checkpoint written between) after which a
@@ -271,7 +276,9 @@ impl LearningStep {
             last_checkpoint: Instant::now(),
             rollbacks: 0,
             rollbacks_since_save: 0,
+            diverged_at: None,
             diverge_at: None,
+            diverge_repeats: false,
         })
     }
 
@@ -357,7 +364,9 @@ impl LearningStep {
             self.scalars
                 .record(&self.meta.counters, || stats.summary(), &self.last)?;
             if self.diverge_at == Some(self.meta.counters.updates) {
-                self.diverge_at = None;
+                if !self.diverge_repeats {
+                    self.diverge_at = None;
+                }
                 self.learner.poison_weights();
             }
             // Checked after every update: the next one would sample from weights not finite.
@@ -385,6 +394,7 @@ impl LearningStep {
             AgentError::Diverged(format!("{why}; no checkpoint to go back to: {e}"))
         })?;
         crate::checkpoint::load_weights(&self.out, &saved, &mut self.learner)?;
+        self.diverged_at = Some(self.meta.counters.updates);
         self.meta.counters.updates = saved.counters.updates;
         self.meta.weights = saved.weights;
         self.meta.optimiser_steps = saved.optimiser_steps;
@@ -408,6 +418,13 @@ impl LearningStep {
     /// diverging update would leave them.
     pub fn diverge_at(&mut self, update: Option<u64>) {
         self.diverge_at = update;
+    }
+
+    /// Fault injection for tests: as [`Self::diverge_at`], every time the run reaches `update`
+    /// (a run whose data keeps diverging).
+    pub fn diverge_every_time_at(&mut self, update: Option<u64>) {
+        self.diverge_at = update;
+        self.diverge_repeats = true;
     }
 
     /// Runs the periodic evaluation when it is due. A side job: its failure is reported, and
@@ -437,7 +454,14 @@ impl LearningStep {
     pub fn save(&mut self) -> Result<(), AgentError> {
         self.scalars.flush()?;
         save_checkpoint(&self.out, &mut self.meta, &self.learner, self.stats.curve())?;
-        self.rollbacks_since_save = 0;
+        // Recovered only once past the update where it last diverged: a checkpoint written on
+        // the way back there would otherwise let a run that keeps diverging roll back for ever.
+        if self
+            .diverged_at
+            .is_none_or(|d| self.meta.counters.updates > d)
+        {
+            self.rollbacks_since_save = 0;
+        }
         Ok(())
     }
 

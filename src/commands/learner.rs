@@ -54,6 +54,11 @@ pub struct LearnerArgs {
     /// would (the learner must go back to its last checkpoint and go on).
     #[arg(long, hide = true, value_name = "UPDATE")]
     pub fault_diverge_at_update: Option<u64>,
+    /// Fault injection for tests: with --fault-diverge-at-update, every time the run reaches
+    /// that update (a run whose data keeps diverging: the learner must stop, not roll back for
+    /// ever).
+    #[arg(long, hide = true)]
+    pub fault_diverge_repeats: bool,
 }
 
 /// The replay log's segment size unless `--log-segment-bytes` says (256 MiB).
@@ -83,6 +88,7 @@ impl LearnerArgs {
                 )?,
                 log_segment_bytes: self.log_segment_bytes,
                 fault_diverge_at: self.fault_diverge_at_update,
+                fault_diverge_repeats: self.fault_diverge_repeats,
             },
         )
     }
@@ -102,6 +108,7 @@ impl ToArgv for LearnerArgs {
             tls_key,
             log_segment_bytes,
             fault_diverge_at_update,
+            fault_diverge_repeats,
         } = self;
         Argv::default()
             .extend(flags)
@@ -113,6 +120,7 @@ impl ToArgv for LearnerArgs {
             .opt_path("--tls-key", tls_key.as_deref())
             .value("--log-segment-bytes", log_segment_bytes)
             .opt("--fault-diverge-at-update", *fault_diverge_at_update)
+            .switch("--fault-diverge-repeats", *fault_diverge_repeats)
             .finish()
     }
 }
@@ -141,6 +149,7 @@ mod tests {
             tls_key: Some("k.pem".into()),
             log_segment_bytes: 4096,
             fault_diverge_at_update: Some(9),
+            fault_diverge_repeats: true,
         };
         assert_eq!(parse_back::<LearnerArgs>(&a.to_argv()), a);
         let secret = LearnerArgs {

@@ -69,6 +69,8 @@ pub struct LearnerOptions {
     /// Fault injection for tests: the weights become NaN after this update
     /// ([`LearningStep::diverge_at`]).
     pub fault_diverge_at: Option<u64>,
+    /// With [`Self::fault_diverge_at`]: every time the run reaches that update, not once.
+    pub fault_diverge_repeats: bool,
 }
 
 impl LearnerOptions {
@@ -80,6 +82,7 @@ impl LearnerOptions {
             log: LogOptions::default(),
             max_updates: None,
             fault_diverge_at: None,
+            fault_diverge_repeats: false,
         }
     }
 }

@@ -68,7 +68,11 @@ impl LearnerProcess {
         let counted = meta.replay_log_records.unwrap_or(0);
         let run = Loaded::new_run(meta, learner, terrain);
         let mut step = LearningStep::new(run, out, curve, run_start)?;
-        step.diverge_at(opts.fault_diverge_at);
+        if opts.fault_diverge_repeats {
+            step.diverge_every_time_at(opts.fault_diverge_at);
+        } else {
+            step.diverge_at(opts.fault_diverge_at);
+        }
         let mut trainer = TrainerThread {
             step,
             log_records: 0,
