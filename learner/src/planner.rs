@@ -164,15 +164,20 @@ impl PlannerCore {
 
     /// Plans one request (blocking: call it off the async runtime).
     pub fn plan(&self, req: &pb::PlanRequest) -> Result<pb::PlanReply, Status> {
+        self.plan_valid(validate(req, &self.model)?)
+    }
+
+    /// Plans a request [`validate`] has checked; its `plan_ms` counts the validation too.
+    fn plan_valid(&self, valid: Valid) -> Result<pb::PlanReply, Status> {
         let _running = Running::new(self);
         let t0 = std::time::Instant::now();
-        let mut reply = self.plan_timed(req)?;
-        reply.plan_ms = 1000.0 * t0.elapsed().as_secs_f64();
+        let checked_in = valid.checked_in;
+        let mut reply = self.plan_timed(valid)?;
+        reply.plan_ms = 1000.0 * (checked_in + t0.elapsed()).as_secs_f64();
         Ok(reply)
     }
 
-    fn plan_timed(&self, req: &pb::PlanRequest) -> Result<pb::PlanReply, Status> {
-        let valid = validate(req, &self.model)?;
+    fn plan_timed(&self, valid: Valid) -> Result<pb::PlanReply, Status> {
         let terrain = Arc::new(match valid.field {
             FieldChoice::Generated { env, piles, seed } => {
                 Terrain::generate(env, piles, seed, &self.model.terrain).map_err(|e| {
@@ -374,6 +379,8 @@ struct Valid {
     policy_seed: u64,
     candidates: usize,
     method: PlanMethod,
+    /// The time the validation took.
+    checked_in: std::time::Duration,
 }
 
 fn bad(msg: impl Into<String>) -> Status {
@@ -396,6 +403,7 @@ fn point(name: &str, p: Option<&pb::Point2>, size: f64) -> Result<Point2<f64>, S
 
 /// Checks every field of a request against the model (sizes, finiteness, spacing, bounds).
 fn validate(req: &pb::PlanRequest, model: &ModelConfig) -> Result<Valid, Status> {
+    let t0 = std::time::Instant::now();
     let size = model.terrain.size;
     let field = if req.field.is_empty() {
         let env: EnvKind = req
@@ -496,6 +504,7 @@ fn validate(req: &pb::PlanRequest, model: &ModelConfig) -> Result<Valid, Status>
         policy_seed: req.policy_seed,
         candidates,
         method,
+        checked_in: t0.elapsed(),
     })
 }
 
@@ -643,8 +652,9 @@ impl pb::planner_server::Planner for PlannerService {
         }
         let admitted = Admitted(self.admitted.clone());
         let req = request.into_inner();
-        // Refused before it waits: a request that cannot plan takes no slot.
-        validate(&req, &self.core.model)?;
+        // Refused before it waits: a request that cannot plan takes no slot. Validated once,
+        // here; the job plans what was checked.
+        let valid = validate(&req, &self.core.model)?;
         let slot = self
             .running
             .clone()
@@ -658,7 +668,7 @@ impl pb::planner_server::Planner for PlannerService {
         // then it holds its slot, so cancelled calls never run more plans than the slots.
         let out = tokio::task::spawn_blocking(move || {
             let _held = (slot, admitted);
-            span.in_scope(|| core.plan(&req))
+            span.in_scope(|| core.plan_valid(valid))
         })
         .await
         .map_err(|e| Status::internal(format!("the planning task failed: {e}")))??;
