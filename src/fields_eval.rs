@@ -6,7 +6,15 @@
 //! ([`FieldsEval`]) holds each field's AER, AES and ASR for each planner and their mean and
 //! standard deviation over the fields, and says whether every field is held out: no field shares
 //! a layout (a seed, [`FieldFamily::holds_layout`]) with the fields the policy trained on.
-//! A* runs on a second thread beside the learned policy (the machine has two cores).
+//!
+//! With `--search`, the `search` planner ([`hexgait_agents::search`]) plays the same pairs too,
+//! and with `--astar-fine-grid N` A*-Free plans them again on an `N x N` grid (the strongest
+//! classical planner beside the paper's 20 x 20). Every planner's cost is recorded pair by pair
+//! ([`PairCosts`]: plan time and TFM solves) and summarised over every pair of every field
+//! ([`PlanCost`]). The planners run one after another, never beside each other, so each time is
+//! the machine's alone; A* plans each pair with a cold edge cache (a user's first query on a
+//! field, as the `Plan` RPC does). The learned policy plays all of a field's pairs in one batch,
+//! so its time per pair is the batch's time over its pairs (no median).
 
 use std::path::Path;
 use std::sync::Arc;
@@ -18,9 +26,11 @@ use serde::{Deserialize, Serialize};
 use hexgait_agents::export::{is_export, read_export};
 use hexgait_agents::policy::ActingPolicy;
 use hexgait_agents::rollout::{evaluate, EvalPolicy, EvalWeights, Refusals, ThreadedTfm};
+use hexgait_agents::search::{search, SearchParams};
 use hexgait_agents::train::load_checkpoint;
+use hexgait_core::game::Counted;
 use hexgait_core::metrics::{evaluation_pairs, EpisodeRecord, Summary};
-use hexgait_core::terrain::{EnvKind, FieldFamily, Terrain};
+use hexgait_core::terrain::{EnvKind, FieldFamily};
 use hexgait_core::tfm::GaitMode;
 
 /// Format version of [`FieldsEval`].
@@ -101,14 +111,111 @@ pub struct FieldResult {
     pub astar_free: Option<Summary>,
     /// A*-Tripod on the same pairs.
     pub astar_tripod: Option<Summary>,
-    /// With candidate steps and A*: what `Plan`'s `method: auto` gives on the pairs, the
-    /// learned plan where it reaches the target, else A*-Free's where that does, else the
-    /// learned one.
+    /// With `search` and A*: what `Plan`'s `method: auto` gives on the pairs, the search's
+    /// plan where it reaches the target, else A*-Free's where that does, else the search's.
+    /// (Before issue 42, `auto` was the policy with candidate steps, then A*-Free.)
     #[serde(default)]
     pub auto: Option<Summary>,
     /// Why the learned policy's refused steps on the pairs were refused.
     #[serde(default)]
     pub refusals: Option<Refusals>,
+    /// `search` on the same pairs (with `--search`).
+    #[serde(default)]
+    pub search: Option<Summary>,
+    /// Why each of its searches stopped: `reached`, `exhausted`, `budget`, `deadline`, counted.
+    #[serde(default)]
+    pub search_stops: Option<std::collections::BTreeMap<String, usize>>,
+    /// A*-Free on the finer grid (with `--astar-fine-grid`) on the same pairs.
+    #[serde(default)]
+    pub astar_free_fine: Option<Summary>,
+    /// What each planner's plans cost, pair by pair.
+    #[serde(default)]
+    pub costs: Vec<PairCosts>,
+}
+
+/// One planner's costs on one field's pairs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PairCosts {
+    /// `learned`, `search`, `astar-free`, `astar-tripod`, `astar-free-fine`.
+    pub planner: String,
+    /// Each pair's plan time [ms] (empty for a planner that plays the pairs in one batch).
+    pub ms: Vec<f64>,
+    /// Each pair's TFM solves (empty for a batch).
+    pub solves: Vec<u64>,
+    /// For a planner that plays the pairs in one batch: the batch's cost.
+    #[serde(default)]
+    pub batch: Option<BatchCost>,
+}
+
+/// What one batch of pairs cost.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct BatchCost {
+    /// Pairs in it.
+    pub pairs: usize,
+    /// Its time [ms].
+    pub ms: f64,
+    /// Its TFM solves.
+    pub solves: u64,
+}
+
+/// One planner's costs over every pair of every field.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlanCost {
+    /// As [`PairCosts::planner`].
+    pub planner: String,
+    /// Pairs counted.
+    pub pairs: usize,
+    /// Median plan time [ms] (`None` for a batch).
+    pub median_ms: Option<f64>,
+    /// 95th percentile (nearest rank) [ms] (`None` for a batch).
+    pub p95_ms: Option<f64>,
+    /// Mean plan time [ms] (a batch: its time over its pairs).
+    pub mean_ms: f64,
+    /// Median TFM solves a plan (`None` for a batch).
+    pub median_solves: Option<f64>,
+    /// Mean TFM solves a plan.
+    pub mean_solves: f64,
+}
+
+impl PlanCost {
+    /// Over the costs of `planner` in `fields`; `None` when no field has them.
+    pub fn of(planner: &str, fields: &[FieldResult]) -> Option<Self> {
+        let all: Vec<&PairCosts> = fields
+            .iter()
+            .flat_map(|f| f.costs.iter())
+            .filter(|c| c.planner == planner)
+            .collect();
+        if all.is_empty() {
+            return None;
+        }
+        let mut ms: Vec<f64> = all.iter().flat_map(|c| c.ms.iter().copied()).collect();
+        let mut solves: Vec<f64> = all
+            .iter()
+            .flat_map(|c| c.solves.iter().map(|&x| x as f64))
+            .collect();
+        let (batch_ms, batch_solves, batch_pairs) = all
+            .iter()
+            .filter_map(|c| c.batch)
+            .fold((0.0, 0u64, 0usize), |(t, n, p), b| {
+                (t + b.ms, n + b.solves, p + b.pairs)
+            });
+        ms.sort_by(f64::total_cmp);
+        solves.sort_by(f64::total_cmp);
+        let rank = |v: &[f64], q: f64| {
+            (!v.is_empty()).then(|| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1])
+        };
+        let pairs = ms.len() + batch_pairs;
+        let n = pairs.max(1) as f64;
+        Some(Self {
+            planner: planner.into(),
+            pairs,
+            median_ms: rank(&ms, 0.5),
+            p95_ms: rank(&ms, 0.95),
+            mean_ms: (ms.iter().sum::<f64>() + batch_ms) / n,
+            median_solves: rank(&solves, 0.5),
+            mean_solves: (solves.iter().sum::<f64>() + batch_solves as f64) / n,
+        })
+    }
 }
 
 /// The fields where A*-Free reaches a threshold: how the learned policy does there.
@@ -129,6 +236,9 @@ pub struct WhereAstarSolves {
 pub struct FieldsEval {
     /// [`FIELDS_EVAL_VERSION`].
     pub version: u32,
+    /// The commit and command that made it.
+    #[serde(default)]
+    pub provenance: Option<crate::Provenance>,
     /// Method of the checkpoint.
     pub method: String,
     /// Checkpoint folder as given.
@@ -168,7 +278,7 @@ pub struct FieldsEval {
     pub astar_free: Option<PlannerSpread>,
     /// A*-Tripod over the fields.
     pub astar_tripod: Option<PlannerSpread>,
-    /// `auto` over the fields (with candidate steps and A* only).
+    /// `auto` over the fields (with `search` and A* only).
     #[serde(default)]
     pub auto: Option<PlannerSpread>,
     /// The fields where A*-Free solves at least 95% of the pairs.
@@ -176,6 +286,21 @@ pub struct FieldsEval {
     /// Why the learned policy's refused steps were refused, over every field.
     #[serde(default)]
     pub refusals: Option<Refusals>,
+    /// `search`'s settings (with `--search`).
+    #[serde(default)]
+    pub search_params: Option<SearchParams>,
+    /// `search` over the fields.
+    #[serde(default)]
+    pub search: Option<PlannerSpread>,
+    /// The finer grid of A*-Free (with `--astar-fine-grid`).
+    #[serde(default)]
+    pub astar_fine_grid: Option<usize>,
+    /// A*-Free on the finer grid over the fields.
+    #[serde(default)]
+    pub astar_free_fine: Option<PlannerSpread>,
+    /// Every planner's costs over every pair of every field.
+    #[serde(default)]
+    pub costs: Vec<PlanCost>,
     /// Wall time of the whole evaluation [s].
     pub seconds: f64,
 }
@@ -197,6 +322,10 @@ pub struct FieldsEvalArgs {
     pub weights: Option<EvalWeights>,
     /// Run A*-Free and A*-Tripod on the same pairs.
     pub astar: bool,
+    /// Run `search` on the same pairs with these settings.
+    pub search: Option<SearchParams>,
+    /// Run A*-Free again on an `N x N` grid.
+    pub astar_fine_grid: Option<usize>,
     /// A line per field on stderr.
     pub progress: bool,
 }
@@ -328,57 +457,107 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
                 .with_context(|| format!("generating field {i} of {}", a.family.label()))?,
         );
         let starts = evaluation_pairs(&free, &terrain, &model.game, a.pairs, a.pair_seed)?;
-        let (learned, astar) = std::thread::scope(|s| -> Result<_> {
-            let astar = a.astar.then(|| {
-                let terrain: &Terrain = &terrain;
-                s.spawn(move || -> Result<(crate::AstarReport, Summary)> {
-                    let f = crate::run_astar(
+        let mut costs = Vec::new();
+        // The learned policy: every pair in one batch.
+        let t_learned = Instant::now();
+        let mut counted = Counted::new(&mut oracle);
+        let done = evaluate(
+            l.policy(),
+            m,
+            model,
+            terrain.clone(),
+            &starts,
+            a.policy,
+            a.candidates,
+            a.pair_seed,
+            &mut counted,
+        )?;
+        costs.push(PairCosts {
+            planner: "learned".into(),
+            ms: Vec::new(),
+            solves: Vec::new(),
+            batch: Some(BatchCost {
+                pairs: starts.len(),
+                ms: 1000.0 * t_learned.elapsed().as_secs_f64(),
+                solves: counted.submitted,
+            }),
+        });
+        let learned: Vec<EpisodeRecord> = done.iter().map(|e| e.record).collect();
+        let refusals = done
+            .iter()
+            .fold(Refusals::default(), |t, e| t.plus(&e.refusals));
+        // `search`: one pair at a time, as the Plan RPC plans.
+        let searched = match &a.search {
+            Some(params) => {
+                let mut c = PairCosts {
+                    planner: "search".into(),
+                    ms: Vec::with_capacity(starts.len()),
+                    solves: Vec::with_capacity(starts.len()),
+                    batch: None,
+                };
+                let mut records = Vec::with_capacity(starts.len());
+                let mut stops = std::collections::BTreeMap::new();
+                for (j, start) in starts.iter().enumerate() {
+                    let t = Instant::now();
+                    let mut counted = Counted::new(&mut oracle);
+                    let r = search(
+                        l.policy(),
+                        m,
                         model,
-                        terrain,
-                        GaitMode::Free,
-                        a.pairs,
-                        a.pair_seed,
-                        crate::ProgressView::Silent,
+                        terrain.clone(),
+                        start,
+                        params,
+                        a.pair_seed.wrapping_add(j as u64),
+                        None,
+                        &mut counted,
                     )?;
-                    let t = crate::run_astar(
-                        model,
-                        terrain,
-                        GaitMode::Tripod,
-                        a.pairs,
-                        a.pair_seed,
-                        crate::ProgressView::Silent,
-                    )?;
-                    Ok((f, t.summary))
-                })
-            });
-            let done = evaluate(
-                l.policy(),
-                m,
+                    c.ms.push(1000.0 * t.elapsed().as_secs_f64());
+                    c.solves.push(counted.submitted);
+                    records.push(r.record);
+                    *stops.entry(r.stop.name().to_string()).or_insert(0) += 1;
+                }
+                costs.push(c);
+                Some((records, stops))
+            }
+            None => None,
+        };
+        let mut astar_run = |model: &hexgait_core::ModelConfig, mode: GaitMode, name: &str| {
+            let r = crate::run_astar(
                 model,
-                terrain.clone(),
-                &starts,
-                a.policy,
-                a.candidates,
+                &terrain,
+                mode,
+                a.pairs,
                 a.pair_seed,
-                &mut oracle,
+                crate::ProgressView::Silent,
+                crate::EdgeCache::Cold,
             )?;
-            let records: Vec<EpisodeRecord> = done.iter().map(|e| e.record).collect();
-            let refusals = done
-                .iter()
-                .fold(Refusals::default(), |t, e| t.plus(&e.refusals));
-            let astar = match astar {
-                Some(h) => Some(
-                    h.join()
-                        .map_err(|_| anyhow::anyhow!("the A* thread panicked"))??,
-                ),
-                None => None,
-            };
-            Ok(((records, refusals), astar))
-        })?;
-        let (learned, refusals) = learned;
-        let auto = match &astar {
-            Some((free, _)) if a.candidates > 1 => {
-                Some(Summary::of(&auto_records(&learned, &free.results)?))
+            costs.push(PairCosts {
+                planner: name.into(),
+                ms: r.plan_seconds.iter().map(|s| 1000.0 * s).collect(),
+                solves: r.results.iter().map(|x| x.tfm_solves).collect(),
+                batch: None,
+            });
+            anyhow::Ok(r)
+        };
+        let astar = if a.astar {
+            let f = astar_run(model, GaitMode::Free, "astar-free")?;
+            let t = astar_run(model, GaitMode::Tripod, "astar-tripod")?;
+            Some((f, t.summary))
+        } else {
+            None
+        };
+        let fine = match a.astar_fine_grid {
+            Some(grid) => {
+                let mut fine_model = model.clone();
+                fine_model.astar.grid = grid;
+                fine_model.validate()?;
+                Some(astar_run(&fine_model, GaitMode::Free, "astar-free-fine")?.summary)
+            }
+            None => None,
+        };
+        let auto = match (&astar, &searched) {
+            (Some((free, _)), Some((search, _))) => {
+                Some(Summary::of(&auto_records(search, &free.results)?))
             }
             _ => None,
         };
@@ -391,18 +570,27 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
             astar_tripod: astar.as_ref().map(|x| x.1),
             auto,
             refusals: Some(refusals),
+            search: searched.as_ref().map(|x| Summary::of(&x.0)),
+            search_stops: searched.map(|x| x.1),
+            astar_free_fine: fine,
+            costs,
         };
         if a.progress {
             let pct = |s: Option<Summary>| {
                 s.map_or("-".to_string(), |s| format!("{:.0}%", 100.0 * s.asr))
             };
             eprintln!(
-                "field {}/{} ({kind}, seed {seed}): {} {:.0}% | A*-Free {} | A*-Tripod {} ({:.0} s)",
+                "field {}/{} ({kind}, seed {seed}): {} {:.0}% | search {}{} | A*-Free {} | A*-Free fine {} | A*-Tripod {} ({:.0} s)",
                 i + 1,
                 a.family.count,
                 m.name(),
                 100.0 * r.learned.asr,
+                pct(r.search),
+                r.search_stops
+                    .as_ref()
+                    .map_or(String::new(), |s| format!(" {s:?}")),
                 pct(r.astar_free),
+                pct(r.astar_free_fine),
                 pct(r.astar_tripod),
                 t0.elapsed().as_secs_f64()
             );
@@ -412,6 +600,7 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
     Ok(summarise(
         FieldsEval {
             version: FIELDS_EVAL_VERSION,
+            provenance: Some(crate::Provenance::here()),
             method: m.name().into(),
             checkpoint: dir.display().to_string(),
             trained_on: l.trained_on.clone(),
@@ -433,6 +622,11 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
             auto: None,
             where_astar_free_95: None,
             refusals: None,
+            search_params: a.search,
+            search: None,
+            astar_fine_grid: a.astar_fine_grid,
+            astar_free_fine: None,
+            costs: Vec::new(),
             fields: Vec::new(),
             seconds: 0.0,
         },
@@ -441,8 +635,9 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
     ))
 }
 
-/// `auto` on each pair: the learned record where it reached the target, else A*-Free's where
-/// that did, else the learned one (the planner's `method: auto`, pair for pair).
+/// `auto` on each pair: the first planner's record (`search`'s) where it reached the target,
+/// else A*-Free's where that did, else the first's (the planner's `method: auto`, pair for
+/// pair).
 pub fn auto_records(
     learned: &[EpisodeRecord],
     free: &[hexgait_core::astar::PairResult],
@@ -480,6 +675,15 @@ const EMPTY: PlannerSpread = PlannerSpread {
     aer: None,
 };
 
+/// The planners a many-field evaluation may run, in the order of its tables.
+pub const PLANNERS: [&str; 5] = [
+    "learned",
+    "search",
+    "astar-free",
+    "astar-free-fine",
+    "astar-tripod",
+];
+
 /// Fills the spreads of `e` from `fields` (what the JSON's summaries derive from).
 pub fn summarise(mut e: FieldsEval, fields: Vec<FieldResult>, seconds: f64) -> FieldsEval {
     e.learned = PlannerSpread::of(fields.iter().map(|f| &f.learned)).unwrap_or(EMPTY);
@@ -506,6 +710,14 @@ pub fn summarise(mut e: FieldsEval, fields: Vec<FieldResult>, seconds: f64) -> F
                 / n,
         }
     });
+    let searches: Vec<Summary> = fields.iter().filter_map(|f| f.search).collect();
+    e.search = PlannerSpread::of(searches.iter());
+    let fines: Vec<Summary> = fields.iter().filter_map(|f| f.astar_free_fine).collect();
+    e.astar_free_fine = PlannerSpread::of(fines.iter());
+    e.costs = PLANNERS
+        .iter()
+        .filter_map(|p| PlanCost::of(p, &fields))
+        .collect();
     e.refusals = fields
         .iter()
         .map(|f| f.refusals)
@@ -542,6 +754,21 @@ pub fn fields_eval_line(e: &FieldsEval) -> String {
     }
     if let Some(t) = &e.auto {
         line += &format!("; auto {}", pm(&t.asr));
+    }
+    if let Some(t) = &e.search {
+        line += &format!("; search {} AES {:.3}", pm(&t.asr), t.aes.mean);
+    }
+    if let (Some(t), Some(g)) = (&e.astar_free_fine, e.astar_fine_grid) {
+        line += &format!("; A*-Free {g}x{g} {} AES {:.3}", pm(&t.asr), t.aes.mean);
+    }
+    for c in &e.costs {
+        line += &format!(
+            "; {} {} ms median, {:.0} solves mean",
+            c.planner,
+            c.median_ms
+                .map_or_else(|| format!("{:.1} mean", c.mean_ms), |x| format!("{x:.1}")),
+            c.mean_solves
+        );
     }
     if let Some(w) = &e.where_astar_free_95 {
         if w.fields == 0 {
@@ -604,6 +831,58 @@ mod tests {
         );
         // No refusal: shares of nothing are 0, not NaN.
         assert!(!refusals_line(&Refusals::default()).contains("NaN"));
+    }
+
+    #[test]
+    fn plan_costs_pool_every_pair_of_every_field_and_a_batch_counts_its_pairs() {
+        let field = |costs: Vec<PairCosts>| FieldResult {
+            index: 0,
+            env: "e3".into(),
+            seed: 1,
+            learned: Summary::of(&[]),
+            astar_free: None,
+            astar_tripod: None,
+            auto: None,
+            refusals: None,
+            search: None,
+            search_stops: None,
+            astar_free_fine: None,
+            costs,
+        };
+        let timed = |ms: Vec<f64>, solves: Vec<u64>| PairCosts {
+            planner: "search".into(),
+            ms,
+            solves,
+            batch: None,
+        };
+        let batch = |pairs, ms, solves| PairCosts {
+            planner: "learned".into(),
+            ms: Vec::new(),
+            solves: Vec::new(),
+            batch: Some(BatchCost { pairs, ms, solves }),
+        };
+        let fields = vec![
+            field(vec![
+                timed(vec![1.0, 2.0, 3.0], vec![10, 20, 30]),
+                batch(3, 30.0, 300),
+            ]),
+            field(vec![
+                timed((4..=20).map(f64::from).collect(), vec![40; 17]),
+                batch(1, 10.0, 100),
+            ]),
+        ];
+        let s = PlanCost::of("search", &fields).unwrap();
+        // 1..=20 ms over 20 pairs: the median (nearest rank) 10, the 95th 19, the mean 10.5.
+        assert_eq!(s.pairs, 20);
+        assert_eq!((s.median_ms, s.p95_ms), (Some(10.0), Some(19.0)));
+        assert!((s.mean_ms - 10.5).abs() < 1e-12);
+        assert_eq!(s.median_solves, Some(40.0));
+        assert!((s.mean_solves - (60.0 + 17.0 * 40.0) / 20.0).abs() < 1e-12);
+        // A batch: its time and solves over its pairs, no median.
+        let l = PlanCost::of("learned", &fields).unwrap();
+        assert_eq!((l.pairs, l.median_ms, l.p95_ms), (4, None, None));
+        assert!((l.mean_ms - 10.0).abs() < 1e-12 && (l.mean_solves - 100.0).abs() < 1e-12);
+        assert!(PlanCost::of("astar-free", &fields).is_none());
     }
 
     #[test]

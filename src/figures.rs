@@ -15,6 +15,7 @@
 //! - `summary`: each planner's ASR (mean ± standard deviation over the fields, the worst field)
 //!   and AES, and the learned policy where A*-Free solves at least 95%;
 //! - `fields`: one row a field;
+//! - `costs`: each planner's plan time and TFM solves over every pair;
 //! - `table1`: the block names a folder of them, one per environment of one policy, shown as
 //!   Table 1 on held-out fields ([`render_table1`]).
 
@@ -119,8 +120,8 @@ fn planner_row(name: &str, p: &PlannerSpread) -> String {
     )
 }
 
-/// Of the fields with an `auto` figure, how many it solves at least as many pairs of as both the
-/// policy and A*-Free (issue 31's target for `auto`), and how many there are.
+/// Of the fields with an `auto` figure, how many it solves at least as many pairs of as both
+/// `search` and A*-Free (issue 31's target for `auto`), and how many there are.
 pub fn auto_at_least_both(e: &FieldsEval) -> (usize, usize) {
     let with: Vec<_> = e.fields.iter().filter(|f| f.auto.is_some()).collect();
     let at_least = with
@@ -128,10 +129,48 @@ pub fn auto_at_least_both(e: &FieldsEval) -> (usize, usize) {
         .filter(|f| {
             let auto = f.auto.map_or(0.0, |a| a.asr);
             let free = f.astar_free.map_or(0.0, |a| a.asr);
-            auto + 1e-12 >= f.learned.asr.max(free)
+            let first = f.search.map_or(f.learned.asr, |a| a.asr);
+            auto + 1e-12 >= first.max(free)
         })
         .count();
     (at_least, with.len())
+}
+
+/// The name of A*-Free on the finer grid of `e`.
+fn fine_name(e: &FieldsEval) -> String {
+    e.astar_fine_grid.map_or("A*-Free (fine grid)".into(), |g| {
+        format!("A*-Free {g} x {g}")
+    })
+}
+
+/// The `costs` view: each planner's plan time and TFM solves over every pair.
+fn render_costs(e: &FieldsEval) -> Result<String> {
+    if e.costs.is_empty() {
+        bail!("the evaluation has no costs (made before they were recorded)");
+    }
+    let mut s = String::from(
+        "| planner | median plan [ms] | p95 [ms] | mean [ms] | median TFM solves | mean TFM solves |\n|---|---|---|---|---|---|\n",
+    );
+    let ms = |x: Option<f64>| x.map_or("-".into(), |x| format!("{x:.1}"));
+    for c in &e.costs {
+        let name = match c.planner.as_str() {
+            "learned" => format!("{} alone (all pairs in one batch)", e.method),
+            "search" => "search".into(),
+            "astar-free" => "A*-Free 20 x 20, cold".into(),
+            "astar-free-fine" => format!("{}, cold", fine_name(e)),
+            "astar-tripod" => "A*-Tripod 20 x 20, cold".into(),
+            other => other.into(),
+        };
+        s += &format!(
+            "| {name} | {} | {} | {:.1} | {} | {:.0} |\n",
+            ms(c.median_ms),
+            ms(c.p95_ms),
+            c.mean_ms,
+            c.median_solves.map_or("-".into(), |x| format!("{x:.0}")),
+            c.mean_solves
+        );
+    }
+    Ok(s)
 }
 
 fn verdict(reached: bool) -> &'static str {
@@ -180,7 +219,9 @@ fn render_targets(e: &FieldsEval) -> String {
     if e.auto.is_some() {
         let (at_least, of) = auto_at_least_both(e);
         s += &format!(
-            "| `auto` at or above both the policy and A*-Free on every field (by construction here: pair for pair the policy's plan, else A*-Free's) | {at_least} of {of} fields | {} |\n",
+            "| `auto` at or above both {} and A*-Free on every field (by construction here: pair for pair {}'s plan, else A*-Free's) | {at_least} of {of} fields | {} |\n",
+            if e.search.is_some() { "`search`" } else { "the policy" },
+            if e.search.is_some() { "the search" } else { "the policy" },
             verdict(at_least == of)
         );
     }
@@ -227,13 +268,26 @@ pub fn render_fields_eval(e: &FieldsEval, view: &str) -> Result<String> {
             if let Some(t) = &e.astar_tripod {
                 s += &planner_row("A*-Tripod", t);
             }
+            if let Some(t) = &e.search {
+                s += &planner_row("search (the policy's steps, searched)", t);
+            }
+            if let Some(t) = &e.astar_free_fine {
+                s += &planner_row(&fine_name(e), t);
+            }
+            // An evaluation from before `search` computed `auto` from the policy with candidates.
+            let (first, first_s) = if e.search.is_some() {
+                ("search", "`search`")
+            } else {
+                ("the policy", "the policy")
+            };
             if let Some(t) = &e.auto {
-                s += &planner_row("auto (the policy, then A*-Free)", t);
+                s += &planner_row(&format!("auto ({first}, then A*-Free)"), t);
             }
             if e.auto.is_some() {
                 let (at_least, of) = auto_at_least_both(e);
                 s += &format!(
-                    "\n`auto` solves at least as many pairs as both the policy and A*-Free on {at_least} of {of} fields (pair for pair it is the policy's plan, else A*-Free's, so it cannot do worse; what it measures is the level it reaches).\n"
+                    "\n`auto` solves at least as many pairs as both {first_s} and A*-Free on {at_least} of {of} fields (pair for pair it is {}'s plan, else A*-Free's, so it cannot do worse; what it measures is the level it reaches).\n",
+                    if e.search.is_some() { "the search" } else { "the policy" }
                 );
             }
             if let Some(w) = &e.where_astar_free_95 {
@@ -250,12 +304,21 @@ pub fn render_fields_eval(e: &FieldsEval, view: &str) -> Result<String> {
         }
         "fields" => {
             let mut s = head;
-            s += "| field | seed | learned ASR | AES | A*-Free ASR | A*-Tripod ASR | auto ASR |\n|---|---|---|---|---|---|---|\n";
+            let searched = e.search.is_some() || e.astar_free_fine.is_some();
+            s += "| field | seed | learned ASR | AES | A*-Free ASR | A*-Tripod ASR | auto ASR |";
+            if searched {
+                s += &format!(" search ASR | {} ASR |", fine_name(e));
+            }
+            s += "\n|---|---|---|---|---|---|---|";
+            if searched {
+                s += "---|---|";
+            }
+            s += "\n";
             let opt =
                 |x: Option<hexgait_core::metrics::Summary>| x.map_or("-".into(), |x| pct(x.asr));
             for f in &e.fields {
                 s += &format!(
-                    "| {} {} | {} | {} | {:.3} | {} | {} | {} |\n",
+                    "| {} {} | {} | {} | {:.3} | {} | {} | {} |",
                     f.env,
                     f.index,
                     f.seed,
@@ -265,12 +328,17 @@ pub fn render_fields_eval(e: &FieldsEval, view: &str) -> Result<String> {
                     opt(f.astar_tripod),
                     opt(f.auto)
                 );
+                if searched {
+                    s += &format!(" {} | {} |", opt(f.search), opt(f.astar_free_fine));
+                }
+                s += "\n";
             }
             Ok(s)
         }
         "targets" => Ok(render_targets(e)),
+        "costs" => render_costs(e),
         other => {
-            bail!("unknown view {other:?} of a many-field evaluation: summary, fields, targets (or table1, of a folder)")
+            bail!("unknown view {other:?} of a many-field evaluation: summary, fields, targets, costs (or table1, of a folder)")
         }
     }
 }
@@ -444,10 +512,20 @@ mod tests {
                 astar_tripod: Some(s(0.5)),
                 auto: None,
                 refusals: None,
+                search: None,
+                search_stops: None,
+                astar_free_fine: None,
+                costs: Vec::new(),
             })
             .collect();
         let blank = FieldsEval {
             version: FIELDS_EVAL_VERSION,
+            provenance: None,
+            search_params: None,
+            search: None,
+            astar_fine_grid: None,
+            astar_free_fine: None,
+            costs: Vec::new(),
             method: "hybrid-masac".into(),
             checkpoint: "run".into(),
             trained_on: "e3/150 seeds 1-1000".into(),

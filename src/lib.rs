@@ -23,7 +23,7 @@ pub mod token;
 // without loading libtorch); the rest of this crate names them as before.
 pub use hexgait_cli::{
     config_json, draw, errln, field, load_config, outln, positive, process, read_token, run_astar,
-    tfm_check, tfm_sample, AstarReport, EnvChoice, FieldSpec, ProgressView,
+    tfm_check, tfm_sample, AstarReport, EdgeCache, EnvChoice, FieldSpec, ProgressView, Provenance,
 };
 
 use std::path::{Path, PathBuf};
@@ -60,6 +60,12 @@ pub struct HeldOut {
     /// Fields (from `first_seed`) of each of Table 1's nine environments to evaluate on, into
     /// `RUN/table1/` (0: none).
     pub table1_fields: usize,
+    /// Run `search` (its default settings) on the one-try file's pairs too, and with A*
+    /// `auto` (search, then A*-Free).
+    pub search: bool,
+    /// Run A*-Free on an `N x N` grid too on the one-try file's pairs (the strongest classical
+    /// planner beside the paper's 20 x 20).
+    pub astar_fine_grid: Option<usize>,
 }
 
 /// Name of the main job's held-out evaluation in the run folder (and with candidates,
@@ -148,6 +154,7 @@ pub fn run_main_job(
             pairs,
             pair_seed,
             ProgressView::Bar,
+            hexgait_cli::EdgeCache::Warm,
         )?);
     }
     let astar = out_dir.join("astar.json");
@@ -302,6 +309,8 @@ pub fn run_main_job(
             ));
         }
         for (path, m) in tries {
+            // `search` and the fine grid once, beside the paper's game.
+            let first = m == 1;
             let args = fields_eval::FieldsEvalArgs {
                 family: family.clone(),
                 pairs: held_out.pairs,
@@ -310,6 +319,9 @@ pub fn run_main_job(
                 candidates: m,
                 weights: Some(want),
                 astar: true,
+                search: (first && held_out.search)
+                    .then(hexgait_agents::search::SearchParams::default),
+                astar_fine_grid: held_out.astar_fine_grid.filter(|_| first),
                 progress: true,
             };
             eval_fields_unless_current(&run, &path, &args, updates)?;
@@ -340,6 +352,8 @@ pub fn run_main_job(
                     candidates: 1,
                     weights: Some(want),
                     astar: true,
+                    search: None,
+                    astar_fine_grid: None,
                     progress: false,
                 };
                 eval_fields_unless_current(
@@ -371,8 +385,8 @@ pub fn run_main_job(
         None => String::new(),
     };
     let commands = format!(
-        "hexgait run --env {} --piles {} --seed {seed} --field-seed {}{family_flags} --eval-fields {} --eval-field-seed {} --eval-pairs {} --eval-pair-seed {} --table1-fields {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --weights {} --candidates {candidates} --minutes {minutes}{actors} --obs {} --foothold {} --out {}",
-        spec.env, spec.piles, spec.seed, held_out.fields, held_out.first_seed, held_out.pairs, held_out.pair_seed, held_out.table1_fields, policy.name(), want.name(), cfg.game.observation.name(), cfg.game.foothold.name(), out_dir.display()
+        "hexgait run --env {} --piles {} --seed {seed} --field-seed {}{family_flags} --eval-fields {} --eval-field-seed {} --eval-pairs {} --eval-pair-seed {} --table1-fields {}{} --eval-astar-fine-grid {} --pairs {pairs} --pair-seed {pair_seed} --policy {} --weights {} --candidates {candidates} --minutes {minutes}{actors} --obs {} --foothold {} --out {}",
+        spec.env, spec.piles, spec.seed, held_out.fields, held_out.first_seed, held_out.pairs, held_out.pair_seed, held_out.table1_fields, if held_out.search { "" } else { " --eval-no-search" }, held_out.astar_fine_grid.unwrap_or(0), policy.name(), want.name(), cfg.game.observation.name(), cfg.game.foothold.name(), out_dir.display()
     );
     let report_md = out_dir.join("report.md");
     report::write_report(&runs, std::slice::from_ref(&astar), &report_md, &commands)?;
@@ -400,6 +414,8 @@ fn eval_fields_unless_current(
             && Some(e.weights) == a.weights
             && e.candidates == a.candidates
             && e.trained_updates == updates
+            && e.search_params == a.search
+            && e.astar_fine_grid == a.astar_fine_grid
         {
             return Ok(());
         }

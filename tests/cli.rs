@@ -287,6 +287,44 @@ fn the_main_job_trains_over_a_family_through_the_service_evaluates_on_held_out_f
         assert_eq!(f["astar_tripod"]["episodes"], 3, "{f}");
     }
     assert!(held["learned"]["asr"]["mean"].is_number(), "{held}");
+    // Beside it on the same pairs: `search`, A*-Free on the 80 x 80 grid and `auto`, with every
+    // planner's costs pair by pair, and the commit and command that made the file.
+    assert_eq!(held["astar_fine_grid"], 80, "{held}");
+    for f in held["fields"].as_array().unwrap() {
+        assert_eq!(f["search"]["episodes"], 3, "{f}");
+        assert_eq!(f["astar_free_fine"]["episodes"], 3, "{f}");
+        assert_eq!(f["auto"]["episodes"], 3, "{f}");
+        let planners: Vec<&str> = f["costs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c["planner"].as_str().unwrap())
+            .collect();
+        assert_eq!(
+            planners,
+            [
+                "learned",
+                "search",
+                "astar-free",
+                "astar-tripod",
+                "astar-free-fine"
+            ],
+            "{f}"
+        );
+    }
+    let costs = held["costs"].as_array().unwrap();
+    assert_eq!(costs.len(), 5, "{held}");
+    assert!(
+        costs.iter().all(|c| c["mean_ms"].as_f64().unwrap() > 0.0),
+        "{held}"
+    );
+    assert!(
+        held["provenance"]["command"]
+            .as_str()
+            .unwrap()
+            .contains("run"),
+        "{held}"
+    );
     assert!(run.join("eval-fields-candidates-4.json").exists());
     // Table 1 on held-out fields: one file for each of the paper's nine environments, the
     // reporting set's first field of each, and the report's Table 1 made from them with A*-Free

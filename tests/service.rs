@@ -59,9 +59,23 @@ impl Server {
     }
 
     fn start_with(token: Option<&str>, extra: &[&str]) -> Self {
+        Self::serving(Some(checkpoint()), token, extra)
+    }
+
+    /// `hexgait serve` with no `--checkpoint`: the committed general policy,
+    /// `policies/default/`, which unlike the tiny test policy walks somewhere.
+    fn start_default_policy() -> Self {
+        Self::serving(None, None, &[])
+    }
+
+    fn serving(policy: Option<&Path>, token: Option<&str>, extra: &[&str]) -> Self {
         let mut cmd = Command::new(bin());
-        cmd.args(["serve", "--checkpoint", checkpoint().to_str().unwrap()])
-            .args(["--listen", "127.0.0.1:0"])
+        cmd.arg("serve");
+        if let Some(p) = policy {
+            cmd.args(["--checkpoint", p.to_str().unwrap()]);
+        }
+        cmd.args(["--listen", "127.0.0.1:0"])
+            .env_remove("HEXGAIT_POLICY")
             .env_remove("HEXGAIT_TOKEN")
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit());
@@ -220,20 +234,66 @@ fn a_star_plans_pass_the_tfm_from_outside_and_name_their_planner() {
 }
 
 #[test]
-fn an_auto_plan_is_the_policys_when_it_arrives_and_a_star_frees_when_it_does_not() {
-    let server = Server::start(None);
-    // The tiny test policy rarely arrives within 40 steps; over a few seeds both cases occur
-    // or, at least, the fallback does.
-    let mut fell_back = 0;
-    for seed in 0..4 {
-        let req = pb::PlanRequest {
-            policy_seed: seed,
-            ..good_request()
-        };
-        let learned = plan(
+fn a_search_plan_passes_the_tfm_from_outside_keeps_its_budget_and_repeats_with_its_seed() {
+    let server = Server::start_default_policy();
+    let ask = |seed: u64, expansions: Option<u32>| {
+        plan(
             &server.addr,
             pb::PlanRequest {
-                candidates: Some(4),
+                method: "search".into(),
+                policy_seed: seed,
+                search_expansions: expansions,
+                ..good_request()
+            },
+        )
+    };
+    let mut reached = 0;
+    for seed in 0..3 {
+        let r = ask(seed, None);
+        assert_eq!(r.method, "search");
+        assert!(
+            r.search_expansions >= 1 && r.search_expansions <= 300,
+            "{r:?}"
+        );
+        assert!(
+            ["reached", "exhausted", "budget"].contains(&r.search_stop.as_str()),
+            "{r:?}"
+        );
+        assert_eq!(r.success, r.search_stop == "reached");
+        assert!(r.steps.len() <= 40, "within max_steps");
+        assert!(r.tfm_solves > 0);
+        every_step_passes_the_tfm_from_outside(&r);
+        assert_eq!(
+            ask(seed, None),
+            r,
+            "seed {seed}: the same seed, the same plan"
+        );
+        reached += usize::from(r.success);
+    }
+    // The general policy's proposals, searched, reach the target on this flat field.
+    assert!(reached > 0, "no search reached the target");
+    // A budget of 2 nodes is kept.
+    let small = ask(0, Some(2));
+    assert!(small.search_expansions <= 2, "{small:?}");
+    every_step_passes_the_tfm_from_outside(&small);
+}
+
+#[test]
+fn an_auto_plan_is_the_searchs_when_it_arrives_and_a_star_frees_when_it_does_not() {
+    let server = Server::start_default_policy();
+    // With a budget of one node the search cannot arrive; with the default it mostly does.
+    let mut fell_back = 0;
+    let mut arrived = 0;
+    for (seed, budget) in [(0, Some(1)), (1, Some(1)), (0, None), (1, None)] {
+        let req = pb::PlanRequest {
+            policy_seed: seed,
+            search_expansions: budget,
+            ..good_request()
+        };
+        let searched = plan(
+            &server.addr,
+            pb::PlanRequest {
+                method: "search".into(),
                 ..req.clone()
             },
         );
@@ -244,26 +304,31 @@ fn an_auto_plan_is_the_policys_when_it_arrives_and_a_star_frees_when_it_does_not
                 ..req.clone()
             },
         );
-        if learned.success {
-            assert_eq!(auto, learned, "seed {seed}: the policy's plan arrived");
+        if searched.success {
+            assert_eq!(auto, searched, "seed {seed}: the search arrived");
+            arrived += 1;
         } else {
             let free = plan(
                 &server.addr,
                 pb::PlanRequest {
                     method: "astar-free".into(),
+                    search_expansions: None,
                     ..req
                 },
             );
             assert!(free.success);
-            // Its cost is both planners': the policy's four candidates a step, then A*-Free's.
+            // Its cost is both planners': the search's, then A*-Free's.
             assert_eq!(
                 auto.tfm_solves,
-                learned.tfm_solves + free.tfm_solves,
+                searched.tfm_solves + free.tfm_solves,
                 "seed {seed}"
             );
+            assert_eq!(auto.search_stop, searched.search_stop);
             assert_eq!(
                 pb::PlanReply {
                     tfm_solves: 0,
+                    search_stop: String::new(),
+                    search_expansions: 0,
                     ..auto
                 },
                 pb::PlanReply {
@@ -275,10 +340,8 @@ fn an_auto_plan_is_the_policys_when_it_arrives_and_a_star_frees_when_it_does_not
             fell_back += 1;
         }
     }
-    assert!(
-        fell_back > 0,
-        "the tiny policy must fail once for the test to check the fallback"
-    );
+    assert!(fell_back > 0, "a one-node search must fall back");
+    assert!(arrived > 0, "a default search must arrive once");
 }
 
 #[test]
@@ -340,8 +403,14 @@ fn a_policy_export_is_served_as_its_checkpoint_is_and_is_far_smaller() {
     let of = |o: &std::process::Output| -> serde_json::Value {
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let mut v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-        v.as_object_mut().unwrap().remove("seconds");
-        v.as_object_mut().unwrap().remove("checkpoint");
+        // What was measured (times) and how it was asked (the command) differ; the rest must not.
+        let o = v.as_object_mut().unwrap();
+        for k in ["seconds", "checkpoint", "costs", "provenance"] {
+            o.remove(k);
+        }
+        for f in o["fields"].as_array_mut().unwrap() {
+            f.as_object_mut().unwrap().remove("costs");
+        }
         v
     };
     assert_eq!(
@@ -516,6 +585,60 @@ fn each_kind_of_bad_plan_request_gets_its_status_and_the_server_stays_up() {
                 ..good_request()
             },
             "stochastic",
+        ),
+        (
+            "a search budget of zero",
+            pb::PlanRequest {
+                method: "search".into(),
+                search_expansions: Some(0),
+                ..good_request()
+            },
+            "search.max_expansions",
+        ),
+        (
+            "no samples a node",
+            pb::PlanRequest {
+                method: "search".into(),
+                search_samples: Some(0),
+                ..good_request()
+            },
+            "search.samples",
+        ),
+        (
+            "more search proposals than a plan may ask for",
+            pb::PlanRequest {
+                method: "auto".into(),
+                search_expansions: Some(100_000),
+                search_samples: Some(64),
+                ..good_request()
+            },
+            "proposals",
+        ),
+        (
+            "a deadline of zero",
+            pb::PlanRequest {
+                method: "search".into(),
+                deadline_ms: Some(0),
+                ..good_request()
+            },
+            "deadline_ms",
+        ),
+        (
+            "a search setting for the learned planner",
+            pb::PlanRequest {
+                search_samples: Some(8),
+                ..good_request()
+            },
+            "for the methods search and auto",
+        ),
+        (
+            "candidates for a search",
+            pb::PlanRequest {
+                method: "search".into(),
+                candidates: Some(4),
+                ..good_request()
+            },
+            "candidates is for the method learned",
         ),
         (
             "an unknown planner",

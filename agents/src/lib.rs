@@ -13,6 +13,7 @@
 //! - [`spec`]: each [`spec::Method`]'s observations and how its outputs drive the game;
 //! - [`returns`]: n-step returns folded from one game's transitions;
 //! - [`rollout`]: games stepped in lockstep against any [`hexgait_core::game::FeasibilityOracle`];
+//! - [`search`]: the `search` planner, a best-first search over the policy's proposed steps;
 //! - [`steps`]: the two halves of the training loop, the acting step and the learning step, each
 //!   written once for the single-process trainer and the service's actor and learner;
 //! - [`limiter`]: the update-to-data rate limiter both sides ask;
@@ -39,6 +40,7 @@ pub mod policy;
 pub mod returns;
 pub mod rollout;
 pub mod sac;
+pub mod search;
 pub mod spec;
 pub mod stats;
 pub mod steps;

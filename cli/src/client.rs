@@ -35,10 +35,16 @@ pub struct PlanQuery {
     pub policy: String,
     /// Seed of the draws.
     pub policy_seed: u64,
-    /// Candidate steps per step (`None`: the server's default, 1; 4 for `auto`).
+    /// Candidate steps per step (`None`: the server's default, 1).
     pub candidates: Option<u32>,
-    /// `learned`, `astar-free`, `astar-tripod` or `auto`.
+    /// `learned`, `search`, `astar-free`, `astar-tripod` or `auto`.
     pub method: String,
+    /// `search`'s node budget (`None`: the server's default).
+    pub search_expansions: Option<u32>,
+    /// `search`'s steps asked of the policy a node (`None`: the server's default).
+    pub search_samples: Option<u32>,
+    /// `search`'s deadline [ms].
+    pub deadline_ms: Option<u32>,
     /// Bearer token.
     pub token: Option<String>,
     /// Print JSON.
@@ -106,6 +112,9 @@ pub fn plan(cfg: &ModelConfig, a: &PlanQuery) -> Result<()> {
         policy_seed: a.policy_seed,
         candidates: a.candidates,
         method: a.method.clone(),
+        search_expansions: a.search_expansions,
+        search_samples: a.search_samples,
+        deadline_ms: a.deadline_ms,
         ..Default::default()
     };
     let terrain = field(cfg, &a.field)?;
@@ -153,6 +162,13 @@ pub fn plan(cfg: &ModelConfig, a: &PlanQuery) -> Result<()> {
             reply.tfm_solves,
             reply.plan_ms
         );
+        if !reply.search_stop.is_empty() {
+            crate::outln!(
+                "search: {} nodes expanded, stopped: {}",
+                reply.search_expansions,
+                reply.search_stop
+            );
+        }
     }
     Ok(())
 }
@@ -257,6 +273,8 @@ fn reply_json(r: &pb::PlanReply) -> serde_json::Value {
         "steps_tried": r.steps_tried,
         "tfm_solves": r.tfm_solves,
         "plan_ms": r.plan_ms,
+        "search_stop": (!r.search_stop.is_empty()).then_some(&r.search_stop),
+        "search_expansions": (!r.search_stop.is_empty()).then_some(r.search_expansions),
         "start": r.start.as_ref().map(|s| json!({
             "com": v3(&s.com), "euler": eu(&s.euler), "feet": feet(&s.feet),
         })),

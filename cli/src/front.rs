@@ -48,7 +48,7 @@ pub enum LightCommand {
     TfmWorker(hexgait_tfm_worker::cli::WorkerArgs),
     Status(status::StatusArgs),
     Health(status::HealthArgs),
-    Plan(plan::PlanArgs),
+    Plan(Box<plan::PlanArgs>),
     Astar(astar::AstarArgs),
 }
 

@@ -270,6 +270,9 @@ pub struct AstarReport {
     pub mean_plan_seconds: f64,
     /// Median planning time per pair [s].
     pub median_plan_seconds: f64,
+    /// Each pair's planning time [s], in the order of `results`.
+    #[serde(skip)]
+    pub plan_seconds: Vec<f64>,
     /// Per-pair results (plans omitted).
     #[serde(skip)]
     pub results: Vec<PairResult>,
@@ -309,6 +312,18 @@ pub enum ProgressView {
     Silent,
 }
 
+/// How A* keeps what it learned of a field between the pairs of one evaluation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EdgeCache {
+    /// One planner for every pair: a pair reuses the edges earlier pairs checked (what a
+    /// long-lived planner on one field does).
+    Warm,
+    /// A new planner for each pair: each plan pays for every edge it checks (a user's first
+    /// query on a field; what the `Plan` RPC does, each request bringing its field). The plans
+    /// are the same either way; only the time and the solves differ.
+    Cold,
+}
+
 /// Runs A* with one gait on `pairs` seeded pairs.
 pub fn run_astar(
     cfg: &ModelConfig,
@@ -317,10 +332,12 @@ pub fn run_astar(
     pairs: usize,
     pair_seed: u64,
     progress: ProgressView,
+    cache: EdgeCache,
 ) -> Result<AstarReport> {
     let tfm = cfg.build_tfm(GaitMode::Free)?;
     let starts = evaluation_pairs(&tfm, terrain, &cfg.game, pairs, pair_seed)?;
-    let mut planner = Planner::new(tfm.with_mode(mode), terrain, cfg.game.clone(), &cfg.astar)?;
+    let new_planner = || Planner::new(tfm.with_mode(mode), terrain, cfg.game.clone(), &cfg.astar);
+    let mut planner = new_planner()?;
     let method = match mode {
         GaitMode::Free => "a*-free",
         GaitMode::Tripod => "a*-tripod",
@@ -342,6 +359,9 @@ pub fn run_astar(
     let mut wins = 0;
     for s in &starts {
         let t0 = Instant::now();
+        if cache == EdgeCache::Cold {
+            planner = new_planner()?;
+        }
         let r = planner.plan(s);
         times.push(t0.elapsed().as_secs_f64());
         wins += usize::from(r.success);
@@ -365,6 +385,7 @@ pub fn run_astar(
         summary: Summary::of(&records),
         mean_plan_seconds: times.iter().sum::<f64>() / times.len().max(1) as f64,
         median_plan_seconds: sorted.get(sorted.len() / 2).copied().unwrap_or(0.0),
+        plan_seconds: times,
         results,
         starts,
     })
@@ -382,4 +403,40 @@ pub fn positive(name: &str, v: usize) -> Result<usize> {
 /// `HEXGAIT_READ_TOKEN=` when it is not set).
 pub fn read_token(given: Option<String>) -> Option<String> {
     given.filter(|t| !t.is_empty())
+}
+
+/// Where a result came from: the commit of the working tree the command ran in and the command
+/// line, recorded in every result JSON.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, serde::Deserialize)]
+pub struct Provenance {
+    /// `git rev-parse --short HEAD` of the current folder, `-dirty` when tracked files differ
+    /// from it; `None` outside a git checkout (or without git).
+    pub commit: Option<String>,
+    /// The command line, its words joined by spaces.
+    pub command: String,
+}
+
+impl Provenance {
+    /// This process's.
+    pub fn here() -> Self {
+        let git = |args: &[&str]| {
+            std::process::Command::new("git")
+                .args(args)
+                .stderr(std::process::Stdio::null())
+                .output()
+                .ok()
+                .filter(|o| o.status.success())
+                .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+        };
+        let commit = git(&["rev-parse", "--short", "HEAD"]).map(|c| {
+            match git(&["status", "--porcelain", "--untracked-files=no"]) {
+                Some(s) if s.is_empty() => c,
+                _ => format!("{c}-dirty"),
+            }
+        });
+        Self {
+            commit,
+            command: std::env::args().collect::<Vec<_>>().join(" "),
+        }
+    }
 }

@@ -645,6 +645,21 @@ impl<O> Counted<O> {
     }
 }
 
+/// A borrowed oracle answers as the oracle does (so a [`Counted`] can count over a borrowed one).
+impl<O: FeasibilityOracle + ?Sized> FeasibilityOracle for &mut O {
+    fn submit(
+        &mut self,
+        mode: GaitMode,
+        transitions: Vec<Transition>,
+    ) -> Result<Ticket, OracleError> {
+        (**self).submit(mode, transitions)
+    }
+
+    fn poll(&mut self, ticket: Ticket, wait: bool) -> Result<Option<Answers>, OracleError> {
+        (**self).poll(ticket, wait)
+    }
+}
+
 impl<O: FeasibilityOracle> FeasibilityOracle for Counted<O> {
     fn submit(
         &mut self,

@@ -2,9 +2,10 @@
 //! the steps the TFM accepted. Served by `hexgait serve --checkpoint DIR` (a fixed policy) and by
 //! the learner (its newest policy, through [`PolicySource::Watch`]).
 //!
-//! A plan is one seeded episode of the rollout's own evaluation path
-//! ([`hexgait_agents::rollout::evaluate`]) on one start: the same policy, decoder, game and TFM
-//! as training and `hexgait eval`, nothing written twice. Planning runs on tokio's blocking pool;
+//! A learned plan is one seeded episode of the rollout's own evaluation path
+//! ([`hexgait_agents::rollout::evaluate`]) on one start, and a `search` plan is
+//! [`hexgait_agents::search::search`] from it: the same policy, decoder, game and TFM as training
+//! and `hexgait eval`, nothing written twice. Planning runs on tokio's blocking pool;
 //! the policy is behind a mutex (a libtorch tensor is `Send`, not `Sync`), so plans share the
 //! policy one at a time while their feasibility checks run in their own threads.
 //!
@@ -19,6 +20,7 @@ use tonic::{Request, Response, Status};
 
 use hexgait_agents::policy::ActingPolicy;
 use hexgait_agents::rollout::{check_candidates, evaluate, EvalPolicy, ThreadedTfm};
+use hexgait_agents::search::{search, SearchParams};
 use hexgait_agents::Method;
 use hexgait_core::game::{stance_at, stance_is_valid, Counted, EpisodeStart};
 use hexgait_core::metrics::{EpisodeRecord, Summary};
@@ -38,6 +40,12 @@ pub const MAX_STEPS: u32 = 1000;
 /// 1000 steps of 16 candidates or 250 of 64, a few seconds of one planner thread; the model's 100
 /// steps take any number of candidates up to 64.
 pub const MAX_PLAN_SOLVES: u64 = 16_000;
+
+/// Most steps a `search` plan may ask the policy for: its node budget times its samples (the
+/// default 300 x 16 is 4 800; 64 000 is a few seconds of one planner thread).
+pub const MAX_SEARCH_PROPOSALS: u64 = 64_000;
+/// Longest deadline a `search` request may set [ms].
+pub const MAX_DEADLINE_MS: u32 = 60_000;
 
 /// Largest `Plan` request the server decodes (larger ones are refused before they are read
 /// whole, `OUT_OF_RANGE`): the largest valid request, a field of [`MAX_PILES`] piles, is about
@@ -237,13 +245,44 @@ impl PlannerCore {
         };
         match valid.method {
             PlanMethod::Astar(mode) => return astar(mode),
-            PlanMethod::Learned | PlanMethod::Auto => {}
+            PlanMethod::Learned | PlanMethod::Search | PlanMethod::Auto => {}
         }
         let mut lease = self.lease();
         self.refresh(lease.policy())?;
         let policy = lease.policy();
         let mut oracle = Counted::new(ThreadedTfm::new(tfm.with_mode(self.method.gait()), 1));
         let version = policy.version();
+        if matches!(valid.method, PlanMethod::Search | PlanMethod::Auto) {
+            let s = search(
+                policy.as_ref(),
+                self.method,
+                &model,
+                terrain.clone(),
+                &start,
+                &valid.search,
+                valid.policy_seed,
+                valid.deadline,
+                &mut oracle,
+            )
+            .map_err(|e| Status::internal(format!("planning failed: {e}")))?;
+            drop(lease);
+            let mut searched = reply(&s.plan, &s.record, &start, version, "search");
+            searched.tfm_solves = oracle.submitted;
+            searched.search_stop = s.stop.name().into();
+            searched.search_expansions = s.expansions as u32;
+            if valid.method == PlanMethod::Auto && !searched.success {
+                let mut fallback = astar(GaitMode::Free)?;
+                // Both planners' solves: what the answer cost.
+                fallback.tfm_solves += searched.tfm_solves;
+                fallback.search_stop = searched.search_stop.clone();
+                fallback.search_expansions = searched.search_expansions;
+                searched.tfm_solves = fallback.tfm_solves;
+                if fallback.success {
+                    return Ok(fallback);
+                }
+            }
+            return Ok(searched);
+        }
         let done = evaluate(
             policy.as_ref(),
             self.method,
@@ -263,15 +302,6 @@ impl PlannerCore {
             .ok_or_else(|| Status::internal("no episode"))?;
         let mut learned = reply(&e.plan, &e.record, &start, version, self.method.name());
         learned.tfm_solves = oracle.submitted;
-        if valid.method == PlanMethod::Auto && !learned.success {
-            let mut fallback = astar(GaitMode::Free)?;
-            // Both planners' solves: what the answer cost.
-            fallback.tfm_solves += learned.tfm_solves;
-            learned.tfm_solves = fallback.tfm_solves;
-            if fallback.success {
-                return Ok(fallback);
-            }
-        }
         Ok(learned)
     }
 
@@ -337,29 +367,30 @@ enum FieldChoice {
 pub enum PlanMethod {
     /// The served policy (`learned`, the default).
     Learned,
+    /// The policy-guided search ([`hexgait_agents::search`], `search`).
+    Search,
     /// A* of appendix D with this gait (`astar-free`, `astar-tripod`).
     Astar(GaitMode),
-    /// The policy with candidate steps, then A*-Free where it fails (`auto`).
+    /// `search`, then A*-Free where it fails (`auto`): the order that measured best on the
+    /// tuning set (docs/results/search.md).
     Auto,
 }
 
 impl PlanMethod {
-    /// Parses `learned` (or empty), `astar-free`, `astar-tripod` or `auto`.
+    /// Parses `learned` (or empty), `search`, `astar-free`, `astar-tripod` or `auto`.
     pub fn parse(s: &str) -> Result<Self, String> {
         match s {
             "" | "learned" => Ok(Self::Learned),
+            "search" => Ok(Self::Search),
             "astar-free" => Ok(Self::Astar(GaitMode::Free)),
             "astar-tripod" => Ok(Self::Astar(GaitMode::Tripod)),
             "auto" => Ok(Self::Auto),
             other => Err(format!(
-                "unknown method {other:?}: learned, astar-free, astar-tripod or auto"
+                "unknown method {other:?}: learned, search, astar-free, astar-tripod or auto"
             )),
         }
     }
 }
-
-/// Candidate steps of an `auto` plan that names none.
-pub const AUTO_CANDIDATES: usize = 4;
 
 fn mode_name(mode: GaitMode) -> &'static str {
     match mode {
@@ -379,6 +410,10 @@ struct Valid {
     policy_seed: u64,
     candidates: usize,
     method: PlanMethod,
+    /// `search`'s settings (its defaults, with the request's budget and samples).
+    search: SearchParams,
+    /// `search`'s deadline.
+    deadline: Option<std::time::Duration>,
     /// The time the validation took.
     checked_in: std::time::Duration,
 }
@@ -481,12 +516,51 @@ fn validate(req: &pb::PlanRequest, model: &ModelConfig) -> Result<Valid, Status>
         s => EvalPolicy::parse(s).map_err(|e| bad(e.to_string()))?,
     };
     let method = PlanMethod::parse(&req.method).map_err(bad)?;
-    let candidates = match (req.candidates, method) {
-        (Some(m), _) => m as usize,
-        (None, PlanMethod::Auto) => AUTO_CANDIDATES,
-        (None, _) => 1,
-    };
+    let candidates = req.candidates.map_or(1, |m| m as usize);
     check_candidates(candidates, policy).map_err(|e| bad(e.to_string()))?;
+    let searching = matches!(method, PlanMethod::Search | PlanMethod::Auto);
+    if !searching
+        && (req.search_expansions.is_some()
+            || req.search_samples.is_some()
+            || req.deadline_ms.is_some())
+    {
+        return Err(bad(format!(
+            "search_expansions, search_samples and deadline_ms are for the methods search and \
+             auto, not {:?}",
+            req.method
+        )));
+    }
+    if searching && req.candidates.is_some() {
+        return Err(bad(
+            "candidates is for the method learned; search asks the policy for search_samples \
+             steps a node",
+        ));
+    }
+    let mut search = SearchParams::default();
+    if let Some(n) = req.search_expansions {
+        search.max_expansions = n as usize;
+    }
+    if let Some(n) = req.search_samples {
+        search.samples = n as usize;
+    }
+    search.validate().map_err(|e| bad(e.to_string()))?;
+    let proposals = search.max_expansions as u64 * search.samples as u64;
+    if proposals > MAX_SEARCH_PROPOSALS {
+        return Err(bad(format!(
+            "search_expansions {} times search_samples {} is {proposals} proposals, more than \
+             the {MAX_SEARCH_PROPOSALS} a plan may ask for",
+            search.max_expansions, search.samples
+        )));
+    }
+    let deadline = match req.deadline_ms {
+        Some(ms) if ms == 0 || ms > MAX_DEADLINE_MS => {
+            return Err(bad(format!(
+                "deadline_ms must be in 1..={MAX_DEADLINE_MS}, got {ms}"
+            )))
+        }
+        Some(ms) => Some(std::time::Duration::from_millis(u64::from(ms))),
+        None => None,
+    };
     let steps = req.max_steps.unwrap_or(model.game.max_steps);
     let solves = u64::from(steps) * candidates as u64;
     if solves > MAX_PLAN_SOLVES {
@@ -504,6 +578,8 @@ fn validate(req: &pb::PlanRequest, model: &ModelConfig) -> Result<Valid, Status>
         policy_seed: req.policy_seed,
         candidates,
         method,
+        search,
+        deadline,
         checked_in: t0.elapsed(),
     })
 }
@@ -587,6 +663,8 @@ fn reply(
         steps_tried: record.steps as u32,
         tfm_solves: 0,
         plan_ms: 0.0,
+        search_stop: String::new(),
+        search_expansions: 0,
     }
 }
 

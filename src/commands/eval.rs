@@ -7,6 +7,7 @@ use crate::{positive, FieldSpec};
 use anyhow::{Context, Result};
 use clap::Args;
 use hexgait_agents::rollout::EvalWeights;
+use hexgait_agents::search::SearchParams;
 use hexgait_core::terrain::EnvKind;
 use hexgait_core::ModelConfig;
 
@@ -72,6 +73,50 @@ struct OtherField {
     /// With --fields: the learned policy only, no A* beside it.
     #[arg(long, requires = "fields")]
     no_astar: bool,
+    /// With --fields: A*-Free once more on an N x N grid (the strongest classical planner beside
+    /// the paper's 20 x 20; 80 is the finest that stays within a second a plan here).
+    #[arg(long, requires = "fields", value_name = "N")]
+    astar_fine_grid: Option<usize>,
+    #[command(flatten)]
+    search: SearchArgs,
+}
+
+/// `search`, the policy-guided best-first search (docs/cli.md, `hexgait_agents::search`).
+#[derive(Args, Clone)]
+pub struct SearchArgs {
+    /// With --fields: run `search` on the same pairs too.
+    #[arg(long, requires = "fields")]
+    search: bool,
+    /// Steps asked of the policy per expanded node (its most likely and draws).
+    #[arg(long, default_value_t = SearchParams::default().samples)]
+    search_samples: usize,
+    /// Most nodes a search expands.
+    #[arg(long, default_value_t = SearchParams::default().max_expansions)]
+    search_expansions: usize,
+    /// Weight of the distance left in the order of nodes (1: A*'s; more: greedier).
+    #[arg(long, default_value_t = SearchParams::default().weight)]
+    search_weight: f64,
+    /// Expansions of one node at most.
+    #[arg(long, default_value_t = SearchParams::default().visits)]
+    search_visits: usize,
+    /// Ask the TFM about proposals the game already shows infeasible too (no prefilter).
+    #[arg(long)]
+    search_no_prefilter: bool,
+}
+
+impl SearchArgs {
+    /// The settings, checked.
+    pub fn params(&self) -> Result<SearchParams> {
+        let p = SearchParams {
+            samples: self.search_samples,
+            max_expansions: self.search_expansions,
+            weight: self.search_weight,
+            visits: self.search_visits,
+            prefilter: !self.search_no_prefilter,
+        };
+        p.validate()?;
+        Ok(p)
+    }
 }
 
 impl EvalArgs {
@@ -169,6 +214,12 @@ impl EvalArgs {
                 candidates: self.candidates,
                 weights: self.weights,
                 astar: !other.no_astar,
+                search: other
+                    .search
+                    .search
+                    .then(|| other.search.params())
+                    .transpose()?,
+                astar_fine_grid: other.astar_fine_grid,
                 progress: true,
             },
         )?;

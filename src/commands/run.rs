@@ -68,6 +68,14 @@ pub struct RunArgs {
     /// 200, 150 piles), one try a step, A*-Free beside, into `RUN/table1/`. 0: none.
     #[arg(long, default_value_t = 10)]
     table1_fields: usize,
+    /// Leave `search` (and so `auto`) out of the held-out evaluation (by default it plans the
+    /// one-try file's pairs too, with its default settings).
+    #[arg(long)]
+    eval_no_search: bool,
+    /// A*-Free once more on an N x N grid on the held-out pairs (the strongest classical planner
+    /// beside the paper's 20 x 20). 0: none.
+    #[arg(long, default_value_t = 80)]
+    eval_astar_fine_grid: usize,
 }
 
 impl RunArgs {
@@ -93,6 +101,13 @@ impl RunArgs {
         };
         crate::candidates_flag(candidates, policy)?;
         crate::positive_minutes(self.minutes)?;
+        if self.eval_astar_fine_grid > 0 {
+            hexgait_core::astar::AstarParams {
+                grid: self.eval_astar_fine_grid,
+            }
+            .validate()
+            .context("--eval-astar-fine-grid")?;
+        }
         tfm_worker_count(self.tfm_workers)?;
         let service = (self.actors > 0).then(|| crate::MainJobService {
             actors: self.actors,
@@ -119,6 +134,9 @@ impl RunArgs {
                 pairs: self.eval_pairs,
                 pair_seed: self.eval_pair_seed,
                 table1_fields: self.table1_fields,
+                search: !self.eval_no_search,
+                astar_fine_grid: (self.eval_astar_fine_grid > 0)
+                    .then_some(self.eval_astar_fine_grid),
             },
         )
         .with_context(|| format!("main job into {}", out.display()))?;

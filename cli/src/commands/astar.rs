@@ -26,6 +26,11 @@ pub struct AstarArgs {
     /// Write the first successful plan as SVG.
     #[arg(long, value_name = "FILE")]
     svg: Option<PathBuf>,
+    /// Plan each pair with a new planner, its edge cache empty (a user's first query on a
+    /// field; the time a `Plan` request takes). Default: one planner for every pair, so later
+    /// pairs reuse the edges earlier ones checked. The plans are the same either way.
+    #[arg(long)]
+    cold_cache: bool,
 }
 
 impl AstarArgs {
@@ -41,7 +46,19 @@ impl AstarArgs {
         } else {
             crate::ProgressView::Bar
         };
-        let r = crate::run_astar(cfg, &t, self.gait, pairs, pair_seed, view)?;
+        let r = crate::run_astar(
+            cfg,
+            &t,
+            self.gait,
+            pairs,
+            pair_seed,
+            view,
+            if self.cold_cache {
+                crate::EdgeCache::Cold
+            } else {
+                crate::EdgeCache::Warm
+            },
+        )?;
         if let Some(p) = self.svg {
             let robot = hexgait_core::robot::Robot::new(cfg.robot.clone())?;
             if r.draw_first_plan(&t, &robot, cfg.game.target_radius, &p)?

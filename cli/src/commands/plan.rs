@@ -31,16 +31,27 @@ pub struct PlanArgs {
     /// Seed of a stochastic policy's draws.
     #[arg(long, default_value_t = 0)]
     policy_seed: u64,
-    /// Candidate steps drawn per step, the first the TFM accepts played (1 to 64, with the
-    /// stochastic policy). Default 1, the paper's game (docs/decisions.md); 4 with
-    /// `--method auto`.
+    /// With --method learned: candidate steps drawn per step, the first the TFM accepts played
+    /// (1 to 64, with the stochastic policy). Default 1, the paper's game (docs/decisions.md).
     #[arg(long)]
     candidates: Option<u32>,
-    /// Planner: learned (the served policy, the default), astar-free, astar-tripod, or auto
-    /// (the policy with candidate steps, then A*-Free where it does not reach the target).
-    /// The reply names the planner that produced the plan.
-    #[arg(long, default_value = "learned", value_parser = ["learned", "astar-free", "astar-tripod", "auto"])]
+    /// Planner: learned (the served policy, the default), search (a best-first search over
+    /// the policy's proposed steps, each checked by the TFM, with backtracking), astar-free,
+    /// astar-tripod, or auto (search, then A*-Free where it does not reach the target). The
+    /// reply names the planner that produced the plan.
+    #[arg(long, default_value = "learned", value_parser = ["learned", "search", "astar-free", "astar-tripod", "auto"])]
     method: String,
+    /// With --method search or auto: the most nodes the search expands (default the server's,
+    /// 300).
+    #[arg(long)]
+    search_expansions: Option<u32>,
+    /// With --method search or auto: steps asked of the policy per node (default the server's,
+    /// 16).
+    #[arg(long)]
+    search_samples: Option<u32>,
+    /// With --method search or auto: give up the search after this many milliseconds.
+    #[arg(long)]
+    deadline_ms: Option<u32>,
     /// Bearer token, when the server requires one (or set HEXGAIT_TOKEN): the write token or
     /// the read token.
     #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
@@ -77,6 +88,9 @@ impl PlanArgs {
                 policy_seed: self.policy_seed,
                 candidates: self.candidates,
                 method: self.method,
+                search_expansions: self.search_expansions,
+                search_samples: self.search_samples,
+                deadline_ms: self.deadline_ms,
                 token: crate::read_token(self.read_token).or(self.token),
                 json: self.json,
                 svg: self.svg,
