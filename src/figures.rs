@@ -16,6 +16,8 @@
 //!   and AES, and the learned policy where A*-Free solves at least 95%;
 //! - `fields`: one row a field;
 //! - `costs`: each planner's plan time and TFM solves over every pair;
+//! - `search-targets`: issue 42's targets for the policy alone and `search`;
+//! - `sweep`: the block names a folder of them, one setting each, a row a file ([`render_sweep`]);
 //! - `table1`: the block names a folder of them, one per environment of one policy, shown as
 //!   Table 1 on held-out fields ([`render_table1`]).
 
@@ -141,6 +143,95 @@ fn fine_name(e: &FieldsEval) -> String {
     e.astar_fine_grid.map_or("A*-Free (fine grid)".into(), |g| {
         format!("A*-Free {g} x {g}")
     })
+}
+
+/// The `search-targets` view: issue 42's targets for the policy alone and `search` against what
+/// `e` measured (all planners on its pairs): on the reporting set's E3/150 the policy alone at
+/// A*-Free 20 x 20's ASR with at most 1.25 times its AES, and `search` at the fine grid's ASR at
+/// half its median time and half its solves with A*-Free 20 x 20's AES at most; on sparser fields
+/// (fewer than 150 piles) `search` 10 points above the fine grid.
+fn render_search_targets(e: &FieldsEval) -> Result<String> {
+    let (Some(free), Some(fine_spread), Some(search)) =
+        (&e.astar_free, &e.astar_free_fine, &e.search)
+    else {
+        bail!("the search-targets view needs A*-Free, the fine grid and search in one evaluation");
+    };
+    let cost = |p: &str| e.costs.iter().find(|c| c.planner == p);
+    let (Some(sc), Some(fc)) = (cost("search"), cost("astar-free-fine")) else {
+        bail!("the search-targets view needs the costs of search and the fine grid");
+    };
+    let fine = fine_name(e);
+    let mut s = format!(
+        "Issue 42's targets on {} ({} pairs each, pair seed {}):\n\n| target | measured | |\n|---|---|---|\n",
+        e.family.label(),
+        e.pairs,
+        e.pair_seed
+    );
+    let mut row = |what: String, measured: String, ok: bool| {
+        s += &format!("| {what} | {measured} | {} |\n", verdict(ok));
+    };
+    let eps = 1e-12;
+    if e.family.piles >= 150 {
+        row(
+            format!(
+                "{} alone, one try a step: mean ASR at least A*-Free 20 x 20's",
+                e.method
+            ),
+            format!("{} against {}", pct(e.learned.asr.mean), pct(free.asr.mean)),
+            e.learned.asr.mean + eps >= free.asr.mean,
+        );
+        row(
+            format!(
+                "{} alone: AES at most 1.25 times A*-Free 20 x 20's",
+                e.method
+            ),
+            format!(
+                "{:.3} against {:.3} (x{:.2})",
+                e.learned.aes.mean,
+                free.aes.mean,
+                e.learned.aes.mean / free.aes.mean
+            ),
+            e.learned.aes.mean <= 1.25 * free.aes.mean + eps,
+        );
+        row(
+            format!("`search`: mean ASR at least {fine}'s"),
+            format!(
+                "{} against {}",
+                pct(search.asr.mean),
+                pct(fine_spread.asr.mean)
+            ),
+            search.asr.mean + eps >= fine_spread.asr.mean,
+        );
+        if let (Some(a), Some(b)) = (sc.median_ms, fc.median_ms) {
+            row(
+                format!("`search`: median plan time at most half {fine}'s (cold)"),
+                format!("{a:.1} ms against {b:.1} ms"),
+                a <= 0.5 * b + eps,
+            );
+        }
+        row(
+            format!("`search`: mean TFM solves a plan at most half {fine}'s"),
+            format!("{:.0} against {:.0}", sc.mean_solves, fc.mean_solves),
+            sc.mean_solves <= 0.5 * fc.mean_solves + eps,
+        );
+        row(
+            "`search`: AES at most A*-Free 20 x 20's".into(),
+            format!("{:.3} against {:.3}", search.aes.mean, free.aes.mean),
+            search.aes.mean <= free.aes.mean + eps,
+        );
+    } else {
+        row(
+            format!("`search`: mean ASR at least {fine}'s + 10 points"),
+            format!(
+                "{} against {} ({:+.1} points)",
+                pct(search.asr.mean),
+                pct(fine_spread.asr.mean),
+                100.0 * (search.asr.mean - fine_spread.asr.mean)
+            ),
+            search.asr.mean + eps >= fine_spread.asr.mean + 0.10,
+        );
+    }
+    Ok(s)
 }
 
 /// The `costs` view: each planner's plan time and TFM solves over every pair.
@@ -337,8 +428,9 @@ pub fn render_fields_eval(e: &FieldsEval, view: &str) -> Result<String> {
         }
         "targets" => Ok(render_targets(e)),
         "costs" => render_costs(e),
+        "search-targets" => render_search_targets(e),
         other => {
-            bail!("unknown view {other:?} of a many-field evaluation: summary, fields, targets, costs (or table1, of a folder)")
+            bail!("unknown view {other:?} of a many-field evaluation: summary, fields, targets, costs, search-targets (or table1, of a folder)")
         }
     }
 }
@@ -408,11 +500,85 @@ pub fn render_table1(dir: &Path) -> Result<String> {
     Ok(s)
 }
 
-/// The body a block gives from its JSON under `root` (for `view=table1`, a folder of them).
+/// The `sweep` view: a folder of many-field evaluations of one setting each (a tuning sweep),
+/// a row a file and planner: its fields, ASR, AES, median plan time and mean TFM solves, and for
+/// `search` its settings and why its searches stopped.
+pub fn render_sweep(dir: &Path) -> Result<String> {
+    let files = crate::report::prefixed_json(dir, "")?;
+    if files.is_empty() {
+        bail!("{}: no evaluation in the folder", dir.display());
+    }
+    let mut s = String::from(
+        "| file | fields | planner | settings | ASR (mean ± sd over fields) | AES | median plan [ms] | mean TFM solves | searches stopped |\n|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for p in &files {
+        let e: FieldsEval = crate::report::read_json(p)?;
+        let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("?");
+        let fields = format!("{}, {} pairs each", e.family.label(), e.pairs);
+        let cost = |planner: &str| e.costs.iter().find(|c| c.planner == planner);
+        let mut rows: Vec<(String, String, &PlannerSpread, &str, String)> = Vec::new();
+        if let Some(t) = &e.search {
+            let settings = e.search_params.map_or(String::new(), |q| {
+                format!(
+                    "samples {}, weight {}, visits {}, {} expansions{}",
+                    q.samples,
+                    q.weight,
+                    q.visits,
+                    q.max_expansions,
+                    if q.prefilter { "" } else { ", no prefilter" }
+                )
+            });
+            let mut stops = std::collections::BTreeMap::new();
+            for f in &e.fields {
+                for (k, v) in f.search_stops.iter().flatten() {
+                    *stops.entry(k.clone()).or_insert(0usize) += v;
+                }
+            }
+            let stops: Vec<String> = stops.iter().map(|(k, v)| format!("{k} {v}")).collect();
+            rows.push(("search".into(), settings, t, "search", stops.join(", ")));
+        }
+        if let Some(t) = &e.astar_free {
+            rows.push((
+                "A*-Free 20 x 20".into(),
+                String::new(),
+                t,
+                "astar-free",
+                String::new(),
+            ));
+        }
+        if let Some(t) = &e.astar_free_fine {
+            rows.push((
+                fine_name(&e),
+                String::new(),
+                t,
+                "astar-free-fine",
+                String::new(),
+            ));
+        }
+        for (planner, settings, t, key, stops) in rows {
+            let c = cost(key);
+            s += &format!(
+                "| `{name}` | {fields} | {planner} | {settings} | {} | {:.3} | {} | {} | {stops} |\n",
+                pm(&t.asr),
+                t.aes.mean,
+                c.and_then(|c| c.median_ms)
+                    .map_or("-".into(), |x| format!("{x:.1}")),
+                c.map_or("-".into(), |c| format!("{:.0}", c.mean_solves)),
+            );
+        }
+    }
+    Ok(s)
+}
+
+/// The body a block gives from its JSON under `root` (for `view=table1` and `view=sweep`, a
+/// folder of them).
 pub fn render(root: &Path, b: &Block) -> Result<String> {
     let path = root.join(&b.source);
     if b.view == "table1" {
         return render_table1(&path).with_context(|| format!("rendering {}", b.source));
+    }
+    if b.view == "sweep" {
+        return render_sweep(&path).with_context(|| format!("rendering {}", b.source));
     }
     let e: FieldsEval = crate::report::read_json(&path)?;
     render_fields_eval(&e, &b.view).with_context(|| format!("rendering {}", b.source))
@@ -647,6 +813,55 @@ mod tests {
         let err = render_table1(&dir).unwrap_err().to_string();
         assert!(err.contains("more than one policy"), "{err}");
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn the_search_targets_view_judges_search_against_the_fine_grid_on_time_solves_and_asr() {
+        use crate::fields_eval::PairCosts;
+        use hexgait_core::metrics::Summary;
+        let mut e = sample();
+        // Learned 80/90/100% (AES 0.05), A*-Free 20 x 20 90/95/100% (0.05) from the sample;
+        // search 99% on every field (AES 0.02), the fine grid 98% (0.05).
+        let s = |asr: f64, aes: f64| Summary {
+            aer: None,
+            aes,
+            asr,
+            episodes: 10,
+        };
+        for f in &mut e.fields {
+            f.search = Some(s(0.99, 0.02));
+            f.astar_free_fine = Some(s(0.98, 0.05));
+        }
+        e.astar_fine_grid = Some(80);
+        let timed = |planner: &str, ms: f64, solves: u64| PairCosts {
+            planner: planner.into(),
+            ms: vec![ms; 4],
+            solves: vec![solves; 4],
+            batch: None,
+        };
+        e.fields[0].costs = vec![
+            timed("search", 10.0, 100),
+            timed("astar-free-fine", 30.0, 3000),
+        ];
+        let again = crate::fields_eval::summarise(e.clone(), e.fields.clone(), 1.0);
+        let t = render_fields_eval(&again, "search-targets").unwrap();
+        assert!(
+            t.contains("mean ASR at least A*-Free 20 x 20's | 90.0% against 95.0% | **missed**"),
+            "{t}"
+        );
+        assert!(t.contains("| 99.0% against 98.0% | **reached**"), "{t}");
+        assert!(t.contains("| 10.0 ms against 30.0 ms | **reached**"), "{t}");
+        assert!(t.contains("| 100 against 3000 | **reached**"), "{t}");
+        // Sparser fields: the +10 points target alone.
+        let mut sparse = again.clone();
+        sparse.family.piles = 100;
+        let t = render_fields_eval(&sparse, "search-targets").unwrap();
+        assert!(
+            t.contains("99.0% against 98.0% (+1.0 points) | **missed**"),
+            "{t}"
+        );
+        // Without search the view says what it needs.
+        assert!(render_fields_eval(&sample(), "search-targets").is_err());
     }
 
     #[test]

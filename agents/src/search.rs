@@ -72,7 +72,7 @@ impl Default for SearchParams {
         Self {
             samples: 16,
             max_expansions: 300,
-            weight: 5.0,
+            weight: 10.0,
             visits: 2,
             prefilter: true,
         }

@@ -780,6 +780,9 @@ mod tests {
             policy_seed: u64::MAX,
             candidates: Some(64),
             method: "astar-tripod".into(),
+            search_expansions: Some(u32::MAX),
+            search_samples: Some(u32::MAX),
+            deadline_ms: Some(u32::MAX),
         };
         let n = req.encoded_len();
         assert!(
