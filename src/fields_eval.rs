@@ -440,6 +440,8 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
     }
     hexgait_agents::rollout::check_candidates(a.candidates, a.policy)?;
     let t_all = Instant::now();
+    // Taken before the work: the tree as it was when the evaluation began.
+    let provenance = crate::Provenance::here();
     let l = Evaluee::load(dir, a.weights)?;
     let weights = l.weights;
     let m = l.method;
@@ -600,7 +602,7 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
     Ok(summarise(
         FieldsEval {
             version: FIELDS_EVAL_VERSION,
-            provenance: Some(crate::Provenance::here()),
+            provenance: Some(provenance),
             method: m.name().into(),
             checkpoint: dir.display().to_string(),
             trained_on: l.trained_on.clone(),

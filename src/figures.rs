@@ -381,7 +381,13 @@ pub fn render_fields_eval(e: &FieldsEval, view: &str) -> Result<String> {
                     if e.search.is_some() { "the search" } else { "the policy" }
                 );
             }
-            if let Some(w) = &e.where_astar_free_95 {
+            if let Some(w) = e.where_astar_free_95.as_ref().filter(|w| w.fields == 0) {
+                s += &format!(
+                    "\nOn none of the {} fields does A*-Free solve at least {} of the pairs.\n",
+                    e.fields.len(),
+                    pct(w.threshold)
+                );
+            } else if let Some(w) = &e.where_astar_free_95 {
                 s += &format!(
                     "\nOn the {} of {} fields where A*-Free solves at least 95% of the pairs: {} {}, A*-Free {}.\n",
                     w.fields,

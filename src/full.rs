@@ -40,6 +40,7 @@ enum Command {
     Up(up::UpArgs),
     Actor(actor::ActorArgs),
     Serve(serve::ServeArgs),
+    Demos(demos::DemosArgs),
     /// Those that need no libtorch (the `hexgait` binary runs them without loading it).
     #[command(flatten)]
     Light(LightCommand),
@@ -54,6 +55,7 @@ impl Command {
             Command::Learner(a) => a.flags.game(),
             Command::Up(a) => a.flags.game(),
             Command::Run(a) => a.game(),
+            Command::Demos(a) => a.game(),
             _ => GameOverrides::default(),
         }
     }
@@ -86,6 +88,7 @@ fn main() -> Result<()> {
         Command::Up(a) => a.run(config),
         Command::Actor(a) => a.run(),
         Command::Serve(a) => a.run(),
+        Command::Demos(a) => a.run(&cfg),
         Command::Light(a) => a.run(&cfg),
     }
 }

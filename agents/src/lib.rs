@@ -19,6 +19,7 @@
 //! - [`limiter`]: the update-to-data rate limiter both sides ask;
 //! - [`stats`]: a run's curve, its window of episodes and its scalar log;
 //! - [`train`]: the single-process trainer (the two steps in one thread), resume and fine-tuning;
+//! - [`demos`]: demonstrations from A*-Free plans, in the policy's own hybrid actions;
 //! - [`export`]: policy-only exports (the policy and its game, no critics or optimiser state).
 //!
 //! The learner's update takes a batch from a buffer it does not own, and the rollout reaches the
@@ -30,6 +31,7 @@ pub mod bandit;
 pub mod buffer;
 pub mod checkpoint;
 pub mod config;
+pub mod demos;
 pub mod device;
 pub mod error;
 pub mod export;

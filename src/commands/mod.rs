@@ -6,6 +6,7 @@ pub mod actor;
 pub mod args;
 pub mod config;
 pub mod dashboard;
+pub mod demos;
 pub mod eval;
 pub mod export;
 pub mod learner;
