@@ -11,7 +11,7 @@
 //!   [`Inexpressible::Tilt`]);
 //! - a swing leg (option 0) aims at the pile top A* put its foot on, from its swing reference at
 //!   the new pose (`game.swing_reference`), over the bounds: beyond them
-//!   [`Inexpressible::SwingReach`]; and the game's foothold rule must pick that pile for that aim
+//!   [`Inexpressible::SwingReach`] in x-y, [`Inexpressible::SwingHeight`] in z; and the game's foothold rule must pick that pile for that aim
 //!   ([`Inexpressible::Foothold`]; the nearest pile to a pile top is itself, so with `nearest`
 //!   this fails only on a tie, with `reachable` when the pile is outside the leg's workspace);
 //! - the game then decodes and proposes the action, and the proposal must be A*'s transition to
@@ -42,8 +42,10 @@ pub enum Inexpressible {
     BodyStep,
     /// The body turns (roll, pitch) further than one step may ask.
     Tilt,
-    /// A swing foot lands further from its swing reference than a swing may reach.
+    /// A swing foot lands further from its swing reference, in x or y, than a swing may reach.
     SwingReach,
+    /// A swing foot lands higher or lower than a swing may reach (`swing_z`).
+    SwingHeight,
     /// Aiming at the pile, the game's foothold rule picks another.
     Foothold,
     /// The decoded action proposes another transition (a numerical or rule difference).
@@ -57,10 +59,11 @@ pub enum Inexpressible {
 
 impl Inexpressible {
     /// Every reason, in the order of the counts.
-    pub const ALL: [Inexpressible; 7] = [
+    pub const ALL: [Inexpressible; 8] = [
         Self::BodyStep,
         Self::Tilt,
         Self::SwingReach,
+        Self::SwingHeight,
         Self::Foothold,
         Self::Mismatch,
         Self::Refused,
@@ -86,6 +89,9 @@ pub struct Expressed {
     /// As `body_step`.
     pub swing_reach: u64,
     /// As `body_step`.
+    #[serde(default)]
+    pub swing_height: u64,
+    /// As `body_step`.
     pub foothold: u64,
     /// As `body_step`.
     pub mismatch: u64,
@@ -103,6 +109,7 @@ impl Expressed {
             Some(Inexpressible::BodyStep) => self.body_step += 1,
             Some(Inexpressible::Tilt) => self.tilt += 1,
             Some(Inexpressible::SwingReach) => self.swing_reach += 1,
+            Some(Inexpressible::SwingHeight) => self.swing_height += 1,
             Some(Inexpressible::Foothold) => self.foothold += 1,
             Some(Inexpressible::Mismatch) => self.mismatch += 1,
             Some(Inexpressible::Refused) => self.refused += 1,
@@ -120,6 +127,7 @@ impl Expressed {
             body_step: self.body_step + o.body_step,
             tilt: self.tilt + o.tilt,
             swing_reach: self.swing_reach + o.swing_reach,
+            swing_height: self.swing_height + o.swing_height,
             foothold: self.foothold + o.foothold,
             mismatch: self.mismatch + o.mismatch,
             refused: self.refused + o.refused,
@@ -158,8 +166,11 @@ pub fn express(game: &Game, t: &Transition) -> Result<(Vec<i64>, Vec<f32>), Inex
             let base = game.swing_base(i, to);
             let off = aim - base;
             let cs = [off.x / b.swing_xy, off.y / b.swing_xy, off.z / b.swing_z];
-            if !within(&cs) {
+            if !within(&cs[..2]) {
                 return Err(Inexpressible::SwingReach);
+            }
+            if !within(&cs[2..]) {
+                return Err(Inexpressible::SwingHeight);
             }
             let pile = game.foothold(i, to, &aim);
             if (game.terrain().top(pile) - aim).norm() > 1e-6 {
@@ -270,11 +281,12 @@ pub fn demonstrate_all<'a>(
 }
 
 /// The reasons of `c` as `(name, count)`, in [`Inexpressible::ALL`]'s order.
-pub fn reasons(c: &Expressed) -> [(&'static str, u64); 7] {
+pub fn reasons(c: &Expressed) -> [(&'static str, u64); 8] {
     [
         ("body-step", c.body_step),
         ("tilt", c.tilt),
         ("swing-reach", c.swing_reach),
+        ("swing-height", c.swing_height),
         ("foothold", c.foothold),
         ("mismatch", c.mismatch),
         ("refused", c.refused),

@@ -107,8 +107,14 @@ fn expressed_plans_replay_to_a_stars_own_stances_and_end_at_the_target() {
     assert_eq!(c.plans, found.len() as u64);
     assert_eq!(c.whole, whole);
     assert_eq!(c.expressed, all.len() as u64);
-    let stopped =
-        c.body_step + c.tilt + c.swing_reach + c.foothold + c.mismatch + c.refused + c.short;
+    let stopped = c.body_step
+        + c.tilt
+        + c.swing_reach
+        + c.swing_height
+        + c.foothold
+        + c.mismatch
+        + c.refused
+        + c.short;
     assert_eq!(
         c.whole + stopped,
         c.plans,
@@ -144,6 +150,10 @@ fn steps_beyond_the_action_bounds_say_which_bound() {
     reach.support[0] = false;
     reach.to.feet[0].x += 0.5;
     assert_eq!(express(&g, &reach), Err(Inexpressible::SwingReach));
+    let mut high = stay;
+    high.support[0] = false;
+    high.to.feet[0].z += 0.3;
+    assert_eq!(express(&g, &high), Err(Inexpressible::SwingHeight));
     // Only Hybrid-MASAC's actions are made.
     let mut g = g;
     let tfm = model.build_tfm(GaitMode::Free).unwrap();
