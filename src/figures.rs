@@ -18,6 +18,7 @@
 //! - `costs`: each planner's plan time and TFM solves over every pair;
 //! - `search-targets`: issue 42's targets for the policy alone and `search`;
 //! - `sweep`: the block names a folder of them, one setting each, a row a file ([`render_sweep`]);
+//! - `demos`: the block names the `demos.json` of `hexgait demos` ([`render_demos`]);
 //! - `table1`: the block names a folder of them, one per environment of one policy, shown as
 //!   Table 1 on held-out fields ([`render_table1`]).
 
@@ -576,6 +577,35 @@ pub fn render_sweep(dir: &Path) -> Result<String> {
     Ok(s)
 }
 
+/// The `demos` view of a demonstrations folder's metadata (`hexgait demos`): how many of
+/// A*-Free's plan steps became the policy's actions, and why the rest did not.
+pub fn render_demos(m: &hexgait_agents::demos::DemosMeta) -> String {
+    let c = &m.expressed;
+    let pct = |n: u64, d: u64| format!("{:.1}%", 100.0 * n as f64 / d.max(1) as f64);
+    let mut s = format!(
+        "A*-Free {g} x {g} on {} ({} pairs each, pair seed {}; observation `{}`, foothold `{}`): reached {} of {} pairs; {} of {} plan steps expressed as {} actions ({}), {} of {} plans whole ({}).\n\n| a plan stopped at its first step of | plans |\n|---|---|\n",
+        m.family.label(),
+        m.pairs,
+        m.pair_seed,
+        m.model.game.observation.name(),
+        m.model.game.foothold.name(),
+        m.reached,
+        m.pairs * m.family.count,
+        c.expressed,
+        c.steps,
+        m.method,
+        pct(c.expressed, c.steps),
+        c.whole,
+        c.plans,
+        pct(c.whole, c.plans),
+        g = m.grid,
+    );
+    for (name, n) in hexgait_agents::demos::reasons(c) {
+        s += &format!("| {name} | {n} |\n");
+    }
+    s
+}
+
 /// The body a block gives from its JSON under `root` (for `view=table1` and `view=sweep`, a
 /// folder of them).
 pub fn render(root: &Path, b: &Block) -> Result<String> {
@@ -585,6 +615,10 @@ pub fn render(root: &Path, b: &Block) -> Result<String> {
     }
     if b.view == "sweep" {
         return render_sweep(&path).with_context(|| format!("rendering {}", b.source));
+    }
+    if b.view == "demos" {
+        let m: hexgait_agents::demos::DemosMeta = crate::report::read_json(&path)?;
+        return Ok(render_demos(&m));
     }
     let e: FieldsEval = crate::report::read_json(&path)?;
     render_fields_eval(&e, &b.view).with_context(|| format!("rendering {}", b.source))

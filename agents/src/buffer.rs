@@ -340,6 +340,50 @@ impl ReplayBuffer {
         Ok(self.gather(&idx, device))
     }
 
+    /// `size` experiences, `share` of them (rounded, at least one and at most `size - 1` when
+    /// `0 < share < 1`) drawn uniformly from `prior` and the rest from `self`, each part with
+    /// replacement, `prior`'s rows last: the symmetric sampling of RLPD (Ball et al. 2023, half
+    /// of each batch from prior data). The two buffers must share a shape.
+    pub fn sample_mixed(
+        &self,
+        prior: &ReplayBuffer,
+        share: f64,
+        rng: &mut impl Rng,
+        size: usize,
+        device: Device,
+    ) -> Result<Batch, AgentError> {
+        if prior.shape != self.shape {
+            return Err(AgentError::Batch(format!(
+                "the prior data have shape {:?}, the replay buffer {:?}",
+                prior.shape, self.shape
+            )));
+        }
+        let k = if share <= 0.0 || size < 2 {
+            0
+        } else if share >= 1.0 {
+            size
+        } else {
+            ((share * size as f64).round() as usize).clamp(1, size - 1)
+        };
+        if k == 0 {
+            return self.sample(rng, size, device);
+        }
+        if k == size {
+            return prior.sample(rng, size, device);
+        }
+        let ours = self.sample(rng, size - k, device)?;
+        let theirs = prior.sample(rng, k, device)?;
+        let cat = |a: &Tensor, b: &Tensor, dim: i64| Tensor::cat(&[a, b], dim);
+        Ok(Batch {
+            obs: cat(&ours.obs, &theirs.obs, 1),
+            option: cat(&ours.option, &theirs.option, 1),
+            action: cat(&ours.action, &theirs.action, 1),
+            reward: cat(&ours.reward, &theirs.reward, 1),
+            next_obs: cat(&ours.next_obs, &theirs.next_obs, 1),
+            terminal: cat(&ours.terminal, &theirs.terminal, 0),
+        })
+    }
+
     fn gather(&self, idx: &[usize], device: Device) -> Batch {
         let s = self.shape;
         let (n, b) = (s.agents as i64, idx.len() as i64);
@@ -433,6 +477,41 @@ mod tests {
         assert!(sut.push(&e).is_err());
         assert_eq!(sut.len(), 1);
         assert_eq!(sut.get(0).unwrap(), exp(1.0));
+    }
+
+    #[test]
+    fn a_mixed_sample_takes_its_share_from_the_prior_data_and_the_rest_from_the_buffer() {
+        let mut ours = ReplayBuffer::new(shape(), 10).unwrap();
+        let mut prior = ReplayBuffer::new(shape(), 10).unwrap();
+        for _ in 0..4 {
+            ours.push(&exp(1.0)).unwrap();
+            prior.push(&exp(2.0)).unwrap();
+        }
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let from_prior = |b: &Batch| {
+            let r: Vec<f32> = Vec::try_from(b.reward.get(0)).unwrap();
+            r.iter().filter(|&&x| x == 2.0).count()
+        };
+        for (share, want) in [
+            (0.0, 0),
+            (0.5, 5),
+            (0.25, 3),
+            (0.01, 1),
+            (0.99, 9),
+            (1.0, 10),
+        ] {
+            let b = ours
+                .sample_mixed(&prior, share, &mut rng, 10, Device::Cpu)
+                .unwrap();
+            assert_eq!(b.obs.size(), vec![2, 10, 3], "share {share}");
+            assert_eq!(b.terminal.size(), vec![10], "share {share}");
+            assert_eq!(from_prior(&b), want, "share {share}");
+        }
+        // Prior data of another shape are refused.
+        let other = ReplayBuffer::new(ExperienceShape { obs: 4, ..shape() }, 10).unwrap();
+        assert!(ours
+            .sample_mixed(&other, 0.5, &mut rng, 10, Device::Cpu)
+            .is_err());
     }
 
     #[test]

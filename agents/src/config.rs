@@ -235,6 +235,12 @@ pub struct TrainConfig {
     /// acknowledgements instead of outrunning it. 200 by default (about 20 s of batch-1024
     /// updates on two cores); the single-process trainer never owes one.
     pub max_owed_updates: f64,
+    /// A folder of demonstrations (`hexgait demos`) the learner draws `demo_share` of every
+    /// minibatch from (RLPD's symmetric sampling; issue 42). `null`: none, the paper's training.
+    /// A relative path is taken from the folder the run starts (or resumes) in.
+    pub demos: Option<String>,
+    /// The share of each minibatch drawn from `demos` (0 to 1; 0.5 is RLPD's half).
+    pub demo_share: f64,
 }
 
 impl Default for TrainConfig {
@@ -258,6 +264,8 @@ impl Default for TrainConfig {
             curriculum_min_distance: 0.2,
             curriculum_max_distance: 0.35,
             max_owed_updates: 200.0,
+            demos: None,
+            demo_share: 0.5,
         }
     }
 }
@@ -295,6 +303,9 @@ impl TrainConfig {
         }
         if self.eval_pairs > 1000 {
             return bad("eval_pairs", "must be at most 1000");
+        }
+        if !(self.demo_share.is_finite() && (0.0..=1.0).contains(&self.demo_share)) {
+            return bad("demo_share", "must be in [0, 1]");
         }
         let (lo, hi) = (self.curriculum_min_distance, self.curriculum_max_distance);
         if !(lo.is_finite() && (0.0..=100.0).contains(&lo)) {

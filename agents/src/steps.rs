@@ -197,6 +197,8 @@ pub struct LearningStep {
     terrain: Arc<Terrain>,
     learner: Learner,
     buffer: ReplayBuffer,
+    /// Demonstrations (`train.demos`), drawn `train.demo_share` of each minibatch.
+    demos: Option<ReplayBuffer>,
     /// The run's one rate limiter; shared with the learner process's writer, which asks it before
     /// it takes more ([`LearningStep::limiter`]).
     limiter: Arc<Mutex<RateLimiter>>,
@@ -221,6 +223,46 @@ pub struct LearningStep {
     /// whether every time the run reaches it (else once).
     diverge_at: Option<u64>,
     diverge_repeats: bool,
+}
+
+/// The demonstrations in `dir` as a buffer for the run `meta`: they must be of its method and
+/// of its game (observation, foothold rule, bounds, rewards), else they would teach another
+/// game's actions; an error names what differs.
+fn load_demos_for(meta: &CheckpointMeta, dir: &Path) -> Result<ReplayBuffer, AgentError> {
+    let (m, demos) = crate::demos::load_demos(dir)?;
+    let bad = |why: String| AgentError::config("train.demos", format!("{}: {why}", dir.display()));
+    if m.method != meta.method {
+        return Err(bad(format!(
+            "demonstrations of {}, the run is of {}",
+            m.method, meta.method
+        )));
+    }
+    if m.model.game != meta.model.game {
+        return Err(bad(format!(
+            "demonstrations played in another game (observation {}, foothold {}; the run's: {}, {})",
+            m.model.game.observation.name(),
+            m.model.game.foothold.name(),
+            meta.model.game.observation.name(),
+            meta.model.game.foothold.name()
+        )));
+    }
+    if demos.is_empty() {
+        return Err(bad("no demonstrations in it".into()));
+    }
+    let mut buffer = ReplayBuffer::new(
+        ExperienceShape::of(meta.method, &meta.model.game),
+        demos.len(),
+    )?;
+    for e in &demos {
+        buffer.push(e)?;
+    }
+    tracing::info!(
+        "{} demonstrations from {} ({} of each minibatch)",
+        demos.len(),
+        dir.display(),
+        meta.agent.train.demo_share
+    );
+    Ok(buffer)
 }
 
 /// Rollbacks to the last checkpoint in a row (no checkpoint written between) after which a
@@ -253,6 +295,10 @@ impl LearningStep {
             ExperienceShape::of(meta.method, &meta.model.game),
             t.buffer_size,
         )?;
+        let demos = match &t.demos {
+            Some(dir) => Some(load_demos_for(&meta, Path::new(dir))?),
+            None => None,
+        };
         std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
         let stats = EpisodeStats::from_curve(curve, t.window);
         let limiter = Arc::new(Mutex::new(start.rate_limiter(t, batch)));
@@ -266,6 +312,7 @@ impl LearningStep {
             terrain,
             learner,
             buffer,
+            demos,
             limiter,
             stats,
             scalars,
@@ -343,7 +390,16 @@ impl LearningStep {
             if !lock_limiter(&self.limiter).try_update() {
                 break;
             }
-            let b = self.buffer.sample(&mut self.batch_rng, batch, device)?;
+            let b = match &self.demos {
+                Some(d) => self.buffer.sample_mixed(
+                    d,
+                    self.meta.agent.train.demo_share,
+                    &mut self.batch_rng,
+                    batch,
+                    device,
+                )?,
+                None => self.buffer.sample(&mut self.batch_rng, batch, device)?,
+            };
             self.last = match self.learner.update(&b) {
                 Ok(s) => s,
                 // Nothing changed: go on with the next minibatch.

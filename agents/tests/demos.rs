@@ -217,3 +217,86 @@ fn demonstrations_round_trip_through_their_files_and_a_damaged_file_is_refused()
     std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
     assert!(load_demos(&*dir).is_err());
 }
+
+/// Demonstrations of the default game (E3/150 seed 1, A*-Free 80 x 80) written into `dir`.
+fn demos_folder(dir: &std::path::Path, model: &ModelConfig) -> usize {
+    let (_, field, found) = plans(3);
+    let tfm = model.build_tfm(GaitMode::Free).unwrap();
+    let mut demos = Vec::new();
+    let mut g = game(model, &field, found[0].0);
+    let c = demonstrate_all(
+        Method::HybridMasac,
+        &mut g,
+        &tfm,
+        found.iter().map(|(s, p)| (s, p)),
+        &mut demos,
+    )
+    .unwrap();
+    let meta = DemosMeta {
+        version: DEMOS_VERSION,
+        method: Method::HybridMasac,
+        model: model.clone(),
+        family: FieldFamily::of_kind(EnvKind::E3, 150, 1, 1),
+        pairs: 3,
+        pair_seed: 3,
+        grid: 80,
+        reached: found.len() as u64,
+        expressed: c,
+        experiences: demos.len(),
+        commit: None,
+        command: "test".into(),
+    };
+    save_demos(dir, &meta, &demos).unwrap();
+    demos.len()
+}
+
+#[test]
+fn a_run_with_demonstrations_trains_on_them_and_refuses_those_of_another_game() {
+    use hexgait_agents::train::{Budget, Trainer};
+    let dir = common::scratch("demos-train");
+    let demos = dir.join("demos");
+    assert!(demos_folder(&demos, &ModelConfig::default()) > 0);
+    let mut agent = common::tiny_agent();
+    agent.train.demos = Some(demos.display().to_string());
+    agent.train.demo_share = 0.5;
+    let run = dir.join("run");
+    let mut t = Trainer::new(
+        Method::HybridMasac,
+        ModelConfig::default(),
+        agent.clone(),
+        common::field(),
+        1,
+        &run,
+    )
+    .unwrap();
+    let budget = Budget {
+        seconds: None,
+        episodes: Some(2),
+        transitions: None,
+    };
+    t.run(budget, &mut |_| {}).unwrap();
+    assert!(t.meta().counters.updates > 0, "no update ran");
+    assert_eq!(
+        t.meta().agent.train.demos,
+        agent.train.demos,
+        "the run records them"
+    );
+    // Demonstrations played in another game (here the local observation) would teach its
+    // actions: refused, naming the difference.
+    let mut local = ModelConfig::default();
+    local.game.observation = hexgait_core::game::ObservationMode::Local;
+    let e = Trainer::new(
+        Method::HybridMasac,
+        local,
+        agent,
+        common::field(),
+        1,
+        &dir.join("run2"),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("train.demos") && e.contains("another game"),
+        "{e}"
+    );
+}
