@@ -26,7 +26,7 @@
 use serde::{Deserialize, Serialize};
 
 use hexgait_core::astar::Plan;
-use hexgait_core::game::{EpisodeStart, Game, Phase};
+use hexgait_core::game::{normalised_action, EpisodeStart, Game, Phase};
 use hexgait_core::robot::LEGS;
 use hexgait_core::tfm::{Stance, Tfm, Transition};
 
@@ -139,45 +139,28 @@ impl Expressed {
 /// Options and squashed values of the Hybrid-MASAC action the game decodes into `t` from the
 /// game's current state (which must stand at `t.from`).
 pub fn express(game: &Game, t: &Transition) -> Result<(Vec<i64>, Vec<f32>), Inexpressible> {
-    let b = &game.params().bounds;
-    let (from, to) = (&t.from.pose, &t.to.pose);
-    let d = to.position - from.position;
-    let body = [d.x / b.body_xy, d.y / b.body_xy, d.z / b.body_z];
-    let tilt = [
-        (to.roll - from.roll) / b.body_angle,
-        (to.pitch - from.pitch) / b.body_angle,
-    ];
-    let within = |v: &[f64]| v.iter().all(|x| x.abs() <= 1.0);
-    if !within(&body) {
-        return Err(Inexpressible::BodyStep);
-    }
-    if !within(&tilt) {
-        return Err(Inexpressible::Tilt);
-    }
+    use hexgait_core::game::BoundExceeded;
+    let (body, aims) = normalised_action(game.params(), game.robot(), t).map_err(|b| match b {
+        BoundExceeded::BodyStep => Inexpressible::BodyStep,
+        BoundExceeded::Tilt => Inexpressible::Tilt,
+        BoundExceeded::SwingReach => Inexpressible::SwingReach,
+        BoundExceeded::SwingHeight => Inexpressible::SwingHeight,
+    })?;
     let mut options = Vec::with_capacity(LEGS);
     let mut values = Vec::with_capacity(8 * LEGS);
     for i in 0..LEGS {
         if t.support[i] {
             options.push(1);
             values.extend([0.0; 3]);
-            values.extend(body.iter().chain(&tilt).map(|&x| x as f32));
+            values.extend(body.iter().map(|&x| x as f32));
         } else {
             let aim = t.to.feet[i];
-            let base = game.swing_base(i, to);
-            let off = aim - base;
-            let cs = [off.x / b.swing_xy, off.y / b.swing_xy, off.z / b.swing_z];
-            if !within(&cs[..2]) {
-                return Err(Inexpressible::SwingReach);
-            }
-            if !within(&cs[2..]) {
-                return Err(Inexpressible::SwingHeight);
-            }
-            let pile = game.foothold(i, to, &aim);
+            let pile = game.foothold(i, &t.to.pose, &aim);
             if (game.terrain().top(pile) - aim).norm() > 1e-6 {
                 return Err(Inexpressible::Foothold);
             }
             options.push(0);
-            values.extend(cs.iter().map(|&x| x as f32));
+            values.extend(aims[i].iter().map(|&x| x as f32));
             values.extend([0.0; 5]);
         }
     }

@@ -300,3 +300,37 @@ fn a_run_with_demonstrations_trains_on_them_and_refuses_those_of_another_game() 
         "{e}"
     );
 }
+
+#[test]
+fn a_star_held_to_the_action_bounds_gives_plans_expressed_whole() {
+    let mut model = ModelConfig::default();
+    model.astar.grid = 80;
+    model.astar.action_bounds = true;
+    let field = common::field();
+    let tfm = model.build_tfm(GaitMode::Free).unwrap();
+    let starts = evaluation_pairs(&tfm, &field, &model.game, 6, 3).unwrap();
+    let mut planner = Planner::new(
+        tfm.with_mode(GaitMode::Free),
+        &field,
+        model.game.clone(),
+        &model.astar,
+    )
+    .unwrap();
+    let found: Vec<_> = starts
+        .iter()
+        .filter_map(|s| planner.plan(s).plan.map(|p| (*s, p)))
+        .collect();
+    assert!(!found.is_empty(), "the bounded A* found no plan of 6");
+    let mut g = game(&model, &field, found[0].0);
+    let mut out = Vec::new();
+    let c = demonstrate_all(
+        Method::HybridMasac,
+        &mut g,
+        &tfm,
+        found.iter().map(|(s, p)| (s, p)),
+        &mut out,
+    )
+    .unwrap();
+    assert_eq!(c.whole, c.plans, "{c:?}");
+    assert_eq!(c.expressed, c.steps);
+}

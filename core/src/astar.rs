@@ -29,7 +29,7 @@ use nalgebra::{Point2, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::error::ConfigError;
-use crate::game::{stance_at, stance_is_valid, EpisodeStart, GameParams};
+use crate::game::{normalised_action, stance_at, stance_is_valid, EpisodeStart, GameParams};
 use crate::metrics::EpisodeRecord;
 use crate::robot::{BodyPose, LEGS};
 use crate::terrain::Terrain;
@@ -41,11 +41,19 @@ use crate::tfm::{GaitMode, Stance, Tfm, Transition, TRIPODS};
 pub struct AstarParams {
     /// Grid cells per side (appendix D: 20).
     pub grid: usize,
+    /// Take only transitions one of the policy's actions can ask for (the game's action bounds:
+    /// a body step within `body_xy`/`body_z`/`body_angle`, each swing within reach of its swing
+    /// reference), so that every step of a plan is a demonstration (`hexgait demos --bounded`).
+    /// Off by default: appendix D's A* knows only the TFM.
+    pub action_bounds: bool,
 }
 
 impl Default for AstarParams {
     fn default() -> Self {
-        Self { grid: 20 }
+        Self {
+            grid: 20,
+            action_bounds: false,
+        }
     }
 }
 
@@ -126,6 +134,7 @@ pub struct Planner<'a> {
     game: GameParams,
     grid: usize,
     cell: f64,
+    action_bounds: bool,
     stances: HashMap<(u16, u16), Option<Stance>>,
     edges: EdgeCache,
     /// Transitions checked with the TFM so far (counted from `&self`).
@@ -167,6 +176,7 @@ impl<'a> Planner<'a> {
             game,
             grid: params.grid,
             cell,
+            action_bounds: params.action_bounds,
             stances: HashMap::new(),
             edges: HashMap::new(),
             solves: std::sync::atomic::AtomicU64::new(0),
@@ -252,6 +262,11 @@ impl<'a> Planner<'a> {
                     support,
                     normals: [Vector3::z(); LEGS],
                 };
+                if self.action_bounds
+                    && normalised_action(&self.game, self.tfm.robot(), &t).is_err()
+                {
+                    continue 'pattern;
+                }
                 self.solves
                     .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                 match self.tfm.check(&t) {

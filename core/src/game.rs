@@ -806,6 +806,80 @@ pub struct StepOutcome {
     pub success: bool,
 }
 
+/// Where a swing action of leg `i` starts from, standing at `current` with the body about to be
+/// at `pending` ([`SwingReference`]; [`Game::swing_base`] of a game at `current`).
+pub fn swing_base(
+    params: &GameParams,
+    robot: &Robot,
+    current: &Stance,
+    i: usize,
+    pending: &BodyPose,
+) -> Point3<f64> {
+    match params.swing_reference {
+        SwingReference::Nominal => pending.to_world(&robot.nominal_foot(LegId(i as u8))),
+        SwingReference::Foot => current.feet[i],
+    }
+}
+
+/// Which of the action bounds a transition needs more than one step may ask for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BoundExceeded {
+    /// The body moves further in x, y (`body_xy`) or z (`body_z`).
+    BodyStep,
+    /// The body turns further in roll or pitch (`body_angle`).
+    Tilt,
+    /// A swing foot lands further from its swing reference in x or y (`swing_xy`).
+    SwingReach,
+    /// A swing foot lands higher or lower than its swing reference allows (`swing_z`).
+    SwingHeight,
+}
+
+/// Each support leg's normalised body ask `(x, y, z, roll, pitch)` and each swing leg's
+/// normalised aim `(x, y, z)` (in `[-1, 1]` when within the bounds) for the action that moves
+/// `t.from` to `t.to`: every support leg asks the whole body step (the game averages them), each
+/// swing leg aims at its new foot from its swing reference at the new pose. The first bound
+/// exceeded, if any. The one place the action bounds are inverted: demonstrations
+/// (`hexgait_agents::demos`) and A* with `astar.action_bounds` use it.
+pub fn normalised_action(
+    params: &GameParams,
+    robot: &Robot,
+    t: &Transition,
+) -> Result<([f64; 5], [[f64; 3]; LEGS]), BoundExceeded> {
+    let b = &params.bounds;
+    let (from, to) = (&t.from.pose, &t.to.pose);
+    let d = to.position - from.position;
+    let body = [
+        d.x / b.body_xy,
+        d.y / b.body_xy,
+        d.z / b.body_z,
+        (to.roll - from.roll) / b.body_angle,
+        (to.pitch - from.pitch) / b.body_angle,
+    ];
+    let within = |v: &[f64]| v.iter().all(|x| x.abs() <= 1.0);
+    if !within(&body[..3]) {
+        return Err(BoundExceeded::BodyStep);
+    }
+    if !within(&body[3..]) {
+        return Err(BoundExceeded::Tilt);
+    }
+    let mut aims = [[0.0; 3]; LEGS];
+    for (i, aim) in aims.iter_mut().enumerate() {
+        if t.support[i] {
+            continue;
+        }
+        let off = t.to.feet[i] - swing_base(params, robot, &t.from, i, to);
+        *aim = [off.x / b.swing_xy, off.y / b.swing_xy, off.z / b.swing_z];
+        if !within(&aim[..2]) {
+            return Err(BoundExceeded::SwingReach);
+        }
+        if !within(&aim[2..]) {
+            return Err(BoundExceeded::SwingHeight);
+        }
+    }
+    Ok((body, aims))
+}
+
 /// Places a stance with the body at `xy`: for each leg, the first of the nearest piles to its nominal
 /// foot position that lies inside its polyhedron with `margin`; the body height is then the mean
 /// foot height plus the nominal height, and every foot must still be inside.
@@ -1173,10 +1247,7 @@ impl Game {
     /// Where a swing action of leg `i` starts from when the body is about to be at `pending`
     /// ([`SwingReference`]): the pile a swing foot lands on is the one nearest this plus `a_cs`.
     pub fn swing_base(&self, i: usize, pending: &BodyPose) -> Point3<f64> {
-        match self.params.swing_reference {
-            SwingReference::Nominal => pending.to_world(&self.robot.nominal_foot(LegId(i as u8))),
-            SwingReference::Foot => self.state.stance.feet[i],
-        }
+        swing_base(&self.params, &self.robot, &self.state.stance, i, pending)
     }
 
     /// The pile leg `i`'s swing foot lands on when it aims at `aim` with the body about to be at

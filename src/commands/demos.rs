@@ -45,6 +45,10 @@ pub struct DemosArgs {
     /// A*-Free's grid cells per side (the paper's is 20; finer plans take shorter steps).
     #[arg(long, default_value_t = 80)]
     grid: usize,
+    /// Plan with A* held to the policy's action bounds (`astar.action_bounds`), so that every
+    /// step of its plans can be expressed; by default appendix D's A*, which knows only the TFM.
+    #[arg(long)]
+    bounded: bool,
     #[command(flatten)]
     game: GameOverrides,
     /// Folder to write (a folder holding these demonstrations already is reused as it is).
@@ -67,6 +71,7 @@ impl DemosArgs {
         let prov = crate::Provenance::here();
         let mut model = cfg.clone();
         model.astar.grid = self.grid;
+        model.astar.action_bounds = self.bounded;
         model.validate().context("--grid")?;
         let family = FieldFamily::of_kind(
             self.env,
@@ -83,9 +88,19 @@ impl DemosArgs {
         }
         let method = Method::HybridMasac;
         if let Ok(m) = read_demos_meta(&self.out) {
-            if (&m.family, m.pairs, m.pair_seed, m.grid, &m.model.game)
-                == (&family, self.pairs, self.pair_seed, self.grid, &model.game)
-            {
+            if (
+                &m.family,
+                m.pairs,
+                m.pair_seed,
+                &m.model.astar,
+                &m.model.game,
+            ) == (
+                &family,
+                self.pairs,
+                self.pair_seed,
+                &model.astar,
+                &model.game,
+            ) {
                 println!(
                     "{}: these demonstrations are there already; reused",
                     self.out.display()

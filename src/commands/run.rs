@@ -104,6 +104,7 @@ impl RunArgs {
         if self.eval_astar_fine_grid > 0 {
             hexgait_core::astar::AstarParams {
                 grid: self.eval_astar_fine_grid,
+                ..Default::default()
             }
             .validate()
             .context("--eval-astar-fine-grid")?;
