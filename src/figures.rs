@@ -583,7 +583,12 @@ pub fn render_demos(m: &hexgait_agents::demos::DemosMeta) -> String {
     let c = &m.expressed;
     let pct = |n: u64, d: u64| format!("{:.1}%", 100.0 * n as f64 / d.max(1) as f64);
     let mut s = format!(
-        "A*-Free {g} x {g} on {} ({} pairs each, pair seed {}; observation `{}`, foothold `{}`): reached {} of {} pairs; {} of {} plan steps expressed as {} actions ({}), {} of {} plans whole ({}).\n\n| a plan stopped at its first step of | plans |\n|---|---|\n",
+        "A*-Free {g} x {g}{} on {} ({} pairs each, pair seed {}; observation `{}`, foothold `{}`): reached {} of {} pairs; {} of {} plan steps expressed as {} actions ({}), {} of {} plans whole ({}).\n\n| a plan stopped at its first step of | plans |\n|---|---|\n",
+        if m.model.astar.action_bounds {
+            " held to the action bounds"
+        } else {
+            ""
+        },
         m.family.label(),
         m.pairs,
         m.pair_seed,
