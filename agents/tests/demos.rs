@@ -200,22 +200,22 @@ fn demonstrations_round_trip_through_their_files_and_a_damaged_file_is_refused()
         command: "test".into(),
     };
     let dir = common::scratch("demos");
-    save_demos(&*dir, &meta, &demos).unwrap();
-    let (m2, back) = load_demos(&*dir).unwrap();
+    save_demos(&dir, &meta, &demos).unwrap();
+    let (m2, back) = load_demos(&dir).unwrap();
     assert_eq!(m2, meta);
     assert_eq!(back, demos);
     // A metadata file that counts other experiences than the tensors hold is refused.
     let mut lying = meta.clone();
     lying.experiences += 1;
     std::fs::write(dir.join(DEMOS_META), serde_json::to_vec(&lying).unwrap()).unwrap();
-    let e = load_demos(&*dir).unwrap_err().to_string();
+    let e = load_demos(&dir).unwrap_err().to_string();
     assert!(e.contains("shape"), "{e}");
     // A truncated tensors file is refused, not read as fewer demonstrations.
-    save_demos(&*dir, &meta, &demos).unwrap();
+    save_demos(&dir, &meta, &demos).unwrap();
     let path = dir.join(DEMOS_TENSORS);
     let bytes = std::fs::read(&path).unwrap();
     std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
-    assert!(load_demos(&*dir).is_err());
+    assert!(load_demos(&dir).is_err());
 }
 
 /// Demonstrations of the default game (E3/150 seed 1, A*-Free 80 x 80) written into `dir`.
