@@ -61,6 +61,7 @@ pub fn serve(
             tls,
             plan_limits,
             accept: None,
+            ingest: None,
         };
         server::serve_planner(listener, core, opts, stop_signal()).await?;
         crate::errln!("hexgait serve: stopped");
@@ -222,6 +223,7 @@ pub fn learner(model: &ModelConfig, a: &LearnerRole) -> Result<()> {
             tls: a.tls.clone(),
             plan_limits: None,
             accept: None,
+            ingest: None,
         };
         let serve = server::serve_learner(listener, &process, opts, async {
             let _ = stop_rx.await;

@@ -1,6 +1,7 @@
 //! `hexgait learner` as a real process on 127.0.0.1 under clients that open connections and never
 //! speak, with the file limit of `deploy/compose.host.yaml` (1 024): it still accepts a new
-//! client at once and does not spin.
+//! client at once and does not spin; and under clients that push far more than it may hold, or
+//! subscribe to its weights past the cap: its memory stays within a fixed bound.
 
 mod common;
 
@@ -81,4 +82,260 @@ fn idle_connections_that_never_speak_leave_the_learner_accepting_actors() {
         drop(idle);
     });
     common::stop(learner);
+}
+
+/// Peak resident memory (`VmHWM`) and resident memory now of `pid`, bytes.
+fn memory(pid: u32) -> (u64, u64) {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    let kib = |key: &str| -> u64 {
+        s.lines()
+            .find(|l| l.starts_with(key))
+            .and_then(|l| l.split_whitespace().nth(1))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("no {key} in /proc/{pid}/status"))
+    };
+    (kib("VmHWM:") << 10, kib("VmRSS:") << 10)
+}
+
+/// A valid batch of `n` random hybrid-masac transitions of the learner's game, as actor `id`.
+fn batch(id: &str, sequence: u64, n: usize) -> pb::TransitionBatch {
+    use rand::SeedableRng;
+    let method = hexgait_agents::Method::HybridMasac;
+    let shape = hexgait_agents::buffer::ExperienceShape::of(
+        method,
+        &hexgait_core::game::GameParams::default(),
+    );
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(sequence);
+    let rows: Vec<_> = (0..n)
+        .map(|_| hexgait_agents::buffer::Experience::random(shape, &mut rng))
+        .collect();
+    hexgait_actor::batch_of(id, sequence, (method, shape), 0, &rows, Vec::new())
+}
+
+/// A learner on `dir` (which has its `agent.json`) with `env`, its stderr kept out of the way.
+fn learner_with(dir: &std::path::Path, env: &[(&str, &str)]) -> (common::Proc, String) {
+    let mut child = common::learner_command(dir, "127.0.0.1:0", false, &[])
+        .envs(env.iter().copied())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let addr = common::listening_address(&mut child);
+    (common::Proc(child), addr)
+}
+
+/// Pushes one small batch of actor `id` on a new stream and waits for its acknowledgement.
+async fn push_one(c: &mut Client, id: &str, sequence: u64) -> Result<pb::PushAck, tonic::Status> {
+    let mut acks = c
+        .push_transitions(tokio_stream::iter(vec![batch(id, sequence, 8)]))
+        .await?
+        .into_inner();
+    acks.message()
+        .await?
+        .ok_or_else(|| tonic::Status::unavailable("the stream ended without an acknowledgement"))
+}
+
+type Client = pb::learner_client::LearnerClient<tonic::transport::Channel>;
+
+/// One HTTP/2 connection speaking gRPC by hand: `streams` `PushTransitions` streams, each
+/// sending `messages` batches made of `big` (one encoded batch, shared by every stream, never
+/// copied) and a tail that gives the stream its own actor id and sequences (protobuf keeps the
+/// last value of a field). No response is ever read. The handles keep the streams open.
+async fn flood_connection(
+    addr: &str,
+    big: &bytes::Bytes,
+    k: usize,
+    streams: usize,
+    messages: u64,
+) -> Vec<Box<dyn std::any::Any + Send>> {
+    use prost::Message;
+    let tcp = tokio::net::TcpStream::connect(addr).await.unwrap();
+    tcp.set_nodelay(true).unwrap();
+    let (client, conn) = h2::client::handshake(tcp).await.unwrap();
+    tokio::spawn(async move {
+        let _ = conn.await;
+    });
+    let mut held: Vec<Box<dyn std::any::Any + Send>> = Vec::new();
+    for s in 0..streams {
+        let mut c = client.clone().ready().await.unwrap();
+        let req = http::Request::builder()
+            .method("POST")
+            .uri(format!("http://{addr}/hexgait.v1.Learner/PushTransitions"))
+            .header("content-type", "application/grpc")
+            .header("te", "trailers")
+            .body(())
+            .unwrap();
+        let (response, mut send) = c.send_request(req, false).unwrap();
+        for m in 0..messages {
+            let tail = pb::TransitionBatch {
+                actor_id: format!("flood-{k}-{s}"),
+                sequence: m + 1,
+                ..Default::default()
+            }
+            .encode_to_vec();
+            let mut head = vec![0u8];
+            head.extend(((big.len() + tail.len()) as u32).to_be_bytes());
+            send.send_data(head.into(), false).unwrap();
+            send.send_data(big.clone(), false).unwrap();
+            send.send_data(tail.into(), false).unwrap();
+        }
+        held.push(Box::new((response, send)));
+    }
+    held.push(Box::new(client));
+    held
+}
+
+#[test]
+fn four_connections_of_64_streams_pushing_64_mib_batches_under_distinct_ids_keep_the_learner_under_its_fixed_bound_and_another_actor_acknowledged(
+) {
+    const CONNECTIONS: usize = 4;
+    const STREAMS: usize = 64;
+    const MESSAGES: u64 = 4;
+    const INGEST_MIB: u64 = 128;
+    let dir = common::Scratch::new("hostile-flood");
+    // A trainer that owes few updates for what it takes, so the writer is held by the log
+    // alone; a small buffer keeps the replay's own memory out of the figure.
+    std::fs::write(
+        dir.join("agent.json"),
+        r#"{"sac": {"hidden": 16, "features": 8, "attention": 4, "batch_size": 32},
+            "train": {"envs": 2, "warmup": 64, "update_ratio": 0.002, "max_owed_updates": 20,
+                      "buffer_size": 5000, "torch_threads": 1, "tfm_threads": 1}}"#,
+    )
+    .unwrap();
+    let (mut learner, addr) = learner_with(&dir, &[("HEXGAIT_INGEST_MIB", "128")]);
+    let pid = learner.0.id();
+    // The largest batch one message carries: 64 MiB less room for its header fields.
+    use prost::Message;
+    let per_row = batch("flood", 0, 1000).encoded_len() / 1000 + 1;
+    let rows = (hexgait_proto::wire::MAX_MESSAGE_BYTES - (64 << 10)) / per_row;
+    let big: bytes::Bytes = batch("flood", 0, rows).encode_to_vec().into();
+    assert!(big.len() > 60 << 20, "a flood batch is {} B", big.len());
+    let rt = common::rt();
+    let (latencies, refused) = rt.block_on(async {
+        let mut c = Client::connect(format!("http://{addr}")).await.unwrap();
+        push_one(&mut c, "light", 1).await.unwrap();
+        let mut floods = Vec::new();
+        for k in 0..CONNECTIONS {
+            floods.push(flood_connection(&addr, &big, k, STREAMS, MESSAGES).await);
+        }
+        tokio::time::sleep(Duration::from_secs(3)).await;
+        // Another actor, one small batch a stream, during the flood.
+        let mut latencies = Vec::new();
+        let mut refused = Vec::new();
+        for seq in 2..7 {
+            let t0 = Instant::now();
+            match tokio::time::timeout(Duration::from_secs(30), push_one(&mut c, "light", seq))
+                .await
+            {
+                Ok(Ok(ack)) => assert_eq!(ack.sequence, seq),
+                Ok(Err(s)) => refused.push(s.to_string()),
+                Err(_) => refused.push(format!("batch {seq}: no acknowledgement within 30 s")),
+            }
+            latencies.push(t0.elapsed().as_secs_f64());
+        }
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        drop(floods);
+        (latencies, refused)
+    });
+    assert!(learner.alive(), "the learner died under the flood");
+    let (peak, _) = memory(pid);
+    // The bound (docs/service.md, "Memory"): the ingest budget; the writer's budget, twice while
+    // a group is written (the batches and their records) and once more for what the trainer has
+    // been handed and not yet inserted; one HTTP/2 connection window a connection; 256 MiB for
+    // the process itself (libtorch, the trainer, allocator slack). Nothing in it grows with
+    // what the clients send.
+    let bound = (INGEST_MIB << 20)
+        + 3 * hexgait_learner::learner::WRITER_QUEUE_BYTES as u64
+        + (CONNECTIONS as u64 + 1) * u64::from(hexgait_proto::wire::HTTP2_CONNECTION_WINDOW_BYTES)
+        + (256 << 20);
+    let offered = (CONNECTIONS * STREAMS) as u64 * MESSAGES * big.len() as u64;
+    eprintln!(
+        "flood: {} streams offered {} MiB; the learner's peak resident memory {} MiB (bound {} \
+         MiB); the light actor's acknowledgements took {latencies:.2?} s",
+        CONNECTIONS * STREAMS,
+        offered >> 20,
+        peak >> 20,
+        bound >> 20
+    );
+    assert!(
+        offered > 8 * bound,
+        "the flood offers far more than the bound"
+    );
+    assert!(
+        peak < bound,
+        "the learner's peak resident memory {} MiB is over the bound {} MiB",
+        peak >> 20,
+        bound >> 20
+    );
+    assert!(refused.is_empty(), "the light actor's batches: {refused:?}");
+}
+
+#[test]
+fn weight_subscriptions_past_the_cap_are_refused_with_resource_exhausted_and_those_within_it_are_served(
+) {
+    const CAP: usize = 32;
+    const CONNECTIONS: usize = 4;
+    const STREAMS: usize = 64;
+    let dir = common::tiny_run_dir("hostile", "subscriptions");
+    let (mut learner, addr) = learner_with(&dir, &[("HEXGAIT_MAX_SUBSCRIPTIONS", "32")]);
+    let pid = learner.0.id();
+    let rt = common::rt();
+    let (open, refused, fresh) = rt.block_on(async {
+        let mut open = Vec::new();
+        let mut refused = 0;
+        let base = memory(pid).1;
+        for _ in 0..CONNECTIONS {
+            let c = Client::connect(format!("http://{addr}")).await.unwrap();
+            for s in 0..STREAMS {
+                let mut c = c.clone();
+                match c
+                    .subscribe_weights(pb::SubscribeWeightsRequest {
+                        actor_id: format!("idle-{s}"),
+                        have_version: 0,
+                    })
+                    .await
+                {
+                    // Held, never read.
+                    Ok(stream) => open.push(stream),
+                    Err(s) => {
+                        assert_eq!(s.code(), tonic::Code::ResourceExhausted, "{s}");
+                        refused += 1;
+                    }
+                }
+            }
+        }
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        let grew = memory(pid).1.saturating_sub(base);
+        eprintln!(
+            "subscriptions: {} open, {refused} refused; the learner grew {} KiB",
+            open.len(),
+            grew >> 10
+        );
+        // Each open one holds at most a version (one chunk here) on its way, its encoding and
+        // its stream's HTTP/2 send buffer (hyper's 400 KiB): a bound fixed by the cap.
+        let bound =
+            CAP as u64 * (2 * hexgait_proto::weights::CHUNK_BYTES as u64 + (1 << 20)) + (64 << 20);
+        assert!(grew < bound, "the learner grew {grew} B, over {bound} B");
+        // Once one closes, a new subscriber gets its weights.
+        open.pop();
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let mut c = Client::connect(format!("http://{addr}")).await.unwrap();
+        let mut s = c
+            .subscribe_weights(pb::SubscribeWeightsRequest {
+                actor_id: "fresh".into(),
+                have_version: 0,
+            })
+            .await
+            .unwrap()
+            .into_inner();
+        let first = tokio::time::timeout(Duration::from_secs(10), s.message()).await;
+        (open.len() + 1, refused, matches!(first, Ok(Ok(Some(_)))))
+    });
+    assert!(learner.alive());
+    assert_eq!(open, CAP, "subscriptions held open");
+    assert_eq!(
+        refused,
+        CONNECTIONS * STREAMS - CAP,
+        "subscriptions refused"
+    );
+    assert!(fresh, "a subscriber within the cap got no weights");
 }

@@ -37,6 +37,11 @@ pub(crate) async fn follow_weights(
                     }
                 }
             }
+            // The learner's subscriptions are all taken (`HEXGAIT_MAX_SUBSCRIPTIONS`): said
+            // once a try, as it lasts until one closes.
+            Err(e) if e.code() == tonic::Code::ResourceExhausted => {
+                tracing::warn!("SubscribeWeights: {}; trying again", e.message())
+            }
             Err(e) => tracing::debug!("SubscribeWeights: {e}"),
         }
         backoff.wait().await;

@@ -31,7 +31,7 @@ use std::io;
 use std::net::SocketAddr;
 use std::pin::Pin;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex, Weak};
+use std::sync::{Arc, Mutex, OnceLock, Weak};
 use std::task::{Context, Poll, Waker};
 use std::time::Duration;
 
@@ -93,7 +93,10 @@ impl AcceptOptions {
     }
 }
 
-fn env_number(name: &str, range: std::ops::RangeInclusive<u64>) -> Result<Option<u64>, String> {
+pub(crate) fn env_number(
+    name: &str,
+    range: std::ops::RangeInclusive<u64>,
+) -> Result<Option<u64>, String> {
     match std::env::var(name) {
         Err(std::env::VarError::NotPresent) => Ok(None),
         Err(e) => Err(format!("{name}: {e}")),
@@ -142,6 +145,8 @@ pub struct ConnState {
     evicted: AtomicBool,
     /// The task reading the socket, while it has made no request.
     waker: Mutex<Option<Waker>>,
+    /// The connection's lane of the ingest budget ([`crate::ingest`]), made at its first push.
+    lane: OnceLock<Arc<Semaphore>>,
 }
 
 impl ConnState {
@@ -171,6 +176,17 @@ pub struct ConnInfo {
     /// The client's address.
     pub peer: SocketAddr,
     state: Arc<ConnState>,
+}
+
+impl ConnInfo {
+    /// The connection's lane of the ingest budget: one for all its push streams
+    /// ([`crate::ingest::LANE_BYTES`]).
+    pub fn ingest_lane(&self) -> Arc<Semaphore> {
+        self.state
+            .lane
+            .get_or_init(|| Arc::new(Semaphore::new(crate::ingest::LANE_BYTES)))
+            .clone()
+    }
 }
 
 /// An accepted connection: the socket, its slot among [`AcceptOptions::max_connections`] (given

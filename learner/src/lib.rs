@@ -17,6 +17,7 @@
 //! crate only moves messages and calls them.
 
 pub mod accept;
+pub mod ingest;
 pub mod learner;
 pub mod planner;
 pub mod replay_log;

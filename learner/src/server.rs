@@ -16,7 +16,9 @@
 //! - **Limits**: messages up to [`MAX_MESSAGE_BYTES`] each way (transition batches are large),
 //!   a `Plan` request up to [`crate::planner::MAX_PLAN_REQUEST_BYTES`]; at most
 //!   [`MAX_STREAMS_PER_CONNECTION`] streams open on one connection; HTTP/2 and TCP keepalives
-//!   (`hexgait_proto::client::KEEPALIVE_INTERVAL`), so a silent client is dropped.
+//!   (`hexgait_proto::client::KEEPALIVE_INTERVAL`), so a silent client is dropped; on the
+//!   learner, what push streams have read and not yet handed to the writer within one ingest
+//!   budget for all connections, and at most so many weight subscriptions ([`crate::ingest`]).
 //! - **Connections** come through [`crate::accept`]: TCP_NODELAY and TCP keepalive on every
 //!   socket (tonic sets neither on an incoming stream), a cap on open connections and a deadline
 //!   for a connection's first request ([`ServerOptions::accept`]).
@@ -39,6 +41,7 @@ use hexgait_proto::v1 as pb;
 use hexgait_proto::wire::{self, MAX_MESSAGE_BYTES};
 
 use crate::accept::{incoming, AcceptOptions, MarkServedLayer};
+use crate::ingest::{Admit, Ingest, IngestOptions};
 use crate::planner::{PlannerCore, PlannerService};
 
 /// How a server runs. Its `Debug` shows whether a token and a TLS key are set, never them.
@@ -56,6 +59,9 @@ pub struct ServerOptions {
     /// Connections open at once and the deadline of a connection's first request (`None`:
     /// [`AcceptOptions::from_env`]).
     pub accept: Option<AcceptOptions>,
+    /// The learner's ingest budget and weight subscriptions (`None`:
+    /// [`IngestOptions::from_env`]).
+    pub ingest: Option<IngestOptions>,
 }
 
 impl std::fmt::Debug for ServerOptions {
@@ -66,6 +72,7 @@ impl std::fmt::Debug for ServerOptions {
             .field("tls", &self.tls)
             .field("plan_limits", &self.plan_limits)
             .field("accept", &self.accept)
+            .field("ingest", &self.ingest)
             .finish()
     }
 }
@@ -74,6 +81,12 @@ impl ServerOptions {
     fn accept(&self) -> Result<AcceptOptions, ServerError> {
         self.accept
             .map_or_else(AcceptOptions::from_env, Ok)
+            .map_err(ServerError::Setting)
+    }
+
+    fn ingest(&self) -> Result<IngestOptions, ServerError> {
+        self.ingest
+            .map_or_else(IngestOptions::from_env, Ok)
             .map_err(ServerError::Setting)
     }
 }
@@ -472,6 +485,7 @@ pub async fn serve_learner(
     health
         .set_serving::<pb::learner_server::LearnerServer<crate::learner::LearnerService>>()
         .await;
+    let ingest = Ingest::new(opts.ingest()?);
     let (reflection, reflection_v1alpha) = reflection()?;
     let (connections, _) = incoming(listener, opts.accept()?);
     builder(&opts)?
@@ -480,7 +494,7 @@ pub async fn serve_learner(
         .add_service(reflection)
         .add_service(reflection_v1alpha)
         .add_service(Guarded::new(planner, check.clone()))
-        .add_service(Guarded::new(learner, check))
+        .add_service(Guarded::new(Admit::new(learner, ingest), check))
         .serve_with_incoming_shutdown(connections, shutdown)
         .await?;
     Ok(())

@@ -113,6 +113,13 @@ impl pb::learner_server::Learner for LearnerService {
                     Ok(None) => return,
                     Err(e) => {
                         tracing::debug!("push stream ended: {e}");
+                        // Closed by the ingest budget (idle holding room others wait for): the
+                        // actor is told why, after the acknowledgements owed.
+                        if e.code() == tonic::Code::ResourceExhausted {
+                            let (tx, rx) = tokio::sync::oneshot::channel();
+                            let _ = tx.send(Err(e));
+                            let _ = pend_tx.send(rx).await;
+                        }
                         return;
                     }
                 };
