@@ -120,10 +120,7 @@ pub fn train_status(p: &hexgait_agents::train::Progress, transitions_per_sec: f6
 
 /// The live status of a learner (its `Status` reply), with the TFM workers `(alive, total)`
 /// where the caller knows them (`hexgait up`).
-pub fn learner_status(
-    s: &hexgait_proto::v1::StatusReply,
-    workers: Option<(usize, usize)>,
-) -> Value {
+pub fn status_view(s: &hexgait_proto::v1::StatusReply, workers: Option<(usize, usize)>) -> Value {
     let actors: Vec<Value> = s
         .actors
         .iter()
@@ -208,11 +205,15 @@ pub enum Runs {
     Folders(PathBuf),
 }
 
-/// Who may read a dashboard's API.
-#[derive(Debug, Clone, Default)]
+/// Who may read a dashboard's API. Its `Debug` shows how many tokens it has, never them.
+#[derive(Clone, Default)]
 pub struct ViewAccess {
-    /// Tokens any one of which opens the API (none: it is open).
+    /// Tokens any one of which opens the API, in the `Authorization` header or the page's
+    /// address (none, and no [`Self::header_only`]: it is open).
     pub tokens: Vec<String>,
+    /// Tokens that open the API only in the `Authorization` header: a learner's write token,
+    /// which must not sit in a page's address (browser history, proxy logs, a shared link).
+    pub header_only: Vec<String>,
     /// The token the address printed at the start carries (`?token=`); `None`: the address
     /// carries none (the user knows the token, it is not printed).
     pub link: Option<String>,
@@ -223,15 +224,54 @@ impl ViewAccess {
     pub fn token(token: Option<String>) -> Self {
         Self {
             tokens: token.into_iter().collect(),
+            header_only: Vec::new(),
+            link: None,
+        }
+    }
+
+    /// A learner's: its read token opens the API from the page's address as well, its write
+    /// token only in the header.
+    pub fn learner(write: Option<&str>, read: Option<&str>) -> Self {
+        Self {
+            tokens: read.map(String::from).into_iter().collect(),
+            header_only: write.map(String::from).into_iter().collect(),
             link: None,
         }
     }
 }
 
-#[derive(Debug)]
+impl std::fmt::Debug for ViewAccess {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ViewAccess")
+            .field("tokens", &self.tokens.len())
+            .field("header_only", &self.header_only.len())
+            .field("link", &self.link.as_ref().map(|_| "<set>"))
+            .finish()
+    }
+}
+
 struct ViewState {
     runs: Runs,
     tokens: Vec<String>,
+    header_only: Vec<String>,
+}
+
+impl std::fmt::Debug for ViewState {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ViewState")
+            .field("runs", &self.runs)
+            .field("tokens", &self.tokens.len())
+            .field("header_only", &self.header_only.len())
+            .finish()
+    }
+}
+
+/// Whether `given` is one of `tokens`: every token compared, each in constant time (`subtle`,
+/// through the learner's check).
+fn one_of(given: &str, tokens: &[String]) -> bool {
+    tokens.iter().fold(false, |any, want| {
+        any | hexgait_learner::server::same_secret(given.as_bytes(), want.as_bytes())
+    })
 }
 
 /// Parses `--dashboard`: `PORT` (on 127.0.0.1) or `HOST:PORT`.
@@ -263,6 +303,7 @@ impl Dashboard {
         let shared = Arc::new(ViewState {
             runs,
             tokens: access.tokens,
+            header_only: access.header_only,
         });
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
         let rt = tokio::runtime::Builder::new_current_thread()
@@ -384,18 +425,26 @@ fn admit(
     q: Params,
 ) -> Result<HashMap<String, String>, Response> {
     let Query(q) = q.map_err(|e| error(StatusCode::BAD_REQUEST, format!("bad query: {e}")))?;
-    if !s.tokens.is_empty() {
+    if !s.tokens.is_empty() || !s.header_only.is_empty() {
         let bearer = headers
             .get(header::AUTHORIZATION)
             .and_then(|v| v.to_str().ok())
             .and_then(|v| v.strip_prefix("Bearer "));
-        let given = bearer.or(q.get("token").map(String::as_str));
-        // Every token compared, each in constant time (`subtle`, through the learner's check).
-        let admitted = given.is_some_and(|g| {
-            s.tokens.iter().fold(false, |any, want| {
-                any | hexgait_learner::server::same_secret(g.as_bytes(), want.as_bytes())
-            })
-        });
+        let in_address = q.get("token").map(String::as_str);
+        let admitted = match (bearer, in_address) {
+            (Some(b), _) => one_of(b, &s.tokens) | one_of(b, &s.header_only),
+            (None, Some(a)) if one_of(a, &s.header_only) => {
+                return Err(error(
+                    StatusCode::UNAUTHORIZED,
+                    "the learner's write token may not be in a page's address (it would stay in \
+                     the browser's history and in logs): give the learner a read token \
+                     (HEXGAIT_READ_TOKEN) and open the page with ?token=READ_TOKEN, or send the \
+                     write token in an Authorization header",
+                ));
+            }
+            (None, Some(a)) => one_of(a, &s.tokens),
+            (None, None) => false,
+        };
         if !admitted {
             return Err(error(
                 StatusCode::UNAUTHORIZED,

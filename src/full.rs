@@ -94,5 +94,5 @@ fn main() -> Result<()> {
 }
 
 #[cfg(test)]
-#[path = "main_tests.rs"]
+#[path = "full_tests.rs"]
 mod tests;

@@ -95,15 +95,17 @@ pub fn tls_identity(cert: Option<&Path>, key: Option<&Path>) -> Result<Option<Tl
 }
 
 /// The learner role as `hexgait learner` resolved its flags ([`crate::commands::learner::LearnerArgs`]).
-#[derive(Debug, Clone)]
+#[derive(derive_more::Debug, Clone)]
 pub struct LearnerRole {
     /// The run (method, field, seed, folder, resume, agent config) as `hexgait train` takes it.
     pub run: crate::learn::TrainJob,
     /// Address to listen on.
     pub listen: SocketAddr,
     /// Bearer token required from actors and clients: the write token.
+    #[debug("{}", hexgait_proto::client::redacted(token))]
     pub token: Option<String>,
     /// The read token (Status, Describe, Plan, the live view).
+    #[debug("{}", hexgait_proto::client::redacted(read_token))]
     pub read_token: Option<String>,
     /// Stop after this many updates in total.
     pub max_updates: Option<u64>,
@@ -159,10 +161,7 @@ pub fn learner(model: &ModelConfig, a: &LearnerRole) -> Result<()> {
     let (live, _dashboard) = crate::dashboard::start_live(
         r.dashboard,
         &r.out,
-        crate::dashboard::ViewAccess {
-            tokens: a.token.iter().chain(&a.read_token).cloned().collect(),
-            link: None,
-        },
+        crate::dashboard::ViewAccess::learner(a.token.as_deref(), a.read_token.as_deref()),
     )?;
     let process = LearnerProcess::start(start, opts)
         .with_context(|| format!("starting the learner in {}", r.out.display()))?;
@@ -201,7 +200,7 @@ pub fn learner(model: &ModelConfig, a: &LearnerRole) -> Result<()> {
             loop {
                 tick.tick().await;
                 let s = process.status();
-                crate::dashboard::set_status(&live, crate::dashboard::learner_status(&s, None));
+                crate::dashboard::set_status(&live, crate::dashboard::status_view(&s, None));
                 n += 1;
                 if !n.is_multiple_of(10) {
                     continue;

@@ -16,7 +16,7 @@ use crate::role::{worker_roles, worker_stats_file, Role, RoleTokens};
 
 /// What `hexgait up` runs, as its flags ([`crate::commands::up::UpArgs`]) or `hexgait run
 /// --actors` resolved them.
-#[derive(Debug, Clone)]
+#[derive(derive_more::Debug, Clone)]
 pub struct UpOptions {
     /// The run as `hexgait train` takes it (method, field, seeds, folder, resume, agent config).
     pub run: crate::learn::TrainJob,
@@ -36,8 +36,10 @@ pub struct UpOptions {
     pub tfm_workers: u32,
     /// The write token of the roles (passed in the environment, not on command lines); `None`:
     /// [`up`] draws a fresh one ([`crate::token::fresh_token`]).
+    #[debug("{}", hexgait_proto::client::redacted(token))]
     pub token: Option<String>,
     /// The read token (Status, Describe, Plan, the live view); `None`: [`up`] draws one.
+    #[debug("{}", hexgait_proto::client::redacted(read_token))]
     pub read_token: Option<String>,
 }
 
@@ -91,8 +93,8 @@ pub fn up(a: &UpOptions) -> Result<()> {
         r.dashboard,
         &r.out,
         crate::dashboard::ViewAccess {
-            tokens: vec![write.clone(), read.clone()],
             link: Some(read.clone()),
+            ..crate::dashboard::ViewAccess::learner(Some(&write), Some(&read))
         },
     )?;
     // The learner takes both; actors push, so they get the write token only.
@@ -205,7 +207,7 @@ pub fn up(a: &UpOptions) -> Result<()> {
         if stop.load(std::sync::atomic::Ordering::SeqCst) {
             break;
         }
-        let s = rt.block_on(learner_status(addr, token));
+        let s = rt.block_on(fetch_status(addr, token));
         let alive = actors
             .iter_mut()
             .map(|x| usize::from(x.alive()))
@@ -215,7 +217,7 @@ pub fn up(a: &UpOptions) -> Result<()> {
             .map(|x| usize::from(x.alive()))
             .sum::<usize>();
         if let Some(s) = &s {
-            let mut v = crate::dashboard::learner_status(s, Some((workers_alive, workers.len())));
+            let mut v = crate::dashboard::status_view(s, Some((workers_alive, workers.len())));
             let per_worker: Vec<serde_json::Value> = workers
                 .iter_mut()
                 .zip(&mut worker_rates)
@@ -310,14 +312,14 @@ pub fn up(a: &UpOptions) -> Result<()> {
     }
     crate::errln!("hexgait up: stopping the learner");
     learner.stop(std::time::Duration::from_secs(60));
-    if let Some(s) = rt.block_on(learner_status(addr, token)) {
+    if let Some(s) = rt.block_on(fetch_status(addr, token)) {
         crate::errln!("hexgait up: learner still answers after stop: {s:?}");
     }
     crate::errln!("hexgait up: done; checkpoint in {}", r.out.display());
     result
 }
 
-async fn learner_status(addr: SocketAddr, token: Option<&str>) -> Option<pb::StatusReply> {
+async fn fetch_status(addr: SocketAddr, token: Option<&str>) -> Option<pb::StatusReply> {
     let never = std::sync::atomic::AtomicBool::new(true);
     let fut = async {
         let mut c = hexgait_actor::connect(&addr.to_string(), token, None, &never)

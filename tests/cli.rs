@@ -687,7 +687,8 @@ fn field_seed_fixes_the_field_while_seed_varies_the_run() {
 }
 
 #[test]
-fn train_eval_weights_in_the_agent_config_pick_the_weights_of_every_evaluation() {
+fn train_eval_weights_in_the_agent_config_pick_the_weights_of_every_evaluation_and_eval_makes_the_folder_of_its_out(
+) {
     let root = std::env::temp_dir().join(format!("hexgait-eval-weights-{}", std::process::id()));
     std::fs::create_dir_all(&root).unwrap();
     let agent = tiny_agent_config_with(&root, r#", "eval_weights": "averaged""#);
@@ -720,6 +721,14 @@ fn train_eval_weights_in_the_agent_config_pick_the_weights_of_every_evaluation()
     let cur = [&eval[..], &["--weights", "current"]].concat();
     let v: serde_json::Value = serde_json::from_str(&stdout(&hexgait(&cur))).unwrap();
     assert_eq!(v["weights"], "current");
+    // --out into a folder that is not there yet: made before the work (it was found missing
+    // only after it, and the evaluation was lost).
+    let nested = root.join("not").join("yet").join("eval.json");
+    let to_new = [&eval[..], &["--out", nested.to_str().unwrap()]].concat();
+    stdout(&hexgait(&to_new));
+    let e: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&nested).unwrap()).unwrap();
+    assert_eq!(e["weights"], "averaged");
     // A name that is not a weight choice is refused, naming the choices.
     std::fs::write(&agent, r#"{"train": {"eval_weights": "best"}}"#).unwrap();
     let bad = root.join("bad");

@@ -151,7 +151,8 @@ fn json(body: &str) -> serde_json::Value {
 }
 
 #[test]
-fn bad_dashboard_requests_get_a_4xx_with_a_message_the_token_is_required_and_the_learner_goes_on() {
+fn bad_dashboard_requests_get_a_4xx_with_a_message_the_write_token_opens_it_in_a_header_only_and_the_learner_goes_on(
+) {
     let dir = root("api");
     let agent = agent_config(&dir);
     let out = dir.join("run");
@@ -186,7 +187,18 @@ fn bad_dashboard_requests_get_a_4xx_with_a_message_the_token_is_required_and_the
     let (code, _) = get(&addr, "/api/runs?token=wrong", &[]);
     assert_eq!(code, 401);
 
+    // The write token opens the API in the Authorization header only, never from the page's
+    // address (browser history, logs).
     let (code, body) = get(&addr, "/api/runs?token=s3cret-s3cret-s3cret", &[]);
+    assert_eq!(code, 401, "{body}");
+    assert!(
+        json(&body)["error"]
+            .as_str()
+            .unwrap()
+            .contains("may not be in a page's address"),
+        "{body}"
+    );
+    let (code, body) = get(&addr, "/api/runs", &auth);
     assert_eq!(code, 200, "{body}");
     let runs = json(&body);
     assert_eq!(runs["live"], true);

@@ -339,3 +339,111 @@ fn weight_subscriptions_past_the_cap_are_refused_with_resource_exhausted_and_tho
     );
     assert!(fresh, "a subscriber within the cap got no weights");
 }
+
+#[test]
+fn a_loop_of_half_open_tls_handshakes_leaves_the_learner_taking_tls_clients_and_each_is_closed_at_the_deadline(
+) {
+    let dir = common::tiny_run_dir("hostile", "tls");
+    let c =
+        rcgen::generate_simple_self_signed(vec!["127.0.0.1".into(), "localhost".into()]).unwrap();
+    let (cert, key) = (dir.join("cert.pem"), dir.join("key.pem"));
+    std::fs::write(&cert, c.cert.pem()).unwrap();
+    std::fs::write(&key, c.key_pair.serialize_pem()).unwrap();
+    let (cert_s, key_s) = (cert.to_str().unwrap(), key.to_str().unwrap());
+    let mut child = common::learner_command(
+        &dir,
+        "127.0.0.1:0",
+        false,
+        &["--tls-cert", cert_s, "--tls-key", key_s],
+    )
+    // Few slots and a short deadline, so the loop fills the slots many times over.
+    .env("HEXGAIT_MAX_CONNECTIONS", "64")
+    .env("HEXGAIT_HANDSHAKE_TIMEOUT_SECS", "1")
+    .stderr(Stdio::null())
+    .spawn()
+    .unwrap();
+    let addr = common::listening_address(&mut child);
+    let mut learner = common::Proc(child);
+    let pid = learner.0.id();
+    let rt = common::rt();
+    let (opened, closed_by_server) = rt.block_on(async {
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        // The loop: connections that start a TLS handshake (the first bytes of a ClientHello
+        // record) and never finish it, 300 at a time, a fresh one every 5 ms.
+        let flood = {
+            let (addr, stop) = (addr.clone(), stop.clone());
+            tokio::spawn(async move {
+                let mut open = std::collections::VecDeque::new();
+                let mut opened = 0u64;
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    if let Ok(mut s) = tokio::net::TcpStream::connect(&addr).await {
+                        let _ = s.write_all(&[0x16, 0x03, 0x01, 0x02]).await;
+                        open.push_back(s);
+                        opened += 1;
+                    }
+                    if open.len() > 300 {
+                        open.pop_front();
+                    }
+                    tokio::time::sleep(Duration::from_millis(5)).await;
+                }
+                opened
+            })
+        };
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        let cpu0 = cpu_seconds(pid);
+        let t0 = Instant::now();
+        // A client that completes its handshake is answered within a second, several times.
+        for _ in 0..3 {
+            let asked = Instant::now();
+            let (a, ca) = (addr.clone(), cert_s.to_string());
+            let out = tokio::task::spawn_blocking(move || {
+                Command::new(env!("CARGO_BIN_EXE_hexgait"))
+                    .args(["status", "--server", &a, "--tls-ca", &ca, "--json"])
+                    .env_remove("HEXGAIT_TOKEN")
+                    .env_remove("HEXGAIT_READ_TOKEN")
+                    .output()
+                    .unwrap()
+            })
+            .await
+            .unwrap();
+            let took = asked.elapsed();
+            assert!(
+                out.status.success(),
+                "a TLS client was not answered behind half-open handshakes: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            // The command's own start (it loads no libtorch) is part of this.
+            assert!(took < Duration::from_secs(2), "a TLS client took {took:?}");
+            tokio::time::sleep(Duration::from_millis(300)).await;
+        }
+        let cpu = (cpu_seconds(pid) - cpu0) / t0.elapsed().as_secs_f64();
+        assert!(
+            cpu < 0.25,
+            "the learner used {:.0}% of a core under half-open handshakes",
+            100.0 * cpu
+        );
+        // One more half-open handshake, alone: the server closes it at the deadline.
+        let mut s = tokio::net::TcpStream::connect(&addr).await.unwrap();
+        s.write_all(&[0x16, 0x03, 0x01, 0x02]).await.unwrap();
+        let mut buf = [0u8; 64];
+        let closed_by_server = tokio::time::timeout(Duration::from_secs(5), async {
+            loop {
+                match s.read(&mut buf).await {
+                    Ok(0) | Err(_) => return,
+                    Ok(_) => {}
+                }
+            }
+        })
+        .await
+        .is_ok();
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        (flood.await.unwrap(), closed_by_server)
+    });
+    assert!(learner.alive());
+    assert!(opened > 300, "the loop opened only {opened} connections");
+    assert!(
+        closed_by_server,
+        "a half-open handshake was still open 5 s after it began (deadline 1 s)"
+    );
+}

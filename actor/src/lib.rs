@@ -48,7 +48,7 @@ use hexgait_proto::weights::{Reassembler, Weights};
 use hexgait_proto::wire::{encode_batch, validate_batch, BatchShape, Row, MAX_MESSAGE_BYTES};
 
 /// How an actor runs.
-#[derive(Debug, Clone)]
+#[derive(derive_more::Debug, Clone)]
 pub struct ActorOptions {
     /// The learner's address (`HOST:PORT` or a URI).
     pub learner: String,
@@ -61,6 +61,7 @@ pub struct ActorOptions {
     /// Batches that may wait for acknowledgement before the rollout waits.
     pub max_unacked: usize,
     /// Bearer token.
+    #[debug("{}", hexgait_proto::client::redacted(token))]
     pub token: Option<String>,
     /// Spool folder (batches not yet acknowledged); `spool/<id>/` below it.
     pub spool: PathBuf,

@@ -158,6 +158,12 @@ impl Adam {
         out
     }
 
+    /// The sum of every moment, one value: not finite when one of them is not (or when they sum
+    /// past what a double holds).
+    pub fn moments_sum(&self) -> Tensor {
+        self.m.sum(tch::Kind::Double) + self.v.sum(tch::Kind::Double)
+    }
+
     /// Restores the moments saved by [`Adam::state`]; `get` looks a name up.
     pub fn load_state(
         &mut self,

@@ -592,22 +592,39 @@ impl Learner {
         )
     }
 
-    /// The first variable holding a value that is not finite, by name. One sum of every
-    /// variable answers the common case with one read; only a sum that is not finite (a NaN
-    /// or an infinity somewhere, or finite values summing past `f32::MAX`) looks at each.
+    /// The first tensor of the learner's state holding a value that is not finite, by its name in
+    /// [`Learner::state`] (`var.*` a variable, `adam.*` an optimiser's moment): what a checkpoint
+    /// save would refuse. One sum of every variable and moment answers the common case with one
+    /// read; only a sum that is not finite (a NaN or an infinity somewhere, or finite values
+    /// summing past what a double holds) looks at each.
     pub fn first_non_finite(&self) -> Option<String> {
-        let vars = self.vs.variables();
         let total = tch::no_grad(|| {
+            let vars = self.vs.variables();
+            let moments =
+                [&self.opt_policy, &self.opt_critic, &self.opt_alpha].map(|o| o.moments_sum());
             vars.values()
                 .map(|t| t.sum(tch::Kind::Double))
+                .chain(moments)
                 .reduce(|a, b| a + b)
         });
         if total.is_none_or(|t| t.double_value(&[]).is_finite()) {
             return None;
         }
-        vars.into_iter()
+        self.state()
+            .0
+            .into_iter()
             .find(|(_, t)| t.isfinite().logical_not().any().int64_value(&[]) != 0)
             .map(|(name, _)| name)
+    }
+
+    /// Fault injection for tests: fills the critic's optimiser's first moment with NaN, as a
+    /// step on a gradient that was not finite would leave it.
+    pub fn poison_moments(&mut self) {
+        if let Some((_, m)) = self.opt_critic.state().into_iter().next() {
+            tch::no_grad(|| {
+                let _ = m.shallow_clone().fill_(f64::NAN);
+            });
+        }
     }
 
     /// Fault injection for tests: fills the policy's first variable with NaN, as a diverged
@@ -827,6 +844,21 @@ mod tests {
             ..SacConfig::default()
         };
         assert!(ok.validate().is_ok());
+    }
+
+    #[test]
+    fn a_moment_of_adam_that_is_not_finite_is_found_by_the_check_the_learner_runs_after_each_update(
+    ) {
+        let mut sut = tiny(2, vec![1, 2]);
+        assert_eq!(sut.first_non_finite(), None);
+        sut.poison_moments();
+        let name = sut.first_non_finite().expect("a NaN moment went unseen");
+        assert!(name.starts_with("adam.critic."), "{name}");
+        // And a variable, by its name in the state.
+        let mut sut = tiny(2, vec![1, 2]);
+        sut.poison_weights();
+        let name = sut.first_non_finite().expect("a NaN variable went unseen");
+        assert!(name.starts_with("var.policy"), "{name}");
     }
 
     #[test]

@@ -19,7 +19,7 @@ use crate::process::runtime;
 use crate::{field, FieldSpec};
 
 /// Options of `hexgait plan`.
-#[derive(Debug, Clone)]
+#[derive(derive_more::Debug, Clone)]
 pub struct PlanQuery {
     /// Server address.
     pub server: String,
@@ -46,6 +46,7 @@ pub struct PlanQuery {
     /// `search`'s deadline [ms].
     pub deadline_ms: Option<u32>,
     /// Bearer token.
+    #[debug("{}", hexgait_proto::client::redacted(token))]
     pub token: Option<String>,
     /// Print JSON.
     pub json: bool,

@@ -673,6 +673,17 @@ pub fn default_running_plans() -> usize {
     std::thread::available_parallelism().map_or(2, |n| n.get().max(2))
 }
 
+/// Plans that run at once on the learner: the cores its trainer leaves (`cores` less the
+/// trainer's `trainer_threads`, libtorch's intra-op threads), at least 1; 1 when the trainer takes
+/// libtorch's default (0: every core). Plans there share the machine with the updates, which
+/// one slot a core would starve.
+pub fn learner_running_plans(cores: usize, trainer_threads: usize) -> usize {
+    if trainer_threads == 0 {
+        return 1;
+    }
+    cores.saturating_sub(trainer_threads).max(1)
+}
+
 /// Plans that may wait for a free slot; one more is refused with `RESOURCE_EXHAUSTED`.
 pub const MAX_WAITING_PLANS: usize = 256;
 
@@ -757,6 +768,14 @@ impl pb::planner_server::Planner for PlannerService {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn plans_on_the_learner_take_only_the_cores_its_trainer_leaves() {
+        assert_eq!(learner_running_plans(2, 2), 1);
+        assert_eq!(learner_running_plans(16, 2), 14);
+        assert_eq!(learner_running_plans(1, 1), 1);
+        assert_eq!(learner_running_plans(8, 0), 1);
+    }
     use prost::Message;
 
     #[test]

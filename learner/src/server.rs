@@ -382,6 +382,9 @@ pub enum ServerError {
     /// Reflection could not be built.
     #[error("reflection: {0}")]
     Reflection(String),
+    /// The learner's planner (its copies of the policy) could not be made.
+    #[error("planner: {0}")]
+    Planner(String),
     /// The transport failed while serving.
     #[error("serving: {0}")]
     Transport(#[from] tonic::transport::Error),
@@ -462,20 +465,26 @@ pub async fn serve_learner(
     shutdown: impl Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServerError> {
     let check = TokenCheck::new(opts.token.as_deref(), opts.read_token.as_deref())?;
-    // One copy of the policy for each plan that may run at once.
-    let running = opts
-        .plan_limits
-        .map_or_else(crate::planner::default_running_plans, |l| l.0);
+    // One copy of the policy for each plan that may run at once: by default the cores the
+    // trainer leaves.
+    let (running, waiting) = opts.plan_limits.unwrap_or_else(|| {
+        let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+        (
+            crate::planner::learner_running_plans(cores, process.trainer_threads()),
+            crate::planner::MAX_WAITING_PLANS,
+        )
+    });
     let core = Arc::new(
         process
             .planner()
             .and_then(|c| c.with_copies(running))
-            .map_err(|e| ServerError::Reflection(format!("planner: {e}")))?,
+            .map_err(|e| ServerError::Planner(e.to_string()))?,
     );
     let (health, health_service) = tonic_health::server::health_reporter();
-    let planner = pb::planner_server::PlannerServer::new(planner_service(core, &opts))
-        .max_decoding_message_size(crate::planner::MAX_PLAN_REQUEST_BYTES)
-        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    let planner =
+        pb::planner_server::PlannerServer::new(PlannerService::with_limits(core, running, waiting))
+            .max_decoding_message_size(crate::planner::MAX_PLAN_REQUEST_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES);
     let learner = pb::learner_server::LearnerServer::new(process.service())
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);

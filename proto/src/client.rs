@@ -219,6 +219,15 @@ impl Default for Backoff {
     }
 }
 
+/// How a `Debug` of options shows a token: whether it is set, never what it is.
+pub fn redacted(token: &Option<String>) -> &'static str {
+    if token.is_some() {
+        "<set>"
+    } else {
+        "<none>"
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -15,7 +15,7 @@ pub const DEFAULT_MAX_UNACKED: usize = 8;
 
 /// The actor role: plays the learner's run (many games, the newest policy) and streams the
 /// transitions to it; unacknowledged batches wait in a spool and are resent after a restart.
-#[derive(Args, Clone, Debug, PartialEq)]
+#[derive(Args, Clone, derive_more::Debug, PartialEq)]
 pub struct ActorArgs {
     /// The learner's address, HOST:PORT.
     #[arg(long, default_value = "127.0.0.1:50051")]
@@ -62,6 +62,7 @@ pub struct ActorArgs {
     pub stream_salt: Option<u64>,
     /// Bearer token the learner requires (or set HEXGAIT_TOKEN).
     #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
+    #[debug("{}", hexgait_proto::client::redacted(token))]
     pub token: Option<String>,
     /// The CA certificate (PEM) to check a TLS server with; the address then uses TLS.
     #[arg(long, value_name = "FILE")]

@@ -1,7 +1,7 @@
 //! `hexgait eval`: a checkpoint on seeded start/target pairs, on its own field, another one, or
 //! many fields beside A*.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use crate::{positive, FieldSpec};
 use anyhow::{Context, Result};
@@ -124,6 +124,13 @@ impl EvalArgs {
     pub fn run(self, cfg: &ModelConfig) -> Result<()> {
         positive("pairs", self.pairs.pairs)?;
         crate::candidates_flag(self.candidates, self.pairs.policy)?;
+        // The folder of --out made before the work, not found missing after it.
+        if let Some(dir) = self.out.as_deref().and_then(Path::parent) {
+            if !dir.as_os_str().is_empty() {
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("--out: cannot make the folder {}", dir.display()))?;
+            }
+        }
         if let (Some(count), Some(first)) = (self.other.fields, self.other.field_seed) {
             return self.run_fields(count, first);
         }

@@ -15,7 +15,7 @@ pub const DEFAULT_PUBLISH_EVERY: u64 = 25;
 
 /// The learner role: replay buffer with a durable log, updates, weight broadcast, Status and
 /// Plan over gRPC; actors (`hexgait actor`, or any client of proto/) push transitions to it.
-#[derive(Args, Clone, Debug, PartialEq)]
+#[derive(Args, Clone, derive_more::Debug, PartialEq)]
 pub struct LearnerArgs {
     /// The run.
     #[command(flatten)]
@@ -26,10 +26,12 @@ pub struct LearnerArgs {
     /// Require this bearer token from actors and clients (or set HEXGAIT_TOKEN): the write
     /// token, which opens every method.
     #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
+    #[debug("{}", hexgait_proto::client::redacted(token))]
     pub token: Option<String>,
     /// A second token that opens only Status, Describe and Plan (and the live view), or set
     /// HEXGAIT_READ_TOKEN (empty: none); needs --token.
     #[arg(long, env = "HEXGAIT_READ_TOKEN", hide_env_values = true)]
+    #[debug("{}", hexgait_proto::client::redacted(read_token))]
     pub read_token: Option<String>,
     /// Stop after this many updates in total.
     #[arg(long)]

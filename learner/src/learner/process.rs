@@ -206,6 +206,12 @@ impl LearnerProcess {
         self.shared.snapshot(&self.weights)
     }
 
+    /// libtorch's intra-op threads the trainer uses (`train.torch_threads`; 0: libtorch's
+    /// default, every core).
+    pub fn trainer_threads(&self) -> usize {
+        self.agent.train.torch_threads
+    }
+
     /// The planner over the newest weights.
     pub fn planner(&self) -> Result<crate::PlannerCore, AgentError> {
         let policy = ActingPolicy::new(

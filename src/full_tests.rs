@@ -40,3 +40,29 @@ fn a_role_command_line_names_its_subcommand() {
         matches!(parse(&worker).command, Command::Light(LightCommand::TfmWorker(b)) if same(&b))
     );
 }
+
+#[test]
+fn the_roles_options_print_whether_a_token_is_set_never_the_token() {
+    let (write, read) = ("wr1te-t0ken-wr1te-t0ken", "r3ad-t0ken-r3ad-t0ken");
+    let Command::Learner(learner) = command(&[
+        "learner",
+        "--out",
+        "run",
+        "--token",
+        write,
+        "--read-token",
+        read,
+    ]) else {
+        panic!("not a learner")
+    };
+    let Command::Actor(actor) = command(&["actor", "--id", "a", "--token", write]) else {
+        panic!("not an actor")
+    };
+    for shown in [format!("{learner:?}"), format!("{actor:?}")] {
+        assert!(
+            !shown.contains(write) && !shown.contains(read),
+            "a token in {shown}"
+        );
+        assert!(shown.contains("token: <set>"), "{shown}");
+    }
+}
