@@ -84,19 +84,6 @@ fn idle_connections_that_never_speak_leave_the_learner_accepting_actors() {
     common::stop(learner);
 }
 
-/// Peak resident memory (`VmHWM`) and resident memory now of `pid`, bytes.
-fn memory(pid: u32) -> (u64, u64) {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
-    let kib = |key: &str| -> u64 {
-        s.lines()
-            .find(|l| l.starts_with(key))
-            .and_then(|l| l.split_whitespace().nth(1))
-            .and_then(|v| v.parse().ok())
-            .unwrap_or_else(|| panic!("no {key} in /proc/{pid}/status"))
-    };
-    (kib("VmHWM:") << 10, kib("VmRSS:") << 10)
-}
-
 /// A valid batch of `n` random hybrid-masac transitions of the learner's game, as actor `id`.
 fn batch(id: &str, sequence: u64, n: usize) -> pb::TransitionBatch {
     use rand::SeedableRng;
@@ -237,7 +224,7 @@ fn four_connections_of_64_streams_pushing_64_mib_batches_under_distinct_ids_keep
         (latencies, refused)
     });
     assert!(learner.alive(), "the learner died under the flood");
-    let (peak, _) = memory(pid);
+    let (_, peak) = common::memory(pid);
     // The bound (docs/service.md, "Memory"): the ingest budget; the writer's budget, twice while
     // a group is written (the batches and their records) and once more for what the trainer has
     // been handed and not yet inserted; one HTTP/2 connection window a connection; 256 MiB for
@@ -282,7 +269,7 @@ fn weight_subscriptions_past_the_cap_are_refused_with_resource_exhausted_and_tho
     let (open, refused, fresh) = rt.block_on(async {
         let mut open = Vec::new();
         let mut refused = 0;
-        let base = memory(pid).1;
+        let base = common::memory(pid).0;
         for _ in 0..CONNECTIONS {
             let c = Client::connect(format!("http://{addr}")).await.unwrap();
             for s in 0..STREAMS {
@@ -304,7 +291,7 @@ fn weight_subscriptions_past_the_cap_are_refused_with_resource_exhausted_and_tho
             }
         }
         tokio::time::sleep(Duration::from_secs(1)).await;
-        let grew = memory(pid).1.saturating_sub(base);
+        let grew = common::memory(pid).0.saturating_sub(base);
         eprintln!(
             "subscriptions: {} open, {refused} refused; the learner grew {} KiB",
             open.len(),

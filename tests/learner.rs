@@ -941,19 +941,6 @@ fn weights_made_nan_by_an_update_go_back_to_the_last_checkpoint_and_training_goe
     assert!(again.alive());
 }
 
-/// A process's resident memory now and at its peak [bytes] (`VmRSS`, `VmHWM`).
-fn rss(pid: u32) -> (u64, u64) {
-    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
-    let kib = |key: &str| -> u64 {
-        s.lines()
-            .find(|l| l.starts_with(key))
-            .and_then(|l| l.split_whitespace().nth(1))
-            .and_then(|v| v.parse().ok())
-            .unwrap_or_else(|| panic!("no {key} in /proc/{pid}/status"))
-    };
-    (kib("VmRSS:") << 10, kib("VmHWM:") << 10)
-}
-
 #[test]
 fn a_flood_of_streams_that_never_read_acks_leaves_the_learners_memory_bounded_and_others_acknowledged(
 ) {
@@ -976,7 +963,7 @@ fn a_flood_of_streams_that_never_read_acks_leaves_the_learners_memory_bounded_an
         let mut c = client(&l.addr).await;
         let (_, err) = push(&mut c, vec![batch("light", 0, 8)]).await;
         assert!(err.is_none(), "{err:?}");
-        let base = rss(pid).0;
+        let base = common::memory(pid).0;
         // Many streams on a few connections, each writing large batches as fast as it may
         // and never reading an acknowledgement.
         let sent = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
@@ -1016,7 +1003,7 @@ fn a_flood_of_streams_that_never_read_acks_leaves_the_learners_memory_bounded_an
         (base, latencies, sent)
     });
     assert!(l.alive());
-    let peak = rss(pid).1;
+    let peak = common::memory(pid).1;
     let grew = peak.saturating_sub(base);
     // The bound (docs/service.md): the writer's budget, and per stream one batch decoded and
     // waiting for it plus one being read, and per connection its HTTP/2 window (what all its

@@ -6,6 +6,7 @@ mod common;
 
 use std::sync::Arc;
 
+use hexgait_agents::buffer::Experience;
 use hexgait_agents::demos::{
     demonstrate, demonstrate_all, express, load_demos, save_demos, DemosMeta, Inexpressible,
     DEMOS_META, DEMOS_TENSORS, DEMOS_VERSION,
@@ -172,33 +173,8 @@ fn steps_beyond_the_action_bounds_say_which_bound() {
 
 #[test]
 fn demonstrations_round_trip_through_their_files_and_a_damaged_file_is_refused() {
-    let (model, field, found) = plans(3);
-    let tfm = model.build_tfm(GaitMode::Free).unwrap();
-    let mut demos = Vec::new();
-    let mut g = game(&model, &field, found[0].0);
-    let c = demonstrate_all(
-        Method::HybridMasac,
-        &mut g,
-        &tfm,
-        found.iter().map(|(s, p)| (s, p)),
-        &mut demos,
-    )
-    .unwrap();
+    let (meta, demos) = demonstrations(&plans(3).0);
     assert!(!demos.is_empty());
-    let meta = DemosMeta {
-        version: DEMOS_VERSION,
-        method: Method::HybridMasac,
-        model: model.clone(),
-        family: FieldFamily::of_kind(EnvKind::E3, 150, 1, 1),
-        pairs: 3,
-        pair_seed: 3,
-        grid: 80,
-        reached: found.len() as u64,
-        expressed: c,
-        experiences: demos.len(),
-        commit: None,
-        command: "test".into(),
-    };
     let dir = common::scratch("demos");
     save_demos(&dir, &meta, &demos).unwrap();
     let (m2, back) = load_demos(&dir).unwrap();
@@ -218,8 +194,9 @@ fn demonstrations_round_trip_through_their_files_and_a_damaged_file_is_refused()
     assert!(load_demos(&dir).is_err());
 }
 
-/// Demonstrations of the default game (E3/150 seed 1, A*-Free 80 x 80) written into `dir`.
-fn demos_folder(dir: &std::path::Path, model: &ModelConfig) -> usize {
+/// Demonstrations of the default game (E3/150 seed 1, A*-Free 80 x 80, 3 pairs) and their
+/// metadata. `model` is the game's (its field and plans come from [`plans`]).
+fn demonstrations(model: &ModelConfig) -> (DemosMeta, Vec<Experience>) {
     let (_, field, found) = plans(3);
     let tfm = model.build_tfm(GaitMode::Free).unwrap();
     let mut demos = Vec::new();
@@ -246,6 +223,12 @@ fn demos_folder(dir: &std::path::Path, model: &ModelConfig) -> usize {
         commit: None,
         command: "test".into(),
     };
+    (meta, demos)
+}
+
+/// [`demonstrations`] written into `dir`; how many.
+fn demos_folder(dir: &std::path::Path, model: &ModelConfig) -> usize {
+    let (meta, demos) = demonstrations(model);
     save_demos(dir, &meta, &demos).unwrap();
     demos.len()
 }

@@ -218,3 +218,16 @@ pub fn signal(pid: u32, sig: &str) {
         .unwrap()
         .success());
 }
+
+/// Resident memory now (`VmRSS`) and at its peak (`VmHWM`) of process `pid`, bytes.
+pub fn memory(pid: u32) -> (u64, u64) {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    let kib = |key: &str| -> u64 {
+        s.lines()
+            .find(|l| l.starts_with(key))
+            .and_then(|l| l.split_whitespace().nth(1))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("no {key} in /proc/{pid}/status"))
+    };
+    (kib("VmRSS:") << 10, kib("VmHWM:") << 10)
+}
