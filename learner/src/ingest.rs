@@ -24,7 +24,8 @@
 //!
 //! A stream waits holding nothing (it gives its last room back before it asks for more), so no
 //! two streams wait on each other. A stream that holds room and reads nothing for
-//! [`CONTENDED_IDLE`] while another waits for room is closed with `RESOURCE_EXHAUSTED` (an actor
+//! [`CONTENDED_IDLE`] while another waits for room in the budget is closed with
+//! `RESOURCE_EXHAUSTED` (an actor
 //! reconnects and sends again what was not acknowledged; the log keeps a batch once): room is
 //! never kept by a client that stopped sending half-way, or went quiet, while others need it.
 //!
@@ -122,7 +123,7 @@ pub struct Ingest {
     most: usize,
     subscriptions: Arc<Semaphore>,
     max_subscriptions: usize,
-    /// Streams waiting for room now.
+    /// Streams waiting for room in the budget now (their lane's room taken).
     waiting: Arc<AtomicUsize>,
     stats: Arc<IngestStats>,
 }
@@ -242,10 +243,13 @@ impl<B> Metered<B> {
             // A little more than asked, so a stream whose batches grow a little keeps its room.
             let want = (need + need / 8).min(self.ingest.most) as u32;
             let (lane, room) = (self.lane.clone(), self.ingest.room.clone());
-            let waiting = Waiting::new(&self.ingest.waiting);
+            let waiting = self.ingest.waiting.clone();
             self.taking = Some(Box::pin(async move {
-                let _waiting = waiting;
                 let l = lane.acquire_many_owned(want).await?;
+                // Counted as waiting only for the budget: a stream queued behind its own
+                // connection's lane (an actor's new stream while its old one closes) does not
+                // make other connections' quiet streams give up their room.
+                let _waiting = Waiting::new(&waiting);
                 let r = room.acquire_many_owned(want).await?;
                 Ok((l, r))
             }));
@@ -611,6 +615,39 @@ mod tests {
         assert_eq!(ingest.stats().idle_closed.load(Ordering::Relaxed), 1);
         assert_eq!(passed(&mut b).await, 900);
         drop(tb);
+    }
+
+    #[tokio::test]
+    async fn a_stream_waiting_only_for_its_own_connections_lane_closes_no_quiet_stream() {
+        let ingest = budget(4 * LANE_BYTES);
+        let lane = Arc::new(Semaphore::new(LANE_BYTES));
+        let on_lane = |lane: &Arc<Semaphore>| {
+            let (tx, rx) = tokio::sync::mpsc::channel(16);
+            let b = Metered::new(
+                StreamBody::new(ReceiverStream::new(rx)),
+                ingest.clone(),
+                lane.clone(),
+            );
+            (tx, b)
+        };
+        // A takes its whole lane with one largest message, then goes quiet.
+        let (ta, mut a) = on_lane(&lane);
+        send(&ta, message(MAX_MESSAGE_BYTES)).await;
+        assert_eq!(passed(&mut a).await, HEADER + MAX_MESSAGE_BYTES);
+        // C, on the same connection, waits for the lane, not for the budget.
+        let (tc, mut c) = on_lane(&lane);
+        send(&tc, message(10)).await;
+        assert_eq!(passed(&mut c).await, HEADER);
+        let quiet = tokio::time::timeout(CONTENDED_IDLE + Duration::from_millis(500), a.frame());
+        assert!(
+            quiet.await.is_err(),
+            "A was closed for its own connection's stream"
+        );
+        assert_eq!(ingest.stats().idle_closed.load(Ordering::Relaxed), 0);
+        // Once A ends, C goes.
+        drop((ta, a));
+        assert_eq!(passed(&mut c).await, 10);
+        drop(tc);
     }
 
     #[test]
