@@ -485,9 +485,7 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
             }),
         });
         let learned: Vec<EpisodeRecord> = done.iter().map(|e| e.record).collect();
-        let refusals = done
-            .iter()
-            .fold(Refusals::default(), |t, e| t.plus(&e.refusals));
+        let refusals = done.iter().fold(Refusals::default(), |t, e| t + e.refusals);
         // `search`: one pair at a time, as the Plan RPC plans.
         let searched = match &a.search {
             Some(params) => {
@@ -724,7 +722,7 @@ pub fn summarise(mut e: FieldsEval, fields: Vec<FieldResult>, seconds: f64) -> F
         .iter()
         .map(|f| f.refusals)
         .collect::<Option<Vec<_>>>()
-        .map(|r| r.iter().fold(Refusals::default(), |t, x| t.plus(x)));
+        .map(|r| r.iter().fold(Refusals::default(), |t, x| t + *x));
     e.fields = fields;
     e.seconds = seconds;
     e

@@ -71,8 +71,9 @@ impl Inexpressible {
     ];
 }
 
-/// How many of a set of plans' steps became demonstrations, and why not the rest.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+/// How many of a set of plans' steps became demonstrations, and why not the rest; two sets' counts
+/// add field by field.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, derive_more::Add)]
 pub struct Expressed {
     /// Plans offered (successful A* plans).
     pub plans: u64,
@@ -114,24 +115,6 @@ impl Expressed {
             Some(Inexpressible::Mismatch) => self.mismatch += 1,
             Some(Inexpressible::Refused) => self.refused += 1,
             Some(Inexpressible::Short) => self.short += 1,
-        }
-    }
-
-    /// The sum of `self` and `o`.
-    pub fn plus(self, o: &Self) -> Self {
-        Self {
-            plans: self.plans + o.plans,
-            whole: self.whole + o.whole,
-            steps: self.steps + o.steps,
-            expressed: self.expressed + o.expressed,
-            body_step: self.body_step + o.body_step,
-            tilt: self.tilt + o.tilt,
-            swing_reach: self.swing_reach + o.swing_reach,
-            swing_height: self.swing_height + o.swing_height,
-            foothold: self.foothold + o.foothold,
-            mismatch: self.mismatch + o.mismatch,
-            refused: self.refused + o.refused,
-            short: self.short + o.short,
         }
     }
 }

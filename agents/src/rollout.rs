@@ -425,7 +425,7 @@ struct Pending {
 /// the refusals the game's proposal already showed before the TFM was asked (an illegal phase
 /// combination, or a foot outside its workspace at the end stance: what a mask could remove
 /// without a solve). With candidate steps, the step played is counted, not every candidate.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, derive_more::Add)]
 pub struct Refusals {
     /// Steps played.
     pub steps: u64,
@@ -463,20 +463,6 @@ impl Refusals {
         }
         if proposal.phase_illegal || proposal.kinematic_violations() > 0 {
             self.known_without_tfm += 1;
-        }
-    }
-
-    /// The sum of `self` and `other`.
-    pub fn plus(self, o: &Self) -> Self {
-        Self {
-            steps: self.steps + o.steps,
-            refused: self.refused + o.refused,
-            phase: self.phase + o.phase,
-            kinematics_start: self.kinematics_start + o.kinematics_start,
-            kinematics_path: self.kinematics_path + o.kinematics_path,
-            kinematics_end: self.kinematics_end + o.kinematics_end,
-            dynamics: self.dynamics + o.dynamics,
-            known_without_tfm: self.known_without_tfm + o.known_without_tfm,
         }
     }
 }

@@ -106,13 +106,11 @@ impl IngestOptions {
     }
 }
 
-/// What the budget has done, for tests and logs.
+/// What the budget has done.
 #[derive(Debug, Default)]
 pub struct IngestStats {
     /// Streams closed for holding room idle while another waited.
     pub idle_closed: AtomicU64,
-    /// Subscriptions refused at the cap.
-    pub subscriptions_refused: AtomicU64,
 }
 
 /// The budget and the subscription slots of one server.
@@ -479,10 +477,6 @@ where
                     })
                 }
                 Err(_) => {
-                    self.ingest
-                        .stats
-                        .subscriptions_refused
-                        .fetch_add(1, Ordering::Relaxed);
                     let status = Status::resource_exhausted(format!(
                         "the learner has its most weight subscriptions open ({}, \
                          {MAX_SUBSCRIPTIONS_ENV}): try again later",

@@ -153,7 +153,7 @@ impl DemosArgs {
                 plans.iter().map(|(s, p)| (*s, p)),
                 &mut demos,
             )?;
-            total = total.plus(&c);
+            total = total + c;
             eprintln!(
                 "field {}/{} (seed {seed}): A*-Free reached {} of {} pairs; {} of {} plan steps expressed",
                 i + 1,
