@@ -295,6 +295,17 @@ def median_ms(f, reps, repeats):
     return statistics.median(runs), runs
 
 
+def cpu_model():
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown"
+
+
 def learner_bench(binary, limit_ms, eager_ms):
     """The learner's own update at batch 1 024: criterion's interval of `binary`'s
     hybrid-masac/update_batch_1024, with glibc's allocator set as scripts/run.sh sets it."""
@@ -397,6 +408,7 @@ def main():
         "what": "issue 45 item 1: the update's floating-point work and this host's product rate (scripts/update_limit.py, an eager PyTorch replica of Learner::update)",
         "commit": commit,
         "command": " ".join([".venv/bin/python"] + sys.argv),
+        "host": f"{cpu_model()}, {os.cpu_count()} cores",
         "torch": torch.__version__,
         "threads": args.threads,
         "batch": args.batch,

@@ -35,6 +35,7 @@ pub mod demos;
 pub mod device;
 pub mod error;
 pub mod export;
+pub mod kernels;
 pub mod limiter;
 pub mod nets;
 pub mod periodic;
