@@ -6,6 +6,7 @@
 //! - `update_batch_1024` times [`Learner::update`] alone: the minibatch is drawn in criterion's
 //!   untimed setup (`iter_batched`); `update_batch_1024_unfrozen` the same with the critics'
 //!   weight gradients computed in the policy step (as before they were frozen there);
+//!   `update_batch_1024_cpu_kernels` the same update on the CPU path (`sac.cpu_kernels`);
 //!   `sample_batch_1024` times the draw on its own.
 //! - `act_one_step` times the seeded stochastic draw that evaluation and the rollout use
 //!   (`Learner::policy().act` with `Draw::Sample`); `act_one_step_deterministic` the most likely option and `tanh(mean)`.
@@ -86,11 +87,13 @@ fn bench(c: &mut Criterion) {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         // Then the same update with the critics' weight gradients computed in the policy step
         // (the waste the default removes), back to back with the first.
-        for (name, freeze) in [
-            ("update_batch_1024", true),
-            ("update_batch_1024_unfrozen", false),
+        for (name, freeze, cpu_kernels) in [
+            ("update_batch_1024", true, false),
+            ("update_batch_1024_unfrozen", false, false),
+            ("update_batch_1024_cpu_kernels", true, true),
         ] {
             learner.set_freeze_critics(freeze);
+            learner.set_cpu_kernels(cpu_kernels);
             c.bench_function(&format!("{}/{name}", m.name()), |b| {
                 b.iter_batched(
                     || buffer.sample(&mut rng, 1024, Device::Cpu).unwrap(),
@@ -100,6 +103,7 @@ fn bench(c: &mut Criterion) {
             });
         }
         learner.set_freeze_critics(true);
+        learner.set_cpu_kernels(false);
         let batches = std::env::var("HEXGAIT_BENCH_BATCHES").unwrap_or_default();
         for n in batches.split(',').filter(|x| !x.trim().is_empty()) {
             let n: usize = n.trim().parse().expect("HEXGAIT_BENCH_BATCHES=n,n,...");

@@ -118,7 +118,28 @@ impl Adam {
                     }
                 })
                 .collect();
-            let mut g = Tensor::cat(&grads, 0);
+            self.apply(Tensor::cat(&grads, 0));
+        })
+    }
+
+    /// One step with `grad`, the gradient of every parameter laid out as the flat buffer (what
+    /// [`Adam::step`] gathers from the parameters' `.grad`): the CPU path of the update
+    /// computes its gradients itself.
+    ///
+    /// # Panics
+    /// If `grad` is not a vector of the buffer's length.
+    pub fn step_with(&mut self, grad: &Tensor) {
+        assert_eq!(
+            grad.size(),
+            self.flat.size(),
+            "a gradient laid out as the parameters' flat buffer"
+        );
+        self.apply(grad.to_kind(self.flat.kind()))
+    }
+
+    /// Clipping, the moments and the step, from the flat gradient `g`.
+    fn apply(&mut self, mut g: Tensor) {
+        tch::no_grad(|| {
             if let Some(c) = self.clip {
                 let norm = g.square().sum(Kind::Float).sqrt();
                 let scale = (norm + 1e-12).reciprocal().g_mul_scalar(c).clamp_max(1.0);

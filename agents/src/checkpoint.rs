@@ -545,9 +545,14 @@ pub fn resume_run(dir: &Path) -> Result<(Loaded, Vec<CurvePoint>), AgentError> {
     Ok((l, curve))
 }
 
-/// Sets libtorch's intra-op threads from the schedule (0: libtorch's default).
+/// Sets libtorch's intra-op threads from the schedule (0: libtorch's default), and the threads
+/// of the update's CPU path (`sac.cpu_kernels`: rayon's pool) to as many. Rayon's pool is made
+/// once a process; a later call leaves it as it is.
 pub(crate) fn threads(cfg: &TrainConfig) {
     if cfg.torch_threads > 0 {
         tch::set_num_threads(cfg.torch_threads as i32);
+        let _ = rayon::ThreadPoolBuilder::new()
+            .num_threads(cfg.torch_threads)
+            .build_global();
     }
 }

@@ -66,6 +66,11 @@ pub struct SacConfig {
     /// folds each game's transitions into n-step ones ([`crate::returns`]) and the target
     /// bootstraps with `gamma^n`. Our addition, not the paper's.
     pub n_step: usize,
+    /// On the CPU, run the update on the CPU path (`agents/src/sac_cpu.rs`: the same networks
+    /// and losses with the forward and backward passes written out on the `gemm` crate, the
+    /// agents as parallel tasks) instead of libtorch's autograd. The two agree to rounding
+    /// (tests in `sac_cpu.rs`); ignored on a GPU. Our addition (issue 45).
+    pub cpu_kernels: bool,
 }
 
 impl Default for SacConfig {
@@ -89,6 +94,7 @@ impl Default for SacConfig {
             target_policy: true,
             critic_mask: true,
             n_step: 1,
+            cpu_kernels: false,
         }
     }
 }
@@ -204,7 +210,8 @@ pub struct TrainConfig {
     pub buffer_size: usize,
     /// Seconds between checkpoints.
     pub checkpoint_secs: f64,
-    /// libtorch intra-op threads (0: libtorch's default).
+    /// libtorch intra-op threads (0: libtorch's default); as many run the update's CPU path
+    /// (`sac.cpu_kernels`), during which libtorch's own operations run on one.
     pub torch_threads: usize,
     /// Threads that solve feasibility batches.
     pub tfm_threads: usize,

@@ -43,6 +43,7 @@ pub mod policy;
 pub mod returns;
 pub mod rollout;
 pub mod sac;
+mod sac_cpu;
 pub mod search;
 pub mod spec;
 pub mod stats;

@@ -196,6 +196,9 @@ pub struct PolicySample {
     pub action: Tensor,
     /// `[N, B, K]` `log pi^c(a^c_k | o, k)`, with the `tanh` correction.
     pub log_prob_c: Tensor,
+    /// `[N, B, C]` the Gaussian draws before the squash, `action = tanh(u)` (the CPU path's
+    /// backward pass reads them).
+    pub u: Tensor,
 }
 
 /// `log N(u; mean, std)` per dimension, plus the change of variables `a = tanh(u)`:
@@ -238,6 +241,7 @@ pub fn sample(out: &PolicyOut, mask: &Tensor, deterministic: bool) -> PolicySamp
         option,
         action,
         log_prob_c,
+        u,
     }
 }
 

@@ -24,6 +24,7 @@ use crate::adam::{flatten, Adam};
 use crate::error::AgentError;
 use crate::nets::{sample, Critic, NetShape, Policy, PolicySample};
 use crate::policy::PolicyRef;
+use crate::sac_cpu::{host, CpuPath, HostBatch, Layout, Temperatures};
 
 pub use crate::buffer::Batch;
 pub use crate::config::SacConfig;
@@ -85,11 +86,52 @@ pub struct Learner {
     slow_pairs: Vec<(Tensor, Tensor)>,
     /// The critics' variables, frozen during the policy step.
     critic_params: Vec<Tensor>,
+    /// The layouts the CPU path reads the flat buffers with (`sac.cpu_kernels`).
+    cpu: CpuPath,
     /// Freeze the critics during the policy step (their weight gradients there were computed and
     /// thrown away); off only to show that it changes no number.
     freeze_critics: bool,
     /// Updates done.
     pub updates: u64,
+}
+
+/// `[(critic), (policy)]` gradients, each `(libtorch's, the CPU path's)`
+/// ([`Learner::gradients_both_ways`]).
+#[doc(hidden)]
+pub type PathGradients = [(Vec<f32>, Vec<f32>); 2];
+
+/// What the critic and policy steps hand to the rest of an update: the critic loss (read
+/// before any step), the policy loss and the last critic's mean `Q` of the actions taken
+/// (scalars), and the policy sample's `pi^d`, `log pi^d` and `log pi^c`, `[N, B, K]`, without
+/// gradient, for the temperatures and the entropies.
+struct UpdateCore {
+    critic_value: f64,
+    policy_loss: Tensor,
+    q_taken_mean: Tensor,
+    probs: Tensor,
+    logp_d: Tensor,
+    logp_c: Tensor,
+}
+
+/// Runs libtorch's intra-op work on the calling thread while it lives.
+struct OneTorchThread(i32);
+
+impl OneTorchThread {
+    fn new() -> Self {
+        let before = tch::get_num_threads();
+        if before != 1 {
+            tch::set_num_threads(1);
+        }
+        Self(before)
+    }
+}
+
+impl Drop for OneTorchThread {
+    fn drop(&mut self) {
+        if self.0 != 1 {
+            tch::set_num_threads(self.0);
+        }
+    }
 }
 
 /// Makes variables not require gradients while it lives.
@@ -178,6 +220,21 @@ impl Learner {
             None,
         );
         let mask = shape.option_mask().to_device(device);
+        let layout = |prefixes: &[&str]| {
+            Layout::new(
+                prefixes
+                    .iter()
+                    .flat_map(|p| group(&vs, p))
+                    .map(|(name, t)| (name, t.numel())),
+            )
+        };
+        let cpu = CpuPath {
+            mask: shape.option_mask(),
+            policy: layout(&["policy"]),
+            critics: layout(&critic_refs),
+            twins: twins as usize,
+            masked: cfg.critic_mask,
+        };
         // Each average moves towards its source in one operation: the averages are flat
         // buffers laid out as the optimisers' (the same names after the prefix, in order).
         let target_critic_refs: Vec<String> = critic_prefixes
@@ -217,6 +274,7 @@ impl Learner {
             target_pairs,
             slow_pairs,
             critic_params,
+            cpu,
             freeze_critics: true,
             updates: 0,
         };
@@ -405,6 +463,13 @@ impl Learner {
         self.freeze_critics = on;
     }
 
+    /// Runs the updates to come on the CPU path (`sac.cpu_kernels`) or on libtorch's; for the
+    /// bench that times both on one learner.
+    #[doc(hidden)]
+    pub fn set_cpu_kernels(&mut self, on: bool) {
+        self.cfg.cpu_kernels = on;
+    }
+
     /// One gradient step of the critics, the policies and the temperatures, then the targets.
     pub fn update(&mut self, b: &Batch) -> Result<UpdateStats, AgentError> {
         let n = self.shape.agents;
@@ -435,6 +500,208 @@ impl Learner {
         ] {
             opt.lr = lr;
         }
+        let core = if self.cfg.cpu_kernels && self.device() == Device::Cpu {
+            self.update_on_cpu_path(b)?
+        } else {
+            self.update_on_libtorch(b)?
+        };
+        let UpdateCore {
+            critic_value,
+            policy_loss,
+            q_taken_mean,
+            probs,
+            logp_d,
+            logp_c,
+        } = core;
+
+        // Temperatures (eq. 10, 11).
+        let term_d = (&probs * (&logp_d + self.cfg.target_entropy_discrete))
+            .sum_dim_intlist(-1, false, Kind::Float)
+            .mean_dim(1, false, Kind::Float);
+        let term_c = (&probs * (&logp_c + self.cfg.target_entropy_continuous))
+            .sum_dim_intlist(-1, false, Kind::Float)
+            .mean_dim(1, false, Kind::Float);
+        let mut alpha_loss = -(self.log_alpha_c.exp() * term_c).sum(Kind::Float);
+        if k > 1 {
+            alpha_loss -= (self.log_alpha_d.exp() * term_d).sum(Kind::Float);
+        }
+        self.opt_alpha.zero_grad();
+        alpha_loss.backward();
+        self.opt_alpha.step();
+        self.soft_update(self.cfg.tau);
+        polyak(&mut self.slow_pairs, self.cfg.slow_average_tau);
+        self.updates += 1;
+
+        let ent_d = -(&probs * &logp_d)
+            .sum_dim_intlist(-1, false, Kind::Float)
+            .mean(Kind::Float);
+        let ent_c = -(&probs * &logp_c)
+            .sum_dim_intlist(-1, false, Kind::Float)
+            .mean(Kind::Float);
+        // Every statistic in one copy to the host (one synchronisation on a GPU, not one a
+        // scalar): the scalars as they were, then the temperatures of each agent.
+        let scalars = Tensor::stack(&[policy_loss, ent_d, ent_c, q_taken_mean], 0);
+        let alphas = Tensor::cat(&[self.log_alpha_d.detach(), self.log_alpha_c.detach()], 0)
+            .exp()
+            .to_kind(Kind::Double);
+        let host = Vec::<f64>::try_from(
+            Tensor::cat(&[scalars.to_kind(Kind::Double), alphas], 0).to_device(Device::Cpu),
+        )?;
+        let (scalars, alphas) = host.split_at(4);
+        let (td, tc) = alphas.split_at(self.shape.agents as usize);
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+        let stats = UpdateStats {
+            critic_loss: critic_value,
+            policy_loss: scalars[0],
+            alpha_discrete: mean(td),
+            alpha_continuous: mean(tc),
+            entropy_discrete: scalars[1],
+            entropy_continuous: scalars[2],
+            q_mean: scalars[3],
+        };
+        if !stats.critic_loss.is_finite() || !stats.policy_loss.is_finite() {
+            return Err(AgentError::Diverged(format!(
+                "update {}: critic loss {}, policy loss {}",
+                self.updates, stats.critic_loss, stats.policy_loss
+            )));
+        }
+        Ok(stats)
+    }
+
+    /// The refusal of an update whose critic loss is not finite, before any optimiser steps.
+    fn refuse_unless_finite(&self, critic_value: f64) -> Result<(), AgentError> {
+        if critic_value.is_finite() {
+            return Ok(());
+        }
+        Err(AgentError::UpdateRefused(format!(
+            "update {}: critic loss {critic_value}",
+            self.updates + 1
+        )))
+    }
+
+    /// The critic and policy steps on the CPU path ([`crate::sac_cpu`]): the same losses, the
+    /// gradients computed by hand, the same optimisers. The noise is drawn from libtorch's
+    /// generator in the order [`Learner::update_on_libtorch`] draws it.
+    fn update_on_cpu_path(&mut self, b: &Batch) -> Result<UpdateCore, AgentError> {
+        // libtorch's few operations here run on this thread alone: its idle workers would
+        // otherwise spin beside the kernels' threads on the same cores (57 against 46 ms at
+        // batch 1 024 on two cores).
+        let _one = OneTorchThread::new();
+        let n = self.shape.agents;
+        let bs = b.obs.size()[1];
+        let discount = self.cfg.gamma.powi(self.cfg.n_step as i32) as f32;
+        let batch = HostBatch::new(b);
+        let temps = Temperatures {
+            d: host(&self.log_alpha_d.exp()),
+            c: host(&self.log_alpha_c.exp()),
+        };
+        let target_policy = host(if self.cfg.target_policy {
+            &self.target_pairs[0].1
+        } else {
+            self.opt_policy.flat()
+        });
+        let target_critics = host(&self.target_pairs[1].1);
+        let y = self.cpu.target(
+            &self.shape,
+            &batch,
+            &target_policy,
+            &target_critics,
+            &temps,
+            discount,
+        );
+        let critics = host(self.opt_critic.flat());
+        let (critic_value, grad, q_mean) = self.cpu.critic_step(&self.shape, &batch, &critics, &y);
+        self.refuse_unless_finite(critic_value)?;
+        self.opt_critic.step_with(&Tensor::from_slice(&grad));
+        let critics = host(self.opt_critic.flat());
+        let policy = host(self.opt_policy.flat());
+        let (policy_loss, grad, [probs, logp_d, logp_c]) =
+            self.cpu
+                .policy_step(&self.shape, &batch, &policy, &critics, &temps);
+        self.opt_policy.step_with(&Tensor::from_slice(&grad));
+        let k = self.shape.options();
+        let t = |v: &[f32]| Tensor::from_slice(v).view([n, bs, k]);
+        Ok(UpdateCore {
+            critic_value,
+            policy_loss: Tensor::from(policy_loss as f32),
+            q_taken_mean: Tensor::from(q_mean as f32),
+            probs: t(&probs),
+            logp_d: t(&logp_d),
+            logp_c: t(&logp_c),
+        })
+    }
+
+    /// One update's critic and policy gradients both ways, from the same weights, batch and
+    /// noise (torch's generator seeded with `seed` before each): `[(critic), (policy)]`, each
+    /// `(libtorch's, the CPU path's)` laid out as the optimiser's flat buffer. The policy's
+    /// gradient is taken against the critics after libtorch's critic step, as both paths take
+    /// it. Leaves the learner one update on on libtorch's path. For the tests of
+    /// `agents/tests/cpu_path.rs`, which need a process whose generator no other test draws
+    /// from.
+    #[doc(hidden)]
+    pub fn gradients_both_ways(
+        &mut self,
+        b: &Batch,
+        seed: i64,
+    ) -> Result<PathGradients, AgentError> {
+        let discount = self.cfg.gamma.powi(self.cfg.n_step as i32) as f32;
+        let batch = HostBatch::new(b);
+        let temps = Temperatures {
+            d: host(&self.log_alpha_d.exp()),
+            c: host(&self.log_alpha_c.exp()),
+        };
+        let target_policy = host(if self.cfg.target_policy {
+            &self.target_pairs[0].1
+        } else {
+            self.opt_policy.flat()
+        });
+        let target_critics = host(&self.target_pairs[1].1);
+        let target = |cpu: &CpuPath, shape: &NetShape| {
+            tch::manual_seed(seed);
+            cpu.target(
+                shape,
+                &batch,
+                &target_policy,
+                &target_critics,
+                &temps,
+                discount,
+            )
+        };
+        let y = target(&self.cpu, &self.shape);
+        let (_, cpu_critic, _) =
+            self.cpu
+                .critic_step(&self.shape, &batch, &host(self.opt_critic.flat()), &y);
+        let policy_before = host(self.opt_policy.flat());
+        tch::manual_seed(seed);
+        self.update_on_libtorch(b)?;
+        let grads = |prefixes: &[String]| -> Vec<f32> {
+            prefixes
+                .iter()
+                .flat_map(|p| group(&self.vs, p))
+                .flat_map(|(_, t)| {
+                    let g = t.grad();
+                    host(&if g.defined() { g } else { t.zeros_like() })
+                })
+                .collect()
+        };
+        let critics: Vec<String> = (0..self.cpu.twins).map(|i| format!("q{i}")).collect();
+        let torch_critic = grads(&critics);
+        let torch_policy = grads(&["policy".to_string()]);
+        // The policy step's draws follow the target's.
+        let _ = target(&self.cpu, &self.shape);
+        let (_, cpu_policy, _) = self.cpu.policy_step(
+            &self.shape,
+            &batch,
+            &policy_before,
+            &host(self.opt_critic.flat()),
+            &temps,
+        );
+        Ok([(torch_critic, cpu_critic), (torch_policy, cpu_policy)])
+    }
+
+    /// The critic and policy steps through libtorch's autograd.
+    fn update_on_libtorch(&mut self, b: &Batch) -> Result<UpdateCore, AgentError> {
+        let bs = b.obs.size()[1];
         let (ad, ac) = self.alphas();
         let (ad_c, ac_c) = (ad.detach(), ac.detach());
 
@@ -474,12 +741,7 @@ impl Learner {
         // Checked before any optimiser steps: an update on a minibatch that makes the loss not
         // finite changes nothing.
         let critic_value = critic_loss.double_value(&[]);
-        if !critic_value.is_finite() {
-            return Err(AgentError::UpdateRefused(format!(
-                "update {}: critic loss {critic_value}",
-                self.updates + 1
-            )));
-        }
+        self.refuse_unless_finite(critic_value)?;
         self.opt_critic.zero_grad();
         critic_loss.backward();
         self.opt_critic.step();
@@ -501,62 +763,14 @@ impl Learner {
             policy_loss
         };
         self.opt_policy.step();
-
-        // Temperatures (eq. 10, 11).
-        let probs = s.probs.detach();
-        let logp_d = s.log_probs.detach();
-        let logp_c = s.log_prob_c.detach();
-        let term_d = (&probs * (&logp_d + self.cfg.target_entropy_discrete))
-            .sum_dim_intlist(-1, false, Kind::Float)
-            .mean_dim(1, false, Kind::Float);
-        let term_c = (&probs * (&logp_c + self.cfg.target_entropy_continuous))
-            .sum_dim_intlist(-1, false, Kind::Float)
-            .mean_dim(1, false, Kind::Float);
-        let mut alpha_loss = -(self.log_alpha_c.exp() * term_c).sum(Kind::Float);
-        if k > 1 {
-            alpha_loss -= (self.log_alpha_d.exp() * term_d).sum(Kind::Float);
-        }
-        self.opt_alpha.zero_grad();
-        alpha_loss.backward();
-        self.opt_alpha.step();
-        self.soft_update(self.cfg.tau);
-        polyak(&mut self.slow_pairs, self.cfg.slow_average_tau);
-        self.updates += 1;
-
-        let ent_d = -(&probs * &logp_d)
-            .sum_dim_intlist(-1, false, Kind::Float)
-            .mean(Kind::Float);
-        let ent_c = -(&probs * &logp_c)
-            .sum_dim_intlist(-1, false, Kind::Float)
-            .mean(Kind::Float);
-        // Every statistic in one copy to the host (one synchronisation on a GPU, not one a
-        // scalar): the scalars as they were, then the temperatures of each agent.
-        let scalars = Tensor::stack(&[policy_loss.detach(), ent_d, ent_c, q_taken_mean], 0);
-        let alphas = Tensor::cat(&[self.log_alpha_d.detach(), self.log_alpha_c.detach()], 0)
-            .exp()
-            .to_kind(Kind::Double);
-        let host = Vec::<f64>::try_from(
-            Tensor::cat(&[scalars.to_kind(Kind::Double), alphas], 0).to_device(Device::Cpu),
-        )?;
-        let (scalars, alphas) = host.split_at(4);
-        let (td, tc) = alphas.split_at(self.shape.agents as usize);
-        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-        let stats = UpdateStats {
-            critic_loss: critic_value,
-            policy_loss: scalars[0],
-            alpha_discrete: mean(td),
-            alpha_continuous: mean(tc),
-            entropy_discrete: scalars[1],
-            entropy_continuous: scalars[2],
-            q_mean: scalars[3],
-        };
-        if !stats.critic_loss.is_finite() || !stats.policy_loss.is_finite() {
-            return Err(AgentError::Diverged(format!(
-                "update {}: critic loss {}, policy loss {}",
-                self.updates, stats.critic_loss, stats.policy_loss
-            )));
-        }
-        Ok(stats)
+        Ok(UpdateCore {
+            critic_value,
+            policy_loss: policy_loss.detach(),
+            q_taken_mean,
+            probs: s.probs.detach(),
+            logp_d: s.log_probs.detach(),
+            logp_c: s.log_prob_c.detach(),
+        })
     }
 
     /// Every variable and optimiser moment, by name, and the optimiser step counts.
@@ -863,41 +1077,46 @@ mod tests {
 
     #[test]
     fn an_update_whose_critic_loss_is_not_finite_changes_nothing_and_the_next_is_applied() {
-        let mut sut = tiny(2, vec![1, 2]);
-        // Copies: the state's tensors are the live variables and moments.
-        let snapshot = |sut: &Learner| {
-            let (st, steps) = sut.state();
-            let st: Vec<(String, Tensor)> = st.into_iter().map(|(k, t)| (k, t.copy())).collect();
-            (st, steps)
-        };
-        let (before, steps) = snapshot(&sut);
-        let mut bad = batch(2, 8, 3);
-        bad.reward = Tensor::full([2, 8], f64::INFINITY, (Kind::Float, Device::Cpu));
-        let err = sut.update(&bad).unwrap_err();
-        assert!(matches!(err, AgentError::UpdateRefused(_)), "{err}");
-        let (after, steps_after) = snapshot(&sut);
-        assert_eq!(steps, steps_after, "no optimiser stepped");
-        for ((name, a), (_, b)) in before.iter().zip(&after) {
-            assert!(a.equal(b), "{name} changed");
-        }
-        assert_eq!(sut.updates, 0);
-        sut.update(&batch(2, 8, 3)).unwrap();
-        assert_eq!(sut.updates, 1);
-        // And the applied one moved the variables and the moments (the comparison can fail).
-        let (applied, _) = snapshot(&sut);
-        for name in [
-            "var.policy.l1.w",
-            "var.q0.g.w",
-            "adam.critic.m.0",
-            "adam.policy.v.0",
-        ] {
-            let find = |st: &[(String, Tensor)]| {
-                st.iter()
-                    .find(|(k, _)| k == name)
-                    .map(|(_, t)| t.shallow_clone())
-                    .unwrap_or_else(|| panic!("{name} in the state"))
+        // On libtorch's path and on the CPU path (`sac.cpu_kernels`).
+        for cpu_kernels in [false, true] {
+            let mut sut = tiny(2, vec![1, 2]);
+            sut.cfg.cpu_kernels = cpu_kernels;
+            // Copies: the state's tensors are the live variables and moments.
+            let snapshot = |sut: &Learner| {
+                let (st, steps) = sut.state();
+                let st: Vec<(String, Tensor)> =
+                    st.into_iter().map(|(k, t)| (k, t.copy())).collect();
+                (st, steps)
             };
-            assert!(!find(&before).equal(&find(&applied)), "{name} did not move");
+            let (before, steps) = snapshot(&sut);
+            let mut bad = batch(2, 8, 3);
+            bad.reward = Tensor::full([2, 8], f64::INFINITY, (Kind::Float, Device::Cpu));
+            let err = sut.update(&bad).unwrap_err();
+            assert!(matches!(err, AgentError::UpdateRefused(_)), "{err}");
+            let (after, steps_after) = snapshot(&sut);
+            assert_eq!(steps, steps_after, "no optimiser stepped");
+            for ((name, a), (_, b)) in before.iter().zip(&after) {
+                assert!(a.equal(b), "{name} changed");
+            }
+            assert_eq!(sut.updates, 0);
+            sut.update(&batch(2, 8, 3)).unwrap();
+            assert_eq!(sut.updates, 1);
+            // And the applied one moved the variables and the moments (the comparison can fail).
+            let (applied, _) = snapshot(&sut);
+            for name in [
+                "var.policy.l1.w",
+                "var.q0.g.w",
+                "adam.critic.m.0",
+                "adam.policy.v.0",
+            ] {
+                let find = |st: &[(String, Tensor)]| {
+                    st.iter()
+                        .find(|(k, _)| k == name)
+                        .map(|(_, t)| t.shallow_clone())
+                        .unwrap_or_else(|| panic!("{name} in the state"))
+                };
+                assert!(!find(&before).equal(&find(&applied)), "{name} did not move");
+            }
         }
     }
 
