@@ -529,8 +529,7 @@ struct CriticForward {
     /// `[N, B, E]`; `None` when the others are encoded as the own rows (the option taken).
     g_other: Option<Buf>,
     attention: Option<Attention>,
-    /// `[N, K' B, 2E]`, `[N, K' B, H]`, `[N, K' B]`.
-    head_in: Buf,
+    /// `[N, K' B, H]`, `[N, K' B]`.
     z1: Buf,
     q: Buf,
 }
@@ -563,27 +562,15 @@ fn critic_head(
     g_own: Buf,
     g_other: Option<Buf>,
 ) -> CriticForward {
-    let (n, e, rows) = (d.n, d.e, kk * d.b);
+    let (n, rows) = (d.n, kk * d.b);
     let attention = (n > 1).then(|| attend(d, kk, w, &g_own, g_other.as_deref().unwrap_or(&g_own)));
-    // Written whole below, but for the second half without attention (one agent: v = 0).
-    let mut head_in = if attention.is_some() {
-        scratch(n * rows * 2 * e)
-    } else {
-        zeroed(n * rows * 2 * e)
-    };
-    for r in 0..n * rows {
-        head_in[r * 2 * e..][..e].copy_from_slice(&g_own[r * e..(r + 1) * e]);
-        if let Some(att) = &attention {
-            head_in[r * 2 * e + e..][..e].copy_from_slice(&att.v[r * e..(r + 1) * e]);
-        }
-    }
     let mut z1 = scratch(n * rows * d.h);
-    multi_linear(
-        d.layer(rows, 2 * e, d.h),
-        &head_in,
-        w.f1w,
-        w.f1b,
-        Activation::Relu,
+    head_f1(
+        d,
+        w,
+        rows,
+        &g_own,
+        attention.as_ref().map(|a| &*a.v),
         &mut z1,
     );
     let mut q = scratch(n * rows);
@@ -601,10 +588,101 @@ fn critic_head(
         g_own,
         g_other,
         attention,
-        head_in,
         z1,
         q,
     }
+}
+
+/// Agent `ag`'s `rows x width` block of `x` (`[N, rows, width]`).
+fn agent_rows(x: &[f32], ag: usize, rows: usize, width: usize) -> View<'_> {
+    View::new(&x[ag * rows * width..(ag + 1) * rows * width], rows, width)
+}
+
+/// `f_i`'s first layer on `[g_i, v_i]` without the concatenation: `relu(g W_a + v W_b + b)`,
+/// `W_a` and `W_b` the first and last `E` rows of the `[2E, H]` weights (`v = 0`, no `W_b`
+/// term, with one agent).
+fn head_f1(d: &Dims, w: &CriticWeights, rows: usize, g: &[f32], v: Option<&[f32]>, z1: &mut [f32]) {
+    let (e, h) = (d.e, d.h);
+    z1.par_chunks_mut(rows * h).enumerate().for_each(|(ag, z)| {
+        let wf = &w.f1w[ag * 2 * e * h..(ag + 1) * 2 * e * h];
+        for row in z.chunks_exact_mut(h) {
+            row.copy_from_slice(&w.f1b[ag * h..(ag + 1) * h]);
+        }
+        matmul(
+            z,
+            agent_rows(g, ag, rows, e),
+            View::new(&wf[..e * h], e, h),
+            true,
+        );
+        if let Some(v) = v {
+            matmul(
+                z,
+                agent_rows(v, ag, rows, e),
+                View::new(&wf[e * h..], e, h),
+                true,
+            );
+        }
+        for x in z.iter_mut() {
+            *x = x.max(0.0);
+        }
+    });
+}
+
+/// The backward pass of [`head_f1`] from `dz` (overwritten by the gradient before the ReLU):
+/// the gradients of `g` and `v` written, those of the weights added.
+#[allow(clippy::too_many_arguments)]
+fn head_f1_backward(
+    d: &Dims,
+    w: &CriticWeights,
+    rows: usize,
+    g: &[f32],
+    v: Option<&[f32]>,
+    z1: &[f32],
+    dz: &mut [f32],
+    dg: &mut [f32],
+    dv: &mut [f32],
+    grads: Option<(&mut [f32], &mut [f32])>,
+) {
+    let (e, h) = (d.e, d.h);
+    for (x, &z) in dz.iter_mut().zip(z1) {
+        *x = if z > 0.0 { *x } else { 0.0 };
+    }
+    type PerAgent<'a> = Vec<Option<&'a mut [f32]>>;
+    let (gw, gb): (PerAgent, PerAgent) = match grads {
+        Some((gw, gb)) => (
+            gw.chunks_mut(2 * e * h).map(Some).collect(),
+            gb.chunks_mut(h).map(Some).collect(),
+        ),
+        None => (
+            (0..d.n).map(|_| None).collect(),
+            (0..d.n).map(|_| None).collect(),
+        ),
+    };
+    dz.par_chunks(rows * h)
+        .zip(dg.par_chunks_mut(rows * e))
+        .zip(dv.par_chunks_mut(rows * e))
+        .zip(gw.into_par_iter().zip(gb))
+        .enumerate()
+        .for_each(|(ag, (((dz, dg), dv), (gw, gb)))| {
+            let wf = &w.f1w[ag * 2 * e * h..(ag + 1) * 2 * e * h];
+            let dzv = View::new(dz, rows, h);
+            matmul(dg, dzv, View::new(&wf[..e * h], e, h).t(), false);
+            matmul(dv, dzv, View::new(&wf[e * h..], e, h).t(), false);
+            if let Some(gw) = gw {
+                let (ga, gbw) = gw.split_at_mut(e * h);
+                matmul(ga, agent_rows(g, ag, rows, e).t(), dzv, true);
+                if let Some(v) = v {
+                    matmul(gbw, agent_rows(v, ag, rows, e).t(), dzv, true);
+                }
+            }
+            if let Some(gb) = gb {
+                for row in dz.chunks_exact(h) {
+                    for (x, y) in gb.iter_mut().zip(row) {
+                        *x += y;
+                    }
+                }
+            }
+        });
 }
 
 /// `Q_i(o, ., a^c)` for every own option (`Critic::forward`); `q` is `[N, K, B]`.
@@ -691,31 +769,22 @@ fn critic_backward(
             b: g2b,
         },
     );
-    let mut dh = scratch(n * rows * 2 * e);
-    let (g1w, g1b) = match grads.as_deref_mut() {
-        Some(g) => (Some(&mut *g.f1w), Some(&mut *g.f1b)),
-        None => (None, None),
-    };
-    multi_linear_backward(
-        d.layer(rows, 2 * e, d.h),
-        &f.head_in,
-        w.f1w,
-        &f.z1,
-        Activation::Relu,
-        &mut dz1,
-        LayerGrads {
-            x: Some(&mut dh),
-            w: g1w,
-            b: g1b,
-        },
-    );
-    // The head's input: [g_own, v].
+    // f1 on [g_own, v].
     let mut dg_own = scratch(n * rows * e);
     let mut dv = scratch(n * rows * e);
-    for r in 0..n * rows {
-        dg_own[r * e..(r + 1) * e].copy_from_slice(&dh[r * 2 * e..][..e]);
-        dv[r * e..(r + 1) * e].copy_from_slice(&dh[r * 2 * e + e..][..e]);
-    }
+    let f1_grads = grads.as_deref_mut().map(|g| (&mut *g.f1w, &mut *g.f1b));
+    head_f1_backward(
+        d,
+        w,
+        rows,
+        &f.g_own,
+        f.attention.as_ref().map(|a| &*a.v),
+        &f.z1,
+        &mut dz1,
+        &mut dg_own,
+        &mut dv,
+        f1_grads,
+    );
     // The attention: alpha = softmax_j(beta), beta_ij = <query_i, key_j> / sqrt(A),
     // v_i = sum_j alpha_ij g_j.
     let mut dg_other = want_weights.then(|| zeroed(n * b * e));
@@ -857,26 +926,24 @@ fn critic_backward(
             masked,
             dim_option,
         } => {
-            let iw = d.input();
-            let mut din = scratch(n * rows * iw);
-            multi_linear_backward(
-                d.layer(rows, iw, e),
-                &f.own_in,
-                w.gw,
-                &f.g_own,
-                Activation::Relu,
-                &mut dg_own,
-                LayerGrads {
-                    x: Some(&mut din),
-                    w: None,
-                    b: None,
-                },
-            );
-            let (o, c, k) = (d.o, d.c, d.k);
+            // Only the action's columns of the input need a gradient: the product with the
+            // last C rows of W_g alone (C of the input's o + K + C columns).
+            let (iw, o, c, k) = (d.input(), d.o, d.c, d.k);
+            for (dg, g) in dg_own.iter_mut().zip(f.g_own.iter()) {
+                *dg = if *g > 0.0 { *dg } else { 0.0 };
+            }
+            let mut din = scratch(n * rows * c);
+            din.par_chunks_mut(rows * c)
+                .zip(dg_own.par_chunks(rows * e))
+                .zip(w.gw.par_chunks(iw * e))
+                .for_each(|((dx, dg), wg)| {
+                    let w_action = View::new(&wg[(o + k) * e..], c, e);
+                    matmul(dx, View::new(dg, rows, e), w_action.t(), false)
+                });
             for ag in 0..n {
                 for opt in 0..kk {
                     for r in 0..b {
-                        let src = &din[((ag * kk + opt) * b + r) * iw + o + k..][..c];
+                        let src = &din[((ag * kk + opt) * b + r) * c..][..c];
                         let dst = &mut d_own[(ag * b + r) * c..][..c];
                         for j in 0..c {
                             if !masked || dim_option[j] == opt {
@@ -960,6 +1027,44 @@ fn twin_min(qs: &[Vec<f32>]) -> (Vec<f32>, Vec<Vec<f32>>) {
     (q, share)
 }
 
+/// Rows a rayon task takes through the critics at once: their intermediates (about 1.5 MiB for
+/// six agents, two options and the default widths) stay in the core's cache, where the whole
+/// batch's would stream through memory.
+const ROWS_PER_TASK: usize = 128;
+
+/// `(start, rows)` of each block of the batch's `b` rows.
+fn blocks(b: usize) -> Vec<(usize, usize)> {
+    (0..b)
+        .step_by(ROWS_PER_TASK)
+        .map(|start| (start, ROWS_PER_TASK.min(b - start)))
+        .collect()
+}
+
+/// Rows `start..start + len` of each agent of `v` (`[N, B, width]`), as `[N, len, width]`.
+fn rows_of(v: &[f32], d: &Dims, width: usize, start: usize, len: usize) -> Buf {
+    let mut out = scratch(d.n * len * width);
+    for a in 0..d.n {
+        out[a * len * width..(a + 1) * len * width]
+            .copy_from_slice(&v[(a * d.b + start) * width..(a * d.b + start + len) * width]);
+    }
+    out
+}
+
+/// The options of rows `start..start + len`, `[N, len]`.
+fn options_of(v: &[i64], d: &Dims, start: usize, len: usize) -> Vec<i64> {
+    (0..d.n)
+        .flat_map(|a| v[a * d.b + start..a * d.b + start + len].iter().copied())
+        .collect()
+}
+
+/// Writes `part` (`[N, len, width]`) to rows `start..start + len` of `v` (`[N, B, width]`).
+fn put_rows(v: &mut [f32], d: &Dims, width: usize, start: usize, len: usize, part: &[f32]) {
+    for a in 0..d.n {
+        v[(a * d.b + start) * width..(a * d.b + start + len) * width]
+            .copy_from_slice(&part[a * len * width..(a + 1) * len * width]);
+    }
+}
+
 /// `[N, K, B]` (the critic's layout) to `[N, B, K]`.
 fn option_last(d: &Dims, q: &[f32]) -> Vec<f32> {
     let mut out = vec![0.0; q.len()];
@@ -989,36 +1094,61 @@ impl CpuPath {
         let pw = PolicyWeights::read(&d, &self.policy, policy_flat, "policy");
         let pf = policy_forward(&d, &pw, &batch.next_obs);
         let sm = sample(&d, &pf, &self.mask);
-        let qs: Vec<Vec<f32>> = (0..self.twins)
-            .map(|i| {
-                let w = CriticWeights::read(&self.critics, critics_flat, &format!("q{i}"));
-                let f = critic_forward(
-                    &d,
-                    &w,
-                    &batch.next_obs,
-                    &sm.action,
-                    &sm.action,
-                    &sm.option,
-                    self.masked,
-                    &dim_option,
+        drop(pf);
+        let ws: Vec<CriticWeights> = (0..self.twins)
+            .map(|i| CriticWeights::read(&self.critics, critics_flat, &format!("q{i}")))
+            .collect();
+        let (n, k, masked) = (d.n, d.k, self.masked);
+        let parts: Vec<Vec<f32>> = blocks(d.b)
+            .into_par_iter()
+            .map(|(start, len)| {
+                let db = Dims { b: len, ..d };
+                let rows = |v: &[f32], w: usize| rows_of(v, &d, w, start, len);
+                let obs = rows(&batch.next_obs, d.o);
+                let action = rows(&sm.action, d.c);
+                let option = options_of(&sm.option, &d, start, len);
+                let qs: Vec<Vec<f32>> = ws
+                    .iter()
+                    .map(|w| {
+                        let f = critic_forward(
+                            &db,
+                            w,
+                            &obs,
+                            &action,
+                            &action,
+                            &option,
+                            masked,
+                            &dim_option,
+                        );
+                        option_last(&db, &f.q)
+                    })
+                    .collect();
+                let (q, _) = twin_min(&qs);
+                let (probs, logp, lpc) = (
+                    rows(&sm.probs, k),
+                    rows(&sm.log_probs, k),
+                    rows(&sm.log_prob_c, k),
                 );
-                option_last(&d, &f.q)
+                let mut y = vec![0.0; n * len];
+                for a in 0..n {
+                    for r in 0..len {
+                        let row = a * len + r;
+                        let v: f32 = (0..k)
+                            .map(|j| {
+                                let x = row * k + j;
+                                probs[x] * (q[x] - t.d[a] * logp[x] - t.c[a] * lpc[x])
+                            })
+                            .sum();
+                        let not_done = 1.0 - batch.terminal[start + r];
+                        y[row] = batch.reward[a * d.b + start + r] + v * not_done * discount;
+                    }
+                }
+                y
             })
             .collect();
-        let (q, _) = twin_min(&qs);
-        let mut y = vec![0.0; d.n * d.b];
-        for a in 0..d.n {
-            for r in 0..d.b {
-                let row = a * d.b + r;
-                let v: f32 = (0..d.k)
-                    .map(|k| {
-                        let x = row * d.k + k;
-                        sm.probs[x] * (q[x] - t.d[a] * sm.log_probs[x] - t.c[a] * sm.log_prob_c[x])
-                    })
-                    .sum();
-                let not_done = 1.0 - batch.terminal[r];
-                y[row] = batch.reward[row] + v * not_done * discount;
-            }
+        let mut y = vec![0.0; n * d.b];
+        for ((start, len), part) in blocks(d.b).into_iter().zip(&parts) {
+            put_rows(&mut y, &d, 1, start, len, part);
         }
         y
     }
@@ -1034,47 +1164,63 @@ impl CpuPath {
     ) -> (f64, Vec<f32>, f64) {
         let d = Dims::new(s, batch.terminal.len());
         let dim_option = option_of_dim(s);
+        let ws: Vec<CriticWeights> = (0..self.twins)
+            .map(|i| CriticWeights::read(&self.critics, critics_flat, &format!("q{i}")))
+            .collect();
+        let bf = d.b as f32;
+        let (layouts, masked) = (&self.critics, self.masked);
+        // Each block of rows: its share of the loss, of the gradient and of the last critic's
+        // sum of Q, added up in block order below (the same sum every run).
+        let parts: Vec<(f64, Vec<f32>, f64)> = blocks(d.b)
+            .into_par_iter()
+            .map(|(start, len)| {
+                let db = Dims { b: len, ..d };
+                let obs = rows_of(&batch.obs, &d, d.o, start, len);
+                let action = rows_of(&batch.action, &d, d.c, start, len);
+                let option = options_of(&batch.option, &d, start, len);
+                let y = rows_of(y, &d, 1, start, len);
+                let mut grad = vec![0.0; layouts.len()];
+                let (mut loss, mut q_sum) = (0.0f64, 0.0f64);
+                for (i, w) in ws.iter().enumerate() {
+                    let f =
+                        critic_forward_taken(&db, w, &obs, &action, &option, masked, &dim_option);
+                    let dq: Vec<f32> =
+                        f.q.iter()
+                            .zip(y.iter())
+                            .map(|(q, y)| (q - y) / bf)
+                            .collect();
+                    loss +=
+                        f.q.iter()
+                            .zip(y.iter())
+                            .map(|(q, y)| 0.5 * ((q - y) as f64).powi(2))
+                            .sum::<f64>()
+                            / d.b as f64;
+                    q_sum = f.q.iter().map(|&q| q as f64).sum::<f64>();
+                    let mut g = Self::critic_grads(layouts, &mut grad, &format!("q{i}"));
+                    critic_backward(&db, w, &f, dq, CriticBackward::Weights(&mut g));
+                }
+                (loss, grad, q_sum)
+            })
+            .collect();
         let mut grad = vec![0.0; self.critics.len()];
-        let mut loss = 0.0f64;
-        let mut q_mean = 0.0;
-        for i in 0..self.twins {
-            let p = format!("q{i}");
-            let w = CriticWeights::read(&self.critics, critics_flat, &p);
-            let f = critic_forward_taken(
-                &d,
-                &w,
-                &batch.obs,
-                &batch.action,
-                &batch.option,
-                self.masked,
-                &dim_option,
-            );
-            let bf = d.b as f32;
-            let dq: Vec<f32> = f.q.iter().zip(y).map(|(q, y)| (q - y) / bf).collect();
-            for a in 0..d.n {
-                let row = &f.q[a * d.b..(a + 1) * d.b];
-                let ya = &y[a * d.b..(a + 1) * d.b];
-                loss += row
-                    .iter()
-                    .zip(ya)
-                    .map(|(q, y)| 0.5 * ((q - y) as f64).powi(2))
-                    .sum::<f64>()
-                    / d.b as f64;
+        let (mut loss, mut q_sum) = (0.0, 0.0);
+        for (l, g, q) in &parts {
+            loss += l;
+            q_sum += q;
+            for (x, y) in grad.iter_mut().zip(g) {
+                *x += y;
             }
-            q_mean = f.q.iter().map(|&q| q as f64).sum::<f64>() / f.q.len() as f64;
-            let mut g = self.critic_grads(&mut grad, &p);
-            critic_backward(&d, &w, &f, dq, CriticBackward::Weights(&mut g));
         }
-        (loss, grad, q_mean)
+        (loss, grad, q_sum / (d.n * d.b) as f64)
     }
 
-    fn critic_grads<'a>(&self, grad: &'a mut [f32], p: &str) -> CriticGrads<'a> {
+    fn critic_grads<'a>(layout: &Layout, grad: &'a mut [f32], p: &str) -> CriticGrads<'a> {
         // Disjoint ranges of one buffer, taken apart in their order in the layout.
         let names = ["g.w", "g.b", "w_k", "w_q", "f1.w", "f1.b", "f2.w", "f2.b"];
         let mut ranges: Vec<(usize, std::ops::Range<usize>)> = names
             .iter()
             .enumerate()
-            .map(|(i, n)| (i, self.critics.range(&format!("{p}.{n}"))))
+            .map(|(i, n)| (i, layout.range(&format!("{p}.{n}"))))
             .collect();
         ranges.sort_by_key(|(_, r)| r.start);
         let mut parts: Vec<Option<&'a mut [f32]>> = (0..names.len()).map(|_| None).collect();
@@ -1118,70 +1264,95 @@ impl CpuPath {
         let ws: Vec<CriticWeights> = (0..self.twins)
             .map(|i| CriticWeights::read(&self.critics, critics_flat, &format!("q{i}")))
             .collect();
-        let fs: Vec<CriticForward> = ws
-            .iter()
-            .map(|w| {
-                critic_forward(
-                    &d,
-                    w,
-                    &batch.obs,
-                    &sm.action,
-                    &sm.action,
-                    &sm.option,
-                    self.masked,
-                    &dim_option,
-                )
+        let (n, b, k, c, masked) = (d.n, d.b, d.k, d.c, self.masked);
+        let bf = b as f32;
+        // Each block of rows through both critics and back to its own actions, its
+        // intermediates in cache: its loss per agent, and the loss's gradients at the sample's
+        // pi^d, log pi^d, log pi^c (each [N, rows, K]) and at the actions ([N, rows, C]).
+        let parts: Vec<(Vec<f64>, [Vec<f32>; 4])> = blocks(b)
+            .into_par_iter()
+            .map(|(start, len)| {
+                let db = Dims { b: len, ..d };
+                let rows = |v: &[f32], w: usize| rows_of(v, &d, w, start, len);
+                let obs = rows(&batch.obs, d.o);
+                let action = rows(&sm.action, c);
+                let option = options_of(&sm.option, &d, start, len);
+                let (probs, logp, lpc) = (
+                    rows(&sm.probs, k),
+                    rows(&sm.log_probs, k),
+                    rows(&sm.log_prob_c, k),
+                );
+                let fs: Vec<CriticForward> = ws
+                    .iter()
+                    .map(|w| {
+                        critic_forward(&db, w, &obs, &action, &action, &option, masked, &dim_option)
+                    })
+                    .collect();
+                let qs: Vec<Vec<f32>> = fs.iter().map(|f| option_last(&db, &f.q)).collect();
+                let (q, share) = twin_min(&qs);
+                let mut sums = vec![0.0f64; n];
+                let mut d_probs = vec![0.0; n * len * k];
+                let mut d_logp = vec![0.0; n * len * k];
+                let mut d_lpc = vec![0.0; n * len * k];
+                let mut d_q = vec![0.0; n * len * k];
+                for a in 0..n {
+                    for r in 0..len {
+                        for j in 0..k {
+                            let x = (a * len + r) * k + j;
+                            let inner = t.d[a] * logp[x] + t.c[a] * lpc[x] - q[x];
+                            sums[a] += (probs[x] * inner) as f64;
+                            d_probs[x] = inner / bf;
+                            d_logp[x] = probs[x] * t.d[a] / bf;
+                            d_lpc[x] = probs[x] * t.c[a] / bf;
+                            d_q[x] = -probs[x] / bf;
+                        }
+                    }
+                }
+                // Through the critics to the own actions.
+                let mut d_action = vec![0.0; n * len * c];
+                for ((w, f), sh) in ws.iter().zip(&fs).zip(&share) {
+                    // [N, rows, K] to the critic's [N, K, rows].
+                    let mut dq = vec![0.0; n * k * len];
+                    for a in 0..n {
+                        for r in 0..len {
+                            for j in 0..k {
+                                let x = (a * len + r) * k + j;
+                                dq[(a * k + j) * len + r] = d_q[x] * sh[x];
+                            }
+                        }
+                    }
+                    critic_backward(
+                        &db,
+                        w,
+                        f,
+                        dq,
+                        CriticBackward::OwnAction {
+                            d_own: &mut d_action,
+                            masked,
+                            dim_option: &dim_option,
+                        },
+                    );
+                }
+                (sums, [d_probs, d_logp, d_lpc, d_action])
             })
             .collect();
-        let qs: Vec<Vec<f32>> = fs.iter().map(|f| option_last(&d, &f.q)).collect();
-        let (q, share) = twin_min(&qs);
-        let (n, b, k, c) = (d.n, d.b, d.k, d.c);
-        let bf = b as f32;
         let mut loss = 0.0f64;
-        // Gradients of the loss at the sample's quantities, [N, B, K].
+        let mut sums = vec![0.0f64; n];
         let mut d_probs = vec![0.0; n * b * k];
         let mut d_logp = vec![0.0; n * b * k];
         let mut d_lpc = vec![0.0; n * b * k];
-        let mut d_q = vec![0.0; n * b * k];
-        for a in 0..n {
-            let mut sum = 0.0f64;
-            for r in 0..b {
-                for j in 0..k {
-                    let x = (a * b + r) * k + j;
-                    let inner = t.d[a] * sm.log_probs[x] + t.c[a] * sm.log_prob_c[x] - q[x];
-                    sum += (sm.probs[x] * inner) as f64;
-                    d_probs[x] = inner / bf;
-                    d_logp[x] = sm.probs[x] * t.d[a] / bf;
-                    d_lpc[x] = sm.probs[x] * t.c[a] / bf;
-                    d_q[x] = -sm.probs[x] / bf;
-                }
+        let mut d_action = vec![0.0; n * b * c];
+        for ((start, len), (s, [dp, dl, dc, da])) in blocks(b).into_iter().zip(&parts) {
+            for (x, y) in sums.iter_mut().zip(s) {
+                *x += y;
             }
-            loss += sum / b as f64;
+            put_rows(&mut d_probs, &d, k, start, len, dp);
+            put_rows(&mut d_logp, &d, k, start, len, dl);
+            put_rows(&mut d_lpc, &d, k, start, len, dc);
+            put_rows(&mut d_action, &d, c, start, len, da);
         }
-        // Through the critics to the own actions.
-        let mut d_action = zeroed(n * b * c);
-        for ((w, f), sh) in ws.iter().zip(&fs).zip(&share) {
-            // [N, B, K] to the critic's [N, K, B].
-            let mut dq = vec![0.0; n * k * b];
-            for a in 0..n {
-                for r in 0..b {
-                    for j in 0..k {
-                        let x = (a * b + r) * k + j;
-                        dq[(a * k + j) * b + r] = d_q[x] * sh[x];
-                    }
-                }
-            }
-            critic_backward(
-                &d,
-                w,
-                f,
-                dq,
-                CriticBackward::OwnAction {
-                    d_own: &mut d_action,
-                    masked: self.masked,
-                    dim_option: &dim_option,
-                },
-            );
+        for s in sums {
+            loss += s / b as f64;
         }
         // The sample: probs = exp(log_probs) = softmax(logits); a = tanh(u),
         // u = mean + std eps; log pi^c sums, per option, gauss(z, log_std) - correction(u).
