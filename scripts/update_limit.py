@@ -306,13 +306,13 @@ def cpu_model():
     return "unknown"
 
 
-def learner_bench(binary, limit_ms, eager_ms):
+def learner_bench(binary, limit_ms, eager_ms, bench="update_batch_1024"):
     """The learner's own update at batch 1 024: criterion's interval of `binary`'s
-    hybrid-masac/update_batch_1024, with glibc's allocator set as scripts/run.sh sets it."""
+    hybrid-masac/`bench`, with glibc's allocator set as scripts/run.sh sets it."""
     env = dict(os.environ, HEXGAIT_BENCH_METHODS="hybrid-masac")
     env.setdefault("MALLOC_MMAP_THRESHOLD_", "33554432")
     env.setdefault("MALLOC_TRIM_THRESHOLD_", "268435456")
-    cmd = [binary, "--bench", "hybrid-masac/update_batch_1024$", "--warm-up-time", "2",
+    cmd = [binary, "--bench", f"hybrid-masac/{bench}$", "--warm-up-time", "2",
            "--measurement-time", "10", "--noplot"]
     text = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True).stdout
     m = re.search(r"time:\s+\[([\d.]+) (\w+) ([\d.]+) (\w+) ([\d.]+) (\w+)\]", text)
@@ -344,6 +344,12 @@ def main():
         metavar="BIN",
         help="the learner bench binary (cargo bench -p hexgait-agents --bench learner --no-run"
         " names it): its hybrid-masac/update_batch_1024 median is taken in the same sitting",
+    )
+    ap.add_argument(
+        "--learner-benches",
+        default="update_batch_1024",
+        help="comma list of the benches of --learner-bench to time (update_batch_1024_cpu_kernels:"
+        " the CPU path)",
     )
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -397,11 +403,12 @@ def main():
     ]
     calls = sum(e.count for e in prof.key_averages()) / 10
 
-    bench = None
+    bench = {}
     if args.learner_bench:
-        bench = learner_bench(args.learner_bench, limit_ms, update_ms)
-        print(f"learner bench: {bench['criterion_ms']} ms, {bench['ratio_to_limit']}x the limit,"
-              f" {bench['ratio_to_eager']}x eager PyTorch")
+        for name in args.learner_benches.split(","):
+            bench[name] = learner_bench(args.learner_bench, limit_ms, update_ms, name)
+            print(f"learner bench {name}: {bench[name]['criterion_ms']} ms,"
+                  f" {bench[name]['ratio_to_limit']}x the limit, {bench[name]['ratio_to_eager']}x eager PyTorch")
 
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     out = {
@@ -426,7 +433,7 @@ def main():
         "ops": op_rows,
     }
     if bench:
-        out["learner_bench"] = bench
+        out["learner_bench"] = bench if len(bench) > 1 else next(iter(bench.values()))
     print(
         f"{flops / 1e9:.3f} GFLOP an update at batch {args.batch}; product rate {rate / 1e9:.1f} GFLOP/s;"
         f" limit {limit_ms:.1f} ms; eager PyTorch {update_ms:.1f} ms ({update_ms / limit_ms:.2f}x the limit);"

@@ -67,9 +67,11 @@ pub struct SacConfig {
     /// bootstraps with `gamma^n`. Our addition, not the paper's.
     pub n_step: usize,
     /// On the CPU, run the update on the CPU path (`agents/src/sac_cpu.rs`: the same networks
-    /// and losses with the forward and backward passes written out on the `gemm` crate, the
-    /// agents as parallel tasks) instead of libtorch's autograd. The two agree to rounding
-    /// (tests in `sac_cpu.rs`); ignored on a GPU. Our addition (issue 45).
+    /// and losses with the forward and backward passes written out on the `gemm` crate, agents
+    /// and blocks of rows as parallel tasks) instead of libtorch's autograd (false). The two
+    /// agree to rounding (`agents/tests/cpu_path.rs`); ignored on a GPU. Default true: 1.5x the
+    /// updates a second of single-process training here
+    /// (`docs/results/benchmarks/main-command-updates-ab.json`). Our addition (issue 45).
     pub cpu_kernels: bool,
 }
 
@@ -94,7 +96,7 @@ impl Default for SacConfig {
             target_policy: true,
             critic_mask: true,
             n_step: 1,
-            cpu_kernels: false,
+            cpu_kernels: true,
         }
     }
 }

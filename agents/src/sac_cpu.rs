@@ -84,6 +84,10 @@ thread_local! {
     static POOL: std::cell::RefCell<Vec<Vec<f32>>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
+/// Buffers a thread's pool keeps at most (an update holds a few dozen at once; a pool full
+/// when the batch size changes drops the newcomers).
+const MAX_POOLED: usize = 64;
+
 /// A buffer of numbers from this thread's pool: an update allocates the same few dozen sizes
 /// each time, and zeroing (or faulting in) their megabytes anew cost about a tenth of the
 /// update. Given back when dropped; the pool keeps what one update holds at once.
@@ -111,7 +115,7 @@ impl Drop for Buf {
         let v = std::mem::take(&mut self.0);
         if v.len() >= 1024 {
             POOL.with_borrow_mut(|pool| {
-                if pool.len() < 256 {
+                if pool.len() < MAX_POOLED {
                     pool.push(v);
                 }
             });

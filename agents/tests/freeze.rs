@@ -13,7 +13,11 @@ fn freezing_the_critics_in_the_policy_step_changes_no_weight_and_leaves_them_tra
     let m = Method::HybridMasac;
     let run = |freeze: bool| {
         tch::manual_seed(0);
-        let cfg = common::tiny_sac();
+        // Freezing is a matter of libtorch's autograd: its path, not the CPU path's.
+        let cfg = hexgait_agents::sac::SacConfig {
+            cpu_kernels: false,
+            ..common::tiny_sac()
+        };
         let mut sut = Learner::new(
             m.net_shape(&hexgait_core::game::GameParams::default()),
             cfg,
