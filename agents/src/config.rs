@@ -69,9 +69,10 @@ pub struct SacConfig {
     /// On the CPU, run the update on the CPU path (`agents/src/sac_cpu.rs`: the same networks
     /// and losses with the forward and backward passes written out on the `gemm` crate, agents
     /// and blocks of rows as parallel tasks) instead of libtorch's autograd (false). The two
-    /// agree to rounding (`agents/tests/cpu_path.rs`); ignored on a GPU. Default true: 1.5x the
-    /// updates a second of single-process training here
-    /// (`docs/results/benchmarks/main-command-updates-ab.json`). Our addition (issue 45).
+    /// agree to rounding (`agents/tests/cpu_path.rs`); ignored on a GPU. Default true: on two
+    /// cores 1.5x the updates a second of single-process training and 2.3x those of the main
+    /// command's service (`docs/results/benchmarks/main-command-*updates-ab.json`). Our
+    /// addition (issue 45).
     pub cpu_kernels: bool,
 }
 
