@@ -21,16 +21,8 @@ import statistics
 import subprocess
 import sys
 
-
-def cpu_model():
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown"
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from update_limit import cpu_model  # noqa: E402  (the same host line as the other JSONs)
 
 
 def median_ms(binary, bench, env, seconds):

@@ -589,26 +589,8 @@ impl Learner {
         let _one = OneTorchThread::new();
         let n = self.shape.agents;
         let bs = b.obs.size()[1];
-        let discount = self.cfg.gamma.powi(self.cfg.n_step as i32) as f32;
-        let batch = HostBatch::new(b);
-        let temps = Temperatures {
-            d: host(&self.log_alpha_d.exp()),
-            c: host(&self.log_alpha_c.exp()),
-        };
-        let target_policy = host(if self.cfg.target_policy {
-            &self.target_pairs[0].1
-        } else {
-            self.opt_policy.flat()
-        });
-        let target_critics = host(&self.target_pairs[1].1);
-        let y = self.cpu.target(
-            &self.shape,
-            &batch,
-            &target_policy,
-            &target_critics,
-            &temps,
-            discount,
-        );
+        let (batch, temps) = self.cpu_inputs(b);
+        let y = self.cpu_target(&batch, &temps);
         let critics = host(self.opt_critic.flat());
         let (critic_value, grad, q_mean) = self.cpu.critic_step(&self.shape, &batch, &critics, &y);
         self.refuse_unless_finite(critic_value)?;
@@ -631,6 +613,34 @@ impl Learner {
         })
     }
 
+    /// What the CPU path reads before an update: the batch and the temperatures on the host.
+    fn cpu_inputs(&self, b: &Batch) -> (HostBatch, Temperatures) {
+        let temps = Temperatures {
+            d: host(&self.log_alpha_d.exp()),
+            c: host(&self.log_alpha_c.exp()),
+        };
+        (HostBatch::new(b), temps)
+    }
+
+    /// The CPU path's target `y` (eq. 8), with the target policy (or the policy) and the
+    /// target critics.
+    fn cpu_target(&self, batch: &HostBatch, temps: &Temperatures) -> Vec<f32> {
+        let policy = host(if self.cfg.target_policy {
+            &self.target_pairs[0].1
+        } else {
+            self.opt_policy.flat()
+        });
+        let discount = self.cfg.gamma.powi(self.cfg.n_step as i32) as f32;
+        self.cpu.target(
+            &self.shape,
+            batch,
+            &policy,
+            &host(&self.target_pairs[1].1),
+            temps,
+            discount,
+        )
+    }
+
     /// One update's critic and policy gradients both ways, from the same weights, batch and
     /// noise (torch's generator seeded with `seed` before each): `[(critic), (policy)]`, each
     /// `(libtorch's, the CPU path's)` laid out as the optimiser's flat buffer. The policy's
@@ -644,30 +654,9 @@ impl Learner {
         b: &Batch,
         seed: i64,
     ) -> Result<PathGradients, AgentError> {
-        let discount = self.cfg.gamma.powi(self.cfg.n_step as i32) as f32;
-        let batch = HostBatch::new(b);
-        let temps = Temperatures {
-            d: host(&self.log_alpha_d.exp()),
-            c: host(&self.log_alpha_c.exp()),
-        };
-        let target_policy = host(if self.cfg.target_policy {
-            &self.target_pairs[0].1
-        } else {
-            self.opt_policy.flat()
-        });
-        let target_critics = host(&self.target_pairs[1].1);
-        let target = |cpu: &CpuPath, shape: &NetShape| {
-            tch::manual_seed(seed);
-            cpu.target(
-                shape,
-                &batch,
-                &target_policy,
-                &target_critics,
-                &temps,
-                discount,
-            )
-        };
-        let y = target(&self.cpu, &self.shape);
+        let (batch, temps) = self.cpu_inputs(b);
+        tch::manual_seed(seed);
+        let y = self.cpu_target(&batch, &temps);
         let (_, cpu_critic, _) =
             self.cpu
                 .critic_step(&self.shape, &batch, &host(self.opt_critic.flat()), &y);
@@ -688,7 +677,8 @@ impl Learner {
         let torch_critic = grads(&critics);
         let torch_policy = grads(&["policy".to_string()]);
         // The policy step's draws follow the target's.
-        let _ = target(&self.cpu, &self.shape);
+        tch::manual_seed(seed);
+        let _ = self.cpu_target(&batch, &temps);
         let (_, cpu_policy, _) = self.cpu.policy_step(
             &self.shape,
             &batch,

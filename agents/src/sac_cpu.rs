@@ -1250,6 +1250,40 @@ impl CpuPath {
         }
     }
 
+    /// The backward pass of the policy's ReLU layer `name` (its input, weights and output in
+    /// `xwy`), its weight and bias gradients written to their places in `grad`.
+    fn policy_layer_backward(
+        &self,
+        grad: &mut [f32],
+        name: &str,
+        shape: LayerShape,
+        (x, w, y): (&[f32], &[f32], &[f32]),
+        dy: &mut [f32],
+        dx: Option<&mut [f32]>,
+    ) {
+        let mut gw = vec![0.0; shape.agents * shape.inputs * shape.outputs];
+        let mut gb = vec![0.0; shape.agents * shape.outputs];
+        multi_linear_backward(
+            shape,
+            x,
+            w,
+            y,
+            Activation::Relu,
+            dy,
+            LayerGrads {
+                x: dx,
+                w: Some(&mut gw),
+                b: Some(&mut gb),
+            },
+        );
+        self.policy
+            .get_mut(grad, &format!("policy.{name}.w"))
+            .copy_from_slice(&gw);
+        self.policy
+            .get_mut(grad, &format!("policy.{name}.b"))
+            .copy_from_slice(&gb);
+    }
+
     /// `J_pi` (eq. 9) and its gradient (laid out as the policy's flat buffer), with the sample's
     /// `(pi^d, log pi^d, log pi^c)`, each `[N, B, K]`, for the temperatures.
     pub(crate) fn policy_step(
@@ -1427,50 +1461,24 @@ impl CpuPath {
             col += wd;
         }
         let mut dh1 = scratch(n * b * d.h);
-        {
-            let mut g2w = vec![0.0; n * d.h * d.h];
-            let mut g2b = vec![0.0; n * d.h];
-            multi_linear_backward(
-                d.layer(b, d.h, d.h),
-                &pf.h1,
-                &pw.l2w,
-                &pf.h2,
-                Activation::Relu,
-                &mut dh2,
-                LayerGrads {
-                    x: Some(&mut dh1),
-                    w: Some(&mut g2w),
-                    b: Some(&mut g2b),
-                },
-            );
-            self.policy
-                .get_mut(&mut grad, "policy.l2.w")
-                .copy_from_slice(&g2w);
-            self.policy
-                .get_mut(&mut grad, "policy.l2.b")
-                .copy_from_slice(&g2b);
-        }
-        let mut g1w = vec![0.0; n * d.o * d.h];
-        let mut g1b = vec![0.0; n * d.h];
-        multi_linear_backward(
-            d.layer(b, d.o, d.h),
-            &batch.obs,
-            &pw.l1w,
-            &pf.h1,
-            Activation::Relu,
-            &mut dh1,
-            LayerGrads {
-                x: None,
-                w: Some(&mut g1w),
-                b: Some(&mut g1b),
-            },
+        let l2 = d.layer(b, d.h, d.h);
+        self.policy_layer_backward(
+            &mut grad,
+            "l2",
+            l2,
+            (&pf.h1, &pw.l2w, &pf.h2),
+            &mut dh2,
+            Some(&mut dh1),
         );
-        self.policy
-            .get_mut(&mut grad, "policy.l1.w")
-            .copy_from_slice(&g1w);
-        self.policy
-            .get_mut(&mut grad, "policy.l1.b")
-            .copy_from_slice(&g1b);
+        let l1 = d.layer(b, d.o, d.h);
+        self.policy_layer_backward(
+            &mut grad,
+            "l1",
+            l1,
+            (&batch.obs, &pw.l1w, &pf.h1),
+            &mut dh1,
+            None,
+        );
         (loss, grad, [sm.probs, sm.log_probs, sm.log_prob_c])
     }
 }
