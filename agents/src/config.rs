@@ -66,7 +66,7 @@ pub struct SacConfig {
     /// folds each game's transitions into n-step ones ([`crate::returns`]) and the target
     /// bootstraps with `gamma^n`. Our addition, not the paper's.
     pub n_step: usize,
-    /// On the CPU, run the update on the CPU path (`agents/src/sac_cpu.rs`: the same networks
+    /// On the CPU, run the update on the CPU path (`agents/src/sac_cpu/`: the same networks
     /// and losses with the forward and backward passes written out on the `gemm` crate, agents
     /// and blocks of rows as parallel tasks) instead of libtorch's autograd (false). The two
     /// agree to rounding (`agents/tests/cpu_path.rs`); ignored on a GPU. Default true: on two

@@ -1,4 +1,4 @@
-//! The update's CPU path (`sac.cpu_kernels`, `agents/src/sac_cpu.rs`) held equal to libtorch's
+//! The update's CPU path (`sac.cpu_kernels`, `agents/src/sac_cpu/`) held equal to libtorch's
 //! autograd: the gradients of one update, and the losses and weights over a hundred updates.
 //!
 //! Both paths draw their noise from libtorch's one global generator, so these tests live in a
