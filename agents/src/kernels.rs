@@ -1,13 +1,13 @@
-//! The update's per-agent layers on the CPU on the `gemm` crate, outside libtorch: the first
-//! step of issue 45's CPU path, not yet called by [`crate::sac::Learner::update`].
+//! The update's per-agent layers on the CPU on the `gemm` crate, outside libtorch: the
+//! building block of issue 45's CPU path (`crate::sac_cpu`, `sac.cpu_kernels`).
 //!
 //! Why: at the update's shapes (a few thousand rows by 29 to 64 columns, six agents) libtorch's
-//! products run at about a third of this CPU's rate: MKL's small products are slow on AMD, and
-//! libtorch's batched product loops over the agents with a fork and join of both threads each
-//! (`docs/results/benchmarks/products.json`). The `gemm` crate reaches about 87 GFLOP/s on one
-//! core at `[2048, 64] x [64, 64]`, so here each agent's product runs on one thread, the agents
-//! share the two threads as tasks (rayon), and the bias and the activation are applied to each
-//! block of rows while it is still in cache.
+//! update ran at 4.45x its floating-point limit (`docs/results/benchmarks/update-limit-before.json`):
+//! libtorch's batched product loops over the agents with a fork and join of both threads each,
+//! and MKL's small products are slow on this AMD host. Here each agent's product runs on one
+//! thread, the agents share the threads as tasks (rayon), and the bias and the activation are
+//! applied to each block of rows while it is still in cache: over one update's layers 1.96x
+//! libtorch's (`docs/results/benchmarks/products.json`).
 //!
 //! The layer is [`crate::nets::MultiLinear`] followed by an activation, with the same layout:
 //! inputs `[N, rows, in]`, weights `[N, in, out]`, biases `[N, out]`, outputs `[N, rows, out]`,
