@@ -229,7 +229,6 @@ impl Learner {
             )
         };
         let cpu = CpuPath {
-            mask: shape.option_mask(),
             policy: layout(&["policy"]),
             critics: layout(&critic_refs),
             twins: twins as usize,
@@ -584,12 +583,12 @@ impl Learner {
     /// generator in the order [`Learner::update_on_libtorch`] draws it.
     fn update_on_cpu_path(&mut self, b: &Batch) -> Result<UpdateCore, AgentError> {
         // libtorch's few operations here run on this thread alone: its idle workers would
-        // otherwise spin beside the kernels' threads on the same cores (57 against 46 ms at
-        // batch 1 024 on two cores).
+        // otherwise spin beside the kernels' threads on the same cores (what is left of that
+        // spinning, from the rest of the loop, is 16% of `update-profile-cpu-path.json`).
         let _one = OneTorchThread::new();
         let n = self.shape.agents;
         let bs = b.obs.size()[1];
-        let (batch, temps) = self.cpu_inputs(b);
+        let (batch, temps) = self.cpu_inputs(b)?;
         let y = self.cpu_target(&batch, &temps);
         let critics = host(self.opt_critic.flat());
         let (critic_value, grad, q_mean) = self.cpu.critic_step(&self.shape, &batch, &critics, &y);
@@ -599,7 +598,7 @@ impl Learner {
         let policy = host(self.opt_policy.flat());
         let (policy_loss, grad, [probs, logp_d, logp_c]) =
             self.cpu
-                .policy_step(&self.shape, &batch, &policy, &critics, &temps);
+                .policy_step(&self.shape, &batch, &policy, &critics, &temps, &self.mask);
         self.opt_policy.step_with(&Tensor::from_slice(&grad));
         let k = self.shape.options();
         let t = |v: &[f32]| Tensor::from_slice(v).view([n, bs, k]);
@@ -614,12 +613,12 @@ impl Learner {
     }
 
     /// What the CPU path reads before an update: the batch and the temperatures on the host.
-    fn cpu_inputs(&self, b: &Batch) -> (HostBatch, Temperatures) {
+    fn cpu_inputs(&self, b: &Batch) -> Result<(HostBatch, Temperatures), AgentError> {
         let temps = Temperatures {
             d: host(&self.log_alpha_d.exp()),
             c: host(&self.log_alpha_c.exp()),
         };
-        (HostBatch::new(b), temps)
+        Ok((HostBatch::new(b)?, temps))
     }
 
     /// The CPU path's target `y` (eq. 8), with the target policy (or the policy) and the
@@ -638,6 +637,7 @@ impl Learner {
             &host(&self.target_pairs[1].1),
             temps,
             discount,
+            &self.mask,
         )
     }
 
@@ -654,7 +654,7 @@ impl Learner {
         b: &Batch,
         seed: i64,
     ) -> Result<PathGradients, AgentError> {
-        let (batch, temps) = self.cpu_inputs(b);
+        let (batch, temps) = self.cpu_inputs(b)?;
         tch::manual_seed(seed);
         let y = self.cpu_target(&batch, &temps);
         let (_, cpu_critic, _) =
@@ -685,6 +685,7 @@ impl Learner {
             &policy_before,
             &host(self.opt_critic.flat()),
             &temps,
+            &self.mask,
         );
         Ok([(torch_critic, cpu_critic), (torch_policy, cpu_policy)])
     }

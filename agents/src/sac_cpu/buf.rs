@@ -5,13 +5,13 @@ thread_local! {
     static POOL: std::cell::RefCell<Vec<Vec<f32>>> = const { std::cell::RefCell::new(Vec::new()) };
 }
 
-/// Buffers a thread's pool keeps at most (an update holds a few dozen at once; a pool full
-/// when the batch size changes drops the newcomers).
+/// Buffers a thread's pool keeps at most (an update holds a few dozen at once); a full pool
+/// lets its oldest go, so buffers of a batch size no longer used do not keep the new ones out.
 pub(super) const MAX_POOLED: usize = 64;
 
 /// A buffer of numbers from this thread's pool: an update allocates the same few dozen sizes
-/// each time, and zeroing (or faulting in) their megabytes anew cost about a tenth of the
-/// update. Given back when dropped; the pool keeps what one update holds at once.
+/// each time, and zeroing (or faulting in) their megabytes anew was about a tenth of the
+/// update in a `perf` profile at the time (not kept). Given back when dropped; the pool keeps what one update holds at once.
 #[derive(Debug)]
 pub(crate) struct Buf(Vec<f32>);
 
@@ -36,9 +36,10 @@ impl Drop for Buf {
         let v = std::mem::take(&mut self.0);
         if v.len() >= 1024 {
             POOL.with_borrow_mut(|pool| {
-                if pool.len() < MAX_POOLED {
-                    pool.push(v);
+                if pool.len() >= MAX_POOLED {
+                    pool.remove(0);
                 }
+                pool.push(v);
             });
         }
     }

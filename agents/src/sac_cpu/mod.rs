@@ -6,8 +6,8 @@
 //! own variables (the optimisers' flat buffers, [`Layout`]), draws its noise from libtorch's
 //! generator in the order libtorch's path draws it, and hands its gradients to the same
 //! optimisers; the temperatures, the targets' averages and the statistics are the shared code of
-//! `sac.rs`. Tests hold it equal to libtorch's path: the gradients of one update, and the losses
-//! and weights over a hundred (`tests` below and in `sac.rs`).
+//! `sac.rs`. `agents/tests/cpu_path.rs` holds it equal to libtorch's path: the gradients of one
+//! update, and the losses and weights over a hundred.
 //!
 //! Layouts are those of `nets.rs`, row-major `f32`: per-agent tensors `[N, rows, width]`, the
 //! critics' own encodings option-major (`[N, K, B, E]`). Symbols as in `nets.rs`: `N` agents,
@@ -167,8 +167,6 @@ fn dot(x: &[f32], y: &[f32]) -> f32 {
 /// The layouts of the learner's flat buffers.
 #[derive(Debug)]
 pub(crate) struct CpuPath {
-    /// `[C, K]` [`NetShape::option_mask`].
-    pub(crate) mask: Tensor,
     pub(crate) policy: Layout,
     pub(crate) critics: Layout,
     pub(crate) twins: usize,
@@ -186,17 +184,63 @@ pub(crate) struct HostBatch {
 }
 
 impl HostBatch {
-    pub(crate) fn new(b: &crate::buffer::Batch) -> Self {
-        Self {
-            obs: host(&b.obs),
-            action: host(&b.action),
-            option: Vec::<i64>::try_from(b.option.contiguous().view([-1]))
-                .expect("the options taken"),
-            reward: host(&b.reward),
-            next_obs: host(&b.next_obs),
-            terminal: host(&b.terminal),
+    /// The batch's numbers; a batch whose tensors are not numbers on the CPU (options not
+    /// integers) is an error, not a panic.
+    pub(crate) fn new(b: &crate::buffer::Batch) -> Result<Self, crate::error::AgentError> {
+        let floats = |t: &Tensor, what: &str| {
+            Vec::<f32>::try_from(t.to_kind(Kind::Float).contiguous().view([-1])).map_err(|e| {
+                crate::error::AgentError::Batch(format!("the batch's {what} on the host: {e}"))
+            })
+        };
+        if b.option.kind() != Kind::Int64 {
+            return Err(crate::error::AgentError::Batch(format!(
+                "the batch's options are {:?}, not int64",
+                b.option.kind()
+            )));
         }
+        Ok(Self {
+            obs: floats(&b.obs, "observations")?,
+            action: floats(&b.action, "actions")?,
+            option: Vec::<i64>::try_from(b.option.contiguous().view([-1])).map_err(|e| {
+                crate::error::AgentError::Batch(format!("the batch's options on the host: {e}"))
+            })?,
+            reward: floats(&b.reward, "rewards")?,
+            next_obs: floats(&b.next_obs, "next observations")?,
+            terminal: floats(&b.terminal, "terminals")?,
+        })
     }
+}
+
+/// Rows `start..start + len` of the batch through every critic, each agent's own and the
+/// others' actions (and options) the policy's draw `sm`: the block's sizes, the critics'
+/// forward passes and their `Q`, `[N, len, K]` (the target and the policy step).
+#[allow(clippy::too_many_arguments)]
+fn critics_at_draw(
+    d: &Dims,
+    ws: &[CriticWeights],
+    obs: &[f32],
+    sm: &Sample,
+    masked: bool,
+    dim_option: &[usize],
+    start: usize,
+    len: usize,
+) -> (Dims, Vec<CriticForward>, Vec<Vec<f32>>) {
+    let db = Dims { b: len, ..*d };
+    let obs = rows_of(obs, d, d.o, start, len);
+    let action = rows_of(&sm.action, d, d.c, start, len);
+    let option = options_of(&sm.option, d, start, len);
+    let fs: Vec<CriticForward> = ws
+        .iter()
+        .map(|w| critic_forward(&db, w, &obs, &action, &action, &option, masked, dim_option))
+        .collect();
+    let qs = fs.iter().map(|f| option_last(&db, &f.q)).collect();
+    (db, fs, qs)
+}
+
+/// The draw's `pi^d`, `log pi^d` and `log pi^c` of rows `start..start + len`, each
+/// `[N, len, K]`.
+fn draw_rows(d: &Dims, sm: &Sample, start: usize, len: usize) -> [Buf; 3] {
+    [&sm.probs, &sm.log_probs, &sm.log_prob_c].map(|v| rows_of(v, d, d.k, start, len))
 }
 
 /// The temperatures `alpha^d`, `alpha^c` of each agent.
@@ -283,7 +327,9 @@ fn option_last(d: &Dims, q: &[f32]) -> Vec<f32> {
 }
 
 impl CpuPath {
-    /// `y = r + gamma^n (1 - done) V-bar(o')` (eq. 8 with eq. 4), `[N, B]`.
+    /// `y = r + gamma^n (1 - done) V-bar(o')` (eq. 8 with eq. 4), `[N, B]`; `mask` is
+    /// [`NetShape::option_mask`] (the learner's, for `nets::sample`).
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn target(
         &self,
         s: &NetShape,
@@ -292,12 +338,13 @@ impl CpuPath {
         critics_flat: &[f32],
         t: &Temperatures,
         discount: f32,
+        mask: &Tensor,
     ) -> Vec<f32> {
         let d = Dims::new(s, batch.terminal.len());
         let dim_option = option_of_dim(s);
         let pw = PolicyWeights::read(&d, &self.policy, policy_flat, "policy");
         let pf = policy_forward(&d, &pw, &batch.next_obs);
-        let sm = sample(&d, &pf, &self.mask);
+        let sm = sample(&d, &pf, mask);
         drop(pf);
         let ws: Vec<CriticWeights> = (0..self.twins)
             .map(|i| CriticWeights::read(&self.critics, critics_flat, &format!("q{i}")))
@@ -306,33 +353,18 @@ impl CpuPath {
         let parts: Vec<Vec<f32>> = blocks(d.b)
             .into_par_iter()
             .map(|(start, len)| {
-                let db = Dims { b: len, ..d };
-                let rows = |v: &[f32], w: usize| rows_of(v, &d, w, start, len);
-                let obs = rows(&batch.next_obs, d.o);
-                let action = rows(&sm.action, d.c);
-                let option = options_of(&sm.option, &d, start, len);
-                let qs: Vec<Vec<f32>> = ws
-                    .iter()
-                    .map(|w| {
-                        let f = critic_forward(
-                            &db,
-                            w,
-                            &obs,
-                            &action,
-                            &action,
-                            &option,
-                            masked,
-                            &dim_option,
-                        );
-                        option_last(&db, &f.q)
-                    })
-                    .collect();
-                let (q, _) = twin_min(&qs);
-                let (probs, logp, lpc) = (
-                    rows(&sm.probs, k),
-                    rows(&sm.log_probs, k),
-                    rows(&sm.log_prob_c, k),
+                let (_, _, qs) = critics_at_draw(
+                    &d,
+                    &ws,
+                    &batch.next_obs,
+                    &sm,
+                    masked,
+                    &dim_option,
+                    start,
+                    len,
                 );
+                let (q, _) = twin_min(&qs);
+                let [probs, logp, lpc] = draw_rows(&d, &sm, start, len);
                 let mut y = vec![0.0; n * len];
                 for a in 0..n {
                     for r in 0..len {
@@ -495,12 +527,13 @@ impl CpuPath {
         policy_flat: &[f32],
         critics_flat: &[f32],
         t: &Temperatures,
+        mask: &Tensor,
     ) -> (f64, Vec<f32>, [Vec<f32>; 3]) {
         let d = Dims::new(s, batch.terminal.len());
         let dim_option = option_of_dim(s);
         let pw = PolicyWeights::read(&d, &self.policy, policy_flat, "policy");
         let pf = policy_forward(&d, &pw, &batch.obs);
-        let sm = sample(&d, &pf, &self.mask);
+        let sm = sample(&d, &pf, mask);
         let ws: Vec<CriticWeights> = (0..self.twins)
             .map(|i| CriticWeights::read(&self.critics, critics_flat, &format!("q{i}")))
             .collect();
@@ -512,23 +545,9 @@ impl CpuPath {
         let parts: Vec<(Vec<f64>, [Vec<f32>; 4])> = blocks(b)
             .into_par_iter()
             .map(|(start, len)| {
-                let db = Dims { b: len, ..d };
-                let rows = |v: &[f32], w: usize| rows_of(v, &d, w, start, len);
-                let obs = rows(&batch.obs, d.o);
-                let action = rows(&sm.action, c);
-                let option = options_of(&sm.option, &d, start, len);
-                let (probs, logp, lpc) = (
-                    rows(&sm.probs, k),
-                    rows(&sm.log_probs, k),
-                    rows(&sm.log_prob_c, k),
-                );
-                let fs: Vec<CriticForward> = ws
-                    .iter()
-                    .map(|w| {
-                        critic_forward(&db, w, &obs, &action, &action, &option, masked, &dim_option)
-                    })
-                    .collect();
-                let qs: Vec<Vec<f32>> = fs.iter().map(|f| option_last(&db, &f.q)).collect();
+                let (db, fs, qs) =
+                    critics_at_draw(&d, &ws, &batch.obs, &sm, masked, &dim_option, start, len);
+                let [probs, logp, lpc] = draw_rows(&d, &sm, start, len);
                 let (q, share) = twin_min(&qs);
                 let mut sums = vec![0.0f64; n];
                 let mut d_probs = vec![0.0; n * len * k];
