@@ -3,7 +3,7 @@
 //!
 //! The page reads everything from the run folder, so a run being trained and a finished one are
 //! shown the same way:
-//! - `scalars.jsonl`: one line every 10 updates ([`hexgait_agents::train::ScalarRecord`]);
+//! - `scalars.jsonl`: one line every 10 updates ([`hexgait_agents::stats::ScalarRecord`]);
 //! - `evals.jsonl` and `plan.json`: the periodic evaluations ([`hexgait_agents::periodic`]);
 //! - `checkpoint.json`: method, field and counters.
 //!
@@ -35,8 +35,9 @@ use axum::routing::get;
 use axum::{Json, Router};
 use serde_json::{json, Value};
 
+use hexgait_agents::checkpoint::CHECKPOINT_FILE;
 use hexgait_agents::periodic::{EVALS_FILE, PLAN_FILE};
-use hexgait_agents::train::{CHECKPOINT_FILE, SCALARS_FILE};
+use hexgait_agents::stats::SCALARS_FILE;
 
 /// Bytes of `scalars.jsonl` in one reply at most (about 10 000 lines).
 pub const MAX_BYTES: usize = 4 << 20;
@@ -379,8 +380,8 @@ pub fn serve_folders(root: &Path, listen: SocketAddr, token: Option<String>) -> 
         Runs::Folders(root.to_path_buf()),
         ViewAccess::token(token),
     )?;
-    let rt = crate::process::runtime()?;
-    rt.block_on(crate::process::stop_signal());
+    let rt = hexgait_cli::process::runtime()?;
+    rt.block_on(hexgait_cli::process::stop_signal());
     Ok(())
 }
 

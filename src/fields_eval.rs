@@ -23,11 +23,11 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 
+use hexgait_agents::checkpoint::load_checkpoint;
 use hexgait_agents::export::{is_export, read_export};
 use hexgait_agents::policy::ActingPolicy;
 use hexgait_agents::rollout::{evaluate, EvalPolicy, EvalWeights, Refusals, ThreadedTfm};
 use hexgait_agents::search::{search, SearchParams};
-use hexgait_agents::train::load_checkpoint;
 use hexgait_core::game::Counted;
 use hexgait_core::metrics::{evaluation_pairs, EpisodeRecord, Summary};
 use hexgait_core::terrain::{EnvKind, FieldFamily};
@@ -238,7 +238,7 @@ pub struct FieldsEval {
     pub version: u32,
     /// The commit and command that made it.
     #[serde(default)]
-    pub provenance: Option<crate::Provenance>,
+    pub provenance: Option<hexgait_cli::Provenance>,
     /// Method of the checkpoint.
     pub method: String,
     /// Checkpoint folder as given.
@@ -338,14 +338,14 @@ struct Evaluee {
     model: hexgait_core::ModelConfig,
     weights: EvalWeights,
     trained_on: String,
-    counters: hexgait_agents::train::Counters,
+    counters: hexgait_agents::checkpoint::Counters,
     family: Option<FieldFamily>,
     field_seed: Option<u64>,
     tfm_threads: usize,
 }
 
 enum Playing {
-    Checkpoint(Box<hexgait_agents::train::Loaded>),
+    Checkpoint(Box<hexgait_agents::checkpoint::Loaded>),
     Export(ActingPolicy),
 }
 
@@ -381,7 +381,7 @@ impl Evaluee {
                 counters: e.counters,
                 family: e.family,
                 field_seed,
-                tfm_threads: hexgait_agents::train::TrainConfig::default().tfm_threads,
+                tfm_threads: hexgait_agents::config::TrainConfig::default().tfm_threads,
             });
         }
         let l = load_checkpoint(dir, device)
@@ -406,7 +406,7 @@ impl Evaluee {
         }
     }
 
-    /// As [`hexgait_agents::train::CheckpointMeta::trains_on_layout`].
+    /// As [`hexgait_agents::checkpoint::CheckpointMeta::trains_on_layout`].
     fn trains_on_layout(&self, seed: u64) -> bool {
         hexgait_agents::checkpoint::trains_on_layout(self.family.as_ref(), self.field_seed, seed)
     }
@@ -426,7 +426,7 @@ pub fn trained_kind(dir: &Path) -> Result<(EnvKind, usize)> {
             ),
         };
     }
-    let meta = hexgait_agents::train::read_checkpoint_meta(dir)
+    let meta = hexgait_agents::checkpoint::read_checkpoint_meta(dir)
         .with_context(|| format!("loading checkpoint {}", dir.display()))?;
     let env = meta.field.env.parse().map_err(anyhow::Error::msg)?;
     Ok((env, meta.field.piles))
@@ -441,7 +441,7 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
     hexgait_agents::rollout::check_candidates(a.candidates, a.policy)?;
     let t_all = Instant::now();
     // Taken before the work: the tree as it was when the evaluation began.
-    let provenance = crate::Provenance::here();
+    let provenance = hexgait_cli::Provenance::here();
     let l = Evaluee::load(dir, a.weights)?;
     let weights = l.weights;
     let m = l.method;
@@ -522,14 +522,14 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
             None => None,
         };
         let mut astar_run = |model: &hexgait_core::ModelConfig, mode: GaitMode, name: &str| {
-            let r = crate::run_astar(
+            let r = hexgait_cli::run_astar(
                 model,
                 &terrain,
                 mode,
                 a.pairs,
                 a.pair_seed,
-                crate::ProgressView::Silent,
-                crate::EdgeCache::Cold,
+                hexgait_cli::ProgressView::Silent,
+                hexgait_cli::EdgeCache::Cold,
             )?;
             costs.push(PairCosts {
                 planner: name.into(),

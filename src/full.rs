@@ -72,8 +72,8 @@ fn main() -> Result<()> {
         .init();
     let cli = Cli::parse();
     hexgait_agents::device::select(cli.device).context("--device")?;
-    hexgait::service::watch_parent();
-    let mut cfg = hexgait::load_config(cli.config.as_deref())?;
+    hexgait_cli::process::watch_parent();
+    let mut cfg = hexgait_cli::load_config(cli.config.as_deref())?;
     cli.command.game_overrides().apply(&mut cfg);
     let config = cli.config.as_deref();
     match cli.command {

@@ -5,7 +5,7 @@ use std::ffi::OsString;
 use std::path::Path;
 
 use clap::Parser;
-use hexgait::commands::argv::RoleArgs;
+use hexgait_cli::commands::argv::RoleArgs;
 
 use super::{Cli, Command, LightCommand};
 
@@ -34,7 +34,7 @@ fn a_role_command_line_names_its_subcommand() {
         panic!("not an actor")
     };
     assert!(matches!(parse(&actor).command, Command::Actor(b) if b == actor));
-    let worker = hexgait::commands::tfm_worker::worker_args("g", 2);
+    let worker = hexgait_cli::commands::tfm_worker::worker_args("g", 2);
     let same = |b: &hexgait_tfm_worker::cli::WorkerArgs| format!("{b:?}") == format!("{worker:?}");
     assert!(
         matches!(parse(&worker).command, Command::Light(LightCommand::TfmWorker(b)) if same(&b))

@@ -8,11 +8,12 @@ use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
-use hexgait_agents::rollout::{evaluate, EvalPolicy, EvalWeights, Evaluated, ThreadedTfm};
-use hexgait_agents::train::{
-    load_checkpoint, read_checkpoint_meta, AgentConfig, Budget, CheckpointMeta, Progress, Trainer,
-    CHECKPOINT_FILE,
+use hexgait_agents::checkpoint::{
+    load_checkpoint, read_checkpoint_meta, CheckpointMeta, CHECKPOINT_FILE,
 };
+use hexgait_agents::config::AgentConfig;
+use hexgait_agents::rollout::{evaluate, EvalPolicy, EvalWeights, Evaluated, ThreadedTfm};
+use hexgait_agents::train::{Budget, Progress, Trainer};
 use hexgait_agents::Method;
 use hexgait_core::astar::Plan;
 use hexgait_core::metrics::{evaluation_pairs, EpisodeRecord, Summary};
@@ -20,8 +21,8 @@ use hexgait_core::terrain::{EnvKind, Terrain};
 use hexgait_core::tfm::{GaitMode, TRIPODS};
 use hexgait_core::ModelConfig;
 
-use crate::{field, FieldSpec};
-use hexgait_agents::train::write_atomic;
+use hexgait_agents::checkpoint::write_atomic;
+use hexgait_cli::{field, FieldSpec};
 
 /// Name of the evaluation file `hexgait train` writes into its folder.
 pub const EVAL_FILE: &str = "eval.json";

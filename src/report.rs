@@ -15,8 +15,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use serde_json::Value;
 
+use hexgait_agents::checkpoint::{CheckpointMeta, CurvePoint, CHECKPOINT_FILE, CURVE_FILE};
 use hexgait_agents::rollout::EvalWeights;
-use hexgait_agents::train::{CheckpointMeta, CurvePoint, CHECKPOINT_FILE, CURVE_FILE};
 use hexgait_agents::Method;
 use hexgait_core::game::{FootholdRule, GameParams};
 use hexgait_core::robot::{LegId, Robot, LEGS};
@@ -761,7 +761,7 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
             .or(if e.pairs.is_empty() { None } else { Some(0) });
         if let Some(i) = pick {
             let p = &e.pairs[i];
-            crate::draw::plan_svg(
+            hexgait_cli::draw::plan_svg(
                 &terrain,
                 &robot,
                 &p.plan,
@@ -908,7 +908,7 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
             commands.trim_end()
         ));
     }
-    Ok(hexgait_agents::train::write_atomic(out, s.as_bytes())?)
+    Ok(hexgait_agents::checkpoint::write_atomic(out, s.as_bytes())?)
 }
 
 #[cfg(test)]

@@ -1,5 +1,5 @@
 //! A role as a child process of this binary: started with its command line, watched, started
-//! again when it dies, stopped with SIGTERM. `hexgait up` ([`crate::supervisor`]) runs its
+//! again when it dies, stopped with SIGTERM. `hexgait up` (its `Cluster`) runs its
 //! learner, actors and TFM workers as roles; an actor runs the TFM workers it starts itself
 //! (`hexgait actor --spawn-tfm-workers`) as roles too.
 
@@ -8,9 +8,9 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
-use crate::commands::argv::RoleArgs;
-use crate::commands::tfm_worker::worker_args;
-use crate::process::{signal, Signal, PARENT_ENV};
+use hexgait_cli::commands::argv::RoleArgs;
+use hexgait_cli::commands::tfm_worker::worker_args;
+use hexgait_cli::process::{signal, Signal, PARENT_ENV};
 
 /// One role: a child process of this binary (`hexgait ROLE ...`), started again when it dies.
 pub(crate) struct Role {
@@ -73,7 +73,7 @@ impl Role {
                     .is_some_and(|t| now.duration_since(t) < SHORT_LIFE);
                 self.quick_deaths = if short { self.quick_deaths + 1 } else { 0 };
                 let wait = restart_delay(self.quick_deaths);
-                crate::errln!("{who}: {} died; restarting it in {wait:?}", self.name);
+                hexgait_cli::errln!("{who}: {} died; restarting it in {wait:?}", self.name);
                 *self.due.insert(now + wait)
             }
         };
@@ -104,7 +104,7 @@ impl Role {
             // Its own process group: Ctrl-C reaches `up`, which stops the roles in order.
             .process_group(0);
         // If `up` dies without stopping its roles (SIGKILL), each stops as on SIGTERM
-        // ([`crate::process::watch_parent`]).
+        // ([`hexgait_cli::process::watch_parent`]).
         cmd.env(PARENT_ENV, std::process::id().to_string());
         // The device `up` was given, whether by flag or by the environment.
         let device = hexgait_agents::device::chosen();
@@ -140,7 +140,7 @@ impl Role {
             return Ok(());
         }
         if self.restarts >= WORKER_RESTARTS {
-            crate::errln!(
+            hexgait_cli::errln!(
                 "{who}: {} died {WORKER_RESTARTS} times; not starting it again",
                 self.name
             );
@@ -148,7 +148,7 @@ impl Role {
             return Ok(());
         }
         self.restarts += 1;
-        crate::errln!("{who}: {} died; restarting it", self.name);
+        hexgait_cli::errln!("{who}: {} died; restarting it", self.name);
         self.spawn(&RoleTokens::default())
     }
 

@@ -12,8 +12,6 @@ pub fn usable_tokens(token: Option<&str>, read_token: Option<&str>) -> Result<()
     Ok(())
 }
 
-pub use hexgait_cli::read_token;
-
 /// The warning a server gives when it listens where other machines can reach it with no token:
 /// anyone who reaches the port may then push transitions, take the weights and plan.
 pub fn open_to_network_warning(addr: std::net::SocketAddr, token: Option<&str>) -> Option<String> {

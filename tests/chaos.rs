@@ -305,6 +305,6 @@ fn under_seeded_kills_and_stops_every_sealed_batch_is_stored_once_or_spooled_and
     assert_eq!(again.transitions_received, stored);
     stop(l);
     let loaded =
-        hexgait_agents::train::load_checkpoint(&dir.join("run"), tch::Device::Cpu).unwrap();
+        hexgait_agents::checkpoint::load_checkpoint(&dir.join("run"), tch::Device::Cpu).unwrap();
     assert!(loaded.learner.first_non_finite().is_none());
 }

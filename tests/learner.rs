@@ -232,7 +232,7 @@ fn weights_reach_a_subscriber_with_increasing_versions_that_load_into_a_policy()
         let mut pusher = client(&learner.addr).await;
         let mut seq = 0;
         let run = std::fs::read_to_string(dir.join("run").join("checkpoint.json")).unwrap();
-        let meta: hexgait_agents::train::CheckpointMeta = serde_json::from_str(&run).unwrap();
+        let meta: hexgait_agents::checkpoint::CheckpointMeta = serde_json::from_str(&run).unwrap();
         let mut policy = hexgait_agents::policy::ActingPolicy::new(
             Method::HybridMasac.net_shape(&hexgait_core::game::GameParams::default()),
             &meta.agent.sac,
@@ -868,7 +868,7 @@ fn a_full_disk_refuses_batches_with_a_clear_status_keeps_the_checkpoint_and_take
             assert!(t0.elapsed().as_secs() < 20, "status: {:?}", s.storage_error);
             tokio::time::sleep(std::time::Duration::from_millis(100)).await;
         }
-        let meta = hexgait_agents::train::read_checkpoint_meta(&run).unwrap();
+        let meta = hexgait_agents::checkpoint::read_checkpoint_meta(&run).unwrap();
         assert!(run.join(&meta.weights).exists());
         assert_eq!(status(&mut c).await.transitions_received, 50);
         // Room again: the same batch is taken, and Status clears.
@@ -934,7 +934,7 @@ fn weights_made_nan_by_an_update_go_back_to_the_last_checkpoint_and_training_goe
         assert!(err.is_none() && !acks[0].duplicate, "{err:?}");
     });
     // The checkpoint on disk is good: it loads, and a resumed learner goes on from it.
-    let loaded = hexgait_agents::train::load_checkpoint(&run, tch::Device::Cpu).unwrap();
+    let loaded = hexgait_agents::checkpoint::load_checkpoint(&run, tch::Device::Cpu).unwrap();
     assert!(loaded.learner.first_non_finite().is_none());
     learner.kill9();
     let mut again = Learner::start(&dir, true, &[]);

@@ -9,7 +9,9 @@ mod common;
 use std::process::{Command, Stdio};
 use std::sync::Arc;
 
-use hexgait_agents::train::{read_checkpoint_meta, Budget, CheckpointMeta, RunStart, Trainer};
+use hexgait_agents::checkpoint::{read_checkpoint_meta, CheckpointMeta};
+use hexgait_agents::steps::RunStart;
+use hexgait_agents::train::{Budget, Trainer};
 use hexgait_core::terrain::Terrain;
 use hexgait_learner::replay_log::{LogOptions, ReplayLog};
 use hexgait_proto::v1 as pb;

@@ -1,5 +1,5 @@
 //! One resume path (issue 32): a learner that opens a run folder again re-seeds libtorch's
-//! generator as a resumed single-process trainer does (`hexgait_agents::train::resume_run`, from
+//! generator as a resumed single-process trainer does (`hexgait_agents::checkpoint::resume_run`, from
 //! the run seed and the episodes done), whatever ran before it in the process. Its own process:
 //! libtorch's generator is global.
 
@@ -21,7 +21,7 @@ fn a_resumed_learner_reseeds_libtorch_as_a_resumed_trainer_does() {
     let dir = common::tiny_run_dir("resume-seed", "learner");
     let run = dir.join("run");
     // A run of a few episodes by the single-process trainer.
-    let agent: hexgait_agents::train::AgentConfig =
+    let agent: hexgait_agents::config::AgentConfig =
         serde_json::from_str(&std::fs::read_to_string(dir.join("agent.json")).unwrap()).unwrap();
     let model = hexgait_core::ModelConfig::default();
     let terrain = Arc::new(

@@ -138,7 +138,7 @@ fn a_plan_on_a_generated_field_is_accepted_step_by_step_by_the_tfm_checked_from_
     assert!(reply.policy_version > 0);
     assert!(reply.steps_tried >= 1 && reply.steps_tried <= 40);
     assert!(!reply.steps.is_empty(), "the policy took no feasible step");
-    let (start, _) = hexgait::service::domain_plan(&reply, (0.8, 0.8)).unwrap();
+    let (start, _) = hexgait_cli::client::domain_plan(&reply, (0.8, 0.8)).unwrap();
     let s = start.stance.pose.position;
     assert!(
         (s.x - 0.3).abs() < 0.05 && (s.y - 0.3).abs() < 0.05,
@@ -151,7 +151,7 @@ fn a_plan_on_a_generated_field_is_accepted_step_by_step_by_the_tfm_checked_from_
 
 /// Checks every step of `reply`'s plan with a TFM of this process.
 fn every_step_passes_the_tfm_from_outside(reply: &pb::PlanReply) {
-    let (_, plan) = hexgait::service::domain_plan(reply, (0.8, 0.8)).unwrap();
+    let (_, plan) = hexgait_cli::client::domain_plan(reply, (0.8, 0.8)).unwrap();
     let tfm = ModelConfig::default().build_tfm(GaitMode::Free).unwrap();
     for (k, support) in plan.phases.iter().enumerate() {
         let t = Transition {
@@ -706,8 +706,9 @@ fn without_the_token_a_plan_is_unauthenticated_while_health_stays_open() {
             .unwrap_err();
         assert_eq!(err.code(), Code::Unauthenticated, "{err:?}");
         for (token, ok) in [("wrong", false), ("s3cret-s3cret-s3cret", true)] {
-            let r = hexgait::service::request_plan(&server.addr, Some(token), None, good_request())
-                .await;
+            let r =
+                hexgait_cli::client::request_plan(&server.addr, Some(token), None, good_request())
+                    .await;
             assert_eq!(r.is_ok(), ok, "token {token}: {r:?}");
             if let Err(e) = r {
                 assert!(e.to_string().contains("Unauthenticated"), "{e}");
@@ -890,7 +891,7 @@ fn over_tls_a_client_with_the_ca_is_served_and_a_plain_text_client_is_not() {
         domain: Some("localhost".into()),
     };
     rt().block_on(async {
-        let ok = hexgait::service::request_plan(
+        let ok = hexgait_cli::client::request_plan(
             &server.addr,
             Some("t0k-t0k-t0k-t0k-t0k"),
             Some(&tls),
@@ -901,13 +902,13 @@ fn over_tls_a_client_with_the_ca_is_served_and_a_plain_text_client_is_not() {
         assert!(ok.steps_tried >= 1);
         // TLS does not replace the token.
         let no_token =
-            hexgait::service::request_plan(&server.addr, None, Some(&tls), good_request()).await;
+            hexgait_cli::client::request_plan(&server.addr, None, Some(&tls), good_request()).await;
         assert!(no_token
             .unwrap_err()
             .to_string()
             .contains("Unauthenticated"));
         // A plain-text client gets no answer from a TLS server.
-        let plain = hexgait::service::request_plan(
+        let plain = hexgait_cli::client::request_plan(
             &server.addr,
             Some("t0k-t0k-t0k-t0k-t0k"),
             None,
@@ -920,7 +921,7 @@ fn over_tls_a_client_with_the_ca_is_served_and_a_plain_text_client_is_not() {
             domain: Some("example.invalid".into()),
             ..tls.clone()
         };
-        let wrong = hexgait::service::request_plan(
+        let wrong = hexgait_cli::client::request_plan(
             &server.addr,
             Some("t0k-t0k-t0k-t0k-t0k"),
             Some(&other),

@@ -35,10 +35,10 @@ use prost::Message;
 use tonic::transport::Channel;
 
 use hexgait_agents::buffer::{Experience, ExperienceBounds, ExperienceShape};
+use hexgait_agents::checkpoint::CheckpointMeta;
 use hexgait_agents::policy::ActingPolicy;
 use hexgait_agents::rollout::ThreadedTfm;
 use hexgait_agents::steps::{actor_salt, ActingStep, RunStart};
-use hexgait_agents::train::CheckpointMeta;
 use hexgait_agents::AgentError;
 use hexgait_core::game::FeasibilityOracle;
 use hexgait_core::terrain::Terrain;
@@ -72,8 +72,8 @@ pub struct ActorOptions {
     /// Stop after this many transitions (`None`: until stopped).
     pub max_transitions: Option<u64>,
     /// Mixed into the run seed for this actor's streams
-    /// ([`hexgait_agents::train::StreamSeeds`]); `None`: a hash of the id
-    /// ([`hexgait_agents::train::actor_salt`]). Salt 0 plays the single-process trainer's streams.
+    /// ([`hexgait_agents::steps::StreamSeeds`]); `None`: a hash of the id
+    /// ([`hexgait_agents::steps::actor_salt`]). Salt 0 plays the single-process trainer's streams.
     pub stream_salt: Option<u64>,
     /// TLS to the learner (`None`: plain text).
     pub tls: Option<ClientTls>,

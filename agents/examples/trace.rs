@@ -1,8 +1,8 @@
 //! Plays a checkpoint's stochastic policy on a few pairs and prints every step (diagnostics).
 //! `cargo run --release -p hexgait-agents --example trace -- DIR [pairs]`
+use hexgait_agents::checkpoint::load_checkpoint;
 use hexgait_agents::policy::Draw;
 use hexgait_agents::rollout::game_major;
-use hexgait_agents::train::load_checkpoint;
 use hexgait_core::game::Game;
 use hexgait_core::metrics::evaluation_pairs;
 use hexgait_core::tfm::GaitMode;

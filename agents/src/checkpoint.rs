@@ -256,7 +256,7 @@ pub(crate) mod faults {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::train::AgentConfig;
+    use crate::config::AgentConfig;
     use crate::Method;
     use hexgait_core::terrain::{EnvKind, Terrain};
     use hexgait_core::ModelConfig;

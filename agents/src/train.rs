@@ -14,8 +14,7 @@
 //! that never stopped: the replay buffer is not saved (it would be up to 1.6 GB) and the streams
 //! are reseeded from `(seed, episodes done)`.
 //!
-//! **Checkpoints** and the configuration live in [`crate::checkpoint`] and [`crate::config`]; their
-//! names are re-exported here, where the callers have always found them.
+//! **Checkpoints** and the configuration live in [`crate::checkpoint`] and [`crate::config`].
 
 use std::path::Path;
 use std::sync::Arc;
@@ -29,21 +28,15 @@ use hexgait_core::ModelConfig;
 
 use crate::buffer::ReplayBuffer;
 use crate::checkpoint::threads;
+use crate::checkpoint::{
+    load_checkpoint, new_run, resume_run, CheckpointMeta, Counters, CurvePoint, FieldInfo, Loaded,
+};
+use crate::config::AgentConfig;
 use crate::error::AgentError;
 use crate::rollout::ThreadedTfm;
 use crate::sac::{Learner, UpdateStats};
 use crate::spec::Method;
-use crate::steps::{ActingStep, LearningStep};
-
-pub use crate::checkpoint::{
-    load_checkpoint, new_run, read_checkpoint_meta, resume_run, save_checkpoint,
-    seed_torch_on_resume, training_fields, write_atomic, CheckpointMeta, Counters, CurvePoint,
-    FieldInfo, Loaded, CHECKPOINT_FILE, CURVE_FILE,
-};
-pub use crate::config::{AgentConfig, TrainConfig};
-pub use crate::limiter::RateLimiter;
-pub use crate::stats::{EpisodeStats, ScalarLog, ScalarRecord, SCALARS_EVERY, SCALARS_FILE};
-pub use crate::steps::{actor_salt, RunStart, StreamSeeds};
+use crate::steps::{ActingStep, LearningStep, RunStart};
 
 /// How long to train; the first limit reached stops the run. Counts are totals over resumes.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]

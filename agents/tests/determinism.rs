@@ -2,7 +2,8 @@
 
 mod common;
 
-use hexgait_agents::train::{Budget, CHECKPOINT_FILE};
+use hexgait_agents::checkpoint::CHECKPOINT_FILE;
+use hexgait_agents::train::Budget;
 use hexgait_agents::Method;
 use tch::Tensor;
 
@@ -10,7 +11,7 @@ fn run(
     dir: &std::path::Path,
     seed: u64,
 ) -> (
-    Vec<hexgait_agents::train::CurvePoint>,
+    Vec<hexgait_agents::checkpoint::CurvePoint>,
     Vec<(String, Tensor)>,
 ) {
     // With periodic evaluations (every 10 updates on 2 pairs): they must not disturb the run.
@@ -54,7 +55,7 @@ fn same_seed_gives_the_same_curve_weights_and_periodic_evaluations() {
         curve_a.iter().any(|p| p.updates > 0),
         "the run must reach the learning phase"
     );
-    let strip = |c: &[hexgait_agents::train::CurvePoint]| {
+    let strip = |c: &[hexgait_agents::checkpoint::CurvePoint]| {
         c.iter()
             .map(|p| {
                 (

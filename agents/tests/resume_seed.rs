@@ -1,11 +1,12 @@
-//! One resume path (`hexgait_agents::train::resume_run`, what `Trainer::resume` and the learner
+//! One resume path (`hexgait_agents::checkpoint::resume_run`, what `Trainer::resume` and the learner
 //! process both call): libtorch's generator is re-seeded from the run seed and the episodes done,
 //! so a resumed run's update draws do not depend on which process resumes it or what ran before
 //! in that process. Its own process: libtorch's generator is global.
 
 mod common;
 
-use hexgait_agents::train::{resume_run, Budget};
+use hexgait_agents::checkpoint::resume_run;
+use hexgait_agents::train::Budget;
 use hexgait_agents::Method;
 use tch::Tensor;
 

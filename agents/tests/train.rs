@@ -2,11 +2,11 @@
 
 mod common;
 
+use hexgait_agents::checkpoint::{load_checkpoint, CHECKPOINT_FILE, CURVE_FILE};
+use hexgait_agents::config::AgentConfig;
 use hexgait_agents::rollout::{evaluate, EvalPolicy, EvalWeights, ThreadedTfm};
-use hexgait_agents::train::{
-    load_checkpoint, AgentConfig, Budget, ScalarRecord, Trainer, CHECKPOINT_FILE, CURVE_FILE,
-    SCALARS_EVERY, SCALARS_FILE,
-};
+use hexgait_agents::stats::{ScalarRecord, SCALARS_EVERY, SCALARS_FILE};
+use hexgait_agents::train::{Budget, Trainer};
 use hexgait_agents::{AgentError, Method};
 use hexgait_core::metrics::evaluation_pairs;
 use hexgait_core::terrain::{EnvKind, Terrain};
@@ -347,7 +347,7 @@ fn periodic_evaluations_write_records_a_plan_and_a_loadable_best_checkpoint() {
         assert_eq!(s.outline[0], s.outline[6], "the outline closes");
     }
     let best = dir.join(BEST_DIR);
-    let meta = hexgait_agents::train::read_checkpoint_meta(&best).unwrap();
+    let meta = hexgait_agents::checkpoint::read_checkpoint_meta(&best).unwrap();
     let best_updates = evals.iter().rev().find(|e| e.best).unwrap().updates;
     assert_eq!(meta.counters.updates, best_updates);
     assert!(best.join(&meta.weights).is_file());

@@ -10,7 +10,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use hexgait_agents::buffer::Experience;
-use hexgait_agents::train::{AgentConfig, TrainConfig};
+use hexgait_agents::config::{AgentConfig, TrainConfig};
 use hexgait_agents::Method;
 use hexgait_core::terrain::{EnvKind, Terrain};
 use hexgait_core::ModelConfig;

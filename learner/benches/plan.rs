@@ -11,7 +11,8 @@
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use hexgait_agents::train::{new_run, save_checkpoint, AgentConfig};
+use hexgait_agents::checkpoint::{new_run, save_checkpoint};
+use hexgait_agents::config::AgentConfig;
 use hexgait_agents::Method;
 use hexgait_core::terrain::{EnvKind, Terrain};
 use hexgait_core::ModelConfig;

@@ -14,7 +14,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use hexgait_agents::buffer::ExperienceShape;
-use hexgait_agents::train::{AgentConfig, TrainConfig};
+use hexgait_agents::config::{AgentConfig, TrainConfig};
 use hexgait_agents::Method;
 use hexgait_core::terrain::{EnvKind, Terrain};
 use hexgait_core::ModelConfig;
@@ -105,7 +105,7 @@ fn main() {
             }
             let (bytes, records) = (log.bytes(), log.records() - log.retired_records());
             drop(log);
-            let ckpt = dir.join(hexgait_agents::train::CHECKPOINT_FILE);
+            let ckpt = dir.join(hexgait_agents::checkpoint::CHECKPOINT_FILE);
             let mut meta: serde_json::Value =
                 serde_json::from_slice(&std::fs::read(&ckpt).unwrap()).unwrap();
             meta["replay_log_records"] = serde_json::json!(batches);

@@ -179,12 +179,13 @@ pub struct ConnInfo {
 }
 
 impl ConnInfo {
-    /// The connection's lane of the ingest budget: one for all its push streams
-    /// ([`crate::ingest::LANE_BYTES`]).
-    pub fn ingest_lane(&self) -> Arc<Semaphore> {
+    /// The connection's lane of the ingest budget: one for all its push streams, of `bytes`
+    /// permits when it is first asked for (the ingest layer's `LANE_BYTES`; the accept loop
+    /// below it knows no budget).
+    pub fn ingest_lane(&self, bytes: usize) -> Arc<Semaphore> {
         self.state
             .lane
-            .get_or_init(|| Arc::new(Semaphore::new(crate::ingest::LANE_BYTES)))
+            .get_or_init(|| Arc::new(Semaphore::new(bytes)))
             .clone()
     }
 }

@@ -437,7 +437,7 @@ fn lane_of<B>(req: &http::Request<B>) -> Arc<Semaphore> {
         .or_else(|| x.get::<TlsConnectInfo<ConnInfo>>().map(|t| t.get_ref()))
         .map_or_else(
             || Arc::new(Semaphore::new(LANE_BYTES)),
-            ConnInfo::ingest_lane,
+            |c| c.ingest_lane(LANE_BYTES),
         )
 }
 

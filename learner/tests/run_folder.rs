@@ -2,7 +2,7 @@
 
 use std::sync::Arc;
 
-use hexgait_agents::train::AgentConfig;
+use hexgait_agents::config::AgentConfig;
 use hexgait_agents::Method;
 use hexgait_core::terrain::{EnvKind, Terrain};
 use hexgait_core::ModelConfig;

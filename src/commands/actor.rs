@@ -1,14 +1,23 @@
-//! `hexgait actor`: the actor role.
+//! `hexgait actor`: the actor role, its flags and its body: its TFM workers started as child
+//! processes where asked, the rollout streamed to the learner until stopped, a counters line
+//! every 10 s on stderr.
 
 use std::ffi::OsString;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
 
-use crate::positive;
-use anyhow::Result;
+use anyhow::{bail, Result};
 use clap::Args;
+use hexgait_actor::{run_actor, ActorCounters, ActorOptions};
+use hexgait_cli::process::{runtime, stop_signal};
+use hexgait_cli::{errln, outln, positive};
+
+use crate::role::{worker_roles, RoleTokens};
 
 use super::args::tfm_worker_count;
-use super::argv::{Argv, RoleArgs, ToArgv};
+use hexgait_cli::commands::argv::{Argv, RoleArgs, ToArgv};
 
 /// Batches that may wait for acknowledgement, unless `--max-unacked` says.
 pub const DEFAULT_MAX_UNACKED: usize = 8;
@@ -105,8 +114,8 @@ impl ActorArgs {
         if id.is_empty() || id.len() > max_id {
             anyhow::bail!("--id must have 1 to {max_id} bytes");
         }
-        crate::service::actor(
-            hexgait_actor::ActorOptions {
+        run_with_workers(
+            ActorOptions {
                 learner,
                 id,
                 envs,
@@ -121,11 +130,94 @@ impl ActorArgs {
                 }),
                 max_transitions,
                 stream_salt,
-                tls: crate::service::client_tls(tls_ca.as_deref(), tls_domain)?,
+                tls: hexgait_cli::client::client_tls(tls_ca.as_deref(), tls_domain)?,
             },
             spawn_tfm_workers,
         )
     }
+}
+
+/// Plays and streams with `opts`. With `spawn_workers`, first starts its TFM workers
+/// (`--tfm-workers`, of its `--tfm-group` and `--ipc-root`) as child processes, starts again one
+/// that dies, and stops them once it is done: one container or machine then holds an actor and
+/// only its own workers (`deploy/compose.yaml`).
+fn run_with_workers(opts: ActorOptions, spawn_workers: bool) -> Result<()> {
+    let mut workers = match (&opts.tfm_workers, spawn_workers) {
+        (Some(p), true) => worker_roles(&p.group, p.workers, p.ipc_root.as_deref(), None),
+        (None, true) => bail!("--spawn-tfm-workers needs --tfm-workers N (N > 0)"),
+        (_, false) => Vec::new(),
+    };
+    for w in &mut workers {
+        w.spawn(&RoleTokens::default())?;
+    }
+    let done = Arc::new(AtomicBool::new(false));
+    let supervisor = (!workers.is_empty()).then(|| {
+        let done = done.clone();
+        std::thread::spawn(move || {
+            while !done.load(Ordering::SeqCst) {
+                for w in &mut workers {
+                    if let Err(e) = w.revive_worker("actor") {
+                        errln!("actor: {}: {e:#}", w.name);
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(500));
+            }
+            for w in &mut workers {
+                w.stop(Duration::from_secs(5));
+            }
+        })
+    });
+    let r = play(opts);
+    done.store(true, Ordering::SeqCst);
+    if let Some(t) = supervisor {
+        let _ = t.join();
+    }
+    r
+}
+
+/// Plays and streams until Ctrl-C, SIGTERM or `--max-transitions`; then delivers what is spooled
+/// (up to 30 s) and prints what it did.
+fn play(opts: ActorOptions) -> Result<()> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let counters = Arc::new(ActorCounters::default());
+    let rt = runtime()?;
+    let id = opts.id.clone();
+    rt.block_on(async {
+        let s = stop.clone();
+        tokio::spawn(async move {
+            stop_signal().await;
+            s.store(true, Ordering::SeqCst);
+        });
+        let c = counters.clone();
+        let report = tokio::spawn(async move {
+            let mut tick = tokio::time::interval(Duration::from_secs(10));
+            tick.tick().await;
+            loop {
+                tick.tick().await;
+                errln!(
+                    "actor {}: transitions {} | acknowledged {} | duplicates {} | policy v{} | reconnects {}",
+                    id,
+                    c.transitions.load(Ordering::Relaxed),
+                    c.acknowledged.load(Ordering::Relaxed),
+                    c.duplicates.load(Ordering::Relaxed),
+                    c.policy_version.load(Ordering::Relaxed),
+                    c.reconnects.load(Ordering::Relaxed),
+                );
+            }
+        });
+        let r = run_actor(opts, stop, counters.clone(), Duration::from_secs(30)).await;
+        report.abort();
+        r
+    })?;
+    outln!(
+        "actor done: {} transitions made, {} acknowledged, {} duplicate batches, policy version {}, {} reconnects",
+        counters.transitions.load(Ordering::Relaxed),
+        counters.acknowledged.load(Ordering::Relaxed),
+        counters.duplicates.load(Ordering::Relaxed),
+        counters.policy_version.load(Ordering::Relaxed),
+        counters.reconnects.load(Ordering::Relaxed)
+    );
+    Ok(())
 }
 
 impl ToArgv for ActorArgs {
@@ -175,7 +267,7 @@ impl RoleArgs for ActorArgs {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::commands::argv::{holds, parse_back};
+    use hexgait_cli::commands::argv::{holds, parse_back};
 
     #[test]
     fn the_actor_reads_back_its_flags() {

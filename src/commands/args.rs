@@ -5,16 +5,17 @@ use std::path::PathBuf;
 
 use std::ffi::OsString;
 
-use crate::EnvChoice;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Args;
 use hexgait_agents::rollout::{EvalPolicy, EvalWeights};
+use hexgait_cli::EnvChoice;
 use hexgait_core::game::{FootholdRule, ObservationMode};
 use hexgait_core::ModelConfig;
+use hexgait_learner::server::TlsIdentity;
 
 pub use hexgait_cli::commands::args::{FieldArgs, PairArgs};
 
-use super::argv::{Argv, ToArgv};
+use hexgait_cli::commands::argv::{Argv, ToArgv};
 
 /// What names a training run: `train`, `learner` and `up` take the same flags.
 #[derive(Args, Clone, Debug, PartialEq)]
@@ -198,6 +199,71 @@ pub fn parse_weights(s: &str) -> std::result::Result<EvalWeights, String> {
     EvalWeights::parse(s).map_err(|e| e.to_string())
 }
 
+/// `--tls-cert` and `--tls-key` of the servers (`learner`, `serve`): both or neither.
+#[derive(Args, Clone, Debug, Default, PartialEq)]
+pub struct TlsServerFlags {
+    /// TLS certificate chain (PEM); with --tls-key the server speaks TLS.
+    #[arg(long, value_name = "FILE")]
+    pub tls_cert: Option<PathBuf>,
+    /// TLS private key (PEM).
+    #[arg(long, value_name = "FILE")]
+    pub tls_key: Option<PathBuf>,
+}
+
+impl TlsServerFlags {
+    /// Reads both files and checks that a server can use them ([`TlsIdentity::check`]), before
+    /// anything starts; `None` with neither flag.
+    pub fn identity(&self) -> Result<Option<TlsIdentity>> {
+        match (self.tls_cert.as_deref(), self.tls_key.as_deref()) {
+            (None, None) => Ok(None),
+            (Some(c), Some(k)) => {
+                let id = TlsIdentity {
+                    cert_pem: std::fs::read(c)
+                        .with_context(|| format!("reading --tls-cert {}", c.display()))?,
+                    key_pem: std::fs::read(k)
+                        .with_context(|| format!("reading --tls-key {}", k.display()))?,
+                };
+                id.check().with_context(|| {
+                    format!(
+                        "--tls-cert {} with --tls-key {} is unusable",
+                        c.display(),
+                        k.display()
+                    )
+                })?;
+                Ok(Some(id))
+            }
+            _ => anyhow::bail!("give both --tls-cert and --tls-key, or neither"),
+        }
+    }
+}
+
+impl ToArgv for TlsServerFlags {
+    fn to_argv(&self) -> Vec<OsString> {
+        let Self { tls_cert, tls_key } = self;
+        Argv::default()
+            .opt_path("--tls-cert", tls_cert.as_deref())
+            .opt_path("--tls-key", tls_key.as_deref())
+            .finish()
+    }
+}
+
+/// `--candidates` checked by the rule that owns it
+/// ([`hexgait_agents::rollout::check_candidates`]: `1..=MAX_CANDIDATES`, above 1 only with the
+/// stochastic policy); the error names the flags given.
+pub fn candidates_flag(m: usize, policy: EvalPolicy) -> Result<usize> {
+    hexgait_agents::rollout::check_candidates(m, policy)
+        .with_context(|| format!("--candidates {m} with --policy {}", policy.name()))?;
+    Ok(m)
+}
+
+/// Fails with a clear message unless `--minutes` is a positive finite number.
+pub fn positive_minutes(m: f64) -> Result<f64> {
+    if !(m > 0.0 && m.is_finite()) {
+        anyhow::bail!("--minutes must be a positive number");
+    }
+    Ok(m)
+}
+
 /// `--tfm-workers` within what one pool takes.
 pub fn tfm_worker_count(n: u32) -> Result<()> {
     let max = hexgait_tfm_worker::ipc::MAX_WORKERS_NOTIFYING;
@@ -210,7 +276,7 @@ pub fn tfm_worker_count(n: u32) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::commands::argv::parse_back;
+    use hexgait_cli::commands::argv::parse_back;
     use hexgait_core::terrain::EnvKind;
 
     fn field() -> FieldArgs {

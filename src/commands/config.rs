@@ -14,7 +14,7 @@ impl AgentConfigArgs {
     pub fn run(self) -> Result<()> {
         println!(
             "{}",
-            serde_json::to_string_pretty(&hexgait_agents::train::AgentConfig::default())?
+            serde_json::to_string_pretty(&hexgait_agents::config::AgentConfig::default())?
         );
         Ok(())
     }

@@ -17,7 +17,8 @@ use hexgait_core::tfm::GaitMode;
 use hexgait_core::ModelConfig;
 
 use super::args::GameOverrides;
-use crate::{positive, TRAIN_SEEDS_BELOW};
+use crate::protocol::TRAIN_SEEDS_BELOW;
+use hexgait_cli::positive;
 
 /// Plan seeded pairs on training fields with A*-Free, express every plan step as Hybrid-MASAC's
 /// hybrid action, and write the steps as demonstrations (`DIR/demos.json`, `DIR/demos.ot`),
@@ -68,7 +69,7 @@ impl DemosArgs {
         positive("fields", self.fields)?;
         positive("pairs", self.pairs)?;
         // Taken before the work: the tree as it was when the command began.
-        let prov = crate::Provenance::here();
+        let prov = hexgait_cli::Provenance::here();
         let mut model = cfg.clone();
         model.astar.grid = self.grid;
         model.astar.action_bounds = self.bounded;

@@ -3,11 +3,11 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::{positive, FieldSpec};
 use anyhow::{Context, Result};
 use clap::Args;
 use hexgait_agents::rollout::EvalWeights;
 use hexgait_agents::search::SearchParams;
+use hexgait_cli::{positive, FieldSpec};
 use hexgait_core::terrain::EnvKind;
 use hexgait_core::ModelConfig;
 
@@ -123,7 +123,7 @@ impl EvalArgs {
     /// Evaluates and prints the summary line (or JSON); with `--fields`, on many fields.
     pub fn run(self, cfg: &ModelConfig) -> Result<()> {
         positive("pairs", self.pairs.pairs)?;
-        crate::candidates_flag(self.candidates, self.pairs.policy)?;
+        super::args::candidates_flag(self.candidates, self.pairs.policy)?;
         // The folder of --out made before the work, not found missing after it.
         if let Some(dir) = self.out.as_deref().and_then(Path::parent) {
             if !dir.as_os_str().is_empty() {
@@ -154,7 +154,7 @@ impl EvalArgs {
             || other.piles.is_some()
             || other.seed.is_some()
         {
-            let meta = hexgait_agents::train::read_checkpoint_meta(&checkpoint)
+            let meta = hexgait_agents::checkpoint::read_checkpoint_meta(&checkpoint)
                 .with_context(|| format!("loading checkpoint {}", checkpoint.display()))?;
             let env = match other.env {
                 Some(e) => e,
@@ -168,7 +168,7 @@ impl EvalArgs {
                     other.seed.or(meta.field.seed).unwrap_or(1),
                 )
             };
-            Some(crate::field(cfg, &spec)?)
+            Some(hexgait_cli::field(cfg, &spec)?)
         } else {
             None
         };
@@ -182,7 +182,7 @@ impl EvalArgs {
             weights,
         )?;
         if let Some(p) = out {
-            hexgait_agents::train::write_atomic(&p, serde_json::to_string(&r)?.as_bytes())?;
+            hexgait_agents::checkpoint::write_atomic(&p, serde_json::to_string(&r)?.as_bytes())?;
         }
         if json {
             if !full {
@@ -231,7 +231,10 @@ impl EvalArgs {
             },
         )?;
         if let Some(p) = &self.out {
-            hexgait_agents::train::write_atomic(p, serde_json::to_string_pretty(&e)?.as_bytes())?;
+            hexgait_agents::checkpoint::write_atomic(
+                p,
+                serde_json::to_string_pretty(&e)?.as_bytes(),
+            )?;
         }
         if self.json {
             println!("{}", serde_json::to_string(&e)?);

@@ -35,7 +35,7 @@ impl ExportArgs {
         let weights = match weights {
             Some(w) => w,
             None => {
-                hexgait_agents::train::read_checkpoint_meta(&checkpoint)
+                hexgait_agents::checkpoint::read_checkpoint_meta(&checkpoint)
                     .with_context(|| format!("loading checkpoint {}", checkpoint.display()))?
                     .agent
                     .train

@@ -1,17 +1,31 @@
-//! `hexgait learner`: the learner role.
+//! `hexgait learner`: the learner role, its flags and its body: the run opened (new or resumed),
+//! the port bound, the learner process started, served until Ctrl-C, SIGTERM or the budget, a
+//! status line every 10 s on stderr, a checkpoint at the end.
 
 use std::ffi::OsString;
-use std::path::{Path, PathBuf};
+use std::net::SocketAddr;
+use std::path::Path;
+use std::sync::Arc;
 
-use anyhow::Result;
+use anyhow::{bail, Context, Result};
 use clap::Args;
+use hexgait_cli::process::{runtime, stop_signal};
+use hexgait_cli::{errln, outln};
 use hexgait_core::ModelConfig;
+use hexgait_learner::learner::{LearnerOptions, LearnerProcess, RunOpening};
+use hexgait_learner::server::{self, ServerOptions, TlsIdentity};
 
-use super::args::RunFlags;
-use super::argv::{Argv, RoleArgs, ToArgv};
+use super::args::{positive_minutes, RunFlags, TlsServerFlags};
+use crate::dashboard::{self, LiveStatus, ViewAccess};
+use crate::learn::TrainJob;
+use crate::token::{open_to_network_warning, usable_tokens};
+use hexgait_cli::commands::argv::{Argv, RoleArgs, ToArgv};
 
 /// Updates between two published policy versions, unless `--publish-every` says.
 pub const DEFAULT_PUBLISH_EVERY: u64 = 25;
+
+/// How long the open streams may take to end once the learner stops.
+const CLOSE_GRACE: std::time::Duration = std::time::Duration::from_secs(15);
 
 /// The learner role: replay buffer with a durable log, updates, weight broadcast, Status and
 /// Plan over gRPC; actors (`hexgait actor`, or any client of proto/) push transitions to it.
@@ -22,7 +36,7 @@ pub struct LearnerArgs {
     pub flags: RunFlags,
     /// Address to listen on (port 0: a free port, printed on the first line).
     #[arg(long, default_value = "127.0.0.1:50051")]
-    pub listen: std::net::SocketAddr,
+    pub listen: SocketAddr,
     /// Require this bearer token from actors and clients (or set HEXGAIT_TOKEN): the write
     /// token, which opens every method.
     #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
@@ -42,12 +56,9 @@ pub struct LearnerArgs {
     /// Updates between two published policy versions.
     #[arg(long, default_value_t = DEFAULT_PUBLISH_EVERY)]
     pub publish_every: u64,
-    /// TLS certificate chain (PEM); with --tls-key the server speaks TLS.
-    #[arg(long, value_name = "FILE")]
-    pub tls_cert: Option<PathBuf>,
-    /// TLS private key (PEM).
-    #[arg(long, value_name = "FILE")]
-    pub tls_key: Option<PathBuf>,
+    /// `--tls-cert` and `--tls-key`.
+    #[command(flatten)]
+    pub tls: TlsServerFlags,
     /// Size at which a replay-log segment is closed [bytes]; old segments are removed whole,
     /// so smaller segments keep the disk closer to what the buffer needs.
     #[arg(long, default_value_t = DEFAULT_LOG_SEGMENT_BYTES, value_parser = clap::value_parser!(u64).range(1..))]
@@ -67,32 +78,188 @@ pub struct LearnerArgs {
 pub const DEFAULT_LOG_SEGMENT_BYTES: u64 = 256 << 20;
 
 impl LearnerArgs {
+    /// The flags `hexgait up` gives its learner for `flags` on `listen`: the defaults, the
+    /// tokens in the environment (never on a command line).
+    pub fn for_cluster(flags: RunFlags, listen: SocketAddr) -> Self {
+        Self {
+            flags,
+            listen,
+            token: None,
+            read_token: None,
+            max_updates: None,
+            minutes: None,
+            publish_every: DEFAULT_PUBLISH_EVERY,
+            tls: TlsServerFlags::default(),
+            log_segment_bytes: DEFAULT_LOG_SEGMENT_BYTES,
+            fault_diverge_at_update: None,
+            fault_diverge_repeats: false,
+        }
+    }
+
     /// Serves the learner with `cfg` (`config`: the `--config` file it came from, if any) until
-    /// it is stopped or its budget is spent.
-    pub fn run(self, cfg: &ModelConfig, config: Option<&Path>) -> Result<()> {
-        self.minutes.map(crate::positive_minutes).transpose()?;
+    /// it is stopped or its budget is spent. Prints `listening on ADDR` once it accepts calls.
+    pub fn run(mut self, cfg: &ModelConfig, config: Option<&Path>) -> Result<()> {
+        self.minutes.map(positive_minutes).transpose()?;
         let run = self
             .flags
+            .clone()
             .train_args(config.is_some(), hexgait_agents::train::Budget::default())?;
-        crate::service::learner(
-            cfg,
-            &crate::service::LearnerRole {
-                run,
-                listen: self.listen,
-                token: self.token,
-                read_token: crate::token::read_token(self.read_token),
-                max_updates: self.max_updates,
-                minutes: self.minutes,
-                publish_every: self.publish_every,
-                tls: crate::service::tls_identity(
-                    self.tls_cert.as_deref(),
-                    self.tls_key.as_deref(),
-                )?,
-                log_segment_bytes: self.log_segment_bytes,
-                fault_diverge_at: self.fault_diverge_at_update,
-                fault_diverge_repeats: self.fault_diverge_repeats,
-            },
-        )
+        self.read_token = hexgait_cli::read_token(self.read_token.take());
+        let tls = self.tls.identity()?;
+        usable_tokens(self.token.as_deref(), self.read_token.as_deref())?;
+        let opening = open_run(cfg, &run)?;
+        // Bind first: a port in use must not leave a new run folder behind.
+        let rt = runtime()?;
+        let (listener, addr) = rt.block_on(server::bind(self.listen))?;
+        let (live, _dashboard) = dashboard::start_live(
+            run.dashboard,
+            &run.out,
+            ViewAccess::learner(self.token.as_deref(), self.read_token.as_deref()),
+        )?;
+        let process = LearnerProcess::start(opening, self.options(&run.out))
+            .with_context(|| format!("starting the learner in {}", run.out.display()))?;
+        let served = rt.block_on(self.serve(&process, listener, addr, &live, tls));
+        let stopped = process.shutdown();
+        served?;
+        if let Err(why) = stopped {
+            bail!("the learner stopped on a failure: {why}");
+        }
+        errln!(
+            "hexgait learner: stopped; checkpoint in {}",
+            run.out.display()
+        );
+        Ok(())
+    }
+
+    /// The learner's options from these flags, its run in `out`.
+    fn options(&self, out: &Path) -> LearnerOptions {
+        let mut opts = LearnerOptions::new(out);
+        opts.max_updates = self.max_updates;
+        opts.publish_every = self.publish_every.max(1);
+        opts.log.segment_bytes = self.log_segment_bytes.max(1);
+        opts.fault_diverge_at = self.fault_diverge_at_update;
+        opts.fault_diverge_repeats = self.fault_diverge_repeats;
+        opts
+    }
+
+    /// Serves `process` on `listener` until a signal, the budget, or the process stops; then
+    /// stops taking batches, ends the open streams and lets the server close.
+    async fn serve(
+        &self,
+        process: &LearnerProcess,
+        listener: tokio::net::TcpListener,
+        addr: SocketAddr,
+        live: &LiveStatus,
+        tls: Option<TlsIdentity>,
+    ) -> Result<()> {
+        let s = process.status();
+        if let Some(w) = open_to_network_warning(addr, self.token.as_deref()) {
+            errln!("hexgait learner: {w}");
+        }
+        outln!(
+            "hexgait learner: listening on {addr} ({}, {} transitions in the replay, policy version {}{})",
+            s.method,
+            s.replay_size,
+            s.policy_version,
+            if self.token.is_some() { ", token required" } else { "" }
+        );
+        use std::io::Write;
+        std::io::stdout().flush().ok();
+        let minutes = self.minutes;
+        let stop = async {
+            let budget = async {
+                match minutes {
+                    Some(m) => {
+                        tokio::time::sleep(std::time::Duration::from_secs_f64(m * 60.0)).await
+                    }
+                    None => std::future::pending::<()>().await,
+                }
+            };
+            tokio::select! {
+                _ = stop_signal() => {},
+                _ = budget => {},
+                _ = process.stopped() => {},
+            }
+        };
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let opts = ServerOptions {
+            token: self.token.clone(),
+            read_token: self.read_token.clone(),
+            tls,
+            plan_limits: None,
+            accept: None,
+            ingest: None,
+        };
+        let serve = server::serve_learner(listener, process, opts, async {
+            let _ = stop_rx.await;
+        });
+        tokio::pin!(serve);
+        tokio::select! {
+            r = &mut serve => return r.map_err(anyhow::Error::from),
+            _ = stop => {},
+            _ = report_status(process, live) => {},
+        }
+        // Stop taking batches and end the open streams, then let the server close.
+        process.close();
+        let _ = stop_tx.send(());
+        match tokio::time::timeout(CLOSE_GRACE, serve).await {
+            Ok(r) => r.map_err(anyhow::Error::from),
+            Err(_) => {
+                errln!(
+                    "hexgait learner: connections still open after {} s; closing anyway",
+                    CLOSE_GRACE.as_secs()
+                );
+                Ok(())
+            }
+        }
+    }
+}
+
+/// How the learner opens `run` with `model`: resumed from its checkpoint (the flags held
+/// against it), or new on its field (generated here) with its agent configuration.
+fn open_run(model: &ModelConfig, run: &TrainJob) -> Result<RunOpening> {
+    if run.resume {
+        let meta = hexgait_agents::checkpoint::read_checkpoint_meta(&run.out)
+            .with_context(|| format!("resuming from {}", run.out.display()))?;
+        crate::learn::check_resume_flags(&meta, model, run)?;
+        return Ok(RunOpening::Resume);
+    }
+    let terrain = Arc::new(hexgait_cli::field(model, &run.field)?);
+    let family = run.field.family();
+    if let Some(f) = &family {
+        crate::learn::check_family_observes(model, f)?;
+    }
+    Ok(RunOpening::New {
+        method: run.method,
+        model: model.clone(),
+        agent: crate::learn::load_agent_config(run.agent.as_deref())?,
+        terrain,
+        family,
+        seed: run.seed,
+    })
+}
+
+/// The live view's status every second, and a status line on stderr every 10 s; never ends.
+async fn report_status(process: &LearnerProcess, live: &LiveStatus) {
+    let mut tick = tokio::time::interval(std::time::Duration::from_secs(1));
+    let mut n = 0u64;
+    loop {
+        tick.tick().await;
+        let s = process.status();
+        dashboard::set_status(live, dashboard::status_view(&s, None));
+        n += 1;
+        if !n.is_multiple_of(10) {
+            continue;
+        }
+        errln!(
+            "learner: replay {} | updates {} ({:.1}/s, owed {:.0}) | transitions {} ({:.0}/s) | episodes {} | ASR(200) {:.0}% | policy v{} | actors {}",
+            s.replay_size, s.updates, s.updates_per_sec, s.owed_updates,
+            s.transitions_received, s.transitions_per_sec, s.episodes,
+            100.0 * s.train_asr, s.policy_version, s.actors_connected
+        );
+        if !s.storage_error.is_empty() {
+            errln!("learner: {}", s.storage_error);
+        }
     }
 }
 
@@ -106,8 +273,7 @@ impl ToArgv for LearnerArgs {
             max_updates,
             minutes,
             publish_every,
-            tls_cert,
-            tls_key,
+            tls,
             log_segment_bytes,
             fault_diverge_at_update,
             fault_diverge_repeats,
@@ -118,8 +284,7 @@ impl ToArgv for LearnerArgs {
             .opt("--max-updates", *max_updates)
             .opt("--minutes", *minutes)
             .value("--publish-every", publish_every)
-            .opt_path("--tls-cert", tls_cert.as_deref())
-            .opt_path("--tls-key", tls_key.as_deref())
+            .extend(tls)
             .value("--log-segment-bytes", log_segment_bytes)
             .opt("--fault-diverge-at-update", *fault_diverge_at_update)
             .switch("--fault-diverge-repeats", *fault_diverge_repeats)
@@ -134,7 +299,7 @@ impl RoleArgs for LearnerArgs {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::commands::argv::{holds, parse_back};
+    use hexgait_cli::commands::argv::{holds, parse_back};
 
     #[test]
     fn the_learner_reads_back_its_flags() {
@@ -147,8 +312,10 @@ mod tests {
             max_updates: Some(7),
             minutes: Some(0.25),
             publish_every: 3,
-            tls_cert: Some("c.pem".into()),
-            tls_key: Some("k.pem".into()),
+            tls: TlsServerFlags {
+                tls_cert: Some("c.pem".into()),
+                tls_key: Some("k.pem".into()),
+            },
             log_segment_bytes: 4096,
             fault_diverge_at_update: Some(9),
             fault_diverge_repeats: true,

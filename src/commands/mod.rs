@@ -1,6 +1,7 @@
 //! The subcommands: one file each, its flags (`XArgs`, whose doc comments are its `--help`) and
-//! its `run`; the flag groups several share are in [`args`]; how the flags of a role that
-//! `hexgait up` starts become its command line again, in [`argv`].
+//! its body (`XArgs::run` and what it calls); the flag groups several share are in [`args`]; how
+//! the flags of a role that `hexgait up` starts become its command line again is
+//! [`hexgait_cli::commands::argv`]. The commands that need no libtorch are `hexgait-cli`'s.
 
 pub mod actor;
 pub mod args;
@@ -15,5 +16,3 @@ pub mod run;
 pub mod serve;
 pub mod train;
 pub mod up;
-
-pub use hexgait_cli::commands::{argv, astar, plan, status, terrain, tfm, tfm_worker};

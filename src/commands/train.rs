@@ -39,7 +39,9 @@ impl TrainArgs {
             pair_seed,
             policy,
         } = self.pairs;
-        self.minutes.map(crate::positive_minutes).transpose()?;
+        self.minutes
+            .map(super::args::positive_minutes)
+            .transpose()?;
         let budget = hexgait_agents::train::Budget {
             seconds: self.minutes.map(|m| m * 60.0),
             episodes: self.episodes,

@@ -8,8 +8,9 @@ use std::sync::Arc;
 mod scratch;
 pub use scratch::Scratch;
 
+use hexgait_agents::config::{AgentConfig, TrainConfig};
 use hexgait_agents::sac::{Batch, SacConfig};
-use hexgait_agents::train::{AgentConfig, TrainConfig, Trainer};
+use hexgait_agents::train::Trainer;
 use hexgait_agents::Method;
 use hexgait_core::terrain::{EnvKind, Terrain};
 use hexgait_core::ModelConfig;

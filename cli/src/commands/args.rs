@@ -122,7 +122,7 @@ impl ToArgv for FieldArgs {
 }
 
 /// The start/target pairs of an evaluation and its policy.
-#[derive(Args, Clone)]
+#[derive(Args, Clone, Copy, Debug, PartialEq)]
 pub struct PairArgs {
     /// Start/target pairs.
     #[arg(long, default_value_t = 100)]
@@ -134,6 +134,21 @@ pub struct PairArgs {
     /// mean action). A* ignores it.
     #[arg(long, default_value = "stochastic", value_parser = parse_policy)]
     pub policy: EvalPolicy,
+}
+
+impl ToArgv for PairArgs {
+    fn to_argv(&self) -> Vec<OsString> {
+        let Self {
+            pairs,
+            pair_seed,
+            policy,
+        } = self;
+        Argv::default()
+            .value("--pairs", pairs)
+            .value("--pair-seed", pair_seed)
+            .value("--policy", policy.name())
+            .finish()
+    }
 }
 
 fn parse_policy(s: &str) -> std::result::Result<EvalPolicy, String> {
@@ -165,5 +180,15 @@ mod tests {
             terrain: None,
         };
         assert_eq!(parse_back::<FieldArgs>(&one.to_argv()), one);
+    }
+
+    #[test]
+    fn pair_flags_read_back() {
+        let p = PairArgs {
+            pairs: 7,
+            pair_seed: 21,
+            policy: EvalPolicy::Deterministic,
+        };
+        assert_eq!(parse_back::<PairArgs>(&p.to_argv()), p);
     }
 }

@@ -40,10 +40,12 @@ use tokio_stream::Stream;
 use tonic::{Request, Response, Status, Streaming};
 
 use hexgait_agents::buffer::{ExperienceBounds, ExperienceShape, Row};
+use hexgait_agents::checkpoint::{new_run, resume_run, Loaded};
+use hexgait_agents::config::AgentConfig;
+use hexgait_agents::limiter::RateLimiter;
 use hexgait_agents::policy::ActingPolicy;
 use hexgait_agents::rollout::EpisodeEnd;
 use hexgait_agents::steps::{lock_limiter, LearningStep, RunStart};
-use hexgait_agents::train::{new_run, resume_run, AgentConfig, Loaded, RateLimiter};
 use hexgait_agents::{AgentError, Method};
 use hexgait_core::metrics::EpisodeRecord;
 use hexgait_core::terrain::Terrain;

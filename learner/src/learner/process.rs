@@ -28,7 +28,7 @@ impl LearnerProcess {
         let out = &opts.out;
         std::fs::create_dir_all(out).map_err(|e| AgentError::io(out, e))?;
         let lock = lock_run_folder(out)?;
-        let ckpt = out.join(hexgait_agents::train::CHECKPOINT_FILE);
+        let ckpt = out.join(hexgait_agents::checkpoint::CHECKPOINT_FILE);
         let (meta, learner, curve, terrain) = match start {
             RunOpening::New {
                 method,
