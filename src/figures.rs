@@ -443,7 +443,7 @@ pub fn render_fields_eval(e: &FieldsEval, view: &str) -> Result<String> {
 }
 
 /// The `table1` view: the many-field evaluations of one policy in `dir` (one an environment),
-/// as Table 1 on held-out fields ([`crate::report::held_out_table1`]).
+/// as Table 1 on held-out fields ([`crate::report::tables::held_out_table1`]).
 pub fn render_table1(dir: &Path) -> Result<String> {
     let evals: Vec<FieldsEval> = crate::report::prefixed_json(dir, "")?
         .iter()
@@ -503,7 +503,7 @@ pub fn render_table1(dir: &Path) -> Result<String> {
             .join("; "),
     );
     let refs: Vec<&FieldsEval> = evals.iter().collect();
-    s += &crate::report::held_out_table1(&refs);
+    s += &crate::report::tables::held_out_table1(&refs);
     Ok(s)
 }
 

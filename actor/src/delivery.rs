@@ -7,12 +7,13 @@ use super::*;
 /// (about 40 s, its keepalive window).
 pub const ID_IN_USE_PATIENCE: Duration = Duration::from_secs(90);
 
-/// Sends spooled batches and takes acknowledgements, reconnecting and resending on failure.
+/// Sends spooled batches and takes acknowledgements, reconnecting and resending on failure,
+/// until the rollout has sealed its last batch ([`Outbox::sealed`]) and every batch is
+/// acknowledged.
 pub(crate) async fn deliver(
     mut client: LearnerClient,
     opts: ActorOptions,
     outbox: Arc<Outbox>,
-    stop: Arc<AtomicBool>,
     counters: Arc<ActorCounters>,
 ) -> Result<(), ActorError> {
     let mut backoff = Backoff::new();
@@ -29,7 +30,7 @@ pub(crate) async fn deliver(
             Err(s) => {
                 let wait = backoff.next_wait();
                 tracing::info!("PushTransitions: {}; retrying in {wait:?}", s.message());
-                if stop.load(Ordering::SeqCst)
+                if outbox.sealed.load(Ordering::SeqCst)
                     && outbox.spool.lock().map(|s| s.is_empty()).unwrap_or(true)
                 {
                     return Ok(());
@@ -61,8 +62,10 @@ pub(crate) async fn deliver(
                     break;
                 }
             }
+            // Done once the rollout has sealed its last batch and all are acknowledged (a
+            // stopping rollout seals after `stop` is set).
             let empty = outbox.spool.lock().map(|s| s.is_empty()).unwrap_or(true);
-            if stop.load(Ordering::SeqCst) && empty {
+            if outbox.sealed.load(Ordering::SeqCst) && empty {
                 break Ok(true);
             }
             tokio::select! {

@@ -204,6 +204,10 @@ struct Outbox {
     wake: tokio::sync::Notify,
     space: std::sync::Condvar,
     space_lock: Mutex<()>,
+    /// Set once the rollout has returned: no batch comes after it. Delivery ends on this with
+    /// the spool empty, not on `stop`: a stopping rollout still seals its last, partial batch
+    /// after `stop` is set, and that batch is delivered too.
+    sealed: AtomicBool,
 }
 
 /// Runs an actor until `stop` is set (or its budget is used), then delivers what is spooled
@@ -237,6 +241,7 @@ pub async fn run_actor(
         wake: tokio::sync::Notify::new(),
         space: std::sync::Condvar::new(),
         space_lock: Mutex::new(()),
+        sealed: AtomicBool::new(false),
     });
     let newest: Arc<Mutex<Option<Arc<Weights>>>> = Arc::new(Mutex::new(None));
     let weights_task = tokio::spawn(follow_weights(
@@ -254,7 +259,7 @@ pub async fn run_actor(
             counters.clone(),
         );
         tokio::spawn(async move {
-            let r = deliver(client, opts, outbox, stop.clone(), counters).await;
+            let r = deliver(client, opts, outbox, counters).await;
             if let Err(e) = &r {
                 // Delivery cannot go on: the rollout must stop too, not wait for room forever.
                 tracing::error!("delivery stopped: {e}");
@@ -274,6 +279,7 @@ pub async fn run_actor(
         .await
         .map_err(|e| ActorError::Run(format!("the rollout thread failed: {e}")))?;
     stop.store(true, Ordering::SeqCst);
+    outbox.sealed.store(true, Ordering::SeqCst);
     outbox.wake.notify_one();
     // Deliver what is left, for at most `drain`.
     let delivered = tokio::time::timeout(drain, delivery).await;
