@@ -520,20 +520,35 @@ impl Tfm {
         Ok(self.dynamic_margin(t, &normals))
     }
 
+    /// `T_d`'s margin: the reference path's loads at the `K + 1` knots ([`Self::reference_path`]);
+    /// accepted in closed form where every knot clears the threshold
+    /// ([`TfmParams::closed_form_accept`]); otherwise the largest margin `s` of the second-order
+    /// cone program of eq. 16-20 ([`Self::margin_program`]), solved by Clarabel
+    /// ([`Self::solve_margin`]).
     fn dynamic_margin(&self, t: &Transition, normals: &[Vector3<f64>; LEGS]) -> DynamicOutcome {
-        let p = &self.params;
-        let m = self.robot.params().mass;
-        let ib = self.robot.params().inertia;
-        let I_B = Matrix3::from_diagonal(&Vector3::new(ib[0], ib[1], ib[2]));
-        let g = Vector3::new(0.0, 0.0, -p.gravity);
-        let K = p.intervals;
-        let T = p.duration;
         let supports: Vec<usize> = (0..LEGS).filter(|&i| t.support[i]).collect();
-        let ns = supports.len();
-        if ns == 0 {
+        if supports.is_empty() {
             // Nothing can hold the body up against gravity.
             return DynamicOutcome::Infeasible;
         }
+        let path = self.reference_path(t);
+        if self.params.closed_form_accept {
+            if let Some(accepted) = self.closed_form_margin(t, normals, &supports, &path) {
+                return accepted;
+            }
+        }
+        let program = self.margin_program(t, normals, &supports, &path);
+        self.solve_margin(program, supports.len())
+    }
+
+    /// The reference path at each knot `k = 0..=K` (`u = k / K`): the body's position `r_k`, its
+    /// linear acceleration `a_k`, and the rate of its angular momentum `dL/dt (t_k)`.
+    fn reference_path(&self, t: &Transition) -> ReferencePath {
+        let p = &self.params;
+        let ib = self.robot.params().inertia;
+        let I_B = Matrix3::from_diagonal(&Vector3::new(ib[0], ib[1], ib[2]));
+        let K = p.intervals;
+        let T = p.duration;
         let (from, to) = (&t.from.pose, &t.to.pose);
         let dr = to.position - from.position;
         let dth = Vector3::new(to.roll - from.roll, to.pitch - from.pitch, 0.0);
@@ -580,31 +595,64 @@ impl Tfm {
                 (momentum(u + DU) - momentum(u - DU)) / (2.0 * DU * T)
             });
         }
+        ReferencePath { r, acc, L_dot }
+    }
 
-        if p.closed_form_accept {
-            // Accepted only if every knot clears the threshold: the first that does not sends
-            // the transition to Clarabel, and the knots after it are not looked at.
-            let form = ClosedForm::new(&supports, normals, p);
-            let mut lowest = self.s_max();
-            let cleared = (0..=K).all(|k| {
-                let load = KnotLoad {
-                    r: r[k],
-                    force: (acc[k] - g) * m,
-                    moment: L_dot[k],
-                };
-                match form.margin(&t.from.feet, &load) {
-                    Some(s) if s >= p.min_dynamic_margin => {
-                        lowest = lowest.min(s);
-                        true
-                    }
-                    _ => false,
+    /// The closed-form accept ([`TfmParams::closed_form_accept`]): `Some` margin (the lowest of
+    /// the knots) when every knot's closed-form forces clear `min_dynamic_margin`; `None` sends
+    /// the transition to the program.
+    fn closed_form_margin(
+        &self,
+        t: &Transition,
+        normals: &[Vector3<f64>; LEGS],
+        supports: &[usize],
+        path: &ReferencePath,
+    ) -> Option<DynamicOutcome> {
+        let p = &self.params;
+        let m = self.robot.params().mass;
+        let g = Vector3::new(0.0, 0.0, -p.gravity);
+        let K = p.intervals;
+        let ReferencePath { r, acc, L_dot } = path;
+        // Accepted only if every knot clears the threshold: the first that does not sends
+        // the transition to Clarabel, and the knots after it are not looked at.
+        let form = ClosedForm::new(supports, normals, p);
+        let mut lowest = self.s_max();
+        let cleared = (0..=K).all(|k| {
+            let load = KnotLoad {
+                r: r[k],
+                force: (acc[k] - g) * m,
+                moment: L_dot[k],
+            };
+            match form.margin(&t.from.feet, &load) {
+                Some(s) if s >= p.min_dynamic_margin => {
+                    lowest = lowest.min(s);
+                    true
                 }
-            });
-            if cleared {
-                return DynamicOutcome::Margin(lowest);
+                _ => false,
             }
+        });
+        if cleared {
+            return Some(DynamicOutcome::Margin(lowest));
         }
+        None
+    }
 
+    /// The program of eq. 16-20 with a margin `s` to maximise: the forces `f_{k,j}` of the
+    /// supports at every knot (3 each, knot-major), then `s`; Newton-Euler imposed at each knot,
+    /// each force in its friction cone less `s`, and `s <= s_max`.
+    fn margin_program(
+        &self,
+        t: &Transition,
+        normals: &[Vector3<f64>; LEGS],
+        supports: &[usize],
+        path: &ReferencePath,
+    ) -> MarginProgram {
+        let p = &self.params;
+        let m = self.robot.params().mass;
+        let g = Vector3::new(0.0, 0.0, -p.gravity);
+        let K = p.intervals;
+        let ns = supports.len();
+        let ReferencePath { r, acc, L_dot } = path;
         // Decision variables: f_{k,j} (3 each, knot-major), then s.
         let n = 3 * ns * (K + 1) + 1;
         let var = |k: usize, j: usize, c: usize| 3 * (ns * k + j) + c;
@@ -683,6 +731,29 @@ impl Tfm {
             ns * (K + 1),
         ));
         cones.push(SupportedConeT::NonnegativeConeT(1));
+        MarginProgram {
+            P,
+            q,
+            A,
+            b,
+            cones,
+            s_idx,
+        }
+    }
+
+    /// Solves `program` (of `ns` supports) with Clarabel: a fresh solver, or with
+    /// [`TfmParams::reuse_solver`] this thread's solver of the same shape with new `A` and `b`.
+    fn solve_margin(&self, program: MarginProgram, ns: usize) -> DynamicOutcome {
+        let p = &self.params;
+        let K = p.intervals;
+        let MarginProgram {
+            P,
+            q,
+            A,
+            b,
+            cones,
+            s_idx,
+        } = program;
         let outcome = |solver: &DefaultSolver<f64>| match solver.solution.status {
             SolverStatus::Solved | SolverStatus::AlmostSolved => {
                 DynamicOutcome::Margin(solver.solution.x[s_idx])
@@ -737,6 +808,24 @@ impl Tfm {
             }
         })
     }
+}
+
+/// The reference path's loads at each knot `k = 0..=K`: `r_k`, `a_k` and `dL/dt (t_k)`.
+struct ReferencePath {
+    r: Vec<Point3<f64>>,
+    acc: Vec<Vector3<f64>>,
+    L_dot: Vec<Vector3<f64>>,
+}
+
+/// The margin program in Clarabel's form: maximise `s` (`min q^T x`, `P = 0`) subject to
+/// `A x + slack = b`, the slack in `cones`; `x[s_idx]` is `s`.
+struct MarginProgram {
+    P: CscMatrix<f64>,
+    q: Vec<f64>,
+    A: CscMatrix<f64>,
+    b: Vec<f64>,
+    cones: Vec<SupportedConeT<f64>>,
+    s_idx: usize,
 }
 
 /// What the supports must give at one knot: where the body is, the force and the moment about it.
