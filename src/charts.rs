@@ -58,10 +58,7 @@ impl Labels {
             .rfind("</svg>")
             .ok_or_else(|| anyhow!("plotters gave no SVG"))?;
         let out = format!("{}{}\n</svg>\n", &body[..cut], self.0.join("\n"));
-        Ok(hexgait_agents::checkpoint::write_atomic(
-            path,
-            out.as_bytes(),
-        )?)
+        Ok(hexgait_agents::durable::write_atomic(path, out.as_bytes())?)
     }
 }
 

@@ -668,7 +668,7 @@ pub fn update(root: &Path, file: &Path) -> Result<usize> {
     let n = blocks(&text)?.len();
     let new = regenerate(root, &text)?;
     if new != text {
-        hexgait_agents::checkpoint::write_atomic(file, new.as_bytes())?;
+        hexgait_agents::durable::write_atomic(file, new.as_bytes())?;
     }
     Ok(n)
 }

@@ -21,7 +21,7 @@ use hexgait_core::terrain::{EnvKind, Terrain};
 use hexgait_core::tfm::{GaitMode, TRIPODS};
 use hexgait_core::ModelConfig;
 
-use hexgait_agents::checkpoint::write_atomic;
+use hexgait_agents::durable::write_atomic;
 use hexgait_cli::{field, FieldSpec};
 
 /// Name of the evaluation file `hexgait train` writes into its folder.

@@ -1,11 +1,20 @@
 //! The spool: each batch written to disk (atomically, fsync) before it is sent, kept until the learner acknowledges it, read back by a restarted actor.
 
 use super::*;
+use hexgait_agents::durable;
 
 fn spool_err(path: &Path) -> impl FnOnce(std::io::Error) -> ActorError + '_ {
     move |source| ActorError::Spool {
         path: path.to_path_buf(),
         source,
+    }
+}
+
+/// A durable write of the spool that failed ([`hexgait_agents::durable`]), as the actor's error.
+fn written(e: durable::WriteError) -> ActorError {
+    ActorError::Spool {
+        path: e.path,
+        source: e.source,
     }
 }
 
@@ -100,12 +109,7 @@ impl Spool {
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
                 if next == 0 && pending.is_empty() {
                     let n = new_incarnation();
-                    let tmp = dir.join("incarnation.tmp");
-                    std::fs::write(&tmp, n.to_string())
-                        .and_then(|()| std::fs::File::open(&tmp)?.sync_all())
-                        .and_then(|()| std::fs::rename(&tmp, &inc_path))
-                        .and_then(|()| std::fs::File::open(dir)?.sync_all())
-                        .map_err(spool_err(&inc_path))?;
+                    durable::write_atomic(&inc_path, n.to_string().as_bytes()).map_err(written)?;
                     n
                 } else {
                     0
@@ -143,25 +147,14 @@ impl Spool {
 
     /// Writes a sealed batch (its sequence is the next one) durably.
     pub fn add(&mut self, b: pb::TransitionBatch) -> Result<(), ActorError> {
-        use std::io::Write;
         let seq = b.sequence;
         let path = self.dir.join(format!("batch-{seq:016}.pb"));
-        let tmp = self.dir.join(format!("batch-{seq:016}.tmp"));
-        let mut f = std::fs::File::create(&tmp).map_err(spool_err(&tmp))?;
-        f.write_all(&b.encode_to_vec()).map_err(spool_err(&tmp))?;
-        f.sync_all().map_err(spool_err(&tmp))?;
-        std::fs::rename(&tmp, &path).map_err(spool_err(&path))?;
+        durable::replace_file(&path, &b.encode_to_vec()).map_err(written)?;
         self.next = seq + 1;
         let next = self.dir.join("next");
-        let ntmp = self.dir.join("next.tmp");
-        let mut nf = std::fs::File::create(&ntmp).map_err(spool_err(&ntmp))?;
-        nf.write_all(self.next.to_string().as_bytes())
-            .and_then(|_| nf.sync_all())
-            .map_err(spool_err(&ntmp))?;
-        std::fs::rename(&ntmp, &next).map_err(spool_err(&next))?;
-        std::fs::File::open(&self.dir)
-            .and_then(|d| d.sync_all())
-            .map_err(spool_err(&self.dir))?;
+        durable::replace_file(&next, self.next.to_string().as_bytes()).map_err(written)?;
+        // Both names durable with one `fsync` of the folder.
+        durable::sync_dir(&self.dir).map_err(written)?;
         self.pending.insert(seq, b);
         Ok(())
     }

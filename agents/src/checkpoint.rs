@@ -19,6 +19,7 @@ use hexgait_core::terrain::{FieldFamily, Terrain, TerrainData};
 use hexgait_core::ModelConfig;
 
 use crate::config::{AgentConfig, TrainConfig};
+use crate::durable;
 use crate::error::AgentError;
 use crate::sac::Learner;
 use crate::spec::Method;
@@ -180,79 +181,6 @@ pub const CHECKPOINT_FILE: &str = "checkpoint.json";
 /// Name of the learning curve file.
 pub const CURVE_FILE: &str = "curve.json";
 
-/// Writes `bytes` to `path` through a temporary file beside it (`.NAME.tmp`, one per target
-/// name), `fsync`, a rename and an `fsync` of the folder, so a reader never sees half of it and
-/// the new name survives a power cut. The one atomic write of the workspace's files (the CLI's
-/// too).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), AgentError> {
-    replace_file(path, bytes)?;
-    sync_dir(parent_of(path))
-}
-
-fn parent_of(path: &Path) -> &Path {
-    path.parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."))
-}
-
-/// [`write_atomic`] up to the rename, without the folder's `fsync`: when it returns `Ok`, `path`
-/// holds `bytes` for every reader, though a power cut may still bring back the old file. On an
-/// error nothing was renamed (the temporary file is removed).
-fn replace_file(path: &Path, bytes: &[u8]) -> Result<(), AgentError> {
-    use std::io::Write;
-    let dir = parent_of(path);
-    let tmp = dir.join(format!(
-        ".{}.tmp",
-        path.file_name().and_then(|n| n.to_str()).unwrap_or("out")
-    ));
-    let written = std::fs::File::create(&tmp)
-        .and_then(|mut f| f.write_all(bytes).and_then(|()| f.sync_all()))
-        .map_err(|e| AgentError::io(&tmp, e))
-        .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| AgentError::io(path, e)));
-    if written.is_err() {
-        // A full disk: the half-written file would only take more of it.
-        let _ = std::fs::remove_file(&tmp);
-    }
-    written
-}
-
-/// Makes the names in `dir` durable (a rename or a removal survives a power cut once this
-/// returns).
-pub fn sync_dir(dir: &Path) -> Result<(), AgentError> {
-    #[cfg(test)]
-    if faults::dir_sync_fails() {
-        return Err(AgentError::io(
-            dir,
-            std::io::Error::other("injected: the folder's fsync failed"),
-        ));
-    }
-    std::fs::File::open(dir)
-        .and_then(|d| d.sync_all())
-        .map_err(|e| AgentError::io(dir, e))
-}
-
-/// Faults the unit tests inject into this module's writes.
-#[cfg(test)]
-pub(crate) mod faults {
-    use std::cell::Cell;
-
-    thread_local! {
-        /// `n > 0`: the `n`-th [`super::sync_dir`] from now on this thread fails (0: none).
-        pub(crate) static DIR_SYNC_FAILS_AT: Cell<u32> = const { Cell::new(0) };
-    }
-
-    /// Counts one folder `fsync`: whether it is the one to fail.
-    pub(crate) fn dir_sync_fails() -> bool {
-        DIR_SYNC_FAILS_AT.with(|n| match n.get() {
-            0 => false,
-            k => {
-                n.set(k - 1);
-                k == 1
-            }
-        })
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -280,9 +208,9 @@ mod tests {
         let first = meta.weights.clone();
         meta.counters.updates += 10;
         // The first folder fsync of the save is the tensors', the second checkpoint.json's.
-        faults::DIR_SYNC_FAILS_AT.with(|n| n.set(2));
+        crate::durable::faults::DIR_SYNC_FAILS_AT.with(|n| n.set(2));
         let e = save_checkpoint(&dir, &mut meta, &learner, &[]).unwrap_err();
-        faults::DIR_SYNC_FAILS_AT.with(|n| n.set(0));
+        crate::durable::faults::DIR_SYNC_FAILS_AT.with(|n| n.set(0));
         assert!(e.to_string().contains("injected"), "{e}");
         let on_disk = read_checkpoint_meta(&dir).unwrap();
         assert_ne!(on_disk.weights, first, "checkpoint.json was renamed");
@@ -477,49 +405,38 @@ pub fn save_checkpoint(
     }
     let name = format!("weights-{:08}.ot", meta.counters.updates);
     let wpath = dir.join(&name);
-    let tmp = dir.join(format!("{name}.tmp"));
     // The tensors durable under their name before the JSON names them, and both before the old
     // tensors go.
     // Serialised in memory, then written: libtorch's own file writer aborts the process when
     // the disk is full (its destructor throws), where a write of ours returns the error.
     let mut bytes = Vec::new();
     Tensor::save_multi_to_stream(&tensors, &mut bytes)?;
-    let tensors_saved = std::fs::File::create(&tmp)
-        .and_then(|mut f| {
-            use std::io::Write;
-            f.write_all(&bytes).and_then(|()| f.sync_all())
-        })
-        .map_err(|e| AgentError::io(&tmp, e))
-        .and_then(|()| std::fs::rename(&tmp, &wpath).map_err(|e| AgentError::io(&wpath, e)))
-        .and_then(|()| sync_dir(dir));
-    if tensors_saved.is_err() {
-        // Nothing names the new file yet: it goes, and the checkpoint stays as it was.
-        let _ = std::fs::remove_file(&tmp);
-    }
-    tensors_saved?;
+    // Nothing names the new file yet: on an error before its rename it goes, and the checkpoint
+    // stays as it was.
+    durable::write_atomic(&wpath, &bytes)?;
     let old = std::mem::replace(&mut meta.weights, name.clone());
     let old_steps = std::mem::replace(&mut meta.optimiser_steps, steps);
     let json =
         serde_json::to_vec_pretty(&*meta).map_err(|e| AgentError::Checkpoint(e.to_string()))?;
-    if let Err(e) = replace_file(&dir.join(CHECKPOINT_FILE), &json) {
+    if let Err(e) = durable::replace_file(&dir.join(CHECKPOINT_FILE), &json) {
         // checkpoint.json still names the old tensors: so does `meta`, and the new ones go.
         if old != name {
             let _ = std::fs::remove_file(&wpath);
         }
         meta.weights = old;
         meta.optimiser_steps = old_steps;
-        return Err(e);
+        return Err(e.into());
     }
     // Renamed: checkpoint.json names the new tensors now. If the folder's fsync fails, a power
     // cut may still bring back the old checkpoint.json, which names the old tensors: both stay,
     // `meta` describes the new one, and the error is returned.
-    sync_dir(dir)?;
+    durable::sync_dir(dir)?;
     if !old.is_empty() && old != name {
         let _ = std::fs::remove_file(dir.join(old));
-        sync_dir(dir)?;
+        durable::sync_dir(dir)?;
     }
     let curve = serde_json::to_vec(curve).map_err(|e| AgentError::Checkpoint(e.to_string()))?;
-    write_atomic(&dir.join(CURVE_FILE), &curve)?;
+    durable::write_atomic(&dir.join(CURVE_FILE), &curve)?;
     Ok(())
 }
 

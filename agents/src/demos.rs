@@ -327,10 +327,10 @@ pub fn save_demos(
     ];
     let mut bytes = Vec::new();
     Tensor::save_multi_to_stream(&tensors, &mut bytes)?;
-    crate::checkpoint::write_atomic(&dir.join(DEMOS_TENSORS), &bytes)?;
+    crate::durable::write_atomic(&dir.join(DEMOS_TENSORS), &bytes)?;
     let json = serde_json::to_vec_pretty(meta)
         .map_err(|e| AgentError::config("demos", format!("encoding the metadata: {e}")))?;
-    crate::checkpoint::write_atomic(&dir.join(DEMOS_META), &json)
+    Ok(crate::durable::write_atomic(&dir.join(DEMOS_META), &json)?)
 }
 
 /// The metadata of the demonstrations in `dir`.

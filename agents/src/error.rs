@@ -72,3 +72,9 @@ impl AgentError {
         }
     }
 }
+
+impl From<crate::durable::WriteError> for AgentError {
+    fn from(e: crate::durable::WriteError) -> Self {
+        AgentError::io(&e.path, e.source)
+    }
+}

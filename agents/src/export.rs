@@ -18,8 +18,9 @@ use hexgait_core::terrain::FieldFamily;
 use hexgait_core::ModelConfig;
 
 use crate::checkpoint::{
-    load_checkpoint, plain_file_name, read_checkpoint_meta, write_atomic, Counters, FieldInfo,
+    load_checkpoint, plain_file_name, read_checkpoint_meta, Counters, FieldInfo,
 };
+use crate::durable::write_atomic;
 use crate::policy::ActingPolicy;
 use crate::rollout::EvalWeights;
 use crate::sac::SacConfig;

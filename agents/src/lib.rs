@@ -33,6 +33,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod demos;
 pub mod device;
+pub mod durable;
 pub mod error;
 pub mod export;
 pub mod kernels;

@@ -22,9 +22,8 @@ use hexgait_core::metrics::{evaluation_pairs, Summary};
 use hexgait_core::robot::Robot;
 use hexgait_core::terrain::Terrain;
 
-use crate::checkpoint::{
-    read_checkpoint_meta, save_checkpoint, write_atomic, CheckpointMeta, CurvePoint,
-};
+use crate::checkpoint::{read_checkpoint_meta, save_checkpoint, CheckpointMeta, CurvePoint};
+use crate::durable::write_atomic;
 use crate::error::AgentError;
 use crate::rollout::{evaluate, EvalPolicy, EvalWeights, Evaluated, ThreadedTfm};
 use crate::sac::Learner;

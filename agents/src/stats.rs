@@ -179,9 +179,7 @@ impl ScalarLog {
             Err(e) => return Err(err(e)),
         };
         // Rewritten whole through a rename, so a crash here leaves the old file.
-        let tmp = dir.join(format!("{SCALARS_FILE}.tmp"));
-        std::fs::write(&tmp, kept).map_err(err)?;
-        std::fs::rename(&tmp, &path).map_err(err)?;
+        crate::durable::replace_file(&path, kept.as_bytes())?;
         let file = std::fs::OpenOptions::new()
             .append(true)
             .open(&path)

@@ -607,22 +607,12 @@ impl ReplayLog {
     }
 }
 
-/// Writes `bytes` to `path` by a temporary file, `fsync` and a rename; the temporary file is
-/// removed if anything fails.
+/// [`hexgait_agents::durable::write_atomic`], its error the log's.
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), LogError> {
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let tmp = path.with_extension("json.tmp");
-    let r = File::create(&tmp)
-        .and_then(|mut f| f.write_all(bytes).and_then(|()| f.sync_all()))
-        .and_then(|()| std::fs::rename(&tmp, path));
-    if let Err(e) = r {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(LogError::Io {
-            path: path.to_path_buf(),
-            source: e,
-        });
-    }
-    sync_dir(dir)
+    hexgait_agents::durable::write_atomic(path, bytes).map_err(|e| LogError::Io {
+        path: e.path,
+        source: e.source,
+    })
 }
 
 /// The offset of a whole record (length, checksum and a decodable batch with an actor id) that
@@ -656,9 +646,12 @@ fn valid_record_after(bytes: &[u8], bad: usize) -> Option<usize> {
     (bad + 1..bytes.len().saturating_sub(8)).find(|&at| whole(at))
 }
 
-/// Makes a new file's directory entry durable.
+/// Makes a new file's directory entry durable ([`hexgait_agents::durable::sync_dir`]).
 fn sync_dir(dir: &Path) -> Result<(), LogError> {
-    File::open(dir).and_then(|d| d.sync_all()).map_err(io(dir))
+    hexgait_agents::durable::sync_dir(dir).map_err(|e| LogError::Io {
+        path: e.path,
+        source: e.source,
+    })
 }
 
 #[cfg(test)]

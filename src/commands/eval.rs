@@ -182,7 +182,7 @@ impl EvalArgs {
             weights,
         )?;
         if let Some(p) = out {
-            hexgait_agents::checkpoint::write_atomic(&p, serde_json::to_string(&r)?.as_bytes())?;
+            hexgait_agents::durable::write_atomic(&p, serde_json::to_string(&r)?.as_bytes())?;
         }
         if json {
             if !full {
@@ -231,10 +231,7 @@ impl EvalArgs {
             },
         )?;
         if let Some(p) = &self.out {
-            hexgait_agents::checkpoint::write_atomic(
-                p,
-                serde_json::to_string_pretty(&e)?.as_bytes(),
-            )?;
+            hexgait_agents::durable::write_atomic(p, serde_json::to_string_pretty(&e)?.as_bytes())?;
         }
         if self.json {
             println!("{}", serde_json::to_string(&e)?);

@@ -8,7 +8,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use hexgait_agents::checkpoint::{read_checkpoint_meta, write_atomic, CHECKPOINT_FILE};
+use hexgait_agents::checkpoint::{read_checkpoint_meta, CHECKPOINT_FILE};
+use hexgait_agents::durable::write_atomic;
 use hexgait_agents::rollout::{EvalPolicy, EvalWeights};
 use hexgait_cli::{positive, AstarReport, FieldSpec, ProgressView};
 use hexgait_core::terrain::{FieldFamily, Terrain};

@@ -263,7 +263,7 @@ pub fn write_report(runs: &[Run], astar: &[PathBuf], out: &Path, commands: &str)
     s += &plots::fig9(&x)?;
     s += &tables::runs(runs);
     s += &tables::commands(commands);
-    Ok(hexgait_agents::checkpoint::write_atomic(out, s.as_bytes())?)
+    Ok(hexgait_agents::durable::write_atomic(out, s.as_bytes())?)
 }
 
 #[cfg(test)]

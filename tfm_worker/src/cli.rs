@@ -40,6 +40,9 @@ fn write_stats(path: &std::path::Path, c: &WorkerCounters) {
         "transitions": c.transitions.load(Ordering::Relaxed),
         "refused": c.refused.load(Ordering::Relaxed),
     });
+    // A rename without `fsync` (not `hexgait_agents::durable`, which this libtorch-free crate
+    // does not link): counters rewritten every second need a whole file, not one that survives
+    // a power cut.
     let tmp = path.with_extension("json.tmp");
     let written = std::fs::write(&tmp, v.to_string()).and_then(|()| std::fs::rename(&tmp, path));
     if let Err(e) = written {
