@@ -451,151 +451,7 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
     let mut oracle = ThreadedTfm::new(model.build_tfm(m.gait())?, l.tfm_threads);
     let mut fields = Vec::with_capacity(a.family.count);
     for i in 0..a.family.count {
-        let (kind, seed) = a.family.member(i);
-        let t0 = Instant::now();
-        let terrain = Arc::new(
-            a.family
-                .generate(i, &model.terrain)
-                .with_context(|| format!("generating field {i} of {}", a.family.label()))?,
-        );
-        let starts = evaluation_pairs(&free, &terrain, &model.game, a.pairs, a.pair_seed)?;
-        let mut costs = Vec::new();
-        // The learned policy: every pair in one batch.
-        let t_learned = Instant::now();
-        let mut counted = Counted::new(&mut oracle);
-        let done = evaluate(
-            l.policy(),
-            m,
-            model,
-            terrain.clone(),
-            &starts,
-            a.policy,
-            a.candidates,
-            a.pair_seed,
-            &mut counted,
-        )?;
-        costs.push(PairCosts {
-            planner: "learned".into(),
-            ms: Vec::new(),
-            solves: Vec::new(),
-            batch: Some(BatchCost {
-                pairs: starts.len(),
-                ms: 1000.0 * t_learned.elapsed().as_secs_f64(),
-                solves: counted.submitted,
-            }),
-        });
-        let learned: Vec<EpisodeRecord> = done.iter().map(|e| e.record).collect();
-        let refusals = done.iter().fold(Refusals::default(), |t, e| t + e.refusals);
-        // `search`: one pair at a time, as the Plan RPC plans.
-        let searched = match &a.search {
-            Some(params) => {
-                let mut c = PairCosts {
-                    planner: "search".into(),
-                    ms: Vec::with_capacity(starts.len()),
-                    solves: Vec::with_capacity(starts.len()),
-                    batch: None,
-                };
-                let mut records = Vec::with_capacity(starts.len());
-                let mut stops = std::collections::BTreeMap::new();
-                for (j, start) in starts.iter().enumerate() {
-                    let t = Instant::now();
-                    let mut counted = Counted::new(&mut oracle);
-                    let r = search(
-                        l.policy(),
-                        m,
-                        model,
-                        terrain.clone(),
-                        start,
-                        params,
-                        a.pair_seed.wrapping_add(j as u64),
-                        None,
-                        &mut counted,
-                    )?;
-                    c.ms.push(1000.0 * t.elapsed().as_secs_f64());
-                    c.solves.push(counted.submitted);
-                    records.push(r.record);
-                    *stops.entry(r.stop.name().to_string()).or_insert(0) += 1;
-                }
-                costs.push(c);
-                Some((records, stops))
-            }
-            None => None,
-        };
-        let mut astar_run = |model: &hexgait_core::ModelConfig, mode: GaitMode, name: &str| {
-            let r = hexgait_cli::run_astar(
-                model,
-                &terrain,
-                mode,
-                a.pairs,
-                a.pair_seed,
-                hexgait_cli::ProgressView::Silent,
-                hexgait_cli::EdgeCache::Cold,
-            )?;
-            costs.push(PairCosts {
-                planner: name.into(),
-                ms: r.plan_seconds.iter().map(|s| 1000.0 * s).collect(),
-                solves: r.results.iter().map(|x| x.tfm_solves).collect(),
-                batch: None,
-            });
-            anyhow::Ok(r)
-        };
-        let astar = if a.astar {
-            let f = astar_run(model, GaitMode::Free, "astar-free")?;
-            let t = astar_run(model, GaitMode::Tripod, "astar-tripod")?;
-            Some((f, t.summary))
-        } else {
-            None
-        };
-        let fine = match a.astar_fine_grid {
-            Some(grid) => {
-                let mut fine_model = model.clone();
-                fine_model.astar.grid = grid;
-                fine_model.validate()?;
-                Some(astar_run(&fine_model, GaitMode::Free, "astar-free-fine")?.summary)
-            }
-            None => None,
-        };
-        let auto = match (&astar, &searched) {
-            (Some((free, _)), Some((search, _))) => {
-                Some(Summary::of(&auto_records(search, &free.results)?))
-            }
-            _ => None,
-        };
-        let r = FieldResult {
-            index: i,
-            env: kind.to_string(),
-            seed,
-            learned: Summary::of(&learned),
-            astar_free: astar.as_ref().map(|x| x.0.summary),
-            astar_tripod: astar.as_ref().map(|x| x.1),
-            auto,
-            refusals: Some(refusals),
-            search: searched.as_ref().map(|x| Summary::of(&x.0)),
-            search_stops: searched.map(|x| x.1),
-            astar_free_fine: fine,
-            costs,
-        };
-        if a.progress {
-            let pct = |s: Option<Summary>| {
-                s.map_or("-".to_string(), |s| format!("{:.0}%", 100.0 * s.asr))
-            };
-            eprintln!(
-                "field {}/{} ({kind}, seed {seed}): {} {:.0}% | search {}{} | A*-Free {} | A*-Free fine {} | A*-Tripod {} ({:.0} s)",
-                i + 1,
-                a.family.count,
-                m.name(),
-                100.0 * r.learned.asr,
-                pct(r.search),
-                r.search_stops
-                    .as_ref()
-                    .map_or(String::new(), |s| format!(" {s:?}")),
-                pct(r.astar_free),
-                pct(r.astar_free_fine),
-                pct(r.astar_tripod),
-                t0.elapsed().as_secs_f64()
-            );
-        }
-        fields.push(r);
+        fields.push(eval_field(&l, a, i, &free, &mut oracle)?);
     }
     Ok(summarise(
         FieldsEval {
@@ -633,6 +489,187 @@ pub fn eval_fields(dir: &Path, a: &FieldsEvalArgs) -> Result<FieldsEval> {
         fields,
         t_all.elapsed().as_secs_f64(),
     ))
+}
+
+/// Field `i` of `a.family`: the learned policy on every pair in one batch, `search` (when asked)
+/// one pair at a time, A*-Free and A*-Tripod (and A*-Free on the fine grid) on the same pairs,
+/// `auto` from `search` and A*-Free; what each cost; a progress line.
+fn eval_field(
+    l: &Evaluee,
+    a: &FieldsEvalArgs,
+    i: usize,
+    free: &hexgait_core::tfm::Tfm,
+    oracle: &mut ThreadedTfm,
+) -> Result<FieldResult> {
+    let m = l.method;
+    let model = &l.model;
+    let (kind, seed) = a.family.member(i);
+    let t0 = Instant::now();
+    let terrain = Arc::new(
+        a.family
+            .generate(i, &model.terrain)
+            .with_context(|| format!("generating field {i} of {}", a.family.label()))?,
+    );
+    let starts = evaluation_pairs(free, &terrain, &model.game, a.pairs, a.pair_seed)?;
+    let mut costs = Vec::new();
+    // The learned policy: every pair in one batch.
+    let t_learned = Instant::now();
+    let mut counted = Counted::new(&mut *oracle);
+    let done = evaluate(
+        l.policy(),
+        m,
+        model,
+        terrain.clone(),
+        &starts,
+        a.policy,
+        a.candidates,
+        a.pair_seed,
+        &mut counted,
+    )?;
+    costs.push(PairCosts {
+        planner: "learned".into(),
+        ms: Vec::new(),
+        solves: Vec::new(),
+        batch: Some(BatchCost {
+            pairs: starts.len(),
+            ms: 1000.0 * t_learned.elapsed().as_secs_f64(),
+            solves: counted.submitted,
+        }),
+    });
+    let learned: Vec<EpisodeRecord> = done.iter().map(|e| e.record).collect();
+    let refusals = done.iter().fold(Refusals::default(), |t, e| t + e.refusals);
+    // `search`: one pair at a time, as the Plan RPC plans.
+    let searched = match &a.search {
+        Some(params) => Some(search_pairs(
+            l, a, &terrain, &starts, params, oracle, &mut costs,
+        )?),
+        None => None,
+    };
+    let mut astar_run = |model: &hexgait_core::ModelConfig, mode: GaitMode, name: &str| {
+        let r = hexgait_cli::run_astar(
+            model,
+            &terrain,
+            mode,
+            a.pairs,
+            a.pair_seed,
+            hexgait_cli::ProgressView::Silent,
+            hexgait_cli::EdgeCache::Cold,
+        )?;
+        costs.push(PairCosts {
+            planner: name.into(),
+            ms: r.plan_seconds.iter().map(|s| 1000.0 * s).collect(),
+            solves: r.results.iter().map(|x| x.tfm_solves).collect(),
+            batch: None,
+        });
+        anyhow::Ok(r)
+    };
+    let astar = if a.astar {
+        let f = astar_run(model, GaitMode::Free, "astar-free")?;
+        let t = astar_run(model, GaitMode::Tripod, "astar-tripod")?;
+        Some((f, t.summary))
+    } else {
+        None
+    };
+    let fine = match a.astar_fine_grid {
+        Some(grid) => {
+            let mut fine_model = model.clone();
+            fine_model.astar.grid = grid;
+            fine_model.validate()?;
+            Some(astar_run(&fine_model, GaitMode::Free, "astar-free-fine")?.summary)
+        }
+        None => None,
+    };
+    let auto = match (&astar, &searched) {
+        (Some((free, _)), Some((search, _))) => {
+            Some(Summary::of(&auto_records(search, &free.results)?))
+        }
+        _ => None,
+    };
+    let r = FieldResult {
+        index: i,
+        env: kind.to_string(),
+        seed,
+        learned: Summary::of(&learned),
+        astar_free: astar.as_ref().map(|x| x.0.summary),
+        astar_tripod: astar.as_ref().map(|x| x.1),
+        auto,
+        refusals: Some(refusals),
+        search: searched.as_ref().map(|x| Summary::of(&x.0)),
+        search_stops: searched.map(|x| x.1),
+        astar_free_fine: fine,
+        costs,
+    };
+    if a.progress {
+        progress_line(a, &r, m, t0);
+    }
+    Ok(r)
+}
+
+/// `search` on each of `starts`, one pair at a time as the Plan RPC plans: the records and why
+/// each search stopped; its costs pushed to `costs`.
+fn search_pairs(
+    l: &Evaluee,
+    a: &FieldsEvalArgs,
+    terrain: &Arc<hexgait_core::terrain::Terrain>,
+    starts: &[hexgait_core::game::EpisodeStart],
+    params: &SearchParams,
+    oracle: &mut ThreadedTfm,
+    costs: &mut Vec<PairCosts>,
+) -> Result<(
+    Vec<EpisodeRecord>,
+    std::collections::BTreeMap<String, usize>,
+)> {
+    let (m, model) = (l.method, &l.model);
+    let mut c = PairCosts {
+        planner: "search".into(),
+        ms: Vec::with_capacity(starts.len()),
+        solves: Vec::with_capacity(starts.len()),
+        batch: None,
+    };
+    let mut records = Vec::with_capacity(starts.len());
+    let mut stops = std::collections::BTreeMap::new();
+    for (j, start) in starts.iter().enumerate() {
+        let t = Instant::now();
+        let mut counted = Counted::new(&mut *oracle);
+        let r = search(
+            l.policy(),
+            m,
+            model,
+            terrain.clone(),
+            start,
+            params,
+            a.pair_seed.wrapping_add(j as u64),
+            None,
+            &mut counted,
+        )?;
+        c.ms.push(1000.0 * t.elapsed().as_secs_f64());
+        c.solves.push(counted.submitted);
+        records.push(r.record);
+        *stops.entry(r.stop.name().to_string()).or_insert(0) += 1;
+    }
+    costs.push(c);
+    Ok((records, stops))
+}
+
+/// The line a field's evaluation prints when `a.progress`.
+fn progress_line(a: &FieldsEvalArgs, r: &FieldResult, m: hexgait_agents::Method, t0: Instant) {
+    let (i, kind, seed) = (r.index, &r.env, r.seed);
+    let pct = |s: Option<Summary>| s.map_or("-".to_string(), |s| format!("{:.0}%", 100.0 * s.asr));
+    eprintln!(
+        "field {}/{} ({kind}, seed {seed}): {} {:.0}% | search {}{} | A*-Free {} | A*-Free fine {} | A*-Tripod {} ({:.0} s)",
+        i + 1,
+        a.family.count,
+        m.name(),
+        100.0 * r.learned.asr,
+        pct(r.search),
+        r.search_stops
+            .as_ref()
+            .map_or(String::new(), |s| format!(" {s:?}")),
+        pct(r.astar_free),
+        pct(r.astar_free_fine),
+        pct(r.astar_tripod),
+        t0.elapsed().as_secs_f64()
+    );
 }
 
 /// `auto` on each pair: the first planner's record (`search`'s) where it reached the target,
