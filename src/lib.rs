@@ -5,17 +5,17 @@
 //! and `main.rs` (the `hexgait` binary) runs the commands that need no libtorch itself
 //! ([`hexgait_cli::front`]) and hands the rest to `hexgait-full`. Below the commands: training
 //! and evaluation on one machine ([`learn`], [`fields_eval`]), the report ([`report`],
-//! [`figures`], [`charts`]), the roles as child processes ([`role`]), the live view
-//! ([`dashboard`]), tokens ([`token`]) and the sets of fields ([`protocol`]). The model itself
-//! is in `hexgait-core`.
+//! [`charts`]), the docs' generated figure blocks ([`doc_blocks`]), the roles as child
+//! processes ([`role`]), the live view ([`dashboard`]), tokens ([`token`]) and the sets of
+//! fields ([`protocol`]). The model itself is in `hexgait-core`.
 //!
 //! Output formats are documented in `docs/cli.md`.
 
 pub mod charts;
 pub mod commands;
 pub mod dashboard;
+pub mod doc_blocks;
 pub mod fields_eval;
-pub mod figures;
 pub mod learn;
 pub mod protocol;
 pub mod report;

@@ -26,8 +26,8 @@ fn every_figure_block_of_the_readme_and_the_results_matches_its_json() {
     let mut blocks = 0;
     for f in documents() {
         let text = std::fs::read_to_string(&f).unwrap();
-        blocks += hexgait::figures::blocks(&text).unwrap().len();
-        stale.extend(hexgait::figures::check(root(), &f).unwrap());
+        blocks += hexgait::doc_blocks::blocks(&text).unwrap().len();
+        stale.extend(hexgait::doc_blocks::check(root(), &f).unwrap());
     }
     assert!(blocks > 0, "the README's Status must cite its JSON");
     assert!(
@@ -48,7 +48,7 @@ fn the_readme_status_quotes_percentages_only_inside_generated_blocks() {
     let status = &text[start..end];
     let mut outside = String::new();
     let mut at = 0;
-    for b in hexgait::figures::blocks(status).unwrap() {
+    for b in hexgait::doc_blocks::blocks(status).unwrap() {
         outside.push_str(&status[at..b.body.start]);
         at = b.body.end;
     }

@@ -60,9 +60,9 @@ impl ReportArgs {
         let mut stale = Vec::new();
         for f in &self.docs {
             if self.check {
-                stale.extend(crate::figures::check(&self.root, f)?);
+                stale.extend(crate::doc_blocks::check(&self.root, f)?);
             } else {
-                let n = crate::figures::update(&self.root, f)?;
+                let n = crate::doc_blocks::update(&self.root, f)?;
                 println!("{}: {n} figure blocks from their JSON", f.display());
             }
         }

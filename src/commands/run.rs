@@ -21,7 +21,7 @@ use super::args::{
     PairArgs,
 };
 use crate::learn::{self, EvalReport, TrainJob};
-use crate::{fields_eval, figures, report};
+use crate::{doc_blocks, fields_eval, report};
 use hexgait_cli::commands::argv::{Argv, ToArgv};
 
 /// Name of the main job's held-out evaluation in the run folder (and with candidates,
@@ -617,7 +617,7 @@ fn held_out_first(report_md: &Path, fields_evals: &[PathBuf]) -> Result<()> {
             "## `{}`\n\n",
             p.file_name().and_then(|n| n.to_str()).unwrap_or("")
         );
-        head += &figures::render_fields_eval(&e, "summary")?;
+        head += &doc_blocks::render_fields_eval(&e, "summary")?;
         head += "\n";
     }
     let body = std::fs::read_to_string(report_md)
