@@ -138,7 +138,7 @@ fn a_plan_on_a_generated_field_is_accepted_step_by_step_by_the_tfm_checked_from_
     assert!(reply.policy_version > 0);
     assert!(reply.steps_tried >= 1 && reply.steps_tried <= 40);
     assert!(!reply.steps.is_empty(), "the policy took no feasible step");
-    let (start, _) = hexgait_cli::client::domain_plan(&reply, (0.8, 0.8)).unwrap();
+    let (start, _) = hexgait_proto::plan::decode(&reply, (0.8, 0.8)).unwrap();
     let s = start.stance.pose.position;
     assert!(
         (s.x - 0.3).abs() < 0.05 && (s.y - 0.3).abs() < 0.05,
@@ -151,7 +151,7 @@ fn a_plan_on_a_generated_field_is_accepted_step_by_step_by_the_tfm_checked_from_
 
 /// Checks every step of `reply`'s plan with a TFM of this process.
 fn every_step_passes_the_tfm_from_outside(reply: &pb::PlanReply) {
-    let (_, plan) = hexgait_cli::client::domain_plan(reply, (0.8, 0.8)).unwrap();
+    let (_, plan) = hexgait_proto::plan::decode(reply, (0.8, 0.8)).unwrap();
     let tfm = ModelConfig::default().build_tfm(GaitMode::Free).unwrap();
     for (k, support) in plan.phases.iter().enumerate() {
         let t = Transition {

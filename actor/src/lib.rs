@@ -45,7 +45,7 @@ use hexgait_core::terrain::Terrain;
 use hexgait_proto::client::{endpoint_for, Backoff, ClientTls, TokenHeader};
 use hexgait_proto::v1 as pb;
 use hexgait_proto::weights::{Reassembler, Weights};
-use hexgait_proto::wire::{encode_batch, validate_batch, BatchShape, Row, MAX_MESSAGE_BYTES};
+use hexgait_proto::wire::{encode_batch, validate_batch, BatchShape, MAX_MESSAGE_BYTES};
 
 /// How an actor runs.
 #[derive(derive_more::Debug, Clone)]

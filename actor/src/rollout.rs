@@ -154,14 +154,7 @@ pub fn batch_of(
             shape.options,
         ),
         policy_version,
-        rows.iter().map(|e| Row {
-            obs: &e.obs,
-            next_obs: &e.next_obs,
-            action: &e.action,
-            reward: &e.reward,
-            option: &e.option,
-            terminal: e.terminal,
-        }),
+        rows.iter().map(Experience::row),
         episodes,
     )
 }

@@ -9,24 +9,7 @@ use serde::{Deserialize, Serialize};
 use tch::{Device, Kind, Tensor};
 
 use crate::error::AgentError;
-
-/// One transition borrowed from wherever it lies (a decoded batch of the learner, an
-/// [`Experience`]), for [`ReplayBuffer::push_row`].
-#[derive(Debug, Clone, Copy)]
-pub struct Row<'a> {
-    /// `o_t`, `N * obs`.
-    pub obs: &'a [f32],
-    /// Option taken by each agent, `N`.
-    pub option: &'a [i64],
-    /// Squashed continuous actions of every option, `N * C`.
-    pub action: &'a [f32],
-    /// `r_i`, `N`.
-    pub reward: &'a [f32],
-    /// `o_{t+1}`, `N * obs`.
-    pub next_obs: &'a [f32],
-    /// The episode ended at the target.
-    pub terminal: bool,
-}
+use hexgait_core::transition::Row;
 
 /// A minibatch, `N` agents by `B` transitions.
 #[derive(Debug)]

@@ -23,7 +23,7 @@ use hexgait_core::game::FeasibilityOracle;
 use hexgait_core::metrics::{EpisodeRecord, Summary};
 use hexgait_core::terrain::Terrain;
 
-use crate::buffer::{Experience, ExperienceShape, ReplayBuffer, Row};
+use crate::buffer::{Experience, ExperienceShape, ReplayBuffer};
 use crate::checkpoint::{save_checkpoint, training_fields, CheckpointMeta, CurvePoint, Loaded};
 use crate::config::TrainConfig;
 use crate::error::AgentError;
@@ -33,6 +33,7 @@ use crate::policy::{Draw, PolicyRef};
 use crate::rollout::{Acting, EnvStep, EpisodeEnd, VecEnv};
 use crate::sac::{Learner, UpdateStats};
 use crate::stats::{EpisodeStats, ScalarLog, SCALARS_EVERY};
+use hexgait_core::transition::Row;
 
 /// How a run begins: what it waits for before its first update, and whether it acts at random
 /// first. One rule for the single-process trainer ([`crate::train::Trainer`]), the learner process

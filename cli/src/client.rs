@@ -6,10 +6,6 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use serde_json::json;
 
-use hexgait_core::astar::Plan;
-use hexgait_core::game::EpisodeStart;
-use hexgait_core::robot::{BodyPose, LEGS};
-use hexgait_core::tfm::Stance;
 use hexgait_core::ModelConfig;
 use hexgait_proto::client::{endpoint_for, ClientTls, TokenHeader};
 use hexgait_proto::v1 as pb;
@@ -141,7 +137,8 @@ pub fn plan(cfg: &ModelConfig, a: &PlanQuery) -> Result<()> {
         req,
     ))?;
     if let Some(p) = &a.svg {
-        let (start, plan) = domain_plan(&reply, a.target)?;
+        let (start, plan) =
+            hexgait_proto::plan::decode(&reply, a.target).map_err(anyhow::Error::msg)?;
         let robot = hexgait_core::robot::Robot::new(cfg.robot.clone())?;
         crate::draw::plan_svg(&terrain, &robot, &plan, &start, cfg.game.target_radius, p)?;
     }
@@ -207,59 +204,6 @@ pub async fn request_plan(
             s.message()
         ),
     }
-}
-
-fn point(v: &Option<pb::Vec3>) -> nalgebra::Point3<f64> {
-    v.as_ref().map_or(nalgebra::Point3::origin(), |v| {
-        nalgebra::Point3::new(v.x, v.y, v.z)
-    })
-}
-
-fn to_stance(
-    com: &Option<pb::Vec3>,
-    euler: &Option<pb::Euler>,
-    feet: &[pb::Vec3],
-) -> Result<Stance> {
-    if feet.len() != LEGS {
-        bail!("a stance has {} feet, expected {LEGS}", feet.len());
-    }
-    let e = euler.unwrap_or_default();
-    let mut pose = BodyPose::level(point(com), e.yaw);
-    pose.roll = e.roll;
-    pose.pitch = e.pitch;
-    Ok(Stance {
-        pose,
-        feet: std::array::from_fn(|i| point(&Some(feet[i]))),
-    })
-}
-
-/// The reply as the domain's start and plan (for drawing and checking).
-pub fn domain_plan(reply: &pb::PlanReply, target: (f64, f64)) -> Result<(EpisodeStart, Plan)> {
-    let s = reply
-        .start
-        .as_ref()
-        .context("the reply has no start stance")?;
-    let first = to_stance(&s.com, &s.euler, &s.feet)?;
-    let mut plan = Plan {
-        stances: vec![first],
-        phases: Vec::new(),
-    };
-    for st in &reply.steps {
-        if st.phases.len() != LEGS {
-            bail!("a step has {} phases, expected {LEGS}", st.phases.len());
-        }
-        plan.phases.push(std::array::from_fn(|i| {
-            st.phases[i] == pb::Phase::Support as i32
-        }));
-        plan.stances.push(to_stance(&st.com, &st.euler, &st.feet)?);
-    }
-    Ok((
-        EpisodeStart {
-            stance: first,
-            target: nalgebra::Point2::new(target.0, target.1),
-        },
-        plan,
-    ))
 }
 
 fn reply_json(r: &pb::PlanReply) -> serde_json::Value {

@@ -16,6 +16,7 @@ pub mod metrics;
 pub mod robot;
 pub mod terrain;
 pub mod tfm;
+pub mod transition;
 
 pub use config::ModelConfig;
 pub use error::{ConfigError, GameError, OracleError, TerrainError, TfmError};

@@ -17,7 +17,7 @@ use hexgait_core::ModelConfig;
 use hexgait_learner::learner::{LearnerOptions, LearnerProcess, RunOpening};
 use hexgait_learner::server::{self, ServerOptions};
 use hexgait_proto::v1 as pb;
-use hexgait_proto::wire::{encode_batch, BatchShape, Row};
+use hexgait_proto::wire::{encode_batch, BatchShape};
 use rand::SeedableRng;
 
 fn main() {
@@ -96,7 +96,7 @@ fn main() {
                 let feeder = tokio::spawn(async move {
                     for s in start..start + batches as u64 {
                         let shape = hexgait_agents::buffer::ExperienceShape::of(m, &hexgait_core::game::GameParams::default());
-                        let rows = rows.iter().map(|e| Row { obs: &e.obs, next_obs: &e.next_obs, action: &e.action, reward: &e.reward, option: &e.option, terminal: e.terminal });
+                        let rows = rows.iter().map(|e| hexgait_core::transition::Row { obs: &e.obs, next_obs: &e.next_obs, action: &e.action, reward: &e.reward, option: &e.option, terminal: e.terminal });
                         let wire = BatchShape::new(m.name(), shape.agents, shape.obs, shape.action, shape.options);
                         let b = encode_batch("bench", s, wire, 0, rows, Vec::new());
                         if tx.send(b).await.is_err() {

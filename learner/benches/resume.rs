@@ -20,7 +20,7 @@ use hexgait_core::terrain::{EnvKind, Terrain};
 use hexgait_core::ModelConfig;
 use hexgait_learner::learner::{LearnerOptions, LearnerProcess, RunOpening};
 use hexgait_learner::replay_log::{LogOptions, ReplayLog};
-use hexgait_proto::wire::{encode_batch, BatchShape, Row};
+use hexgait_proto::wire::{encode_batch, BatchShape};
 use rand::SeedableRng;
 
 const BUFFER: usize = 20_000;
@@ -47,7 +47,7 @@ fn main() {
         shape.options,
     );
     let batch = |s: u64| {
-        let rows = rows.iter().map(|e| Row {
+        let rows = rows.iter().map(|e| hexgait_core::transition::Row {
             obs: &e.obs,
             next_obs: &e.next_obs,
             action: &e.action,

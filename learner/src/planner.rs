@@ -24,9 +24,9 @@ use hexgait_agents::search::{search, SearchParams};
 use hexgait_agents::Method;
 use hexgait_core::game::{stance_at, stance_is_valid, Counted, EpisodeStart};
 use hexgait_core::metrics::{EpisodeRecord, Summary};
-use hexgait_core::robot::{Robot, LEGS};
+use hexgait_core::robot::Robot;
 use hexgait_core::terrain::{EnvKind, Pile, Terrain, TerrainData};
-use hexgait_core::tfm::{GaitMode, Stance};
+use hexgait_core::tfm::GaitMode;
 use hexgait_core::ModelConfig;
 use hexgait_proto::v1 as pb;
 
@@ -603,26 +603,6 @@ fn closest_pair_below(piles: &[Pile], min: f64) -> Option<(usize, usize, f64)> {
     None
 }
 
-fn vec3(p: &nalgebra::Point3<f64>) -> pb::Vec3 {
-    pb::Vec3 {
-        x: p.x,
-        y: p.y,
-        z: p.z,
-    }
-}
-
-fn stance(s: &Stance) -> pb::Stance {
-    pb::Stance {
-        com: Some(vec3(&s.pose.position)),
-        euler: Some(pb::Euler {
-            roll: s.pose.roll,
-            pitch: s.pose.pitch,
-            yaw: s.pose.yaw,
-        }),
-        feet: s.feet.iter().map(vec3).collect(),
-    }
-}
-
 fn reply(
     plan: &hexgait_core::astar::Plan,
     record: &EpisodeRecord,
@@ -630,35 +610,13 @@ fn reply(
     version: u64,
     method: &str,
 ) -> pb::PlanReply {
-    let steps = plan
-        .phases
-        .iter()
-        .zip(plan.stances.iter().skip(1))
-        .map(|(support, s)| {
-            let st = stance(s);
-            pb::PlanStep {
-                phases: (0..LEGS)
-                    .map(|i| {
-                        if support[i] {
-                            pb::Phase::Support as i32
-                        } else {
-                            pb::Phase::Swing as i32
-                        }
-                    })
-                    .collect(),
-                com: st.com,
-                euler: st.euler,
-                feet: st.feet,
-                feasible: true,
-            }
-        })
-        .collect();
+    let steps = hexgait_proto::plan::steps(plan);
     pb::PlanReply {
         steps,
         success: record.success,
         aes: Summary::of(std::slice::from_ref(record)).aes,
         policy_version: version,
-        start: Some(stance(&start.stance)),
+        start: Some(hexgait_proto::plan::stance(&start.stance)),
         method: method.into(),
         steps_tried: record.steps as u32,
         tfm_solves: 0,

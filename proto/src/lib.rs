@@ -12,6 +12,7 @@
 //!   error.
 
 pub mod client;
+pub mod plan;
 pub mod weights;
 pub mod wire;
 

@@ -8,6 +8,7 @@
 //! transition.
 
 use crate::v1 as pb;
+use hexgait_core::transition::Row;
 
 /// Largest gRPC message accepted or sent by any hexgait server or client [bytes].
 pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
@@ -123,23 +124,6 @@ impl<'a> BatchShape<'a> {
     }
 }
 
-/// One transition, as plain slices of its agents' rows.
-#[derive(Debug, Clone, Copy)]
-pub struct Row<'a> {
-    /// `agents x obs`.
-    pub obs: &'a [f32],
-    /// `agents x obs`.
-    pub next_obs: &'a [f32],
-    /// `agents x action`.
-    pub action: &'a [f32],
-    /// `agents`.
-    pub reward: &'a [f32],
-    /// `agents`: each agent's option.
-    pub option: &'a [i64],
-    /// The episode ended here.
-    pub terminal: bool,
-}
-
 /// Longest `run_id` a batch may carry (a run's id is 16 hexadecimal digits).
 pub const MAX_RUN_ID: usize = 64;
 
@@ -202,6 +186,12 @@ pub fn encode_batch<'r>(
 /// `a` of `obs` is at `(i * agents + a) * obs_dim`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DecodedBatch {
+    /// Agents a transition.
+    pub agents: usize,
+    /// Observation width of an agent.
+    pub obs_dim: usize,
+    /// Action width of an agent.
+    pub action_dim: usize,
     /// Observations.
     pub obs: Vec<f32>,
     /// Next observations.
@@ -220,12 +210,33 @@ impl DecodedBatch {
     /// The arrays of `b` (validated before: [`validate_batch`]).
     pub fn of(b: &pb::TransitionBatch) -> Self {
         Self {
+            agents: b.agents as usize,
+            obs_dim: b.obs_dim as usize,
+            action_dim: b.action_dim as usize,
             obs: f32s(&b.obs),
             next_obs: f32s(&b.next_obs),
             action: f32s(&b.action),
             reward: f32s(&b.reward),
             option: b.option.iter().map(|&o| i64::from(o)).collect(),
             terminal: b.terminal.iter().map(|&t| t != 0).collect(),
+        }
+    }
+
+    /// Transitions in the batch.
+    pub fn count(&self) -> usize {
+        self.terminal.len()
+    }
+
+    /// Transition `t` as the replay takes it.
+    pub fn row(&self, t: usize) -> Row<'_> {
+        let (n, o, c) = (self.agents, self.obs_dim, self.action_dim);
+        Row {
+            obs: &self.obs[t * n * o..(t + 1) * n * o],
+            option: &self.option[t * n..(t + 1) * n],
+            action: &self.action[t * n * c..(t + 1) * n * c],
+            reward: &self.reward[t * n..(t + 1) * n],
+            next_obs: &self.next_obs[t * n * o..(t + 1) * n * o],
+            terminal: self.terminal[t],
         }
     }
 }

@@ -121,6 +121,51 @@ impl ToArgv for FieldArgs {
     }
 }
 
+/// How a client reaches a server (`plan`, `status`, `health`): its address and, for TLS, the CA
+/// to check it with and the name its certificate carries.
+#[derive(Args, Clone, Debug, PartialEq)]
+pub struct ServerFlags {
+    /// Server address, HOST:PORT (a learner, or `hexgait serve` for `plan` and `health`).
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    pub server: String,
+    /// The CA certificate (PEM) to check a TLS server with; the address then uses TLS.
+    #[arg(long, value_name = "FILE")]
+    pub tls_ca: Option<PathBuf>,
+    /// The name the server's certificate must carry (default: the address's host).
+    #[arg(long)]
+    pub tls_domain: Option<String>,
+}
+
+impl ServerFlags {
+    /// The TLS settings of `--tls-ca` and `--tls-domain` (`None`: plain text), the CA read and
+    /// checked.
+    pub fn tls(&self) -> Result<Option<hexgait_proto::client::ClientTls>> {
+        crate::client::client_tls(self.tls_ca.as_deref(), self.tls_domain.clone())
+    }
+}
+
+/// The bearer token a client sends (`plan`, `status`): the read token when given, else the
+/// write token.
+#[derive(Args, Clone, derive_more::Debug, PartialEq)]
+pub struct ClientTokenFlags {
+    /// Bearer token, when the server requires one (or set HEXGAIT_TOKEN): the write token or
+    /// the read token.
+    #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
+    #[debug("{}", hexgait_proto::client::redacted(token))]
+    pub token: Option<String>,
+    /// The read token (or set HEXGAIT_READ_TOKEN; empty: none): sent instead of --token.
+    #[arg(long, env = "HEXGAIT_READ_TOKEN", hide_env_values = true)]
+    #[debug("{}", hexgait_proto::client::redacted(read_token))]
+    pub read_token: Option<String>,
+}
+
+impl ClientTokenFlags {
+    /// The token to send, if any.
+    pub fn token(self) -> Option<String> {
+        crate::read_token(self.read_token).or(self.token)
+    }
+}
+
 /// The start/target pairs of an evaluation and its policy.
 #[derive(Args, Clone, Copy, Debug, PartialEq)]
 pub struct PairArgs {

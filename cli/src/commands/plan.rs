@@ -6,14 +6,14 @@ use anyhow::Result;
 use clap::Args;
 use hexgait_core::ModelConfig;
 
-use super::args::FieldArgs;
+use super::args::{ClientTokenFlags, FieldArgs, ServerFlags};
 
 /// Ask a running learner or `hexgait serve` for a plan; print it (or --json) and draw it (--svg).
 #[derive(Args)]
 pub struct PlanArgs {
-    /// Server address, HOST:PORT.
-    #[arg(long, default_value = "127.0.0.1:50051")]
-    server: String,
+    /// `--server`, `--tls-ca`, `--tls-domain`.
+    #[command(flatten)]
+    server: ServerFlags,
     #[command(flatten)]
     field: FieldArgs,
     /// Start of the centre of mass, X,Y [m].
@@ -52,25 +52,15 @@ pub struct PlanArgs {
     /// With --method search or auto: give up the search after this many milliseconds.
     #[arg(long)]
     deadline_ms: Option<u32>,
-    /// Bearer token, when the server requires one (or set HEXGAIT_TOKEN): the write token or
-    /// the read token.
-    #[arg(long, env = "HEXGAIT_TOKEN", hide_env_values = true)]
-    token: Option<String>,
-    /// The read token (or set HEXGAIT_READ_TOKEN; empty: none): sent instead of --token.
-    #[arg(long, env = "HEXGAIT_READ_TOKEN", hide_env_values = true)]
-    read_token: Option<String>,
+    /// `--token`, `--read-token`.
+    #[command(flatten)]
+    token: ClientTokenFlags,
     /// Print the plan as JSON.
     #[arg(long)]
     json: bool,
     /// Draw the plan on its field as SVG (the field is made here with --config's parameters).
     #[arg(long, value_name = "FILE")]
     svg: Option<PathBuf>,
-    /// The CA certificate (PEM) to check a TLS server with; the address then uses TLS.
-    #[arg(long, value_name = "FILE")]
-    tls_ca: Option<PathBuf>,
-    /// The name the server's certificate must carry (default: the address's host).
-    #[arg(long)]
-    tls_domain: Option<String>,
 }
 
 impl PlanArgs {
@@ -79,7 +69,8 @@ impl PlanArgs {
         crate::client::plan(
             cfg,
             &crate::client::PlanQuery {
-                server: self.server,
+                tls: self.server.tls()?,
+                server: self.server.server,
                 field: self.field.one_field()?,
                 start: self.start,
                 target: self.target,
@@ -91,10 +82,9 @@ impl PlanArgs {
                 search_expansions: self.search_expansions,
                 search_samples: self.search_samples,
                 deadline_ms: self.deadline_ms,
-                token: crate::read_token(self.read_token).or(self.token),
+                token: self.token.token(),
                 json: self.json,
                 svg: self.svg,
-                tls: crate::client::client_tls(self.tls_ca.as_deref(), self.tls_domain)?,
             },
         )
     }

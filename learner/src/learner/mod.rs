@@ -39,7 +39,7 @@ use tokio_stream::wrappers::ReceiverStream;
 use tokio_stream::Stream;
 use tonic::{Request, Response, Status, Streaming};
 
-use hexgait_agents::buffer::{ExperienceBounds, ExperienceShape, Row};
+use hexgait_agents::buffer::{ExperienceBounds, ExperienceShape};
 use hexgait_agents::checkpoint::{new_run, resume_run, Loaded};
 use hexgait_agents::config::AgentConfig;
 use hexgait_agents::limiter::RateLimiter;

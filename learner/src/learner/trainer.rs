@@ -10,16 +10,8 @@ impl TrainerThread {
         origin: Origin,
     ) -> Result<(), AgentError> {
         let d = DecodedBatch::of(b);
-        let (n, o, c) = (b.agents as usize, b.obs_dim as usize, b.action_dim as usize);
-        for t in 0..b.count as usize {
-            self.step.push_row(&Row {
-                obs: &d.obs[t * n * o..(t + 1) * n * o],
-                option: &d.option[t * n..(t + 1) * n],
-                action: &d.action[t * n * c..(t + 1) * n * c],
-                reward: &d.reward[t * n..(t + 1) * n],
-                next_obs: &d.next_obs[t * n * o..(t + 1) * n * o],
-                terminal: d.terminal[t],
-            })?;
+        for t in 0..d.count() {
+            self.step.push_row(&d.row(t))?;
         }
         if origin == Origin::Counted {
             return Ok(());
