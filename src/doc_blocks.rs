@@ -26,7 +26,7 @@ use std::path::Path;
 
 use anyhow::{bail, Context, Result};
 
-use crate::fields_eval::{FieldsEval, PlannerSpread};
+use crate::fields_eval::record::{FieldsEval, PlannerSpread};
 
 const OPEN: &str = "<!-- figures:";
 const CLOSE: &str = "<!-- /figures -->";
@@ -109,7 +109,7 @@ fn pct(x: f64) -> String {
     format!("{:.1}%", 100.0 * x)
 }
 
-fn pm(s: &crate::fields_eval::Spread) -> String {
+fn pm(s: &crate::fields_eval::record::Spread) -> String {
     format!("{:.1}% ± {:.1}%", 100.0 * s.mean, 100.0 * s.std)
 }
 
@@ -702,7 +702,7 @@ mod tests {
     }
 
     fn sample() -> FieldsEval {
-        use crate::fields_eval::{summarise, FieldResult, FIELDS_EVAL_VERSION};
+        use crate::fields_eval::record::{summarise, FieldResult, FIELDS_EVAL_VERSION};
         use hexgait_core::metrics::Summary;
         let s = |asr: f64| Summary {
             aer: None,
@@ -759,9 +759,9 @@ mod tests {
             held_out: true,
             refusals: None,
             fields: Vec::new(),
-            learned: crate::fields_eval::PlannerSpread {
-                asr: crate::fields_eval::Spread::of(&[0.0]).unwrap(),
-                aes: crate::fields_eval::Spread::of(&[0.0]).unwrap(),
+            learned: crate::fields_eval::record::PlannerSpread {
+                asr: crate::fields_eval::record::Spread::of(&[0.0]).unwrap(),
+                aes: crate::fields_eval::record::Spread::of(&[0.0]).unwrap(),
                 aer: None,
             },
             astar_free: None,
@@ -862,7 +862,7 @@ mod tests {
 
     #[test]
     fn the_search_targets_view_judges_search_against_the_fine_grid_on_time_solves_and_asr() {
-        use crate::fields_eval::PairCosts;
+        use crate::fields_eval::record::PairCosts;
         use hexgait_core::metrics::Summary;
         let mut e = sample();
         // Learned 80/90/100% (AES 0.05), A*-Free 20 x 20 90/95/100% (0.05) from the sample;
@@ -888,7 +888,7 @@ mod tests {
             timed("search", 10.0, 100),
             timed("astar-free-fine", 30.0, 3000),
         ];
-        let again = crate::fields_eval::summarise(e.clone(), e.fields.clone(), 1.0);
+        let again = crate::fields_eval::record::summarise(e.clone(), e.fields.clone(), 1.0);
         let t = render_fields_eval(&again, "search-targets").unwrap();
         assert!(
             t.contains("mean ASR at least A*-Free 20 x 20's | 90.0% against 95.0% | **missed**"),

@@ -236,7 +236,7 @@ impl EvalArgs {
         if self.json {
             println!("{}", serde_json::to_string(&e)?);
         } else {
-            println!("{}", crate::fields_eval::fields_eval_line(&e));
+            println!("{}", crate::fields_eval::record::fields_eval_line(&e));
         }
         Ok(())
     }

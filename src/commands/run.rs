@@ -573,7 +573,7 @@ fn eval_fields_unless_current(
     updates: u64,
 ) -> Result<()> {
     if path.exists() {
-        let e: fields_eval::FieldsEval = report::read_json(path)?;
+        let e: fields_eval::record::FieldsEval = report::read_json(path)?;
         if e.family == a.family
             && e.pairs == a.pairs
             && e.pair_seed == a.pair_seed
@@ -600,7 +600,7 @@ fn eval_fields_unless_current(
     );
     let e = fields_eval::eval_fields(run, a)?;
     write_atomic(path, serde_json::to_string_pretty(&e)?.as_bytes())?;
-    println!("{}", fields_eval::fields_eval_line(&e));
+    println!("{}", fields_eval::record::fields_eval_line(&e));
     Ok(())
 }
 
@@ -612,7 +612,7 @@ fn held_out_first(report_md: &Path, fields_evals: &[PathBuf]) -> Result<()> {
         "# Held-out fields: the figures to quote\n\nFields and pairs that chose nothing and that the policy never trained on (docs/results/protocol.md). Table 1 below is on held-out fields too (the first fields of the same set in each environment); Tables 2 and 5 are on the run's own field (with a family, field 0 of it: a training field), not held out.\n\n",
     );
     for p in fields_evals {
-        let e: fields_eval::FieldsEval = report::read_json(p)?;
+        let e: fields_eval::record::FieldsEval = report::read_json(p)?;
         head += &format!(
             "## `{}`\n\n",
             p.file_name().and_then(|n| n.to_str()).unwrap_or("")
@@ -651,7 +651,7 @@ fn write_metrics(
         "astar": astar,
         "held_out": fields_evals
             .iter()
-            .map(|p| report::read_json::<fields_eval::FieldsEval>(p))
+            .map(|p| report::read_json::<fields_eval::record::FieldsEval>(p))
             .collect::<Result<Vec<_>>>()?,
     });
     Ok(write_atomic(

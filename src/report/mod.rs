@@ -6,11 +6,10 @@
 //! levels below each `--runs` folder; and A* results (`hexgait astar --json` output or the
 //! `astar.json` of `hexgait run`). Runs are grouped by method, field kind, pile count and
 //! variant (the observation mode, and the evaluation's weights when they are one of the averages:
-//! [`variant`]); a group's cell is the mean ± standard deviation (n - 1) over its runs (seeds),
+//! `tables::variant`); a group's cell is the mean ± standard deviation (n - 1) over its runs (seeds),
 //! with `n` shown. Each variant gets its own Table 1 and Table 5 and its own rows of Table 2.
-
 //!
-//! One function a table or figure: the tables in [`tables`], the figures in [`plots`]; this
+//! One function a table or figure: the tables in [`tables`], the figures in `plots`; this
 //! module finds and reads the runs and puts the parts in their order ([`write_report`]).
 
 use std::collections::BTreeMap;
@@ -21,7 +20,7 @@ use anyhow::{Context, Result};
 use hexgait_agents::checkpoint::{CheckpointMeta, CurvePoint, CHECKPOINT_FILE, CURVE_FILE};
 use hexgait_agents::Method;
 
-use crate::fields_eval::FieldsEval;
+use crate::fields_eval::record::FieldsEval;
 use crate::learn::{EvalReport, EVAL_FILE};
 
 mod plots;

@@ -13,7 +13,7 @@ use hexgait_agents::Method;
 use hexgait_core::game::{FootholdRule, GameParams};
 
 use super::{read_json, running_asr, secs_to_final_asr, Inputs, Run, TABLE1_DIR};
-use crate::fields_eval::FieldsEval;
+use crate::fields_eval::record::FieldsEval;
 use crate::learn::EvalReport;
 
 /// The variant of the paper's protocol: its observation (eq. 12) and the trained weights.
@@ -109,7 +109,7 @@ pub fn held_out_table1(evals: &[&FieldsEval]) -> String {
                             && e.family.kinds[0].to_string() == env
                     })
                     .collect();
-                let fields: Vec<&crate::fields_eval::FieldResult> =
+                let fields: Vec<&crate::fields_eval::record::FieldResult> =
                     of_cell.iter().flat_map(|e| &e.fields).collect();
                 let pick = |m: &hexgait_core::metrics::Summary| match k {
                     0 => m.aer,
