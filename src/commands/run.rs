@@ -617,7 +617,7 @@ fn held_out_first(report_md: &Path, fields_evals: &[PathBuf]) -> Result<()> {
             "## `{}`\n\n",
             p.file_name().and_then(|n| n.to_str()).unwrap_or("")
         );
-        head += &doc_blocks::render_fields_eval(&e, "summary")?;
+        head += &doc_blocks::views::render_fields_eval(&e, "summary")?;
         head += "\n";
     }
     let body = std::fs::read_to_string(report_md)
