@@ -199,6 +199,34 @@ pub fn parse_weights(s: &str) -> std::result::Result<EvalWeights, String> {
     EvalWeights::parse(s).map_err(|e| e.to_string())
 }
 
+/// How long `train` and `up` train: `--minutes` and `--episodes`, the first reached stops.
+#[derive(Args, Clone, Copy, Debug, Default, PartialEq)]
+pub struct BudgetFlags {
+    /// Wall-clock budget of this invocation [minutes].
+    #[arg(long)]
+    pub minutes: Option<f64>,
+    /// Budget in training episodes (totals, counting earlier invocations of a resumed run).
+    #[arg(long)]
+    pub episodes: Option<u64>,
+}
+
+impl BudgetFlags {
+    /// The budget, `--minutes` checked ([`positive_minutes`]); neither flag: no limit.
+    pub fn budget(self) -> Result<hexgait_agents::train::Budget> {
+        self.minutes.map(positive_minutes).transpose()?;
+        Ok(hexgait_agents::train::Budget {
+            seconds: self.minutes.map(|m| m * 60.0),
+            episodes: self.episodes,
+            transitions: None,
+        })
+    }
+
+    /// Whether either flag was given.
+    pub fn given(self) -> bool {
+        self.minutes.is_some() || self.episodes.is_some()
+    }
+}
+
 /// `--tls-cert` and `--tls-key` of the servers (`learner`, `serve`): both or neither.
 #[derive(Args, Clone, Debug, Default, PartialEq)]
 pub struct TlsServerFlags {

@@ -6,7 +6,7 @@ use anyhow::Result;
 use clap::Args;
 use hexgait_core::ModelConfig;
 
-use super::args::{PairArgs, RunFlags};
+use super::args::{BudgetFlags, PairArgs, RunFlags};
 
 /// Train a learned method (Hybrid-MASAC by default) on one field, checkpoint, then evaluate.
 #[derive(Args)]
@@ -14,12 +14,9 @@ pub struct TrainArgs {
     /// The run.
     #[command(flatten)]
     pub flags: RunFlags,
-    /// Wall-clock budget of this invocation [minutes].
-    #[arg(long)]
-    minutes: Option<f64>,
-    /// Budget in training episodes (totals, counting earlier invocations of a resumed run).
-    #[arg(long)]
-    episodes: Option<u64>,
+    /// `--minutes`, `--episodes`.
+    #[command(flatten)]
+    budget: BudgetFlags,
     /// Fine-tune the policy of this checkpoint on the field given (Table 5).
     #[arg(long, value_name = "DIR")]
     init: Option<PathBuf>,
@@ -39,14 +36,7 @@ impl TrainArgs {
             pair_seed,
             policy,
         } = self.pairs;
-        self.minutes
-            .map(super::args::positive_minutes)
-            .transpose()?;
-        let budget = hexgait_agents::train::Budget {
-            seconds: self.minutes.map(|m| m * 60.0),
-            episodes: self.episodes,
-            transitions: None,
-        };
+        let budget = self.budget.budget()?;
         let args = crate::learn::TrainJob {
             init: self.init,
             pairs: if self.no_eval { 0 } else { pairs },

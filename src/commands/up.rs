@@ -15,7 +15,7 @@ use hexgait_cli::{errln, positive};
 use hexgait_proto::v1 as pb;
 
 use super::actor::{ActorArgs, DEFAULT_MAX_UNACKED};
-use super::args::{positive_minutes, tfm_worker_count, RunFlags};
+use super::args::{tfm_worker_count, BudgetFlags, RunFlags};
 use super::learner::LearnerArgs;
 use crate::dashboard::{self, Dashboard, LiveStatus, Rate, ViewAccess};
 use crate::learn::TrainJob;
@@ -43,12 +43,9 @@ pub struct UpArgs {
     /// The run.
     #[command(flatten)]
     pub flags: RunFlags,
-    /// Wall-clock budget [minutes].
-    #[arg(long)]
-    minutes: Option<f64>,
-    /// Budget in training episodes (total).
-    #[arg(long)]
-    episodes: Option<u64>,
+    /// `--minutes`, `--episodes` (at least one).
+    #[command(flatten)]
+    budget: BudgetFlags,
     /// Games per actor.
     #[arg(long, default_value_t = DEFAULT_ENVS)]
     envs: usize,
@@ -80,15 +77,10 @@ impl UpArgs {
         tfm_worker_count(self.tfm_workers)?;
         positive("envs", self.envs)?;
         positive("batch", self.batch)?;
-        self.minutes.map(positive_minutes).transpose()?;
-        if self.minutes.is_none() && self.episodes.is_none() {
+        if !self.budget.given() {
             anyhow::bail!("give a budget: --minutes and/or --episodes");
         }
-        let budget = hexgait_agents::train::Budget {
-            seconds: self.minutes.map(|m| m * 60.0),
-            episodes: self.episodes,
-            transitions: None,
-        };
+        let budget = self.budget.budget()?;
         let run = self.flags.train_args(config.is_some(), budget)?;
         Cluster::run(&ClusterPlan {
             run,
