@@ -376,69 +376,7 @@ pub fn train(model: &ModelConfig, a: &TrainJob) -> Result<Option<EvalReport>> {
         bail!("give a budget: --minutes and/or --episodes");
     }
     let ckpt = a.out.join(CHECKPOINT_FILE);
-    let mut trainer = if a.resume {
-        if a.init.is_some() {
-            bail!("--resume and --init exclude each other");
-        }
-        let meta = read_checkpoint_meta(&a.out)
-            .with_context(|| format!("resuming from {}", a.out.display()))?;
-        check_resume_flags(&meta, model, a)?;
-        Trainer::resume(&a.out).with_context(|| format!("resuming from {}", a.out.display()))?
-    } else {
-        if ckpt.exists() {
-            bail!(
-                "{} already holds a checkpoint: pass --resume to continue it, or choose another --out",
-                a.out.display()
-            );
-        }
-        let terrain = Arc::new(field(model, &a.field)?);
-        let seed = a.seed;
-        match &a.init {
-            Some(from) => {
-                if a.field.family().is_some() {
-                    bail!("fine-tuning (--init) takes one field: drop --fields and --env mixed");
-                }
-                // Fine-tuning keeps the model of the checkpoint, its observation and foothold
-                // rule included.
-                let game = read_checkpoint_meta(from)
-                    .with_context(|| format!("fine-tuning from {}", from.display()))?
-                    .model
-                    .game;
-                let diffs = game_flag_diffs(&a.given, &game);
-                if !diffs.is_empty() {
-                    bail!(
-                        "fine-tuning keeps the model of {}, so drop: {}",
-                        from.display(),
-                        diffs.join(", ")
-                    );
-                }
-                let agent = a
-                    .agent
-                    .as_deref()
-                    .map(|p| load_agent_config(Some(p)))
-                    .transpose()?;
-                Trainer::fine_tune(from, terrain, seed, &a.out, agent)
-                    .with_context(|| format!("fine-tuning from {}", from.display()))?
-            }
-            None => {
-                let agent = load_agent_config(a.agent.as_deref())?;
-                match a.field.family() {
-                    Some(family) => {
-                        check_family_observes(model, &family)?;
-                        Trainer::new_on_family(
-                            a.method,
-                            model.clone(),
-                            agent,
-                            family,
-                            seed,
-                            &a.out,
-                        )?
-                    }
-                    None => Trainer::new(a.method, model.clone(), agent, terrain, seed, &a.out)?,
-                }
-            }
-        }
-    };
+    let mut trainer = open_trainer(model, a)?;
     let bar = if a.progress {
         ProgressBar::new(1000)
     } else {
@@ -503,6 +441,80 @@ pub fn train(model: &ModelConfig, a: &TrainJob) -> Result<Option<EvalReport>> {
         serde_json::to_string(&r)?.as_bytes(),
     )?;
     Ok(Some(r))
+}
+
+/// The trainer of `a`: its run resumed from its checkpoint (the flags held against it), or new
+/// on its field or family, or fine-tuning another run's policy (`--init`); refused where the
+/// run folder already holds a checkpoint and `--resume` was not given.
+fn open_trainer(model: &ModelConfig, a: &TrainJob) -> Result<Trainer> {
+    let ckpt = a.out.join(CHECKPOINT_FILE);
+    Ok(if a.resume {
+        if a.init.is_some() {
+            bail!("--resume and --init exclude each other");
+        }
+        let meta = read_checkpoint_meta(&a.out)
+            .with_context(|| format!("resuming from {}", a.out.display()))?;
+        check_resume_flags(&meta, model, a)?;
+        Trainer::resume(&a.out).with_context(|| format!("resuming from {}", a.out.display()))?
+    } else {
+        if ckpt.exists() {
+            bail!(
+                "{} already holds a checkpoint: pass --resume to continue it, or choose another --out",
+                a.out.display()
+            );
+        }
+        let terrain = Arc::new(field(model, &a.field)?);
+        let seed = a.seed;
+        match &a.init {
+            Some(from) => fine_tuned(a, from, terrain, seed)?,
+            None => {
+                let agent = load_agent_config(a.agent.as_deref())?;
+                match a.field.family() {
+                    Some(family) => {
+                        check_family_observes(model, &family)?;
+                        Trainer::new_on_family(
+                            a.method,
+                            model.clone(),
+                            agent,
+                            family,
+                            seed,
+                            &a.out,
+                        )?
+                    }
+                    None => Trainer::new(a.method, model.clone(), agent, terrain, seed, &a.out)?,
+                }
+            }
+        }
+    })
+}
+
+/// Fine-tuning (`--init FROM`) on the one field `terrain`: the model of `from` is kept, its
+/// observation and foothold rule included, so flags that would change it are refused.
+fn fine_tuned(a: &TrainJob, from: &Path, terrain: Arc<Terrain>, seed: u64) -> Result<Trainer> {
+    if a.field.family().is_some() {
+        bail!("fine-tuning (--init) takes one field: drop --fields and --env mixed");
+    }
+    // Fine-tuning keeps the model of the checkpoint, its observation and foothold
+    // rule included.
+    let game = read_checkpoint_meta(from)
+        .with_context(|| format!("fine-tuning from {}", from.display()))?
+        .model
+        .game;
+    let diffs = game_flag_diffs(&a.given, &game);
+    if !diffs.is_empty() {
+        bail!(
+            "fine-tuning keeps the model of {}, so drop: {}",
+            from.display(),
+            diffs.join(", ")
+        );
+    }
+    let agent = a
+        .agent
+        .as_deref()
+        .map(|p| load_agent_config(Some(p)))
+        .transpose()?;
+    Trainer::fine_tune(from, terrain, seed, &a.out, agent)
+        .with_context(|| format!("fine-tuning from {}", from.display()))
 }
 
 /// A policy trained over many fields must see the piles: `--obs paper` (eq. 12, blind to the
