@@ -25,14 +25,8 @@ pub struct WriteError {
     pub source: std::io::Error,
 }
 
-impl From<WriteError> for std::io::Error {
-    fn from(e: WriteError) -> Self {
-        std::io::Error::new(e.source.kind(), e)
-    }
-}
-
 /// The folder of `path` (`.` for a bare name).
-pub fn parent_of(path: &Path) -> &Path {
+fn parent_of(path: &Path) -> &Path {
     path.parent()
         .filter(|p| !p.as_os_str().is_empty())
         .unwrap_or(Path::new("."))

@@ -197,8 +197,6 @@ pub struct MainJob<'a> {
     spec: FieldSpec,
     /// The run's seed.
     seed: u64,
-    /// Candidate steps a step of the second evaluation (1: none).
-    candidates: usize,
     /// The `--config` file, passed on to the service's roles.
     config: Option<PathBuf>,
 }
@@ -242,9 +240,13 @@ impl<'a> MainJob<'a> {
             seed: args.field.run_seed(),
             args,
             spec,
-            candidates,
             config: config.map(Path::to_path_buf),
         })
+    }
+
+    /// Candidate steps a step of the second evaluation (1: none), resolved by [`Self::new`].
+    fn candidates(&self) -> usize {
+        self.args.candidates.unwrap_or(1)
     }
 
     /// Every stage in turn; the A* reports of the run's field.
@@ -400,9 +402,9 @@ impl<'a> MainJob<'a> {
             policy,
         } = self.args.pairs;
         let mut evals = vec![(run.join(learn::EVAL_FILE), 1)];
-        if self.candidates > 1 {
-            let name = format!("{}{}.json", report::CANDIDATES_PREFIX, self.candidates);
-            evals.push((run.join(name), self.candidates));
+        if self.candidates() > 1 {
+            let name = format!("{}{}.json", report::CANDIDATES_PREFIX, self.candidates());
+            evals.push((run.join(name), self.candidates()));
         }
         for (path, m) in &evals {
             let (path, m) = (path.as_path(), *m);
@@ -440,13 +442,13 @@ impl<'a> MainJob<'a> {
                 a.eval_fields,
             );
             let mut tries = vec![(run.join(FIELDS_EVAL_FILE), 1)];
-            if self.candidates > 1 {
+            if self.candidates() > 1 {
                 tries.push((
                     run.join(format!(
                         "{FIELDS_CANDIDATES_PREFIX}{}.json",
-                        self.candidates
+                        self.candidates()
                     )),
-                    self.candidates,
+                    self.candidates(),
                 ));
             }
             for (path, m) in tries {

@@ -134,7 +134,6 @@ pub const READ_TOKEN_FILE: &str = "read-token";
 /// then the learner (it writes its checkpoint).
 pub struct Cluster {
     run: TrainJob,
-    actor_count: usize,
     learner: Role,
     actors: Vec<Role>,
     workers: Vec<Role>,
@@ -221,7 +220,6 @@ impl Cluster {
         }
         let mut cluster = Self {
             run: r.clone(),
-            actor_count: plan.actors,
             learner,
             actors: Vec::new(),
             workers,
@@ -234,9 +232,8 @@ impl Cluster {
         };
         cluster.actors = (0..plan.actors)
             .map(|i| {
-                let id = format!("actor-{i}");
                 let flags = actor_flags(plan, addr, &group, i);
-                Role::new(id, &flags, None)
+                Role::new(flags.id.clone(), &flags, None)
             })
             .collect();
         let tokens = RoleTokens {
@@ -351,7 +348,7 @@ impl Cluster {
             s.policy_version,
             (s.updates + 1).saturating_sub(s.policy_version),
             alive,
-            self.actor_count,
+            self.actors.len(),
             s.actors_connected,
             workers_alive,
             self.workers.len(),
